@@ -1,0 +1,124 @@
+"""
+Preisach density on the discrete (beta, alpha) mesh (paper section III and V).
+
+A density is an ``n x n`` array ``weights`` whose entry ``weights[i, j]`` is the
+weight of the hysteron with thresholds ``alpha = c_i`` and ``beta = c_j``, where
+``c_k = -1 + (k + 0.5) * 2 / n`` are the cell centres of the normalized plane.
+Only the lower triangle ``i >= j`` (``alpha >= beta``) carries hysterons, so a mesh
+of ``n`` holds ``n (n + 1) / 2`` of them (80200 for the paper's ``n = 400``).
+Entries above the diagonal are ignored.  Weights are normalized to sum to one so
+that saturation gives the ends of the output range (the condition under eq. (3)).
+"""
+
+import os
+
+import numpy as np
+
+__all__ = ['centers', 'edges', 'uniform', 'gaussian', 'load', 'validate']
+
+
+def centers(n):
+    """Return the hysteron thresholds ``c_k = -1 + (k + 0.5) * 2 / n``."""
+    return -1.0 + (np.arange(n) + 0.5) * (2.0 / n)
+
+
+def edges(n):
+    """Return the ``n + 1`` cell edges ``-1 + 2 k / n`` of the normalized plane."""
+    return -1.0 + np.arange(n + 1) * (2.0 / n)
+
+
+def _mesh_size(n):
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f'mesh size must be a positive integer, got {n!r}')
+    return int(n)
+
+
+def validate(weights):
+    """
+    Check a density and return it as a normalized lower-triangular float array.
+
+    Parameters
+    ----------
+    weights : array_like, shape (n, n)
+        Hysteron weights, ``weights[i, j]`` for ``alpha = c_i``, ``beta = c_j``.
+
+    Returns
+    -------
+    numpy.ndarray
+        A copy with the upper triangle set to zero, scaled to sum to one.
+
+    Raises
+    ------
+    ValueError
+        If the array is not square 2-D, holds NaN/Inf or negative weights on the
+        half-plane ``alpha >= beta``, or has no weight there at all.
+
+    """
+    w = np.array(weights, dtype=float)
+    if w.ndim != 2 or w.shape[0] != w.shape[1] or w.shape[0] < 1:
+        raise ValueError(f'density must be a square n x n array, got shape {w.shape}')
+    w = np.tril(w)
+    if not np.all(np.isfinite(w)):
+        bad = np.argwhere(~np.isfinite(w))[0]
+        raise ValueError(f'density has a non-finite weight at [i, j] = {bad.tolist()}')
+    if np.any(w < 0.0):
+        bad = np.argwhere(w < 0.0)[0]
+        raise ValueError(
+            f'density has a negative weight {w[tuple(bad)]:g} at [i, j] = {bad.tolist()}; '
+            'Preisach weights must be >= 0')
+    total = w.sum()
+    if not total > 0.0:
+        raise ValueError('density is all zero on alpha >= beta: no hysteron has weight')
+    return w / total
+
+
+def uniform(n):
+    """Uniform density ``rho = const``: every hysteron has the same weight (Fig. 6a)."""
+    n = _mesh_size(n)
+    return validate(np.ones((n, n)))
+
+
+def gaussian(n, mean=(0.0, 0.0), cov=((0.1, 0.0), (0.0, 0.1))):
+    """
+    Two-dimensional Gaussian density N(mu, Sigma) over (alpha, beta) (Fig. 6b).
+
+    Parameters
+    ----------
+    n : int
+        Mesh size.
+    mean : (float, float)
+        Mean ``(alpha, beta)`` in normalized coordinates.
+    cov : 2 x 2 array_like
+        Symmetric positive definite covariance in (alpha, beta) order.
+
+    """
+    n = _mesh_size(n)
+    mu = np.asarray(mean, dtype=float)
+    sigma = np.asarray(cov, dtype=float)
+    if mu.shape != (2,) or not np.all(np.isfinite(mu)):
+        raise ValueError(f'gaussian mean must be two finite numbers (alpha, beta), got {mean!r}')
+    if sigma.shape != (2, 2) or not np.all(np.isfinite(sigma)):
+        raise ValueError(f'gaussian cov must be a finite 2 x 2 matrix, got {cov!r}')
+    if not np.allclose(sigma, sigma.T):
+        raise ValueError(f'gaussian cov must be symmetric, got {sigma.tolist()}')
+    if np.linalg.eigvalsh(sigma).min() <= 0.0:
+        raise ValueError(f'gaussian cov must be positive definite, got {sigma.tolist()}')
+    c = centers(n)
+    d = np.stack(np.meshgrid(c - mu[0], c - mu[1], indexing='ij'), axis=-1)
+    q = np.einsum('...i,ij,...j->...', d, np.linalg.inv(sigma), d)
+    return validate(np.exp(-0.5 * q))
+
+
+def load(path):
+    """Load an ``n x n`` density from a ``.npy`` or ``.csv`` file and validate it."""
+    ext = os.path.splitext(str(path))[1].lower()
+    if ext == '.npy':
+        data = np.load(path, allow_pickle=False)
+    elif ext == '.csv':
+        data = np.loadtxt(path, delimiter=',', ndmin=2)
+    else:
+        raise ValueError(f'density file must end in .npy or .csv, got {path!r}')
+    try:
+        return validate(data)
+    except ValueError as err:
+        raise ValueError(f'{path}: {err}') from None

@@ -1,0 +1,38 @@
+"""Setup script for the preisach_ff ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'preisach_ff'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='preisach_ff developers',
+    maintainer_email='preisach_ff@example.com',
+    description=(
+        'Inversion-free feedforward hysteresis compensation with a Preisach model '
+        '(after Ruderman, ECC 2023).'
+    ),
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'preisach-ff = preisach_ff.cli:main',
+            'compensator = preisach_ff.compensator_node:main',
+            'plant_simulator = preisach_ff.plant_simulator_node:main',
+            'reference_generator = preisach_ff.reference_generator_node:main',
+            'recorder = preisach_ff.recorder_node:main',
+        ],
+    },
+)

@@ -1,0 +1,44 @@
+"""
+Shared pytest fixtures: an isolated ROS 2 environment per test.
+
+``ros_env`` gives each test its own ``ROS_DOMAIN_ID`` (1..101, never 0; see
+:func:`preisach_ff.processes.pick_domain_id`: disjoint blocks per
+pytest-xdist worker, a per-process counter offset by the pid), DDS discovery
+limited to localhost, and ``ROS_HOME``/``ROS_LOG_DIR`` under ``tmp_path``.
+Start and stop processes with ``preisach_ff.processes.start``/``stop``.
+"""
+
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from preisach_ff import processes  # noqa: E402
+
+
+@pytest.fixture
+def ros_env(tmp_path):
+    """Return an environment dict for ROS 2 child processes of one test."""
+    return processes.ros_environment(processes.pick_domain_id(), tmp_path / 'ros_home')
+
+
+@pytest.fixture
+def ros_process(ros_env, tmp_path):
+    """
+    Start processes in ``ros_env``; all still running are stopped at teardown.
+
+    Call as ``proc = ros_process([sys.executable, '-m', 'x'], name='x')``;
+    output goes to ``tmp_path/<name>.log``.
+    """
+    started = []
+
+    def _start(argv, name='proc', env=None):
+        proc = processes.start(argv, env or ros_env, tmp_path / (name + '.log'))
+        started.append(proc)
+        return proc
+
+    yield _start
+    for proc in reversed(started):
+        processes.stop(proc)
