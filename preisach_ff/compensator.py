@@ -12,8 +12,8 @@ The reference arrives as samples ``(t_k, r_k)`` and is taken as linear between
 them; advancing from ``t_{k-1}`` to ``t_k`` ends with ``u_k`` consistent with
 ``r_k``.
 
-Methods
--------
+The three methods:
+
 ``explicit``
     Forward Euler in internal steps ``h <= max_step`` (the paper's scheme); the
     linearized loop is stable for ``K h A+ < 2`` (eq. (8) discretized), which is
@@ -45,10 +45,17 @@ def stable_step(gain, slope):
     return math.inf if gain * slope == 0.0 else 2.0 / (gain * slope)
 
 
+def _reject(key, message):
+    """Return a ``ValueError`` whose ``key`` attribute names the offending parameter."""
+    err = ValueError(message)
+    err.key = key
+    return err
+
+
 def _finite(name, value):
     value = float(value)
     if not math.isfinite(value):
-        raise ValueError(f'{name} must be finite, got {value!r}')
+        raise _reject(name, f'{name} must be finite, got {value!r}')
     return value
 
 
@@ -122,20 +129,21 @@ class Compensator:
         limits = self._limits if limits is None else tuple(
             _finite('command_limits', v) for v in limits)
         if gain <= 0.0:
-            raise ValueError(f'gain K must be > 0, got {gain!r}')
+            raise _reject('gain', f'gain K must be > 0, got {gain!r}')
         if method not in METHODS:
-            raise ValueError(f'method must be one of {METHODS}, got {method!r}')
+            raise _reject('method', f'method must be one of {METHODS}, got {method!r}')
         if max_step <= 0.0:
-            raise ValueError(f'max_step must be > 0, got {max_step!r}')
+            raise _reject('max_step', f'max_step must be > 0, got {max_step!r}')
         if len(limits) != 2 or not limits[0] < limits[1]:
-            raise ValueError(f'command_limits must be [min, max] with min < max, got {limits}')
+            raise _reject('command_limits', 'command_limits must be [min, max] with '
+                          f'min < max, got {list(limits)}')
         lo, hi = self.model.u_range
         if limits[1] <= lo or limits[0] >= hi:
-            raise ValueError(f'command_limits {list(limits)} do not overlap the model input '
-                             f'range {[lo, hi]}')
+            raise _reject('command_limits', f'command_limits {list(limits)} do not overlap '
+                          f'the model input range {[lo, hi]}')
         slope = self.model.max_slope()
         if method == 'explicit' and gain * max_step * slope >= 2.0:
-            raise ValueError(
+            raise _reject('max_step', 
                 f'explicit method unstable: K * h * max_slope = {gain:g} * {max_step:g} * '
                 f'{slope:g} = {gain * max_step * slope:g} >= 2; the largest stable step '
                 f'for K = {gain:g} is h < {stable_step(gain, slope):.6g} s '

@@ -1,0 +1,146 @@
+"""
+``preisach-ff``: the package's command for people.
+
+Subcommands: ``simulate`` (the closed loop offline), ``figures`` (every figure
+of the paper and two beyond it), ``demo`` (the closed loop on ROS 2 processes)
+and ``analyze`` (metrics and figures of an MCAP recording).
+"""
+
+import argparse
+import json
+import os
+import sys
+
+from . import __version__, config
+
+__all__ = ['main', 'write_results', 'print_summary']
+
+
+def _progress(iterable, total):
+    from tqdm import tqdm
+    return tqdm(iterable, total=total, unit='sample', mininterval=0.5, disable=None)
+
+
+def print_summary(results, out=sys.stdout):
+    """Print a table of the error metrics, one row per channel."""
+    print(f'{"channel":12s} {"samples":>8s} {"max|r-y|":>10s} {"rms(r-y)":>10s} '
+          f'{"max|r-y*|":>10s}', file=out)
+    for m in results:
+        print(f'{m["channel"]:12s} {m["samples"]:8d} {m["max_abs_error"]:10.3e} '
+              f'{m["rms_error"]:10.3e} {m["model_max_abs_error"]:10.3e}', file=out)
+        if 'band_edges_hz' in m:
+            edges = m['band_edges_hz']
+            print('  band (Hz)   max|r-y|   max|r-y*|', file=out)
+            for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+                a, b = m['band_max_abs_error'][k], m['model_band_max_abs_error'][k]
+                cells = ['-' if v is None else f'{v:.3e}' for v in (a, b)]
+                print(f'  {lo:4g}-{hi:<5g} {cells[0]:>10s} {cells[1]:>10s}', file=out)
+
+
+def write_results(out_dir, run, config_path, extra=None):
+    """Write metrics.json and the figures of a run; return the metrics dict."""
+    from . import plots
+    os.makedirs(out_dir, exist_ok=True)
+    per_channel = [run.metrics(name) for name in run.channels]
+    result = dict(per_channel[0])
+    result['config'] = os.fspath(config_path)
+    if len(per_channel) > 1:
+        result['channels'] = per_channel
+    result.update(extra or {})
+    with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
+        json.dump(result, f, indent=2)
+    comp, ref = run.params['compensator'], run.params['reference_generator']
+    amplitude = ref['amplitude'] if ref['signal'] == 'chirp' else None
+    for k, name in enumerate(run.channels):
+        target = out_dir if k == 0 else os.path.join(out_dir, name)
+        title = (f'{name}: {comp["density"]} density, {comp["mode"]}, {comp["method"]}, '
+                 f'K={comp["gain"]:g}, n={comp["mesh"]}')
+        plots.plot_run(target, run.t, run.r[:, k], run.u[:, k], run.y_model[:, k],
+                       run.y[:, k], run.frequency, comp['gain'], amplitude, title)
+    return per_channel
+
+
+def _simulate(args):
+    from . import simulation
+    params = config.load_file(args.config)
+    params = simulation.apply_overrides(params, args.mode, args.method, args.gain,
+                                        args.mesh, args.max_step)
+    run = simulation.simulate(params, progress=None if args.quiet else _progress)
+    out_dir = args.out or os.path.join('runs', os.path.splitext(
+        os.path.basename(args.config))[0])
+    results = write_results(out_dir, run, args.config)
+    print_summary(results)
+    print(f'wall time {run.wall_time_s:.2f} s for {run.t[-1]:g} s simulated; '
+          f'results in {out_dir}')
+    return 0
+
+
+def _figures(args):
+    from . import figures
+    for path in figures.generate(args.out, quick=args.quick):
+        print(path)
+    return 0
+
+
+def _demo(args):
+    from . import demo
+    return demo.run(args)
+
+
+def build_parser():
+    """Return the argument parser of ``preisach-ff``."""
+    parser = argparse.ArgumentParser(
+        prog='preisach-ff', description='Inversion-free feedforward hysteresis compensation '
+        'with a Preisach model (Ruderman, ECC 2023).')
+    parser.add_argument('--version', action='version', version=f'preisach_ff {__version__}')
+    sub = parser.add_subparsers(dest='command', required=True)
+
+    p = sub.add_parser('simulate', help='run the closed loop offline from a parameters file',
+                       description='Run reference -> compensator -> command -> plant offline '
+                       'from a ROS 2 parameters file; write metrics.json and figures.')
+    p.add_argument('config', help='ROS 2 parameters file (e.g. config/paper_uniform_chirp.yaml)')
+    p.add_argument('--out', help='output directory (default runs/<config name>)')
+    p.add_argument('--mode', choices=('discrete', 'continuous'),
+                   help='model and plant evaluation mode')
+    p.add_argument('--method', choices=('explicit', 'implicit', 'inverse'),
+                   help='compensator integration method')
+    p.add_argument('--gain', type=float, help='integral gain K (1/s)')
+    p.add_argument('--mesh', type=int, help='mesh size n of model and plant')
+    p.add_argument('--max-step', type=float, help='largest explicit step h (s)')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    p.set_defaults(func=_simulate)
+
+    p = sub.add_parser('figures', help="regenerate the paper's figures",
+                       description='Regenerate Figs. 2 and 4-8 of the paper and the '
+                       'discrete-vs-continuous figures beyond it.')
+    p.add_argument('--out', default='figures', help='output directory (default figures)')
+    p.add_argument('--quick', action='store_true',
+                   help='shorter runs and a coarser mesh (for tests)')
+    p.set_defaults(func=_figures)
+
+    p = sub.add_parser('demo', help='run the closed loop on ROS 2 processes',
+                       description='Start plant, compensator, recorder and reference '
+                       'generator as ROS 2 processes on a private localhost domain and '
+                       'report the tracking error.')
+    p.add_argument('--config', default=None,
+                   help='ROS 2 parameters file (default: the package config/demo.yaml)')
+    p.add_argument('--out', default='demo', help='output directory (default demo)')
+    p.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv=None):
+    """Entry point of ``preisach-ff``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except config.ConfigError as err:
+        print(f'preisach-ff {args.command}: bad parameter {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

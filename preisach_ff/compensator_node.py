@@ -1,0 +1,251 @@
+"""
+ROS 2 node ``compensator``: the inversion-free feedforward compensator bank.
+
+Message-driven: every reference sample advances the bank (one
+:class:`~preisach_ff.compensator.Compensator` per channel) from the previous
+sample's stamp to this one and publishes the command at once.
+
+Topics
+------
+``reference`` (in, ``sensor_msgs/JointState``)
+    ``name[]`` channel names, ``position[]`` references ``r``,
+    ``header.stamp`` the sample time.  QoS keep-last ``reference_depth``
+    (default 10), ``reference_reliability`` (default reliable).
+``commands`` (out, ``std_msgs/Float64MultiArray``)
+    One command ``u`` per channel, in the order of parameter ``channels``;
+    exactly one message per accepted reference, never a non-finite value.
+    Reliable, keep-last 1000.
+``~/state`` (out, ``sensor_msgs/JointState``, i.e. ``/compensator/state``)
+    Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
+    ``<channel>/model_output`` and ``<channel>/error`` for each channel in
+    order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
+    One message per command.  Reliable, keep-last 1000.
+``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
+    ``handled``, ``rejected.<reason>``, ``gaps``, ``resets``,
+    ``saturated.<channel>``, compute time mean/max/p50/p99 in ms (see
+    :class:`preisach_ff.node_params.Health`).
+
+Services
+--------
+``~/reset`` (``std_srvs/Trigger``)
+    Restore the initial model memories and ``initial_command``; the next
+    reference only sets the time base and is answered with ``initial_command``.
+    Counters are kept.
+
+Timing
+------
+The loop time is the reference stamp in seconds relative to the first
+reference this node accepted (so float resolution stays at nanoseconds), i.e.
+``bank.update((stamp_ns - first_stamp_ns) * 1e-9, {name: r})``.  A stamp step
+longer than ``reference_timeout`` is a gap: the bank is re-synchronized first
+(:meth:`CompensatorBank.resync`), so that sample holds the last command and
+tracking resumes from there without a jump.
+
+Malformed references are dropped, counted by reason and logged (throttled):
+``short_array`` (fewer positions than names), ``duplicate_channel``,
+``unknown_channel``, ``missing_channel``, ``non_finite`` (NaN/Inf),
+``stamp_backwards`` (stamp not after the previous one); no command is sent.
+
+Parameters are those of ``config.SCHEMAS['compensator']``; ``gain``,
+``method``, ``max_step``, ``command_limits`` and ``reference_timeout`` can be
+changed live (validated per channel, e.g. the explicit method's stability
+limit, and refused with the reason); the others are read-only.  A bad value at
+start-up logs one error line and exits with status 2.
+"""
+
+import math
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from . import config, node_params
+from .node_params import wall_seconds
+
+__all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
+
+#: Reasons a reference is dropped for, as counted in the diagnostics.
+REASONS = ('non_finite', 'short_array', 'duplicate_channel', 'unknown_channel',
+           'missing_channel', 'stamp_backwards', 'invalid', 'non_finite_command')
+
+#: Parameters that may change while the node runs.
+LIVE_PARAMETERS = ('gain', 'method', 'max_step', 'command_limits', 'reference_timeout')
+
+_QOS_OUT_DEPTH = 1000
+
+
+class CompensatorNode(Node):
+    """The compensator bank behind ROS topics (see the module docstring)."""
+
+    NODE_NAME = 'compensator'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        self._values = node_params.load(self, 'compensator')
+        self.bank = config.build_bank(self._values)
+        self.channels = list(self._values['channels'])
+        self._index = {name: k for k, name in enumerate(self.channels)}
+        self._state_names = [f'{name}/{field}' for name in self.channels
+                             for field in ('command', 'model_output', 'error')]
+        self._timeout_ns = self._values['reference_timeout'] * 1e9
+        self._first_ns = None
+        self._last_ns = None
+
+        self.health = node_params.Health(self, REASONS, self.channels)
+        self._update_extra()
+        self._commands = self.create_publisher(
+            Float64MultiArray, 'commands', node_params.qos('reliable', _QOS_OUT_DEPTH))
+        self._state = self.create_publisher(
+            JointState, '~/state', node_params.qos('reliable', _QOS_OUT_DEPTH))
+        self.create_subscription(
+            JointState, 'reference', self._on_reference,
+            node_params.qos(self._values['reference_reliability'],
+                            self._values['reference_depth']))
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.get_logger().info(
+            f'compensating {self.channels}: method {self._values["method"]}, '
+            f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
+            f'{self._values["mode"]} {self._values["density"]} model')
+
+    # ------------------------------------------------------------------ references
+    def _parse(self, msg):
+        """Return ``{channel: r}`` of a reference, or the reason it is rejected."""
+        names, positions = msg.name, msg.position
+        if len(positions) < len(names):
+            return 'short_array', f'{len(positions)} positions for {len(names)} names'
+        if len(set(names)) != len(names):
+            return 'duplicate_channel', f'names {list(names)}'
+        unknown = [n for n in names if n not in self._index]
+        if unknown:
+            return 'unknown_channel', f'{unknown} (channels are {self.channels})'
+        if len(names) < len(self.channels):
+            missing = [n for n in self.channels if n not in names]
+            return 'missing_channel', f'{missing}'
+        refs = dict(zip(names, positions))
+        bad = {n: r for n, r in refs.items() if not math.isfinite(r)}
+        if bad:
+            return 'non_finite', f'{bad}'
+        return None, refs
+
+    def _on_reference(self, msg):
+        start = wall_seconds()
+        reason, refs = self._parse(msg)
+        health = self.health
+        if reason is not None:
+            health.reject(reason, refs)
+            return
+        now_ns = node_params.stamp_ns(msg.header.stamp)
+        if self._last_ns is not None and now_ns <= self._last_ns:
+            health.reject('stamp_backwards',
+                          f'stamp {now_ns * 1e-9:.9f} s not after {self._last_ns * 1e-9:.9f} s')
+            return
+        if self._first_ns is None:
+            self._first_ns = now_ns
+        if self._last_ns is not None and now_ns - self._last_ns > self._timeout_ns:
+            self.bank.resync()
+            health.gaps += 1
+            self.get_logger().info(
+                f'reference gap of {(now_ns - self._last_ns) * 1e-9:.6g} s > '
+                f'reference_timeout: holding the command and re-synchronizing')
+        t = (now_ns - self._first_ns) * 1e-9
+        compute = wall_seconds()
+        try:
+            commands = self.bank.update(t, refs)
+        except ValueError as err:
+            health.reject('invalid', str(err))
+            return
+        compute = wall_seconds() - compute
+        if not all(math.isfinite(u) for u in commands):
+            health.reject('non_finite_command', f'{commands}')
+            return
+        self._last_ns = now_ns
+        self._commands.publish(Float64MultiArray(data=commands))
+        values = []
+        for name in self.channels:
+            comp = self.bank.channels[name]
+            values += (comp.command, comp.model_output, comp.error)
+            if comp.saturated:
+                health.saturated[name] += 1
+        state = JointState(name=self._state_names, position=values)
+        state.header.stamp = msg.header.stamp
+        self._state.publish(state)
+        health.record(compute, wall_seconds() - start)
+
+    # ------------------------------------------------------------------ services
+    def _on_reset(self, request, response):
+        self.bank.reset()
+        self._last_ns = None
+        self.health.resets += 1
+        response.success = True
+        response.message = (f'reset {len(self.channels)} channel(s) to initial_command '
+                            f'{self._values["initial_command"]:g}')
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ parameters
+    def _proposed(self, parameters):
+        """Return the configuration after ``parameters``; raise ValueError with the reason."""
+        values = node_params.merge('compensator', self._values, parameters, LIVE_PARAMETERS)
+        for name, comp in self.bank.channels.items():
+            try:
+                comp.check(gain=values['gain'], method=values['method'],
+                           max_step=values['max_step'], limits=values['command_limits'])
+            except ValueError as err:
+                key = getattr(err, 'key', 'gain')
+                raise config.ConfigError('compensator', key, f'{err} (channel {name})') \
+                    from None
+        return values
+
+    def _check_parameters(self, parameters):
+        try:
+            self._proposed(parameters)
+        except ValueError as err:  # ConfigError too
+            self.get_logger().warning(f'refused parameter change: {err}')
+            return node_params.refuse(err)
+        return node_params.accept()
+
+    def _apply_parameters(self, parameters):
+        changed = [p.name for p in parameters if p.name in LIVE_PARAMETERS]
+        if not changed:
+            return
+        values = self._proposed(parameters)
+        for comp in self.bank.channels.values():
+            comp.configure(gain=values['gain'], method=values['method'],
+                           max_step=values['max_step'], limits=values['command_limits'])
+        self._values = values
+        self._timeout_ns = values['reference_timeout'] * 1e9
+        self._update_extra()
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{k} = {values[k]}' for k in changed))
+
+    def _update_extra(self):
+        values = self._values
+        self.health.extra = {'method': values['method'], 'gain': values['gain'],
+                             'max_step': values['max_step']}
+
+
+def main(args=None):
+    """Run the compensator node; exit status 2 on a bad parameter."""
+    if not node_params.init(args, CompensatorNode.NODE_NAME):
+        return node_params.EXIT_BAD_PARAMETER
+    node = node_params.create_node(CompensatorNode)
+    if node is None:
+        rclpy.try_shutdown()
+        return node_params.EXIT_BAD_PARAMETER
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

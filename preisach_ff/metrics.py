@@ -1,0 +1,80 @@
+"""
+Tracking-error metrics of a compensation run (paper section V, Fig. 8).
+
+The compensation error is ``eps = r - y`` (plant) and the loop error
+``e = r - y*`` (model, eq. (7)); both are taken at the reference sample times,
+leaving out the first 10 ms (settling of the loop from ``u0``).  For a chirp,
+the errors are also reported per band of the instantaneous frequency.
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound']
+
+BAND_EDGES_HZ = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
+SETTLE_S = 0.01
+
+
+def error_bound(frequency_hz, gain, amplitude, slope=1.0):
+    """
+    Section IV bound of the loop error for a harmonic reference.
+
+    ``|e| <= |r| |E_l(j w)|`` with ``E_l = j w / (j w + K A)`` of eq. (8) and
+    ``w = 2 pi nu``; ``A = 1`` is the unity mapping of the normalized plane.
+    """
+    w = 2.0 * math.pi * np.asarray(frequency_hz, dtype=float)
+    return amplitude * w / np.sqrt(w * w + (gain * slope) ** 2)
+
+
+def _band_max(err, freq, edges):
+    out = []
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        last = k == len(edges) - 2
+        sel = (freq >= lo) & ((freq <= hi) if last else (freq < hi))
+        out.append(float(np.max(err[sel])) if np.any(sel) else None)
+    return out
+
+
+def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_EDGES_HZ):
+    """
+    Compute the error metrics of one channel.
+
+    Parameters
+    ----------
+    t, r, y_model, y : array_like
+        Sample times, reference, model output ``y*`` and plant output ``y``.
+    frequency : array_like, optional
+        Instantaneous reference frequency per sample (chirp runs); adds the band
+        entries ``band_edges_hz``, ``band_max_abs_error`` and
+        ``model_band_max_abs_error`` (``None`` for an empty band).
+    settle : float
+        Leading interval left out (s).
+
+    Returns
+    -------
+    dict
+        ``max_abs_error``, ``rms_error``, ``model_max_abs_error``,
+        ``model_rms_error``, ``samples`` and, for chirps, the band entries.
+
+    """
+    t = np.asarray(t, dtype=float)
+    keep = t - t[0] >= settle if t.size else np.zeros(0, bool)
+    if not np.any(keep):
+        raise ValueError(f'no samples after the first {settle} s of settling')
+    err = np.abs(np.asarray(r, float) - np.asarray(y, float))[keep]
+    model_err = np.abs(np.asarray(r, float) - np.asarray(y_model, float))[keep]
+    out = {
+        'samples': int(t.size),
+        'max_abs_error': float(err.max()),
+        'rms_error': float(np.sqrt(np.mean(err ** 2))),
+        'model_max_abs_error': float(model_err.max()),
+        'model_rms_error': float(np.sqrt(np.mean(model_err ** 2))),
+    }
+    if frequency is not None:
+        freq = np.asarray(frequency, dtype=float)[keep]
+        out['band_edges_hz'] = list(band_edges)
+        out['band_max_abs_error'] = _band_max(err, freq, band_edges)
+        out['model_band_max_abs_error'] = _band_max(model_err, freq, band_edges)
+    return out

@@ -1,0 +1,146 @@
+"""
+ROS 2 node ``reference_generator``: one finite reference run on a strict time grid.
+
+After ``start_delay`` seconds and once every subscriber of ``reference`` that
+the graph shows is matched (at least one; after :data:`SUBSCRIBER_TIMEOUT_S`
+it starts anyway, with a warning), the node publishes
+``N = round(duration * rate) + 1`` samples, ``k = 0 .. N - 1``:
+
+``reference`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
+    ``name[]`` the channels, ``position[]`` ``r(k / rate)`` for every channel
+    (the same signal), ``header.stamp`` ``t0 + k / rate`` with ``t0`` the node
+    clock at the first sample (exact nanosecond multiples: a strict grid).
+
+A steady wall timer ticks at the rate (at most every
+:data:`MIN_TIMER_PERIOD_S`); each tick publishes every sample due by then, by
+index, so late ticks catch up and no sample is skipped or repeated.
+
+Completion signal: when the last sample is published (and acknowledged by the
+reliable subscribers, up to :data:`ACK_TIMEOUT_S`), the node logs
+``reference complete: N samples`` and the process exits with status 0.  It
+exits with 1 if interrupted before that, and 2 on a bad parameter.
+"""
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from . import config, node_params
+
+__all__ = ['ReferenceGeneratorNode', 'main', 'SUBSCRIBER_TIMEOUT_S']
+
+#: Longest wait for a matched subscriber after ``start_delay`` (s).
+SUBSCRIBER_TIMEOUT_S = 30.0
+#: Shortest timer period (s); higher rates publish several samples per tick.
+MIN_TIMER_PERIOD_S = 0.0005
+#: Longest wait for the subscribers' acknowledgements of the last samples (s).
+ACK_TIMEOUT_S = 5.0
+_DEPTH = 1000
+
+
+class ReferenceGeneratorNode(Node):
+    """Publish one reference run (see the module docstring); ``finished`` completes."""
+
+    NODE_NAME = 'reference_generator'
+
+    def __init__(self, **kwargs):
+        super().__init__(self.NODE_NAME, **kwargs)
+        values = self._values = node_params.load(self, 'reference_generator')
+        self.signal = config.build_signal(values)
+        self.channels = list(values['channels'])
+        self.rate = values['rate']
+        self.total = int(round(values['duration'] * self.rate)) + 1
+        self.published = 0
+        self.finished = Future()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._created_ns = self._steady.now().nanoseconds
+        self._t0_ns = self._start_ns = None
+        self._waiting_logged = False
+        self._pub = self.create_publisher(JointState, 'reference',
+                                          node_params.qos('reliable', _DEPTH))
+        self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
+        self._tick_timer = None
+        self.get_logger().info(
+            f'{values["signal"]} reference for {self.channels}: {self.total} samples at '
+            f'{self.rate:g} Hz over {values["duration"]:g} s, after {values["start_delay"]:g} s')
+
+    def _ready(self):
+        matched = self._pub.get_subscription_count()
+        return matched >= max(1, self.count_subscribers(self._pub.topic_name))
+
+    def _wait(self):
+        waited = (self._steady.now().nanoseconds - self._created_ns) * 1e-9
+        delay = self._values['start_delay']
+        if waited < delay:
+            return
+        if not self._ready():
+            if waited < delay + SUBSCRIBER_TIMEOUT_S:
+                if not self._waiting_logged:
+                    self._waiting_logged = True
+                    self.get_logger().info(f'waiting for subscribers on {self._pub.topic_name}')
+                return
+            self.get_logger().warning(
+                f'no matched subscriber on {self._pub.topic_name} after '
+                f'{SUBSCRIBER_TIMEOUT_S:g} s; publishing anyway')
+        self._wait_timer.cancel()
+        self.destroy_timer(self._wait_timer)
+        self.get_logger().info(
+            f'publishing to {self._pub.get_subscription_count()} subscriber(s)')
+        self._start_ns = self._steady.now().nanoseconds
+        self._t0_ns = self.get_clock().now().nanoseconds
+        self._publish_due()
+        if self.published < self.total:
+            self._tick_timer = self.create_timer(
+                max(1.0 / self.rate, MIN_TIMER_PERIOD_S), self._publish_due, clock=self._steady)
+
+    def stamp_ns(self, k):
+        """Stamp of sample ``k`` in nanoseconds: ``t0 + k / rate``."""
+        return self._t0_ns + round(k * 1e9 / self.rate)
+
+    def _publish_due(self):
+        elapsed_ns = self._steady.now().nanoseconds - self._start_ns
+        due = min(self.total, int(elapsed_ns * self.rate // 1e9) + 1)
+        names, n = self.channels, len(self.channels)
+        while self.published < due:
+            k = self.published
+            msg = JointState(name=names, position=[float(self.signal(k / self.rate))] * n)
+            node_params.to_stamp(msg.header.stamp, self.stamp_ns(k))
+            self._pub.publish(msg)
+            self.published += 1
+        if self.published >= self.total and not self.finished.done():
+            self._finish()
+
+    def _finish(self):
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
+        if not self._pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
+            self.get_logger().warning(
+                f'not every subscriber acknowledged the last samples within {ACK_TIMEOUT_S:g} s')
+        self.get_logger().info(f'reference complete: {self.published} samples')
+        self.finished.set_result(self.published)
+
+
+def main(args=None):
+    """Publish one reference run; exit 0 once complete (1 if interrupted, 2 bad parameter)."""
+    if not node_params.init(args, ReferenceGeneratorNode.NODE_NAME):
+        return node_params.EXIT_BAD_PARAMETER
+    node = node_params.create_node(ReferenceGeneratorNode)
+    if node is None:
+        rclpy.try_shutdown()
+        return node_params.EXIT_BAD_PARAMETER
+    try:
+        rclpy.spin_until_future_complete(node, node.finished)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0 if node.finished.done() else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,114 @@
+"""
+Offline closed loop reference -> compensator -> command -> plant (Fig. 1, section V).
+
+The same parameters file that configures the ROS nodes describes the run: the
+reference generator's signal sampled at its rate, the compensator bank and one
+simulated plant per channel driven by the command samples.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import config, metrics
+
+__all__ = ['Run', 'apply_overrides', 'simulate']
+
+
+@dataclass
+class Run:
+    """
+    Recorded signals of one run, one column per channel.
+
+    ``t`` are the reference sample times from 0; ``r``, ``u``, ``y_model``
+    (``y*``) and ``y`` have shape ``(samples, channels)``; ``frequency`` is the
+    chirp's instantaneous frequency per sample or ``None``.
+    """
+
+    channels: list
+    t: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    y_model: np.ndarray
+    y: np.ndarray
+    frequency: np.ndarray = None
+    params: dict = field(default_factory=dict)
+    wall_time_s: float = 0.0
+
+    def metrics(self, name=None):
+        """Return the metrics dict of ``simulate``'s metrics.json for one channel."""
+        k = 0 if name is None else self.channels.index(name)
+        comp = self.params['compensator']
+        ref = self.params['reference_generator']
+        out = {'density': comp['density'], 'mode': comp['mode'], 'method': comp['method'],
+               'gain': comp['gain'], 'mesh': comp['mesh'], 'max_step': comp['max_step'],
+               'reference_rate_hz': ref['rate'], 'channel': self.channels[k]}
+        out.update(metrics.compute(self.t, self.r[:, k], self.y_model[:, k], self.y[:, k],
+                                   frequency=self.frequency))
+        out['wall_time_s'] = self.wall_time_s
+        return out
+
+
+def apply_overrides(params, mode=None, method=None, gain=None, mesh=None, max_step=None):
+    """
+    Return a copy of validated node parameters with command-line overrides.
+
+    ``mode`` and ``mesh`` change the compensator's model and the plant alike (the
+    paper's plant is an identical model); ``method``, ``gain`` and ``max_step``
+    change the compensator.  The result is validated again.
+    """
+    out = {node: dict(values) for node, values in params.items()}
+    both = {k: v for k, v in (('mode', mode), ('mesh', mesh)) if v is not None}
+    comp = {k: v for k, v in (('method', method), ('gain', gain), ('max_step', max_step))
+            if v is not None}
+    out['compensator'].update(both, **comp)
+    out['plant_simulator'].update(both)
+    for node in ('compensator', 'plant_simulator'):
+        out[node] = config.validate(node, out[node])
+    return out
+
+
+def simulate(params, progress=None):
+    """
+    Run the closed loop offline.
+
+    Parameters
+    ----------
+    params : dict
+        Validated parameters ``{node: values}``, as from :func:`config.load_file`.
+    progress : callable, optional
+        ``progress(iterable, total)`` wrapper for a progress bar (e.g. tqdm).
+
+    Returns
+    -------
+    Run
+
+    """
+    comp, plant_cfg, ref = (params[n] for n in config.NODES)
+    if plant_cfg['channels'] != comp['channels']:
+        raise config.ConfigError('plant_simulator', 'channels',
+                                 f'must equal the compensator channels {comp["channels"]}')
+    bank = config.build_bank(comp)
+    plants = config.build_plants(plant_cfg)
+    signal = config.build_signal(ref)
+    count = int(round(ref['duration'] * ref['rate'])) + 1
+    t = np.arange(count) / ref['rate']
+    r_one = np.asarray(signal(t), dtype=float)
+    names = bank.names
+    shape = (count, len(names))
+    r = np.repeat(r_one[:, None], len(names), axis=1)
+    u, y_model, y = np.empty(shape), np.empty(shape), np.empty(shape)
+    channels = [bank.channels[name] for name in names]
+    plant_list = [plants[name] for name in names]
+    indices = range(count) if progress is None else progress(range(count), count)
+    start = time.perf_counter()
+    for k in indices:
+        tk = t[k]
+        for j, (chan, plant) in enumerate(zip(channels, plant_list)):
+            uk = chan.update(tk, r[k, j])
+            u[k, j], y_model[k, j] = uk, chan.model_output
+            y[k, j] = plant.step(tk, uk)
+    wall = time.perf_counter() - start
+    freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
+    return Run(names, t, r, u, y_model, y, freq, params, wall)

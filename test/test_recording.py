@@ -1,0 +1,358 @@
+"""Tests of preisach_ff.recording (no ROS process; rclpy only serializes messages)."""
+
+import array
+import datetime
+import io
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message
+from mcap.stream_reader import breakup_chunk, StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from preisach_ff import recording
+from preisach_ff.recording import McapRecorder
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+import yaml
+
+SEPARATOR = '=' * 80
+TYPES = {
+    '/reference': 'sensor_msgs/msg/JointState',
+    '/commands': 'std_msgs/msg/Float64MultiArray',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+T0 = 1_700_000_000 * 10**9
+
+
+def joint_state(i):
+    """Return the i-th JointState of the tests (stamp T0 + i ms)."""
+    msg = JointState(name=['a', 'b'], position=[0.5 * i, -1.0], velocity=[1e-3 * i, 0.0],
+                     effort=[float(i)] if i % 2 else [])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T0 + i * 10**6, 10**9)
+    msg.header.frame_id = f'frame{i}'
+    return msg
+
+
+def command(i):
+    """Return the i-th Float64MultiArray of the tests."""
+    msg = Float64MultiArray(data=[float(i), -2.0 * i])
+    msg.layout.dim = [MultiArrayDimension(label='x', size=2, stride=2)]
+    msg.layout.data_offset = i
+    return msg
+
+
+def diagnostics(i):
+    """Return the i-th DiagnosticArray of the tests (stamp T0 + i ms)."""
+    msg = DiagnosticArray(status=[DiagnosticStatus(
+        level=DiagnosticStatus.ERROR, name='n', message=f'm{i}', hardware_id='h',
+        values=[KeyValue(key='k', value=str(i)), KeyValue(key='z', value='')])])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(T0 + i * 10**6, 10**9)
+    return msg
+
+
+MAKERS = {'/reference': joint_state, '/commands': command, '/diagnostics': diagnostics}
+
+
+def _plain(value):
+    """Return rclpy's value as mcap_ros2 decodes it (``byte`` fields: int, not bytes)."""
+    return value[0] if isinstance(value, bytes) and len(value) == 1 else value
+
+
+def assert_same(decoded, original, where='msg'):
+    """Compare an mcap_ros2-decoded message with the rclpy original, field by field."""
+    for name in original.get_fields_and_field_types():
+        want, got = getattr(original, name), getattr(decoded, name)
+        if hasattr(want, 'get_fields_and_field_types'):
+            assert_same(got, want, f'{where}.{name}')
+        elif isinstance(want, (list, tuple, array.array)) or hasattr(want, 'tolist'):
+            want = list(want)
+            assert len(got) == len(want), f'{where}.{name}'
+            for k, (g, w) in enumerate(zip(got, want)):
+                if hasattr(w, 'get_fields_and_field_types'):
+                    assert_same(g, w, f'{where}.{name}[{k}]')
+                else:
+                    assert g == _plain(w), f'{where}.{name}[{k}]'
+        else:
+            assert got == _plain(want), f'{where}.{name}'
+
+
+def write_file(path, count=20, **kwargs):
+    """
+    Write ``count`` messages on each test topic.
+
+    Returns ``(topic, cdr, msg)`` triples.  The CDR bytes are kept because rclpy leaves
+    alignment padding uninitialized: serializing again may give other padding bytes.
+    """
+    written = []
+    with McapRecorder(path, **kwargs) as recorder:
+        for topic, type_name in TYPES.items():
+            recorder.add_channel(topic, type_name)
+        for i in range(count):
+            for topic, make in MAKERS.items():
+                msg = make(i)
+                data = serialize_message(msg)
+                recorder.write(topic, data, log_time_ns=T0 + i * 10**6 + 5)
+                written.append((topic, data, msg))
+        assert recorder.counts == {topic: count for topic in TYPES}
+    return written
+
+
+def test_module_imports_without_rclpy():
+    code = 'import sys, preisach_ff.recording; assert "rclpy" not in sys.modules'
+    subprocess.run([sys.executable, '-c', code], check=True)
+
+
+def test_message_definition_like_rosbag2():
+    text = recording.message_definition('sensor_msgs/msg/JointState')
+    with open(os.path.join(sys.prefix, 'share', 'sensor_msgs', 'msg', 'JointState.msg')) as f:
+        own = f.read()
+    assert text.startswith(own + '\n' + SEPARATOR + '\nMSG: std_msgs/Header\n')
+    assert f'\n{SEPARATOR}\nMSG: builtin_interfaces/Time\n' in text
+    assert text.count(SEPARATOR) == 2
+    assert recording.message_definition('sensor_msgs/JointState') == text
+
+    text = recording.message_definition('diagnostic_msgs/msg/DiagnosticArray')
+    deps = re.findall(r'^MSG: (\S+)$', text, re.M)
+    assert deps == ['diagnostic_msgs/DiagnosticStatus', 'diagnostic_msgs/KeyValue',
+                    'std_msgs/Header', 'builtin_interfaces/Time']
+    assert text.count(SEPARATOR) == 4
+    text = recording.message_definition('std_msgs/msg/Float64MultiArray')
+    assert re.findall(r'^MSG: (\S+)$', text, re.M) == [
+        'std_msgs/MultiArrayLayout', 'std_msgs/MultiArrayDimension']
+
+
+def test_message_definition_errors():
+    with pytest.raises(recording.DefinitionNotFoundError):
+        recording.message_definition('no_such_pkg/msg/Nothing')
+    with pytest.raises(ValueError):
+        recording.message_definition('std_msgs/srv/Empty')
+    assert recording.has_header('sensor_msgs/msg/JointState')
+    assert not recording.has_header('std_msgs/msg/Float64MultiArray')
+
+
+def test_qos_metadata_yaml():
+    text = recording.qos_metadata()
+    assert text == (
+        '- history: keep_last\n  depth: 10\n  reliability: reliable\n'
+        '  durability: volatile\n  deadline:\n    sec: 0\n    nsec: 0\n'
+        '  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: system_default\n'
+        '  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n'
+        '  avoid_ros_namespace_conventions: false')
+    profiles = yaml.safe_load(recording.qos_metadata([
+        {'reliability': 2, 'durability': 'TRANSIENT_LOCAL', 'depth': 1000,
+         'deadline': 2**63 - 1, 'lifespan': {'sec': 1, 'nsec': 5}},
+        QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT),
+    ]))
+    assert profiles[0]['reliability'] == 'best_effort'
+    assert profiles[0]['durability'] == 'transient_local'
+    assert profiles[0]['depth'] == 1000
+    assert profiles[0]['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
+    assert profiles[0]['lifespan'] == {'sec': 1, 'nsec': 5}
+    assert profiles[1]['depth'] == 7 and profiles[1]['reliability'] == 'best_effort'
+    assert profiles[1]['history'] == 'keep_last'
+    assert recording.qos_metadata([]) == '[]'
+    with pytest.raises(ValueError):
+        recording.qos_metadata({'reliability': 'sometimes'})
+    with pytest.raises(ValueError):
+        recording.qos_metadata({'colour': 'red'})
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
+def test_round_trip(tmp_path, compression):
+    path = tmp_path / 'run.mcap'
+    written = write_file(path, count=30, compression=compression, chunk_size=4096)
+    with open(path, 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        assert header.profile == 'ros2'
+        assert header.library.startswith('preisach_ff ')
+        summary = reader.get_summary()
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == set(TYPES.values())
+        for schema in schemas.values():
+            assert schema.encoding == 'ros2msg'
+            assert schema.data.decode() == recording.message_definition(schema.name)
+        joint = schemas['sensor_msgs/msg/JointState'].data.decode()
+        assert 'MSG: std_msgs/Header' in joint and 'MSG: builtin_interfaces/Time' in joint
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert set(channels) == set(TYPES)
+        for topic, channel in channels.items():
+            assert channel.message_encoding == 'cdr'
+            assert summary.schemas[channel.schema_id].name == TYPES[topic]
+            qos = yaml.safe_load(channel.metadata['offered_qos_profiles'])
+            assert qos[0]['reliability'] == 'reliable'
+        stats = summary.statistics
+        assert stats.message_count == len(written)
+        assert {channels[t].id: 30 for t in TYPES} == dict(stats.channel_message_counts)
+        assert stats.chunk_count > 1
+        compressions = {c.compression for c in summary.chunk_indexes}
+        assert compressions == {'' if compression == 'none' else compression}
+
+        decoded = list(reader.iter_decoded_messages(log_time_order=False))
+    assert len(decoded) == len(written)
+    for k, ((_, channel, message, got), (topic, data, want)) in enumerate(zip(decoded, written)):
+        i = k // len(TYPES)
+        assert channel.topic == topic
+        assert message.data == data
+        assert message.log_time == T0 + i * 10**6 + 5
+        stamped = topic != '/commands'
+        assert message.publish_time == (T0 + i * 10**6 if stamped else message.log_time)
+        assert_same(got, want, topic)
+
+
+def test_explicit_publish_time_and_channel_errors(tmp_path):
+    with McapRecorder(tmp_path / 'x.mcap', compression='none') as recorder:
+        first = recorder.add_channel('/reference', 'sensor_msgs/msg/JointState',
+                                     qos={'depth': 3}, type_hash='RIHS01_00')
+        assert recorder.add_channel('/reference', 'sensor_msgs/JointState') == first
+        with pytest.raises(ValueError):
+            recorder.add_channel('/reference', 'std_msgs/msg/Float64MultiArray')
+        with pytest.raises(ValueError):
+            recorder.write('/unknown', b'\x00\x01\x00\x00', 1)
+        recorder.write('/reference', serialize_message(joint_state(1)), 10, publish_time_ns=7)
+        recorder.write('/reference', serialize_message(JointState()), 11)  # zero stamp
+    with pytest.raises(ValueError):
+        recorder.write('/reference', b'', 12)
+    recorder.close()  # idempotent
+    with open(recorder.path, 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True)
+        channel = next(iter(reader.get_summary().channels.values()))
+        assert channel.metadata['topic_type_hash'] == 'RIHS01_00'
+        assert yaml.safe_load(channel.metadata['offered_qos_profiles'])[0]['depth'] == 3
+        times = [(m.log_time, m.publish_time) for _, _, m in reader.iter_messages()]
+    assert times == [(10, 7), (11, 11)]
+
+
+def test_header_stamp_ns():
+    assert recording.header_stamp_ns(serialize_message(joint_state(3))) == T0 + 3 * 10**6
+    big_endian = b'\x00\x00\x00\x00' + (5).to_bytes(4, 'big') + (6).to_bytes(4, 'big')
+    assert recording.header_stamp_ns(big_endian) == 5 * 10**9 + 6
+    assert recording.header_stamp_ns(b'\x00\x01\x00\x00') is None
+
+
+def test_invalid_arguments(tmp_path):
+    with pytest.raises(ValueError, match='compression'):
+        McapRecorder(tmp_path / 'x.mcap', compression='gzip')
+    with pytest.raises(ValueError, match='chunk_size'):
+        McapRecorder(tmp_path / 'x.mcap', chunk_size=0)
+
+
+@pytest.mark.parametrize('kind', ['proc', 'under_file'])
+def test_unwritable_path(tmp_path, kind):
+    if kind == 'proc':
+        path = '/proc/no_such_dir/run.mcap'
+    else:
+        (tmp_path / 'plain').write_text('not a directory')
+        path = str(tmp_path / 'plain' / 'run.mcap')
+    with pytest.raises(OSError) as info:
+        McapRecorder(path)
+    assert path in str(info.value)
+
+
+def test_directory_output(tmp_path):
+    now = datetime.datetime(2024, 5, 6, 7, 8, 9, tzinfo=datetime.timezone.utc)
+    assert recording.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
+    assert recording.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
+    paths = []
+    for _ in range(2):
+        with McapRecorder(tmp_path) as recorder:
+            recorder.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
+            recorder.write('/commands', serialize_message(command(1)), 1)
+        paths.append(recorder.path)
+    assert os.path.dirname(paths[0]) == str(tmp_path)
+    assert re.fullmatch(r'run-\d{8}T\d{6}Z(-1)?\.mcap', os.path.basename(paths[0]))
+    assert paths[0] != paths[1] and all(os.path.getsize(p) > 0 for p in paths)
+    nested = tmp_path / 'new' / 'dir'
+    with McapRecorder(str(nested) + os.sep) as recorder:
+        pass
+    assert os.path.dirname(recorder.path) == str(nested)
+
+
+def read_prefix(data):
+    """Read messages with StreamReader until the data ends; return (topic, message) pairs."""
+    channels, messages = {}, []
+    try:
+        for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Message):
+                messages.append((channels[record.channel_id], record))
+    except Exception:  # truncated record: the end of what survived
+        pass
+    return messages
+
+
+def max_lost(written, chunk_size):
+    """Return how many messages one open chunk can hold at most."""
+    smallest = min(len(data) for _, data, _ in written) + 31  # + message record header
+    return chunk_size // smallest + 1
+
+
+def check_prefix(messages, written):
+    """Assert that ``messages`` are exactly the first ones of ``written``."""
+    for (topic, record), (want_topic, data, _) in zip(messages, written):
+        assert topic == want_topic
+        assert record.data == data
+
+
+def test_truncated_file_loses_one_chunk(tmp_path):
+    path = tmp_path / 'full.mcap'
+    written = write_file(path, count=300, compression='zstd', chunk_size=2048)
+    data = path.read_bytes()
+    with open(path, 'rb') as stream:
+        chunk_indexes = make_reader(stream).get_summary().chunk_indexes
+    chunks = [r for r in StreamReader(io.BytesIO(data), emit_chunks=True).records
+              if isinstance(r, Chunk)]
+    per_chunk = [sum(isinstance(r, Message) for r in breakup_chunk(c)) for c in chunks]
+    assert len(chunks) == len(chunk_indexes) > 10
+    assert sum(per_chunk) == len(written)
+    assert max(per_chunk) <= max_lost(written, 2048)
+
+    cut = len(data) // 2
+    complete = sum(n for n, c in zip(per_chunk, chunk_indexes)
+                   if c.chunk_start_offset + c.chunk_length <= cut)
+    truncated = tmp_path / 'truncated.mcap'
+    truncated.write_bytes(data[:cut])
+    messages = read_prefix(truncated.read_bytes())
+    check_prefix(messages, written)
+    # Everything before the chunk that the cut goes through is read; that chunk is lost.
+    assert len(messages) == complete
+    assert 0 < len(written[:len(messages)]) < len(written)
+
+
+def test_unclosed_file_loses_only_the_open_chunk(tmp_path):
+    path = tmp_path / 'open.mcap'
+    recorder = McapRecorder(path, compression='lz4', chunk_size=2048)
+    written = []
+    for topic, type_name in TYPES.items():
+        recorder.add_channel(topic, type_name)
+    for i in range(200):
+        for topic, make in MAKERS.items():
+            data = serialize_message(make(i))
+            recorder.write(topic, data, T0 + i)
+            written.append((topic, data, None))
+    copy = tmp_path / 'copy.mcap'
+    shutil.copyfile(path, copy)  # what a SIGKILL now would leave
+    recorder.close()
+    messages = read_prefix(copy.read_bytes())
+    check_prefix(messages, written)
+    assert 0 < len(written) - len(messages) <= max_lost(written, 2048)
+
+
+def test_docstring_example_runs(tmp_path, monkeypatch):
+    example = recording.__doc__.split('::', 1)[1].split('``publish_time``')[0]
+    monkeypatch.chdir(tmp_path)
+    exec(compile('\n'.join(line[4:] for line in example.splitlines()), 'example', 'exec'), {})
+    with open(tmp_path / 'run.mcap', 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        (_, channel, message, decoded), = reader.iter_decoded_messages()
+    assert channel.topic == '/reference' and decoded.position == [0.25]
+    assert message.publish_time == 12 * 10**9
