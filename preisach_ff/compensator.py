@@ -143,11 +143,11 @@ class Compensator:
                           f'the model input range {[lo, hi]}')
         slope = self.model.max_slope()
         if method == 'explicit' and gain * max_step * slope >= 2.0:
-            raise _reject('max_step', 
+            raise _reject('max_step', (
                 f'explicit method unstable: K * h * max_slope = {gain:g} * {max_step:g} * '
                 f'{slope:g} = {gain * max_step * slope:g} >= 2; the largest stable step '
                 f'for K = {gain:g} is h < {stable_step(gain, slope):.6g} s '
-                '(or use method implicit)')
+                '(or use method implicit)'))
         return gain, method, max_step, limits
 
     def configure(self, gain=None, method=None, max_step=None, limits=None):

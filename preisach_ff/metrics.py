@@ -51,6 +51,8 @@ def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_E
         ``model_band_max_abs_error`` (``None`` for an empty band).
     settle : float
         Leading interval left out (s).
+    band_edges : sequence of float
+        Frequency band edges (Hz).
 
     Returns
     -------

@@ -107,8 +107,8 @@ class PreisachModel:
         diag = np.diag(w)
         rows = w.sum(axis=1) + diag       # density along alpha = const at the cell top
         cols = w.sum(axis=0) + diag       # density along beta = const at the cell bottom
-        self._max_slope = (2.0 * max(rows.max(), cols.max()) * self._half_n
-                           * self._y_half * 2.0 / self._u_diff)
+        self._unit_slope = 2.0 * max(rows.max(), cols.max()) * self._half_n
+        self._max_slope = self._unit_slope * self._y_half * 2.0 / self._u_diff
         self.reset(initial)
 
     # ------------------------------------------------------------------ Everett function
@@ -366,113 +366,133 @@ class PreisachModel:
         return self._from_unit(min(max(self._solve_unit(a, c, d, lo, hi), lo), hi))
 
     def _solve_unit(self, a, c, d, lo, hi):
-        x0 = self._u
-        f0 = a * x0 + c * self._y
+        """Walk the branches from the present input; wiping-out pops them virtually."""
+        x = self._u
+        f0 = a * x + c * self._y
         if f0 == d:
-            return min(max(x0, lo), hi)
+            return x
         rising = f0 < d
         end = hi if rising else lo
-        if (end <= x0) if rising else (end >= x0):
+        if (end <= x) if rising else (end >= x):
             return end
-        for x, x_end, y_of in self._segments(rising, end):
-            # On each piece the output is y_of(sigma), sigma in [0, 1] over [x, x_end].
-            f_end = a * x_end + c * y_of(1.0)
-            if (f_end >= d) if rising else (f_end <= d):
-                return self._root(a, c, d, x, x_end, y_of)
-        return end
-
-    def _root(self, a, c, d, x, x_end, y_of):
-        """Root of ``a x + c y(x) = d`` on one segment where ``y`` is quadratic."""
-        y0, yh, y1 = y_of(0.0), y_of(0.5), y_of(1.0)
-        k2 = 2.0 * (y1 + y0 - 2.0 * yh)
-        k1 = y1 - y0 - k2
-        span = x_end - x
-        qa, qb, qc = c * k2, a * span + c * k1, a * x + c * y0 - d
-        if abs(qa) <= 1e-14 * (abs(qb) + abs(qc)):
-            sigma = -qc / qb if qb != 0.0 else 0.0
-        else:
-            disc = math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))
-            q = -0.5 * (qb + math.copysign(disc, qb))
-            roots = (q / qa, qc / q if q != 0.0 else 0.0)
-            sigma = min(roots, key=lambda r: abs(r - min(max(r, 0.0), 1.0)))
-        return x + min(max(sigma, 0.0), 1.0) * span
-
-    def _segments(self, rising, end):
-        """
-        Yield ``(x, x_end, y_of)`` pieces of the branch from the present input to end.
-
-        ``y_of(sigma)`` is the output at ``x + sigma (x_end - x)`` from inside the piece,
-        a polynomial of degree <= 2 in sigma; pieces end at mesh edges (continuous
-        mode) or thresholds (discrete mode, where the output jumps at the piece end),
-        at reversal points that get wiped out, and at ``end``.  The memory is only
-        read: a reversal at the present input is pushed virtually.
-        """
         stack = self._stack
-        x = self._u
         if rising == self._rising:
-            points = stack.__getitem__
-            top = len(stack) - 1
-        else:
-            def points(i):
-                return stack[i] if i < len(stack) else (x, self._y)
-            top = len(stack)
-        while True:
-            origin, y0 = points(top)
-            bound = points(top - 1)[0] if top >= 1 else (1.0 if rising else -1.0)
-            limit = min(bound, end) if rising else max(bound, end)
-            for x_end, y_of in self._pieces(rising, x, limit, origin, y0):
-                yield x, x_end, y_of
-                x = x_end
-            if x != bound or top < 2:
-                return
-            top -= 2
-
-    def _pieces(self, rising, x, limit, origin, y0):
-        """Pieces of one branch, from x to limit, starting at reversal (origin, y0)."""
-        sign = 2.0 if rising else -2.0
+            (origin, y0), bound_at = stack[-1], len(stack) - 2
+        else:   # a reversal at the present input, pushed virtually
+            origin, y0, bound_at = x, self._y, len(stack) - 1
         if self.mode == 'discrete':
-            c = self._c
-            if rising:
-                b = self._count_lt(origin)
-                tie = self._tie(b, origin)
-                k = self._count_le(x)
-                while x < limit:
-                    x_end = min(c[k], limit) if k < self.n else limit
-                    value = y0 + sign * (self._g[k][b] - tie)
-                    yield x_end, (lambda s, v=value: v)
-                    x, k = x_end, k + 1
+            branch = self._branch_discrete
+        else:
+            branch = self._branch_continuous
+            # |dy/dx| <= S bounds the root away from x: skip the cells before it.
+            x = x + (d - f0) / (a + c * self._unit_slope)
+        while True:
+            bound, y_bound = stack[bound_at] if bound_at >= 0 else (end, None)
+            limit = min(bound, end) if rising else max(bound, end)
+            if (x >= limit) if rising else (x <= limit):
+                x = limit
             else:
-                a = self._count_le(origin)
-                k = self._count_lt(x)
-                while x > limit:
-                    x_end = max(c[k - 1], limit) if k > 0 else limit
-                    value = y0 + sign * self._g[a][k]
-                    yield x_end, (lambda s, v=value: v)
-                    x, k = x_end, k - 1
-            return
-        e, h = self._e, 2.0 / self.n
-        everett = self._everett_cells
+                x, found = branch(rising, x, limit, origin, y0, a, c, d)
+                if found:
+                    return x
+            if x != bound or bound_at < 1:
+                return x
+            origin, y0 = stack[bound_at - 1]
+            bound_at -= 2
+            if self.mode != 'discrete':
+                x = x + (d - a * x - c * y_bound) / (a + c * self._unit_slope)
+
+    def _branch_discrete(self, rising, x, limit, origin, y0, a, c, d):
+        """Solve on one discrete branch: the output is constant between thresholds."""
+        g, th, n = self._g, self._c, self.n
+        if rising:
+            b = self._count_lt(origin)
+            tie = self._tie(b, origin)
+            k = self._count_le(x)
+            while True:
+                x_end = min(th[k], limit) if k < n else limit
+                cy = c * (y0 + 2.0 * (g[k][b] - tie))
+                if a * x_end + cy >= d:
+                    return (min(max((d - cy) / a, x), x_end) if a else x), True
+                if x_end >= limit:
+                    return limit, False
+                x, k = x_end, k + 1
+        top = self._count_le(origin)
+        k = self._count_lt(x)
+        while True:
+            x_end = max(th[k - 1], limit) if k > 0 else limit
+            cy = c * (y0 - 2.0 * g[top][k])
+            if a * x_end + cy <= d:
+                return (max(min((d - cy) / a, x), x_end) if a else x), True
+            if x_end <= limit:
+                return limit, False
+            x, k = x_end, k - 1
+
+    def _branch_continuous(self, rising, x, limit, origin, y0, a, c, d):
+        """
+        Solve on one continuous branch, cell by cell.
+
+        In a cell the Everett function is ``A + B s + C s^2`` in the moving
+        coordinate's fraction ``s`` (see :meth:`_everett_cells`), so the root of
+        ``a x + c y = d`` is that of a quadratic.
+        """
+        e, h, g, w = self._e, 2.0 / self.n, self._g, self._w
         if rising:
             q, t = self._cell(origin)
-            p, s0 = self._cell(x)
-            while x < limit:
+            tq = 1.0 - t
+            col = self._col[q]
+            p, s = self._cell(x)
+            while True:
                 x_end = min(e[p + 1], limit)
-                s1 = (x_end - e[p]) / h
+                s_end = (x_end - e[p]) / h
+                if p == q:
+                    wpp = w[p][p]
+                    k0, k1, k2 = t * t * wpp, -2.0 * t * wpp, wpp
+                else:
+                    row = self._row[p]
+                    k0 = g[p][q + 1] + tq * (col[p] - col[q + 1]) + tq * tq * w[q][q]
+                    k1, k2 = row[p] - row[q + 1] + tq * w[p][q], w[p][p]
+                if a * x_end + c * (y0 + 2.0 * (k0 + s_end * (k1 + s_end * k2))) >= d:
+                    sig = _quadratic_root(2.0 * c * k2, a * h + 2.0 * c * k1,
+                                          a * e[p] + c * (y0 + 2.0 * k0) - d, s, s_end)
+                    return e[p] + sig * h, True
+                if x_end >= limit:
+                    return limit, False
+                x, p, s = x_end, p + 1, 0.0
+        p, s = self._cell(origin)
+        row = self._row[p]
+        q, t = self._cell(x)
+        if t <= 0.0 and q > 0:
+            q, t = q - 1, 1.0
+        tau = 1.0 - t
+        while True:
+            x_end = max(e[q], limit)
+            tau_end = (e[q + 1] - x_end) / h
+            if p == q:
+                wqq = w[q][q]
+                k0, k1, k2 = (s - 1.0) * (s - 1.0) * wqq, 2.0 * (s - 1.0) * wqq, wqq
+            else:
+                col = self._col[q]
+                k0 = g[p][q + 1] + s * (row[p] - row[q + 1]) + s * s * w[p][p]
+                k1, k2 = col[p] - col[q + 1] + s * w[p][q], w[q][q]
+            if a * x_end + c * (y0 - 2.0 * (k0 + tau_end * (k1 + tau_end * k2))) <= d:
+                sig = _quadratic_root(-2.0 * c * k2, -a * h - 2.0 * c * k1,
+                                      a * e[q + 1] + c * (y0 - 2.0 * k0) - d, tau, tau_end)
+                return e[q + 1] - sig * h, True
+            if x_end <= limit:
+                return limit, False
+            x, q, tau = x_end, q - 1, 0.0
 
-                def y_of(sig, p=p, s0=s0, s1=s1):
-                    return y0 + sign * everett(p, s0 + sig * (s1 - s0), q, t)
-                yield x_end, y_of
-                x, p, s0 = x_end, p + 1, 0.0
-        else:
-            p, s = self._cell(origin)
-            q, t0 = self._cell(x)
-            if t0 <= 0.0 and q > 0:
-                q, t0 = q - 1, 1.0
-            while x > limit:
-                x_end = max(e[q], limit)
-                t1 = (x_end - e[q]) / h
 
-                def y_of(sig, q=q, t0=t0, t1=t1):
-                    return y0 + sign * everett(p, s, q, t0 + sig * (t1 - t0))
-                yield x_end, y_of
-                x, q, t0 = x_end, q - 1, 1.0
+def _quadratic_root(qa, qb, qc, lo, hi):
+    """Root of ``qa s^2 + qb s + qc`` in ``[lo, hi]``, where it changes sign (monotone)."""
+    if abs(qa) <= 1e-14 * (abs(qb) + abs(qc)):
+        root = -qc / qb if qb != 0.0 else lo
+    else:
+        disc = math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))
+        q = -0.5 * (qb + math.copysign(disc, qb))
+        r1 = q / qa
+        r2 = qc / q if q != 0.0 else r1
+        mid = 0.5 * (lo + hi)
+        root = r1 if abs(r1 - mid) <= abs(r2 - mid) else r2
+    return min(max(root, lo), hi)

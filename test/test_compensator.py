@@ -21,10 +21,9 @@ def drive(comp, t, r):
     return u, y
 
 
-@pytest.mark.parametrize('gain, freq, method', [(1000.0, 2.0, 'explicit'),
-                                               (1000.0, 20.0, 'implicit'),
-                                               (6000.0, 10.0, 'explicit'),
-                                               (6000.0, 50.0, 'implicit')])
+@pytest.mark.parametrize('gain, freq, method', [
+    (1000.0, 2.0, 'explicit'), (1000.0, 20.0, 'implicit'),
+    (6000.0, 10.0, 'explicit'), (6000.0, 50.0, 'implicit')])
 def test_linear_loop_follows_error_transfer_function(gain, freq, method):
     """All weight on the diagonal: y* ~ u (A = 1), so e/r = E_l(jw) of eq. (8)."""
     model = PreisachModel(np.eye(400), mode='continuous')
@@ -90,8 +89,9 @@ def test_paper_chirp_errors_within_section_iv_bounds(density):
             for mode in ('discrete', 'continuous')}
     edges = metrics.BAND_EDGES_HZ
     # |e| ~ |r| |E_l(j 2 pi nu)| with A = 1 (eq. (8)); the slope A of these loops dips
-    # to about A = 1/4 away from reversals (where r' vanishes), hence the factor 4.  The discrete model adds its staircase: jumps of up to
-    # max_slope * cell width in y*, and chattering of the loop across them.
+    # to about A = 1/4 away from reversals (where r' vanishes), hence the factor 4.
+    # The discrete model adds its staircase: jumps of up to max_slope * cell width
+    # in y*, and chattering of the loop across them.
     bound = 4.0 * metrics.error_bound(np.array(edges[1:]), 6000.0, 0.9)
     model = PreisachModel(uniform(200) if density == 'uniform' else gaussian(200, **GAUSS))
     stair = model.max_slope() * 2.0 / 200
