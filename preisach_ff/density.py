@@ -112,13 +112,13 @@ def gaussian(n, mean=(0.0, 0.0), cov=((0.1, 0.0), (0.0, 0.1))):
 def load(path):
     """Load an ``n x n`` density from a ``.npy`` or ``.csv`` file and validate it."""
     ext = os.path.splitext(str(path))[1].lower()
-    if ext == '.npy':
-        data = np.load(path, allow_pickle=False)
-    elif ext == '.csv':
-        data = np.loadtxt(path, delimiter=',', ndmin=2)
-    else:
-        raise ValueError(f'density file must end in .npy or .csv, got {path!r}')
+    if ext not in ('.npy', '.csv'):
+        raise ValueError(f'density must be uniform, gaussian or a .npy/.csv file, got {path!r}')
     try:
+        if ext == '.npy':
+            data = np.load(path, allow_pickle=False)
+        else:
+            data = np.loadtxt(path, delimiter=',', ndmin=2)
         return validate(data)
-    except ValueError as err:
-        raise ValueError(f'{path}: {err}') from None
+    except (OSError, ValueError) as err:
+        raise ValueError(f'density file {path}: {err}') from None

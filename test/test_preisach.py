@@ -239,7 +239,7 @@ def test_bad_gaussian_and_files_are_rejected(tmp_path):
     np.savetxt(path, -np.ones((4, 4)), delimiter=',')
     with pytest.raises(ValueError, match='negative'):
         density.load(path)
-    with pytest.raises(ValueError, match='.npy or .csv'):
+    with pytest.raises(ValueError, match='.npy/.csv'):
         density.load(tmp_path / 'w.txt')
 
 

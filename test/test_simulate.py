@@ -1,0 +1,118 @@
+"""End-to-end tests of ``preisach-ff simulate`` and ``preisach-ff figures`` (real files)."""
+
+import json
+import os
+import subprocess
+import sys
+
+from preisach_ff import config, simulation
+import pytest
+import yaml
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+METRIC_KEYS = {'config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step',
+               'reference_rate_hz', 'band_edges_hz', 'band_max_abs_error', 'max_abs_error',
+               'rms_error', 'model_band_max_abs_error', 'model_max_abs_error', 'samples',
+               'wall_time_s'}
+
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, '-m', 'preisach_ff.cli', *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def short_config(tmp_path, **changes):
+    """Write a 2 s, n = 80 variant of the paper's uniform chirp; return its path."""
+    with open(os.path.join(REPO, 'config', 'paper_uniform_chirp.yaml')) as f:
+        doc = yaml.safe_load(f)
+    doc['/**']['ros__parameters']['mesh'] = 80
+    doc['reference_generator']['ros__parameters'].update(duration=2.0, f1=2.0)
+    for section, values in changes.items():
+        doc[section]['ros__parameters'].update(values)
+    path = tmp_path / 'short.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_simulate_writes_metrics_and_figures(tmp_path):
+    out = tmp_path / 'out'
+    proc = cli('simulate', str(short_config(tmp_path)), '--out', str(out), '--quiet',
+               '--mode', 'continuous', '--method', 'implicit')
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert METRIC_KEYS <= set(metrics)
+    assert metrics['mode'] == 'continuous' and metrics['method'] == 'implicit'
+    assert metrics['mesh'] == 80 and metrics['samples'] == 2001
+    assert metrics['band_edges_hz'] == [0.1, 0.2, 0.5, 1, 2, 5, 10]
+    # a 2 s chirp to 2 Hz: the 5-10 Hz band is empty
+    assert metrics['band_max_abs_error'][5] is None
+    assert all(v > 0 for v in metrics['band_max_abs_error'][:5])
+    assert 0 < metrics['max_abs_error'] < 0.05
+    for name in ('loops.png', 'time_series.png', 'error_vs_frequency.png'):
+        assert (out / name).stat().st_size > 10000
+    assert 'max|r-y|' in proc.stdout
+
+
+def test_simulate_matches_library_run(tmp_path):
+    path = short_config(tmp_path)
+    out = tmp_path / 'out'
+    assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
+    run = simulation.simulate(config.load_file(path))
+    want = run.metrics()
+    got = json.loads((out / 'metrics.json').read_text())
+    assert got['max_abs_error'] == want['max_abs_error']
+    assert got['band_max_abs_error'] == want['band_max_abs_error']
+
+
+def test_zigzag_has_no_band_entries(tmp_path):
+    path = short_config(tmp_path, reference_generator={'signal': 'zigzag'})
+    out = tmp_path / 'out'
+    assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert 'band_max_abs_error' not in metrics
+    assert not (out / 'error_vs_frequency.png').exists()
+
+
+@pytest.mark.parametrize('section, values, key', [
+    ('compensator', {'gain': -5.0}, 'compensator.gain'),
+    ('compensator', {'gain': 6000}, 'compensator.gain'),
+    ('compensator', {'method': 'rk4'}, 'compensator.method'),
+    ('compensator', {'max_step': 0.01}, 'compensator.max_step'),
+    ('compensator', {'command_limits': [1.0, -1.0]}, 'compensator.command_limits'),
+    ('compensator', {'bogus': 1.0}, 'compensator.bogus'),
+    ('plant_simulator', {'density': 'missing.npy'}, 'plant_simulator.density'),
+    ('plant_simulator', {'density': 'gaussian', 'density_cov': [1.0, 2.0, 2.0, 1.0]},
+     'plant_simulator.density_cov'),
+    ('reference_generator', {'signal': 'square'}, 'reference_generator.signal'),
+])
+def test_bad_config_gives_one_clear_line_and_status_2(tmp_path, section, values, key):
+    proc = cli('simulate', str(short_config(tmp_path, **{section: values})), '--out',
+               str(tmp_path / 'out'), '--quiet')
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], proc.stderr
+    assert not (tmp_path / 'out').exists()
+
+
+def test_unstable_explicit_names_the_largest_stable_step(tmp_path):
+    proc = cli('simulate', str(short_config(tmp_path)), '--max-step', '0.001', '--quiet')
+    assert proc.returncode == 2
+    assert 'unstable' in proc.stderr and 'largest stable step' in proc.stderr
+
+
+@pytest.mark.parametrize('command', [[], ['simulate'], ['figures'], ['demo']])
+def test_help(command):
+    proc = cli(*command, '--help')
+    assert proc.returncode == 0 and 'usage: preisach-ff' in proc.stdout
+
+
+def test_figures_quick(tmp_path):
+    proc = cli('figures', '--out', str(tmp_path), '--quick')
+    assert proc.returncode == 0, proc.stderr
+    names = sorted(os.listdir(tmp_path))
+    assert names == sorted(['fig2_hysteresis_examples.png', 'fig4_error_linear.png',
+                            'fig5_error_hysteresis.png', 'fig6_densities.png',
+                            'fig7_zigzag.png', 'fig8_chirp.png',
+                            'beyond_discrete_vs_continuous.png', 'beyond_error_vs_gain.png'])
+    for name in names:
+        assert (tmp_path / name).stat().st_size > 10000
