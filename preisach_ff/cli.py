@@ -49,14 +49,15 @@ def write_results(out_dir, run, config_path, extra=None):
     result.update(extra or {})
     with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
         json.dump(result, f, indent=2)
-    comp, ref = run.params['compensator'], run.params['reference_generator']
-    amplitude = ref['amplitude'] if ref['signal'] == 'chirp' else None
+    info = run.info
     for k, name in enumerate(run.channels):
         target = out_dir if k == 0 else os.path.join(out_dir, name)
-        title = (f'{name}: {comp["density"]} density, {comp["mode"]}, {comp["method"]}, '
-                 f'K={comp["gain"]:g}, n={comp["mesh"]}')
+        title = f'{name}: ' + ', '.join(
+            f'{key}={info[key]:g}' if isinstance(info[key], float) else f'{info[key]}'
+            for key in ('density', 'mode', 'method', 'gain', 'mesh') if info.get(key) is not None)
         plots.plot_run(target, run.t, run.r[:, k], run.u[:, k], run.y_model[:, k],
-                       run.y[:, k], run.frequency, comp['gain'], amplitude, title)
+                       run.y[:, k], run.frequency, info.get('gain'), info.get('amplitude'),
+                       title)
     return per_channel
 
 
@@ -72,6 +73,28 @@ def _simulate(args):
     print_summary(results)
     print(f'wall time {run.wall_time_s:.2f} s for {run.t[-1]:g} s simulated; '
           f'results in {out_dir}')
+    try:
+        from . import recording
+        path = recording.write_run(os.path.join(out_dir, 'run.mcap'), run,
+                                   recording.experiment_metadata(args.config, run.info))
+        print(f'recording {path}')
+    except ImportError as err:   # rclpy serializes the messages
+        print(f'no MCAP recording written: {err}', file=sys.stderr)
+    return 0
+
+
+def _analyze(args):
+    from . import analysis
+    try:
+        run = analysis.load(args.recording)
+    except analysis.RecordingError as err:
+        print(f'preisach-ff analyze: {err}', file=sys.stderr)
+        return 1
+    out_dir = args.out or os.path.splitext(args.recording)[0]
+    results = write_results(out_dir, run, run.info.get('config_path') or args.recording,
+                            extra={'recording': os.path.abspath(args.recording)})
+    print_summary(results)
+    print(f'results in {out_dir}')
     return 0
 
 
@@ -117,6 +140,14 @@ def build_parser():
     p.add_argument('--quick', action='store_true',
                    help='shorter runs and a coarser mesh (for tests)')
     p.set_defaults(func=_figures)
+
+    p = sub.add_parser('analyze', help='metrics and figures of an MCAP recording',
+                       description='Pair reference, compensator state and plant output of an '
+                       'MCAP recording (the recorder node, simulate, or ros2 bag record -s '
+                       'mcap) and write the metrics.json and figures of simulate.')
+    p.add_argument('recording', help='the .mcap file')
+    p.add_argument('--out', help='output directory (default: the recording path without .mcap)')
+    p.set_defaults(func=_analyze)
 
     p = sub.add_parser('demo', help='run the closed loop on ROS 2 processes',
                        description='Start plant, compensator, recorder and reference '

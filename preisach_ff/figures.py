@@ -136,7 +136,7 @@ def _fig8_and_modes(out, quick):
     for col, name in enumerate(_DENSITIES):
         for mode in ('discrete', 'continuous'):
             run = _scenario(name, 'chirp', quick, mode=mode)
-            gain = run.params['compensator']['gain']
+            gain = run.info['gain']
             err = np.abs(run.r[:, 0] - run.y[:, 0])
             if mode == 'discrete':
                 plots.plot_error_vs_frequency(axes[0, col], run.frequency, err, '|r - y|',

@@ -15,6 +15,7 @@ An output that cannot be written is reported on one error line and exits with st
 """
 
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -29,7 +30,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from preisach_ff.recording import COMPRESSIONS, McapRecorder
+from preisach_ff.recording import COMPRESSIONS, experiment_metadata, McapRecorder, METADATA_NAME
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = ['reference', 'commands', 'output', 'compensator/state', '/diagnostics']
@@ -81,21 +82,35 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
+        self._warned = set()
+        self._subscribed = []
         try:
-            self._recorder = self._open()
+            self._declare_parameters()
+            self._pending = {}
+            for topic in self.get_parameter('topics').value:
+                try:
+                    self._pending.setdefault(self.resolve_topic_name(topic), topic)
+                except Exception as err:  # rclpy's RCLError
+                    raise ValueError(f"invalid topic name '{topic}': {err}") from None
+            compression = self.get_parameter('compression').value
+            if compression not in COMPRESSIONS:
+                raise ValueError(f'parameter compression must be one of '
+                                 f"{sorted(COMPRESSIONS)}, not '{compression}'")
+            experiment = self.get_parameter('experiment').value
+            metadata = experiment_metadata(experiment) if experiment else None
+            self._recorder = McapRecorder(self.get_parameter('output').value,
+                                          chunk_size=self.get_parameter('chunk_size').value,
+                                          compression=compression)
+            if metadata:
+                self._recorder.add_metadata(METADATA_NAME, metadata)
         except BaseException:
             self.destroy_node()
             raise
-        self.get_logger().info(f'recording to {self._recorder.path}')
-        self._pending = {}
-        for topic in self.get_parameter('topics').value:
-            self._pending.setdefault(self.resolve_topic_name(topic), topic)
-        self._warned = set()
-        self._subscribed = []
+        self.get_logger().info(f'recording to {os.path.abspath(self._recorder.path)}')
         self._timer = self.create_timer(POLL_PERIOD, self._poll_graph)
         self._poll_graph()
 
-    def _open(self):
+    def _declare_parameters(self):
         self.declare_parameter('topics', list(DEFAULT_TOPICS), ParameterDescriptor(
             description='Topics to record; each is subscribed once a publisher appears.',
             read_only=True))
@@ -106,16 +121,13 @@ class RecorderNode(Node):
             description='Uncompressed MCAP chunk size in bytes (lost on SIGKILL at most).',
             read_only=True,
             integer_range=[IntegerRange(from_value=1024, to_value=2**31 - 1, step=1)]))
+        self.declare_parameter('experiment', '', ParameterDescriptor(
+            description='Parameters file of the recorded run, stored as the MCAP metadata '
+            "record 'preisach_ff' (for preisach-ff analyze); empty for none.",
+            read_only=True))
         self.declare_parameter('compression', 'zstd', ParameterDescriptor(
             description='Chunk compression.', read_only=True,
             additional_constraints="one of 'zstd', 'lz4', 'none'"))
-        compression = self.get_parameter('compression').value
-        if compression not in COMPRESSIONS:
-            raise ValueError(f"parameter compression must be one of {sorted(COMPRESSIONS)}, "
-                             f"not '{compression}'")
-        return McapRecorder(self.get_parameter('output').value,
-                            chunk_size=self.get_parameter('chunk_size').value,
-                            compression=compression)
 
     @property
     def path(self):
@@ -188,7 +200,7 @@ class RecorderNode(Node):
 
     def drain(self):
         """Record the messages already received but not yet taken from the middleware."""
-        for subscription, callback in getattr(self, '_subscribed', ()):
+        for subscription, callback in self._subscribed:
             try:
                 with subscription.handle:
                     taken = subscription.handle.take_message(subscription.msg_type, True)
@@ -239,7 +251,7 @@ def main(args=None):
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop.is_set():
+        while not stop.is_set() and node.context.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

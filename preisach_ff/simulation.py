@@ -13,7 +13,19 @@ import numpy as np
 
 from . import config, metrics
 
-__all__ = ['Run', 'apply_overrides', 'simulate']
+__all__ = ['Run', 'INFO_KEYS', 'run_info', 'apply_overrides', 'simulate']
+
+
+INFO_KEYS = ('density', 'mode', 'method', 'gain', 'mesh', 'max_step', 'reference_rate_hz')
+
+
+def run_info(params):
+    """Return the experiment keys of metrics.json from validated node parameters."""
+    comp, ref = params['compensator'], params['reference_generator']
+    info = {key: comp[key] for key in INFO_KEYS[:-1]}
+    info['reference_rate_hz'] = ref['rate']
+    info['amplitude'] = ref['amplitude'] if ref['signal'] in ('chirp', 'sine') else None
+    return info
 
 
 @dataclass
@@ -23,7 +35,9 @@ class Run:
 
     ``t`` are the reference sample times from 0; ``r``, ``u``, ``y_model``
     (``y*``) and ``y`` have shape ``(samples, channels)``; ``frequency`` is the
-    chirp's instantaneous frequency per sample or ``None``.
+    chirp's instantaneous frequency per sample or ``None``; ``info`` holds the
+    experiment keys (:data:`INFO_KEYS`, ``None`` where unknown) and the reference
+    ``amplitude``.
     """
 
     channels: list
@@ -33,17 +47,14 @@ class Run:
     y_model: np.ndarray
     y: np.ndarray
     frequency: np.ndarray = None
-    params: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
 
     def metrics(self, name=None):
         """Return the metrics dict of ``simulate``'s metrics.json for one channel."""
         k = 0 if name is None else self.channels.index(name)
-        comp = self.params['compensator']
-        ref = self.params['reference_generator']
-        out = {'density': comp['density'], 'mode': comp['mode'], 'method': comp['method'],
-               'gain': comp['gain'], 'mesh': comp['mesh'], 'max_step': comp['max_step'],
-               'reference_rate_hz': ref['rate'], 'channel': self.channels[k]}
+        out = {key: self.info.get(key) for key in INFO_KEYS}
+        out['channel'] = self.channels[k]
         out.update(metrics.compute(self.t, self.r[:, k], self.y_model[:, k], self.y[:, k],
                                    frequency=self.frequency))
         out['wall_time_s'] = self.wall_time_s
@@ -111,4 +122,4 @@ def simulate(params, progress=None):
             y[k, j] = plant.step(tk, uk)
     wall = time.perf_counter() - start
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
-    return Run(names, t, r, u, y_model, y, freq, params, wall)
+    return Run(names, t, r, u, y_model, y, freq, run_info(params), wall)

@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk, StreamReader
@@ -285,7 +286,7 @@ def read_prefix(data):
                 channels[record.id] = record.topic
             elif isinstance(record, Message):
                 messages.append((channels[record.channel_id], record))
-    except Exception:  # truncated record: the end of what survived
+    except EndOfFile:  # truncated record: the end of what survived
         pass
     return messages
 

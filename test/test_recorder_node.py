@@ -1,0 +1,174 @@
+"""
+End-to-end tests of the ``recorder`` node: real processes, real DDS on localhost.
+
+The recorder starts first; ``helpers/publish_burst.py`` waits until it has subscribed,
+publishes deterministic messages and exits once they are acknowledged.
+"""
+
+import collections
+import io
+import os
+import signal
+import sys
+import time
+
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+from preisach_ff import processes
+import pytest
+from rclpy.serialization import serialize_message
+
+HELPERS = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'helpers')
+sys.path.insert(0, HELPERS)
+
+import publish_burst  # noqa: E402
+from test_recording import assert_same  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+TIMEOUT = 30.0
+MAKERS = {'/reference': publish_burst.make_reference, '/commands': publish_burst.make_command,
+          '/diagnostics': publish_burst.make_diagnostics}
+TYPES = {'/reference': 'sensor_msgs/msg/JointState',
+         '/commands': 'std_msgs/msg/Float64MultiArray',
+         '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+
+
+def recorder_argv(output, *params):
+    """Return the command line of a recorder writing to ``output``."""
+    argv = [sys.executable, '-m', 'preisach_ff.recorder_node', '--ros-args',
+            '-p', f'output:={output}']
+    for param in params:
+        argv += ['-p', param]
+    return argv
+
+
+def wait_for(predicate, timeout=TIMEOUT, what='condition'):
+    """Poll ``predicate`` every 0.05 s until it is true; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f'timed out waiting for {what}')
+        time.sleep(0.05)
+
+
+def run_burst(ros_env, tmp_path, count, diagnostics=5):
+    """Run the publisher to completion; return its exit status."""
+    proc = processes.start(
+        [sys.executable, os.path.join(HELPERS, 'publish_burst.py'), '--count', str(count),
+         '--diagnostics', str(diagnostics), '--rate', '500', '--timeout', str(TIMEOUT)],
+        ros_env, tmp_path / 'publisher.log')
+    try:
+        return proc.wait(timeout=2 * TIMEOUT + count / 500)
+    finally:
+        processes.stop(proc)
+
+
+def log_text(tmp_path, name):
+    """Return the text of a process log written by the ``ros_process`` fixture."""
+    return (tmp_path / f'{name}.log').read_text(errors='replace')
+
+
+def expected_count(topic, count, diagnostics):
+    """Return how many messages ``publish_burst`` sends on ``topic``."""
+    return diagnostics if topic == '/diagnostics' else count
+
+
+def test_records_everything_until_sigint(ros_env, ros_process, tmp_path):
+    count, diagnostics = 300, 5
+    output = tmp_path / 'out.mcap'
+    recorder = ros_process(recorder_argv(output, 'chunk_size:=8192'), name='recorder')
+    assert run_burst(ros_env, tmp_path, count, diagnostics) == 0, \
+        (tmp_path / 'publisher.log').read_text()
+    assert processes.stop(recorder, timeout=TIMEOUT) == 0
+    log = log_text(tmp_path, 'recorder')
+    assert f'recording to {output}' in log
+
+    with open(output, 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == 'ros2'
+        summary = reader.get_summary()
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert set(channels) == set(TYPES)
+        for topic, channel in channels.items():
+            assert summary.schemas[channel.schema_id].name == TYPES[topic]
+            assert summary.schemas[channel.schema_id].encoding == 'ros2msg'
+            assert channel.message_encoding == 'cdr'
+            assert 'reliability: reliable' in channel.metadata['offered_qos_profiles']
+            assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
+        counts = {t: summary.statistics.channel_message_counts[c.id]
+                  for t, c in channels.items()}
+        assert counts == {t: expected_count(t, count, diagnostics) for t in TYPES}
+        seen = collections.Counter()
+        for _, channel, message, decoded in reader.iter_decoded_messages(
+                log_time_order=False):
+            i = seen[channel.topic]
+            seen[channel.topic] += 1
+            want = MAKERS[channel.topic](i)
+            assert_same(decoded, want, f'{channel.topic}[{i}]')
+            if channel.topic == '/commands':
+                assert message.publish_time == message.log_time
+            else:
+                assert message.publish_time == publish_burst.stamp_ns(i)
+    assert dict(seen) == counts
+
+
+def read_prefix(path):
+    """Decode an unfinished MCAP file with StreamReader up to where it breaks off."""
+    schemas, channels = {}, {}
+    messages = collections.defaultdict(list)
+    factory = DecoderFactory()
+    try:
+        for record in StreamReader(io.BytesIO(path.read_bytes()), validate_crcs=True).records:
+            if isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = (record.topic, schemas[record.schema_id])
+            elif isinstance(record, Message):
+                topic, schema = channels[record.channel_id]
+                messages[topic].append(factory.decoder_for('cdr', schema)(record.data))
+    except EndOfFile:  # the chunk that was being written when the recorder died
+        pass
+    return messages
+
+
+def test_sigkill_loses_at_most_one_chunk(ros_env, ros_process, tmp_path):
+    count, chunk_size = 400, 4096
+    topics = ('/reference', '/commands')
+    output = tmp_path / 'killed.mcap'
+    recorder = ros_process(
+        recorder_argv(output, f'chunk_size:={chunk_size}', 'compression:=none',
+                      "topics:=['reference', 'commands']"),
+        name='recorder')
+    assert run_burst(ros_env, tmp_path, count, diagnostics=0) == 0
+    smallest = min(len(serialize_message(MAKERS[t](0))) for t in topics)
+    per_chunk = chunk_size // (smallest + 31) + 1  # message record: 31 bytes + data
+
+    def readable():
+        return sum(len(m) for m in read_prefix(output).values()) if output.exists() else 0
+
+    # Everything but the open chunk reaches the file as soon as the recorder catches up.
+    wait_for(lambda: readable() >= 2 * count - per_chunk, what='the chunks on disk')
+    os.killpg(recorder.pid, signal.SIGKILL)
+    recorder.wait(timeout=TIMEOUT)
+
+    messages = read_prefix(output)
+    recovered = sum(len(m) for m in messages.values())
+    assert 2 * count - per_chunk <= recovered < 2 * count
+    for topic in topics:
+        for i, decoded in enumerate(messages[topic]):  # an exact prefix of what was sent
+            assert_same(decoded, MAKERS[topic](i), f'{topic}[{i}]')
+
+
+@pytest.mark.parametrize('param', ['output:=/proc/no_such_dir/run.mcap',
+                                   'compression:=gzip'])
+def test_bad_output_or_parameter_exits_1(ros_process, tmp_path, param):
+    argv = [sys.executable, '-m', 'preisach_ff.recorder_node', '--ros-args', '-p', param]
+    proc = ros_process(argv, name='recorder')
+    assert proc.wait(timeout=TIMEOUT) == 1
+    errors = [line for line in log_text(tmp_path, 'recorder').splitlines() if 'ERROR' in line]
+    assert len(errors) == 1, errors
+    assert param.split(':=')[1] in errors[0]
