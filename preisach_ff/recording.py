@@ -581,8 +581,8 @@ def write_run(path, run, metadata=None, compression='zstd'):
     from std_msgs.msg import Float64MultiArray
 
     names = list(run.channels)
-    state_names = [f'{n}/{kind}' for n in names for kind in ('command', 'model_output',
-                                                               'error')]
+    kinds = ('command', 'model_output', 'error')
+    state_names = [f'{n}/{kind}' for n in names for kind in kinds]
     with McapRecorder(path, compression=compression) as recorder:
         for topic, type_name in RUN_TOPICS:
             recorder.add_channel(topic, type_name)

@@ -22,7 +22,7 @@ def cli(*args):
 
 @pytest.fixture(scope='module')
 def simulated(tmp_path_factory):
-    """A simulate run of config/demo.yaml (3 s chirp) with its recording."""
+    """Simulate config/demo.yaml (a 3 s chirp) once, with its recording."""
     out = tmp_path_factory.mktemp('sim')
     proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out', str(out),
                '--quiet', '--mesh', '100')
