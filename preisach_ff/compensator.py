@@ -236,17 +236,27 @@ class Compensator:
         return self._u
 
     def _explicit(self, dt, r):
-        """Forward Euler over ``dt`` in ``N = ceil(dt / max_step)`` equal steps."""
+        """
+        Forward Euler over ``dt`` in ``N = ceil(dt / max_step)`` equal steps.
+
+        Runs on the normalized plane (``x``, ``Y``): ``x += g (R - Y)`` with
+        ``g = h K y_half / u_half`` is ``u += h K (r - y*)`` in physical units.
+        """
+        model = self.model
+        u_mid, u_half, y_mid, y_half = model.normalize()
         n = max(1, math.ceil(dt / self._max_step - 1e-9))
-        hk = dt / n * self._gain
-        r0, dr = self._r, (r - self._r) / n
-        u, y, lo, hi = self._u, self._y, self._lo, self._hi
-        step = self.model.step
+        g = dt / n * self._gain * y_half / u_half
+        r0 = (self._r - y_mid) / y_half
+        dr = (r - self._r) / (n * y_half)
+        x, y = (self._u - u_mid) / u_half, (self._y - y_mid) / y_half
+        lo, hi = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
+        step = model.step_normalized
         for m in range(1, n + 1):
-            u += hk * (r0 + m * dr - y)
-            u = lo if u < lo else hi if u > hi else u
-            y = step(u)
-        self._u, self._y = u, y
+            x += g * (r0 + m * dr - y)
+            x = lo if x < lo else hi if x > hi else x
+            y = step(x)
+        self._u = self._lo if x == lo else self._hi if x == hi else u_mid + u_half * x
+        self._y = model.output
 
 
 class CompensatorBank:

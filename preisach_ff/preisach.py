@@ -232,9 +232,9 @@ class PreisachModel:
             h = 2.0 / self.n
             for k in range(1, (self.n + 1) // 2):
                 a = 1.0 - k * h
-                self._step_unit(a)
-                self._step_unit(-a)
-            self._step_unit(0.0)
+                self.step_normalized(a)
+                self.step_normalized(-a)
+            self.step_normalized(0.0)
         return self.output
 
     def _saturate(self, x):
@@ -290,18 +290,33 @@ class PreisachModel:
         x = self._to_unit(u)
         if not math.isfinite(x):
             raise ValueError(f'Preisach input must be finite, got {u!r}')
-        return self._y_mid + self._y_half * self._step_unit(x)
+        return self._y_mid + self._y_half * self.step_normalized(x)
 
     def run(self, u):
         """Apply an input sequence; return the array of outputs (memory carries on)."""
         u = np.asarray(u, dtype=float).ravel()
         if not np.all(np.isfinite(u)):
             raise ValueError('Preisach input must be finite; the sequence holds NaN or Inf')
-        step = self._step_unit
+        step = self.step_normalized
         x = (2.0 * u - self._u_sum) / self._u_diff
         return self._y_mid + self._y_half * np.array([step(v) for v in x.tolist()])
 
-    def _step_unit(self, x):
+    def normalize(self):
+        """
+        Return the affine maps ``(u_mid, u_half, y_mid, y_half)`` onto the plane.
+
+        ``u = u_mid + u_half x`` and ``y = y_mid + y_half Y`` with ``x, Y`` in
+        ``[-1, 1]`` (section III's scaling).
+        """
+        return 0.5 * self._u_sum, 0.5 * self._u_diff, self._y_mid, self._y_half
+
+    def step_normalized(self, x):
+        """
+        Apply a normalized input ``x`` and return the normalized output (eq. (3)).
+
+        The integrators' hot path: no validation, the caller keeps ``x`` finite;
+        see :meth:`normalize` for the affine maps.
+        """
         if x == self._u:
             return self._y
         if x >= 1.0 or x <= -1.0:
