@@ -228,12 +228,28 @@ class Compensator:
             if self._method == 'explicit':
                 self._explicit(dt, r)
             else:
-                k = math.inf if self._method == 'inverse' else dt * self._gain
-                v = r if self._method == 'inverse' else self._u + k * r
-                self._u = self.model.solve(k, v, (self._lo, self._hi))
-                self._y = self.model.step(self._u)
+                self._implicit(dt, r)
         self._t, self._r = t, r
         return self._u
+
+    def _implicit(self, dt, r):
+        """
+        Backward Euler ``u + dt K H[u] = u_prev + dt K r`` (or ``H[u] = r``), exactly.
+
+        Solved on the normalized plane by :meth:`PreisachModel.solve_normalized`.
+        """
+        model = self.model
+        u_mid, u_half, y_mid, y_half = model.normalize()
+        if self._method == 'inverse':
+            a, c, d = 0.0, 1.0, (r - y_mid) / y_half
+        else:
+            k = dt * self._gain
+            a, c, d = 1.0, k * y_half / u_half, (self._u - u_mid + k * (r - y_mid)) / u_half
+        lo, hi = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
+        x = model.solve_normalized(a, c, d, lo, hi)
+        model.step_normalized(x)
+        self._u = self._lo if x == lo else self._hi if x == hi else u_mid + u_half * x
+        self._y = model.output
 
     def _explicit(self, dt, r):
         """

@@ -378,10 +378,19 @@ class PreisachModel:
         if not (math.isfinite(d) and math.isfinite(c) and c >= 0.0 and lo <= hi):
             raise ValueError(f'cannot solve the branch with k={k!r}, v={v!r}, '
                              f'limits={limits!r}')
-        return self._from_unit(min(max(self._solve_unit(a, c, d, lo, hi), lo), hi))
+        return self._from_unit(self.solve_normalized(a, c, d, lo, hi))
 
-    def _solve_unit(self, a, c, d, lo, hi):
-        """Walk the branches from the present input; wiping-out pops them virtually."""
+    def solve_normalized(self, a, c, d, lo=-1.0, hi=1.0):
+        """
+        Solve ``a x + c Y(x) = d`` on the normalized plane, ``lo <= x <= hi``.
+
+        The hot path of :meth:`solve` (``a`` is 1, or 0 for the inverse; ``c >= 0``;
+        no validation).  The branches from the present input are walked cell by
+        cell; wiped-out reversal points are popped only virtually.
+        """
+        return min(max(self._solve_walk(a, c, d, lo, hi), lo), hi)
+
+    def _solve_walk(self, a, c, d, lo, hi):
         x = self._u
         f0 = a * x + c * self._y
         if f0 == d:

@@ -107,19 +107,21 @@ def simulate(params, progress=None):
     t = np.arange(count) / ref['rate']
     r_one = np.asarray(signal(t), dtype=float)
     names = bank.names
-    shape = (count, len(names))
-    r = np.repeat(r_one[:, None], len(names), axis=1)
-    u, y_model, y = np.empty(shape), np.empty(shape), np.empty(shape)
     channels = [bank.channels[name] for name in names]
-    plant_list = [plants[name] for name in names]
+    plant_steps = [plants[name].step for name in names]
+    columns = [([], [], []) for _ in names]      # u, y*, y per channel
+    times, refs = t.tolist(), r_one.tolist()
     indices = range(count) if progress is None else progress(range(count), count)
     start = time.perf_counter()
     for k in indices:
-        tk = t[k]
-        for j, (chan, plant) in enumerate(zip(channels, plant_list)):
-            uk = chan.update(tk, r[k, j])
-            u[k, j], y_model[k, j] = uk, chan.model_output
-            y[k, j] = plant.step(tk, uk)
+        tk, rk = times[k], refs[k]
+        for chan, plant_step, (u, y_model, y) in zip(channels, plant_steps, columns):
+            uk = chan.update(tk, rk)
+            u.append(uk)
+            y_model.append(chan.model_output)
+            y.append(plant_step(tk, uk))
     wall = time.perf_counter() - start
+    u, y_model, y = (np.array([col[i] for col in columns]).T for i in range(3))
+    r = np.repeat(r_one[:, None], len(names), axis=1)
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
     return Run(names, t, r, u, y_model, y, freq, run_info(params), wall)
