@@ -19,6 +19,7 @@ compensator:
     command_limits: [-1.0, 1.0]
     initial_command: 0.0
     reference_timeout: 0.1
+    reference_depth: 1000     # queue every 1 kHz sample: the run must lose none
 
 plant_simulator:
   ros__parameters:

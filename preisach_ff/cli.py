@@ -153,9 +153,8 @@ def build_parser():
                        description='Start plant, compensator, recorder and reference '
                        'generator as ROS 2 processes on a private localhost domain and '
                        'report the tracking error.')
-    p.add_argument('--config', default=None,
-                   help='ROS 2 parameters file (default: the package config/demo.yaml)')
-    p.add_argument('--out', default='demo', help='output directory (default demo)')
+    from . import demo
+    demo.add_arguments(p)
     p.set_defaults(func=_demo)
     return parser
 

@@ -22,7 +22,8 @@ Topics
     One message per command.  Reliable, keep-last 1000.
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
     ``handled``, ``rejected.<reason>``, ``gaps``, ``resets``,
-    ``saturated.<channel>``, compute time mean/max/p50/p99 in ms (see
+    ``saturated.<channel>``, compute time mean/max/p50/p99 in ms, matched
+    subscribers of ``commands`` and ``state`` (see
     :class:`preisach_ff.node_params.Health`).
 
 Services
@@ -100,7 +101,8 @@ class CompensatorNode(Node):
             Float64MultiArray, 'commands', node_params.qos('reliable', _QOS_OUT_DEPTH))
         self._state = self.create_publisher(
             JointState, '~/state', node_params.qos('reliable', _QOS_OUT_DEPTH))
-        self.create_subscription(
+        self.health.publishers += [self._commands, self._state]
+        self._reference = self.create_subscription(
             JointState, 'reference', self._on_reference,
             node_params.qos(self._values['reference_reliability'],
                             self._values['reference_depth']))
@@ -133,6 +135,10 @@ class CompensatorNode(Node):
         return None, refs
 
     def _on_reference(self, msg):
+        self._handle_reference(msg)
+        node_params.take_waiting(self._reference, self._handle_reference)
+
+    def _handle_reference(self, msg):
         start = wall_seconds()
         reason, refs = self._parse(msg)
         health = self.health

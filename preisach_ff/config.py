@@ -168,6 +168,8 @@ SCHEMAS = {
         Param('csv_path', 'string', '', 'CSV of "t, r" rows for signal csv', read_only=True),
         Param('start_delay', 'double', 1.0, 'seconds to wait after start-up before the first '
               'sample (lets subscribers connect)', 0.0, 3600.0, read_only=True),
+        Param('min_subscribers', 'integer', 1, 'matched reference subscribers to wait for '
+              'before the first sample', 1, 1000, read_only=True),
     ),
 }
 NODES = tuple(SCHEMAS)

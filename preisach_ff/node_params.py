@@ -32,7 +32,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from . import config
 
 __all__ = ['EXIT_BAD_PARAMETER', 'descriptor', 'declare', 'read', 'load', 'merge',
-           'init', 'create_node', 'qos', 'stamp_ns', 'to_stamp', 'Health']
+           'init', 'create_node', 'qos', 'take_waiting', 'stamp_ns', 'to_stamp', 'Health']
 
 #: Exit status of a node whose parameters are invalid.
 EXIT_BAD_PARAMETER = 2
@@ -149,7 +149,7 @@ def accept():
 
 def init(args, name):
     """
-    Call ``rclpy.init(args=args)``; on an unreadable parameters file log and return False.
+    Initialize rclpy with ``args``; on an unreadable parameters file log, return False.
 
     rcl parses ``--params-file`` files here, so a YAML syntax error surfaces
     as ``RCLError`` before any node exists; it gets one error line on logger
@@ -188,6 +188,27 @@ def qos(reliability='reliable', depth=10):
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=policy)
 
 
+#: Messages a subscription callback takes at most beyond the one it was called with.
+BATCH = 100
+
+
+def take_waiting(subscription, handler, limit=BATCH):
+    """
+    Pass up to ``limit`` messages already waiting on ``subscription`` to ``handler``.
+
+    Called at the end of a subscription callback: under a backlog the
+    messages are handled in order without a round through the executor, which
+    costs more per message than the handling itself.
+    """
+    with subscription.handle:
+        take = subscription.handle.take_message
+        for _ in range(limit):
+            taken = take(subscription.msg_type, subscription.raw)
+            if taken is None:
+                return
+            handler(taken[0])
+
+
 def stamp_ns(stamp):
     """Return a ``builtin_interfaces/Time`` as integer nanoseconds."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -219,15 +240,20 @@ class Health:
     The status reports ``handled``, ``rejected`` and ``rejected.<reason>``,
     ``gaps``, ``resets``, ``saturated.<channel>`` (messages with the command at
     a limit), ``compute_ms_mean``/``_max`` (since start) and
-    ``compute_ms_p50``/``_p99`` (over the last :attr:`WINDOW` messages),
-    ``handle_ms_mean``/``_max`` (whole callback), plus any ``extra`` values.
+    ``compute_ms_p50``/``_p99`` (since start, from a histogram with
+    :data:`BINS_PER_DECADE` logarithmic bins, i.e. within 3 %),
+    ``handle_ms_mean``/``_max`` (whole callback), ``subscribers.<topic>`` (matched
+    subscriptions of each publisher in :attr:`publishers`), plus any ``extra``
+    values.
     The level is WARN while messages were rejected, a gap occurred or a channel
     saturated since the previous report, else OK.
 
     """
 
-    #: Number of recent compute times kept for the percentiles.
-    WINDOW = 1 << 16
+    #: Logarithmic histogram bins per decade of compute time (from 100 ns).
+    BINS_PER_DECADE = 40
+    _BIN_LOW_S = 1e-7
+    _BINS = 9 * BINS_PER_DECADE
 
     def __init__(self, node, reasons, channels=(), period=1.0):
         self.node = node
@@ -235,14 +261,14 @@ class Health:
         self.rejected = {reason: 0 for reason in reasons}
         self.saturated = {name: 0 for name in channels}
         self.extra = {}
-        self._compute = np.zeros(self.WINDOW)
+        self.publishers = []
+        self._histogram = np.zeros(self._BINS + 1, dtype=np.int64)
         self._count = 0
         self._compute_sum = self._compute_max = 0.0
         self._handle_sum = self._handle_max = 0.0
         self._last = self._snapshot()
-        name = node.get_logger().name
         self._loggers = {}
-        self._logger_name = name
+        self._logger_name = node.get_logger().name
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos('reliable', 10))
         self._timer = node.create_timer(period, self.publish)
 
@@ -261,18 +287,27 @@ class Health:
     def record(self, compute_s, handle_s):
         """Record a handled message's compute and whole-callback times (s)."""
         self.handled += 1
-        self._compute[self._count % self.WINDOW] = compute_s
+        k = int(math.log10(max(compute_s, self._BIN_LOW_S) / self._BIN_LOW_S)
+                * self.BINS_PER_DECADE)
+        self._histogram[min(k, self._BINS)] += 1
         self._count += 1
         self._compute_sum += compute_s
         self._compute_max = max(self._compute_max, compute_s)
         self._handle_sum += handle_s
         self._handle_max = max(self._handle_max, handle_s)
 
+    def percentile(self, q):
+        """Return a compute-time percentile ``q`` (%, in s): the centre of its histogram bin."""
+        if not self._count:
+            return 0.0
+        k = int(np.searchsorted(np.cumsum(self._histogram), q / 100.0 * self._count))
+        return min(self._BIN_LOW_S * 10.0 ** ((k + 0.5) / self.BINS_PER_DECADE),
+                   self._compute_max)
+
     def values(self):
         """Return the reported values as an ordered dict of name -> number."""
         n = max(self._count, 1)
-        recent = self._compute[:min(self._count, self.WINDOW)]
-        p50, p99 = (np.percentile(recent, [50.0, 99.0]) if recent.size else (0.0, 0.0))
+        p50, p99 = self.percentile(50.0), self.percentile(99.0)
         out = collections.OrderedDict(
             handled=self.handled, rejected=sum(self.rejected.values()))
         out.update((f'rejected.{k}', v) for k, v in self.rejected.items())
@@ -283,6 +318,8 @@ class Health:
                    compute_ms_p50=1e3 * float(p50), compute_ms_p99=1e3 * float(p99),
                    handle_ms_mean=1e3 * self._handle_sum / n,
                    handle_ms_max=1e3 * self._handle_max)
+        out.update((f'subscribers.{pub.topic_name}', pub.get_subscription_count())
+                   for pub in self.publishers)
         out.update(self.extra)
         return out
 

@@ -58,8 +58,9 @@ class PlantSimulatorNode(Node):
         self.health = node_params.Health(self, REASONS)
         self._output = self.create_publisher(JointState, 'output',
                                              node_params.qos('reliable', _DEPTH))
-        self.create_subscription(Float64MultiArray, 'commands', self._on_commands,
-                                 node_params.qos('reliable', _DEPTH))
+        self.health.publishers.append(self._output)
+        self._commands = self.create_subscription(
+            Float64MultiArray, 'commands', self._on_commands, node_params.qos('reliable', _DEPTH))
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'simulating {self.channels}: mesh {self._values["mesh"]}, '
@@ -67,6 +68,10 @@ class PlantSimulatorNode(Node):
             f'lag {self._values["lag_time_constant"]:g} s, noise {self._values["noise_std"]:g}')
 
     def _on_commands(self, msg):
+        self._handle_commands(msg)
+        node_params.take_waiting(self._commands, self._handle_commands)
+
+    def _handle_commands(self, msg):
         start = wall_seconds()
         now = self.get_clock().now()
         data = msg.data

@@ -1,9 +1,10 @@
 """
 ROS 2 node ``reference_generator``: one finite reference run on a strict time grid.
 
-After ``start_delay`` seconds and once every subscriber of ``reference`` that
-the graph shows is matched (at least one; after :data:`SUBSCRIBER_TIMEOUT_S`
-it starts anyway, with a warning), the node publishes
+After ``start_delay`` seconds and once at least ``min_subscribers`` (default
+1) subscribers of ``reference`` and every one the graph shows are matched, with
+no change for :data:`STABLE_S` (after :data:`SUBSCRIBER_TIMEOUT_S` it starts
+anyway, with a warning), the node publishes
 ``N = round(duration * rate) + 1`` samples, ``k = 0 .. N - 1``:
 
 ``reference`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
@@ -35,6 +36,8 @@ __all__ = ['ReferenceGeneratorNode', 'main', 'SUBSCRIBER_TIMEOUT_S']
 
 #: Longest wait for a matched subscriber after ``start_delay`` (s).
 SUBSCRIBER_TIMEOUT_S = 30.0
+#: Time the matched subscriber count must stay unchanged before the run starts (s).
+STABLE_S = 0.5
 #: Shortest timer period (s); higher rates publish several samples per tick.
 MIN_TIMER_PERIOD_S = 0.0005
 #: Longest wait for the subscribers' acknowledgements of the last samples (s).
@@ -60,6 +63,7 @@ class ReferenceGeneratorNode(Node):
         self._created_ns = self._steady.now().nanoseconds
         self._t0_ns = self._start_ns = None
         self._waiting_logged = False
+        self._counts, self._counts_since = None, self._created_ns
         self._pub = self.create_publisher(JointState, 'reference',
                                           node_params.qos('reliable', _DEPTH))
         self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
@@ -69,8 +73,15 @@ class ReferenceGeneratorNode(Node):
             f'{self.rate:g} Hz over {values["duration"]:g} s, after {values["start_delay"]:g} s')
 
     def _ready(self):
-        matched = self._pub.get_subscription_count()
-        return matched >= max(1, self.count_subscribers(self._pub.topic_name))
+        """Whether ``min_subscribers`` and every graph subscriber are matched, for STABLE_S."""
+        now = self._steady.now().nanoseconds
+        counts = (self._pub.get_subscription_count(),
+                  self.count_subscribers(self._pub.topic_name))
+        if counts != self._counts:
+            self.get_logger().info(f'reference subscribers matched/on graph: {counts}')
+            self._counts, self._counts_since = counts, now
+        needed = max(self._values.get('min_subscribers', 1), counts[1])
+        return counts[0] >= needed and now - self._counts_since >= STABLE_S * 1e9
 
     def _wait(self):
         waited = (self._steady.now().nanoseconds - self._created_ns) * 1e-9
@@ -81,7 +92,9 @@ class ReferenceGeneratorNode(Node):
             if waited < delay + SUBSCRIBER_TIMEOUT_S:
                 if not self._waiting_logged:
                     self._waiting_logged = True
-                    self.get_logger().info(f'waiting for subscribers on {self._pub.topic_name}')
+                    self.get_logger().info(
+                        f'waiting for {self._values.get("min_subscribers", 1)} subscriber(s) '
+                        f'on {self._pub.topic_name}')
                 return
             self.get_logger().warning(
                 f'no matched subscriber on {self._pub.topic_name} after '

@@ -1,0 +1,324 @@
+"""
+Node tests: the compensator, plant simulator and reference generator as processes.
+
+Real processes on real DDS in a private domain per test (``ros_env``); the test
+process joins with an rclpy node (:mod:`helpers.ros_harness`).  Nothing asserts
+timing: every wait polls with a generous timeout.
+"""
+
+import math
+import os
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
+from helpers.ros_harness import Harness, node_argv, REPO_ROOT
+import numpy as np
+from preisach_ff import config
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+import yaml
+
+DEMO = os.path.join(REPO_ROOT, 'config', 'demo.yaml')
+NS = 1_000_000_000
+T0_NS = 1_700_000_000 * NS
+
+
+def write_params(path, shared=None, **sections):
+    """
+    Write a parameters file derived from config/demo.yaml.
+
+    Mesh 100 to be quick; a reference queue of 1000 so that a busy machine
+    delays references instead of dropping them.
+    """
+    with open(DEMO) as f:
+        doc = yaml.safe_load(f)
+    doc['/**']['ros__parameters'].update({'mesh': 100, **(shared or {})})
+    doc['compensator']['ros__parameters']['reference_depth'] = 1000
+    for node, values in sections.items():
+        doc.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(values)
+    with open(path, 'w') as f:
+        yaml.safe_dump(doc, f)
+    return path
+
+
+@pytest.fixture
+def harness(ros_env):
+    h = Harness(ros_env['ROS_DOMAIN_ID'])
+    yield h
+    h.close()
+
+
+def reference(names, positions, stamp_ns):
+    """Return a JointState reference sample."""
+    msg = JointState(name=list(names), position=[float(p) for p in positions])
+    msg.header.stamp = Time(sec=stamp_ns // NS, nanosec=stamp_ns % NS)
+    return msg
+
+
+def stamp_of(msg):
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+def state_value(msg, key):
+    return msg.position[list(msg.name).index(key)]
+
+
+def start_compensator(harness, ros_process, params, tmp_path):
+    """Start the compensator; return (process, reference publisher, commands, states)."""
+    proc = ros_process(node_argv('compensator_node', params), name='compensator')
+    commands = harness.collect(Float64MultiArray, 'commands')
+    states = harness.collect(JointState, '/compensator/state')
+    harness.watch_diagnostics()
+    pub = harness.node.create_publisher(JointState, 'reference', 100)
+    ok = harness.wait_for_nodes({'/compensator'}, 60) and harness.wait_matched(
+        ['commands', '/compensator/state'], 60) and harness.spin_until(
+        lambda: pub.get_subscription_count() > 0, 60)
+    assert ok, (tmp_path / 'compensator.log').read_text()
+    return proc, pub, commands, states
+
+
+def send(harness, pub, msgs, answers, expected, timeout=20.0):
+    """Publish ``msgs`` one at a time, waiting until ``answers`` has ``expected`` entries."""
+    for msg in msgs:
+        pub.publish(msg)
+        harness.spin_for(0.005)
+    assert harness.spin_until(lambda: len(answers) >= expected, timeout), \
+        f'{len(answers)} answers, expected {expected}'
+    harness.spin_for(0.3)  # anything extra would arrive now
+    assert len(answers) == expected
+
+
+# ---------------------------------------------------------------------------------- closed loop
+@pytest.mark.ros
+def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
+    """Every reference gets one command; errors equal the offline simulation's."""
+    params = write_params(tmp_path / 'p.yaml', reference_generator={
+        'duration': 1.5, 'start_delay': 0.5})
+    values = config.load_file(params)
+    total = round(1.5 * 1000.0) + 1
+    refs = harness.collect(JointState, 'reference')
+    commands = harness.collect(Float64MultiArray, 'commands')
+    states = harness.collect(JointState, '/compensator/state')
+    outputs = harness.collect(JointState, 'output')
+    harness.watch_diagnostics()
+    ros_process(node_argv('compensator_node', params), name='compensator')
+    ros_process(node_argv('plant_simulator_node', params), name='plant')
+    assert harness.wait_for_nodes({'/compensator', '/plant_simulator'}, 60) and \
+        harness.wait_matched(['commands', '/compensator/state', 'output'], 60), \
+        (tmp_path / 'compensator.log').read_text() + (tmp_path / 'plant.log').read_text()
+    # The plant and this test receive the commands.
+    assert harness.fresh_diagnostics(check=lambda d: d['subscribers./commands'] == '2',
+                                     timeout=60), harness.diagnostics
+    # Two subscribers of reference: the compensator and this test.
+    gen = ros_process(node_argv('reference_generator_node', params, '-p', 'min_subscribers:=2'),
+                      name='generator')
+    harness.spin_until(lambda: gen.poll() is not None, 90)
+    log = (tmp_path / 'generator.log').read_text()
+    assert gen.returncode == 0, log
+    assert f'reference complete: {total} samples' in log
+    harness.spin_until(lambda: len(outputs) >= total and len(states) >= total, 30)
+    harness.spin_until_quiet(lambda: (len(refs), len(commands), len(states), len(outputs)))
+
+    # One command (and one state, one output) per reference, in order.
+    counts = [len(refs), len(commands), len(states), len(outputs)]
+    assert counts == [total] * 4, (counts, harness.diagnostics)
+    ref_stamps = [stamp_of(m) for m in refs]
+    assert [stamp_of(m) for m in states] == ref_stamps
+    assert set(np.diff(ref_stamps)) == {1_000_000}  # strict 1 kHz grid
+    u = np.array([m.data[0] for m in commands])
+    assert np.array_equal(u, [state_value(m, 'actuator/command') for m in states])
+    r = np.array([m.position[0] for m in refs])
+    signal = config.build_signal(values['reference_generator'])
+    assert np.allclose(r, signal(np.arange(total) / 1000.0), rtol=0, atol=1e-12)
+    y_model = np.array([state_value(m, 'actuator/model_output') for m in states])
+    y = np.array([m.position[0] for m in outputs])
+
+    # Offline: the same samples through the core bank and plant.
+    bank = config.build_bank(values['compensator'])
+    plant = config.build_plants(values['plant_simulator'])['actuator']
+    times = (np.array(ref_stamps) - ref_stamps[0]) * 1e-9
+    u_off, ym_off, y_off = [], [], []
+    for t, rk in zip(times, r):
+        u_off.append(bank.update(t, {'actuator': rk})[0])
+        ym_off.append(bank.channels['actuator'].model_output)
+        y_off.append(plant.step(t, u_off[-1]))
+    settle = times >= 0.01
+    model_err = np.max(np.abs(r - y_model)[settle])
+    model_err_off = np.max(np.abs(r - np.array(ym_off))[settle])
+    assert np.max(np.abs(u - u_off)) < 1e-9
+    assert abs(model_err - model_err_off) < 1e-9
+    assert model_err < 0.02  # K = 6000 loop on a <= 3 Hz chirp
+    plant_err = np.max(np.abs(r - y)[settle])
+    plant_err_off = np.max(np.abs(r - np.array(y_off))[settle])
+    assert abs(plant_err - plant_err_off) < 0.01 + 0.1 * plant_err_off
+    assert plant_err < 0.05
+
+
+# ---------------------------------------------------------------------------------- parameters
+def _param(name, value):
+    if isinstance(value, str):
+        pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    elif isinstance(value, int):
+        pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    elif isinstance(value, list):
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=value)
+    else:
+        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    return ParameterMsg(name=name, value=pv)
+
+
+def set_params(harness, *pairs):
+    results = harness.call(SetParameters, '/compensator/set_parameters',
+                           SetParameters.Request(parameters=[_param(*p) for p in pairs]))
+    assert results is not None
+    return results.results
+
+
+@pytest.mark.ros
+def test_live_parameters(harness, ros_process, tmp_path):
+    """Valid live changes apply; out-of-range, unstable and read-only ones are refused."""
+    params = write_params(tmp_path / 'p.yaml')
+    start_compensator(harness, ros_process, params, tmp_path)
+
+    (ok,) = set_params(harness, ('gain', 3000.0))
+    assert ok.successful, ok.reason
+    got = harness.call(GetParameters, '/compensator/get_parameters',
+                       GetParameters.Request(names=['gain', 'method']))
+    assert got.values[0].double_value == 3000.0
+    assert got.values[1].string_value == 'implicit'
+    diag = harness.fresh_diagnostics(check=lambda d: d.get('gain') == '3000')
+    assert diag is not None, harness.diagnostics
+
+    (bad,) = set_params(harness, ('gain', -1.0))
+    assert not bad.successful and 'gain' in bad.reason
+    (bad,) = set_params(harness, ('method', 'bogus'))
+    assert not bad.successful and 'method' in bad.reason
+    (bad,) = set_params(harness, ('command_limits', [1.0, -1.0]))
+    assert not bad.successful and 'command_limits' in bad.reason
+    (bad,) = set_params(harness, ('mesh', 50))
+    assert not bad.successful and 'read-only' in bad.reason
+    (bad,) = set_params(harness, ('initial_command', 0.5))
+    assert not bad.successful and 'read-only' in bad.reason
+
+    # Explicit with a step beyond the stability limit K h A+ < 2: refused, says unstable.
+    comp = config.build_bank(config.load_file(params)['compensator']).channels['actuator']
+    h_max = 2.0 / (3000.0 * comp.model.max_slope())
+    result = harness.call(SetParametersAtomically, '/compensator/set_parameters_atomically',
+                          SetParametersAtomically.Request(parameters=[
+                              _param('method', 'explicit'), _param('max_step', 2.0 * h_max)]))
+    assert not result.result.successful
+    assert 'unstable' in result.result.reason, result.result.reason
+    (ok,) = set_params(harness, ('max_step', 0.5 * h_max))
+    assert ok.successful, ok.reason
+    (ok,) = set_params(harness, ('method', 'explicit'))
+    assert ok.successful, ok.reason
+    got = harness.call(GetParameters, '/compensator/get_parameters',
+                       GetParameters.Request(names=['method', 'gain', 'mesh']))
+    assert [got.values[0].string_value, got.values[1].double_value,
+            got.values[2].integer_value] == ['explicit', 3000.0, 100]
+
+
+# ---------------------------------------------------------------------------------- reset
+@pytest.mark.ros
+def test_reset_returns_to_initial_command(harness, ros_process, tmp_path):
+    params = write_params(tmp_path / 'p.yaml', compensator={'initial_command': 0.25})
+    _, pub, commands, _ = start_compensator(harness, ros_process, params, tmp_path)
+    ramp = [reference(['actuator'], [0.5 * k / 20], T0_NS + k * 1_000_000) for k in range(21)]
+    send(harness, pub, ramp, commands, 21)
+    assert commands[0].data[0] == 0.25  # the first sample only sets the time base
+    assert abs(commands[-1].data[0] - 0.25) > 0.05
+    before = harness.fresh_diagnostics()
+    response = harness.call(Trigger, '/compensator/reset')
+    assert response is not None and response.success, response
+    send(harness, pub, [reference(['actuator'], [0.5], T0_NS + 30_000_000)], commands, 22)
+    assert commands[-1].data[0] == 0.25
+    after = harness.fresh_diagnostics(check=lambda d: d['resets'] == '1')
+    assert after is not None and int(after['handled']) == int(before['handled']) + 1 == 22
+
+
+# ---------------------------------------------------------------------------------- malformed
+@pytest.mark.ros
+def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path):
+    params = write_params(tmp_path / 'p.yaml', shared={'channels': ['a', 'b']})
+    _, pub, commands, states = start_compensator(harness, ros_process, params, tmp_path)
+    ms = 1_000_000
+    send(harness, pub, [reference(['a', 'b'], [0.1, 0.2], T0_NS)], commands, 1)
+    cases = {
+        'non_finite': [reference(['a', 'b'], [math.nan, 0.2], T0_NS + ms),
+                       reference(['a', 'b'], [0.1, math.inf], T0_NS + 2 * ms)],
+        'short_array': [reference(['a', 'b'], [0.1], T0_NS + 3 * ms)],
+        'duplicate_channel': [reference(['a', 'a'], [0.1, 0.2], T0_NS + 4 * ms)],
+        'unknown_channel': [reference(['a', 'b', 'c'], [0.1, 0.2, 0.3], T0_NS + 5 * ms)],
+        'missing_channel': [reference(['b'], [0.2], T0_NS + 6 * ms),
+                            reference([], [], T0_NS + 6 * ms)],
+        'stamp_backwards': [reference(['a', 'b'], [0.1, 0.2], T0_NS),
+                            reference(['a', 'b'], [0.1, 0.2], T0_NS - ms)],
+    }
+    for msgs in cases.values():
+        for msg in msgs:
+            pub.publish(msg)
+            harness.spin_for(0.01)
+    # Names in another order are fine; this one is answered.
+    send(harness, pub, [reference(['b', 'a'], [0.2, 0.1], T0_NS + 10 * ms)], commands, 2)
+    assert len(states) == 2
+    assert all(math.isfinite(v) for m in commands for v in m.data)
+    diag = harness.fresh_diagnostics(check=lambda d: int(d['rejected']) == 9)
+    assert diag is not None, harness.diagnostics
+    for reason, msgs in cases.items():
+        assert int(diag[f'rejected.{reason}']) == len(msgs), (reason, diag)
+    assert int(diag['handled']) == 2
+    assert diag['_level'] in (DiagnosticStatus.OK, DiagnosticStatus.WARN)
+    log = (tmp_path / 'compensator.log').read_text()
+    assert 'dropped message (unknown_channel)' in log
+
+
+# ---------------------------------------------------------------------------------- gap
+@pytest.mark.ros
+def test_gap_holds_command_and_resumes(harness, ros_process, tmp_path):
+    params = write_params(tmp_path / 'p.yaml', compensator={'reference_timeout': 0.1})
+    _, pub, commands, states = start_compensator(harness, ros_process, params, tmp_path)
+    ms = 1_000_000
+
+    def r(k):
+        return 0.6 * math.sin(k / 40.0)
+    before = [reference(['actuator'], [r(k)], T0_NS + k * ms) for k in range(40)]
+    send(harness, pub, before, commands, 40)
+    gap_k = 40 + 500  # 0.5 s without references
+    after = [reference(['actuator'], [r(k)], T0_NS + k * ms) for k in range(gap_k, gap_k + 5)]
+    send(harness, pub, after, commands, 45)
+    u = [m.data[0] for m in commands]
+    assert u[40] == u[39]  # held across the gap, no jump
+    steps_before = np.abs(np.diff(u[30:40]))
+    steps_after = np.abs(np.diff(u[40:45]))
+    assert np.max(steps_after) < 5.0 * np.max(steps_before) + 1e-3
+    assert stamp_of(states[40]) == T0_NS + gap_k * ms
+    diag = harness.fresh_diagnostics(check=lambda d: d['gaps'] == '1')
+    assert diag is not None and diag['handled'] == '45', harness.diagnostics
+
+
+# ---------------------------------------------------------------------------------- bad params
+@pytest.mark.ros
+@pytest.mark.parametrize('module,section,values,key', [
+    ('compensator_node', 'compensator', {'gain': -1.0}, 'compensator.gain'),
+    ('compensator_node', 'compensator', {'method': 'bogus'}, 'compensator.method'),
+    ('compensator_node', 'compensator', {'gain': 6000}, 'compensator.gain'),
+    ('compensator_node', 'compensator', {'method': 'explicit', 'max_step': 0.01},
+     'compensator.max_step'),
+    ('compensator_node', 'compensator', {'gian': 1.0}, 'compensator.gian'),
+    ('plant_simulator_node', 'plant_simulator', {'mesh': 0}, 'plant_simulator.mesh'),
+    ('reference_generator_node', 'reference_generator', {'signal': 'square'},
+     'reference_generator.signal'),
+])
+def test_bad_parameters_exit_2(ros_process, tmp_path, module, section, values, key):
+    params = write_params(tmp_path / 'p.yaml', **{section: values})
+    proc = ros_process(node_argv(module, params), name='node')
+    assert proc.wait(timeout=60) == 2
+    log = (tmp_path / 'node.log').read_text()
+    errors = [line for line in log.splitlines() if 'ERROR' in line]
+    assert len(errors) == 1, log
+    assert f'bad parameter {key}:' in errors[0], log
+    assert 'Traceback' not in log
