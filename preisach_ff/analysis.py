@@ -82,7 +82,7 @@ def _stream_counts(path):
 
 
 def _stamp(msg):
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 def chirp_frequency(t, r):
@@ -139,7 +139,7 @@ def load(path, chirp=None):
     for _, msg in by_role['state']:
         states[_stamp(msg)] = dict(zip(msg.name, msg.position))
     outputs = [m for _, m in sorted(by_role['output'], key=lambda item: item[0])]
-    ref_t = np.array([_stamp(m) for m in refs])
+    ref_t = np.array([_stamp(m) for m in refs], dtype=np.int64)
     answered = [k for k, stamp in enumerate(ref_t) if stamp in states]
     if not answered or len(outputs) < len(answered):
         raise RecordingError(f'{path}: {len(answered)} of {len(refs)} references have a '
@@ -157,7 +157,7 @@ def load(path, chirp=None):
             u[row, j] = state[f'{name}/command']
             y_model[row, j] = state[f'{name}/model_output']
             y[row, j] = out[name]
-    t = ref_t[answered] - ref_t[answered[0]]
+    t = (ref_t[answered] - ref_t[answered[0]]) * 1e-9
     info = json.loads(metadata.get('info', '{}'))
     info = {key: info.get(key) for key in INFO_KEYS + ('amplitude',)}
     info['config_path'] = metadata.get('config_path')

@@ -62,7 +62,7 @@ def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_E
 
     """
     t = np.asarray(t, dtype=float)
-    keep = t - t[0] >= settle if t.size else np.zeros(0, bool)
+    keep = t - t[0] >= settle - 1e-9 if t.size else np.zeros(0, bool)   # 1 ns slack
     if not np.any(keep):
         raise ValueError(f'no samples after the first {settle} s of settling')
     err = np.abs(np.asarray(r, float) - np.asarray(y, float))[keep]
