@@ -56,8 +56,6 @@ start-up logs one error line and exits with status 2.
 
 import math
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -237,20 +235,7 @@ class CompensatorNode(Node):
 
 def main(args=None):
     """Run the compensator node; exit status 2 on a bad parameter."""
-    if not node_params.init(args, CompensatorNode.NODE_NAME):
-        return node_params.EXIT_BAD_PARAMETER
-    node = node_params.create_node(CompensatorNode)
-    if node is None:
-        rclpy.try_shutdown()
-        return node_params.EXIT_BAD_PARAMETER
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return node_params.run_node(CompensatorNode, args)
 
 
 if __name__ == '__main__':

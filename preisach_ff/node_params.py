@@ -24,6 +24,7 @@ import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 import rclpy.logging
@@ -179,6 +180,33 @@ def create_node(node_class, *args, **kwargs):
     except ParameterException as err:
         rclpy.logging.get_logger(name).error(f'bad parameter: {err}')
     return None
+
+
+def run_node(node_class, args=None, until_done=False):
+    """
+    Run a node in the Jazzy ``main()`` pattern; return the process exit status.
+
+    ``rclpy.init``; construct (a bad parameter gives :data:`EXIT_BAD_PARAMETER`);
+    spin until Ctrl-C or external shutdown -- or, with ``until_done``, until the
+    node's ``finished`` future completes (status 0, else 1); destroy; try_shutdown.
+    """
+    if not init(args, getattr(node_class, 'NODE_NAME', node_class.__name__)):
+        return EXIT_BAD_PARAMETER
+    node = create_node(node_class)
+    if node is None:
+        rclpy.try_shutdown()
+        return EXIT_BAD_PARAMETER
+    try:
+        if until_done:
+            rclpy.spin_until_future_complete(node, node.finished)
+        else:
+            rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0 if not until_done or node.finished.done() else 1
 
 
 def qos(reliability='reliable', depth=10):

@@ -26,8 +26,6 @@ a bad value at start-up logs one error line and exits with status 2.
 
 import math
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -111,20 +109,7 @@ class PlantSimulatorNode(Node):
 
 def main(args=None):
     """Run the plant simulator node; exit status 2 on a bad parameter."""
-    if not node_params.init(args, PlantSimulatorNode.NODE_NAME):
-        return node_params.EXIT_BAD_PARAMETER
-    node = node_params.create_node(PlantSimulatorNode)
-    if node is None:
-        rclpy.try_shutdown()
-        return node_params.EXIT_BAD_PARAMETER
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return node_params.run_node(PlantSimulatorNode, args)
 
 
 if __name__ == '__main__':

@@ -22,10 +22,8 @@ reliable subscribers, up to :data:`ACK_TIMEOUT_S`), the node logs
 exits with 1 if interrupted before that, and 2 on a bad parameter.
 """
 
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -139,20 +137,7 @@ class ReferenceGeneratorNode(Node):
 
 def main(args=None):
     """Publish one reference run; exit 0 once complete (1 if interrupted, 2 bad parameter)."""
-    if not node_params.init(args, ReferenceGeneratorNode.NODE_NAME):
-        return node_params.EXIT_BAD_PARAMETER
-    node = node_params.create_node(ReferenceGeneratorNode)
-    if node is None:
-        rclpy.try_shutdown()
-        return node_params.EXIT_BAD_PARAMETER
-    try:
-        rclpy.spin_until_future_complete(node, node.finished)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0 if node.finished.done() else 1
+    return node_params.run_node(ReferenceGeneratorNode, args, until_done=True)
 
 
 if __name__ == '__main__':
