@@ -19,6 +19,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <!-- mcap / mcap-ros2-support have no rosdep key: installed from requirements.txt (PyPI). -->
 
   <test_depend>ament_flake8</test_depend>

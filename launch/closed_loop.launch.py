@@ -37,7 +37,7 @@ def generate_launch_description():
     compensator = Node(package='preisach_ff', executable='compensator',
                        name='compensator', parameters=[config], output='screen')
     recorder = Node(package='preisach_ff', executable='recorder', name='recorder',
-                    parameters=[{'output': output}], output='screen',
+                    parameters=[{'output': output, 'experiment': config}], output='screen',
                     condition=IfCondition(record))
     generator = Node(package='preisach_ff', executable='reference_generator',
                      name='reference_generator', parameters=[config], output='screen')

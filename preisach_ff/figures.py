@@ -139,13 +139,14 @@ def _fig8_and_modes(out, quick):
             gain = run.info['gain']
             err = np.abs(run.r[:, 0] - run.y[:, 0])
             if mode == 'discrete':
-                plots.plot_error_vs_frequency(axes[0, col], run.frequency, err, '|r - y|',
-                                              gain, 0.9)
+                plots.plot_error_vs_frequency(axes[0, col], run.t, run.frequency, err,
+                                              '|r - y|', gain, 0.9)
                 axes[0, col].set_title(f'({"ab"[col]}) {name}: $\\varepsilon(\\nu)$')
                 axes[1, col].plot(run.r[:, 0], run.y[:, 0], lw=0.6)
                 axes[1, col].set(xlabel='r', ylabel='y', title=f'({"cd"[col]}) {name}: (r, y)')
                 axes[1, col].grid(True, alpha=0.3)
-            plots.plot_error_vs_frequency(axes_m[col], run.frequency, err, f'{mode} |r - y|',
+            plots.plot_error_vs_frequency(axes_m[col], run.t, run.frequency, err,
+                                          f'{mode} |r - y|',
                                           gain if mode == 'continuous' else None, 0.9)
         axes_m[col].set_title(f'{name}: discrete vs continuous model')
     return [plots.save(fig, os.path.join(out, 'fig8_chirp.png')),

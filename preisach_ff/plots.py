@@ -25,9 +25,15 @@ def save(fig, path):
     return path
 
 
-def plot_error_vs_frequency(ax, frequency, error, label, gain=None, amplitude=None):
-    """Plot ``eps(nu) = |r - y|`` over the chirp frequency, with the section IV bound."""
-    sel = frequency > 0
+def plot_error_vs_frequency(ax, t, frequency, error, label, gain=None, amplitude=None):
+    """
+    Plot ``eps(nu) = |r - y|`` over the chirp frequency, with the section IV bound.
+
+    The first ``metrics.SETTLE_S`` of the run (the loop settling from ``u0``) is left
+    out, as in the metrics.
+    """
+    t, frequency, error = (np.asarray(a, dtype=float) for a in (t, frequency, error))
+    sel = (frequency > 0) & (t - t[0] >= metrics.SETTLE_S - 1e-9)
     ax.loglog(frequency[sel], np.maximum(error[sel], 1e-12), lw=0.6, label=label)
     if gain is not None and amplitude is not None:
         nu = np.logspace(np.log10(frequency[sel].min()), np.log10(frequency.max()), 100)
@@ -78,9 +84,10 @@ def plot_run(out_dir, t, r, u, y_model, y, frequency=None, gain=None, amplitude=
     if frequency is not None:
         frequency = np.asarray(frequency, dtype=float)
         fig, ax = plt.subplots(figsize=(7, 4))
-        plot_error_vs_frequency(ax, frequency, np.abs(r - y), '|r - y|', gain, amplitude)
-        ax.loglog(frequency, np.maximum(np.abs(r - y_model), 1e-12), lw=0.5, alpha=0.7,
-                  label='|r - y*|')
+        plot_error_vs_frequency(ax, t, frequency, np.abs(r - y), '|r - y|', gain, amplitude)
+        keep = t - t[0] >= metrics.SETTLE_S - 1e-9
+        ax.loglog(frequency[keep], np.maximum(np.abs(r - y_model)[keep], 1e-12), lw=0.5,
+                  alpha=0.7, label='|r - y*|')
         ax.legend(fontsize=7)
         ax.set_title(title)
         paths.append(save(fig, os.path.join(out_dir, 'error_vs_frequency.png')))
