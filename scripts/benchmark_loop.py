@@ -23,7 +23,7 @@ def main(argv=None):
     for name in ('uniform', 'gaussian'):
         params = config.load_file(config.packaged_config(f'paper_{name}_chirp.yaml'))
         for mode in ('discrete', 'continuous'):
-            for method in ('explicit', 'implicit'):
+            for method in ('implicit', 'explicit'):
                 run_params = simulation.apply_overrides(params, mode=mode, method=method,
                                                         mesh=args.mesh)
                 runs = [simulation.simulate(run_params) for _ in range(args.repeat)]
