@@ -9,13 +9,14 @@ reference generator runs; its exit with status 0 is the completion signal.
 After a short drain the other processes are stopped with SIGINT, and the
 collected samples -- the k-th reference, the k-th command, the k-th output,
 checked against the state's stamps -- give ``<out>/metrics.json`` and the
-figures, as ``preisach-ff simulate`` writes them for the offline loop.
+figures, as ``preisach-ff simulate`` writes them for the offline loop, and
+``<out>/samples.npz`` (the samples as seen on the wire: ``stamp_ns``, ``r``,
+``u``, ``y_model``, ``y``, ``channels``).
 
 Exit status: 0 on success, 1 when a node died, a wait timed out or samples
 went unanswered, 2 for a bad parameters file.
 """
 
-import argparse
 import os
 import re
 import sys
@@ -311,6 +312,8 @@ def _run_loop(params, config_path, out_dir, logs, env, procs, mon):
         'problems': problems,
     }
     results = write_results(out_dir, loop, config_path, extra=extra)
+    np.savez(os.path.join(out_dir, 'samples.npz'), stamp_ns=stamps, r=r, u=u,
+             y_model=y_model, y=y, channels=np.array(channels))
     print(f'{"topic":20s} {"messages":>9s}')
     for topic, count in zip(mon.TOPICS, counts):
         print(f'{topic:20s} {count:9d}')
@@ -319,14 +322,3 @@ def _run_loop(params, config_path, out_dir, logs, env, procs, mon):
     for problem in problems:
         print(f'preisach-ff demo: {problem}', file=sys.stderr)
     return 1 if problems else 0
-
-
-def main(argv=None):
-    """Run ``preisach-ff demo`` stand-alone (``python -m preisach_ff.demo``)."""
-    parser = add_arguments(argparse.ArgumentParser(
-        prog='preisach-ff demo', description=__doc__.strip().splitlines()[0]))
-    return run(parser.parse_args(argv))
-
-
-if __name__ == '__main__':
-    raise SystemExit(main())

@@ -53,9 +53,22 @@ def test_demo_metrics_recording_and_analysis_agree(ros_env, tmp_path):
         assert by_topic['/reference'] == by_topic['/commands'] == samples
         assert by_topic['/output'] == by_topic['/compensator/state'] == samples
         assert by_topic.get('/diagnostics', 0) >= 1
-        refs = [m.decoded_message.position[0]
-                for m in reader.iter_decoded_messages(topics=['/reference'])]
-    assert np.isclose(refs[0], 0.0) and len(refs) == samples
+        decoded = {}
+        for item in reader.iter_decoded_messages():
+            decoded.setdefault(item.channel.topic, []).append(item.decoded_message)
+    # field by field, the recording holds what the demo's monitor received on the wire
+    wire = np.load(out / 'samples.npz')
+    stamp = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in decoded['/reference']]
+    assert np.array_equal(stamp, wire['stamp_ns'])
+    assert all(list(m.name) == ['actuator'] for m in decoded['/reference'])
+    assert np.array_equal([list(m.position) for m in decoded['/reference']], wire['r'])
+    assert np.array_equal([list(m.data) for m in decoded['/commands']], wire['u'])
+    assert np.array_equal([[m.position[1]] for m in decoded['/compensator/state']],
+                          wire['y_model'])
+    assert np.array_equal([list(m.position) for m in decoded['/output']], wire['y'])
+    state_stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                    for m in decoded['/compensator/state']]
+    assert state_stamps == stamp
 
     # analyze on the live recording gives the live demo's metrics
     analyzed = tmp_path / 'analysis'
