@@ -17,6 +17,7 @@ gaps, saturation, compute time) and publishes them as a
 import array
 import collections
 import math
+import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -182,6 +183,28 @@ def create_node(node_class, *args, **kwargs):
     return None
 
 
+def help_requested(args=None):
+    """Return whether ``-h``/``--help`` is among the non-ROS arguments (default argv)."""
+    argv = sys.argv[1:] if args is None else list(args)[1:]
+    ours = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    return '-h' in ours or '--help' in ours
+
+
+def print_help(name, doc, params=()):
+    """Print a node's usage, its module docstring and its parameter schema."""
+    print(f'usage: ros2 run preisach_ff {name} [--ros-args --params-file FILE] '
+          '[--ros-args -p NAME:=VALUE ...]\n')
+    print(doc.strip())
+    if params:
+        print('\nparameters:')
+    for p in params:
+        bounds = '' if p.low is None else f', [{p.low:g}, {p.high:g}]'
+        choices = '' if p.choices is None else f', one of {"|".join(p.choices)}'
+        ro = ', read-only' if p.read_only else ''
+        print(f'  {p.name} ({p.kind}, default {p.default!r}{bounds}{choices}{ro})\n'
+              f'      {p.description}')
+
+
 def run_node(node_class, args=None, until_done=False):
     """
     Run a node in the Jazzy ``main()`` pattern; return the process exit status.
@@ -189,7 +212,12 @@ def run_node(node_class, args=None, until_done=False):
     ``rclpy.init``; construct (a bad parameter gives :data:`EXIT_BAD_PARAMETER`);
     spin until Ctrl-C or external shutdown -- or, with ``until_done``, until the
     node's ``finished`` future completes (status 0, else 1); destroy; try_shutdown.
+    ``-h``/``--help`` prints the node's docstring and parameters instead.
     """
+    if help_requested(args):
+        print_help(node_class.NODE_NAME, sys.modules[node_class.__module__].__doc__,
+                   config.SCHEMAS[node_class.NODE_NAME])
+        return 0
     if not init(args, getattr(node_class, 'NODE_NAME', node_class.__name__)):
         return EXIT_BAD_PARAMETER
     node = create_node(node_class)

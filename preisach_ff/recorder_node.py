@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from preisach_ff.node_params import help_requested, print_help
 from preisach_ff.recording import COMPRESSIONS, experiment_metadata, McapRecorder, METADATA_NAME
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
@@ -238,6 +239,9 @@ def main(args=None):
     still queued in the middleware; here a signal stops the spin loop instead, the queues
     are drained, the file is finalized, and only then is rclpy shut down.
     """
+    if help_requested(args):
+        print_help('recorder', __doc__)
+        return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())

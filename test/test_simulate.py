@@ -116,3 +116,14 @@ def test_figures_quick(tmp_path):
                             'beyond_discrete_vs_continuous.png', 'beyond_error_vs_gain.png'])
     for name in names:
         assert (tmp_path / name).stat().st_size > 10000
+
+
+@pytest.mark.parametrize('module, param', [('compensator_node', 'gain'),
+                                           ('plant_simulator_node', 'lag_time_constant'),
+                                           ('reference_generator_node', 'signal'),
+                                           ('recorder_node', 'compression')])
+def test_node_help(module, param):
+    proc = subprocess.run([sys.executable, '-m', f'preisach_ff.{module}', '--help'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith('usage: ros2 run preisach_ff') and param in proc.stdout
