@@ -52,9 +52,10 @@ def write_results(out_dir, run, config_path, extra=None):
     info = run.info
     for k, name in enumerate(run.channels):
         target = out_dir if k == 0 else os.path.join(out_dir, name)
-        title = f'{name}: ' + ', '.join(
-            f'{key}={info[key]:g}' if isinstance(info[key], float) else f'{info[key]}'
-            for key in ('density', 'mode', 'method', 'gain', 'mesh') if info.get(key) is not None)
+        known = {k: '?' if info.get(k) is None else f'{info[k]:g}' if k == 'gain'
+                 else info[k] for k in ('density', 'mode', 'method', 'gain', 'mesh')}
+        title = ('{channel}: {density} density, {mode} model, {method}, K={gain}, '
+                 'n={mesh}').format(channel=name, **known)
         plots.plot_run(target, run.t, run.r[:, k], run.u[:, k], run.y_model[:, k],
                        run.y[:, k], run.frequency, info.get('gain'), info.get('amplitude'),
                        title)

@@ -74,6 +74,10 @@ def plot_run(out_dir, t, r, u, y_model, y, frequency=None, gain=None, amplitude=
     axes[1].plot(t, u, label='u', lw=0.8, color='C3')
     axes[2].plot(t, r - y, label='r - y', lw=0.6)
     axes[2].plot(t, r - y_model, label='e = r - y*', lw=0.6)
+    settled = t - t[0] >= metrics.SETTLE_S - 1e-9
+    if np.any(settled):   # scale the errors past the settling from u0
+        peak = max(np.max(np.abs(r - y)[settled]), np.max(np.abs(r - y_model)[settled]))
+        axes[2].set_ylim(-1.1 * peak - 1e-12, 1.1 * peak + 1e-12)
     axes[2].set_xlabel('time (s)')
     for ax in axes:
         ax.grid(True, alpha=0.3)
