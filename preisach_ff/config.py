@@ -19,8 +19,8 @@ from .plant import Plant
 from .preisach import INITIAL_STATES, MODES, PreisachModel
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'load_file', 'validate',
-           'defaults', 'packaged_config', 'build_model', 'build_bank', 'build_plants',
-           'build_signal']
+           'defaults', 'packaged_config', 'build_weights', 'build_model', 'build_bank',
+           'build_plants', 'build_signal']
 
 
 class ConfigError(ValueError):
@@ -278,48 +278,46 @@ def load_file(path, base_dir=None):
     return result
 
 
-def build_model(values):
-    """Build the :class:`PreisachModel` that a node's parameters describe."""
+def build_weights(values):
+    """Build the validated hysteron weights that a node's parameters describe."""
     n, name = values['mesh'], values['density']
     if name == 'uniform':
-        weights = density.uniform(n)
-    elif name == 'gaussian':
-        weights = density.gaussian(n, values['density_mean'],
-                                   [values['density_cov'][:2], values['density_cov'][2:]])
-    else:
-        weights = density.load(name)
-        if weights.shape[0] != n:
-            raise ValueError(f'density file {name} is {weights.shape[0]} x '
-                             f'{weights.shape[0]}, but mesh is {n}')
-    return PreisachModel(weights, mode=values['mode'], u_range=values['input_range'],
+        return density.uniform(n)
+    if name == 'gaussian':
+        return density.gaussian(n, values['density_mean'],
+                                [values['density_cov'][:2], values['density_cov'][2:]])
+    weights = density.load(name)
+    if weights.shape[0] != n:
+        raise ValueError(f'density file {name} is {weights.shape[0]} x '
+                         f'{weights.shape[0]}, but mesh is {n}')
+    return weights
+
+
+def build_model(values, weights=None):
+    """Build the :class:`PreisachModel` of a node's parameters (``weights`` if built)."""
+    return PreisachModel(build_weights(values) if weights is None else weights,
+                         mode=values['mode'], u_range=values['input_range'],
                          y_range=values['output_range'], initial=values['initial_state'])
 
 
 def build_bank(values):
     """Build the compensator bank (one model per channel) from its parameters."""
-    model = build_model(values)
-    channels = {}
-    for name in values['channels']:
-        channel_model = PreisachModel(model.weights, mode=model.mode, u_range=model.u_range,
-                                      y_range=model.y_range, initial=values['initial_state'])
-        channels[name] = Compensator(
-            channel_model, values['gain'], method=values['method'],
-            max_step=values['max_step'], limits=values['command_limits'],
-            initial_command=values['initial_command'])
-    return CompensatorBank(channels)
+    weights = build_weights(values)
+    return CompensatorBank({
+        name: Compensator(build_model(values, weights), values['gain'],
+                          method=values['method'], max_step=values['max_step'],
+                          limits=values['command_limits'],
+                          initial_command=values['initial_command'])
+        for name in values['channels']})
 
 
 def build_plants(values):
     """Build one simulated :class:`Plant` per channel from its parameters."""
-    model = build_model(values)
-    plants = {}
-    for index, name in enumerate(values['channels']):
-        plants[name] = Plant(
-            PreisachModel(model.weights, mode=model.mode, u_range=model.u_range,
-                          y_range=model.y_range, initial=values['initial_state']),
-            lag_time_constant=values['lag_time_constant'], noise_std=values['noise_std'],
-            seed=values['seed'] + index)
-    return plants
+    weights = build_weights(values)
+    return {name: Plant(build_model(values, weights),
+                        lag_time_constant=values['lag_time_constant'],
+                        noise_std=values['noise_std'], seed=values['seed'] + index)
+            for index, name in enumerate(values['channels'])}
 
 
 def build_signal(values):

@@ -73,7 +73,7 @@ def _fig2(out, quick):
 
 def _weights(name, n):
     values = dict(config.defaults('compensator'), mesh=n, density=name)
-    return config.build_model(values).weights
+    return config.build_weights(values)
 
 
 def _fig4(out):
