@@ -88,7 +88,8 @@ class Compensator:
             raise TypeError('model must be a PreisachModel')
         self.model = model
         self._initial_memory = model.snapshot()
-        self._gain, self._method, self._max_step = 1.0, 'implicit', 1.0
+        self._scale = model.normalize()       # u = u_mid + u_half x, y = y_mid + y_half Y
+        self._u = None
         self.configure(gain=gain, method=method, max_step=max_step,
                        limits=model.u_range if limits is None else limits)
         self._u0 = _finite('initial_command', initial_command)
@@ -156,7 +157,9 @@ class Compensator:
             gain, method, max_step, limits)
         lo, hi = self.model.u_range
         self._lo, self._hi = max(self._limits[0], lo), min(self._limits[1], hi)
-        if hasattr(self, '_u') and not self._lo <= self._u <= self._hi:
+        u_mid, u_half = self._scale[:2]
+        self._x_lo, self._x_hi = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
+        if self._u is not None and not self._lo <= self._u <= self._hi:
             self._u = min(max(self._u, self._lo), self._hi)
             self._y = self.model.step(self._u)
 
@@ -238,18 +241,14 @@ class Compensator:
 
         Solved on the normalized plane by :meth:`PreisachModel.solve_normalized`.
         """
-        model = self.model
-        u_mid, u_half, y_mid, y_half = model.normalize()
+        u_mid, u_half, y_mid, y_half = self._scale
         if self._method == 'inverse':
             a, c, d = 0.0, 1.0, (r - y_mid) / y_half
         else:
             k = dt * self._gain
             a, c, d = 1.0, k * y_half / u_half, (self._u - u_mid + k * (r - y_mid)) / u_half
-        lo, hi = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
-        x = model.solve_normalized(a, c, d, lo, hi)
-        model.step_normalized(x)
-        self._u = self._lo if x == lo else self._hi if x == hi else u_mid + u_half * x
-        self._y = model.output
+        x = self.model.solve_normalized(a, c, d, self._x_lo, self._x_hi)
+        self._set(x, self.model.step_normalized(x))
 
     def _explicit(self, dt, r):
         """
@@ -258,21 +257,26 @@ class Compensator:
         Runs on the normalized plane (``x``, ``Y``): ``x += g (R - Y)`` with
         ``g = h K y_half / u_half`` is ``u += h K (r - y*)`` in physical units.
         """
-        model = self.model
-        u_mid, u_half, y_mid, y_half = model.normalize()
+        u_mid, u_half, y_mid, y_half = self._scale
         n = max(1, math.ceil(dt / self._max_step - 1e-9))
         g = dt / n * self._gain * y_half / u_half
         r0 = (self._r - y_mid) / y_half
         dr = (r - self._r) / (n * y_half)
         x, y = (self._u - u_mid) / u_half, (self._y - y_mid) / y_half
-        lo, hi = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
-        step = model.step_normalized
+        lo, hi = self._x_lo, self._x_hi
+        step = self.model.step_normalized
         for m in range(1, n + 1):
             x += g * (r0 + m * dr - y)
             x = lo if x < lo else hi if x > hi else x
             y = step(x)
-        self._u = self._lo if x == lo else self._hi if x == hi else u_mid + u_half * x
-        self._y = model.output
+        self._set(x, y)
+
+    def _set(self, x, y):
+        """Take the normalized input and output; a command at a limit is the limit itself."""
+        u_mid, u_half, y_mid, y_half = self._scale
+        self._u = (self._lo if x == self._x_lo else self._hi if x == self._x_hi
+                   else u_mid + u_half * x)
+        self._y = y_mid + y_half * y
 
 
 class CompensatorBank:
