@@ -11,10 +11,16 @@ import math
 
 import numpy as np
 
-__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound']
+__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound', 'settled']
 
 BAND_EDGES_HZ = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 SETTLE_S = 0.01
+
+
+def settled(t, settle=SETTLE_S):
+    """Return the mask of the samples after the first ``settle`` seconds (1 ns slack)."""
+    t = np.asarray(t, dtype=float)
+    return t - t[0] >= settle - 1e-9 if t.size else np.zeros(0, bool)
 
 
 def error_bound(frequency_hz, gain, amplitude, slope=1.0):
@@ -62,7 +68,7 @@ def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_E
 
     """
     t = np.asarray(t, dtype=float)
-    keep = t - t[0] >= settle - 1e-9 if t.size else np.zeros(0, bool)   # 1 ns slack
+    keep = settled(t, settle)
     if not np.any(keep):
         raise ValueError(f'no samples after the first {settle} s of settling')
     err = np.abs(np.asarray(r, float) - np.asarray(y, float))[keep]

@@ -33,7 +33,7 @@ def plot_error_vs_frequency(ax, t, frequency, error, label, gain=None, amplitude
     out, as in the metrics.
     """
     t, frequency, error = (np.asarray(a, dtype=float) for a in (t, frequency, error))
-    sel = (frequency > 0) & (t - t[0] >= metrics.SETTLE_S - 1e-9)
+    sel = (frequency > 0) & metrics.settled(t)
     ax.loglog(frequency[sel], np.maximum(error[sel], 1e-12), lw=0.6, label=label)
     if gain is not None and amplitude is not None:
         nu = np.logspace(np.log10(frequency[sel].min()), np.log10(frequency.max()), 100)
@@ -74,9 +74,9 @@ def plot_run(out_dir, t, r, u, y_model, y, frequency=None, gain=None, amplitude=
     axes[1].plot(t, u, label='u', lw=0.8, color='C3')
     axes[2].plot(t, r - y, label='r - y', lw=0.6)
     axes[2].plot(t, r - y_model, label='e = r - y*', lw=0.6)
-    settled = t - t[0] >= metrics.SETTLE_S - 1e-9
-    if np.any(settled):   # scale the errors past the settling from u0
-        peak = max(np.max(np.abs(r - y)[settled]), np.max(np.abs(r - y_model)[settled]))
+    keep = metrics.settled(t)
+    if np.any(keep):   # scale the errors past the settling from u0
+        peak = max(np.max(np.abs(r - y)[keep]), np.max(np.abs(r - y_model)[keep]))
         axes[2].set_ylim(-1.1 * peak - 1e-12, 1.1 * peak + 1e-12)
     axes[2].set_xlabel('time (s)')
     for ax in axes:
@@ -89,7 +89,6 @@ def plot_run(out_dir, t, r, u, y_model, y, frequency=None, gain=None, amplitude=
         frequency = np.asarray(frequency, dtype=float)
         fig, ax = plt.subplots(figsize=(7, 4))
         plot_error_vs_frequency(ax, t, frequency, np.abs(r - y), '|r - y|', gain, amplitude)
-        keep = t - t[0] >= metrics.SETTLE_S - 1e-9
         ax.loglog(frequency[keep], np.maximum(np.abs(r - y_model)[keep], 1e-12), lw=0.5,
                   alpha=0.7, label='|r - y*|')
         ax.legend(fontsize=7)
