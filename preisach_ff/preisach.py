@@ -341,52 +341,18 @@ class PreisachModel:
         return y
 
     # ------------------------------------------------------------------ branch solver
-    def solve(self, k, v, limits=None):
-        """
-        Solve ``u + k H[u] = v`` (or ``H[u] = v`` for ``k = inf``) along the branch.
-
-        The left side is taken along the monotone path from the present input, with
-        the wiping-out property, without changing the memory; it is non-decreasing in
-        ``u``, so the root is unique.  ``k = Delta t * K`` gives the backward-Euler step
-        of the control law (7), ``k = inf`` the exact inverse ``H^-1`` on the present
-        branch.  In discrete mode a root that falls on a relay jump is the jump's input.
-
-        Parameters
-        ----------
-        k : float
-            Non-negative weight of the model output, or ``math.inf``.
-        v : float
-            Right-hand side (physical units).
-        limits : (float, float), optional
-            Input bounds for the answer (default ``u_range``).
-
-        Returns
-        -------
-        float
-            The input ``u`` (physical units), within ``limits`` and ``u_range``.
-
-        """
-        if math.isinf(k):
-            a, c, d = 0.0, 1.0, (v - self._y_mid) / self._y_half
-        else:
-            scale = 0.5 * self._u_diff
-            a = 1.0
-            c = k * self._y_half / scale
-            d = (v - 0.5 * self._u_sum - k * self._y_mid) / scale
-        lo, hi = (-1.0, 1.0) if limits is None else (self._to_unit(b) for b in limits)
-        lo, hi = max(lo, -1.0), min(hi, 1.0)
-        if not (math.isfinite(d) and math.isfinite(c) and c >= 0.0 and lo <= hi):
-            raise ValueError(f'cannot solve the branch with k={k!r}, v={v!r}, '
-                             f'limits={limits!r}')
-        return self._from_unit(self.solve_normalized(a, c, d, lo, hi))
-
     def solve_normalized(self, a, c, d, lo=-1.0, hi=1.0):
         """
         Solve ``a x + c Y(x) = d`` on the normalized plane, ``lo <= x <= hi``.
 
-        The hot path of :meth:`solve` (``a`` is 1, or 0 for the inverse; ``c >= 0``;
-        no validation).  The branches from the present input are walked cell by
-        cell; wiped-out reversal points are popped only virtually.
+        ``Y(x)`` is the output the model would give if the input moved from its
+        present value to ``x`` (with the wiping-out property); the memory is not
+        changed.  For ``a >= 0``, ``c >= 0`` the left side is non-decreasing in
+        ``x``, so the root is unique: ``a = 1``, ``c = dt K y_half / u_half`` is the
+        backward-Euler step of the control law (7), ``a = 0``, ``c = 1`` the exact
+        inverse ``H^-1`` on the present branch.  The branches are walked cell by
+        cell (a quadratic per cell in continuous mode); in discrete mode a root on
+        a relay jump is the jump's input.  No validation: the integrators' hot path.
         """
         return min(max(self._solve_walk(a, c, d, lo, hi), lo), hi)
 

@@ -274,3 +274,37 @@ def test_numerical_core_imports_without_ros():
             'import preisach_ff.signals, preisach_ff.config, preisach_ff.simulation\n'
             'import preisach_ff.metrics, preisach_ff.plant\n')
     subprocess.run([sys.executable, '-c', code], check=True)
+
+
+@pytest.mark.parametrize('mode', ['discrete', 'continuous'])
+def test_branch_solver_roots(mode):
+    """solve_normalized: x + c Y(x) = d (backward Euler) and Y(x) = r (inverse) on the branch."""
+    rng = np.random.default_rng(9)
+    model = PreisachModel(gaussian(60, (0.2, -0.2), [[0.15, 0.05], [0.05, 0.15]]), mode=mode)
+    for _ in range(300):
+        model.step(rng.uniform(-1.1, 1.1))
+        before = model.snapshot()
+        c, d = 10 ** rng.uniform(-3, 3), rng.uniform(-5, 5)
+        x = model.solve_normalized(1.0, c, d)
+        assert model.snapshot() == before            # the memory is only read
+        target = rng.uniform(-1.0, 1.0)
+        x_inv = model.solve_normalized(0.0, 1.0, target)
+        y = model.step_normalized(x)
+        model.restore(before)
+        y_inv = model.step_normalized(x_inv)
+        model.restore(before)
+        if mode == 'continuous':
+            if -1.0 < x < 1.0:
+                assert abs(x + c * y - d) <= 1e-11 * (1 + abs(d))
+            if -1.0 < x_inv < 1.0:
+                assert abs(y_inv - target) <= 1e-12
+        else:   # a staircase: x + c Y - d changes sign at the root, along the motion
+            x0, y0 = before['u'], before['y']
+            rising = x0 + c * y0 < d
+            near = x - 1e-9 if rising else x + 1e-9
+            if (near > x0) if rising else (near < x0):
+                y_near = model.step_normalized(near)
+                model.restore(before)
+                assert (near + c * y_near < d) == rising
+            if -1.0 < x < 1.0:
+                assert (x + c * y >= d) == rising or x + c * y == d
