@@ -16,7 +16,7 @@ import numpy as np
 from .recording import METADATA_NAME
 from .simulation import INFO_KEYS, Run
 
-__all__ = ['RecordingError', 'TOPICS', 'load', 'chirp_frequency']
+__all__ = ['RecordingError', 'TOPICS', 'load', 'pair', 'chirp_frequency']
 
 TOPICS = {'reference': 'reference', 'commands': 'commands', 'output': 'output',
           'state': 'compensator/state'}
@@ -85,6 +85,31 @@ def _stamp(msg):
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+def pair(refs, states, outputs, channels):
+    """
+    Pair the messages of a run; return ``(stamps_ns, r, u, y_model, y)``.
+
+    ``refs``, ``states`` and ``outputs`` are ``(stamp_ns, names, positions)`` of
+    the reference, the compensator state and the plant output, in order.  A
+    reference pairs with the state of its stamp (which carries ``u`` and ``y*``);
+    the k-th answered reference takes the k-th output (the output answers the
+    command, which has no stamp).  Unanswered references are left out.
+    """
+    by_stamp = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
+    answered = [(stamp, dict(zip(names, pos))) for stamp, names, pos in refs
+                if stamp in by_stamp][:len(outputs)]
+    shape = (len(answered), len(channels))
+    r, u, y_model, y = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
+    for row, ((stamp, ref), (_, names, pos)) in enumerate(zip(answered, outputs)):
+        state, out = by_stamp[stamp], dict(zip(names, pos))
+        for j, name in enumerate(channels):
+            r[row, j] = ref[name]
+            u[row, j] = state[f'{name}/command']
+            y_model[row, j] = state[f'{name}/model_output']
+            y[row, j] = out[name]
+    return np.array([stamp for stamp, _ in answered], dtype=np.int64), r, u, y_model, y
+
+
 def chirp_frequency(t, r):
     """
     Return the instantaneous frequency of a linear chirp from its zero crossings.
@@ -133,31 +158,19 @@ def load(path, chirp=None):
     missing = [TOPICS[role] for role in ('reference', 'state', 'output') if not by_role[role]]
     if missing:
         raise RecordingError(f'{path}: recording lacks {", ".join(missing)}; read {read}')
-    refs = [m for _, m in sorted(by_role['reference'], key=lambda item: item[0])]
-    channels = list(refs[0].name)
-    states = {}
-    for _, msg in by_role['state']:
-        states[_stamp(msg)] = dict(zip(msg.name, msg.position))
-    outputs = [m for _, m in sorted(by_role['output'], key=lambda item: item[0])]
-    ref_t = np.array([_stamp(m) for m in refs], dtype=np.int64)
-    answered = [k for k, stamp in enumerate(ref_t) if stamp in states]
-    if not answered or len(outputs) < len(answered):
-        raise RecordingError(f'{path}: {len(answered)} of {len(refs)} references have a '
+    refs, states, outputs = (
+        [(_stamp(m), list(m.name), list(m.position))
+         for _, m in sorted(by_role[role], key=lambda item: item[0])]
+        for role in ('reference', 'state', 'output'))
+    channels = refs[0][1]
+    stamps, r, u, y_model, y = pair(refs, states, outputs, channels)
+    with_state = len({s for s, _, _ in refs} & {s for s, _, _ in states})
+    if not with_state or len(stamps) < with_state:
+        raise RecordingError(f'{path}: {with_state} of {len(refs)} references have a '
                              f'compensator state and {len(outputs)} outputs were recorded; '
                              f'cannot pair them (read {read})')
-    rows = len(answered)
-    shape = (rows, len(channels))
-    r, u, y_model, y = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
-    for row, k in enumerate(answered):
-        ref = dict(zip(refs[k].name, refs[k].position))
-        state = states[ref_t[k]]
-        out = dict(zip(outputs[row].name, outputs[row].position))
-        for j, name in enumerate(channels):
-            r[row, j] = ref[name]
-            u[row, j] = state[f'{name}/command']
-            y_model[row, j] = state[f'{name}/model_output']
-            y[row, j] = out[name]
-    t = (ref_t[answered] - ref_t[answered[0]]) * 1e-9
+    rows = len(stamps)
+    t = (stamps - stamps[0]) * 1e-9
     info = json.loads(metadata.get('info', '{}'))
     info = {key: info.get(key) for key in INFO_KEYS + ('amplitude',)}
     info['config_path'] = metadata.get('config_path')

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from . import config, processes, signals
+from . import analysis, config, processes, signals
 
 __all__ = ['add_arguments', 'run', 'DemoError']
 
@@ -174,21 +174,10 @@ def _arrays(mon, channels):
     if len(set(counts.values())) != 1:
         problems.append('message counts differ: ' + ', '.join(
             f'{k} {v}' for k, v in counts.items()))
-    ref_by_stamp = {stamp: dict(zip(names, pos)) for stamp, names, pos in refs}
-    n = min(len(states), len(commands), len(outputs))
-    unanswered = len(set(ref_by_stamp) - {s for s, _, _ in states})
+    stamps, r, u, y_model, y = analysis.pair(refs, states, outputs, channels)
+    unanswered = len(refs) - len(stamps)
     if unanswered:
-        problems.append(f'{unanswered} reference samples got no command')
-    rows = [k for k in range(n) if states[k][0] in ref_by_stamp]
-    if len(rows) < n:
-        problems.append(f'{n - len(rows)} states do not match a reference stamp')
-    stamps = np.array([states[k][0] for k in rows], dtype=np.int64)
-    r = np.array([[ref_by_stamp[states[k][0]][c] for c in channels] for k in rows])
-    u = np.array([commands[k] for k in rows])
-    y_model = np.array([[states[k][2][states[k][1].index(f'{c}/model_output')]
-                         for c in channels] for k in rows])
-    y = np.array([[dict(zip(outputs[k][1], outputs[k][2]))[c] for c in channels]
-                  for k in rows])
+        problems.append(f'{unanswered} reference samples got no state and output')
     return stamps, r, u, y_model, y, problems
 
 
