@@ -20,7 +20,7 @@ export PYTHONUNBUFFERED := 1
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 unexport ROS_LOCALHOST_ONLY
 
-.PHONY: venv lint test demo clean
+.PHONY: venv lint test test-fast demo clean
 
 venv: $(VENV)/.stamp
 
@@ -45,6 +45,11 @@ lint: venv
 test: venv
 	@mkdir -p $(ROS_LOG_DIR)
 	$(VENV)/bin/pytest -p no:cacheprovider test
+
+# Everything but the tests that start ROS processes (marker ``ros``).
+test-fast: venv
+	@mkdir -p $(ROS_LOG_DIR)
+	$(VENV)/bin/pytest -p no:cacheprovider -m 'not ros' test
 
 demo: venv
 	@mkdir -p $(ROS_LOG_DIR) build/demo

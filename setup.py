@@ -2,14 +2,16 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import setup
 
 package_name = 'preisach_ff'
+# The layers, each importing only those before it (docs/architecture.md).
+SUBPACKAGES = ('core', 'experiment', 'io', 'ros', 'app')
 
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    packages=[package_name] + [f'{package_name}.{sub}' for sub in SUBPACKAGES],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -28,11 +30,11 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'preisach-ff = preisach_ff.cli:main',
-            'compensator = preisach_ff.compensator_node:main',
-            'plant_simulator = preisach_ff.plant_simulator_node:main',
-            'reference_generator = preisach_ff.reference_generator_node:main',
-            'recorder = preisach_ff.recorder_node:main',
+            'preisach-ff = preisach_ff.app.cli:main',
+            'compensator = preisach_ff.ros.compensator_node:main',
+            'plant_simulator = preisach_ff.ros.plant_simulator_node:main',
+            'reference_generator = preisach_ff.ros.reference_generator_node:main',
+            'recorder = preisach_ff.ros.recorder_node:main',
         ],
     },
 )

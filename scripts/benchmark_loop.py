@@ -9,7 +9,7 @@ One channel, the paper's mesh (n = 400) and K = 6000, for the explicit method
 
 import argparse
 
-from preisach_ff import config, simulation
+from preisach_ff.experiment import schema, simulation
 
 
 def main(argv=None):
@@ -21,7 +21,7 @@ def main(argv=None):
     print('| density | mode | method | wall time (s) | real-time factor | max abs(r - y) |')
     print('|---|---|---|---:|---:|---:|')
     for name in ('uniform', 'gaussian'):
-        params = config.load_file(config.packaged_config(f'paper_{name}_chirp.yaml'))
+        params = schema.load_file(schema.packaged_config(f'paper_{name}_chirp.yaml'))
         for mode in ('discrete', 'continuous'):
             for method in ('implicit', 'explicit'):
                 run_params = simulation.apply_overrides(params, mode=mode, method=method,

@@ -12,8 +12,8 @@ import math
 import time
 
 import numpy as np
-from preisach_ff import density
-from preisach_ff.preisach import PreisachModel
+from preisach_ff.core import density
+from preisach_ff.core.preisach import PreisachModel
 
 
 def chirp_input(seconds, rate=10000.0):

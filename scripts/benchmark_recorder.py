@@ -2,7 +2,7 @@
 """
 Benchmark the MCAP recorder: sustained messages/s with nothing lost.
 
-For each rate, a recorder process (``python -m preisach_ff.recorder_node``) and one
+For each rate, a recorder process (``python -m preisach_ff.ros.recorder_node``) and one
 publisher process (this script with ``--publisher``) run in a private, localhost-only
 ROS domain.  The publisher waits until the recorder has subscribed to all of its K
 ``sensor_msgs/JointState`` topics, publishes one message per topic every 1/R s for D
@@ -25,7 +25,7 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from preisach_ff import processes  # noqa: E402
+from preisach_ff.app import processes  # noqa: E402
 
 
 def _topics(count):
@@ -85,7 +85,7 @@ def run_one(args, rate, workdir):
     output = os.path.join(workdir, f'bench-{int(rate)}.mcap')
     topics = '[' + ', '.join(f"'{t}'" for t in _topics(args.topics)) + ']'
     recorder = processes.start(
-        [sys.executable, '-m', 'preisach_ff.recorder_node', '--ros-args',
+        [sys.executable, '-m', 'preisach_ff.ros.recorder_node', '--ros-args',
          '-p', f'topics:={topics}', '-p', f'output:={output}',
          '-p', f'compression:={args.compression}'],
         env, os.path.join(workdir, f'recorder-{int(rate)}.log'))

@@ -34,7 +34,7 @@ import yaml
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from preisach_ff import processes  # noqa: E402
+from preisach_ff.app import processes  # noqa: E402
 
 ECHO = os.path.join(REPO, 'test', 'helpers', 'echo_node.py')
 
@@ -165,21 +165,21 @@ def _stats(latency):
 
 def run_once(method, args, work):
     """Run one benchmark; return a dict of results."""
-    from preisach_ff import config
+    from preisach_ff.experiment import build, schema
 
     tag = f'{method}'
     params = os.path.join(work, f'{tag}.yaml')
     write_params(params, args.config, method, args.max_step, args.duration, args.rate)
-    values = config.load_file(params)
+    values = schema.load_file(params)
     domain = processes.pick_domain_id()
     env = processes.ros_environment(domain, os.path.join(work, f'ros_home_{tag}'))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_LOG_DIR', env['ROS_LOG_DIR'])
-    drv = Driver(domain, config.build_signal(values['reference_generator']), args.rate,
+    drv = Driver(domain, build.build_signal(values['reference_generator']), args.rate,
                  args.duration, values['compensator']['channels'])
     procs = []
     try:
-        for name, argv in (('compensator', ['-m', 'preisach_ff.compensator_node', '--ros-args',
+        for name, argv in (('compensator', ['-m', 'preisach_ff.ros.compensator_node', '--ros-args',
                                             '--params-file', params]),
                            ('echo', [ECHO])):
             procs.append(processes.start([sys.executable, *argv], env,

@@ -15,7 +15,7 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from preisach_ff import processes  # noqa: E402
+from preisach_ff.app import processes  # noqa: E402
 
 
 @pytest.fixture

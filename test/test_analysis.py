@@ -8,15 +8,18 @@ import sys
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
-from preisach_ff import analysis, config, simulation
-from preisach_ff.recording import McapRecorder, RUN_TOPICS
+from preisach_ff.core import metrics
+from preisach_ff.experiment import build, schema, simulation
+from preisach_ff.experiment.contract import TOPICS
+from preisach_ff.io import run_reader
+from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, '-m', 'preisach_ff.cli', *args],
+    return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', *args],
                           capture_output=True, text=True, timeout=600)
 
 
@@ -35,7 +38,8 @@ def test_simulate_recording_is_a_ros2_mcap(simulated):
         reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == 'ros2'
         summary = reader.get_summary()
-        assert {c.topic for c in summary.channels.values()} == {t for t, _ in RUN_TOPICS}
+        topics = {c.topic for c in summary.channels.values()}
+        assert topics == {t.recorded for t in TOPICS.values()}
         assert all(s.encoding == 'ros2msg' for s in summary.schemas.values())
         assert set(summary.statistics.channel_message_counts.values()) == {3001}
         first = next(reader.iter_decoded_messages(topics=['/compensator/state']))
@@ -64,10 +68,10 @@ def test_analyze_reproduces_simulate_metrics(simulated, tmp_path):
 
 def test_chirp_frequency_is_recovered_from_the_reference():
     t = np.arange(0, 10001) / 1000.0
-    chirp = config.build_signal(config.validate('reference_generator', {}))
-    freq = analysis.chirp_frequency(t, chirp(t))
+    chirp = build.build_signal(schema.validate('reference_generator', {}))
+    freq = metrics.chirp_frequency(t, chirp(t))
     assert np.max(np.abs(freq - chirp.frequency(t))) < 1e-3
-    assert analysis.chirp_frequency(t, np.sin(2 * np.pi * t)) is None
+    assert metrics.chirp_frequency(t, np.sin(2 * np.pi * t)) is None
 
 
 def test_missing_topic_is_named(tmp_path, simulated):
@@ -75,14 +79,15 @@ def test_missing_topic_is_named(tmp_path, simulated):
     with open(simulated / 'run.mcap', 'rb') as f, \
             McapRecorder(tmp_path / 'no_output.mcap') as rec:
         reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages():
+        for msg_schema, channel, message in reader.iter_messages():
             if channel.topic == '/output':
                 continue
-            rec.add_channel(channel.topic, schema.name)
+            rec.add_channel(channel.topic, msg_schema.name)
             rec.write(channel.topic, message.data, message.log_time, message.publish_time)
     proc = cli('analyze', str(tmp_path / 'no_output.mcap'))
     assert proc.returncode == 1
-    assert 'lacks output' in proc.stderr and '/reference: 3001' in proc.stderr
+    assert 'lacks /output' in proc.stderr
+    assert '/reference (sensor_msgs/msg/JointState): 3001' in proc.stderr
 
 
 def test_truncated_recording_is_reported(tmp_path, simulated):
@@ -101,9 +106,9 @@ def test_unreadable_recording(tmp_path):
 
 
 def test_recording_round_trips_the_run(simulated):
-    params = config.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
+    params = schema.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
     run = simulation.simulate(simulation.apply_overrides(params, mesh=100))
-    back = analysis.load(simulated / 'run.mcap')
+    back = run_reader.load(simulated / 'run.mcap')
     for name in ('r', 'u', 'y_model', 'y'):
         assert np.array_equal(getattr(back, name), getattr(run, name)), name
     assert np.allclose(back.t, run.t, atol=1e-9)

@@ -61,7 +61,10 @@ def test_install_tree(install):
     configs = sorted(p.name for p in (share / 'config').glob('*.yaml'))
     assert configs == sorted(n for n in os.listdir(os.path.join(REPO_ROOT, 'config'))
                              if n.endswith('.yaml'))
-    assert (_site_packages(install) / 'preisach_ff' / 'compensator_node.py').is_file()
+    package = _site_packages(install) / 'preisach_ff'
+    for sub in ('core', 'experiment', 'io', 'ros', 'app'):
+        assert (package / sub / '__init__.py').is_file(), sub
+    assert (package / 'ros' / 'compensator_node.py').is_file()
 
 
 @pytest.mark.ros

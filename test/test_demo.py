@@ -18,7 +18,7 @@ KEYS = ('config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step',
 
 
 def cli(*args, env=None, cwd=None):
-    return subprocess.run([sys.executable, '-m', 'preisach_ff.cli', *args], env=env,
+    return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', *args], env=env,
                           cwd=cwd, capture_output=True, text=True, timeout=300)
 
 

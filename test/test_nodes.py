@@ -13,7 +13,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
 import numpy as np
-from preisach_ff import config
+from preisach_ff.experiment import build, schema
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -98,7 +98,7 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     """Every reference gets one command; errors equal the offline simulation's."""
     params = write_params(tmp_path / 'p.yaml', reference_generator={
         'duration': 1.5, 'start_delay': 0.5})
-    values = config.load_file(params)
+    values = schema.load_file(params)
     total = round(1.5 * 1000.0) + 1
     refs = harness.collect(JointState, 'reference')
     commands = harness.collect(Float64MultiArray, 'commands')
@@ -132,14 +132,14 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     u = np.array([m.data[0] for m in commands])
     assert np.array_equal(u, [state_value(m, 'actuator/command') for m in states])
     r = np.array([m.position[0] for m in refs])
-    signal = config.build_signal(values['reference_generator'])
+    signal = build.build_signal(values['reference_generator'])
     assert np.allclose(r, signal(np.arange(total) / 1000.0), rtol=0, atol=1e-12)
     y_model = np.array([state_value(m, 'actuator/model_output') for m in states])
     y = np.array([m.position[0] for m in outputs])
 
     # Offline: the same samples through the core bank and plant.
-    bank = config.build_bank(values['compensator'])
-    plant = config.build_plants(values['plant_simulator'])['actuator']
+    bank = build.build_bank(values['compensator'])
+    plant = build.build_plants(values['plant_simulator'])['actuator']
     times = (np.array(ref_stamps) - ref_stamps[0]) * 1e-9
     u_off, ym_off, y_off = [], [], []
     for t, rk in zip(times, r):
@@ -205,7 +205,7 @@ def test_live_parameters(harness, ros_process, tmp_path):
     assert not bad.successful and 'read-only' in bad.reason
 
     # Explicit with a step beyond the stability limit K h A+ < 2: refused, says unstable.
-    comp = config.build_bank(config.load_file(params)['compensator']).channels['actuator']
+    comp = build.build_bank(schema.load_file(params)['compensator']).channels['actuator']
     h_max = 2.0 / (3000.0 * comp.model.max_slope())
     result = harness.call(SetParametersAtomically, '/compensator/set_parameters_atomically',
                           SetParametersAtomically.Request(parameters=[

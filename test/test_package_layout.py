@@ -1,27 +1,107 @@
-"""Checks on the package manifest and an rclpy-free import of preisach_ff."""
+"""The package manifest and the layering of ``preisach_ff`` (docs/architecture.md)."""
 
+import ast
 import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
 from lint_paths import REPO_ROOT
+import pytest
 
-BLOCK_RCLPY = """
-import sys
-
-
-class _Block:
-    def find_spec(self, name, path=None, target=None):
-        if name == 'rclpy' or name.startswith('rclpy.'):
-            raise ImportError('rclpy is blocked in this test')
-        return None
+#: The layers, lowest first: a module may import its own layer and those before it.
+LAYERS = ('core', 'experiment', 'io', 'ros', 'app')
+#: Layers below ``ros``: importable with rclpy (and every ROS Python package) blocked.
+ROS_FREE = ('core', 'experiment', 'io')
+PACKAGE = os.path.join(REPO_ROOT, 'preisach_ff')
 
 
-sys.meta_path.insert(0, _Block())
-import preisach_ff
-print(preisach_ff.__version__)
-"""
+def _modules():
+    """Yield ``(layer, dotted module name, path)`` of every module in a layer."""
+    for layer in LAYERS:
+        for name in sorted(os.listdir(os.path.join(PACKAGE, layer))):
+            if name.endswith('.py'):
+                module = f'preisach_ff.{layer}.{name[:-3]}'.replace('.__init__', '')
+                yield layer, module, os.path.join(PACKAGE, layer, name)
+
+
+def _imported_layers(module, path):
+    """Return the package layers that ``module`` imports (module level and functions)."""
+    with open(path) as f:
+        tree = ast.parse(f.read(), path)
+    package = module.split('.')
+    if not path.endswith('__init__.py'):
+        package = package[:-1]
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - node.level + 1]
+                target = base + (node.module.split('.') if node.module else [])
+                if len(target) == 1:   # ``from .. import x`` names submodules
+                    target = target + [node.names[0].name]
+            else:
+                target = (node.module or '').split('.')
+            names = [target]
+        elif isinstance(node, ast.Import):
+            names = [alias.name.split('.') for alias in node.names]
+        else:
+            continue
+        for target in names:
+            if target[0] == 'preisach_ff' and len(target) > 1 and target[1] in LAYERS:
+                found.add(target[1])
+    return found
+
+
+def test_every_module_is_in_a_layer():
+    stray = [n for n in os.listdir(PACKAGE) if n.endswith('.py') and n != '__init__.py']
+    assert stray == []
+    assert set(LAYERS) <= set(os.listdir(PACKAGE))
+
+
+@pytest.mark.parametrize('layer, module, path', list(_modules()),
+                         ids=[m for _, m, _ in _modules()])
+def test_imports_only_downward(layer, module, path):
+    allowed = set(LAYERS[:LAYERS.index(layer) + 1])
+    upward = _imported_layers(module, path) - allowed
+    assert not upward, f'{module} imports the higher layer(s) {sorted(upward)}'
+
+
+def test_layer_check_catches_an_upward_import(tmp_path):
+    bad = tmp_path / 'bad.py'
+    bad.write_text('from ..app import cli\n\n\ndef f():\n    from ..ros import params\n')
+    assert _imported_layers('preisach_ff.core.bad', str(bad)) == {'app', 'ros'}
+
+
+def test_lower_layers_import_without_ros():
+    modules = [m for layer, m, _ in _modules() if layer in ROS_FREE]
+    code = ('import importlib, sys\n'
+            'class Block:\n'
+            '    def find_spec(self, name, path=None, target=None):\n'
+            '        top = name.split(".")[0]\n'
+            '        if top in ("rclpy", "rosidl_runtime_py", "launch", "launch_ros") or \\\n'
+            '                top.endswith("_msgs") or top.endswith("_srvs"):\n'
+            '            raise ImportError("ROS blocked: " + name)\n'
+            'sys.meta_path.insert(0, Block())\n'
+            f'for m in {modules!r}:\n'
+            '    importlib.import_module(m)\n'
+            'print(len(sys.modules))\n')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert len(modules) >= 12
+
+
+def test_setup_lists_every_subpackage():
+    code = ('import runpy, setuptools\n'
+            'seen = {}\n'
+            'setuptools.setup = lambda **kw: seen.update(kw)\n'
+            'runpy.run_path("setup.py")\n'
+            'print(" ".join(seen["packages"]))\n')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert set(proc.stdout.split()) == {'preisach_ff'} | {f'preisach_ff.{x}' for x in LAYERS}
 
 
 def test_package_xml_format3():
@@ -29,7 +109,6 @@ def test_package_xml_format3():
     assert root.tag == 'package'
     assert root.get('format') == '3'
     assert root.findtext('name') == 'preisach_ff'
-    assert root.findtext('version') == '0.1.0'
     assert root.findtext('license') == 'Apache-2.0'
     assert root.find('maintainer').get('email')
     exec_deps = {e.text for e in root.findall('exec_depend')}
@@ -46,12 +125,10 @@ def test_package_xml_catkin_pkg():
     assert pkg.package_format == 3
 
 
-def test_import_without_rclpy():
-    out = subprocess.run(
-        [sys.executable, '-c', BLOCK_RCLPY], cwd=REPO_ROOT,
-        capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == '0.1.0'
+def test_package_xml_version_matches_the_package():
+    root = ET.parse(os.path.join(REPO_ROOT, 'package.xml')).getroot()
+    import preisach_ff
+    assert root.findtext('version') == preisach_ff.__version__
 
 
 def test_ament_resource_marker():

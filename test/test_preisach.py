@@ -2,12 +2,10 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
-from preisach_ff import density
-from preisach_ff.preisach import gaussian, PreisachModel, uniform
+from preisach_ff.core import density
+from preisach_ff.core.preisach import gaussian, PreisachModel, uniform
 import pytest
 
 
@@ -261,19 +259,6 @@ def test_paper_mesh_has_80200_hysterons():
     w = uniform(400)
     assert np.count_nonzero(w) == 80200
     assert w.sum() == pytest.approx(1.0)
-
-
-def test_numerical_core_imports_without_ros():
-    code = ('import sys\n'
-            'class Block:\n'
-            '    def find_spec(self, name, path=None, target=None):\n'
-            '        if name.split(".")[0] in ("rclpy", "rosidl_runtime_py"):\n'
-            '            raise ImportError("ROS blocked: " + name)\n'
-            'sys.meta_path.insert(0, Block())\n'
-            'import preisach_ff.preisach, preisach_ff.density, preisach_ff.compensator\n'
-            'import preisach_ff.signals, preisach_ff.config, preisach_ff.simulation\n'
-            'import preisach_ff.metrics, preisach_ff.plant\n')
-    subprocess.run([sys.executable, '-c', code], check=True)
 
 
 @pytest.mark.parametrize('mode', ['discrete', 'continuous'])

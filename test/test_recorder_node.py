@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
-from preisach_ff import processes
+from preisach_ff.app import processes
 import pytest
 from rclpy.serialization import serialize_message
 
@@ -39,7 +39,7 @@ TYPES = {'/reference': 'sensor_msgs/msg/JointState',
 
 def recorder_argv(output, *params):
     """Return the command line of a recorder writing to ``output``."""
-    argv = [sys.executable, '-m', 'preisach_ff.recorder_node', '--ros-args',
+    argv = [sys.executable, '-m', 'preisach_ff.ros.recorder_node', '--ros-args',
             '-p', f'output:={output}']
     for param in params:
         argv += ['-p', param]
@@ -166,7 +166,7 @@ def test_sigkill_loses_at_most_one_chunk(ros_env, ros_process, tmp_path):
 @pytest.mark.parametrize('param', ['output:=/proc/no_such_dir/run.mcap',
                                    'compression:=gzip'])
 def test_bad_output_or_parameter_exits_1(ros_process, tmp_path, param):
-    argv = [sys.executable, '-m', 'preisach_ff.recorder_node', '--ros-args', '-p', param]
+    argv = [sys.executable, '-m', 'preisach_ff.ros.recorder_node', '--ros-args', '-p', param]
     proc = ros_process(argv, name='recorder')
     assert proc.wait(timeout=TIMEOUT) == 1
     errors = [line for line in log_text(tmp_path, 'recorder').splitlines() if 'ERROR' in line]

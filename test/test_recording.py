@@ -15,8 +15,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap_ros2.decoder import DecoderFactory
-from preisach_ff import recording
-from preisach_ff.recording import McapRecorder
+from preisach_ff.io import mcap_writer
+from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -107,47 +107,48 @@ def write_file(path, count=20, **kwargs):
 
 
 def test_module_imports_without_rclpy():
-    code = 'import sys, preisach_ff.recording; assert "rclpy" not in sys.modules'
+    code = ('import sys, preisach_ff.io.mcap_writer, preisach_ff.io.runfile\n'
+            'assert "rclpy" not in sys.modules')
     subprocess.run([sys.executable, '-c', code], check=True)
 
 
 def test_message_definition_like_rosbag2():
-    text = recording.message_definition('sensor_msgs/msg/JointState')
+    text = mcap_writer.message_definition('sensor_msgs/msg/JointState')
     with open(os.path.join(sys.prefix, 'share', 'sensor_msgs', 'msg', 'JointState.msg')) as f:
         own = f.read()
     assert text.startswith(own + '\n' + SEPARATOR + '\nMSG: std_msgs/Header\n')
     assert f'\n{SEPARATOR}\nMSG: builtin_interfaces/Time\n' in text
     assert text.count(SEPARATOR) == 2
-    assert recording.message_definition('sensor_msgs/JointState') == text
+    assert mcap_writer.message_definition('sensor_msgs/JointState') == text
 
-    text = recording.message_definition('diagnostic_msgs/msg/DiagnosticArray')
+    text = mcap_writer.message_definition('diagnostic_msgs/msg/DiagnosticArray')
     deps = re.findall(r'^MSG: (\S+)$', text, re.M)
     assert deps == ['diagnostic_msgs/DiagnosticStatus', 'diagnostic_msgs/KeyValue',
                     'std_msgs/Header', 'builtin_interfaces/Time']
     assert text.count(SEPARATOR) == 4
-    text = recording.message_definition('std_msgs/msg/Float64MultiArray')
+    text = mcap_writer.message_definition('std_msgs/msg/Float64MultiArray')
     assert re.findall(r'^MSG: (\S+)$', text, re.M) == [
         'std_msgs/MultiArrayLayout', 'std_msgs/MultiArrayDimension']
 
 
 def test_message_definition_errors():
-    with pytest.raises(recording.DefinitionNotFoundError):
-        recording.message_definition('no_such_pkg/msg/Nothing')
+    with pytest.raises(mcap_writer.DefinitionNotFoundError):
+        mcap_writer.message_definition('no_such_pkg/msg/Nothing')
     with pytest.raises(ValueError):
-        recording.message_definition('std_msgs/srv/Empty')
-    assert recording.has_header('sensor_msgs/msg/JointState')
-    assert not recording.has_header('std_msgs/msg/Float64MultiArray')
+        mcap_writer.message_definition('std_msgs/srv/Empty')
+    assert mcap_writer.has_header('sensor_msgs/msg/JointState')
+    assert not mcap_writer.has_header('std_msgs/msg/Float64MultiArray')
 
 
 def test_qos_metadata_yaml():
-    text = recording.qos_metadata()
+    text = mcap_writer.qos_metadata()
     assert text == (
         '- history: keep_last\n  depth: 10\n  reliability: reliable\n'
         '  durability: volatile\n  deadline:\n    sec: 0\n    nsec: 0\n'
         '  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: system_default\n'
         '  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n'
         '  avoid_ros_namespace_conventions: false')
-    profiles = yaml.safe_load(recording.qos_metadata([
+    profiles = yaml.safe_load(mcap_writer.qos_metadata([
         {'reliability': 2, 'durability': 'TRANSIENT_LOCAL', 'depth': 1000,
          'deadline': 2**63 - 1, 'lifespan': {'sec': 1, 'nsec': 5}},
         QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT),
@@ -159,11 +160,11 @@ def test_qos_metadata_yaml():
     assert profiles[0]['lifespan'] == {'sec': 1, 'nsec': 5}
     assert profiles[1]['depth'] == 7 and profiles[1]['reliability'] == 'best_effort'
     assert profiles[1]['history'] == 'keep_last'
-    assert recording.qos_metadata([]) == '[]'
+    assert mcap_writer.qos_metadata([]) == '[]'
     with pytest.raises(ValueError):
-        recording.qos_metadata({'reliability': 'sometimes'})
+        mcap_writer.qos_metadata({'reliability': 'sometimes'})
     with pytest.raises(ValueError):
-        recording.qos_metadata({'colour': 'red'})
+        mcap_writer.qos_metadata({'colour': 'red'})
 
 
 @pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
@@ -180,7 +181,7 @@ def test_round_trip(tmp_path, compression):
         assert set(schemas) == set(TYPES.values())
         for schema in schemas.values():
             assert schema.encoding == 'ros2msg'
-            assert schema.data.decode() == recording.message_definition(schema.name)
+            assert schema.data.decode() == mcap_writer.message_definition(schema.name)
         joint = schemas['sensor_msgs/msg/JointState'].data.decode()
         assert 'MSG: std_msgs/Header' in joint and 'MSG: builtin_interfaces/Time' in joint
         channels = {c.topic: c for c in summary.channels.values()}
@@ -233,10 +234,10 @@ def test_explicit_publish_time_and_channel_errors(tmp_path):
 
 
 def test_header_stamp_ns():
-    assert recording.header_stamp_ns(serialize_message(joint_state(3))) == T0 + 3 * 10**6
+    assert mcap_writer.header_stamp_ns(serialize_message(joint_state(3))) == T0 + 3 * 10**6
     big_endian = b'\x00\x00\x00\x00' + (5).to_bytes(4, 'big') + (6).to_bytes(4, 'big')
-    assert recording.header_stamp_ns(big_endian) == 5 * 10**9 + 6
-    assert recording.header_stamp_ns(b'\x00\x01\x00\x00') is None
+    assert mcap_writer.header_stamp_ns(big_endian) == 5 * 10**9 + 6
+    assert mcap_writer.header_stamp_ns(b'\x00\x01\x00\x00') is None
 
 
 def test_invalid_arguments(tmp_path):
@@ -260,8 +261,8 @@ def test_unwritable_path(tmp_path, kind):
 
 def test_directory_output(tmp_path):
     now = datetime.datetime(2024, 5, 6, 7, 8, 9, tzinfo=datetime.timezone.utc)
-    assert recording.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
-    assert recording.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
+    assert mcap_writer.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
+    assert mcap_writer.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
     paths = []
     for _ in range(2):
         with McapRecorder(tmp_path) as recorder:
@@ -349,7 +350,7 @@ def test_unclosed_file_loses_only_the_open_chunk(tmp_path):
 
 
 def test_docstring_example_runs(tmp_path, monkeypatch):
-    example = recording.__doc__.split('::', 1)[1].split('``publish_time``')[0]
+    example = mcap_writer.__doc__.split('::', 1)[1].split('``publish_time``')[0]
     monkeypatch.chdir(tmp_path)
     exec(compile('\n'.join(line[4:] for line in example.splitlines()), 'example', 'exec'), {})
     with open(tmp_path / 'run.mcap', 'rb') as stream:

@@ -3,7 +3,7 @@
 import math
 
 import numpy as np
-from preisach_ff import signals
+from preisach_ff.core import signals
 import pytest
 
 

@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from preisach_ff import config, simulation
+from preisach_ff.experiment import schema, simulation
 import pytest
 import yaml
 
@@ -17,7 +17,7 @@ METRIC_KEYS = {'config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step'
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, '-m', 'preisach_ff.cli', *args], cwd=cwd,
+    return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', *args], cwd=cwd,
                           capture_output=True, text=True, timeout=600)
 
 
@@ -57,7 +57,7 @@ def test_simulate_matches_library_run(tmp_path):
     path = short_config(tmp_path)
     out = tmp_path / 'out'
     assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
-    run = simulation.simulate(config.load_file(path))
+    run = simulation.simulate(schema.load_file(path))
     want = run.metrics()
     got = json.loads((out / 'metrics.json').read_text())
     assert got['max_abs_error'] == want['max_abs_error']
@@ -123,7 +123,7 @@ def test_figures_quick(tmp_path):
                                            ('reference_generator_node', 'signal'),
                                            ('recorder_node', 'compression')])
 def test_node_help(module, param):
-    proc = subprocess.run([sys.executable, '-m', f'preisach_ff.{module}', '--help'],
+    proc = subprocess.run([sys.executable, '-m', f'preisach_ff.ros.{module}', '--help'],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.startswith('usage: ros2 run preisach_ff') and param in proc.stdout

@@ -17,7 +17,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-#: Waiting messages taken per callback (as ``preisach_ff.node_params.BATCH``).
+#: Waiting messages taken per callback (as ``preisach_ff.ros.runtime.BATCH``).
 BATCH = 100
 
 

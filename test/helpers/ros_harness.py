@@ -34,7 +34,7 @@ def reliable(depth=10000):
 
 def node_argv(module, params_file, *extra):
     """Return the command line running ``preisach_ff.<module>`` with a parameters file."""
-    return [PYTHON, '-m', f'preisach_ff.{module}', '--ros-args',
+    return [PYTHON, '-m', f'preisach_ff.ros.{module}', '--ros-args',
             '--params-file', os.fspath(params_file), *extra]
 
 

@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-__all__ = ['centers', 'edges', 'uniform', 'gaussian', 'load', 'validate']
+__all__ = ['centers', 'edges', 'uniform', 'gaussian', 'check_gaussian', 'load', 'validate']
 
 
 def centers(n):
@@ -78,6 +78,25 @@ def uniform(n):
     return validate(np.ones((n, n)))
 
 
+def check_gaussian(mean, cov):
+    """
+    Check the parameters of :func:`gaussian`; return them as arrays ``(mu, Sigma)``.
+
+    Raises ``ValueError`` naming ``mean`` or ``cov`` and what is wrong with it.
+    """
+    mu = np.asarray(mean, dtype=float)
+    sigma = np.asarray(cov, dtype=float)
+    if mu.shape != (2,) or not np.all(np.isfinite(mu)):
+        raise ValueError(f'gaussian mean must be two finite numbers (alpha, beta), got {mean!r}')
+    if sigma.shape != (2, 2) or not np.all(np.isfinite(sigma)):
+        raise ValueError(f'gaussian cov must be a finite 2 x 2 matrix, got {cov!r}')
+    if not np.allclose(sigma, sigma.T):
+        raise ValueError(f'gaussian cov must be symmetric, got {sigma.tolist()}')
+    if np.linalg.eigvalsh(sigma).min() <= 0.0:
+        raise ValueError(f'gaussian cov must be positive definite, got {sigma.tolist()}')
+    return mu, sigma
+
+
 def gaussian(n, mean=(0.0, 0.0), cov=((0.1, 0.0), (0.0, 0.1))):
     """
     Two-dimensional Gaussian density N(mu, Sigma) over (alpha, beta) (Fig. 6b).
@@ -93,16 +112,7 @@ def gaussian(n, mean=(0.0, 0.0), cov=((0.1, 0.0), (0.0, 0.1))):
 
     """
     n = _mesh_size(n)
-    mu = np.asarray(mean, dtype=float)
-    sigma = np.asarray(cov, dtype=float)
-    if mu.shape != (2,) or not np.all(np.isfinite(mu)):
-        raise ValueError(f'gaussian mean must be two finite numbers (alpha, beta), got {mean!r}')
-    if sigma.shape != (2, 2) or not np.all(np.isfinite(sigma)):
-        raise ValueError(f'gaussian cov must be a finite 2 x 2 matrix, got {cov!r}')
-    if not np.allclose(sigma, sigma.T):
-        raise ValueError(f'gaussian cov must be symmetric, got {sigma.tolist()}')
-    if np.linalg.eigvalsh(sigma).min() <= 0.0:
-        raise ValueError(f'gaussian cov must be positive definite, got {sigma.tolist()}')
+    mu, sigma = check_gaussian(mean, cov)
     c = centers(n)
     d = np.stack(np.meshgrid(c - mu[0], c - mu[1], indexing='ij'), axis=-1)
     q = np.einsum('...i,ij,...j->...', d, np.linalg.inv(sigma), d)

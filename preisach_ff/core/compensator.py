@@ -35,7 +35,7 @@ import math
 
 from .preisach import PreisachModel
 
-__all__ = ['Compensator', 'CompensatorBank', 'METHODS', 'stable_step']
+__all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
 
 METHODS = ('explicit', 'implicit', 'inverse')
 
@@ -45,17 +45,23 @@ def stable_step(gain, slope):
     return math.inf if gain * slope == 0.0 else 2.0 / (gain * slope)
 
 
-def _reject(key, message):
-    """Return a ``ValueError`` whose ``key`` attribute names the offending parameter."""
-    err = ValueError(message)
-    err.key = key
-    return err
+class InvalidSetting(ValueError):
+    """
+    A compensator setting out of range or unstable.
+
+    ``setting`` names it (``gain``, ``method``, ``max_step``, ``command_limits``
+    or ``initial_command``), so callers can point at the parameter.
+    """
+
+    def __init__(self, setting, message):
+        super().__init__(message)
+        self.setting = setting
 
 
 def _finite(name, value):
     value = float(value)
     if not math.isfinite(value):
-        raise _reject(name, f'{name} must be finite, got {value!r}')
+        raise InvalidSetting(name, f'{name} must be finite, got {value!r}')
     return value
 
 
@@ -130,21 +136,21 @@ class Compensator:
         limits = self._limits if limits is None else tuple(
             _finite('command_limits', v) for v in limits)
         if gain <= 0.0:
-            raise _reject('gain', f'gain K must be > 0, got {gain!r}')
+            raise InvalidSetting('gain', f'gain K must be > 0, got {gain!r}')
         if method not in METHODS:
-            raise _reject('method', f'method must be one of {METHODS}, got {method!r}')
+            raise InvalidSetting('method', f'method must be one of {METHODS}, got {method!r}')
         if max_step <= 0.0:
-            raise _reject('max_step', f'max_step must be > 0, got {max_step!r}')
+            raise InvalidSetting('max_step', f'max_step must be > 0, got {max_step!r}')
         if len(limits) != 2 or not limits[0] < limits[1]:
-            raise _reject('command_limits', 'command_limits must be [min, max] with '
-                          f'min < max, got {list(limits)}')
+            raise InvalidSetting('command_limits', 'command_limits must be [min, max] '
+                                 f'with min < max, got {list(limits)}')
         lo, hi = self.model.u_range
         if limits[1] <= lo or limits[0] >= hi:
-            raise _reject('command_limits', f'command_limits {list(limits)} do not overlap '
-                          f'the model input range {[lo, hi]}')
+            raise InvalidSetting('command_limits', f'command_limits {list(limits)} do not '
+                                 f'overlap the model input range {[lo, hi]}')
         slope = self.model.max_slope()
         if method == 'explicit' and gain * max_step * slope >= 2.0:
-            raise _reject('max_step', (
+            raise InvalidSetting('max_step', (
                 f'explicit method unstable: K * h * max_slope = {gain:g} * {max_step:g} * '
                 f'{slope:g} = {gain * max_step * slope:g} >= 2; the largest stable step '
                 f'for K = {gain:g} is h < {stable_step(gain, slope):.6g} s '

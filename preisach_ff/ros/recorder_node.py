@@ -30,11 +30,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from preisach_ff.node_params import help_requested, print_help
-from preisach_ff.recording import COMPRESSIONS, experiment_metadata, McapRecorder, METADATA_NAME
+from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, TOPICS
+from ..io.mcap_writer import COMPRESSIONS, McapRecorder
+from ..io.runfile import experiment_metadata
+from .runtime import help_requested, print_help
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
-DEFAULT_TOPICS = ['reference', 'commands', 'output', 'compensator/state', '/diagnostics']
+DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
 POLL_PERIOD = 0.2

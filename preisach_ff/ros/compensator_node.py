@@ -2,7 +2,7 @@
 ROS 2 node ``compensator``: the inversion-free feedforward compensator bank.
 
 Message-driven: every reference sample advances the bank (one
-:class:`~preisach_ff.compensator.Compensator` per channel) from the previous
+:class:`~preisach_ff.core.compensator.Compensator` per channel) from the previous
 sample's stamp to this one and publishes the command at once.
 
 Topics
@@ -24,7 +24,7 @@ Topics
     ``handled``, ``rejected.<reason>``, ``gaps``, ``resets``,
     ``saturated.<channel>``, compute time mean/max/p50/p99 in ms, matched
     subscribers of ``commands`` and ``state`` (see
-    :class:`preisach_ff.node_params.Health`).
+    :class:`preisach_ff.ros.health.Health`).
 
 Services
 --------
@@ -47,7 +47,7 @@ Malformed references are dropped, counted by reason and logged (throttled):
 ``unknown_channel``, ``missing_channel``, ``non_finite`` (NaN/Inf),
 ``stamp_backwards`` (stamp not after the previous one); no command is sent.
 
-Parameters are those of ``config.SCHEMAS['compensator']``; ``gain``,
+Parameters are those of ``schema.SCHEMAS['compensator']``; ``gain``,
 ``method``, ``max_step``, ``command_limits`` and ``reference_timeout`` can be
 changed live (validated per channel, e.g. the explicit method's stability
 limit, and refused with the reason); the others are read-only.  A bad value at
@@ -61,8 +61,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from . import config, node_params
-from .node_params import wall_seconds
+from . import params, runtime
+from ..core.compensator import InvalidSetting
+from ..experiment import build, contract, schema
+from .health import Health
+from .runtime import wall_seconds
 
 __all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
 
@@ -83,27 +86,27 @@ class CompensatorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self._values = node_params.load(self, 'compensator')
-        self.bank = config.build_bank(self._values)
+        self._values = params.load(self, 'compensator')
+        self.bank = build.build_bank(self._values)
         self.channels = list(self._values['channels'])
         self._index = {name: k for k, name in enumerate(self.channels)}
-        self._state_names = [f'{name}/{field}' for name in self.channels
-                             for field in ('command', 'model_output', 'error')]
+        self._state_names = contract.state_names(self.channels)
         self._timeout_ns = self._values['reference_timeout'] * 1e9
         self._first_ns = None
         self._last_ns = None
 
-        self.health = node_params.Health(self, REASONS, self.channels)
+        self.health = Health(self, REASONS, self.channels)
         self._update_extra()
         self._commands = self.create_publisher(
-            Float64MultiArray, 'commands', node_params.qos('reliable', _QOS_OUT_DEPTH))
+            Float64MultiArray, contract.TOPICS['commands'].name,
+            runtime.qos('reliable', _QOS_OUT_DEPTH))
         self._state = self.create_publisher(
-            JointState, '~/state', node_params.qos('reliable', _QOS_OUT_DEPTH))
+            JointState, contract.TOPICS['state'].name, runtime.qos('reliable', _QOS_OUT_DEPTH))
         self.health.publishers += [self._commands, self._state]
         self._reference = self.create_subscription(
-            JointState, 'reference', self._on_reference,
-            node_params.qos(self._values['reference_reliability'],
-                            self._values['reference_depth']))
+            JointState, contract.TOPICS['reference'].name, self._on_reference,
+            runtime.qos(self._values['reference_reliability'],
+                        self._values['reference_depth']))
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -134,7 +137,7 @@ class CompensatorNode(Node):
 
     def _on_reference(self, msg):
         self._handle_reference(msg)
-        node_params.take_waiting(self._reference, self._handle_reference)
+        runtime.take_waiting(self._reference, self._handle_reference)
 
     def _handle_reference(self, msg):
         start = wall_seconds()
@@ -143,7 +146,7 @@ class CompensatorNode(Node):
         if reason is not None:
             health.reject(reason, refs)
             return
-        now_ns = node_params.stamp_ns(msg.header.stamp)
+        now_ns = contract.stamp_ns(msg.header.stamp)
         if self._last_ns is not None and now_ns <= self._last_ns:
             health.reject('stamp_backwards',
                           f'stamp {now_ns * 1e-9:.9f} s not after {self._last_ns * 1e-9:.9f} s')
@@ -194,15 +197,14 @@ class CompensatorNode(Node):
     # ------------------------------------------------------------------ parameters
     def _proposed(self, parameters):
         """Return the configuration after ``parameters``; raise ValueError with the reason."""
-        values = node_params.merge('compensator', self._values, parameters, LIVE_PARAMETERS)
+        values = params.merge('compensator', self._values, parameters, LIVE_PARAMETERS)
         for name, comp in self.bank.channels.items():
             try:
                 comp.check(gain=values['gain'], method=values['method'],
                            max_step=values['max_step'], limits=values['command_limits'])
-            except ValueError as err:
-                key = getattr(err, 'key', 'gain')
-                raise config.ConfigError('compensator', key, f'{err} (channel {name})') \
-                    from None
+            except InvalidSetting as err:
+                raise schema.ConfigError('compensator', err.setting,
+                                         f'{err} (channel {name})') from None
         return values
 
     def _check_parameters(self, parameters):
@@ -210,8 +212,8 @@ class CompensatorNode(Node):
             self._proposed(parameters)
         except ValueError as err:  # ConfigError too
             self.get_logger().warning(f'refused parameter change: {err}')
-            return node_params.refuse(err)
-        return node_params.accept()
+            return params.refuse(err)
+        return params.accept()
 
     def _apply_parameters(self, parameters):
         changed = [p.name for p in parameters if p.name in LIVE_PARAMETERS]
@@ -235,7 +237,7 @@ class CompensatorNode(Node):
 
 def main(args=None):
     """Run the compensator node; exit status 2 on a bad parameter."""
-    return node_params.run_node(CompensatorNode, args)
+    return runtime.run_node(CompensatorNode, args)
 
 
 if __name__ == '__main__':

@@ -28,7 +28,8 @@ from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
-from . import config, node_params
+from . import params, runtime
+from ..experiment import build, contract
 
 __all__ = ['ReferenceGeneratorNode', 'main', 'SUBSCRIBER_TIMEOUT_S']
 
@@ -50,8 +51,8 @@ class ReferenceGeneratorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        values = self._values = node_params.load(self, 'reference_generator')
-        self.signal = config.build_signal(values)
+        values = self._values = params.load(self, 'reference_generator')
+        self.signal = build.build_signal(values)
         self.channels = list(values['channels'])
         self.rate = values['rate']
         self.total = int(round(values['duration'] * self.rate)) + 1
@@ -62,8 +63,8 @@ class ReferenceGeneratorNode(Node):
         self._t0_ns = self._start_ns = None
         self._waiting_logged = False
         self._counts, self._counts_since = None, self._created_ns
-        self._pub = self.create_publisher(JointState, 'reference',
-                                          node_params.qos('reliable', _DEPTH))
+        self._pub = self.create_publisher(JointState, contract.TOPICS['reference'].name,
+                                          runtime.qos('reliable', _DEPTH))
         self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
         self._tick_timer = None
         self.get_logger().info(
@@ -119,7 +120,7 @@ class ReferenceGeneratorNode(Node):
         while self.published < due:
             k = self.published
             msg = JointState(name=names, position=[float(self.signal(k / self.rate))] * n)
-            node_params.to_stamp(msg.header.stamp, self.stamp_ns(k))
+            contract.set_stamp(msg.header.stamp, self.stamp_ns(k))
             self._pub.publish(msg)
             self.published += 1
         if self.published >= self.total and not self.finished.done():
@@ -137,7 +138,7 @@ class ReferenceGeneratorNode(Node):
 
 def main(args=None):
     """Publish one reference run; exit 0 once complete (1 if interrupted, 2 bad parameter)."""
-    return node_params.run_node(ReferenceGeneratorNode, args, until_done=True)
+    return runtime.run_node(ReferenceGeneratorNode, args, until_done=True)
 
 
 if __name__ == '__main__':

@@ -7,13 +7,14 @@ and ``analyze`` (metrics and figures of an MCAP recording).
 """
 
 import argparse
-import json
 import os
 import sys
 
-from . import __version__, config
+from .. import __version__
+from ..experiment import schema
+from .report import print_summary, write_results
 
-__all__ = ['main', 'write_results', 'print_summary']
+__all__ = ['main', 'build_parser']
 
 
 def _progress(iterable, total):
@@ -21,50 +22,9 @@ def _progress(iterable, total):
     return tqdm(iterable, total=total, unit='sample', mininterval=0.5, disable=None)
 
 
-def print_summary(results, out=sys.stdout):
-    """Print a table of the error metrics, one row per channel."""
-    print(f'{"channel":12s} {"samples":>8s} {"max|r-y|":>10s} {"rms(r-y)":>10s} '
-          f'{"max|r-y*|":>10s}', file=out)
-    for m in results:
-        print(f'{m["channel"]:12s} {m["samples"]:8d} {m["max_abs_error"]:10.3e} '
-              f'{m["rms_error"]:10.3e} {m["model_max_abs_error"]:10.3e}', file=out)
-        if 'band_edges_hz' in m:
-            edges = m['band_edges_hz']
-            print('  band (Hz)   max|r-y|   max|r-y*|', file=out)
-            for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-                a, b = m['band_max_abs_error'][k], m['model_band_max_abs_error'][k]
-                cells = ['-' if v is None else f'{v:.3e}' for v in (a, b)]
-                print(f'  {lo:4g}-{hi:<5g} {cells[0]:>10s} {cells[1]:>10s}', file=out)
-
-
-def write_results(out_dir, run, config_path, extra=None):
-    """Write metrics.json and the figures of a run; return the metrics dict."""
-    from . import plots
-    os.makedirs(out_dir, exist_ok=True)
-    per_channel = [run.metrics(name) for name in run.channels]
-    result = dict(per_channel[0])
-    result['config'] = os.fspath(config_path)
-    if len(per_channel) > 1:
-        result['channels'] = per_channel
-    result.update(extra or {})
-    with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
-        json.dump(result, f, indent=2)
-    info = run.info
-    for k, name in enumerate(run.channels):
-        target = out_dir if k == 0 else os.path.join(out_dir, name)
-        known = {k: '?' if info.get(k) is None else f'{info[k]:g}' if k == 'gain'
-                 else info[k] for k in ('density', 'mode', 'method', 'gain', 'mesh')}
-        title = ('{channel}: {density} density, {mode} model, {method}, K={gain}, '
-                 'n={mesh}').format(channel=name, **known)
-        plots.plot_run(target, run.t, run.r[:, k], run.u[:, k], run.y_model[:, k],
-                       run.y[:, k], run.frequency, info.get('gain'), info.get('amplitude'),
-                       title)
-    return per_channel
-
-
 def _simulate(args):
-    from . import simulation
-    params = config.load_file(args.config)
+    from ..experiment import simulation
+    params = schema.load_file(args.config)
     params = simulation.apply_overrides(params, args.mode, args.method, args.gain,
                                         args.mesh, args.max_step)
     run = simulation.simulate(params, progress=None if args.quiet else _progress)
@@ -75,9 +35,9 @@ def _simulate(args):
     print(f'wall time {run.wall_time_s:.2f} s for {run.t[-1]:g} s simulated; '
           f'results in {out_dir}')
     try:
-        from . import recording
-        path = recording.write_run(os.path.join(out_dir, 'run.mcap'), run,
-                                   recording.experiment_metadata(args.config, run.info))
+        from ..io import runfile
+        path = runfile.write_run(os.path.join(out_dir, 'run.mcap'), run,
+                                 runfile.experiment_metadata(args.config, run.info))
         print(f'recording {path}')
     except ImportError as err:   # rclpy serializes the messages
         print(f'no MCAP recording written: {err}', file=sys.stderr)
@@ -85,10 +45,10 @@ def _simulate(args):
 
 
 def _analyze(args):
-    from . import analysis
+    from ..io import run_reader
     try:
-        run = analysis.load(args.recording)
-    except analysis.RecordingError as err:
+        run = run_reader.load(args.recording)
+    except run_reader.RecordingError as err:
         print(f'preisach-ff analyze: {err}', file=sys.stderr)
         return 1
     out_dir = args.out or os.path.splitext(args.recording)[0]
@@ -166,7 +126,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except config.ConfigError as err:
+    except schema.ConfigError as err:
         print(f'preisach-ff {args.command}: bad parameter {err}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

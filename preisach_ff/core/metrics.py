@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound', 'settled']
+__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound', 'settled', 'chirp_frequency']
 
 BAND_EDGES_HZ = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 SETTLE_S = 0.01
@@ -86,3 +86,28 @@ def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_E
         out['band_max_abs_error'] = _band_max(err, freq, band_edges)
         out['model_band_max_abs_error'] = _band_max(model_err, freq, band_edges)
     return out
+
+
+def chirp_frequency(t, r):
+    """
+    Return the instantaneous frequency of a linear chirp from its zero crossings.
+
+    The crossing times ``t_m`` have phase ``m / 2``; a least-squares fit of
+    ``phi(t) = c0 + c1 t + c2 t^2`` gives ``nu(t) = c1 + 2 c2 t``.  Returns
+    ``None`` when the reference does not look like a linear chirp (fewer than
+    six crossings, a poor fit, or no sweep).
+    """
+    t, r = np.asarray(t, float), np.asarray(r, float)
+    r = r - 0.5 * (r.max() + r.min())
+    sign = np.signbit(r)
+    k = np.nonzero(sign[1:] != sign[:-1])[0]
+    if k.size < 6:
+        return None
+    crossings = t[k] - r[k] * (t[k + 1] - t[k]) / (r[k + 1] - r[k])
+    phase = 0.5 * np.arange(k.size)
+    coef = np.polyfit(crossings, phase, 2)
+    residual = np.max(np.abs(np.polyval(coef, crossings) - phase))
+    freq = np.polyval(np.polyder(coef), t)
+    if residual > 0.1 or freq.min() <= 0 or freq.max() < 2 * freq.min():
+        return None
+    return freq

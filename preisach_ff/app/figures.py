@@ -13,9 +13,11 @@ import os
 
 import numpy as np
 
-from . import config, metrics, plots, simulation
+from ..core import metrics
+from ..core.preisach import PreisachModel
+from ..experiment import build, schema, simulation
+from . import plots
 from .plots import plt
-from .preisach import PreisachModel
 
 __all__ = ['generate', 'error_transfer_linear', 'error_transfer_lag', 'lag']
 
@@ -41,7 +43,7 @@ def error_transfer_lag(w, gain, slope, w0, delta=2.5):
 
 
 def _scenario(density, signal, quick, **overrides):
-    params = config.load_file(config.packaged_config(f'paper_{density}_{signal}.yaml'))
+    params = schema.load_file(schema.packaged_config(f'paper_{density}_{signal}.yaml'))
     if quick:
         overrides.setdefault('mesh', 60)
         overrides.setdefault('method', 'implicit')
@@ -72,8 +74,8 @@ def _fig2(out, quick):
 
 
 def _weights(name, n):
-    values = dict(config.defaults('compensator'), mesh=n, density=name)
-    return config.build_weights(values)
+    values = dict(schema.defaults('compensator'), mesh=n, density=name)
+    return build.build_weights(values)
 
 
 def _fig4(out):
@@ -159,7 +161,7 @@ def error_at_10hz(mode, gain, mesh=400, density='uniform', periods=10):
 
     The first period is left out (the loop starts from ``u0 = 0``).
     """
-    params = config.load_file(config.packaged_config(f'paper_{density}_chirp.yaml'))
+    params = schema.load_file(schema.packaged_config(f'paper_{density}_chirp.yaml'))
     params['reference_generator'].update(signal='sine', frequency=10.0, amplitude=0.9,
                                          duration=periods / 10.0)
     params = simulation.apply_overrides(params, mode=mode, method='implicit', gain=gain,

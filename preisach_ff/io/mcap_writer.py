@@ -17,7 +17,7 @@ Offline use (no ROS process; ``rclpy`` only serializes)::
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from preisach_ff.recording import McapRecorder
+    from preisach_ff.io.mcap_writer import McapRecorder
 
     with McapRecorder('run.mcap') as recorder:
         recorder.add_channel('/reference', 'sensor_msgs/msg/JointState')
@@ -39,7 +39,7 @@ import sys
 
 from mcap.writer import CompressionType, Writer
 
-from preisach_ff import __version__
+from .. import __version__
 
 #: Compression names accepted by :class:`McapRecorder`.
 COMPRESSIONS = {
@@ -538,69 +538,3 @@ class McapRecorder:
     def __exit__(self, *exc_info):
         """Close the recorder."""
         self.close()
-
-
-#: Name of the metadata record that holds a run's parameters file and experiment keys.
-METADATA_NAME = 'preisach_ff'
-
-#: Topics of a compensation run as the nodes publish them, with their types.
-RUN_TOPICS = (('/reference', 'sensor_msgs/msg/JointState'),
-              ('/commands', 'std_msgs/msg/Float64MultiArray'),
-              ('/compensator/state', 'sensor_msgs/msg/JointState'),
-              ('/output', 'sensor_msgs/msg/JointState'))
-
-
-def experiment_metadata(config_path, info=None):
-    """
-    Return the ``preisach_ff`` metadata record of a run: its parameters file and keys.
-
-    ``info`` (the experiment keys of metrics.json) defaults to those the file gives.
-    """
-    import json
-
-    from . import config, simulation
-    with open(config_path) as f:
-        text = f.read()
-    if info is None:
-        info = simulation.run_info(config.load_file(config_path))
-    return {'config_path': os.path.abspath(config_path), 'config_yaml': text,
-            'info': json.dumps(info)}
-
-
-def write_run(path, run, metadata=None, compression='zstd'):
-    """
-    Record an offline run as the nodes publish it, so one analysis serves both.
-
-    Each reference sample ``t_k`` gives a ``/reference``, a ``/commands``, a
-    ``/compensator/state`` and an ``/output`` message, all stamped (and logged)
-    at ``t_k``; ``metadata`` goes into a ``preisach_ff`` metadata record.
-    ``rclpy`` is needed here only to serialize the messages.  Returns the path.
-    """
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
-
-    names = list(run.channels)
-    kinds = ('command', 'model_output', 'error')
-    state_names = [f'{n}/{kind}' for n in names for kind in kinds]
-    with McapRecorder(path, compression=compression) as recorder:
-        for topic, type_name in RUN_TOPICS:
-            recorder.add_channel(topic, type_name)
-        if metadata:
-            recorder.add_metadata(METADATA_NAME, metadata)
-        for k, t in enumerate(run.t.tolist()):
-            stamp_ns = int(round(t * 1e9))
-            stamp = JointState().header.stamp
-            stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-            r, u, y_model, y = (a[k].tolist() for a in (run.r, run.u, run.y_model, run.y))
-            state = [v for j in range(len(names))
-                     for v in (u[j], y_model[j], r[j] - y_model[j])]
-            messages = (JointState(name=names, position=r),
-                        Float64MultiArray(data=u),
-                        JointState(name=state_names, position=state),
-                        JointState(name=names, position=y))
-            for (topic, _), msg in zip(RUN_TOPICS, messages):
-                if hasattr(msg, 'header'):
-                    msg.header.stamp = stamp
-                recorder.write(topic, serialize_message(msg), stamp_ns, stamp_ns)
-        return recorder.path

@@ -12,7 +12,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import metrics  # noqa: E402
+from ..core import metrics  # noqa: E402
 
 __all__ = ['plot_run', 'plot_error_vs_frequency', 'save']
 

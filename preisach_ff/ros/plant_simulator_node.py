@@ -13,14 +13,14 @@ Topics
     ``header.stamp`` the receive time of the command.
 ``/diagnostics`` (out, 1 Hz)
     ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``),
-    compute time (see :class:`preisach_ff.node_params.Health`).
+    compute time (see :class:`preisach_ff.ros.health.Health`).
 
 Services
 --------
 ``~/reset`` (``std_srvs/Trigger``)
     Restore every plant's initial memory, lag state and noise generator.
 
-Parameters are those of ``config.SCHEMAS['plant_simulator']``, all read-only;
+Parameters are those of ``schema.SCHEMAS['plant_simulator']``, all read-only;
 a bad value at start-up logs one error line and exits with status 2.
 """
 
@@ -31,8 +31,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from . import config, node_params
-from .node_params import wall_seconds
+from . import params, runtime
+from ..experiment import build, contract
+from .health import Health
+from .runtime import wall_seconds
 
 __all__ = ['PlantSimulatorNode', 'REASONS', 'main']
 
@@ -49,16 +51,17 @@ class PlantSimulatorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **kwargs)
-        self._values = node_params.load(self, 'plant_simulator')
-        self.plants = config.build_plants(self._values)
+        self._values = params.load(self, 'plant_simulator')
+        self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
         self._first_ns = None
-        self.health = node_params.Health(self, REASONS)
-        self._output = self.create_publisher(JointState, 'output',
-                                             node_params.qos('reliable', _DEPTH))
+        self.health = Health(self, REASONS)
+        self._output = self.create_publisher(JointState, contract.TOPICS['output'].name,
+                                             runtime.qos('reliable', _DEPTH))
         self.health.publishers.append(self._output)
         self._commands = self.create_subscription(
-            Float64MultiArray, 'commands', self._on_commands, node_params.qos('reliable', _DEPTH))
+            Float64MultiArray, contract.TOPICS['commands'].name, self._on_commands,
+            runtime.qos('reliable', _DEPTH))
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'simulating {self.channels}: mesh {self._values["mesh"]}, '
@@ -67,7 +70,7 @@ class PlantSimulatorNode(Node):
 
     def _on_commands(self, msg):
         self._handle_commands(msg)
-        node_params.take_waiting(self._commands, self._handle_commands)
+        runtime.take_waiting(self._commands, self._handle_commands)
 
     def _handle_commands(self, msg):
         start = wall_seconds()
@@ -109,7 +112,7 @@ class PlantSimulatorNode(Node):
 
 def main(args=None):
     """Run the plant simulator node; exit status 2 on a bad parameter."""
-    return node_params.run_node(PlantSimulatorNode, args)
+    return runtime.run_node(PlantSimulatorNode, args)
 
 
 if __name__ == '__main__':

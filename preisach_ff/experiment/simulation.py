@@ -11,12 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import config, metrics
+from ..core import metrics
+from . import build, schema
+from .contract import INFO_KEYS
 
-__all__ = ['Run', 'INFO_KEYS', 'run_info', 'apply_overrides', 'simulate']
-
-
-INFO_KEYS = ('density', 'mode', 'method', 'gain', 'mesh', 'max_step', 'reference_rate_hz')
+__all__ = ['Run', 'run_info', 'apply_overrides', 'simulate']
 
 
 def run_info(params):
@@ -76,7 +75,7 @@ def apply_overrides(params, mode=None, method=None, gain=None, mesh=None, max_st
     out['compensator'].update(both, **comp)
     out['plant_simulator'].update(both)
     for node in ('compensator', 'plant_simulator'):
-        out[node] = config.validate(node, out[node])
+        out[node] = schema.validate(node, out[node])
     return out
 
 
@@ -87,7 +86,7 @@ def simulate(params, progress=None):
     Parameters
     ----------
     params : dict
-        Validated parameters ``{node: values}``, as from :func:`config.load_file`.
+        Validated parameters ``{node: values}``, as from :func:`.schema.load_file`.
     progress : callable, optional
         ``progress(iterable, total)`` wrapper for a progress bar (e.g. tqdm).
 
@@ -96,13 +95,13 @@ def simulate(params, progress=None):
     Run
 
     """
-    comp, plant_cfg, ref = (params[n] for n in config.NODES)
+    comp, plant_cfg, ref = (params[n] for n in schema.NODES)
     if plant_cfg['channels'] != comp['channels']:
-        raise config.ConfigError('plant_simulator', 'channels',
+        raise schema.ConfigError('plant_simulator', 'channels',
                                  f'must equal the compensator channels {comp["channels"]}')
-    bank = config.build_bank(comp)
-    plants = config.build_plants(plant_cfg)
-    signal = config.build_signal(ref)
+    bank = build.build_bank(comp)
+    plants = build.build_plants(plant_cfg)
+    signal = build.build_signal(ref)
     count = int(round(ref['duration'] * ref['rate'])) + 1
     t = np.arange(count) / ref['rate']
     r_one = np.asarray(signal(t), dtype=float)

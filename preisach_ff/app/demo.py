@@ -24,7 +24,10 @@ import time
 
 import numpy as np
 
-from . import analysis, config, processes, signals
+from ..core import signals
+from ..experiment import build, contract, schema
+from . import processes
+from .report import print_summary, write_results
 
 __all__ = ['add_arguments', 'run', 'DemoError']
 
@@ -49,7 +52,7 @@ def add_arguments(parser):
 
 
 def _node_argv(module, params_file, *extra):
-    return [sys.executable, '-m', f'preisach_ff.{module}', '--ros-args',
+    return [sys.executable, '-m', f'preisach_ff.ros.{module}', '--ros-args',
             '--params-file', params_file, *extra]
 
 
@@ -69,7 +72,7 @@ def start_recorder(env, out_dir, config_path, logs):
     parameters file as metadata, and is stopped with SIGINT after the drain.
     """
     return processes.start(
-        [sys.executable, '-m', 'preisach_ff.recorder_node', '--ros-args',
+        [sys.executable, '-m', 'preisach_ff.ros.recorder_node', '--ros-args',
          '-p', f'output:={out_dir}', '-p', f'experiment:={config_path}'],
         env, os.path.join(logs, 'recorder.log'))
 
@@ -174,7 +177,7 @@ def _arrays(mon, channels):
     if len(set(counts.values())) != 1:
         problems.append('message counts differ: ' + ', '.join(
             f'{k} {v}' for k, v in counts.items()))
-    stamps, r, u, y_model, y = analysis.pair(refs, states, outputs, channels)
+    stamps, r, u, y_model, y = contract.pair(refs, states, outputs, channels)
     unanswered = len(refs) - len(stamps)
     if unanswered:
         problems.append(f'{unanswered} reference samples got no state and output')
@@ -184,11 +187,11 @@ def _arrays(mon, channels):
 def run(args):
     """Run the demo for parsed ``args`` (``config``, ``out``); return the exit status."""
     started = time.monotonic()
-    config_path = os.path.abspath(args.config or config.packaged_config('demo.yaml'))
+    config_path = os.path.abspath(args.config or schema.packaged_config('demo.yaml'))
     out_dir = os.path.abspath(args.out)
     try:
-        params = config.load_file(config_path)
-    except config.ConfigError as err:
+        params = schema.load_file(config_path)
+    except schema.ConfigError as err:
         print(f'preisach-ff demo: bad parameter {err}', file=sys.stderr)
         return 2
     logs = os.path.join(out_dir, 'logs')
@@ -225,8 +228,7 @@ def run(args):
 
 def _run_loop(params, config_path, out_dir, logs, env, procs, mon):
     """Start the nodes, run the reference, write the results; return the exit status."""
-    from .cli import print_summary, write_results
-    from .simulation import Run, run_info
+    from ..experiment.simulation import Run, run_info
 
     def start(name, argv):
         log = os.path.join(logs, f'{name}.log')
@@ -288,7 +290,7 @@ def _run_loop(params, config_path, out_dir, logs, env, procs, mon):
     if stamps.size < 2:
         raise DemoError('no complete samples collected: ' + '; '.join(problems))
     t = (stamps - stamps[0]) * 1e-9
-    signal = config.build_signal(params['reference_generator'])
+    signal = build.build_signal(params['reference_generator'])
     frequency = signal.frequency(t) if isinstance(signal, signals.Chirp) else None
     info = run_info(params)
     loop = Run(list(channels), t, r, u, y_model, y, frequency, info, wall)

@@ -4,7 +4,9 @@ Parameters of the three nodes, shared by the ROS nodes and the offline simulator
 One ROS 2 parameters file (a section per node, ``/**`` for shared entries, each
 with ``ros__parameters``) describes an experiment; ``preisach-ff simulate`` reads
 it with :func:`load_file` and the nodes declare the same parameters from
-:data:`SCHEMAS`, so both validate every value the same way.
+:data:`SCHEMAS`, so both validate every value the same way.  Validation builds
+nothing: the checks that need the model (a density file's weights, the explicit
+method's stability) are made once, when :mod:`.build` builds it.
 """
 
 import math
@@ -13,14 +15,12 @@ from dataclasses import dataclass
 
 import yaml
 
-from . import density, signals
-from .compensator import Compensator, CompensatorBank, METHODS
-from .plant import Plant
-from .preisach import INITIAL_STATES, MODES, PreisachModel
+from ..core import density, signals
+from ..core.compensator import METHODS
+from ..core.preisach import INITIAL_STATES, MODES
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'load_file', 'validate',
-           'defaults', 'packaged_config', 'build_weights', 'build_model', 'build_bank',
-           'build_plants', 'build_signal']
+           'defaults', 'packaged_config']
 
 
 class ConfigError(ValueError):
@@ -96,7 +96,7 @@ class Param:
 def _model_params(prefix_help):
     return (
         Param('mesh', 'integer', 400, f'{prefix_help} mesh size n of the (beta, alpha) plane '
-              '(n (n + 1) / 2 hysterons)', 1, 4000, read_only=True),
+              '(n (n + 1) / 2 hysterons)', 1, 1000, read_only=True),
         Param('mode', 'string', 'continuous', f'{prefix_help} evaluation: discrete relays '
               '(staircase) or continuous (C0, cell-uniform density)', choices=MODES,
               read_only=True),
@@ -185,8 +185,8 @@ def validate(node, values):
     Check a node's parameter values and return them complete with defaults.
 
     Unknown keys and bad values raise :class:`ConfigError`; cross-parameter rules
-    (ordered ranges, a positive definite covariance, a loadable density file,
-    an explicit method that is stable) are checked too.
+    (unique channels, ordered ranges, a positive definite covariance, an
+    existing CSV file) are checked too.
     """
     schema = {p.name: p for p in SCHEMAS[node]}
     unknown = sorted(set(values) - set(schema))
@@ -200,35 +200,22 @@ def validate(node, values):
     for key in ('input_range', 'output_range', 'command_limits'):
         if key in out and not out[key][0] < out[key][1]:
             raise ConfigError(node, key, f'needs min < max (got {out[key]})')
-    if node == 'compensator':
-        model = _checked_model(node, out)
+    if node in ('compensator', 'plant_simulator') and out['density'] == 'gaussian':
+        cov = out['density_cov']
         try:
-            Compensator(model, out['gain'], out['method'], out['max_step'],
-                        out['command_limits'], out['initial_command'])
+            density.check_gaussian(out['density_mean'], [cov[:2], cov[2:]])
         except ValueError as err:
-            raise ConfigError(node, getattr(err, 'key', 'gain'), str(err)) from None
-    elif node == 'plant_simulator':
-        _checked_model(node, out)
-    elif out['signal'] == 'csv':
-        try:
-            build_signal(out)
-        except ValueError as err:
-            raise ConfigError(node, 'csv_path', str(err)) from None
+            raise ConfigError(node, 'density_cov', str(err)) from None
+    elif node == 'reference_generator' and out['signal'] == 'csv' and not os.path.isfile(
+            out['csv_path']):
+        raise ConfigError(node, 'csv_path', f'no such file {out["csv_path"]!r}')
     return out
-
-
-def _checked_model(node, values):
-    try:
-        return build_model(values)
-    except ValueError as err:
-        key = 'density_cov' if 'cov' in str(err) else 'density'
-        raise ConfigError(node, key, str(err)) from None
 
 
 def packaged_config(name):
     """Return the path of a parameters file shipped in the package's ``config/``."""
-    source = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                          'config', name)
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    source = os.path.join(root, 'config', name)
     if os.path.exists(source):
         return source
     from ament_index_python.packages import get_package_share_directory
@@ -276,61 +263,3 @@ def load_file(path, base_dir=None):
         result[node] = validate(node, values)
     result.update(sections)
     return result
-
-
-def build_weights(values):
-    """Build the validated hysteron weights that a node's parameters describe."""
-    n, name = values['mesh'], values['density']
-    if name == 'uniform':
-        return density.uniform(n)
-    if name == 'gaussian':
-        return density.gaussian(n, values['density_mean'],
-                                [values['density_cov'][:2], values['density_cov'][2:]])
-    weights = density.load(name)
-    if weights.shape[0] != n:
-        raise ValueError(f'density file {name} is {weights.shape[0]} x '
-                         f'{weights.shape[0]}, but mesh is {n}')
-    return weights
-
-
-def build_model(values, weights=None):
-    """Build the :class:`PreisachModel` of a node's parameters (``weights`` if built)."""
-    return PreisachModel(build_weights(values) if weights is None else weights,
-                         mode=values['mode'], u_range=values['input_range'],
-                         y_range=values['output_range'], initial=values['initial_state'])
-
-
-def build_bank(values):
-    """Build the compensator bank (one model per channel) from its parameters."""
-    weights = build_weights(values)
-    return CompensatorBank({
-        name: Compensator(build_model(values, weights), values['gain'],
-                          method=values['method'], max_step=values['max_step'],
-                          limits=values['command_limits'],
-                          initial_command=values['initial_command'])
-        for name in values['channels']})
-
-
-def build_plants(values):
-    """Build one simulated :class:`Plant` per channel from its parameters."""
-    weights = build_weights(values)
-    return {name: Plant(build_model(values, weights),
-                        lag_time_constant=values['lag_time_constant'],
-                        noise_std=values['noise_std'], seed=values['seed'] + index)
-            for index, name in enumerate(values['channels'])}
-
-
-def build_signal(values):
-    """Build the reference signal that the reference generator's parameters describe."""
-    kind = values['signal']
-    if kind == 'chirp':
-        return signals.Chirp(values['amplitude'], values['f0'], values['f1'],
-                             values['duration'], values['offset'])
-    if kind == 'zigzag':
-        return signals.Zigzag(values['duration'], values['periods'],
-                              values['amplitude_start'], values['amplitude_end'])
-    if kind == 'sine':
-        return signals.Sine(values['amplitude'], values['frequency'], values['offset'])
-    if kind == 'constant':
-        return signals.Constant(values['value'])
-    return signals.CsvPlayback(values['csv_path'])

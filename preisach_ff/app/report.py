@@ -1,0 +1,48 @@
+"""Reports of a run: the metrics table on the terminal, metrics.json and the figures."""
+
+import json
+import os
+import sys
+
+__all__ = ['print_summary', 'write_results']
+
+
+def print_summary(results, out=sys.stdout):
+    """Print a table of the error metrics, one row per channel."""
+    print(f'{"channel":12s} {"samples":>8s} {"max|r-y|":>10s} {"rms(r-y)":>10s} '
+          f'{"max|r-y*|":>10s}', file=out)
+    for m in results:
+        print(f'{m["channel"]:12s} {m["samples"]:8d} {m["max_abs_error"]:10.3e} '
+              f'{m["rms_error"]:10.3e} {m["model_max_abs_error"]:10.3e}', file=out)
+        if 'band_edges_hz' in m:
+            edges = m['band_edges_hz']
+            print('  band (Hz)   max|r-y|   max|r-y*|', file=out)
+            for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+                a, b = m['band_max_abs_error'][k], m['model_band_max_abs_error'][k]
+                cells = ['-' if v is None else f'{v:.3e}' for v in (a, b)]
+                print(f'  {lo:4g}-{hi:<5g} {cells[0]:>10s} {cells[1]:>10s}', file=out)
+
+
+def write_results(out_dir, run, config_path, extra=None):
+    """Write metrics.json and the figures of a run; return the metrics dict."""
+    from . import plots
+    os.makedirs(out_dir, exist_ok=True)
+    per_channel = [run.metrics(name) for name in run.channels]
+    result = dict(per_channel[0])
+    result['config'] = os.fspath(config_path)
+    if len(per_channel) > 1:
+        result['channels'] = per_channel
+    result.update(extra or {})
+    with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
+        json.dump(result, f, indent=2)
+    info = run.info
+    for k, name in enumerate(run.channels):
+        target = out_dir if k == 0 else os.path.join(out_dir, name)
+        known = {k: '?' if info.get(k) is None else f'{info[k]:g}' if k == 'gain'
+                 else info[k] for k in ('density', 'mode', 'method', 'gain', 'mesh')}
+        title = ('{channel}: {density} density, {mode} model, {method}, K={gain}, '
+                 'n={mesh}').format(channel=name, **known)
+        plots.plot_run(target, run.t, run.r[:, k], run.u[:, k], run.y_model[:, k],
+                       run.y[:, k], run.frequency, info.get('gain'), info.get('amplitude'),
+                       title)
+    return per_channel
