@@ -20,7 +20,7 @@ export PYTHONUNBUFFERED := 1
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 unexport ROS_LOCALHOST_ONLY
 
-.PHONY: venv lint test test-fast demo clean
+.PHONY: venv lint test test-fast demo soak clean
 
 venv: $(VENV)/.stamp
 
@@ -54,6 +54,12 @@ test-fast: venv
 demo: venv
 	@mkdir -p $(ROS_LOG_DIR) build/demo
 	$(VENV)/bin/preisach-ff demo --out build/demo
+
+# The closed loop at 1 kHz under a CPU hog on every core; `make soak SOAK_S=120` for 2 min.
+SOAK_S ?= 600
+soak: venv
+	@mkdir -p $(ROS_LOG_DIR) build/soak
+	$(VPY) scripts/soak.py --duration $(SOAK_S) --out build/soak
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

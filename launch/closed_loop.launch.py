@@ -4,53 +4,66 @@ Launch the closed loop: plant simulator, compensator, recorder, reference genera
 Usage::
 
     ros2 launch preisach_ff closed_loop.launch.py [config:=<params.yaml>]
-        [record:=true|false] [output:=<dir or .mcap>]
+        [record:=true|false] [output:=<directory or file.mcap>]
 
 All nodes read the same ROS 2 parameters file (default the installed
-``share/preisach_ff/config/demo.yaml``).  The reference generator publishes one
-run and exits with status 0 ("reference complete: N samples"); that ends the
-launch (the other nodes are stopped with SIGINT).
+``share/preisach_ff/config/demo.yaml``).  Before any node starts, the file is
+checked as ``preisach-ff simulate`` checks it (it must exist and parse, the
+schema and the builders must accept it) and ``output`` must be a directory
+(created if missing; the recorder writes ``run-<UTC time>.mcap`` in it) or a path
+ending ``.mcap``: otherwise the launch fails with the reason and starts nothing
+(see :mod:`preisach_ff.app.launch_support`).  The reference generator publishes
+one run and exits with status 0; that ends the launch (the other nodes are
+stopped with SIGINT).  A node that exits with a non-zero status, or before the
+run is complete, makes the launch fail with the reason (exit status 1).
 """
 
-import os
-
-from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
-from launch.conditions import IfCondition
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
+    RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from preisach_ff.app import launch_support
+
+
+def _on_exit(name):
+    """Return the exit handler of node ``name``: shut down when done, raise on failure."""
+    def on_exit(event, context):
+        reason = launch_support.node_exit(name, event.returncode, context.is_shutdown)
+        return [EmitEvent(event=Shutdown(reason=reason))] if reason else []
+    return on_exit
+
+
+def _nodes(context):
+    """Check the arguments (raising LaunchError before anything runs); return the nodes."""
+    checked = launch_support.check_closed_loop(
+        LaunchConfiguration('config').perform(context),
+        LaunchConfiguration('record').perform(context),
+        LaunchConfiguration('output').perform(context))
+    names = ['plant_simulator', 'compensator'] + (['recorder'] if checked.record else []) \
+        + [launch_support.GENERATOR]
+    recorder = [{'output': checked.output, 'experiment': checked.config}]
+    nodes = [Node(package='preisach_ff', executable=name, name=name, output='screen',
+                  parameters=recorder if name == 'recorder' else [checked.config])
+             for name in names]
+    handlers = [RegisterEventHandler(OnProcessExit(target_action=node,
+                                                   on_exit=_on_exit(name)))
+                for name, node in zip(names, nodes)]
+    return nodes + handlers
 
 
 def generate_launch_description():
     """Return the launch description of the closed loop."""
-    default_config = os.path.join(
-        get_package_share_directory('preisach_ff'), 'config', 'demo.yaml')
-    config = LaunchConfiguration('config')
-    record = LaunchConfiguration('record')
-    output = LaunchConfiguration('output')
-
-    plant = Node(package='preisach_ff', executable='plant_simulator',
-                 name='plant_simulator', parameters=[config], output='screen')
-    compensator = Node(package='preisach_ff', executable='compensator',
-                       name='compensator', parameters=[config], output='screen')
-    recorder = Node(package='preisach_ff', executable='recorder', name='recorder',
-                    parameters=[{'output': output, 'experiment': config}], output='screen',
-                    condition=IfCondition(record))
-    generator = Node(package='preisach_ff', executable='reference_generator',
-                     name='reference_generator', parameters=[config], output='screen')
-    done = RegisterEventHandler(OnProcessExit(
-        target_action=generator,
-        on_exit=[EmitEvent(event=Shutdown(reason='reference complete'))]))
-
     return LaunchDescription([
-        DeclareLaunchArgument('config', default_value=default_config,
-                              description='ROS 2 parameters file of the three nodes'),
+        DeclareLaunchArgument('config', default_value='',
+                              description='ROS 2 parameters file of the three nodes '
+                              '(default: the installed config/demo.yaml)'),
         DeclareLaunchArgument('record', default_value='true',
-                              description='start the MCAP recorder'),
+                              description='start the MCAP recorder (true or false)'),
         DeclareLaunchArgument('output', default_value='.',
-                              description='recorder output file or directory'),
-        plant, compensator, recorder, generator, done,
+                              description='recorder output: a directory (created; the file '
+                              'is run-<UTC time>.mcap) or a path ending .mcap'),
+        OpaqueFunction(function=_nodes),
     ])

@@ -9,17 +9,22 @@ compensator and a plain echo node (``test/helpers/echo_node.py``: republishes
 each reference at once, same QoS and rclpy path) both answer every sample, and
 this process keeps the middleware reception time of each answer.
 
+Runs are made for each method and each channel count of ``--channels`` (N
+channels ``c0 .. c{N-1}`` in one JointState, one shared density).
+
 Reported per run: samples lost (published but not handled by the compensator,
 from its ``/diagnostics``) and unanswered (no command received); the
 compensator's compute time per message (``bank.update``; median, p99 and max
 from its diagnostics histogram) and its whole-callback mean; end-to-end latency
 from publishing a reference to receiving the command (and the echo), median and
-p99, and the difference of the two p99s (target: within 0.3 ms).  Prints a
-markdown table; exit status 1 if a sample was lost or unanswered.
+p99, and the difference of the two p99s (target: within 0.3 ms); the CPU share
+of one core that the compensator process and the echo process (what rclpy
+itself costs at this rate) used while the stream ran.  Prints a markdown
+table; exit status 1 if a sample was lost or unanswered.
 
 Example::
 
-    .venv/bin/python scripts/benchmark_ros.py --duration 20
+    .venv/bin/python scripts/benchmark_ros.py --duration 20 --channels 1 10 100
 """
 
 import argparse
@@ -50,16 +55,26 @@ def parse_args(argv=None):
                    help='parameters file (default the paper chirp: mesh 400, discrete)')
     p.add_argument('--methods', nargs='+', default=['implicit', 'explicit'],
                    choices=['implicit', 'explicit', 'inverse'])
+    p.add_argument('--channels', type=int, nargs='+', default=[1],
+                   help='channel counts to run (default 1), e.g. 1 10 100')
     p.add_argument('--max-step', type=float, default=1e-5,
                    help='explicit internal step h (s, default 10 us)')
+    p.add_argument('--startup', action='store_true',
+                   help='instead: time from starting the compensator process to its first '
+                        'command, with a cold (empty) and a warm compiled-kernel cache')
+    p.add_argument('--domain-id', type=int,
+                   help='ROS_DOMAIN_ID of every run (default: a free-looking one per run); '
+                        'give one nobody else uses on this machine')
     p.add_argument('--keep', help='directory for logs and parameters files (default temp)')
     return p.parse_args(argv)
 
 
-def write_params(path, source, method, max_step, duration, rate):
+def write_params(path, source, method, max_step, duration, rate, channels=1):
     """Write the run's parameters file: ``source`` with the benchmark's overrides."""
     with open(source) as f:
         doc = yaml.safe_load(f)
+    doc.setdefault('/**', {'ros__parameters': {}})['ros__parameters']['channels'] = [
+        f'c{k}' for k in range(channels)]
     doc.setdefault('compensator', {'ros__parameters': {}})['ros__parameters'].update(
         method=method, max_step=max_step, reference_depth=1000)
     doc.setdefault('reference_generator', {'ros__parameters': {}})['ros__parameters'].update(
@@ -153,6 +168,13 @@ class Driver:
         self.rclpy.try_shutdown(context=self.context)
 
 
+def cpu_seconds(pid):
+    """Return the CPU time (user + system, s) a process has used so far."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def _ms(values):
     return np.asarray(values, dtype=float) * 1e-6
 
@@ -163,15 +185,16 @@ def _stats(latency):
     return float(np.median(latency)), float(np.percentile(latency, 99))
 
 
-def run_once(method, args, work):
+def run_once(method, channels, args, work):
     """Run one benchmark; return a dict of results."""
     from preisach_ff.experiment import build, schema
 
-    tag = f'{method}'
+    tag = f'{method}_{channels}'
     params = os.path.join(work, f'{tag}.yaml')
-    write_params(params, args.config, method, args.max_step, args.duration, args.rate)
+    write_params(params, args.config, method, args.max_step, args.duration, args.rate,
+                 channels)
     values = schema.load_file(params)
-    domain = processes.pick_domain_id()
+    domain = args.domain_id or processes.pick_domain_id()
     env = processes.ros_environment(domain, os.path.join(work, f'ros_home_{tag}'))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_LOG_DIR', env['ROS_LOG_DIR'])
@@ -188,7 +211,11 @@ def run_once(method, args, work):
                 s.get_publisher_count() > 0 for s in drv.subs), 60):
             raise RuntimeError(f'nodes did not come up; logs in {work}')
         drv.wait(lambda: False, 1.0)   # let discovery settle
+        cpu = [cpu_seconds(proc.pid) for proc in procs]
+        wall = time.monotonic()
         drv.stream()
+        wall = time.monotonic() - wall
+        cpu = [(cpu_seconds(proc.pid) - c) / wall for proc, c in zip(procs, cpu)]
         drv.wait(lambda: min(len(drv.cmd_recv), len(drv.echo_recv)) >= drv.total, 30)
         drv.diagnostics.pop('/compensator', None)
         drv.wait(lambda: '/compensator' in drv.diagnostics, 5)
@@ -208,7 +235,7 @@ def run_once(method, args, work):
     handled = int(diag.get('handled', -1))
     label = method if method != 'explicit' else f'explicit (h={args.max_step * 1e6:g} us)'
     return {
-        'method': label, 'published': published,
+        'method': label, 'channels': channels, 'cpu': cpu, 'published': published,
         'lost': published - handled if handled >= 0 else None,
         'unanswered': published - len(drv.cmd_recv), 'echo_missing': published - m,
         'compute_p50': float(diag.get('compute_ms_p50', 'nan')),
@@ -220,24 +247,61 @@ def run_once(method, args, work):
     }
 
 
+def startup_once(cache_dir, args, work, tag):
+    """Seconds from starting the compensator process to receiving its first command."""
+    params = os.path.join(work, f'startup_{tag}.yaml')
+    write_params(params, args.config, args.methods[0], args.max_step, 1.0, args.rate)
+    domain = args.domain_id or processes.pick_domain_id()
+    env = processes.ros_environment(domain, os.path.join(work, f'ros_home_{tag}'))
+    env['NUMBA_CACHE_DIR'] = cache_dir
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('ROS_LOG_DIR', env['ROS_LOG_DIR'])
+    drv = Driver(domain, lambda t: 0.1, args.rate, 1.0, ['c0'])
+    start = time.monotonic()
+    proc = processes.start([sys.executable, '-m', 'preisach_ff.ros.compensator_node',
+                            '--ros-args', '--params-file', params], env,
+                           os.path.join(work, f'startup_{tag}.log'))
+    try:
+        while not drv.cmd_recv and time.monotonic() - start < 300:
+            msg = drv.JointState(name=['c0'], position=[0.1])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(
+                drv.node.get_clock().now().nanoseconds, 10**9)
+            drv.pub.publish(msg)
+            drv.wait(lambda: bool(drv.cmd_recv), 0.005)
+        return time.monotonic() - start if drv.cmd_recv else float('nan')
+    finally:
+        processes.stop(proc)
+        drv.close()
+
+
+def startup(args, work):
+    """Print the start-up table: cold cache (first run after install), then warm."""
+    cache = os.path.join(work, 'numba_cache')
+    lines = ['| kernel cache | process start to first command (s) |', '|---|---:|']
+    for tag in ('cold', 'warm', 'warm'):
+        lines.append(f'| {tag} | {startup_once(cache, args, work, tag):.2f} |')
+    print('\n'.join(lines))
+
+
 def table(results, args):
     """Return the markdown table of the results."""
     lines = [
         f'{args.duration:g} s at {args.rate:g} Hz, config {os.path.basename(args.config)}, '
         f'{os.cpu_count()} CPUs',
         '',
-        '| method | samples | lost | unanswered | compute p50 / p99 / max (ms) '
+        '| method | channels | samples | lost | unanswered | compute p50 / p99 / max (ms) '
         '| callback mean (ms) | latency p50 / p99 (ms) | echo p50 / p99 (ms) '
-        '| p99 - echo p99 (ms) |',
-        '|---|---|---|---|---|---|---|---|---|',
+        '| p99 - echo p99 (ms) | CPU compensator / echo (% of a core) |',
+        '|---|---:|---|---|---|---|---|---|---|---|---|',
     ]
     for r in results:
         (l50, l99), (e50, e99) = r['latency'], r['echo']
         lines.append(
-            f'| {r["method"]} | {r["published"]} | {r["lost"]} | {r["unanswered"]} '
+            f'| {r["method"]} | {r["channels"]} | {r["published"]} | {r["lost"]} '
+            f'| {r["unanswered"]} '
             f'| {r["compute_p50"]:.3f} / {r["compute_p99"]:.3f} / {r["compute_max"]:.2f} '
             f'| {r["handle_mean"]:.3f} | {l50:.3f} / {l99:.3f} | {e50:.3f} / {e99:.3f} '
-            f'| {l99 - e99:+.3f} |')
+            f'| {l99 - e99:+.3f} | {100 * r["cpu"][0]:.0f} / {100 * r["cpu"][1]:.0f} |')
     return '\n'.join(lines)
 
 
@@ -246,10 +310,15 @@ def main(argv=None):
     args = parse_args(argv)
     work = args.keep or tempfile.mkdtemp(prefix='benchmark_ros_')
     os.makedirs(work, exist_ok=True)
+    if args.startup:
+        startup(args, work)
+        return 0
     results = []
-    for method in args.methods:
-        print(f'running {method} for {args.duration:g} s ...', file=sys.stderr, flush=True)
-        results.append(run_once(method, args, work))
+    for channels in args.channels:
+        for method in args.methods:
+            print(f'running {method}, {channels} channel(s) for {args.duration:g} s ...',
+                  file=sys.stderr, flush=True)
+            results.append(run_once(method, channels, args, work))
     print(table(results, args))
     print(f'\nlogs in {work}', file=sys.stderr)
     return 0 if all(r['lost'] == 0 and r['unanswered'] == 0 and r['echo_missing'] == 0

@@ -155,7 +155,6 @@ def test_snapshot_restore_and_reset():
     state = json.loads(json.dumps(comp.snapshot()))
     u_tail, _ = drive(comp, t[200:], r[200:])
     comp.restore(state)
-    comp._t = t[199]
     u_again, _ = drive(comp, t[200:], r[200:])
     assert np.array_equal(u_tail, u_again)
     comp.reset()

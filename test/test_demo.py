@@ -1,20 +1,36 @@
-"""End-to-end ``preisach-ff demo``: processes, metrics.json, counts, its MCAP recording."""
+"""End-to-end ``preisach-ff demo``: processes, strict accounting, its MCAP recording."""
 
 import json
 import os
-import re
 import subprocess
 import sys
+import types
 
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
-import numpy as np
+from preisach_ff.app import demo
+from preisach_ff.experiment import schema
+from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KEYS = ('config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step',
-        'reference_rate_hz', 'wall_time_s', 'reference_messages', 'command_messages',
-        'output_messages', 'samples', 'max_abs_error', 'rms_error', 'model_max_abs_error',
-        'model_rms_error', 'band_edges_hz', 'band_max_abs_error')
+        'reference_rate_hz', 'wall_time_s', 'reference_messages', 'commands_messages',
+        'state_messages', 'output_messages', 'monitor_outputs', 'samples', 'references',
+        'missing_references', 'missing_commands', 'missing_outputs', 'longest_miss_run',
+        'max_abs_error', 'rms_error', 'model_max_abs_error', 'model_rms_error',
+        'band_edges_hz', 'band_max_abs_error')
+
+# The demo in a child interpreter: its environment must come out unchanged, and it
+# must not join a ROS domain itself (every participant is a child with the loop's env).
+DEMO = '''
+import os, sys
+before = dict(os.environ)
+from preisach_ff.app import cli
+status = cli.main(sys.argv[1:])
+assert dict(os.environ) == before, 'the demo changed its environment'
+assert 'rclpy' not in sys.modules, 'the demo process imported rclpy'
+sys.exit(status)
+'''
 
 
 def cli(*args, env=None, cwd=None):
@@ -23,61 +39,72 @@ def cli(*args, env=None, cwd=None):
 
 
 @pytest.mark.ros
-def test_demo_metrics_recording_and_analysis_agree(ros_env, tmp_path):
+def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
     out = tmp_path / 'demo'
-    proc = cli('demo', '--out', str(out), env=ros_env, cwd=tmp_path)
+    proc = subprocess.run([sys.executable, '-c', DEMO, 'demo', '--out', str(out)],
+                          env=ros_env, cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
-    missing = [k for k in KEYS if k not in metrics]
-    assert not missing, metrics
+    assert not [k for k in KEYS if k not in metrics], metrics
     samples = round(3.0 * 1000.0) + 1     # config/demo.yaml: 3 s at 1 kHz
-    assert metrics['reference_messages'] == metrics['command_messages'] == \
-        metrics['output_messages'] == metrics['samples'] == samples
-    assert metrics['problems'] == []
-    assert metrics['config'].endswith(os.path.join('config', 'demo.yaml'))
+    assert metrics['reference_samples'] == metrics['references'] == samples
+    assert metrics['reference_messages'] == metrics['commands_messages'] == \
+        metrics['state_messages'] == metrics['output_messages'] == metrics['samples'] == \
+        metrics['monitor_outputs'] == samples
+    assert metrics['missing_references'] == metrics['missing_commands'] == \
+        metrics['missing_outputs'] == metrics['longest_miss_run'] == 0
+    assert metrics['exit_codes'] == {name: 0 for name in demo.STOP_ORDER}
+    assert metrics['config'] == os.path.join(REPO, 'config', 'demo.yaml')
     assert metrics['method'] == 'implicit' and metrics['mesh'] == 400
     assert metrics['model_max_abs_error'] < 0.02
+    assert 'missing: 0 references, 0 commands, 0 outputs' in proc.stdout
     assert any(name.endswith('.png') for name in os.listdir(out))
 
-    # the run was recorded, one .mcap in --out, and the demo says where
-    match = re.search(r'recording (\S+\.mcap)', proc.stdout)
-    assert match, proc.stdout
-    path = match.group(1)
-    assert os.path.dirname(path) == str(out)
-    assert [n for n in os.listdir(out) if n.endswith('.mcap')] == [os.path.basename(path)]
+    # the run was recorded where the demo said, one finalized .mcap in --out
+    path = str(out / 'demo.mcap')
+    assert f'recording {path}' in proc.stdout
+    assert [n for n in os.listdir(out) if n.endswith('.mcap')] == ['demo.mcap']
     with open(path, 'rb') as f:
-        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
-        counts = reader.get_summary().statistics.channel_message_counts
-        topics = {c.id: c.topic for c in reader.get_summary().channels.values()}
-        by_topic = {topics[k]: v for k, v in counts.items()}
-        assert by_topic['/reference'] == by_topic['/commands'] == samples
-        assert by_topic['/output'] == by_topic['/compensator/state'] == samples
-        assert by_topic.get('/diagnostics', 0) >= 1
-        decoded = {}
-        for item in reader.iter_decoded_messages():
-            decoded.setdefault(item.channel.topic, []).append(item.decoded_message)
-    # field by field, the recording holds what the demo's monitor received on the wire
-    wire = np.load(out / 'samples.npz')
-    stamp = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in decoded['/reference']]
-    assert np.array_equal(stamp, wire['stamp_ns'])
-    assert all(list(m.name) == ['actuator'] for m in decoded['/reference'])
-    assert np.array_equal([list(m.position) for m in decoded['/reference']], wire['r'])
-    assert np.array_equal([list(m.data) for m in decoded['/commands']], wire['u'])
-    assert np.array_equal([[m.position[1]] for m in decoded['/compensator/state']],
-                          wire['y_model'])
-    assert np.array_equal([list(m.position) for m in decoded['/output']], wire['y'])
-    state_stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                    for m in decoded['/compensator/state']]
-    assert state_stamps == stamp
+        summary = make_reader(f, validate_crcs=True).get_summary()
+    counts = {summary.channels[k].topic: v
+              for k, v in summary.statistics.channel_message_counts.items()}
+    assert counts['/diagnostics'] >= 1
 
-    # analyze on the live recording gives the live demo's metrics
-    analyzed = tmp_path / 'analysis'
-    proc = cli('analyze', path, '--out', str(analyzed))
+    # analyze --strict on the live recording gives the live demo's metrics
+    proc = cli('analyze', path, '--out', str(tmp_path / 'analysis'), '--strict')
     assert proc.returncode == 0, proc.stderr
-    again = json.loads((analyzed / 'metrics.json').read_text())
-    for key in ('density', 'mode', 'method', 'gain', 'mesh', 'samples', 'band_edges_hz'):
-        assert again[key] == metrics[key], key
-    for key in ('max_abs_error', 'rms_error', 'model_max_abs_error', 'model_rms_error'):
-        assert again[key] == pytest.approx(metrics[key], rel=1e-9), key
-    for got, want in zip(again['band_max_abs_error'], metrics['band_max_abs_error']):
-        assert (got is None and want is None) or got == pytest.approx(want, rel=1e-9)
+    again = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
+    for key in KEYS:
+        if key in again and key not in ('config', 'wall_time_s'):
+            assert again[key] == metrics[key], key
+
+
+def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
+    params = schema.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
+    proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out',
+               str(tmp_path / 'sim'), '--quiet', '--mesh', '50')
+    assert proc.returncode == 0, proc.stderr
+    drop = {'/reference': {3000}, '/compensator/state': {10, 11}, '/output': {20}}
+    lossy = tmp_path / 'lossy.mcap'
+    with open(tmp_path / 'sim' / 'run.mcap', 'rb') as f, McapRecorder(lossy) as rec:
+        reader = make_reader(f)
+        for record in reader.iter_metadata():
+            rec.add_metadata(record.name, record.metadata)
+        index = {}
+        for msg_schema, channel, message in reader.iter_messages():
+            k = index[channel.topic] = index.get(channel.topic, -1) + 1
+            rec.add_channel(channel.topic, msg_schema.name)
+            if k not in drop.get(channel.topic, ()):
+                rec.write(channel.topic, message.data, message.log_time, message.publish_time)
+    loop = types.SimpleNamespace(
+        recording=str(lossy), out_dir=str(tmp_path / 'out'), wall_time_s=3.5,
+        expected=demo.sample_count(params['reference_generator']), monitor_outputs=3000,
+        domain=0, exit_codes={})
+    assert demo.report(loop, 'demo.yaml') == 1
+    err = capsys.readouterr().err
+    # the last reference never arrived: no later stamp shows the hole, the count does
+    assert ('4 of 3001 samples missing (references 1, commands 2, outputs 1; longest run '
+            'of misses 2)') in err
+    metrics = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
+    assert metrics['samples'] == 3001 - 4 and metrics['missing_commands'] == 2

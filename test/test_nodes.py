@@ -6,14 +6,17 @@ process joins with an rclpy node (:mod:`helpers.ros_harness`).  Nothing asserts
 timing: every wait polls with a generous timeout.
 """
 
+import json
 import math
 import os
+import signal
+import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
 import numpy as np
-from preisach_ff.experiment import build, schema
+from preisach_ff.experiment import build, contract, schema
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -24,7 +27,10 @@ import yaml
 
 DEMO = os.path.join(REPO_ROOT, 'config', 'demo.yaml')
 NS = 1_000_000_000
-T0_NS = 1_700_000_000 * NS
+MS = 1_000_000
+#: Stamps of the references the tests publish: a minute ahead of the clock, so a
+#: pause in them is a gap, never a sample that waited in a queue (see StampGrid).
+T0_NS = time.time_ns() + 60 * NS
 
 
 def write_params(path, shared=None, **sections):
@@ -81,15 +87,22 @@ def start_compensator(harness, ros_process, params, tmp_path):
     return proc, pub, commands, states
 
 
-def send(harness, pub, msgs, answers, expected, timeout=20.0):
-    """Publish ``msgs`` one at a time, waiting until ``answers`` has ``expected`` entries."""
+def send(harness, pub, msgs, commands, expected, timeout=20.0):
+    """
+    Publish ``msgs`` one at a time; wait for the command answering the last; count them.
+
+    Commands arrive in order and carry the stamp of the reference they answer,
+    so once the last message's answer is in, ``commands`` holds every answer
+    (``expected`` in all): none is still on its way.
+    """
+    last = stamp_of(msgs[-1])
     for msg in msgs:
         pub.publish(msg)
         harness.spin_for(0.005)
-    assert harness.spin_until(lambda: len(answers) >= expected, timeout), \
-        f'{len(answers)} answers, expected {expected}'
-    harness.spin_for(0.3)  # anything extra would arrive now
-    assert len(answers) == expected
+    assert harness.spin_until(
+        lambda: commands and contract.command_stamp_ns(commands[-1]) == last, timeout), \
+        f'{len(commands)} commands, none for stamp {last}'
+    assert len(commands) == expected
 
 
 # ---------------------------------------------------------------------------------- closed loop
@@ -128,6 +141,12 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     assert counts == [total] * 4, (counts, harness.diagnostics)
     ref_stamps = [stamp_of(m) for m in refs]
     assert [stamp_of(m) for m in states] == ref_stamps
+    # The command carries, and the output repeats, the stamp of its reference.
+    assert [contract.command_stamp_ns(m) for m in commands] == ref_stamps
+    assert [stamp_of(m) for m in outputs] == ref_stamps
+    for node in ('/compensator', '/plant_simulator'):
+        diag = harness.fresh_diagnostics(node)
+        assert diag['lost'] == '0' and diag['gaps'] == '0' and diag['period_ms'] == '1', diag
     assert set(np.diff(ref_stamps)) == {1_000_000}  # strict 1 kHz grid
     u = np.array([m.data[0] for m in commands])
     assert np.array_equal(u, [state_value(m, 'actuator/command') for m in states])
@@ -245,7 +264,7 @@ def test_reset_returns_to_initial_command(harness, ros_process, tmp_path):
 def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path):
     params = write_params(tmp_path / 'p.yaml', shared={'channels': ['a', 'b']})
     _, pub, commands, states = start_compensator(harness, ros_process, params, tmp_path)
-    ms = 1_000_000
+    ms = MS
     send(harness, pub, [reference(['a', 'b'], [0.1, 0.2], T0_NS)], commands, 1)
     cases = {
         'non_finite': [reference(['a', 'b'], [math.nan, 0.2], T0_NS + ms),
@@ -262,16 +281,20 @@ def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path
         for msg in msgs:
             pub.publish(msg)
             harness.spin_for(0.01)
-    # Names in another order are fine; this one is answered.
+    # Names in another order are fine; this one is answered, and no rejected one was.
     send(harness, pub, [reference(['b', 'a'], [0.2, 0.1], T0_NS + 10 * ms)], commands, 2)
-    assert len(states) == 2
+    assert [contract.command_stamp_ns(m) for m in commands] == [T0_NS, T0_NS + 10 * ms]
+    assert harness.spin_until(lambda: len(states) == 2)
     assert all(math.isfinite(v) for m in commands for v in m.data)
     diag = harness.fresh_diagnostics(check=lambda d: int(d['rejected']) == 9)
     assert diag is not None, harness.diagnostics
     for reason, msgs in cases.items():
         assert int(diag[f'rejected.{reason}']) == len(msgs), (reason, diag)
-    assert int(diag['handled']) == 2
-    assert diag['_level'] in (DiagnosticStatus.OK, DiagnosticStatus.WARN)
+    assert int(diag['handled']) == 2 and diag['lost'] == '0'
+    # WARN in the report that first counts the rejects; OK in the next (none since).
+    assert diag['_level'] == DiagnosticStatus.WARN, diag
+    diag = harness.fresh_diagnostics()
+    assert (diag['_level'], diag['rejected']) == (DiagnosticStatus.OK, '9'), diag
     log = (tmp_path / 'compensator.log').read_text()
     assert 'dropped message (unknown_channel)' in log
 
@@ -281,7 +304,7 @@ def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path
 def test_gap_holds_command_and_resumes(harness, ros_process, tmp_path):
     params = write_params(tmp_path / 'p.yaml', compensator={'reference_timeout': 0.1})
     _, pub, commands, states = start_compensator(harness, ros_process, params, tmp_path)
-    ms = 1_000_000
+    ms = MS
 
     def r(k):
         return 0.6 * math.sin(k / 40.0)
@@ -298,6 +321,33 @@ def test_gap_holds_command_and_resumes(harness, ros_process, tmp_path):
     assert stamp_of(states[40]) == T0_NS + gap_k * ms
     diag = harness.fresh_diagnostics(check=lambda d: d['gaps'] == '1')
     assert diag is not None and diag['handled'] == '45', harness.diagnostics
+    assert (diag['lost'], diag['period_ms']) == ('0', '1'), diag  # a pause loses nothing
+
+
+# ---------------------------------------------------------------------------------- lost
+@pytest.mark.ros
+def test_lost_references_counted_exactly(harness, ros_process, tmp_path):
+    """References missing from the 1 ms stamp grid are counted, also after a stall."""
+    params = write_params(tmp_path / 'p.yaml')
+    _, pub, commands, _ = start_compensator(harness, ros_process, params, tmp_path)
+    late_t0 = time.time_ns() - 60 * NS  # a minute old: every sample arrives late
+    dropped = {10, 20, 21, 22, 40}
+    ks = [k for k in range(60) if k not in dropped]
+    send(harness, pub, [reference(['actuator'], [0.001 * k], late_t0 + k * MS) for k in ks],
+         commands, len(ks))
+    diag = harness.fresh_diagnostics(check=lambda d: d['handled'] == str(len(ks)))
+    assert (diag['lost'], diag['lost.stamp_step'], diag['lost_longest_run'],
+            diag['gaps'], diag['period_ms']) == ('5', '5', '3', '0', '1'), diag
+    assert diag['_level'] == DiagnosticStatus.WARN, diag
+    assert float(diag['late_ms_p50']) >= 60e3, diag
+    # 499 samples missing after a step beyond reference_timeout whose sample waited
+    # in the queue: lost, not a pause (a keep-last queue overflowing in a stall).
+    send(harness, pub, [reference(['actuator'], [0.0], late_t0 + 559 * MS)], commands,
+         len(ks) + 1)
+    diag = harness.fresh_diagnostics(check=lambda d: d['handled'] == str(len(ks) + 1))
+    assert (diag['lost'], diag['lost_longest_run'], diag['gaps']) == ('504', '499', '0'), diag
+    log = (tmp_path / 'compensator.log').read_text()
+    assert 'lost' in log and 'stamp_step' in log, log
 
 
 # ---------------------------------------------------------------------------------- bad params
@@ -322,3 +372,159 @@ def test_bad_parameters_exit_2(ros_process, tmp_path, module, section, values, k
     assert len(errors) == 1, log
     assert f'bad parameter {key}:' in errors[0], log
     assert 'Traceback' not in log
+
+
+# ---------------------------------------------------------------------------------- shutdown
+@pytest.mark.ros
+@pytest.mark.parametrize('signals', [('SIGINT', 'SIGINT'), ('SIGTERM',)])
+def test_signals_stop_every_node_cleanly(harness, ros_process, tmp_path, signals):
+    """
+    SIGINT twice (a supervisor, ``timeout -s INT``) or SIGTERM mid-run: every node exits 0.
+
+    No traceback; the recorder finalizes a file that reads back whole; the
+    reference generator reports how far it got.  (SIGINT once ends every
+    other test.)
+    """
+    from mcap.reader import make_reader
+    params = write_params(tmp_path / 'p.yaml', reference_generator={
+        'duration': 60.0, 'start_delay': 0.0})
+    output = tmp_path / 'run.mcap'
+    harness.watch_diagnostics()
+    procs = {
+        'compensator': ros_process(node_argv('compensator_node', params), name='compensator'),
+        'plant_simulator': ros_process(node_argv('plant_simulator_node', params),
+                                       name='plant_simulator'),
+        'recorder': ros_process(node_argv('recorder_node', params, '-p',
+                                          f'output:={output}'), name='recorder'),
+    }
+    assert harness.wait_for_nodes({'/compensator', '/plant_simulator', '/recorder'}, 60)
+    procs['reference_generator'] = ros_process(
+        node_argv('reference_generator_node', params, '-p', 'min_subscribers:=2'),
+        name='reference_generator')
+    mid_run = harness.fresh_diagnostics(
+        '/plant_simulator', timeout=90, check=lambda d: int(d['handled']) > 200)
+    assert mid_run is not None, (tmp_path / 'reference_generator.log').read_text()
+    for name in signals:
+        for proc in procs.values():
+            os.killpg(proc.pid, getattr(signal, name))
+    for name, proc in procs.items():
+        assert proc.wait(timeout=60) == 0, (tmp_path / f'{name}.log').read_text()
+        log = (tmp_path / f'{name}.log').read_text()
+        assert 'Traceback' not in log and f'stopping on {signals[0]}' in log, log
+    assert 'reference interrupted: ' in (tmp_path / 'reference_generator.log').read_text()
+    with open(output, 'rb') as f:
+        reader = make_reader(f, validate_crcs=True)
+        counts = reader.get_summary().statistics.channel_message_counts
+        read = sum(1 for _ in reader.iter_messages())
+    assert read == sum(counts.values()) and len(counts) == 5, counts
+
+
+# ---------------------------------------------------------------------------------- state file
+def _r_before(k):
+    return 0.8 * math.sin(2 * math.pi * k / 400)   # reversals at +-0.8 in the memory
+
+
+def _r_after(j):
+    return 0.3 * math.sin(2 * math.pi * j / 200) + 0.2
+
+
+def _offline_error(values, n_before, n_after, fresh):
+    """Max |r - y| after settling, offline: uninterrupted, or a fresh compensator."""
+    bank = build.build_bank(values['compensator'])
+    plant = build.build_plants(values['plant_simulator'])
+    for k in range(n_before):
+        plant.step(k * 1e-3, bank.update(k * 1e-3, {'actuator': _r_before(k)}))
+    if fresh:
+        bank = build.build_bank(values['compensator'])
+    bank.resync()  # the pause before the restart is a gap
+    e = [abs(_r_after(j) - plant.step(1.0 + j * 1e-3, bank.update(
+        1.0 + j * 1e-3, {'actuator': _r_after(j)}))[0]) for j in range(n_after)]
+    return max(e[SETTLE:])
+
+
+SETTLE = 50
+
+
+@pytest.mark.ros
+def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
+    """
+    SIGKILL mid-run, restart: the restored memory tracks within 2x of an uninterrupted run.
+
+    A fresh compensator (no state file) would be far off (checked offline), since
+    the plant keeps the reversals of the first part in its memory.
+    """
+    state = tmp_path / 'state' / 'compensator.json'
+    params = write_params(tmp_path / 'p.yaml', compensator={
+        'state_file': str(state), 'state_period': 0.05})
+    values = schema.load_file(params)
+    n_before, n_after = 600, 400
+    base = _offline_error(values, n_before, n_after, fresh=False)
+    assert _offline_error(values, n_before, n_after, fresh=True) > 2 * base + 0.01
+
+    outputs = harness.collect(JointState, 'output')
+    ros_process(node_argv('plant_simulator_node', params), name='plant')
+    comp, _, commands, _ = start_compensator(harness, ros_process, params, tmp_path)
+    assert harness.spin_until(
+        lambda: 'no state file' in (tmp_path / 'compensator.log').read_text(), 30)
+    pub = harness.node.create_publisher(JointState, 'reference', 1000)  # holds a whole part
+    assert harness.spin_until(lambda: pub.get_subscription_count() > 0, 60)
+    assert harness.wait_matched(['output'], 60)
+
+    def publish(samples):
+        for i, (stamp, r) in enumerate(samples):
+            pub.publish(reference(['actuator'], [r], stamp))
+            if i % 20 == 0:
+                harness.spin_for(0.01)
+        assert harness.spin_until(lambda: outputs and stamp_of(outputs[-1]) == stamp, 60), \
+            (len(outputs), harness.diagnostics)
+
+    publish([(T0_NS + k * MS, _r_before(k)) for k in range(n_before)])
+    last = T0_NS + (n_before - 1) * MS
+
+    def written():
+        try:
+            return json.loads(state.read_text()).get('last_stamp_ns') == last
+        except (OSError, ValueError):
+            return False
+    assert harness.spin_until(written, 30)  # the periodic write after the last sample
+    os.killpg(comp.pid, signal.SIGKILL)
+    comp.wait(timeout=30)
+
+    harness.watch_diagnostics()
+    ros_process(node_argv('compensator_node', params), name='compensator2')
+    assert harness.fresh_diagnostics(timeout=60) is not None  # the new one is up
+    assert harness.spin_until(lambda: 'restored' in (tmp_path / 'compensator2.log').read_text())
+    log = (tmp_path / 'compensator2.log').read_text()
+    assert 'restored the memory of 1 channel(s)' in log, log
+    count = len(outputs)
+    after = [(T0_NS + (n_before + 1000 + j) * MS, _r_after(j)) for j in range(n_after)]
+    publish(after)
+    got = {stamp_of(m): m.position[0] for m in outputs[count:]}
+    assert sorted(got) == [stamp for stamp, _ in after]
+    error = max(abs(r - got[stamp]) for stamp, r in after[SETTLE:])
+    assert error <= 2 * base, (error, base)
+
+
+@pytest.mark.ros
+def test_state_file_of_another_model_refused(ros_process, tmp_path):
+    """A state file written for another mesh is refused at start: one error line, exit 2."""
+    state = tmp_path / 'plant.json'
+    params = write_params(tmp_path / 'p.yaml', plant_simulator={'state_file': str(state)})
+    proc = ros_process(node_argv('plant_simulator_node', params), name='first')
+    first_log = tmp_path / 'first.log'
+    for _ in range(600):  # until the node is up (it logs the missing file), at most 60 s
+        if 'no state file' in first_log.read_text() or proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    assert 'no state file' in first_log.read_text(), first_log.read_text()
+    os.killpg(proc.pid, signal.SIGTERM)
+    assert proc.wait(timeout=60) == 0
+    assert json.loads(state.read_text())['node'] == 'plant_simulator'  # written at shutdown
+    other = write_params(tmp_path / 'q.yaml', shared={'mesh': 50},
+                         plant_simulator={'state_file': str(state)})
+    proc = ros_process(node_argv('plant_simulator_node', other), name='node')
+    assert proc.wait(timeout=60) == 2
+    errors = [line for line in (tmp_path / 'node.log').read_text().splitlines()
+              if 'ERROR' in line]
+    assert len(errors) == 1 and 'bad parameter plant_simulator.state_file: refused' in \
+        errors[0] and 'mesh 100' in errors[0], errors

@@ -88,10 +88,14 @@ def test_wiping_out_property():
     model.run([0.5])
     assert model.output == pytest.approx(y_at, abs=1e-12)
     # rising above the 0.8 maximum wipes out every reversal after it
-    model.run([0.9])
+    y_after_loops = model.step(0.9)
     assert len(model.reversals) == 1
     model.restore(reference)
-    assert model.step(0.9) == pytest.approx(model.output, abs=0)
+    assert model.step(0.9) == pytest.approx(y_after_loops, abs=1e-12)   # the loops left no trace
+    history = [0.8, -0.6, 0.5, -0.2, 0.3, -0.1, 0.2, 0.5, 0.9]
+    relays = PreisachModel(uniform(50))
+    relays.run(history[:-1])
+    assert relays.step(0.9) == pytest.approx(brute_force(relays.weights, history)[-1], abs=1e-12)
 
 
 def test_congruency_of_minor_loops():

@@ -55,11 +55,12 @@ def wait_for(predicate, timeout=TIMEOUT, what='condition'):
         time.sleep(0.05)
 
 
-def run_burst(ros_env, tmp_path, count, diagnostics=5):
+def run_burst(ros_env, tmp_path, count, diagnostics=5, skip=()):
     """Run the publisher to completion; return its exit status."""
     proc = processes.start(
         [sys.executable, os.path.join(HELPERS, 'publish_burst.py'), '--count', str(count),
-         '--diagnostics', str(diagnostics), '--rate', '500', '--timeout', str(TIMEOUT)],
+         '--diagnostics', str(diagnostics), '--rate', '500', '--timeout', str(TIMEOUT),
+         '--skip', *map(str, skip)],
         ros_env, tmp_path / 'publisher.log')
     try:
         return proc.wait(timeout=2 * TIMEOUT + count / 500)
@@ -101,10 +102,13 @@ def test_records_everything_until_sigint(ros_env, ros_process, tmp_path):
             assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
         counts = {t: summary.statistics.channel_message_counts[c.id]
                   for t, c in channels.items()}
-        assert counts == {t: expected_count(t, count, diagnostics) for t in TYPES}
         seen = collections.Counter()
+        own = []  # the recorder's own diagnostics
         for _, channel, message, decoded in reader.iter_decoded_messages(
                 log_time_order=False):
+            if channel.topic == '/diagnostics' and decoded.status[0].name != 'burst':
+                own.append({kv.key: kv.value for kv in decoded.status[0].values})
+                continue
             i = seen[channel.topic]
             seen[channel.topic] += 1
             want = MAKERS[channel.topic](i)
@@ -113,7 +117,26 @@ def test_records_everything_until_sigint(ros_env, ros_process, tmp_path):
                 assert message.publish_time == message.log_time
             else:
                 assert message.publish_time == publish_burst.stamp_ns(i)
-    assert dict(seen) == counts
+    assert dict(seen) == {t: expected_count(t, count, diagnostics) for t in TYPES}
+    assert counts['/diagnostics'] == diagnostics + len(own)
+    # The recorder's diagnostics count what it recorded; the burst's stamps lose none.
+    assert own and own[-1]['lost./reference'] == '0'
+    assert int(own[-1]['recorded./reference']) <= count
+    log = log_text(tmp_path, 'recorder')
+    assert f'/reference: {count}' in log and 'lost./reference 0' in log, log
+
+
+def test_counts_references_missing_from_the_stamp_grid(ros_env, ros_process, tmp_path):
+    """References left out of the 2 ms grid are counted lost exactly, in the final log."""
+    count, skip = 200, (50, 100, 101, 102)
+    recorder = ros_process(
+        recorder_argv(tmp_path / 'out.mcap', "topics:=['reference', 'commands']"),
+        name='recorder')
+    assert run_burst(ros_env, tmp_path, count, diagnostics=0, skip=skip) == 0
+    assert processes.stop(recorder, timeout=TIMEOUT) == 0
+    log = log_text(tmp_path, 'recorder')
+    assert f'/reference: {count - len(skip)}, /commands: {count}; ' \
+        f'lost./reference {len(skip)}, lost./commands 0, ' in log, log
 
 
 def read_prefix(path):

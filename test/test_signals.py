@@ -46,3 +46,43 @@ def test_sine_constant_and_csv(tmp_path):
         signals.CsvPlayback(path)
     with pytest.raises(ValueError, match='one of'):
         signals.make('square')
+
+
+def _turns(r):
+    d = np.diff(r)
+    d = d[d != 0]
+    idx = np.flatnonzero(np.diff(r))
+    return r[idx[1:][np.sign(d[1:]) != np.sign(d[:-1])]]
+
+
+def test_forc_visits_every_reversal_corner_of_its_grid():
+    forc = signals.Forc(levels=4, amplitude=2.0, offset=1.0, ramp_rate=8.0)
+    levels = 1.0 + 2.0 * np.array([0.0, 1.0, -1.0, -0.5, -1.0, 0.0, -0.5, 0.0, -1.0])
+    assert np.allclose(forc.levels[:len(levels)], levels)
+    assert forc(0.0) == 1.0 and forc(forc.duration) == 1.0 and forc(forc.duration + 5) == 1.0
+    # every (alpha_k, beta_kj) pair of the grid is a (max, following min) pair
+    grid = -1.0 + 2.0 * np.arange(5) / 4
+    turns = (forc.levels[1:-1] - 1.0) / 2.0
+    pairs = {(round(a, 9), round(b, 9)) for a, b in zip(turns[:-1], turns[1:]) if a > b}
+    assert {(round(grid[k], 9), round(grid[k - j], 9)) for k in range(1, 5)
+            for j in range(1, k + 1)} <= pairs
+    # constant ramp speed
+    t = np.linspace(0.0, forc.duration, 20001)
+    assert np.max(np.abs(np.diff(forc(t)))) <= 8.0 * (t[1] - t[0]) * (1 + 1e-9)
+    assert signals.Forc(levels=4, duration=10.0).duration == pytest.approx(10.0)
+
+
+def test_excitation_alternates_decays_and_is_seeded():
+    exc = signals.Excitation(extrema=30, amplitude=0.5, offset=0.1, seed=3, duration=5.0)
+    again = signals.Excitation(extrema=30, amplitude=0.5, offset=0.1, seed=3, duration=5.0)
+    other = signals.Excitation(extrema=30, amplitude=0.5, offset=0.1, seed=4, duration=5.0)
+    assert np.array_equal(exc.levels, again.levels)
+    assert not np.array_equal(exc.levels, other.levels)
+    peaks = exc.levels[1:-1] - 0.1
+    assert np.allclose(peaks[:4], [0.5, -0.5, 0.5, -0.5])
+    assert np.all(np.sign(peaks[1:]) == -np.sign(peaks[:-1]))
+    assert np.all(np.abs(peaks[4:]) <= 0.5 * (1 - np.arange(4, 30) / 30) + 1e-12)
+    assert exc(0.0) == pytest.approx(0.1) and exc(exc.duration) == pytest.approx(0.1)
+    assert exc.duration == pytest.approx(5.0)
+    with pytest.raises(ValueError, match='excitation_extrema'):
+        signals.Excitation(extrema=3)

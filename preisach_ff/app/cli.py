@@ -2,8 +2,9 @@
 ``preisach-ff``: the package's command for people.
 
 Subcommands: ``simulate`` (the closed loop offline), ``figures`` (every figure
-of the paper and two beyond it), ``demo`` (the closed loop on ROS 2 processes)
-and ``analyze`` (metrics and figures of an MCAP recording).
+of the paper and two beyond it), ``demo`` (the closed loop on ROS 2 processes),
+``analyze`` (metrics and figures of an MCAP recording) and ``identify`` (a
+Preisach density from a recording).
 """
 
 import argparse
@@ -12,6 +13,7 @@ import sys
 
 from .. import __version__
 from ..experiment import schema
+from ..experiment.contract import TOPICS
 from .report import print_summary, write_results
 
 __all__ = ['main', 'build_parser']
@@ -25,6 +27,15 @@ def _progress(iterable, total):
 def _simulate(args):
     from ..experiment import simulation
     params = schema.load_file(args.config)
+    if params['reference_generator']['publish_as'] == 'command':   # open-loop excitation
+        from . import identify
+        out_dir = args.out or os.path.join('runs', os.path.splitext(
+            os.path.basename(args.config))[0])
+        os.makedirs(out_dir, exist_ok=True)
+        path, count = identify.open_loop(args.config, os.path.join(out_dir, 'run.mcap'),
+                                         progress=None if args.quiet else _progress)
+        print(f'open-loop run (publish_as: command), {count} samples; recording {path}')
+        return 0
     params = simulation.apply_overrides(params, args.mode, args.method, args.gain,
                                         args.mesh, args.max_step)
     run = simulation.simulate(params, progress=None if args.quiet else _progress)
@@ -44,18 +55,34 @@ def _simulate(args):
     return 0
 
 
+def _identify(args):
+    from . import identify
+    return identify.run(args)
+
+
 def _analyze(args):
     from ..io import run_reader
+    topics = {'reference': args.reference, 'state': args.state, 'output': args.output}
     try:
-        run = run_reader.load(args.recording)
+        replay = run_reader.replay(args.recording, topics=topics)
     except run_reader.RecordingError as err:
         print(f'preisach-ff analyze: {err}', file=sys.stderr)
         return 1
-    out_dir = args.out or os.path.splitext(args.recording)[0]
+    run = replay.run
+    recording = os.path.normpath(args.recording)
+    out_dir = args.out or (os.path.join(recording, 'analysis') if os.path.isdir(recording)
+                           else os.path.splitext(recording)[0])
     results = write_results(out_dir, run, run.info.get('config_path') or args.recording,
-                            extra={'recording': os.path.abspath(args.recording)})
+                            extra={'recording': os.path.abspath(args.recording),
+                                   **replay.report()})
     print_summary(results)
+    for line in replay.describe():
+        print(line)
     print(f'results in {out_dir}')
+    if args.strict and not replay.complete:
+        print(f'preisach-ff analyze: {replay.pairing.missing} samples missing (--strict)',
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -105,10 +132,29 @@ def build_parser():
     p = sub.add_parser('analyze', help='metrics and figures of an MCAP recording',
                        description='Pair reference, compensator state and plant output of an '
                        'MCAP recording (the recorder node, simulate, or ros2 bag record -s '
-                       'mcap) and write the metrics.json and figures of simulate.')
-    p.add_argument('recording', help='the .mcap file')
-    p.add_argument('--out', help='output directory (default: the recording path without .mcap)')
+                       'mcap) by stamp, count what is missing, and write the metrics.json '
+                       'and figures of simulate.  Only these three topics are decoded.')
+    p.add_argument('recording', help='an .mcap file or a bag directory (metadata.yaml and '
+                   'split .mcap files)')
+    p.add_argument('--out', help='output directory (default: the file path without .mcap, '
+                   'or <bag directory>/analysis)')
+    for role in ('reference', 'state', 'output'):
+        p.add_argument(f'--{role}', metavar='TOPIC',
+                       help=f'recorded {role} topic (default {TOPICS[role].recorded}, also '
+                       'found under a namespace)')
+    p.add_argument('--strict', action='store_true',
+                   help='exit 1 when any sample is missing (references, commands, outputs)')
     p.set_defaults(func=_analyze)
+
+    p = sub.add_parser('identify', help='identify a Preisach density from a recording',
+                       description='Fit the Preisach density of an actuator (non-negative '
+                       'least squares over the switched cells) from an .mcap file, a bag '
+                       'directory or a CSV of u,y / t,u,y; write density.npy, identified.yaml '
+                       '(compensator and plant_simulator parameters), metrics.json and '
+                       'figures.  Bad input: one line and exit status 2.')
+    from . import identify
+    identify.add_arguments(p)
+    p.set_defaults(func=_identify)
 
     p = sub.add_parser('demo', help='run the closed loop on ROS 2 processes',
                        description='Start plant, compensator, recorder and reference '

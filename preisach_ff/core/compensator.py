@@ -29,15 +29,26 @@ The three methods:
 The integrator is clamped to the command limits intersected with the model's
 input range (beyond that range the model is saturated, so integrating further
 would only wind up); tracking resumes as soon as the reference is reachable.
+
+All three run in :func:`preisach_ff.core.kernels.update`, over every channel of
+a :class:`CompensatorBank` in one call; a :class:`Compensator` is a view on one
+row of its bank's arrays (or of its own, before it joins a bank).
 """
 
 import math
 
-from .preisach import PreisachModel
+import numpy as np
+
+from . import kernels
+from .preisach import join, PreisachModel
 
 __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
 
 METHODS = ('explicit', 'implicit', 'inverse')
+_CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
+          'inverse': kernels.INVERSE}
+_BANK_FORMAT = 1
+_CFG, _INTEG = 11, 4     # columns of the kernels' cfg and integ arrays
 
 
 def stable_step(gain, slope):
@@ -95,11 +106,18 @@ class Compensator:
         self.model = model
         self._initial_memory = model.snapshot()
         self._scale = model.normalize()       # u = u_mid + u_half x, y = y_mid + y_half Y
-        self._u = None
+        self._bind(np.zeros((1, _CFG)), np.full((1, _INTEG), math.nan), 0)
+        self._r1 = np.zeros(1)
+        self._ready = False
         self.configure(gain=gain, method=method, max_step=max_step,
                        limits=model.u_range if limits is None else limits)
         self._u0 = _finite('initial_command', initial_command)
+        self._ready = True
         self.reset()
+
+    def _bind(self, cfg, integ, k):
+        """Become the view on row k of the bank's ``cfg``/``integ`` arrays (and the model's)."""
+        self._cfg, self._integ, self._k = cfg, integ, k
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -163,60 +181,77 @@ class Compensator:
             gain, method, max_step, limits)
         lo, hi = self.model.u_range
         self._lo, self._hi = max(self._limits[0], lo), min(self._limits[1], hi)
-        u_mid, u_half = self._scale[:2]
-        self._x_lo, self._x_hi = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
-        if self._u is not None and not self._lo <= self._u <= self._hi:
-            self._u = min(max(self._u, self._lo), self._hi)
-            self._y = self.model.step(self._u)
+        u_mid, u_half, y_mid, y_half = self._scale
+        self._cfg[self._k] = (_CODES[self._method], self._gain, self._max_step,
+                              self._lo, self._hi, (self._lo - u_mid) / u_half,
+                              (self._hi - u_mid) / u_half, u_mid, u_half, y_mid, y_half)
+        if self._ready and not self._lo <= self.command <= self._hi:
+            u = min(max(self.command, self._lo), self._hi)
+            self._integ[self._k, :2] = u, self.model.step(u)
 
     # ------------------------------------------------------------------ state
     @property
     def command(self):
         """Return the present command ``u``."""
-        return self._u
+        return float(self._integ[self._k, 0])
 
     @property
     def model_output(self):
         """Return the model output ``y* = H[u]``."""
-        return self._y
+        return float(self._integ[self._k, 1])
 
     @property
     def error(self):
         """Return the loop error ``e = r - y*`` at the last reference sample."""
-        return self._r - self._y
+        return float(self._integ[self._k, 2] - self._integ[self._k, 1])
 
     @property
     def time(self):
         """Time of the last reference sample, or None before the first."""
-        return self._t
+        t = float(self._integ[self._k, 3])
+        return None if math.isnan(t) else t
 
     @property
     def saturated(self):
         """Whether the command sits at a limit."""
-        return self._u <= self._lo or self._u >= self._hi
+        return self.command <= self._lo or self.command >= self._hi
 
     def reset(self):
         """Restore the initial model memory and the initial command ``u0``."""
         self.model.restore(self._initial_memory)
-        self._u = min(max(self._u0, self._lo), self._hi)
-        self._y = self.model.step(self._u)
-        self._r = self._y
-        self._t = None
+        u = min(max(self._u0, self._lo), self._hi)
+        y = self.model.step(u)
+        self._integ[self._k] = (u, y, y, math.nan)
 
     def resync(self):
         """Forget the last sample time: the next sample holds the command (a gap)."""
-        self._t = None
+        self._integ[self._k, 3] = math.nan
 
     def snapshot(self):
         """Integrator and model memory as a plain JSON-serializable dict."""
-        return {'u': self._u, 'y': self._y, 'r': self._r, 't': self._t,
+        return {'u': self.command, 'y': self.model_output,
+                'r': float(self._integ[self._k, 2]), 't': self.time,
                 'model': self.model.snapshot()}
 
+    def check_snapshot(self, state):
+        """Check a :meth:`snapshot` against this channel; return the parsed state."""
+        try:
+            model = self.model.check_snapshot(state['model'])
+            u, y, r = float(state['u']), float(state['y']), float(state['r'])
+            t = math.nan if state['t'] is None else float(state['t'])
+        except (KeyError, TypeError) as err:
+            raise ValueError(f'not a Compensator snapshot: {err!r}') from None
+        if not all(math.isfinite(v) for v in (u, y, r)) or math.isinf(t):
+            raise ValueError('snapshot holds a non-finite command, output, reference or time')
+        return model, (u, y, r, t)
+
     def restore(self, state):
-        """Restore a state taken by :meth:`snapshot`."""
-        self.model.restore(state['model'])
-        self._u, self._y, self._r = float(state['u']), float(state['y']), float(state['r'])
-        self._t = None if state['t'] is None else float(state['t'])
+        """Restore a state taken by :meth:`snapshot`; ``ValueError`` if it does not fit."""
+        self._apply(self.check_snapshot(state))
+
+    def _apply(self, parsed):
+        model, self._integ[self._k] = parsed
+        self.model._apply(model)
 
     # ------------------------------------------------------------------ the loop
     def update(self, t, r):
@@ -230,91 +265,119 @@ class Compensator:
         t, r = float(t), float(r)
         if not (math.isfinite(t) and math.isfinite(r)):
             raise ValueError(f'reference sample must be finite, got t={t!r}, r={r!r}')
-        if self._t is not None and not t > self._t:
-            raise ValueError(f'sample time {t!r} is not after the previous {self._t!r}')
-        if self._t is not None:
-            dt = t - self._t
-            if self._method == 'explicit':
-                self._explicit(dt, r)
-            else:
-                self._implicit(dt, r)
-        self._t, self._r = t, r
-        return self._u
-
-    def _implicit(self, dt, r):
-        """
-        Backward Euler ``u + dt K H[u] = u_prev + dt K r`` (or ``H[u] = r``), exactly.
-
-        Solved on the normalized plane by :meth:`PreisachModel.solve_normalized`.
-        """
-        u_mid, u_half, y_mid, y_half = self._scale
-        if self._method == 'inverse':
-            a, c, d = 0.0, 1.0, (r - y_mid) / y_half
-        else:
-            k = dt * self._gain
-            a, c, d = 1.0, k * y_half / u_half, (self._u - u_mid + k * (r - y_mid)) / u_half
-        x = self.model.solve_normalized(a, c, d, self._x_lo, self._x_hi)
-        self._set(x, self.model.step_normalized(x))
-
-    def _explicit(self, dt, r):
-        """
-        Forward Euler over ``dt`` in ``N = ceil(dt / max_step)`` equal steps.
-
-        Runs on the normalized plane (``x``, ``Y``): ``x += g (R - Y)`` with
-        ``g = h K y_half / u_half`` is ``u += h K (r - y*)`` in physical units.
-        """
-        u_mid, u_half, y_mid, y_half = self._scale
-        n = max(1, math.ceil(dt / self._max_step - 1e-9))
-        g = dt / n * self._gain * y_half / u_half
-        r0 = (self._r - y_mid) / y_half
-        dr = (r - self._r) / (n * y_half)
-        x, y = (self._u - u_mid) / u_half, (self._y - y_mid) / y_half
-        lo, hi = self._x_lo, self._x_hi
-        step = self.model.step_normalized
-        for m in range(1, n + 1):
-            x += g * (r0 + m * dr - y)
-            x = lo if x < lo else hi if x > hi else x
-            y = step(x)
-        self._set(x, y)
-
-    def _set(self, x, y):
-        """Take the normalized input and output; a command at a limit is the limit itself."""
-        u_mid, u_half, y_mid, y_half = self._scale
-        self._u = (self._lo if x == self._x_lo else self._hi if x == self._x_hi
-                   else u_mid + u_half * x)
-        self._y = y_mid + y_half * y
+        last = self._integ[self._k, 3]
+        if not t > last and not math.isnan(last):
+            raise ValueError(f'sample time {t!r} is not after the previous {float(last)!r}')
+        self._r1[0] = r
+        model = self.model
+        kernels.update(model._G, model._info, model._cur, model._stk, self._cfg, self._integ,
+                       self._k, self._k + 1, t, self._r1)
+        return float(self._integ[self._k, 0])
 
 
 class CompensatorBank:
-    """Independent compensator channels, each with its own model, gain and limits."""
+    """
+    Independent compensator channels, each with its own model, gain and limits.
+
+    The channels' memories and integrators are rows of shared arrays (the
+    distinct densities' tables stacked once), advanced together by one compiled
+    call per sample.
+    """
 
     def __init__(self, channels):
         self.channels = dict(channels)
         if not self.channels:
             raise ValueError('a compensator bank needs at least one channel')
+        comps = list(self.channels.values())
+        self._arrays = join(c.model for c in comps)
+        self._cfg = np.array([c._cfg[c._k] for c in comps])
+        self._integ = np.array([c._integ[c._k] for c in comps])
+        for k, comp in enumerate(comps):
+            comp._bind(self._cfg, self._integ, k)
+        self._names = list(self.channels)
 
     @property
     def names(self):
         """Channel names in order."""
-        return list(self.channels)
+        return list(self._names)
 
     def update(self, t, references):
         """
         Advance every channel to ``(t, r[name])``; return the commands in order.
 
-        All samples are checked first, so a bad one changes no channel.
+        ``references`` maps every channel name to its reference.  All samples
+        are checked first, so a bad one changes no channel.
         """
-        missing = [name for name in self.channels if name not in references]
+        missing = [name for name in self._names if name not in references]
         if missing:
             raise ValueError(f'reference lacks channels {missing}')
-        values = {name: float(references[name]) for name in self.channels}
-        for name, value in values.items():
-            comp = self.channels[name]
-            if not math.isfinite(value) or not math.isfinite(float(t)):
-                raise ValueError(f'reference for {name!r} must be finite, got {value!r}')
-            if comp.time is not None and not float(t) > comp.time:
-                raise ValueError(f'sample time {t!r} is not after the previous {comp.time!r}')
-        return [self.channels[name].update(t, values[name]) for name in self.channels]
+        return self.update_array(t, [references[name] for name in self._names])
+
+    def update_array(self, t, r):
+        """
+        Advance every channel to ``(t, r[k])``, references in channel order.
+
+        Returns the commands as a list; checks as :meth:`update`.
+        """
+        t = float(t)
+        r = np.asarray(r, dtype=float)
+        if r.shape != (len(self._names),):
+            raise ValueError(f'{r.size} references for {len(self._names)} channels')
+        if not (math.isfinite(t) and np.isfinite(r).all()):
+            bad = int(np.argmin(np.isfinite(r)))
+            raise ValueError(f'reference for {self._names[bad]!r} must be finite, got '
+                             f'{float(r[bad])!r} (t={t!r})')
+        last = self._integ[:, 3]
+        if not (np.isnan(last) | (t > last)).all():
+            prev = float(np.nanmax(last))
+            raise ValueError(f'sample time {t!r} is not after the previous {prev!r}')
+        kernels.update(*self._arrays, self._cfg, self._integ, 0, len(self._names), t, r)
+        return self._integ[:, 0].tolist()
+
+    def run_loop(self, plants, t, r):
+        """
+        Close the loop with ``plants`` (a :class:`~.plant.PlantBank`) over many samples.
+
+        ``t`` (increasing sample times) and ``r`` (shape ``(samples, channels)``)
+        are the references; each sample's commands drive the plants at once, as
+        :meth:`update_array` then ``plants.step`` would.  Returns the arrays
+        ``(u, y*, y)`` of shape ``(samples, channels)``.
+        """
+        t = np.ascontiguousarray(t, dtype=float)
+        r = np.ascontiguousarray(r, dtype=float)
+        if r.shape != (t.size, len(self._names)) or plants.names != self._names:
+            raise ValueError('run_loop needs one reference per sample and channel and the '
+                             'plants of the same channels')
+        last = self._integ[:, 3]
+        ordered = t.size == 0 or ((np.diff(t) > 0.0).all()
+                                  and (np.isnan(last) | (t[0] > last)).all())
+        if not (ordered and np.isfinite(t).all() and np.isfinite(r).all()):
+            raise ValueError('run_loop needs finite references at increasing times')
+        u, y_model, y = (np.empty_like(r) for _ in range(3))
+        kernels.closed_loop(*self._arrays, self._cfg, self._integ, *plants.kernel_arrays(),
+                            t, r, plants.noise(t.size), u, y_model, y)
+        return u, y_model, y
+
+    @property
+    def commands(self):
+        """Every channel's command ``u``, in order (an array)."""
+        return self._integ[:, 0].copy()
+
+    @property
+    def model_outputs(self):
+        """Every channel's model output ``y* = H[u]``, in order (an array)."""
+        return self._integ[:, 1].copy()
+
+    @property
+    def errors(self):
+        """Every channel's loop error ``e = r - y*``, in order (an array)."""
+        return self._integ[:, 2] - self._integ[:, 1]
+
+    @property
+    def saturated(self):
+        """Whether each channel's command sits at a limit, in order (a bool array)."""
+        u = self._integ[:, 0]
+        return (u <= self._cfg[:, 3]) | (u >= self._cfg[:, 4])
 
     def reset(self):
         """Reset every channel."""
@@ -323,5 +386,39 @@ class CompensatorBank:
 
     def resync(self):
         """Hold every channel's command at the next sample (after a gap)."""
-        for comp in self.channels.values():
-            comp.resync()
+        self._integ[:, 3] = math.nan
+
+    def snapshot(self):
+        """
+        Every channel's memory, integrator and density digest as a JSON-serializable dict.
+
+        ``{'format': 1, 'channels': [names], 'states': {name: Compensator.snapshot()}}``.
+        """
+        return {'format': _BANK_FORMAT, 'channels': self.names,
+                'states': {name: comp.snapshot() for name, comp in self.channels.items()}}
+
+    def restore(self, state):
+        """
+        Restore a :meth:`snapshot`; all channels or none.
+
+        Raises ``ValueError`` naming the reason (not a bank snapshot, other channel
+        names, or a channel's other mesh, mode or density digest) and then changes
+        nothing.
+        """
+        try:
+            fmt, names, states = state['format'], list(state['channels']), state['states']
+        except (KeyError, TypeError) as err:
+            raise ValueError(f'not a CompensatorBank snapshot: {err!r}') from None
+        if fmt != _BANK_FORMAT:
+            raise ValueError(f'snapshot format {fmt!r} is not {_BANK_FORMAT}')
+        if names != self.names:
+            raise ValueError(f'snapshot channels {names} do not match the bank channels '
+                             f'{self.names}')
+        parsed = {}
+        for name, comp in self.channels.items():
+            try:
+                parsed[name] = comp.check_snapshot(states[name])
+            except (KeyError, TypeError, ValueError) as err:
+                raise ValueError(f'channel {name!r}: {err}') from None
+        for name, comp in self.channels.items():
+            comp._apply(parsed[name])

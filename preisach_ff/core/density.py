@@ -14,7 +14,8 @@ import os
 
 import numpy as np
 
-__all__ = ['centers', 'edges', 'uniform', 'gaussian', 'check_gaussian', 'load', 'validate']
+__all__ = ['centers', 'edges', 'uniform', 'gaussian', 'check_gaussian', 'load', 'validate',
+           'resample']
 
 
 def centers(n):
@@ -132,3 +133,47 @@ def load(path):
         return validate(data)
     except (OSError, ValueError) as err:
         raise ValueError(f'density file {path}: {err}') from None
+
+
+def _overlaps(new, old):
+    """Return ``O[I, i]``, the length of new cell interval I inside old cell interval i."""
+    hi = np.minimum(new[1:, None], old[None, 1:])
+    lo = np.maximum(new[:-1, None], old[None, :-1])
+    return np.maximum(hi - lo, 0.0)
+
+
+def _ramp_integral(x, b0, b1):
+    """Return the integral of ``clip(s, b0, b1) - b0`` over ``s <= x``."""
+    x = np.asarray(x, dtype=float)
+    inside = 0.5 * (np.clip(x, b0, b1) - b0) ** 2
+    return inside + (b1 - b0) * np.maximum(x - b1, 0.0)
+
+
+def resample(weights, n):
+    """
+    Resample a density onto mesh ``n``, each region of the plane keeping its weight.
+
+    The weights are read as the cell-uniform density of the continuous model (each
+    cell's weight spread evenly over its part of ``alpha >= beta``); a new cell
+    gets the weight of that density over its own part.  So a continuous model on
+    the resampled mesh equals the original one where ``n`` is a multiple of the
+    original mesh, and the total weight is kept for any ``n``.
+    """
+    w = validate(weights)
+    n = _mesh_size(n)
+    m = w.shape[0]
+    if m == n:
+        return w
+    old, new = edges(m), edges(n)
+    h = 2.0 / m
+    overlap = _overlaps(new, old)
+    out = overlap @ (np.tril(w, -1) / (h * h)) @ overlap.T
+    for i in range(m):        # diagonal cells: weight over their triangle only
+        near = np.flatnonzero(overlap[:, i] > 0.0)
+        a0 = np.maximum(new[near], old[i])
+        a1 = np.minimum(new[near + 1], old[i + 1])
+        # area of [a0, a1] x [b0, b1] below the diagonal, for every (I, J) pair
+        area = (_ramp_integral(a1[:, None], a0[None, :], a1[None, :])
+                - _ramp_integral(a0[:, None], a0[None, :], a1[None, :]))
+        out[np.ix_(near, near)] += area * (w[i, i] / (0.5 * h * h))
+    return validate(out)

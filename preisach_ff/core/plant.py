@@ -3,14 +3,23 @@ Simulated hysteretic actuator, the plant ``y = f[u]`` of eq. (1) (section V).
 
 The plant is a Preisach model (possibly another density, mesh or mode than the
 compensator's, to study model mismatch), with an optional first-order lag on
-its input (driver bandwidth) and additive Gaussian output noise.
+its input (driver bandwidth) and additive Gaussian output noise.  The lag and
+the model step run in :func:`preisach_ff.core.kernels.plant_step`, for every
+channel of a :class:`PlantBank` in one call; a :class:`Plant` is a view on one
+row of its bank's arrays.
 """
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ['Plant']
+from . import kernels
+from .preisach import join
+
+__all__ = ['Plant', 'PlantBank']
+
+_BANK_FORMAT = 1
 
 
 class Plant:
@@ -38,29 +47,160 @@ class Plant:
         self.model = model
         self.lag_time_constant, self.noise_std, self.seed = (
             float(lag_time_constant), float(noise_std), int(seed))
+        u_mid, u_half, y_mid, y_half = model.normalize()
+        cfg = np.array([[self.lag_time_constant, self.noise_std, 2.0 * u_mid, 2.0 * u_half,
+                         y_mid, y_half]])
+        self._bind(cfg, np.zeros((1, 3)), 0)
+        self._u1, self._y1 = np.zeros(1), np.zeros(1)
         self._initial_memory = model.snapshot()
         self.reset()
+
+    def _bind(self, cfg, state, k):
+        """Become the view on row k of the bank's ``pcfg``/``pstate`` arrays."""
+        self._pcfg, self._pstate, self._k = cfg, state, k
+
+    @property
+    def input(self):
+        """Return the lagged input that drives the hysteresis."""
+        return float(self._pstate[self._k, 0])
 
     def reset(self):
         """Restore the initial memory, the lag state and the noise generator."""
         self.model.restore(self._initial_memory)
         self._rng = np.random.default_rng(self.seed)
-        self._t = None
-        self._held = None
-        self.input = self.model.input
+        self._pstate[self._k] = (self.model.input, math.nan, math.nan)
 
     def step(self, t, u):
         """Apply command ``u`` at time ``t``; return the output ``y`` (with noise)."""
         t, u = float(t), float(u)
         if not (math.isfinite(t) and math.isfinite(u)):
             raise ValueError(f'plant command must be finite, got t={t!r}, u={u!r}')
-        tau = self.lag_time_constant
-        if tau == 0.0 or self._t is None:
-            self.input = u
-        elif t > self._t:
-            self.input += (1.0 - math.exp(-(t - self._t) / tau)) * (self._held - self.input)
-        self._t, self._held = t, u
-        y = self.model.step(self.input)
+        self._u1[0] = u
+        model = self.model
+        kernels.plant_step(model._G, model._info, model._cur, model._stk, self._pcfg,
+                           self._pstate, self._k, self._k + 1, t, self._u1, self._y1)
+        y = float(self._y1[0])
         if self.noise_std > 0.0:
             y += self._rng.normal(0.0, self.noise_std)
         return y
+
+    def snapshot(self):
+        """Memory, lag state and noise generator state as a JSON-serializable dict."""
+        inp, t, held = self._pstate[self._k].tolist()
+        return {'model': self.model.snapshot(), 'input': inp,
+                't': None if math.isnan(t) else t, 'held': None if math.isnan(held) else held,
+                'rng': self._rng.bit_generator.state}
+
+    def check_snapshot(self, state):
+        """Check a :meth:`snapshot` against this plant; return the parsed state."""
+        try:
+            model = self.model.check_snapshot(state['model'])
+            values = [math.nan if state[k] is None else float(state[k])
+                      for k in ('input', 't', 'held')]
+            rng = np.random.default_rng()
+            rng.bit_generator.state = state['rng']
+        except (KeyError, TypeError) as err:
+            raise ValueError(f'not a Plant snapshot: {err!r}') from None
+        if not math.isfinite(values[0]) or any(math.isinf(v) for v in values):
+            raise ValueError('snapshot holds a missing or non-finite input, time or command')
+        return model, values, rng
+
+    def restore(self, state):
+        """Restore a :meth:`snapshot`; ``ValueError`` (and no change) if it does not fit."""
+        self._apply(self.check_snapshot(state))
+
+    def _apply(self, parsed):
+        model, self._pstate[self._k], self._rng = parsed
+        self.model._apply(model)
+
+
+class PlantBank(Mapping):
+    """
+    The plants of all channels, a read-only mapping ``{name: Plant}`` in order.
+
+    :meth:`step` drives every channel with one command sample.
+    """
+
+    def __init__(self, plants):
+        self._plants = dict(plants)
+        if not self._plants:
+            raise ValueError('a plant bank needs at least one channel')
+        plants = list(self._plants.values())
+        self._arrays = join(p.model for p in plants)
+        self._pcfg = np.array([p._pcfg[p._k] for p in plants])
+        self._pstate = np.array([p._pstate[p._k] for p in plants])
+        for k, plant in enumerate(plants):
+            plant._bind(self._pcfg, self._pstate, k)
+        self._noisy = [(k, p) for k, p in enumerate(plants) if p.noise_std > 0.0]
+
+    def __getitem__(self, name):
+        return self._plants[name]
+
+    def __iter__(self):
+        return iter(self._plants)
+
+    def __len__(self):
+        return len(self._plants)
+
+    @property
+    def names(self):
+        """Channel names in order."""
+        return list(self._plants)
+
+    def step(self, t, commands):
+        """Apply one command per channel (in order) at time ``t``; return the outputs."""
+        t, u = float(t), np.asarray(commands, dtype=float)
+        if u.shape != (len(self._plants),):
+            raise ValueError(f'{u.size} commands for {len(self._plants)} channels')
+        if not (math.isfinite(t) and np.isfinite(u).all()):
+            raise ValueError(f'plant commands must be finite, got t={t!r}, u={u.tolist()}')
+        y = np.empty(len(u))
+        kernels.plant_step(*self._arrays, self._pcfg, self._pstate, 0, len(u), t, u, y)
+        for k, plant in self._noisy:
+            y[k] += plant._rng.normal(0.0, plant.noise_std)
+        return y.tolist()
+
+    def kernel_arrays(self):
+        """Return the arrays ``(G, info, cur, stk, pcfg, pstate)`` of the plant kernel."""
+        return self._arrays + (self._pcfg, self._pstate)
+
+    def noise(self, count):
+        """Draw the output noise of the next ``count`` samples, shape ``(count, channels)``."""
+        out = np.zeros((count, len(self._plants)))
+        for k, plant in self._noisy:
+            out[:, k] = plant._rng.normal(0.0, plant.noise_std, count)
+        return out
+
+    def reset(self):
+        """Reset every plant."""
+        for plant in self._plants.values():
+            plant.reset()
+
+    def snapshot(self):
+        """
+        Every plant's state as a JSON-serializable dict.
+
+        ``{'format': 1, 'channels': [names], 'states': {name: Plant.snapshot()}}``.
+        """
+        return {'format': _BANK_FORMAT, 'channels': self.names,
+                'states': {name: plant.snapshot() for name, plant in self._plants.items()}}
+
+    def restore(self, state):
+        """Restore a :meth:`snapshot`, all plants or none (``ValueError`` with the reason)."""
+        try:
+            fmt, names, states = state['format'], list(state['channels']), state['states']
+        except (KeyError, TypeError) as err:
+            raise ValueError(f'not a PlantBank snapshot: {err!r}') from None
+        if fmt != _BANK_FORMAT:
+            raise ValueError(f'snapshot format {fmt!r} is not {_BANK_FORMAT}')
+        if names != self.names:
+            raise ValueError(f'snapshot channels {names} do not match the plant channels '
+                             f'{self.names}')
+        parsed = {}
+        for name, plant in self._plants.items():
+            try:
+                parsed[name] = plant.check_snapshot(states[name])
+            except (KeyError, TypeError, ValueError) as err:
+                raise ValueError(f'channel {name!r}: {err}') from None
+        for name, plant in self._plants.items():
+            plant._apply(parsed[name])

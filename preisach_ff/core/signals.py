@@ -3,14 +3,18 @@ Reference signals r(t) of the paper's evaluation (section V) and a few more.
 
 Each signal is a callable ``r = signal(t)`` on scalars or numpy arrays.  The two
 signals of the paper are pinned: the zigzag of growing amplitude (Fig. 7) and the
-0.9-amplitude linear chirp from 0.1 to 10 Hz (Fig. 8).
+0.9-amplitude linear chirp from 0.1 to 10 Hz (Fig. 8).  Two more excite an
+actuator for identification (:mod:`.identification`): first-order reversal
+curves (:class:`Forc`) and alternating extrema of decaying random amplitude
+(:class:`Excitation`).
 """
 
 import math
 
 import numpy as np
 
-__all__ = ['Zigzag', 'Chirp', 'Sine', 'Constant', 'CsvPlayback', 'KINDS', 'make']
+__all__ = ['Zigzag', 'Chirp', 'Sine', 'Constant', 'CsvPlayback', 'Ramps', 'Forc', 'Excitation',
+           'KINDS', 'make']
 
 
 class Zigzag:
@@ -97,12 +101,103 @@ class CsvPlayback:
         return np.interp(np.asarray(t, dtype=float), self.times, self.values)
 
 
+class Ramps:
+    """
+    Straight ramps through ``levels`` at one speed, starting at ``t = 0``, then held.
+
+    ``levels`` are the turning points (the first is the value at ``t = 0``);
+    ``ramp_rate`` is the speed in units per second.  :attr:`duration` is the
+    time the last level is reached.
+    """
+
+    def __init__(self, levels, ramp_rate):
+        levels = np.asarray(levels, dtype=float)
+        rate = float(ramp_rate)
+        if levels.ndim != 1 or len(levels) < 1 or not np.all(np.isfinite(levels)):
+            raise ValueError('ramp levels must be a non-empty list of finite numbers')
+        if not (math.isfinite(rate) and rate > 0.0):
+            raise ValueError(f'ramp_rate must be a positive number, got {ramp_rate!r}')
+        keep = np.r_[True, np.diff(levels) != 0.0]
+        self.levels, self.ramp_rate = levels[keep], rate
+        self.times = np.r_[0.0, np.cumsum(np.abs(np.diff(self.levels)))] / rate
+        self.duration = float(self.times[-1])
+
+    @staticmethod
+    def path_length(levels):
+        """Return the distance travelled through ``levels``."""
+        return float(np.sum(np.abs(np.diff(np.asarray(levels, dtype=float)))))
+
+    def __call__(self, t):
+        return np.interp(np.asarray(t, dtype=float), self.times, self.levels)
+
+
+class Forc(Ramps):
+    """
+    First-order reversal curves (FORCs): the measurement that excites every cell.
+
+    From 0 the input ramps to positive and then to negative saturation
+    (``offset -+ amplitude``), which wipes out any earlier memory.  For each of
+    ``levels`` levels ``alpha_k = -1 + 2 k / levels`` (k = 1 .. levels, normalized)
+    it rises from negative saturation to ``alpha_k`` and falls to each
+    ``beta_kj = alpha_k - 2 j / levels`` in turn (j = 1 .. k), **returning to
+    alpha_k in between** (the return wipes out the reversal, so each fall starts
+    from the same memory); the last fall of a level ends at negative saturation,
+    where the next level starts.  The run ends with a ramp back to 0.  The
+    reversal points lie on the grid of ``levels`` cells, so an identification
+    mesh ``M = levels`` has a reversal corner in every cell.  Ramps run at
+    ``ramp_rate`` (units per second) or, if ``ramp_rate`` is 0, at the speed that
+    fills ``duration``.
+    """
+
+    def __init__(self, levels=20, amplitude=1.0, offset=0.0, ramp_rate=0.0, duration=60.0):
+        levels = int(levels)
+        if levels < 1:
+            raise ValueError(f'forc_levels must be >= 1, got {levels}')
+        grid = -1.0 + 2.0 * np.arange(levels + 1) / levels
+        path = [0.0, 1.0, -1.0]
+        for k in range(1, levels + 1):
+            for j in range(1, k + 1):
+                path += [grid[k], grid[k - j]]
+        path.append(0.0)
+        points = float(offset) + float(amplitude) * np.array(path)
+        super().__init__(points, ramp_rate or self.path_length(points) / float(duration))
+        self.forc_levels = levels
+
+
+class Excitation(Ramps):
+    """
+    Alternating extrema of decaying, randomly varied amplitude, ending at 0.
+
+    The first four extrema alternate between ``offset + amplitude`` and
+    ``offset - amplitude`` (the first two wipe out any earlier memory, the next two
+    switch every cell of the plane once more after that); extremum ``k`` of ``extrema`` has the
+    amplitude ``amplitude * (1 - k / extrema) * U_k`` with ``U_k`` uniform in
+    ``[0.2, 1]`` (``numpy.random.default_rng(seed)``), alternating in sign.  Shorter
+    than :class:`Forc` for the same coverage of the plane's large loops, it
+    covers the plane less evenly.  Ramps run at ``ramp_rate`` or fill ``duration``.
+    """
+
+    def __init__(self, extrema=40, amplitude=1.0, offset=0.0, seed=0, ramp_rate=0.0,
+                 duration=20.0):
+        extrema = int(extrema)
+        if extrema < 4:
+            raise ValueError(f'excitation_extrema must be >= 4, got {extrema}')
+        rng = np.random.default_rng(int(seed))
+        k = np.arange(extrema)
+        size = (1.0 - k / extrema) * rng.uniform(0.2, 1.0, extrema)
+        size[:4] = 1.0
+        peaks = np.where(k % 2 == 0, 1.0, -1.0) * size
+        points = float(offset) + float(amplitude) * np.r_[0.0, peaks, 0.0]
+        super().__init__(points, ramp_rate or self.path_length(points) / float(duration))
+        self.extrema, self.seed = extrema, int(seed)
+
+
 KINDS = {'zigzag': Zigzag, 'chirp': Chirp, 'sine': Sine, 'constant': Constant,
-         'csv': CsvPlayback}
+         'csv': CsvPlayback, 'forc': Forc, 'excitation': Excitation}
 
 
 def make(kind, **params):
-    """Build a signal by kind name (``zigzag``, ``chirp``, ``sine``, ``constant``, ``csv``)."""
+    """Build a signal by kind name (one of :data:`KINDS`)."""
     try:
         cls = KINDS[kind]
     except KeyError:

@@ -3,15 +3,17 @@ Builders: the core objects that validated node parameters describe.
 
 :mod:`.schema` checks values; this module turns them into a density, a
 :class:`~preisach_ff.core.preisach.PreisachModel`, a compensator bank, plants
-and a reference signal.  Whatever only the built object can tell (a density
-file's weights, the explicit method's stability ``K h A+ < 2``) is reported as a
-:class:`~.schema.ConfigError` naming the parameter.
+(each channel from its :func:`.schema.channel_values`) and a reference signal.
+Whatever only the built object can tell (a density file's weights, the explicit
+method's stability ``K h A+ < 2``) is reported as a :class:`~.schema.ConfigError`
+naming the parameter.
 """
 
 from ..core import density, signals
 from ..core.compensator import Compensator, CompensatorBank, InvalidSetting
-from ..core.plant import Plant
+from ..core.plant import Plant, PlantBank
 from ..core.preisach import PreisachModel
+from . import schema
 from .schema import ConfigError
 
 __all__ = ['build_weights', 'build_model', 'build_bank', 'build_plants', 'build_signal']
@@ -33,10 +35,8 @@ def _weights(values):
         return density.gaussian(n, values['density_mean'],
                                 [values['density_cov'][:2], values['density_cov'][2:]])
     weights = density.load(name)
-    if weights.shape[0] != n:
-        raise ValueError(f'density file {name} is {weights.shape[0]} x '
-                         f'{weights.shape[0]}, but mesh is {n}')
-    return weights
+    # A file on another mesh is resampled, each region keeping its weight.
+    return density.resample(weights, n) if weights.shape[0] != n else weights
 
 
 def build_model(values, weights=None, node='compensator'):
@@ -46,27 +46,51 @@ def build_model(values, weights=None, node='compensator'):
                          y_range=values['output_range'], initial=values['initial_state'])
 
 
+def _channels(values, node):
+    """
+    Yield ``(name, effective values, model)`` per channel (:func:`schema.channel_values`).
+
+    Channels with the same density parameters share one built density (and so one
+    set of Everett tables, see :mod:`preisach_ff.core.preisach`).
+    """
+    built = {}
+    for name in values['channels']:
+        own = schema.channel_values(values, name)
+        key = tuple(repr(own[k]) for k in ('mesh', 'density', 'density_mean', 'density_cov'))
+        if key not in built:
+            try:
+                built[key] = build_weights(own, node)
+            except ConfigError as err:
+                prefix = '' if own['density'] == values['density'] else f'{name}.'
+                raise ConfigError(node, prefix + 'density', str(err).split(': ', 1)[1]) \
+                    from None
+        model = build_model(own, built[key], node)
+        built[key] = model.weights      # the shared, validated weights: no copy, no digest
+        yield name, own, model
+
+
 def build_bank(values):
-    """Build the compensator bank (one model per channel) from its parameters."""
-    weights = build_weights(values)
-    try:
-        return CompensatorBank({
-            name: Compensator(build_model(values, weights), values['gain'],
-                              method=values['method'], max_step=values['max_step'],
-                              limits=values['command_limits'],
-                              initial_command=values['initial_command'])
-            for name in values['channels']})
-    except InvalidSetting as err:
-        raise ConfigError('compensator', err.setting, str(err)) from None
+    """Build the compensator bank (one model per channel, own settings) from its parameters."""
+    channels = {}
+    for name, own, model in _channels(values, 'compensator'):
+        try:
+            channels[name] = Compensator(model, own['gain'], method=own['method'],
+                                         max_step=own['max_step'],
+                                         limits=own['command_limits'],
+                                         initial_command=own['initial_command'])
+        except InvalidSetting as err:
+            key = err.setting if own[err.setting] == values[err.setting] \
+                else f'{name}.{err.setting}'
+            raise ConfigError('compensator', key, f'{err} (channel {name})') from None
+    return CompensatorBank(channels)
 
 
 def build_plants(values):
-    """Build one simulated :class:`Plant` per channel from its parameters."""
-    weights = build_weights(values, 'plant_simulator')
-    return {name: Plant(build_model(values, weights, 'plant_simulator'),
-                        lag_time_constant=values['lag_time_constant'],
-                        noise_std=values['noise_std'], seed=values['seed'] + index)
-            for index, name in enumerate(values['channels'])}
+    """Build the :class:`PlantBank`, one simulated :class:`Plant` per channel."""
+    return PlantBank({
+        name: Plant(model, lag_time_constant=own['lag_time_constant'],
+                    noise_std=own['noise_std'], seed=values['seed'] + index)
+        for index, (name, own, model) in enumerate(_channels(values, 'plant_simulator'))})
 
 
 def build_signal(values):
@@ -82,7 +106,28 @@ def build_signal(values):
         return signals.Sine(values['amplitude'], values['frequency'], values['offset'])
     if kind == 'constant':
         return signals.Constant(values['value'])
+    if kind in ('forc', 'excitation'):
+        return _ramps(values)
     try:
         return signals.CsvPlayback(values['csv_path'])
     except ValueError as err:
         raise ConfigError('reference_generator', 'csv_path', str(err)) from None
+
+
+def _ramps(values):
+    """Build a forc or excitation signal; it must fit in ``duration`` (ConfigError if not)."""
+    common = {'amplitude': values['amplitude'], 'offset': values['offset'],
+              'ramp_rate': values['ramp_rate'], 'duration': values['duration']}
+    try:
+        if values['signal'] == 'forc':
+            signal = signals.Forc(values['forc_levels'], **common)
+        else:
+            signal = signals.Excitation(values['excitation_extrema'], seed=values['seed'],
+                                        **common)
+    except ValueError as err:
+        raise ConfigError('reference_generator', 'signal', str(err)) from None
+    if signal.duration > values['duration'] * (1.0 + 1e-9):
+        raise ConfigError('reference_generator', 'duration', f'the {values["signal"]} '
+                          f'signal at ramp_rate {values["ramp_rate"]:g} takes '
+                          f'{signal.duration:g} s; set duration >= that or ramp_rate 0')
+    return signal

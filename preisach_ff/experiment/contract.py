@@ -17,6 +17,15 @@ The state message of a command carries, per channel in order, the names
 ``<channel>/command``, ``<channel>/model_output`` and ``<channel>/error`` with
 ``u``, ``y* = H[u]`` and ``e = r - y*``, stamped with the reference's stamp.
 Stamps are integer nanoseconds everywhere (``builtin_interfaces/Time``).
+
+A command carries the stamp of the reference it answers in its layout: one
+``MultiArrayDimension`` with ``label`` ``stamp_ns=<integer nanoseconds>``,
+``size`` and ``stride`` the number of values (a plain 1-D layout, which
+consumers such as ros2_control's ``forward_command_controller`` ignore anyway;
+see :func:`command_label`, :func:`command_stamp_ns`).  The plant simulator
+stamps its output with that stamp, so reference, state and output of one
+sample share a stamp; an output of a command without one is stamped with its
+receive time.
 Nothing here imports ``rclpy``: messages are duck-typed.
 """
 
@@ -25,7 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
-           'state_names', 'state_values', 'stamp_ns', 'set_stamp', 'pair']
+           'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
+           'command_label', 'label_stamp_ns', 'command_stamp_ns', 'Pairing',
+           'reference_period_ns', 'pair']
 
 
 @dataclass(frozen=True)
@@ -55,6 +66,9 @@ STATE_FIELDS = ('command', 'model_output', 'error')
 #: Name of the MCAP metadata record that holds a run's parameters file and keys.
 METADATA_NAME = 'preisach_ff'
 
+#: Prefix of the command layout label that carries the answered reference's stamp.
+COMMAND_STAMP_PREFIX = 'stamp_ns='
+
 #: Experiment keys of metrics.json (and of the metadata record's ``info``).
 INFO_KEYS = ('density', 'mode', 'method', 'gain', 'mesh', 'max_step', 'reference_rate_hz')
 
@@ -80,26 +94,149 @@ def set_stamp(stamp, nanoseconds):
     return stamp
 
 
-def pair(refs, states, outputs, channels):
+def command_label(nanoseconds):
+    """Return the layout label of a command answering the reference stamped ``nanoseconds``."""
+    return f'{COMMAND_STAMP_PREFIX}{int(nanoseconds)}'
+
+
+def label_stamp_ns(label):
+    """Return the stamp (integer ns) in a :func:`command_label`, or None if it has none."""
+    if not label.startswith(COMMAND_STAMP_PREFIX):
+        return None
+    try:
+        return int(label[len(COMMAND_STAMP_PREFIX):])
+    except ValueError:
+        return None
+
+
+def command_stamp_ns(msg):
     """
-    Pair the messages of a run; return ``(stamps_ns, r, u, y_model, y)``.
+    Return the reference stamp (integer ns) a ``Float64MultiArray`` command answers.
+
+    The first ``layout.dim`` label made by :func:`command_label`; None for a
+    command without one (e.g. from another publisher).
+    """
+    for dim in msg.layout.dim:
+        stamp = label_stamp_ns(dim.label)
+        if stamp is not None:
+            return stamp
+    return None
+
+
+@dataclass
+class Pairing:
+    """
+    The samples of a run paired by stamp, and what is missing (see :func:`pair`).
+
+    ``stamps_ns`` and the ``(samples, channels)`` arrays ``r``, ``u``,
+    ``y_model``, ``y`` hold the complete samples.  ``missing_references``
+    counts the holes in the reference grid (a stamp step of more than 1.5
+    periods and at most ``gap_ns``: that many samples never arrived),
+    ``missing_commands`` the references without a state, ``missing_outputs``
+    the states without an output; ``longest_miss_run`` is the longest run of
+    consecutive grid samples lacking any of the three; ``order_paired`` counts
+    outputs paired by order because no output stamp matches a reference.
+    """
+
+    stamps_ns: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    y_model: np.ndarray
+    y: np.ndarray
+    references: int = 0
+    missing_references: int = 0
+    missing_commands: int = 0
+    missing_outputs: int = 0
+    longest_miss_run: int = 0
+    order_paired: int = 0
+
+    #: The loss counts, as metrics.json and the summaries report them.
+    COUNTS = ('missing_references', 'missing_commands', 'missing_outputs',
+              'longest_miss_run', 'order_paired')
+
+    @property
+    def missing(self):
+        """Return the number of samples lost anywhere (0 for a complete run)."""
+        return self.missing_references + self.missing_commands + self.missing_outputs
+
+    def counts(self):
+        """Return ``{name: count}`` of :attr:`COUNTS` with the reference count."""
+        return {'references': self.references,
+                **{name: getattr(self, name) for name in self.COUNTS}}
+
+
+def reference_period_ns(stamps):
+    """Return the median step of increasing reference stamps (ns), or None below two."""
+    steps = np.diff(np.asarray(stamps, dtype=np.int64))
+    steps = steps[steps > 0]
+    return int(np.median(steps)) if steps.size else None
+
+
+def pair(refs, states, outputs, channels, gap_ns=None):
+    """
+    Pair the messages of a run by stamp; return a :class:`Pairing`.
 
     ``refs``, ``states`` and ``outputs`` are ``(stamp_ns, names, positions)`` of
-    the reference, the compensator state and the plant output, in order.  A
-    reference pairs with the state of its stamp (which carries ``u`` and ``y*``);
-    the k-th answered reference takes the k-th output (the output answers the
-    command, which has no stamp).  Unanswered references are left out.
+    the reference, the compensator state and the plant output in receive order
+    (the references are taken in stamp order).  A reference pairs with the state
+    and the output of its stamp (the plant stamps its output with the stamp its
+    command carries).  When no output stamp matches a reference or a state (a
+    plant that stamps the receive time), the outputs fall back to order: the
+    k-th output answers the k-th referenced state, so a lost output shows as
+    missing at the end.  A stamp step longer than ``gap_ns`` (default: never)
+    is a pause of the reference, not a loss.  Raises ValueError when a message
+    lacks a channel.
     """
-    by_stamp = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
-    answered = [(stamp, dict(zip(names, pos))) for stamp, names, pos in refs
-                if stamp in by_stamp][:len(outputs)]
-    shape = (len(answered), len(channels))
-    r, u, y_model, y = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
-    for row, ((stamp, ref), (_, names, pos)) in enumerate(zip(answered, outputs)):
-        state, out = by_stamp[stamp], dict(zip(names, pos))
-        for j, name in enumerate(channels):
-            r[row, j] = ref[name]
-            u[row, j] = state[f'{name}/command']
-            y_model[row, j] = state[f'{name}/model_output']
-            y[row, j] = out[name]
-    return np.array([stamp for stamp, _ in answered], dtype=np.int64), r, u, y_model, y
+    refs = sorted(refs, key=lambda ref: ref[0])      # the grid is in stamp order
+    states = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
+    ref_stamps = [stamp for stamp, _, _ in refs]
+    known = set(ref_stamps) | set(states)
+    by_stamp, unstamped = {}, []
+    for stamp, names, pos in outputs:
+        if stamp in known:
+            by_stamp.setdefault(stamp, dict(zip(names, pos)))
+        else:
+            unstamped.append(dict(zip(names, pos)))
+    # Outputs on the stamp contract pair by stamp only; otherwise all by order.
+    waiting = iter(() if by_stamp else unstamped)
+    period = reference_period_ns(ref_stamps)
+    rows, result = [], Pairing(None, None, None, None, None, references=len(refs))
+    run, previous = 0, None
+    for stamp, names, pos in refs:
+        if previous is not None and period and 1.5 * period < stamp - previous and (
+                gap_ns is None or stamp - previous <= gap_ns):
+            lost = int(round((stamp - previous) / period)) - 1
+            result.missing_references += lost
+            run += lost
+            result.longest_miss_run = max(result.longest_miss_run, run)
+        previous = stamp
+        state = states.get(stamp)
+        out = by_stamp.get(stamp)
+        if state is not None and out is None:
+            out = next(waiting, None)
+            result.order_paired += out is not None
+        if state is None:
+            result.missing_commands += 1
+        elif out is None:
+            result.missing_outputs += 1
+        else:
+            rows.append((stamp, dict(zip(names, pos)), state, out))
+            run = 0
+            continue
+        run += 1
+        result.longest_miss_run = max(result.longest_miss_run, run)
+    shape = (len(rows), len(channels))
+    result.r, result.u, result.y_model, result.y = (np.empty(shape) for _ in range(4))
+    for row, (stamp, ref, state, out) in enumerate(rows):
+        try:
+            for j, name in enumerate(channels):
+                result.r[row, j] = ref[name]
+                result.u[row, j] = state[f'{name}/command']
+                result.y_model[row, j] = state[f'{name}/model_output']
+                result.y[row, j] = out[name]
+        except KeyError as err:
+            raise ValueError(f'the sample stamped {stamp} ns has no value {err} (channels '
+                             f'{list(channels)}; state {list(state)}; output {list(out)})'
+                             ) from None
+    result.stamps_ns = np.array([row[0] for row in rows], dtype=np.int64)
+    return result

@@ -7,11 +7,16 @@ it with :func:`load_file` and the nodes declare the same parameters from
 :data:`SCHEMAS`, so both validate every value the same way.  Validation builds
 nothing: the checks that need the model (a density file's weights, the explicit
 method's stability) are made once, when :mod:`.build` builds it.
+
+Per channel, the compensator and the plant simulator take ``<channel>.<key>``
+entries (a nested mapping per channel in the file) that override ``<key>`` for
+that channel only, for the keys of :data:`CHANNEL_KEYS`; :func:`channel_values`
+returns a channel's effective values (see ``config/README.md``).
 """
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import yaml
 
@@ -19,8 +24,8 @@ from ..core import density, signals
 from ..core.compensator import METHODS
 from ..core.preisach import INITIAL_STATES, MODES
 
-__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'load_file', 'validate',
-           'defaults', 'packaged_config']
+__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'load_file',
+           'validate', 'defaults', 'packaged_config', 'param', 'channel_values']
 
 
 class ConfigError(ValueError):
@@ -116,6 +121,16 @@ def _model_params(prefix_help):
     )
 
 
+def _state_params(node):
+    return (
+        Param('state_file', 'string', '', f'file that keeps the {node} memory of every channel '
+              'across restarts (written atomically every state_period s and at shutdown, '
+              'loaded at start if it fits the model); empty for none', read_only=True),
+        Param('state_period', 'double', 1.0, 'seconds between two writes of state_file; 0 '
+              'writes it at shutdown only', 0.0, 3600.0, read_only=True),
+    )
+
+
 _CHANNELS = Param('channels', 'string_array', ['actuator'], 'channel names, in the order of '
                   'the command array', read_only=True)
 
@@ -136,16 +151,26 @@ SCHEMAS = {
               'the command and re-synchronizes (s)', 1e-6, 3600.0),
         Param('reference_reliability', 'string', 'reliable', 'QoS reliability of the '
               'reference subscription', choices=('reliable', 'best_effort'), read_only=True),
-        Param('reference_depth', 'integer', 10, 'QoS keep-last depth of the reference '
-              'subscription', 1, 100000, read_only=True),
-    ),
+        Param('reference_depth', 'integer', 1000, 'QoS keep-last depth of the reference '
+              'subscription (1000: 1 s of a 1 kHz stream waits instead of being dropped)',
+              1, 100000, read_only=True),
+        Param('reference_period', 'double', 0.0, 'expected period of the reference stamps '
+              '(s); 0 learns it from the stream; a stamp step over 1.5 periods (and at most '
+              'reference_timeout) counts the missing references as lost', 0.0, 3600.0,
+              read_only=True),
+    ) + _state_params('compensator'),
     'plant_simulator': (_CHANNELS,) + _model_params('plant') + (
         Param('noise_std', 'double', 0.0, 'standard deviation of additive output noise',
               0.0, 1e9, read_only=True),
         Param('seed', 'integer', 0, 'noise random seed', 0, 2 ** 31 - 1, read_only=True),
         Param('lag_time_constant', 'double', 0.0, 'first-order input lag time constant (s); '
               '0 for none', 0.0, 3600.0, read_only=True),
-    ),
+        Param('command_period', 'double', 0.0, 'expected period of the reference stamps the '
+              'commands carry (s); 0 learns it; a longer step (up to command_timeout) counts '
+              'the missing commands as lost', 0.0, 3600.0, read_only=True),
+        Param('command_timeout', 'double', 0.1, 'a longer step between command stamps is a '
+              'pause of the stream, not a loss (s)', 1e-6, 3600.0, read_only=True),
+    ) + _state_params('plant_simulator'),
     'reference_generator': (_CHANNELS,) + (
         Param('signal', 'string', 'chirp', 'reference signal', choices=tuple(signals.KINDS),
               read_only=True),
@@ -166,6 +191,18 @@ SCHEMAS = {
               read_only=True),
         Param('value', 'double', 0.0, 'constant reference value', -1e9, 1e9, read_only=True),
         Param('csv_path', 'string', '', 'CSV of "t, r" rows for signal csv', read_only=True),
+        Param('forc_levels', 'integer', 20, 'forc: number of reversal levels (cells of the '
+              'plane excited)', 1, 1000, read_only=True),
+        Param('excitation_extrema', 'integer', 40, 'excitation: number of alternating '
+              'extrema', 4, 1000000, read_only=True),
+        Param('seed', 'integer', 0, 'excitation: random seed of the amplitudes', 0,
+              2 ** 31 - 1, read_only=True),
+        Param('ramp_rate', 'double', 0.0, 'forc/excitation: ramp speed (input units/s); 0 '
+              'fills duration', 0.0, 1e9, read_only=True),
+        Param('publish_as', 'string', 'reference', 'publish the signal as the reference '
+              '(JointState on reference) or as the actuator command itself '
+              '(Float64MultiArray on commands: open-loop drive for identification)',
+              choices=('reference', 'command'), read_only=True),
         Param('start_delay', 'double', 1.0, 'seconds to wait after start-up before the first '
               'sample (lets subscribers connect)', 0.0, 3600.0, read_only=True),
         Param('min_subscribers', 'integer', 1, 'matched reference subscribers to wait for '
@@ -173,6 +210,45 @@ SCHEMAS = {
     ),
 }
 NODES = tuple(SCHEMAS)
+
+_MODEL_KEYS = tuple(p.name for p in _model_params(''))
+#: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``).
+CHANNEL_KEYS = {
+    'compensator': _MODEL_KEYS + ('gain', 'method', 'max_step', 'command_limits',
+                                  'initial_command'),
+    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant'),
+    'reference_generator': (),
+}
+
+
+def param(node, name):
+    """
+    Return the :class:`Param` of a node's parameter ``name``, or None if unknown.
+
+    A per-channel name ``<channel>.<key>`` (``key`` in :data:`CHANNEL_KEYS`) gets
+    the checks of ``key`` under its own name; the channel itself is not checked
+    here (see :func:`validate`).
+    """
+    schema = {p.name: p for p in SCHEMAS[node]}
+    if name in schema:
+        return schema[name]
+    channel, _, key = name.rpartition('.')
+    if channel and key in CHANNEL_KEYS[node]:
+        return replace(schema[key], name=name)
+    return None
+
+
+def channel_values(values, name):
+    """
+    Return the effective values of channel ``name`` from a node's validated values.
+
+    Every ``<name>.<key>`` entry replaces ``key``; the result has the plain keys of
+    the node's schema only (no per-channel entries), as the builders take it.
+    """
+    prefix = name + '.'
+    out = {k: v for k, v in values.items() if '.' not in k}
+    out.update({k[len(prefix):]: v for k, v in values.items() if k.startswith(prefix)})
+    return out
 
 
 def defaults(node):
@@ -186,30 +262,48 @@ def validate(node, values):
 
     Unknown keys and bad values raise :class:`ConfigError`; cross-parameter rules
     (unique channels, ordered ranges, a positive definite covariance, an
-    existing CSV file) are checked too.
+    existing CSV file) are checked too, for every channel's effective values
+    (:func:`channel_values`).  Per-channel entries ``<channel>.<key>`` are kept
+    as given, for channels of ``channels`` only.
     """
-    schema = {p.name: p for p in SCHEMAS[node]}
-    unknown = sorted(set(values) - set(schema))
-    if unknown:
-        raise ConfigError(node, unknown[0], f'unknown parameter; known ones are '
-                          f'{", ".join(sorted(schema))}')
+    checked = {}
+    for key, value in values.items():
+        spec = param(node, key)
+        if spec is None:
+            raise ConfigError(node, key, 'unknown parameter; known ones are '
+                              f'{", ".join(sorted(p.name for p in SCHEMAS[node]))}, and '
+                              f'<channel>.<key> for key in {", ".join(CHANNEL_KEYS[node])}')
+        checked[key] = spec.check(node, value)
     out = defaults(node)
-    out.update({k: schema[k].check(node, v) for k, v in values.items()})
-    if len(set(out['channels'])) != len(out['channels']):
-        raise ConfigError(node, 'channels', f'names must be unique (got {out["channels"]})')
+    out.update(checked)
+    channels = out['channels']
+    if len(set(channels)) != len(channels):
+        raise ConfigError(node, 'channels', f'names must be unique (got {channels})')
+    for key in out:
+        if '.' in key and key.rpartition('.')[0] not in channels:
+            raise ConfigError(node, key, f'no channel {key.rpartition(".")[0]!r} '
+                              f'(channels are {channels})')
+    _check_rules(node, out, '')
+    for name in channels:
+        if any(k.startswith(name + '.') for k in out):
+            _check_rules(node, channel_values(out, name), name + '.')
+    return out
+
+
+def _check_rules(node, out, prefix):
+    """Cross-parameter rules of one (channel's) set of values; ``prefix`` names the keys."""
     for key in ('input_range', 'output_range', 'command_limits'):
         if key in out and not out[key][0] < out[key][1]:
-            raise ConfigError(node, key, f'needs min < max (got {out[key]})')
+            raise ConfigError(node, prefix + key, f'needs min < max (got {out[key]})')
     if node in ('compensator', 'plant_simulator') and out['density'] == 'gaussian':
         cov = out['density_cov']
         try:
             density.check_gaussian(out['density_mean'], [cov[:2], cov[2:]])
         except ValueError as err:
-            raise ConfigError(node, 'density_cov', str(err)) from None
+            raise ConfigError(node, prefix + 'density_cov', str(err)) from None
     elif node == 'reference_generator' and out['signal'] == 'csv' and not os.path.isfile(
             out['csv_path']):
         raise ConfigError(node, 'csv_path', f'no such file {out["csv_path"]!r}')
-    return out
 
 
 def packaged_config(name):
@@ -229,8 +323,10 @@ def load_file(path, base_dir=None):
     Sections are matched by node name (with or without a leading ``/`` or a
     namespace); ``/**`` entries apply to every node that declares them.  Sections
     of other nodes (e.g. ``recorder``) are returned as they are, unvalidated.
-    Relative density and CSV paths are taken relative to ``base_dir`` (default
-    the file's directory) when they exist there.
+    Nested mappings are per-channel sections (``x: {gain: 8000.0}``), flattened
+    into dotted names (``x.gain``) as rclpy does.  Relative density (also
+    ``<channel>.density``) and CSV paths are taken relative to ``base_dir``
+    (default the file's directory) when they exist there.
     """
     try:
         with open(path) as f:
@@ -245,21 +341,33 @@ def load_file(path, base_dir=None):
             raise ConfigError(str(name), 'ros__parameters', 'each section needs a '
                               'ros__parameters mapping')
         sections[str(name).strip('/').split('/')[-1] or '**'] = body['ros__parameters']
-    shared = sections.pop('**', {})
-    known = {p.name for schema in SCHEMAS.values() for p in schema}
-    stray = sorted(set(shared) - known)
+    shared = _flatten(sections.pop('**', {}))
+    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
     if stray:
         raise ConfigError('/**', stray[0], 'is not a parameter of any node')
     base_dir = os.path.dirname(os.path.abspath(path)) if base_dir is None else base_dir
     result = {}
     for node in NODES:
-        names = {p.name for p in SCHEMAS[node]}
-        values = {k: v for k, v in shared.items() if k in names}
-        values.update(sections.pop(node, {}))
-        for key in ('density', 'csv_path'):
-            candidate = os.path.join(base_dir, str(values.get(key, '')))
-            if values.get(key) and not os.path.isabs(values[key]) and os.path.exists(candidate):
+        values = {k: v for k, v in shared.items() if param(node, k) is not None}
+        values.update(_flatten(sections.pop(node, {})))
+        for key, value in values.items():
+            if key.rpartition('.')[2] not in ('density', 'csv_path') or not value \
+                    or not isinstance(value, str) or os.path.isabs(value):
+                continue
+            candidate = os.path.join(base_dir, value)
+            if os.path.exists(candidate):
                 values[key] = candidate
         result[node] = validate(node, values)
     result.update(sections)
     return result
+
+
+def _flatten(mapping, prefix=''):
+    """Flatten nested mappings into dotted names, as rclpy does with a parameters file."""
+    out = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out

@@ -17,6 +17,8 @@ from .contract import INFO_KEYS
 
 __all__ = ['Run', 'run_info', 'apply_overrides', 'simulate']
 
+_CHUNK = 1000     # samples per compiled call (one progress-bar step)
+
 
 def run_info(params):
     """Return the experiment keys of metrics.json from validated node parameters."""
@@ -66,16 +68,16 @@ def apply_overrides(params, mode=None, method=None, gain=None, mesh=None, max_st
 
     ``mode`` and ``mesh`` change the compensator's model and the plant alike (the
     paper's plant is an identical model); ``method``, ``gain`` and ``max_step``
-    change the compensator.  The result is validated again.
+    change the compensator.  An override applies to every channel (per-channel
+    entries of that key are dropped).  The result is validated again.
     """
     out = {node: dict(values) for node, values in params.items()}
     both = {k: v for k, v in (('mode', mode), ('mesh', mesh)) if v is not None}
     comp = {k: v for k, v in (('method', method), ('gain', gain), ('max_step', max_step))
             if v is not None}
-    out['compensator'].update(both, **comp)
-    out['plant_simulator'].update(both)
-    for node in ('compensator', 'plant_simulator'):
-        out[node] = schema.validate(node, out[node])
+    for node, changes in (('compensator', {**both, **comp}), ('plant_simulator', both)):
+        values = {k: v for k, v in out[node].items() if k.rpartition('.')[2] not in changes}
+        out[node] = schema.validate(node, {**values, **changes})
     return out
 
 
@@ -106,21 +108,15 @@ def simulate(params, progress=None):
     t = np.arange(count) / ref['rate']
     r_one = np.asarray(signal(t), dtype=float)
     names = bank.names
-    channels = [bank.channels[name] for name in names]
-    plant_steps = [plants[name].step for name in names]
-    columns = [([], [], []) for _ in names]      # u, y*, y per channel
-    times, refs = t.tolist(), r_one.tolist()
-    indices = range(count) if progress is None else progress(range(count), count)
-    start = time.perf_counter()
-    for k in indices:
-        tk, rk = times[k], refs[k]
-        for chan, plant_step, (u, y_model, y) in zip(channels, plant_steps, columns):
-            uk = chan.update(tk, rk)
-            u.append(uk)
-            y_model.append(chan.model_output)
-            y.append(plant_step(tk, uk))
-    wall = time.perf_counter() - start
-    u, y_model, y = (np.array([col[i] for col in columns]).T for i in range(3))
     r = np.repeat(r_one[:, None], len(names), axis=1)
+    u, y_model, y = (np.empty_like(r) for _ in range(3))
+    chunks = range(0, count, _CHUNK)
+    if progress is not None:
+        chunks = progress(chunks, len(chunks))
+    start = time.perf_counter()
+    for k in chunks:
+        u[k:k + _CHUNK], y_model[k:k + _CHUNK], y[k:k + _CHUNK] = bank.run_loop(
+            plants, t[k:k + _CHUNK], r[k:k + _CHUNK])
+    wall = time.perf_counter() - start
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
     return Run(names, t, r, u, y_model, y, freq, run_info(params), wall)

@@ -1,27 +1,76 @@
 """
-Replay analysis of an MCAP recording of a compensation run (ROS-free).
+Replay analysis of a recorded compensation run (ROS-free).
 
-Reads a recording made by the ``recorder`` node, by ``preisach-ff simulate``, or
-by ``ros2 bag record -s mcap`` of the same topics, decodes the CDR messages with
-``mcap_ros2`` and rebuilds the run: the reference samples ``(t, r)``, the
-compensator state ``u``, ``y*`` (paired with the reference by stamp) and the
-plant output ``y`` (the k-th output answers the k-th command).  For a chirp the
-frequency axis is recovered from the reference's zero crossings.
+Reads what the ``recorder`` node, ``preisach-ff simulate`` or ``ros2 bag record
+-s mcap`` wrote -- an ``.mcap`` file or a bag directory of split files -- and
+decodes only the reference, compensator state and plant output topics (every
+other topic is skipped and listed).  The three streams are paired by stamp
+(:func:`~preisach_ff.experiment.contract.pair`): the state and the output of a
+sample carry its reference's stamp; outputs stamped otherwise (a plant that
+stamps the receive time) fall back to order.  What is missing is counted, not
+hidden.  For a chirp the frequency axis is recovered from the reference's zero
+crossings.
 """
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.metrics import chirp_frequency
+from ..experiment import schema
 from ..experiment.contract import INFO_KEYS, METADATA_NAME, TOPICS, pair, stamp_ns
 from ..experiment.simulation import Run
 from .reader import open_recording, read_messages, RecordingError
 
-__all__ = ['RecordingError', 'load']
+__all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load']
+
+#: The recorded topics a replay needs, by role.
+ROLES = ('reference', 'state', 'output')
 
 
-def _resolve(recording_topics, role):
+@dataclass
+class Replay:
+    """
+    A recorded run: the paired samples, what is missing, and what was read.
+
+    ``run`` holds the complete samples; ``pairing`` the
+    :class:`~preisach_ff.experiment.contract.Pairing` with the loss counts;
+    ``topics`` the recorded topic of each role; ``recording`` the
+    :class:`~preisach_ff.io.reader.Recording` (``skipped`` lists the topics not
+    decoded).
+    """
+
+    run: Run
+    pairing: object
+    topics: dict
+    recording: object
+
+    @property
+    def complete(self):
+        """Return whether no sample is missing."""
+        return self.pairing.missing == 0
+
+    def describe(self):
+        """Return the loss accounting as summary lines."""
+        p = self.pairing
+        lines = [f'{p.references} references; missing: {p.missing_references} references, '
+                 f'{p.missing_commands} commands, {p.missing_outputs} outputs; longest run '
+                 f'of misses {p.longest_miss_run}']
+        if p.order_paired:
+            lines.append(f'{p.order_paired} outputs paired by order (their stamps match no '
+                         'reference)')
+        topics = ', '.join(f'{role} {name}' for role, name in self.topics.items())
+        lines.append(f'topics: {topics}; skipped: {", ".join(self.recording.skipped) or "none"}')
+        return lines
+
+    def report(self):
+        """Return the loss counts and topics for metrics.json."""
+        return {**self.pairing.counts(), 'topics': dict(self.topics),
+                'skipped_topics': list(self.recording.skipped)}
+
+
+def _match(recording_topics, role):
     """Return the recorded topic of ``role`` (its name, possibly under a namespace)."""
     suffix = TOPICS[role].recorded.strip('/')
     for topic in sorted(recording_topics):
@@ -31,55 +80,89 @@ def _resolve(recording_topics, role):
     return TOPICS[role].recorded
 
 
-def load(path, chirp=None):
+def resolve_topics(recording_topics, topics=None):
     """
-    Rebuild a :class:`~preisach_ff.experiment.simulation.Run` from a recording.
+    Return ``{role: recorded topic}`` for :data:`ROLES`.
+
+    ``topics`` maps roles to names given by the user (used as they are, with a
+    leading ``/`` added); the others are the contract's names, also found under
+    a namespace (``/robot/reference``).
+    """
+    given = {role: name for role, name in (topics or {}).items() if name}
+    return {role: '/' + given[role].lstrip('/') if role in given
+            else _match(recording_topics, role) for role in ROLES}
+
+
+def _samples(messages):
+    return [(stamp_ns(m.header.stamp), list(m.name), list(m.position))
+            for _, m in sorted(messages, key=lambda item: item[0])]
+
+
+def replay(path, topics=None, chirp=None, reference_timeout=None):
+    """
+    Read and pair a recorded run.
 
     Parameters
     ----------
     path : str
         An ``.mcap`` file or a rosbag2 bag directory of ``.mcap`` files.
+    topics : dict, optional
+        Recorded topic names by role (``reference``, ``state``, ``output``) for
+        recordings made by other setups; default the contract's names.
     chirp : bool, optional
         Force (True) or forbid (False) the chirp frequency axis; default: detect.
+    reference_timeout : float, optional
+        A reference stamp step longer than this (s) is a pause, not a loss;
+        default the compensator's default ``reference_timeout``.
+
+    Returns
+    -------
+    Replay
 
     Raises
     ------
     RecordingError
-        When a needed topic is missing, the file is truncated, or the streams do
-        not pair up.
+        When a needed topic is missing (the message lists the topics present),
+        the file is truncated, or no sample is complete.
 
     """
-    roles = ('reference', 'state', 'output')
-    present = open_recording(path).topics
-    names = [_resolve(present, role) for role in roles]
-    recording, messages = read_messages(path, names)
-    metadata = recording.metadata.get(METADATA_NAME, {})
+    names = resolve_topics(open_recording(path).topics, topics)
+    recording, messages = read_messages(path, list(dict.fromkeys(names.values())))
     read = recording.describe()
-    empty = [name for name in names if not messages[name]]
+    empty = [name for name in names.values() if not messages[name]]
     if empty:
         raise RecordingError(f'{path}: recording has no messages on {", ".join(empty)}; '
                              f'it has {read}')
-    refs, states, outputs = (
-        [(stamp_ns(m.header.stamp), list(m.name), list(m.position))
-         for _, m in sorted(messages[name], key=lambda item: item[0])]
-        for name in names)
+    refs, states, outputs = (_samples(messages[names[role]]) for role in ROLES)
+    if reference_timeout is None:
+        reference_timeout = schema.defaults('compensator')['reference_timeout']
     channels = refs[0][1]
-    stamps, r, u, y_model, y = pair(refs, states, outputs, channels)
-    with_state = len({s for s, _, _ in refs} & {s for s, _, _ in states})
-    if not with_state or len(stamps) < with_state:
-        raise RecordingError(f'{path}: {with_state} of {len(refs)} references have a '
-                             f'compensator state and {len(outputs)} outputs were recorded; '
-                             f'cannot pair them (read {read})')
-    rows = len(stamps)
+    try:
+        paired = pair(refs, states, outputs, channels, gap_ns=reference_timeout * 1e9)
+    except ValueError as err:
+        raise RecordingError(f'{path}: {err}; topics {names}') from None
+    if len(paired.stamps_ns) < 1:
+        raise RecordingError(
+            f'{path}: no reference has both a compensator state and an output '
+            f'({paired.missing_commands} of {len(refs)} references lack a state, '
+            f'{paired.missing_outputs} states lack an output; read {read})')
+    metadata = recording.metadata.get(METADATA_NAME, {})
+    stamps = paired.stamps_ns
     t = (stamps - stamps[0]) * 1e-9
     info = json.loads(metadata.get('info', '{}'))
     info = {key: info.get(key) for key in INFO_KEYS + ('amplitude',)}
     info['config_path'] = metadata.get('config_path')
-    if rows > 1:
+    if len(t) > 1:
         info['reference_rate_hz'] = round(float(1.0 / np.median(np.diff(t))), 6)
-    freq = chirp_frequency(t, r[:, 0]) if chirp is not False else None
+    freq = chirp_frequency(t, paired.r[:, 0]) if chirp is not False else None
     if chirp and freq is None:
         raise RecordingError(f'{path}: the reference is not a linear chirp')
     if freq is not None and info['amplitude'] is None:
-        info['amplitude'] = float(np.max(np.abs(r[:, 0])))
-    return Run(channels, t, r, u, y_model, y, freq, info)
+        info['amplitude'] = float(np.max(np.abs(paired.r[:, 0])))
+    run = Run(channels, t, paired.r, paired.u, paired.y_model, paired.y, freq, info)
+    return Replay(run, paired, names, recording)
+
+
+def load(path, chirp=None, topics=None):
+    """Return the :class:`~preisach_ff.experiment.simulation.Run` of :func:`replay`."""
+    return replay(path, topics=topics, chirp=chirp).run

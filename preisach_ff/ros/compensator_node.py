@@ -10,10 +10,12 @@ Topics
 ``reference`` (in, ``sensor_msgs/JointState``)
     ``name[]`` channel names, ``position[]`` references ``r``,
     ``header.stamp`` the sample time.  QoS keep-last ``reference_depth``
-    (default 10), ``reference_reliability`` (default reliable).
+    (default 1000), ``reference_reliability`` (default reliable).
 ``commands`` (out, ``std_msgs/Float64MultiArray``)
     One command ``u`` per channel, in the order of parameter ``channels``;
     exactly one message per accepted reference, never a non-finite value.
+    ``layout.dim[0]`` is ``label`` ``stamp_ns=<reference stamp>``, ``size``
+    and ``stride`` the channel count (:func:`contract.command_label`).
     Reliable, keep-last 1000.
 ``~/state`` (out, ``sensor_msgs/JointState``, i.e. ``/compensator/state``)
     Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
@@ -21,10 +23,12 @@ Topics
     order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
     One message per command.  Reliable, keep-last 1000.
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
-    ``handled``, ``rejected.<reason>``, ``gaps``, ``resets``,
-    ``saturated.<channel>``, compute time mean/max/p50/p99 in ms, matched
-    subscribers of ``commands`` and ``state`` (see
-    :class:`preisach_ff.ros.health.Health`).
+    ``handled``, ``rejected.<reason>``, ``lost.<reason>`` (references missing
+    from the stamp grid, or lost in the middleware), ``lost_longest_run``,
+    ``period_ms``, ``gaps``, ``resets``, ``saturated.<channel>``, lateness
+    (receive time minus stamp) p50/p99/max and compute time mean/max/p50/p99
+    in ms, matched subscribers of ``commands`` and ``state`` (see
+    :class:`preisach_ff.ros.health.Health`); WARN for 10 s after a loss.
 
 Services
 --------
@@ -42,30 +46,49 @@ longer than ``reference_timeout`` is a gap: the bank is re-synchronized first
 (:meth:`CompensatorBank.resync`), so that sample holds the last command and
 tracking resumes from there without a jump.
 
+Lost references: the expected period is ``reference_period`` or, at 0, learned
+from the first stamps; a stamp step of more than 1.5 periods and at most
+``reference_timeout`` counts the missing references as ``lost.stamp_step``.  A
+longer step is a gap -- unless its reference arrives more than
+``reference_timeout`` late (it waited in the queue while this node stalled and
+the keep-last queue dropped the ones before it): then they count as lost too.
+
+Memory across restarts: with ``state_file`` set, every channel's memory
+(reversal points, integrator, density digest) is written atomically every
+``state_period`` s and at shutdown, and restored at start if it fits the model
+(channels, mesh, mode, density, ranges; else exit 2 with the reason); the first
+reference after a restart only sets the time base, as after a gap.
+
 Malformed references are dropped, counted by reason and logged (throttled):
 ``short_array`` (fewer positions than names), ``duplicate_channel``,
 ``unknown_channel``, ``missing_channel``, ``non_finite`` (NaN/Inf),
 ``stamp_backwards`` (stamp not after the previous one); no command is sent.
 
-Parameters are those of ``schema.SCHEMAS['compensator']``; ``gain``,
-``method``, ``max_step``, ``command_limits`` and ``reference_timeout`` can be
-changed live (validated per channel, e.g. the explicit method's stability
-limit, and refused with the reason); the others are read-only.  A bad value at
+Parameters are those of ``schema.SCHEMAS['compensator']`` and the per-channel
+``<channel>.<key>`` ones the parameters file gives (``config/README.md``);
+``gain``, ``method``, ``max_step``, ``command_limits`` (also per channel, e.g.
+``x.gain``) and ``reference_timeout`` can be changed live (validated per
+channel, e.g. the explicit method's stability limit, and refused with the
+reason); the others are read-only.  A bad value at
 start-up logs one error line and exits with status 2.
 """
 
 import math
+import time
 
+import numpy as np
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
-from .health import Health
+from .health import Health, StampGrid
 from .runtime import wall_seconds
+from .state import StateKeeper
 
 __all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
 
@@ -85,7 +108,7 @@ class CompensatorNode(Node):
     NODE_NAME = 'compensator'
 
     def __init__(self, **kwargs):
-        super().__init__(self.NODE_NAME, **kwargs)
+        super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         self._values = params.load(self, 'compensator')
         self.bank = build.build_bank(self._values)
         self.channels = list(self._values['channels'])
@@ -95,8 +118,15 @@ class CompensatorNode(Node):
         self._first_ns = None
         self._last_ns = None
 
-        self.health = Health(self, REASONS, self.channels)
+        self.health = Health(self, REASONS, self.channels, grid=StampGrid(
+            self._values['reference_period'] * 1e9, self._timeout_ns))
         self._update_extra()
+        zero = dict.fromkeys(self.channels, 0.0)
+        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+        self.state = StateKeeper(self, self._values, self.bank,
+                                 extra=lambda: {'last_stamp_ns': self._last_ns})
+        if self.state.load() is not None:
+            self.bank.resync()  # the first reference after a restart sets the time base
         self._commands = self.create_publisher(
             Float64MultiArray, contract.TOPICS['commands'].name,
             runtime.qos('reliable', _QOS_OUT_DEPTH))
@@ -104,16 +134,19 @@ class CompensatorNode(Node):
             JointState, contract.TOPICS['state'].name, runtime.qos('reliable', _QOS_OUT_DEPTH))
         self.health.publishers += [self._commands, self._state]
         self._reference = self.create_subscription(
-            JointState, contract.TOPICS['reference'].name, self._on_reference,
+            JointState, contract.TOPICS['reference'].name, self._handle_reference,
             runtime.qos(self._values['reference_reliability'],
-                        self._values['reference_depth']))
+                        self._values['reference_depth']),
+            event_callbacks=SubscriptionEventCallbacks(
+                message_lost=self.health.on_message_lost))
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.get_logger().info(
             f'compensating {self.channels}: method {self._values["method"]}, '
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
-            f'{self._values["mode"]} {self._values["density"]} model')
+            f'{self._values["mode"]} {self._values["density"]} model'
+            + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
 
     # ------------------------------------------------------------------ references
     def _parse(self, msg):
@@ -135,18 +168,15 @@ class CompensatorNode(Node):
             return 'non_finite', f'{bad}'
         return None, refs
 
-    def _on_reference(self, msg):
-        self._handle_reference(msg)
-        runtime.take_waiting(self._reference, self._handle_reference)
-
     def _handle_reference(self, msg):
         start = wall_seconds()
-        reason, refs = self._parse(msg)
         health = self.health
+        now_ns = contract.stamp_ns(msg.header.stamp)
+        health.stamped(now_ns, time.time_ns())
+        reason, refs = self._parse(msg)
         if reason is not None:
             health.reject(reason, refs)
             return
-        now_ns = contract.stamp_ns(msg.header.stamp)
         if self._last_ns is not None and now_ns <= self._last_ns:
             health.reject('stamp_backwards',
                           f'stamp {now_ns * 1e-9:.9f} s not after {self._last_ns * 1e-9:.9f} s')
@@ -155,9 +185,8 @@ class CompensatorNode(Node):
             self._first_ns = now_ns
         if self._last_ns is not None and now_ns - self._last_ns > self._timeout_ns:
             self.bank.resync()
-            health.gaps += 1
             self.get_logger().info(
-                f'reference gap of {(now_ns - self._last_ns) * 1e-9:.6g} s > '
+                f'reference step of {(now_ns - self._last_ns) * 1e-9:.6g} s > '
                 f'reference_timeout: holding the command and re-synchronizing')
         t = (now_ns - self._first_ns) * 1e-9
         compute = wall_seconds()
@@ -171,14 +200,14 @@ class CompensatorNode(Node):
             health.reject('non_finite_command', f'{commands}')
             return
         self._last_ns = now_ns
-        self._commands.publish(Float64MultiArray(data=commands))
-        values = []
-        for name in self.channels:
-            comp = self.bank.channels[name]
-            values += (comp.command, comp.model_output, comp.error)
-            if comp.saturated:
-                health.saturated[name] += 1
-        state = JointState(name=self._state_names, position=values)
+        self._commands.publish(Float64MultiArray(layout=MultiArrayLayout(dim=[
+            MultiArrayDimension(label=contract.command_label(now_ns), size=len(commands),
+                                stride=len(commands))]), data=commands))
+        bank = self.bank
+        values = np.column_stack([bank.commands, bank.model_outputs, bank.errors]).ravel()
+        for k in np.flatnonzero(bank.saturated).tolist():
+            health.saturated[self.channels[k]] += 1
+        state = JointState(name=self._state_names, position=values.tolist())
         state.header.stamp = msg.header.stamp
         self._state.publish(state)
         health.record(compute, wall_seconds() - start)
@@ -199,12 +228,15 @@ class CompensatorNode(Node):
         """Return the configuration after ``parameters``; raise ValueError with the reason."""
         values = params.merge('compensator', self._values, parameters, LIVE_PARAMETERS)
         for name, comp in self.bank.channels.items():
+            own = schema.channel_values(values, name)
             try:
-                comp.check(gain=values['gain'], method=values['method'],
-                           max_step=values['max_step'], limits=values['command_limits'])
+                comp.check(gain=own['gain'], method=own['method'],
+                           max_step=own['max_step'], limits=own['command_limits'])
             except InvalidSetting as err:
-                raise schema.ConfigError('compensator', err.setting,
-                                         f'{err} (channel {name})') from None
+                key = f'{name}.{err.setting}' if f'{name}.{err.setting}' in values \
+                    else err.setting
+                raise schema.ConfigError('compensator', key, f'{err} (channel {name})') \
+                    from None
         return values
 
     def _check_parameters(self, parameters):
@@ -216,15 +248,17 @@ class CompensatorNode(Node):
         return params.accept()
 
     def _apply_parameters(self, parameters):
-        changed = [p.name for p in parameters if p.name in LIVE_PARAMETERS]
+        changed = [p.name for p in parameters if p.name.rpartition('.')[2] in LIVE_PARAMETERS
+                   and schema.param('compensator', p.name) is not None]
         if not changed:
             return
         values = self._proposed(parameters)
-        for comp in self.bank.channels.values():
-            comp.configure(gain=values['gain'], method=values['method'],
-                           max_step=values['max_step'], limits=values['command_limits'])
+        for name, comp in self.bank.channels.items():
+            own = schema.channel_values(values, name)
+            comp.configure(gain=own['gain'], method=own['method'],
+                           max_step=own['max_step'], limits=own['command_limits'])
         self._values = values
-        self._timeout_ns = values['reference_timeout'] * 1e9
+        self._timeout_ns = self.health.grid.timeout_ns = values['reference_timeout'] * 1e9
         self._update_extra()
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{k} = {values[k]}' for k in changed))
@@ -233,6 +267,11 @@ class CompensatorNode(Node):
         values = self._values
         self.health.extra = {'method': values['method'], 'gain': values['gain'],
                              'max_step': values['max_step']}
+
+    def destroy_node(self):
+        """Write the state file (if any), then destroy the node."""
+        self.state.write()
+        return super().destroy_node()
 
 
 def main(args=None):

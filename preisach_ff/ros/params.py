@@ -7,6 +7,9 @@ choices), reads them back and validates them with :func:`schema.validate`, so a
 parameters file is checked exactly as ``preisach-ff simulate`` checks it.  A bad
 value (also one that rclpy itself rejects, e.g. ``gain: 1`` for a double)
 raises :class:`~preisach_ff.experiment.schema.ConfigError` naming the key.
+Per-channel parameters ``<channel>.<key>`` (:data:`schema.CHANNEL_KEYS`) are
+declared, with the descriptor of ``key``, when the parameters file or ``-p``
+gives them.
 """
 
 import array
@@ -19,8 +22,8 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 
 from ..experiment import schema
 
-__all__ = ['descriptor', 'python_value', 'declare', 'read', 'load', 'merge', 'refuse',
-           'accept']
+__all__ = ['NODE_OPTIONS', 'descriptor', 'python_value', 'given', 'declare', 'read', 'load',
+           'merge', 'refuse', 'accept']
 
 
 _KIND_NAMES = {'double': 'a double', 'integer': 'an integer', 'string': 'a string',
@@ -70,25 +73,59 @@ def _override_error(schema_name, param, value, reason):
     return schema.ConfigError(schema_name, param.name, f'{reason} (got {value!r})')
 
 
+#: Keyword arguments of ``rclpy.node.Node`` for the nodes that :func:`declare` parameters.
+NODE_OPTIONS = {'automatically_declare_parameters_from_overrides': True}
+
+#: Parameters that rclpy's ``Node`` declares itself.
+_ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+def given(node):
+    """
+    Return ``{name: rclpy Parameter}`` given to ``node`` (file, ``-p``), undeclared again.
+
+    Public rclpy API: the node is made with :data:`NODE_OPTIONS`, so rclpy has
+    declared every override as it came (without type or range); this reads them
+    and undeclares them, so that :func:`declare` declares each with its
+    descriptor (and rclpy applies the override and its checks).
+    """
+    out = {}
+    for name, parameter in node.get_parameters_by_prefix('').items():
+        if name in _ROS_PARAMETERS or name.startswith('qos_overrides.'):
+            continue
+        out[name] = parameter
+        node.undeclare_parameter(name)
+    return out
+
+
 def declare(node, schema_name):
     """
     Declare every parameter of ``schema.SCHEMAS[schema_name]`` on ``node``.
 
-    Values come from the node's overrides (parameters file, ``-p``) or the
+    ``node`` must be made with :data:`NODE_OPTIONS`.  Values come from the
+    node's overrides (parameters file, ``-p``, read by :func:`given`) or the
     schema defaults.  An override rclpy refuses (wrong type, out of range) raises
     :class:`schema.ConfigError` naming the key.
     """
-    overrides = getattr(node, '_parameter_overrides', {})
+    overrides = given(node)
     for param in schema.SCHEMAS[schema_name]:
         try:
             node.declare_parameter(param.name, param.default, descriptor(param))
         except (InvalidParameterTypeException, InvalidParameterValueException) as err:
-            given = overrides.get(param.name)
-            raise _override_error(schema_name, param, None if given is None else given.value,
-                                  str(err)) from None
+            value = overrides[param.name].value if param.name in overrides else None
+            raise _override_error(schema_name, param, value, str(err)) from None
+    for name in sorted(overrides):
+        param = schema.param(schema_name, name)
+        if param is not None and not node.has_parameter(name):   # <channel>.<key>
+            try:
+                node.declare_parameter(name, param.default, descriptor(param))
+            except (InvalidParameterTypeException, InvalidParameterValueException) as err:
+                raise _override_error(schema_name, param, overrides[name].value,
+                                      str(err)) from None
     known = {p.name for schema in schema.SCHEMAS.values() for p in schema}
     for name in sorted(overrides):
         if name not in known and not node.has_parameter(name) \
+                and not any(schema.param(other, name) for other in schema.NODES) \
                 and not name.startswith('qos_overrides.'):
             raise schema.ConfigError(schema_name, name, 'unknown parameter; known ones are '
                                      + ', '.join(p.name for p in schema.SCHEMAS[schema_name]))
@@ -96,8 +133,13 @@ def declare(node, schema_name):
 
 def read(node, schema_name):
     """Return ``{name: value}`` of the node's schema parameters as plain Python values."""
-    return {p.name: python_value(node.get_parameter(p.name).value)
-            for p in schema.SCHEMAS[schema_name]}
+    out = {p.name: python_value(node.get_parameter(p.name).value)
+           for p in schema.SCHEMAS[schema_name]}
+    for channel in out['channels']:
+        for key, parameter in node.get_parameters_by_prefix(channel).items():
+            if key in schema.CHANNEL_KEYS[schema_name]:
+                out[f'{channel}.{key}'] = python_value(parameter.value)
+    return out
 
 
 def load(node, schema_name):
@@ -110,16 +152,16 @@ def merge(schema_name, values, parameters, keys=None):
     """
     Return ``values`` updated with the rclpy ``parameters`` being set, each schema-checked.
 
-    Only names of the schema (and in ``keys``, if given) are merged; others are
-    left to their owners (e.g. ``use_sim_time``).  Raises
-    :class:`schema.ConfigError` for a value outside the schema.
+    Only names of the schema, also ``<channel>.<key>`` (and with the key in
+    ``keys``, if given), are merged; others are left to their owners (e.g.
+    ``use_sim_time``).  Raises :class:`schema.ConfigError` for a value outside
+    the schema.
     """
-    declared = {p.name: p for p in schema.SCHEMAS[schema_name]}
     out = dict(values)
     for parameter in parameters:
-        if parameter.name in declared and (keys is None or parameter.name in keys):
-            out[parameter.name] = declared[parameter.name].check(
-                schema_name, python_value(parameter.value))
+        param = schema.param(schema_name, parameter.name)
+        if param is not None and (keys is None or parameter.name.rpartition('.')[2] in keys):
+            out[parameter.name] = param.check(schema_name, python_value(parameter.value))
     return out
 
 

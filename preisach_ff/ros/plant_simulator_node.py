@@ -10,22 +10,29 @@ Topics
     which only matters for the input lag) and is answered by one output.
 ``output`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
     ``name[]`` the channels, ``position[]`` the outputs ``y``,
-    ``header.stamp`` the receive time of the command.
+    ``header.stamp`` the stamp the command carries (that of the reference it
+    answers, :func:`contract.command_stamp_ns`), else its receive time.
 ``/diagnostics`` (out, 1 Hz)
     ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``),
-    compute time (see :class:`preisach_ff.ros.health.Health`).
+    ``lost.<reason>`` (commands missing from the grid of their stamps, period
+    ``command_period`` or learned, steps up to ``command_timeout``; or lost in
+    the middleware), ``gaps``, lateness, compute time (see
+    :class:`preisach_ff.ros.health.Health`).
 
 Services
 --------
 ``~/reset`` (``std_srvs/Trigger``)
     Restore every plant's initial memory, lag state and noise generator.
 
-Parameters are those of ``schema.SCHEMAS['plant_simulator']``, all read-only;
-a bad value at start-up logs one error line and exits with status 2.
+``state_file``/``state_period`` keep every plant's memory, lag and noise state
+across restarts as the compensator's do (plant time continues through the
+downtime).  Parameters are those of ``schema.SCHEMAS['plant_simulator']``, all
+read-only; a bad value at start-up logs one error line and exits with status 2.
 """
 
 import math
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -33,8 +40,9 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract
-from .health import Health
+from .health import Health, StampGrid
 from .runtime import wall_seconds
+from .state import StateKeeper
 
 __all__ = ['PlantSimulatorNode', 'REASONS', 'main']
 
@@ -50,31 +58,39 @@ class PlantSimulatorNode(Node):
     NODE_NAME = 'plant_simulator'
 
     def __init__(self, **kwargs):
-        super().__init__(self.NODE_NAME, **kwargs)
+        super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         self._values = params.load(self, 'plant_simulator')
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
         self._first_ns = None
-        self.health = Health(self, REASONS)
+        self.health = Health(self, REASONS, grid=StampGrid(
+            self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
+        runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
+        self.state = StateKeeper(self, self._values, self.plants,
+                                 extra=lambda: {'time_base_ns': self._first_ns})
+        restored = self.state.load()
+        if restored is not None:  # plant time continues through the downtime
+            self._first_ns = restored.get('time_base_ns')
         self._output = self.create_publisher(JointState, contract.TOPICS['output'].name,
                                              runtime.qos('reliable', _DEPTH))
         self.health.publishers.append(self._output)
         self._commands = self.create_subscription(
-            Float64MultiArray, contract.TOPICS['commands'].name, self._on_commands,
-            runtime.qos('reliable', _DEPTH))
+            Float64MultiArray, contract.TOPICS['commands'].name, self._handle_commands,
+            runtime.qos('reliable', _DEPTH), event_callbacks=SubscriptionEventCallbacks(
+                message_lost=self.health.on_message_lost))
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'simulating {self.channels}: mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} plant, '
-            f'lag {self._values["lag_time_constant"]:g} s, noise {self._values["noise_std"]:g}')
-
-    def _on_commands(self, msg):
-        self._handle_commands(msg)
-        runtime.take_waiting(self._commands, self._handle_commands)
+            f'lag {self._values["lag_time_constant"]:g} s, noise {self._values["noise_std"]:g}'
+            + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
 
     def _handle_commands(self, msg):
         start = wall_seconds()
         now = self.get_clock().now()
+        stamp_ns = contract.command_stamp_ns(msg)
+        if stamp_ns is not None:
+            self.health.stamped(stamp_ns, now.nanoseconds)
         data = msg.data
         if len(data) != len(self.channels):
             self.health.reject('wrong_length', f'{len(data)} values for {len(self.channels)} '
@@ -89,13 +105,16 @@ class PlantSimulatorNode(Node):
         t = (now_ns - self._first_ns) * 1e-9
         compute = wall_seconds()
         try:
-            outputs = [self.plants[name].step(t, u) for name, u in zip(self.channels, data)]
+            outputs = self.plants.step(t, data)
         except ValueError as err:
             self.health.reject('invalid', str(err))
             return
         compute = wall_seconds() - compute
         out = JointState(name=self.channels, position=outputs)
-        out.header.stamp = now.to_msg()
+        if stamp_ns is None:
+            out.header.stamp = now.to_msg()
+        else:
+            contract.set_stamp(out.header.stamp, stamp_ns)
         self._output.publish(out)
         self.health.record(compute, wall_seconds() - start)
 
@@ -108,6 +127,11 @@ class PlantSimulatorNode(Node):
         response.message = f'reset {len(self.plants)} plant(s)'
         self.get_logger().info(response.message)
         return response
+
+    def destroy_node(self):
+        """Write the state file (if any), then destroy the node."""
+        self.state.write()
+        return super().destroy_node()
 
 
 def main(args=None):

@@ -1,39 +1,55 @@
 """
 ROS 2 node ``recorder``: record topics to an MCAP file as rosbag2 would.
 
-The node may start before the publishers: a timer polls the ROS graph and subscribes
-to each configured topic once a publisher offers it, with the type the publisher
-announces.  Messages are stored as received (raw CDR), with the publishers' offered QoS
-in the channel metadata.  ``log_time`` is the receive time; ``publish_time`` is the
-``std_msgs/Header`` stamp for types that start with one, else the receive time.
+The node may start before the publishers: a timer polls the ROS graph (rclpy
+offers no graph-change callback) and subscribes to each configured topic once a
+publisher offers it, with the type the publisher announces; the timer stops when every
+topic is subscribed.  Messages are stored as received (raw CDR, a ``raw=True``
+subscription), with the publishers' offered QoS in the channel metadata.  ``log_time``
+is the receive time; ``publish_time`` is the ``std_msgs/Header`` stamp for types that
+start with one, else the receive time.
+
+What it could not keep up with is counted per topic: for the run's topics
+(``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
+missing from their stamp grid (header stamps; the commands' layout stamp, see
+:func:`preisach_ff.experiment.contract.command_stamp_ns`), as the compensator counts
+them (:class:`~preisach_ff.ros.health.StampGrid`, steps up to ``stamp_timeout``), and
+on every topic the messages the middleware reports lost.  ``/diagnostics`` (1 Hz)
+carries ``recorded.<topic>``, ``lost.<topic>`` and ``lost_middleware.<topic>``
+(WARN for 10 s after a loss); the final log line repeats them.
 
 Parameters (all read-only): ``topics`` (string array), ``output`` (file or directory,
-default ``.``: ``./run-<UTC time>.mcap``), ``chunk_size`` (bytes, >= 1024) and
-``compression`` (``zstd``, ``lz4`` or ``none``).  The file is finalized on SIGINT,
-SIGTERM and node shutdown; after SIGKILL only the chunk being filled is lost.
+default ``.``: ``./run-<UTC time>.mcap``), ``chunk_size`` (bytes, >= 1024),
+``compression`` (``zstd``, ``lz4`` or ``none``) and ``stamp_timeout`` (s).  SIGINT
+(also repeated) and SIGTERM stop it with status 0: the messages already received are
+recorded, the file is finalized; after SIGKILL only the chunk being filled is lost.
 An output that cannot be written is reported on one error line and exits with status 1.
 """
 
 import importlib
+import math
 import os
-import signal
 import sys
-import threading
 import time
 
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
 
-from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, TOPICS
-from ..io.mcap_writer import COMPRESSIONS, McapRecorder
+from ..experiment.contract import command_stamp_ns, DIAGNOSTICS, METADATA_NAME, TOPICS
+from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
-from .runtime import help_requested, print_help
+from .health import StampGrid, WARN_WINDOW_S
+from .runtime import help_requested, init, print_help, qos, spin, SPIN_TIMEOUT_S, StopSignals
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
@@ -44,8 +60,9 @@ POLL_PERIOD = 0.2
 #: History depth of the subscriptions (1 s of messages at 1 kHz).
 QUEUE_DEPTH = 1000
 
-#: Messages a callback takes at most beyond the one it was called with.
-BATCH = 100
+#: The run's topics (recorded names) whose samples lie on a stamp grid.
+STAMPED = {TOPICS[role].recorded for role in ('reference', 'state', 'output')}
+COMMANDS = TOPICS['commands'].recorded
 
 
 def import_message(type_name):
@@ -86,7 +103,8 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
         self._warned = set()
-        self._subscribed = []
+        self.grids, self.lost_middleware = {}, {}
+        self._lost_at = -math.inf
         try:
             self._declare_parameters()
             self._pending = {}
@@ -110,6 +128,10 @@ class RecorderNode(Node):
             self.destroy_node()
             raise
         self.get_logger().info(f'recording to {os.path.abspath(self._recorder.path)}')
+        self._timeout_ns = self.get_parameter('stamp_timeout').value * 1e9
+        self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS,
+                                                  qos('reliable', 10))
+        self.create_timer(1.0, self._publish_diagnostics)
         self._timer = self.create_timer(POLL_PERIOD, self._poll_graph)
         self._poll_graph()
 
@@ -131,6 +153,10 @@ class RecorderNode(Node):
         self.declare_parameter('compression', 'zstd', ParameterDescriptor(
             description='Chunk compression.', read_only=True,
             additional_constraints="one of 'zstd', 'lz4', 'none'"))
+        self.declare_parameter('stamp_timeout', 0.1, ParameterDescriptor(
+            description='A longer stamp step of a run topic is a pause, not a loss (s).',
+            read_only=True,
+            floating_point_range=[FloatingPointRange(from_value=1e-6, to_value=3600.0)]))
 
     @property
     def path(self):
@@ -166,63 +192,70 @@ class RecorderNode(Node):
                 self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
                 continue
             del self._pending[topic]
-            callback, bind = self._callback(topic, msg_type)
-            subscription = self.create_subscription(
-                msg_type, topic, callback,
-                subscription_qos([p.qos_profile for p in publishers]), raw=True)
-            bind(subscription)
-            self._subscribed.append((subscription, callback))
+            self.lost_middleware[topic] = 0
+            self.create_subscription(
+                msg_type, topic, self._callback(topic),
+                subscription_qos([p.qos_profile for p in publishers]), raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    message_lost=lambda event, topic=topic: self._on_lost(topic, event)))
             self.get_logger().info(f'recording {topic} ({types[0]})')
         if not self._pending:
             self._timer.cancel()
 
-    def _callback(self, topic, msg_type):
-        """
-        Return the subscription callback for ``topic`` and a function to bind it.
-
-        After the message the executor hands over, the callback takes up to
-        :data:`BATCH` more that are already waiting (the executor costs far more per
-        message than writing it).
-        """
+    def _callback(self, topic):
+        """Return the subscription callback for ``topic``: write, count missing stamps."""
         write = self._recorder.write
         now = time.time_ns
-        handle = []
+        if topic not in STAMPED and topic != COMMANDS:
+            return lambda data: write(topic, data, now())
+        grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
+
+        def stamp(data):
+            if topic == COMMANDS:
+                return command_stamp_ns(deserialize_message(data, Float64MultiArray))
+            return header_stamp_ns(data)
 
         def on_message(data):
             write(topic, data, now())
-            if handle:
-                with handle[0]:
-                    take = handle[0].take_message
-                    for _ in range(BATCH):
-                        taken = take(msg_type, True)
-                        if taken is None:
-                            break
-                        write(topic, taken[0], now())
+            stamp_ns = stamp(data)
+            if stamp_ns is not None and grid.observe(stamp_ns):
+                self._lost_at = time.monotonic()
 
-        return on_message, lambda subscription: handle.append(subscription.handle)
+        return on_message
 
-    def drain(self):
-        """Record the messages already received but not yet taken from the middleware."""
-        for subscription, callback in self._subscribed:
-            try:
-                with subscription.handle:
-                    taken = subscription.handle.take_message(subscription.msg_type, True)
-                while taken is not None:
-                    callback(taken[0])
-                    with subscription.handle:
-                        taken = subscription.handle.take_message(subscription.msg_type, True)
-            except Exception as err:  # an invalid handle after shutdown: nothing to take
-                self.get_logger().debug(f'cannot drain {subscription.topic_name}: {err}')
+    def _on_lost(self, topic, event):
+        self.lost_middleware[topic] += event.total_count_change
+        self._lost_at = time.monotonic()
+
+    def report(self):
+        """Return ``{key: count}``: ``recorded.``, ``lost.`` and ``lost_middleware.<topic>``."""
+        out = {f'recorded.{t}': n for t, n in self._recorder.counts.items()}
+        out.update((f'lost.{t}', g.lost) for t, g in self.grids.items())
+        out.update((f'lost_middleware.{t}', n) for t, n in self.lost_middleware.items())
+        return out
+
+    def _publish_diagnostics(self):
+        values = self.report()
+        lost = sum(v for k, v in values.items() if k.startswith('lost'))
+        warn = time.monotonic() - self._lost_at < WARN_WINDOW_S
+        msg = DiagnosticArray(status=[DiagnosticStatus(
+            level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
+            name='recorder: messages', hardware_id=self.get_fully_qualified_name(),
+            message=f'{sum(self._recorder.counts.values())} recorded, {lost} lost',
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(msg)
 
     def close(self):
-        """Record what is left (:meth:`drain`), finalize the MCAP file; idempotent."""
+        """Finalize the MCAP file; idempotent."""
         recorder = getattr(self, '_recorder', None)
         if recorder is None or recorder.closed:
             return
-        if self.context.ok():
-            self.drain()
         recorder.close()
         counts = ', '.join(f'{t}: {n}' for t, n in recorder.counts.items()) or 'no topics'
+        lost = ', '.join(f'{k} {v}' for k, v in self.report().items()
+                         if k.startswith('lost'))
+        counts += f'; {lost}' if lost else ''
         # After a shutdown the node's logger cannot publish to /rosout any more.
         logger = self.get_logger() if self.context.ok() else get_logger('preisach_ff.recorder')
         logger.info(f'wrote {recorder.path} ({counts})')
@@ -233,40 +266,55 @@ class RecorderNode(Node):
         return super().destroy_node()
 
 
+def drain(executor, node):
+    """
+    Record the messages queued in the middleware: spin until a wait brings none.
+
+    At most :data:`QUEUE_DEPTH` per subscription (what the queues can hold), so
+    that publishers still running cannot keep it going.
+    """
+    for _ in range(QUEUE_DEPTH * len(list(node.subscriptions)) + 1):
+        before = sum(node.counts.values())
+        executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        if sum(node.counts.values()) == before:
+            return
+
+
 def main(args=None):
     """
     Run the recorder until SIGINT/SIGTERM; return the exit status.
 
-    rclpy's own signal handlers would shut the context down at once, losing the messages
-    still queued in the middleware; here a signal stops the spin loop instead, the queues
-    are drained, the file is finalized, and only then is rclpy shut down.
+    A signal only stops the spin loop (:class:`~preisach_ff.ros.runtime.StopSignals`):
+    the messages still queued in the middleware are recorded (:func:`drain`), the file
+    is finalized, and only then is rclpy shut down.
     """
     if help_requested(args):
         print_help('recorder', __doc__)
         return 0
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    signals = StopSignals()
+    if not init(args, 'recorder'):
+        return 1
     try:
         node = RecorderNode()
     except (OSError, ValueError, ParameterException) as err:
         get_logger('recorder').error(f'cannot start: {err}')
         rclpy.try_shutdown()
         return 1
-    executor = SingleThreadedExecutor()
+    executor = EventsExecutor()
     executor.add_node(node)
     try:
-        while not stop.is_set() and node.context.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin(executor, signals.stop)
+        drain(executor, node)
+    except ExternalShutdownException:
         pass
     finally:
+        if signals.received:
+            node.get_logger().info(f'stopping on {signals.received[0]}')
+        executor.remove_node(node)
         node.destroy_node()
-        executor.shutdown(timeout_sec=0)
+        executor.shutdown()
         rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signals.ignore()
     return 0
 
 

@@ -11,6 +11,11 @@ anyway, with a warning), the node publishes
     ``name[]`` the channels, ``position[]`` ``r(k / rate)`` for every channel
     (the same signal), ``header.stamp`` ``t0 + k / rate`` with ``t0`` the node
     clock at the first sample (exact nanosecond multiples: a strict grid).
+``commands`` (out instead, with ``publish_as: command``; ``std_msgs/Float64MultiArray``)
+    The signal as the actuator command itself (open-loop drive, e.g. an
+    identification run of ``forc`` or ``excitation`` into ``plant_simulator`` or
+    an actuator driver): one value per channel, the sample stamp in the layout
+    label (:func:`~preisach_ff.experiment.contract.command_label`).
 
 A steady wall timer ticks at the rate (at most every
 :data:`MIN_TIMER_PERIOD_S`); each tick publishes every sample due by then, by
@@ -18,8 +23,10 @@ index, so late ticks catch up and no sample is skipped or repeated.
 
 Completion signal: when the last sample is published (and acknowledged by the
 reliable subscribers, up to :data:`ACK_TIMEOUT_S`), the node logs
-``reference complete: N samples`` and the process exits with status 0.  It
-exits with 1 if interrupted before that, and 2 on a bad parameter.
+``reference complete: N samples`` and the process exits with status 0.
+SIGINT (also repeated) or SIGTERM before that stops it between two samples,
+logs ``reference interrupted: k of N samples`` and exits with 0 too; a bad
+parameter exits with 2.
 """
 
 from rclpy.clock import Clock, ClockType
@@ -27,6 +34,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from . import params, runtime
 from ..experiment import build, contract
@@ -50,7 +58,7 @@ class ReferenceGeneratorNode(Node):
     NODE_NAME = 'reference_generator'
 
     def __init__(self, **kwargs):
-        super().__init__(self.NODE_NAME, **kwargs)
+        super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         values = self._values = params.load(self, 'reference_generator')
         self.signal = build.build_signal(values)
         self.channels = list(values['channels'])
@@ -63,12 +71,16 @@ class ReferenceGeneratorNode(Node):
         self._t0_ns = self._start_ns = None
         self._waiting_logged = False
         self._counts, self._counts_since = None, self._created_ns
-        self._pub = self.create_publisher(JointState, contract.TOPICS['reference'].name,
+        self._as_command = values['publish_as'] == 'command'
+        msg_type, role = ((Float64MultiArray, 'commands') if self._as_command
+                          else (JointState, 'reference'))
+        self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
                                           runtime.qos('reliable', _DEPTH))
         self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
         self._tick_timer = None
         self.get_logger().info(
-            f'{values["signal"]} reference for {self.channels}: {self.total} samples at '
+            f'{values["signal"]} {values["publish_as"]} for {self.channels}: {self.total} '
+            f'samples at '
             f'{self.rate:g} Hz over {values["duration"]:g} s, after {values["start_delay"]:g} s')
 
     def _ready(self):
@@ -119,8 +131,14 @@ class ReferenceGeneratorNode(Node):
         names, n = self.channels, len(self.channels)
         while self.published < due:
             k = self.published
-            msg = JointState(name=names, position=[float(self.signal(k / self.rate))] * n)
-            contract.set_stamp(msg.header.stamp, self.stamp_ns(k))
+            value = [float(self.signal(k / self.rate))] * n
+            if self._as_command:
+                msg = Float64MultiArray(data=value, layout=MultiArrayLayout(dim=[
+                    MultiArrayDimension(label=contract.command_label(self.stamp_ns(k)),
+                                        size=n, stride=n)]))
+            else:
+                msg = JointState(name=names, position=value)
+                contract.set_stamp(msg.header.stamp, self.stamp_ns(k))
             self._pub.publish(msg)
             self.published += 1
         if self.published >= self.total and not self.finished.done():
@@ -135,9 +153,16 @@ class ReferenceGeneratorNode(Node):
         self.get_logger().info(f'reference complete: {self.published} samples')
         self.finished.set_result(self.published)
 
+    def destroy_node(self):
+        """Log an interrupted run, then destroy the node."""
+        if not self.finished.done():
+            self.get_logger().info(
+                f'reference interrupted: {self.published} of {self.total} samples')
+        return super().destroy_node()
+
 
 def main(args=None):
-    """Publish one reference run; exit 0 once complete (1 if interrupted, 2 bad parameter)."""
+    """Publish one reference run; exit 0 once complete or interrupted (2: bad parameter)."""
     return runtime.run_node(ReferenceGeneratorNode, args, until_done=True)
 
 

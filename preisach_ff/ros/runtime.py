@@ -1,38 +1,86 @@
 """
-The Jazzy ``main()`` pattern of every node, its ``--help``, QoS and timing helpers.
+The ``main()`` of every node, its ``--help``, signals, executor, QoS and timing helpers.
 
 A bad parameter ends a node at start-up with one error line naming the key and
-exit status :data:`EXIT_BAD_PARAMETER`.
+exit status :data:`EXIT_BAD_PARAMETER`.  SIGINT (once or repeatedly) and
+SIGTERM end it cleanly with status 0: a signal only sets a flag
+(:class:`StopSignals`), the callback in progress completes (nothing is half
+published), the spin loop returns, the node finalizes in ``destroy_node``
+(state file, recording), and rclpy shuts down.  Callbacks run on rclpy's
+``EventsExecutor``, which dispatches a message about ten times cheaper than the
+``SingleThreadedExecutor`` (that rebuilds its wait set for every message).
 """
 
+import signal
 import sys
+import threading
 import time
 
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 import rclpy.logging
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from ..experiment import schema
 
-__all__ = ['EXIT_BAD_PARAMETER', 'init', 'create_node', 'help_requested', 'print_help',
-           'run_node', 'qos', 'take_waiting', 'wall_seconds', 'BATCH']
+__all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'StopSignals', 'init', 'create_node',
+           'help_requested', 'print_help', 'spin', 'run_node', 'qos', 'warm_up',
+           'wall_seconds']
 
 #: Exit status of a node whose parameters are invalid.
 EXIT_BAD_PARAMETER = 2
 
+#: Longest wait of one executor call (s): how soon a signal is seen while idle.
+SPIN_TIMEOUT_S = 0.1
+
+
+class StopSignals:
+    """
+    SIGINT and SIGTERM handlers of a node process that only set :attr:`stop`.
+
+    Made once in a process main, they stay installed for the rest of the
+    process: every later signal (a second Ctrl-C, ``timeout -s INT``, a
+    supervisor's SIGTERM while the node finalizes) is only recorded in
+    :attr:`received`, never a ``KeyboardInterrupt`` in the middle of
+    ``destroy_node`` or after it.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.stop = threading.Event()
+        self.received = []
+        for sig in self.SIGNALS:
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum, frame):
+        self.received.append(signal.Signals(signum).name)
+        self.stop.set()
+
+    def ignore(self):
+        """
+        Ignore the signals from now on: the process only exits.
+
+        Python's finalization would put back the default action (die by the
+        signal, status -2) for a signal that arrives late.
+        """
+        for sig in self.SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
+
 
 def init(args, name):
     """
-    Initialize rclpy with ``args``; on an unreadable parameters file log, return False.
+    Initialize rclpy with ``args``, without its signal handlers; False if unreadable.
 
     rcl parses ``--params-file`` files here, so a YAML syntax error surfaces
     as ``RCLError`` before any node exists; it gets one error line on logger
     ``name`` instead of a traceback.
     """
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as err:  # rclpy._rclpy_pybind11.RCLError
         rclpy.logging.get_logger(name).error(f'bad parameters: {err}')
         return False
@@ -79,36 +127,55 @@ def print_help(name, doc, params=()):
               f'      {p.description}')
 
 
+def spin(executor, stop, done=None):
+    """
+    Spin ``executor`` until ``stop`` is set, rclpy shuts down or ``done()`` is true.
+
+    One call waits at most :data:`SPIN_TIMEOUT_S`, so that a signal (which only
+    sets ``stop``) is seen while idle; every callback started runs to its end.
+    """
+    while not stop.is_set() and rclpy.ok() and not (done is not None and done()):
+        executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+
+
 def run_node(node_class, args=None, until_done=False):
     """
-    Run a node in the Jazzy ``main()`` pattern; return the process exit status.
+    Run a node as its process ``main()``; return the process exit status.
 
-    ``rclpy.init``; construct (a bad parameter gives :data:`EXIT_BAD_PARAMETER`);
-    spin until Ctrl-C or external shutdown -- or, with ``until_done``, until the
-    node's ``finished`` future completes (status 0, else 1); destroy; try_shutdown.
-    ``-h``/``--help`` prints the node's docstring and parameters instead.
+    Signals as :class:`StopSignals`; ``rclpy.init``; construct (a bad parameter
+    gives :data:`EXIT_BAD_PARAMETER`); spin on an ``EventsExecutor`` until SIGINT,
+    SIGTERM or external shutdown -- or, with ``until_done``, until the node's
+    ``finished`` future completes; ``destroy_node`` (where a node finalizes);
+    try_shutdown.  Status 0, also when interrupted.  ``-h``/``--help`` prints the
+    node's docstring and parameters instead.
     """
+    name = getattr(node_class, 'NODE_NAME', node_class.__name__)
     if help_requested(args):
         print_help(node_class.NODE_NAME, sys.modules[node_class.__module__].__doc__,
                    schema.SCHEMAS[node_class.NODE_NAME])
         return 0
-    if not init(args, getattr(node_class, 'NODE_NAME', node_class.__name__)):
+    signals = StopSignals()
+    if not init(args, name):
         return EXIT_BAD_PARAMETER
     node = create_node(node_class)
     if node is None:
         rclpy.try_shutdown()
         return EXIT_BAD_PARAMETER
+    executor = EventsExecutor()
+    executor.add_node(node)
     try:
-        if until_done:
-            rclpy.spin_until_future_complete(node, node.finished)
-        else:
-            rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin(executor, signals.stop, node.finished.done if until_done else None)
+    except ExternalShutdownException:
         pass
     finally:
+        if signals.received:
+            node.get_logger().info(f'stopping on {signals.received[0]}')
+        executor.remove_node(node)
         node.destroy_node()
+        executor.shutdown()
         rclpy.try_shutdown()
-    return 0 if not until_done or node.finished.done() else 1
+        signals.ignore()
+    return 0
 
 
 def qos(reliability='reliable', depth=10):
@@ -118,25 +185,17 @@ def qos(reliability='reliable', depth=10):
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=policy)
 
 
-#: Messages a subscription callback takes at most beyond the one it was called with.
-BATCH = 100
-
-
-def take_waiting(subscription, handler, limit=BATCH):
+def warm_up(bank, step):
     """
-    Pass up to ``limit`` messages already waiting on ``subscription`` to ``handler``.
+    Call ``step(bank)`` once, then restore the bank's ``snapshot()``: a rehearsal.
 
-    Called at the end of a subscription callback: under a backlog the
-    messages are handled in order without a round through the executor, which
-    costs more per message than the handling itself.
+    The compiled kernels' first call compiles or loads them (up to seconds);
+    rehearsed at construction, it delays no message (a stall that long would
+    overflow the subscription queue).
     """
-    with subscription.handle:
-        take = subscription.handle.take_message
-        for _ in range(limit):
-            taken = take(subscription.msg_type, subscription.raw)
-            if taken is None:
-                return
-            handler(taken[0])
+    state = bank.snapshot()
+    step(bank)
+    bank.restore(state)
 
 
 def wall_seconds():

@@ -72,6 +72,8 @@ def main(argv=None):
     parser.add_argument('--diagnostics', type=int, default=5,
                         help='DiagnosticArray messages (one every count/N)')
     parser.add_argument('--rate', type=float, default=500.0, help='messages/s per topic')
+    parser.add_argument('--skip', type=int, nargs='*', default=[],
+                        help='indices of references not to publish (lost samples)')
     parser.add_argument('--timeout', type=float, default=30.0,
                         help='seconds to wait for the subscribers and the acks')
     args = parser.parse_args(argv)
@@ -91,8 +93,10 @@ def main(argv=None):
         every = max(1, args.count // max(args.diagnostics, 1))
         period = 1.0 / args.rate
         start = time.monotonic()
+        skip = set(args.skip)
         for i in range(args.count):
-            reference.publish(make_reference(i))
+            if i not in skip:
+                reference.publish(make_reference(i))
             commands.publish(make_command(i))
             if args.diagnostics and i % every == 0 and i // every < args.diagnostics:
                 diagnostics.publish(make_diagnostics(i // every))

@@ -1,0 +1,159 @@
+"""
+The checks of the launch files, made before any node starts (ROS-free).
+
+``launch/closed_loop.launch.py`` calls :func:`check_closed_loop` on its
+arguments and :func:`node_exit` on every node's exit; the tests call them
+directly (no ``launch`` package is needed here).  A check that fails raises
+:class:`LaunchError` with a one-line reason, so the launch fails before any
+node runs -- nothing runs on built-in defaults.
+"""
+
+import os
+from dataclasses import dataclass
+
+from ..experiment import build, schema
+
+__all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
+           'check_closed_loop', 'node_exit', 'GENERATOR']
+
+#: The node whose exit with status 0 completes a closed-loop launch.
+GENERATOR = 'reference_generator'
+
+
+class LaunchError(RuntimeError):
+    """A launch argument or node exit that makes the launch fail; the message says why."""
+
+
+@dataclass(frozen=True)
+class Checked:
+    """The checked arguments: absolute ``config`` path, its ``params``, ``record``, ``output``."""
+
+    config: str
+    params: dict
+    record: bool
+    output: str
+
+
+def check_config(path):
+    """
+    Return the validated parameters of a launch's ``config:=`` file.
+
+    The file must exist and parse; the schema must accept every section
+    (:func:`~preisach_ff.experiment.schema.load_file`), and the builders every
+    value only they can judge (a density file, the explicit method's stability
+    ``K h A+ < 2``, a CSV reference); the channels of the three nodes must agree.
+
+    Raises
+    ------
+    LaunchError
+        Naming the argument, the file and the reason.
+
+    """
+    where = f'config:={path}'
+    if not path:
+        raise LaunchError(f'{where}: no parameters file given')
+    if not os.path.isfile(path):
+        raise LaunchError(f'{where}: no such file' if not os.path.exists(path)
+                          else f'{where}: not a file')
+    try:
+        params = schema.load_file(path)
+        build.build_bank(params['compensator'])
+        build.build_plants(params['plant_simulator'])
+        build.build_signal(params['reference_generator'])
+    except schema.ConfigError as err:
+        text = ' '.join(str(err).split())     # one line, also for YAML errors
+        text = text.split(': ', 1)[1] if err.node == 'file' else f'bad parameter {text}'
+        raise LaunchError(f'{where}: {text}') from None
+    channels = params['compensator']['channels']
+    for node in ('plant_simulator', 'reference_generator'):
+        if params[node]['channels'] != channels:
+            raise LaunchError(f'{where}: bad parameter {node}.channels: must equal the '
+                              f'compensator channels {channels} (got {params[node]["channels"]})')
+    return params
+
+
+def check_output(output):
+    """
+    Return the recorder output for ``output:=``: a directory (created) or a ``.mcap`` path.
+
+    A directory -- existing, or a new path without a suffix, which is created --
+    gets a new ``run-<UTC time>.mcap`` from the recorder; a path ending ``.mcap``
+    is the file (its directory is created).  Anything else (an existing file
+    that is not ``.mcap``, another suffix such as ``.db3``) is refused.
+
+    Raises
+    ------
+    LaunchError
+        Naming the argument and the reason.
+
+    """
+    where = f'output:={output}'
+    if not output:
+        raise LaunchError(f'{where}: empty; give a directory or a path ending .mcap')
+    path = os.path.abspath(os.path.expanduser(output))
+    if path.endswith('.mcap') and not os.path.isdir(path):
+        directory = os.path.dirname(path)
+    elif os.path.isdir(path):
+        directory = path
+    elif os.path.exists(path):
+        raise LaunchError(f'{where}: an existing file that is not .mcap; give a directory '
+                          'or a path ending .mcap')
+    elif os.path.splitext(path)[1]:
+        raise LaunchError(f'{where}: neither a directory nor a path ending .mcap (the '
+                          'recorder writes MCAP only)')
+    else:
+        directory = path
+    try:
+        os.makedirs(directory, exist_ok=True)
+    except OSError as err:
+        raise LaunchError(f'{where}: cannot create {directory}: {err.strerror or err}') from None
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise LaunchError(f'{where}: {directory} is not writable')
+    return path
+
+
+def check_flag(name, value):
+    """Return the bool of a ``true``/``false`` launch argument (LaunchError otherwise)."""
+    text = str(value).strip().lower()
+    if text in ('true', '1', 'yes', 'on'):
+        return True
+    if text in ('false', '0', 'no', 'off'):
+        return False
+    raise LaunchError(f'{name}:={value}: expected true or false')
+
+
+def check_closed_loop(config, record='true', output='.'):
+    """
+    Check the arguments of ``closed_loop.launch.py``; return :class:`Checked`.
+
+    ``config`` defaults to the packaged ``config/demo.yaml`` when empty; the
+    output is checked (and its directory created) only when ``record`` is true.
+    """
+    config = os.path.abspath(config) if config else schema.packaged_config('demo.yaml')
+    params = check_config(config)
+    record = check_flag('record', record)
+    return Checked(config, params, record, check_output(output) if record else '')
+
+
+def node_exit(name, returncode, shutting_down):
+    """
+    Judge a node's exit during a closed-loop launch; return the shutdown reason or None.
+
+    The reference generator's exit with status 0 completes the run (the reason
+    ``reference complete``); any node's exit with status 0 during the shutdown
+    is the expected one (None).
+
+    Raises
+    ------
+    LaunchError
+        When a node exits with a non-zero status, or any other node than the
+        reference generator exits before the shutdown: the launch fails.
+
+    """
+    if returncode != 0:
+        raise LaunchError(f'{name} exited with status {returncode}')
+    if shutting_down:
+        return None
+    if name == GENERATOR:
+        return 'reference complete'
+    raise LaunchError(f'{name} exited before the reference was complete')

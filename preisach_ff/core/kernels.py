@@ -1,0 +1,516 @@
+"""
+Compiled kernels of the Preisach operator, its branch solver, the compensator and the plant.
+
+These numba functions (compiled once, ``cache=True``) ARE the implementation;
+:class:`~preisach_ff.core.preisach.PreisachModel`,
+:class:`~preisach_ff.core.compensator.Compensator` and
+:class:`~preisach_ff.core.plant.Plant` are views on one row of the arrays
+below, and the banks run every channel in one call.  All work is on the
+normalized plane ``[-1, 1]`` (section III).
+
+Arrays of a set of channels (``N`` channels, ``D`` distinct densities)
+---------------------------------------------------------------------
+``G`` : float64 ``(D, m + 1, m + 1)``, read-only
+    Everett tables, one per distinct density (``m`` the largest mesh):
+    ``G[d, hi, lo]`` is the weight of the cells ``lo <= j <= i < hi`` (eq. (5)
+    on mesh cells).  Cell weights, row and column sums are differences of it.
+``info`` : int64 ``(N, 4)``
+    Per channel: table index ``d``, mesh ``n``, continuous mode (0/1) and the
+    memory depth (entries of the stack in use).
+``cur`` : float64 ``(N, 4)``
+    Per channel: input ``x``, output ``Y``, rising (0/1) and the unit slope
+    bound ``S`` (``|dY/dx| <= S``).
+``stk`` : float64 ``(N, cap, 2)``
+    The memory: reversal points ``(x, Y)``, alternating extrema, oldest first.
+
+Memory bound: in discrete mode an extremum is wiped out as soon as the input
+reaches its threshold class (no relay threshold between them: the relays'
+states are then the same), so the stack's maxima pass ever fewer thresholds and
+its minima ever more, at most ``n + 2`` entries.  The continuous output depends
+on every real extremum, so its stack is capped at ``cap = n + 64`` entries (the
+demagnetized state needs ``n``); a reversal beyond that forgets the innermost
+pair below it (the output stays continuous; later outputs on the wiped-out
+branch may differ by the weight between the forgotten and the kept extrema).
+"""
+
+import math
+import os
+
+
+def _cache_dir():
+    """
+    Point numba's cache at a writable directory when the package's is read-only.
+
+    A colcon install space may be read-only; then ``$ROS_HOME/numba_cache``
+    (or ``~/.cache/preisach_ff/numba``) holds the compiled kernels.  Returns the
+    directory set, or None when the package directory (``__pycache__``) is used.
+    """
+    if os.environ.get('NUMBA_CACHE_DIR'):
+        return None
+    here = os.path.dirname(os.path.abspath(__file__))
+    pycache = os.path.join(here, '__pycache__')
+    target = pycache if os.path.isdir(pycache) else here
+    if os.access(target, os.W_OK):
+        return None
+    ros_home = os.environ.get('ROS_HOME')
+    base = (os.path.join(ros_home, 'numba_cache') if ros_home
+            else os.path.join(os.path.expanduser('~'), '.cache', 'preisach_ff', 'numba'))
+    os.environ['NUMBA_CACHE_DIR'] = base
+    return base
+
+
+CACHE_DIR = _cache_dir()
+
+import numba  # noqa: E402  (after the cache directory is chosen)
+import numpy as np  # noqa: E402
+
+if CACHE_DIR is not None:
+    numba.config.CACHE_DIR = CACHE_DIR
+
+__all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'tables', 'everett', 'step', 'run', 'solve',
+           'update', 'plant_step', 'closed_loop', 'EXPLICIT', 'IMPLICIT', 'INVERSE']
+
+#: Stack entries beyond ``n`` in continuous mode (see the module docstring).
+EXTRA_DEPTH = 64
+#: Method codes of :func:`update` (column 0 of ``cfg``).
+EXPLICIT, IMPLICIT, INVERSE = 0, 1, 2
+
+# The kernels allocate nothing: without NRT reference counting (``_nrt=False``) an
+# array passed between kernels costs no atomic increments (some 40 ns a call).
+_jit = numba.njit(cache=True, nogil=True, _nrt=False)
+
+
+def tables(w):
+    """Return the Everett table ``G`` of normalized weights ``w`` (shape ``(n+1, n+1)``)."""
+    n = w.shape[0]
+    suffix = np.zeros((n, n + 1))
+    suffix[:, :n] = np.cumsum(w[:, ::-1], axis=1)[:, ::-1]
+    g = np.zeros((n + 1, n + 1))
+    g[1:] = np.cumsum(suffix, axis=0)
+    return g
+
+
+# ---------------------------------------------------------------------- mesh helpers
+@_jit
+def _center(k, n):
+    return -1.0 + (k + 0.5) * (2.0 / n)
+
+
+@_jit
+def _edge(k, n):
+    return -1.0 + k * (2.0 / n)
+
+
+@_jit
+def _count_le(x, n):
+    """Count the thresholds ``c_k <= x``, in O(1)."""
+    h = 2.0 / n
+    k = min(max(int(math.floor((x + 1.0) * (0.5 * n) + 0.5)), 0), n)
+    while k < n and -1.0 + (k + 0.5) * h <= x:
+        k += 1
+    while k > 0 and -1.0 + (k - 0.5) * h > x:
+        k -= 1
+    return k
+
+
+@_jit
+def _count_lt(x, n):
+    """Count the thresholds ``c_k < x``, in O(1)."""
+    h = 2.0 / n
+    k = min(max(int(math.ceil((x + 1.0) * (0.5 * n) - 0.5)), 0), n)
+    while k < n and -1.0 + (k + 0.5) * h < x:
+        k += 1
+    while k > 0 and -1.0 + (k - 0.5) * h >= x:
+        k -= 1
+    return k
+
+
+@_jit
+def _cell(x, n):
+    """Cell index and fraction of ``x`` in ``[-1, 1]``, ``x = e_k + f h``."""
+    z = (x + 1.0) * (0.5 * n)
+    k = min(int(z), n - 1)
+    return k, z - k
+
+
+@_jit
+def _diag(G, ti, k):
+    """Weight of the diagonal cell ``(k, k)``."""
+    return G[ti, k + 1, k]
+
+
+@_jit
+def _weight(G, ti, p, q):
+    """Weight of the cell ``(p, q)``, ``p > q``."""
+    return G[ti, p + 1, q] - G[ti, p, q] - G[ti, p + 1, q + 1] + G[ti, p, q + 1]
+
+
+@_jit
+def _row(G, ti, p, q):
+    """Sum of the weights ``(p, j)`` for ``q < j < p``."""
+    return G[ti, p + 1, q + 1] - G[ti, p, q + 1] - G[ti, p + 1, p]
+
+
+@_jit
+def _col(G, ti, p, q):
+    """Sum of the weights ``(i, q)`` for ``q < i < p``."""
+    return G[ti, p, q] - G[ti, p, q + 1] - G[ti, q + 1, q]
+
+
+# ---------------------------------------------------------------------- Everett function
+@_jit
+def _tie(G, ti, n, k, x):
+    """
+    Weight of the diagonal relay ``alpha = beta = c_k`` when ``x == c_k``.
+
+    At ``u = alpha = beta`` both switching rules hold; ``u >= alpha`` takes
+    precedence, so such a relay is up and neither rises from nor falls to x.
+    """
+    return G[ti, k + 1, k] if k < n and _center(k, n) == x else 0.0
+
+
+@_jit
+def _cells(G, ti, p, s, q, t):
+    """Continuous Everett function, alpha in cell p (fraction s), beta in cell q (t)."""
+    if p == q:
+        return (s - t) * (s - t) * _diag(G, ti, p)
+    u = 1.0 - t
+    return (G[ti, p, q + 1] + s * _row(G, ti, p, q) + u * _col(G, ti, p, q)
+            + s * u * _weight(G, ti, p, q) + s * s * _diag(G, ti, p) + u * u * _diag(G, ti, q))
+
+
+@_jit
+def _everett(G, ti, n, cont, alpha, beta):
+    if cont:
+        p, s = _cell(alpha, n)
+        q, t = _cell(beta, n)
+        return _cells(G, ti, p, s, q, t)
+    return G[ti, _count_le(alpha, n), _count_lt(beta, n)]
+
+
+@_jit
+def everett(G, info, k, alpha, beta):
+    """Everett function ``E(alpha, beta)`` of channel k (normalized, clipped to [-1, 1])."""
+    alpha = min(max(alpha, -1.0), 1.0)
+    beta = min(max(beta, -1.0), 1.0)
+    if not alpha > beta:
+        return 0.0
+    return _everett(G, info[k, 0], info[k, 1], info[k, 2] != 0, alpha, beta)
+
+
+# ---------------------------------------------------------------------- operator step
+@_jit
+def step(G, info, cur, stk, k, x):
+    """Apply the normalized input x to channel k; return the output (eq. (3))."""
+    if x == cur[k, 0]:
+        return cur[k, 1]
+    if x >= 1.0 or x <= -1.0:
+        sat = 1.0 if x > 0.0 else -1.0
+        cur[k, 0], cur[k, 1], cur[k, 2] = sat, sat, 1.0 if sat < 0.0 else 0.0
+        stk[k, 0, 0], stk[k, 0, 1] = sat, sat
+        info[k, 3] = 1
+        return sat
+    ti, n, cont = info[k, 0], info[k, 1], info[k, 2] != 0
+    depth = info[k, 3]
+    rising = x > cur[k, 0]
+    if rising != (cur[k, 2] != 0.0):
+        if depth == stk.shape[1]:        # continuous only: forget the innermost pair
+            depth -= 2
+        stk[k, depth, 0], stk[k, depth, 1] = cur[k, 0], cur[k, 1]
+        depth += 1
+        cur[k, 2] = 1.0 if rising else 0.0
+    if cont:
+        if rising:
+            while depth > 1 and x >= stk[k, depth - 2, 0]:
+                depth -= 2
+        else:
+            while depth > 1 and x <= stk[k, depth - 2, 0]:
+                depth -= 2
+    else:   # wipe out extrema of the same threshold class (no relay between them)
+        h = 2.0 / n
+        if rising:
+            c = _count_le(x, n)
+            while depth > 1 and (x >= stk[k, depth - 2, 0] or (
+                    stk[k, depth - 2, 0] - x < h
+                    and c == _count_le(stk[k, depth - 2, 0], n))):
+                depth -= 2
+        else:
+            c = _count_lt(x, n)
+            while depth > 1 and (x <= stk[k, depth - 2, 0] or (
+                    x - stk[k, depth - 2, 0] < h
+                    and c == _count_lt(stk[k, depth - 2, 0], n))):
+                depth -= 2
+        if depth < 1:    # the saturated base's class: saturated, then moved to x
+            depth, rising = 1, not rising
+            cur[k, 2] = 1.0 if rising else 0.0
+        origin, y0 = stk[k, depth - 1, 0], stk[k, depth - 1, 1]
+        if rising:
+            b = _count_lt(origin, n)
+            y = y0 + 2.0 * (G[ti, _count_le(x, n), b] - _tie(G, ti, n, b, origin))
+        else:
+            b = _count_lt(x, n)
+            a = _count_le(origin, n)
+            y = y0 - 2.0 * (G[ti, a, b] - _tie(G, ti, n, b, x) if b < a else 0.0)
+        info[k, 3] = depth
+        cur[k, 0], cur[k, 1] = x, y
+        return y
+    if rising:
+        y = stk[k, depth - 1, 1] + 2.0 * _everett(G, ti, n, True, x, stk[k, depth - 1, 0])
+    else:
+        y = stk[k, depth - 1, 1] - 2.0 * _everett(G, ti, n, True, stk[k, depth - 1, 0], x)
+    info[k, 3] = depth
+    cur[k, 0], cur[k, 1] = x, y
+    return y
+
+
+@_jit
+def run(G, info, cur, stk, k, xs, out):
+    """Apply the normalized inputs xs to channel k in turn; outputs into ``out``."""
+    for i in range(xs.shape[0]):
+        out[i] = step(G, info, cur, stk, k, xs[i])
+
+
+# ---------------------------------------------------------------------- branch solver
+@_jit
+def _quadratic_root(qa, qb, qc, lo, hi):
+    """Root of ``qa s^2 + qb s + qc`` in ``[lo, hi]``, where it changes sign (monotone)."""
+    if abs(qa) <= 1e-14 * (abs(qb) + abs(qc)):
+        root = -qc / qb if qb != 0.0 else lo
+    else:
+        disc = math.sqrt(max(qb * qb - 4.0 * qa * qc, 0.0))
+        q = -0.5 * (qb + math.copysign(disc, qb))
+        r1 = q / qa
+        r2 = qc / q if q != 0.0 else r1
+        mid = 0.5 * (lo + hi)
+        root = r1 if abs(r1 - mid) <= abs(r2 - mid) else r2
+    return min(max(root, lo), hi)
+
+
+@_jit
+def _branch_discrete(G, ti, n, rising, x, limit, origin, y0, a, c, d):
+    """Solve on one discrete branch: the output is constant between thresholds."""
+    if rising:
+        b = _count_lt(origin, n)
+        tie = _tie(G, ti, n, b, origin)
+        k = _count_le(x, n)
+        while True:
+            x_end = min(_center(k, n), limit) if k < n else limit
+            cy = c * (y0 + 2.0 * (G[ti, k, b] - tie))
+            if a * x_end + cy >= d:
+                return (min(max((d - cy) / a, x), x_end) if a != 0.0 else x), True
+            if x_end >= limit:
+                return limit, False
+            x, k = x_end, k + 1
+    top = _count_le(origin, n)
+    k = _count_lt(x, n)
+    while True:
+        x_end = max(_center(k - 1, n), limit) if k > 0 else limit
+        cy = c * (y0 - 2.0 * G[ti, top, k])
+        if a * x_end + cy <= d:
+            return (max(min((d - cy) / a, x), x_end) if a != 0.0 else x), True
+        if x_end <= limit:
+            return limit, False
+        x, k = x_end, k - 1
+
+
+@_jit
+def _branch_continuous(G, ti, n, rising, x, limit, origin, y0, a, c, d):
+    """
+    Solve on one continuous branch, cell by cell.
+
+    In a cell the Everett function is ``A + B s + C s^2`` in the moving
+    coordinate's fraction ``s`` (see :func:`_cells`), so the root of
+    ``a x + c y = d`` is that of a quadratic.
+    """
+    h = 2.0 / n
+    if rising:
+        q, t = _cell(origin, n)
+        tq = 1.0 - t
+        p, s = _cell(x, n)
+        while True:
+            e_p = _edge(p, n)
+            x_end = min(_edge(p + 1, n), limit)
+            s_end = (x_end - e_p) / h
+            wpp = _diag(G, ti, p)
+            if p == q:
+                k0, k1, k2 = t * t * wpp, -2.0 * t * wpp, wpp
+            else:
+                k0 = G[ti, p, q + 1] + tq * _col(G, ti, p, q) + tq * tq * _diag(G, ti, q)
+                k1, k2 = _row(G, ti, p, q) + tq * _weight(G, ti, p, q), wpp
+            if a * x_end + c * (y0 + 2.0 * (k0 + s_end * (k1 + s_end * k2))) >= d:
+                sig = _quadratic_root(2.0 * c * k2, a * h + 2.0 * c * k1,
+                                      a * e_p + c * (y0 + 2.0 * k0) - d, s, s_end)
+                return e_p + sig * h, True
+            if x_end >= limit:
+                return limit, False
+            x, p, s = x_end, p + 1, 0.0
+    p, s = _cell(origin, n)
+    q, t = _cell(x, n)
+    if t <= 0.0 and q > 0:
+        q, t = q - 1, 1.0
+    tau = 1.0 - t
+    while True:
+        e_q1 = _edge(q + 1, n)
+        x_end = max(_edge(q, n), limit)
+        tau_end = (e_q1 - x_end) / h
+        wqq = _diag(G, ti, q)
+        if p == q:
+            k0, k1, k2 = (s - 1.0) * (s - 1.0) * wqq, 2.0 * (s - 1.0) * wqq, wqq
+        else:
+            k0 = G[ti, p, q + 1] + s * _row(G, ti, p, q) + s * s * _diag(G, ti, p)
+            k1, k2 = _col(G, ti, p, q) + s * _weight(G, ti, p, q), wqq
+        if a * x_end + c * (y0 - 2.0 * (k0 + tau_end * (k1 + tau_end * k2))) <= d:
+            sig = _quadratic_root(-2.0 * c * k2, -a * h - 2.0 * c * k1,
+                                  a * e_q1 + c * (y0 - 2.0 * k0) - d, tau, tau_end)
+            return e_q1 - sig * h, True
+        if x_end <= limit:
+            return limit, False
+        x, q, tau = x_end, q - 1, 0.0
+
+
+@_jit
+def _walk(G, info, cur, stk, k, a, c, d, lo, hi):
+    ti, n, cont = info[k, 0], info[k, 1], info[k, 2] != 0
+    slope = cur[k, 3]
+    x, y = cur[k, 0], cur[k, 1]
+    f0 = a * x + c * y
+    if f0 == d:
+        return x
+    rising = f0 < d
+    end = hi if rising else lo
+    if (end <= x) if rising else (end >= x):
+        return end
+    depth = info[k, 3]
+    if rising == (cur[k, 2] != 0.0):
+        origin, y0, bound_at = stk[k, depth - 1, 0], stk[k, depth - 1, 1], depth - 2
+    else:   # a reversal at the present input, pushed virtually
+        origin, y0, bound_at = x, y, depth - 1
+    if cont:   # |dY/dx| <= S bounds the root away from x: skip the cells before it
+        x = x + (d - f0) / (a + c * slope)
+    while True:
+        if bound_at >= 0:
+            bound, y_bound = stk[k, bound_at, 0], stk[k, bound_at, 1]
+        else:
+            bound, y_bound = end, 0.0
+        limit = min(bound, end) if rising else max(bound, end)
+        if (x >= limit) if rising else (x <= limit):
+            x = limit
+        else:
+            if cont:
+                x, found = _branch_continuous(G, ti, n, rising, x, limit, origin, y0, a, c, d)
+            else:
+                x, found = _branch_discrete(G, ti, n, rising, x, limit, origin, y0, a, c, d)
+            if found:
+                return x
+        if x != bound or bound_at < 1:
+            return x
+        origin, y0 = stk[k, bound_at - 1, 0], stk[k, bound_at - 1, 1]
+        bound_at -= 2
+        if cont:
+            x = x + (d - a * x - c * y_bound) / (a + c * slope)
+
+
+@_jit
+def solve(G, info, cur, stk, k, a, c, d, lo, hi):
+    """
+    Solve ``a x + c Y(x) = d`` for channel k on the normalized plane, ``lo <= x <= hi``.
+
+    ``Y(x)`` is the output if the input moved from its present value to x (with
+    wiping-out); the memory is only read.  See
+    :meth:`preisach_ff.core.preisach.PreisachModel.solve_normalized`.
+    """
+    return min(max(_walk(G, info, cur, stk, k, a, c, d, lo, hi), lo), hi)
+
+
+# ---------------------------------------------------------------------- compensator
+@_jit
+def update(G, info, cur, stk, cfg, integ, k0, k1, t, r):
+    """
+    Advance the compensators of channels ``k0 <= k < k1`` to the sample ``(t, r[k - k0])``.
+
+    ``cfg[k]`` = (method, K, h, u_lo, u_hi, x_lo, x_hi, u_mid, u_half, y_mid,
+    y_half), ``integ[k]`` = (u, y*, r, t) in physical units (``t`` NaN before the
+    first sample or after a resync: the sample then only sets the time base).
+    Eq. (7): explicit forward Euler in ``ceil(dt / h)`` steps, implicit backward
+    Euler ``u + dt K H[u] = u_prev + dt K r`` solved exactly on the branch, or
+    the inverse ``H[u] = r``.  Inputs are checked by the caller.
+    """
+    for k in range(k0, k1):
+        rk = r[k - k0]
+        if not math.isnan(integ[k, 3]):
+            dt = t - integ[k, 3]
+            method, gain, h = int(cfg[k, 0]), cfg[k, 1], cfg[k, 2]
+            x_lo, x_hi = cfg[k, 5], cfg[k, 6]
+            u_mid, u_half, y_mid, y_half = cfg[k, 7], cfg[k, 8], cfg[k, 9], cfg[k, 10]
+            if method == EXPLICIT:
+                m = max(1, int(math.ceil(dt / h - 1e-9)))
+                gn = dt / m * gain * y_half / u_half
+                r0 = (integ[k, 2] - y_mid) / y_half
+                dr = (rk - integ[k, 2]) / (m * y_half)
+                x = (integ[k, 0] - u_mid) / u_half
+                y = (integ[k, 1] - y_mid) / y_half
+                for i in range(1, m + 1):
+                    x += gn * (r0 + i * dr - y)
+                    x = x_lo if x < x_lo else x_hi if x > x_hi else x
+                    y = step(G, info, cur, stk, k, x)
+            else:
+                if method == INVERSE:
+                    a, c, d = 0.0, 1.0, (rk - y_mid) / y_half
+                else:
+                    kd = dt * gain
+                    a, c = 1.0, kd * y_half / u_half
+                    d = (integ[k, 0] - u_mid + kd * (rk - y_mid)) / u_half
+                x = solve(G, info, cur, stk, k, a, c, d, x_lo, x_hi)
+                y = step(G, info, cur, stk, k, x)
+            # a command at a limit is the limit itself
+            integ[k, 0] = (cfg[k, 3] if x == x_lo else cfg[k, 4] if x == x_hi
+                           else u_mid + u_half * x)
+            integ[k, 1] = y_mid + y_half * y
+        integ[k, 2], integ[k, 3] = rk, t
+
+
+# ---------------------------------------------------------------------- plant
+@_jit
+def plant_step(G, info, cur, stk, pcfg, pstate, k0, k1, t, u, out):
+    """
+    Apply the command ``u[k - k0]`` at time t to the plants ``k0 <= k < k1``.
+
+    ``pcfg[k]`` = (tau, noise_std, u_min + u_max, u_max - u_min, y_mid, y_half),
+    ``pstate[k]`` = (lagged input, time, held command), time NaN before the first
+    command.  The first-order lag is integrated exactly over the zero-order hold;
+    the output (without noise) goes to ``out[k - k0]``.
+    """
+    for k in range(k0, k1):
+        uk = u[k - k0]
+        tau = pcfg[k, 0]
+        if tau == 0.0 or math.isnan(pstate[k, 1]):
+            pstate[k, 0] = uk
+        elif t > pstate[k, 1]:
+            pstate[k, 0] += (1.0 - math.exp(-(t - pstate[k, 1]) / tau)) * (
+                pstate[k, 2] - pstate[k, 0])
+        pstate[k, 1], pstate[k, 2] = t, uk
+        x = (2.0 * pstate[k, 0] - pcfg[k, 2]) / pcfg[k, 3]
+        out[k - k0] = pcfg[k, 4] + pcfg[k, 5] * step(G, info, cur, stk, k, x)
+
+
+# ---------------------------------------------------------------------- closed loop
+@_jit
+def closed_loop(G, info, cur, stk, cfg, integ, PG, pinfo, pcur, pstk, pcfg, pstate,
+                times, r, noise, u_out, ym_out, y_out):
+    """
+    Run compensators and plants over the samples ``(times[i], r[i])`` (Fig. 1).
+
+    The commands of sample i drive the plants at ``times[i]``; ``u_out``,
+    ``ym_out`` (``y*``) and ``y_out`` (plant output plus ``noise[i]``) get one
+    row per sample.  Inputs are checked by the caller.
+    """
+    m = r.shape[1]
+    first = np.int64(0)     # not a literal 0: the same compiled update as from Python
+    for i in range(times.shape[0]):
+        update(G, info, cur, stk, cfg, integ, first, m, times[i], r[i])
+        for k in range(m):
+            u_out[i, k], ym_out[i, k] = integ[k, 0], integ[k, 1]
+        plant_step(PG, pinfo, pcur, pstk, pcfg, pstate, first, m, times[i], u_out[i],
+                   y_out[i])
+        for k in range(m):
+            y_out[i, k] += noise[i, k]

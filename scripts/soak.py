@@ -1,0 +1,221 @@
+#!/usr/bin/env python3
+"""
+Soak the full closed loop at 1 kHz under a CPU hog on every core.
+
+Runs plant simulator, compensator, recorder and reference generator as
+``preisach-ff demo`` does (:class:`preisach_ff.app.demo.ClosedLoop`, a private
+localhost domain) for ``--duration`` seconds of reference (default 600) while
+one busy-loop process per core (``--hogs``, default all cores) runs; each hog
+stops by itself after the run's time bound and is killed at the end at the
+latest (it only computes: no file, no network).
+
+Prints, per topic: messages published (the generator's samples; the
+compensator's and the plant's ``handled`` from their last ``/diagnostics``),
+recorded, lost by the recorder, late (receive time minus stamp above
+``--late-ms``) and that latency's p50/p99/max; the peak memory (``VmHWM``
+from ``/proc``, sampled while running) of every process; the tracking error;
+and the samples lost, once from the nodes' diagnostics and the recorded counts
+(compensator, plant simulator, recorder) and once as ``analyze`` counts them
+(references, commands, outputs missing), with whether the two agree.  Exit
+status 1 when anything was lost or the two accounts disagree.
+
+Example::
+
+    .venv/bin/python scripts/soak.py --duration 120
+"""
+
+import argparse
+import multiprocessing
+import os
+import sys
+import time
+
+import numpy as np
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from preisach_ff.app import demo, launch_support  # noqa: E402
+from preisach_ff.experiment.contract import DIAGNOSTICS, TOPICS  # noqa: E402
+from preisach_ff.io import reader, run_reader  # noqa: E402
+
+#: Seconds after the run, so that the nodes' 1 Hz diagnostics cover every sample.
+LINGER_S = 2.5
+
+
+def parse_args(argv=None):
+    """Return the parsed command line."""
+    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    p.add_argument('--duration', type=float, default=600.0,
+                   help='reference length (s, default 600 = 10 min)')
+    p.add_argument('--config', default=os.path.join(REPO, 'config', 'demo.yaml'),
+                   help='parameters file (default config/demo.yaml; its duration is '
+                   'replaced by --duration)')
+    p.add_argument('--hogs', type=int, default=os.cpu_count(),
+                   help='CPU hog processes (default one per core; 0 for none)')
+    p.add_argument('--late-ms', type=float, default=10.0,
+                   help='receive time minus stamp that counts as late (ms, default 10)')
+    p.add_argument('--out', default=os.path.join(REPO, 'build', 'soak'),
+                   help='directory of the recording and logs (default build/soak)')
+    p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free pick)')
+    return p.parse_args(argv)
+
+
+def _hog(deadline):
+    """Busy-loop until ``deadline`` (time.time()): load one core, bounded in time."""
+    x = 0
+    while time.time() < deadline:
+        for _ in range(100000):
+            x = (x * 1103515245 + 12345) & 0xFFFFFFFF
+
+
+def peak_memory_kib(pid):
+    """Return the peak resident memory ``VmHWM`` (KiB) of a running process, or None."""
+    try:
+        with open(f'/proc/{pid}/status') as f:
+            for line in f:
+                if line.startswith('VmHWM:'):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def latencies(path, topics):
+    """Return ``{topic: receive time minus stamp (ms) per message}`` (publish_time = stamp)."""
+    from mcap.reader import make_reader
+    out = {topic: [] for topic in topics}
+    for file in reader.recording_files(path):
+        with open(file, 'rb') as f:
+            for _, channel, message in make_reader(f).iter_messages(topics=topics):
+                out[channel.topic].append((message.log_time - message.publish_time) * 1e-6)
+    return {topic: np.array(values) for topic, values in out.items()}
+
+
+def last_diagnostics(path):
+    """Return ``{node: {key: value}}`` of each node's last recorded diagnostics status."""
+    _, messages = reader.read_messages(path, [DIAGNOSTICS])
+    last = {}
+    for _, msg in messages[DIAGNOSTICS]:
+        for status in msg.status:
+            last[status.hardware_id] = {kv.key: kv.value for kv in status.values}
+    return last
+
+
+def _lost(values):
+    return sum(int(v) for k, v in values.items() if k.startswith('lost.'))
+
+
+def main(argv=None):
+    """Run the soak; return the exit status."""
+    args = parse_args(argv)
+    config = os.path.abspath(args.config)
+    params = launch_support.check_config(config)
+    out = os.path.abspath(args.out)
+    overrides = {'reference_generator': {'duration': float(args.duration)}}
+    loop = demo.ClosedLoop(config, params, out, overrides, name='soak',
+                           domain_id=args.domain_id)
+    deadline = time.time() + args.duration + demo.GRAPH_TIMEOUT_S + 120.0
+    # spawned, not forked: a hog must not inherit the pipe that tells the monitor the end
+    spawn = multiprocessing.get_context('spawn')
+    hogs = [spawn.Process(target=_hog, args=(deadline,), daemon=True)
+            for _ in range(args.hogs)]
+    peaks = {}
+
+    def sample():
+        running = dict(loop.procs, monitor=(loop.monitor, None))
+        for name, (proc, _) in running.items():
+            if proc is not None and proc.poll() is None:
+                kib = peak_memory_kib(proc.pid)
+                if kib is not None:
+                    peaks[name] = max(peaks.get(name, 0), kib)
+
+    print(f'soak: {args.duration:g} s at {loop.reference["rate"]:g} Hz ({loop.expected} '
+          f'samples), {args.hogs} CPU hogs, domain {loop.domain}; logs in {loop.logs}')
+    started = time.monotonic()
+    try:
+        with loop:
+            loop.start()
+            for hog in hogs:
+                hog.start()
+            loop.run_reference(poll=sample)
+            end = time.monotonic() + LINGER_S
+            while time.monotonic() < end:
+                sample()
+                time.sleep(0.2)
+    except demo.DemoError as err:
+        print(f'soak: {err}', file=sys.stderr)
+        return 1
+    finally:
+        for hog in hogs:
+            if hog.is_alive():
+                hog.kill()
+            hog.join()
+    print(f'wall time {time.monotonic() - started:.1f} s; exit codes {loop.exit_codes}')
+    replay = run_reader.replay(loop.recording)
+    counts = replay.recording.counts
+    diagnostics = last_diagnostics(loop.recording)
+    comp, plant = (diagnostics.get(node, {}) for node in ('/compensator', '/plant_simulator'))
+    handled_c, handled_p = (int(d.get('handled', 0)) for d in (comp, plant))
+    # What each producer published: the generator every sample, the compensator a command
+    # and a state per handled reference, the plant an output per handled command.
+    published = {TOPICS['reference'].recorded: loop.expected,
+                 TOPICS['commands'].recorded: handled_c, TOPICS['state'].recorded: handled_c,
+                 TOPICS['output'].recorded: handled_p}
+    stamped = [TOPICS[role].recorded for role in ('reference', 'state', 'output')]
+    late = latencies(loop.recording, stamped)
+    recorder = diagnostics.get('/recorder', {})
+    print(f'\n| topic | published | recorded | lost by the recorder (its diagnostics: grid '
+          f'holes + middleware) | late (> {args.late_ms:g} ms) | receive - stamp p50 / p99 / '
+          'max (ms) |\n|---|---|---|---|---|---|')
+    recorder_lost = {}
+    for topic, sent in published.items():
+        n = counts.get(topic, 0)
+        recorder_lost[topic] = sent - n
+        told = ' + '.join(recorder.get(f'{key}.{topic}', '?')
+                          for key in ('lost', 'lost_middleware'))
+        cells = ['-', '-']
+        if topic in late and late[topic].size:
+            ms = late[topic]
+            cells = [str(int(np.sum(ms > args.late_ms))),
+                     ' / '.join(f'{v:.2f}' for v in np.percentile(ms, [50, 99, 100]))]
+        print(f'| `{topic}` | {sent} | {n} | {sent - n} ({told}) | {cells[0]} | {cells[1]} |')
+    print('\n| process | peak memory VmHWM (MiB) |\n|---|---|')
+    for name, kib in sorted(peaks.items()):
+        print(f'| {name} | {kib / 1024:.0f} |')
+    m = replay.run.metrics()
+    print(f'\ntracking error (after settling, as simulate reports it): max |r - y| '
+          f'{m["max_abs_error"]:.3e}, rms {m["rms_error"]:.3e}, max |r - y*| '
+          f'{m["model_max_abs_error"]:.3e} over {m["samples"]} samples')
+
+    print('\nanalyze: ' + '; '.join(replay.describe()))
+    for node in ('/compensator', '/plant_simulator', '/recorder'):
+        values = diagnostics.get(node)
+        shown = {k: v for k, v in (values or {}).items()
+                 if k in ('handled', 'rejected', 'gaps') or k.startswith(('lost', 'late'))}
+        print(f'diagnostics {node}: ' + (', '.join(f'{k} {v}' for k, v in shown.items())
+                                         if values is not None else 'none recorded'))
+    p = replay.pairing
+    analyzed = (loop.expected - p.references) + p.missing_commands + p.missing_outputs
+    in_loop = {'compensator (references not handled)': loop.expected - handled_c,
+               'plant simulator (commands not handled)': handled_c - handled_p}
+    explained = sum(in_loop.values()) + sum(
+        recorder_lost[t] for t in stamped)   # the recorded /commands are not analyzed
+    print('\n| samples lost | count | holes in its input stream (diagnostics lost.*, '
+          'upstream losses included) |\n|---|---|---|')
+    for (label, count), values in zip(in_loop.items(), (comp, plant)):
+        print(f'| by the {label}, from the diagnostics | {count} | {_lost(values)} |')
+    print(f'| by the recorder (reference, state, output: published - recorded) | '
+          f'{sum(recorder_lost[t] for t in stamped)} | - |')
+    print(f'| total from the diagnostics and the recorded counts | {explained} | - |')
+    print(f'| analyze: references {loop.expected - p.references}, commands '
+          f'{p.missing_commands}, outputs {p.missing_outputs} | {analyzed} | - |')
+    agree = analyzed == explained
+    print(('the two accounts agree' if agree else 'the two accounts DISAGREE (or a sample '
+           'lost more than one message)') +
+          f'; lost {analyzed} of {loop.expected} samples, longest run {p.longest_miss_run}')
+    return 0 if analyzed == 0 and agree else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,396 @@
+"""Tests of the identification: the fit, the input forms, the CLI, the identification run."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+from preisach_ff.app import cli, identify
+from preisach_ff.app.launch_support import LaunchError
+from preisach_ff.core import density, identification, signals
+from preisach_ff.core.preisach import PreisachModel
+from preisach_ff.experiment import build, schema
+from preisach_ff.io.mcap_writer import McapRecorder
+import pytest
+import yaml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CONFIG = os.path.join(ROOT, 'config', 'identify_forc.yaml')
+
+
+def _forc_data(n, mode, rng, u_range=(-2.0, 3.0), y_range=(0.5, 4.0)):
+    """Return ``(weights, u, y)`` of a FORC whose reversal corners lie on the mesh-n grid."""
+    w = density.validate(rng.random((n, n)) + 0.2)
+    half = 0.5 * (u_range[1] - u_range[0])
+    dt, per_cell = 1e-3, 12
+    forc = signals.Forc(levels=n, amplitude=half, offset=u_range[0] + half,
+                        ramp_rate=2 * half / (n * per_cell * dt))
+    u = forc(np.arange(int(round(forc.duration / dt)) + 1) * dt)
+    y = PreisachModel(w, mode=mode, u_range=u_range, y_range=y_range).run(u)
+    return w, u, y
+
+
+@pytest.mark.parametrize('mode', ['continuous', 'discrete'])
+def test_design_rows_reproduce_the_model_output(mode):
+    rng = np.random.default_rng(5)
+    for n in (1, 3, 9):
+        w = density.validate(rng.random((n, n)))
+        x = np.clip(np.cumsum(rng.normal(0.0, 0.2, 1500)), -1.2, 1.2)
+        x[::23] = density.centers(n)[rng.integers(0, n, len(x[::23]))]   # relay ties
+        d = identification.design(x, n, mode)
+        y = -1.0 + 2.0 * d.predict(identification.cumulate(w[np.tril_indices(n)], n),
+                                   0, len(x))
+        assert np.max(np.abs(y - PreisachModel(w, mode=mode).run(x))) < 1e-12
+
+
+@pytest.mark.parametrize('mode', ['continuous', 'discrete'])
+def test_noise_free_forc_recovers_the_density(mode):
+    w, u, y = _forc_data(8, mode, np.random.default_rng(1))
+    fit = identification.identify(u, y, mesh=8, mode=mode, holdout=0.0)
+    assert fit.metrics['unexcited_fraction'] == 0.0
+    assert np.max(np.abs(fit.weights - w)) < 1e-6
+    assert fit.input_range == (-2.0, 3.0)
+    assert np.allclose(fit.output_range, (0.5, 4.0), atol=1e-6)
+    assert fit.metrics['fit_max_abs'] < 1e-9
+    assert any('left out the first' in note for note in fit.notes)
+    fixed = identification.identify(u, y, mesh=8, mode=mode, holdout=0.0,
+                                    output_range=(0.5, 4.0))
+    assert fixed.output_range == (0.5, 4.0) and np.max(np.abs(fixed.weights - w)) < 1e-6
+
+
+def test_noisy_prediction_error_is_the_noise_level():
+    # Validation rms^2 ~ sigma^2 (1 + p / n_fit) for an unbiased fit of p weights
+    # (+ offset), within the sampling spread of an rms over n_val samples.
+    rng = np.random.default_rng(2)
+    n, sigma = 8, 1e-3
+    w = density.validate(rng.random((n, n)) + 0.2)
+    exc = signals.Excitation(extrema=150, seed=4, duration=15.0)
+    u = exc(np.arange(15001) * 1e-3)
+    y = PreisachModel(w, mode='continuous').run(u) + rng.normal(0.0, sigma, len(u))
+    fit = identification.identify(u, y, mesh=n)
+    m = fit.metrics
+    p = n * (n + 1) // 2 + 1
+    spread = 4.0 / np.sqrt(2.0 * m['samples_validation'])
+    assert m['validation_rms'] <= sigma * np.sqrt(1 + p / m['samples_fit']) * (1 + spread)
+    assert m['validation_rms'] >= sigma * (1 - spread)     # the noise is not predicted
+
+
+def test_resampled_density_keeps_each_region_weight():
+    rng = np.random.default_rng(3)
+    w = density.validate(rng.random((6, 6)))
+    x = np.clip(np.cumsum(rng.normal(0.0, 0.2, 1000)), -1.0, 1.0)
+    for n in (12, 18):    # multiples: the same continuous model
+        r = density.resample(w, n)
+        assert r.shape == (n, n) and np.allclose(np.triu(r, 1), 0.0)
+        a = PreisachModel(w, mode='continuous').run(x)
+        assert np.max(np.abs(PreisachModel(r, mode='continuous').run(x) - a)) < 1e-12
+    coarse = density.resample(w, 4)
+    assert coarse.sum() == pytest.approx(1.0)
+    # the region alpha >= 1/3 (the top 2 of 6 rows = a third of 4 cells...) keeps its weight
+    assert density.resample(w, 3)[2].sum() == pytest.approx(w[4:].sum())
+
+
+# ---------------------------------------------------------------------------- input forms
+def _args(**kw):
+    parser = cli.build_parser()
+    argv = ['identify', kw.pop('recording'), '--out', kw.pop('out'), '--no-figures']
+    for key, value in kw.items():
+        argv += [f'--{key.replace("_", "-")}'] + ([] if value is True else [str(value)])
+    return parser.parse_args(argv)
+
+
+def _write_mcap(path, u, y, names=('actuator',), stamps=None, metadata=None):
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    stamps = np.arange(len(u)) * 1_000_000 if stamps is None else stamps
+    with McapRecorder(path) as rec:
+        rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
+        rec.add_channel('/output', 'sensor_msgs/msg/JointState')
+        if metadata:
+            rec.add_metadata('preisach_ff', metadata)
+        for s, uk, yk in zip(stamps.tolist(), u.tolist(), y.tolist()):
+            rec.write('/commands', serialize_message(
+                Float64MultiArray(data=[uk] * len(names))), s)
+            rec.write('/output', serialize_message(
+                JointState(name=list(names), position=[yk] * len(names))), s)
+    return path
+
+
+def _exc_data(seed=0):
+    rng = np.random.default_rng(seed)
+    w = density.gaussian(24, (0.2, -0.3), ((0.08, 0.02), (0.02, 0.08)))
+    u = signals.Excitation(extrema=40, amplitude=1.5, seed=seed, duration=4.0)(
+        np.arange(4001) * 1e-3)
+    y = PreisachModel(w, mode='continuous', u_range=(-1.5, 1.5), y_range=(-1.0, 2.0)).run(u)
+    return u, y + rng.normal(0.0, 1e-3, len(y))
+
+
+def test_every_input_form_gives_the_same_fit(tmp_path):
+    u, y = _exc_data()
+    t = np.arange(len(u)) * 1e-3
+    mcap = _write_mcap(str(tmp_path / 'run.mcap'), u, y)
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    half = len(u) // 2
+    files = []
+    for k, part in enumerate((slice(0, half), slice(half, None))):
+        files.append(f'bag_{k}.mcap')
+        _write_mcap(str(bag / files[-1]), u[part], y[part],
+                    stamps=np.arange(len(u))[part] * 1_000_000)
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump(
+        {'rosbag2_bagfile_information': {'relative_file_paths': files,
+                                         'storage_identifier': 'mcap'}}))
+    with_t, without_t = tmp_path / 'tuy.csv', tmp_path / 'uy.csv'
+    np.savetxt(with_t, np.c_[t, u, y], delimiter=',', header='t,u,y', comments='')
+    np.savetxt(without_t, np.c_[y, u], delimiter=',', header='y,u', comments='')
+    fits = []
+    for k, rec in enumerate((mcap, str(bag), str(with_t), str(without_t))):
+        out = str(tmp_path / f'out{k}')
+        assert identify.run(_args(recording=rec, out=out, mesh=12)) == 0
+        fits.append(np.load(os.path.join(out, 'density.npy')))
+        m = json.load(open(os.path.join(out, 'metrics.json')))
+        assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == len(u)
+    for other in fits[1:]:
+        assert np.max(np.abs(other - fits[0])) < 1e-12
+
+
+def test_channel_selection_and_delay(tmp_path):
+    u, y = _exc_data(1)
+    lag = 5
+    yy = np.r_[np.full(lag, y[0]), y[:-lag]]       # the sensor answers 5 ms late
+    config = yaml.safe_dump({'reference_generator': {'ros__parameters': {
+        'channels': ['x', 'z']}}})
+    path = _write_mcap(str(tmp_path / 'two.mcap'), u, yy, names=('x', 'z'),
+                       metadata={'config_yaml': config})
+    pairs = identify.read_pairs(path, _args(recording=path, out='.', channel='z'))
+    assert list(pairs) == ['z'] and np.array_equal(pairs['z'][2], yy)
+    t, uu, yd = identify.read_pairs(path, _args(recording=path, out='.', channel=1,
+                                                delay=0.005))['z']
+    assert len(yd) == len(u) - lag
+    assert np.array_equal(uu, u[:-lag]) and np.max(np.abs(yd - y[:-lag])) < 1e-9
+    out = str(tmp_path / 'both')
+    assert identify.run(_args(recording=path, out=out, mesh=8)) == 0
+    doc = yaml.safe_load(open(os.path.join(out, 'identified.yaml')))
+    comp = doc['compensator']['ros__parameters']
+    assert comp['channels'] == ['x', 'z'] and comp['z']['mesh'] == 8
+    params = schema.load_file(os.path.join(out, 'identified.yaml'))
+    assert schema.channel_values(params['compensator'], 'z')['density'] == \
+        os.path.join(out, 'z', 'density.npy')
+
+
+# ---------------------------------------------------------------------------- bad input
+def _csv(path, rows, header='t,u,y'):
+    np.savetxt(path, rows, delimiter=',', header=header, comments='')
+    return str(path)
+
+
+def _fails(capsys, argv, *words):
+    assert cli.main(['identify'] + argv + ['--no-figures']) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for word in words:
+        assert word in err, err
+    return err
+
+
+def test_bad_inputs_get_one_line_and_status_2(tmp_path, capsys):
+    u, y = _exc_data(2)
+    t = np.arange(len(u)) * 1e-3
+    out = ['--out', str(tmp_path / 'o')]
+    _fails(capsys, [_csv(tmp_path / 'few.csv', np.c_[t, u, y][:10])] + out, 'too few samples')
+    _fails(capsys, [_csv(tmp_path / 'cols.csv', np.c_[t, u], 't,u')] + out, 'u,y or t,u,y')
+    _fails(capsys, [_csv(tmp_path / 'nodelay.csv', np.c_[u, y], 'u,y'), '--delay', '0.01']
+           + out, 'needs a time column')
+    bad = np.c_[t, u, y]
+    bad[::50, 2] = np.nan
+    _fails(capsys, [_csv(tmp_path / 'nan.csv', bad)] + out, '81 of 4001 rows', 'NaN/Inf')
+    _fails(capsys, [_csv(tmp_path / 'mono.csv', np.c_[t, t, t])] + out, 'never reverses')
+    _fails(capsys, [_csv(tmp_path / 'ok.csv', np.c_[t, u, y]), '--input-range', '-10', '10']
+           + out, 'unexcited_fraction')
+    _fails(capsys, [_csv(tmp_path / 'neg.csv', np.c_[t, u, -y])] + out, 'singular fit')
+    mcap = _write_mcap(str(tmp_path / 'r.mcap'), u, y)
+    _fails(capsys, [mcap, '--output-topic', '/y'] + out, 'lacks /y', '/commands', '/output')
+    _fails(capsys, [mcap, '--channel', 'nope'] + out, "no channel 'nope'", 'actuator')
+    _fails(capsys, [str(tmp_path / 'absent.mcap')] + out, 'no such file')
+    few = bad.copy()
+    few[::1000, 1] = np.inf            # 5 of 4001: dropped, counted
+    assert cli.main(['identify', _csv(tmp_path / 'some.csv', few), '--out',
+                     str(tmp_path / 'some'), '--no-figures', '--mesh', '8']) == 2
+    capsys.readouterr()
+    few[::50, 2] = y[::50]
+    assert cli.main(['identify', _csv(tmp_path / 'some.csv', few), '--out',
+                     str(tmp_path / 'some'), '--no-figures', '--mesh', '8']) == 0
+    assert 'dropped 5 of 4001 rows' in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------- the workflow
+def _env():
+    return dict(os.environ, PYTHONPATH=ROOT)
+
+
+def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
+    """Simulate (publish_as: command), identify, compensate with identified.yaml elsewhere."""
+    run = tmp_path / 'run'
+    assert cli.main(['simulate', CONFIG, '--out', str(run), '--quiet']) == 0
+    out = tmp_path / 'identified'
+    assert cli.main(['identify', str(run / 'run.mcap'), '--out', str(out)]) == 0
+    for name in ('density.npy', 'identified.yaml', 'metrics.json', 'density.png',
+                 'validation.png', 'loops.png'):
+        assert (out / name).is_file(), name
+    m = json.load(open(out / 'metrics.json'))
+    for key in ('samples_fit', 'samples_validation', 'mesh', 'mode', 'regularization',
+                'fit_rms', 'fit_max_abs', 'validation_rms', 'validation_max_abs',
+                'input_range', 'output_range', 'unexcited_fraction', 'wall_time_s'):
+        assert key in m, key
+    assert m['mesh'] == 40 and m['fit_rms'] < 1.5e-3      # noise std 1e-3
+    assert m['validation_max_abs'] < 2e-2     # the top level of the FORCs is held out
+    found = np.load(out / 'density.npy')
+    truth = np.load(os.path.join(ROOT, 'config', 'identify_plant.npy'))
+    built_in = [density.uniform(40), density.gaussian(40, (0.2, -0.2),
+                                                      ((0.15, 0.05), (0.05, 0.15)))]
+    distance = np.abs(found - truth).sum()       # of a total weight of 1
+    assert distance < 0.1
+    assert all(np.abs(found - other).sum() > 5 * distance for other in built_in)
+    assert np.allclose(m['output_range'], (-0.8, 1.2), atol=2e-2)
+    # The parameters file loads from another working directory, for simulate and nodes.
+    elsewhere = tmp_path / 'elsewhere'
+    elsewhere.mkdir()
+    loop = tmp_path / 'loop.yaml'
+    doc = yaml.safe_load(open(out / 'identified.yaml'))
+    doc['reference_generator'] = {'ros__parameters': {'signal': 'chirp', 'duration': 2.0,
+                                                      'amplitude': 0.6}}
+    plant = doc['plant_simulator']['ros__parameters']
+    plant['density'] = os.path.join(ROOT, 'config', 'identify_plant.npy')
+    plant['mesh'] = 40
+    plant.update(input_range=[-1.0, 1.0], output_range=[-0.8, 1.2])
+    loop.write_text(yaml.safe_dump(doc))
+    done = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'simulate',
+                           str(loop), '--out', str(tmp_path / 'loop'), '--quiet'],
+                          cwd=elsewhere, env=_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    result = json.load(open(tmp_path / 'loop' / 'metrics.json'))
+    assert result['max_abs_error'] < 0.03      # a uniform model leaves about 0.4
+
+
+def test_identification_launch_plan(tmp_path):
+    plan = identify.launch_plan(CONFIG, 'true', str(tmp_path))
+    assert [name for name, _ in plan] == ['plant_simulator', 'recorder', 'reference_generator']
+    assert plan[0][1][0] == CONFIG and len(plan[0][1]) == 2
+    assert yaml.safe_load(open(plan[0][1][1])) == {'plant_simulator': {'ros__parameters': {
+        'density': os.path.join(ROOT, 'config', 'identify_plant.npy')}}}
+    os.unlink(plan[0][1][1])
+    assert plan[1][1][0]['topics'] == identify.RECORDED
+    assert [name for name, _ in identify.launch_plan(CONFIG, 'false', str(tmp_path))] == \
+        ['recorder', 'reference_generator']
+    closed = os.path.join(ROOT, 'config', 'demo.yaml')
+    with pytest.raises(LaunchError, match='publish_as must be command'):
+        identify.launch_plan(closed, 'true', str(tmp_path))
+    with pytest.raises(LaunchError, match='plant'):
+        identify.launch_plan(CONFIG, 'maybe', str(tmp_path))
+
+
+def test_signal_too_long_for_duration_is_refused():
+    values = schema.validate('reference_generator', {'signal': 'forc', 'ramp_rate': 1.0,
+                                                     'duration': 1.0})
+    with pytest.raises(schema.ConfigError, match='duration'):
+        build.build_signal(values)
+
+
+@pytest.mark.ros
+def test_ros_identification_run_is_identified(ros_process, tmp_path):
+    """reference_generator publish_as:=command -> plant_simulator -> recorder -> identify."""
+    config = tmp_path / 'id.yaml'
+    doc = yaml.safe_load(open(CONFIG))      # density: identify_plant.npy, beside the file
+    shutil.copy(os.path.join(ROOT, 'config', 'identify_plant.npy'), tmp_path)
+    doc['reference_generator']['ros__parameters'].update(forc_levels=6, duration=3.0,
+                                                         rate=500.0)
+    assert doc['reference_generator']['ros__parameters']['min_subscribers'] == 2
+    config.write_text(yaml.safe_dump(doc))
+    plan = identify.launch_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
+    assert len(plan[0][1]) == 2           # the density beside the file, made absolute
+    shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
+    plan[0][1][1] = str(tmp_path / 'plant_override.yaml')
+    procs = {}
+    for name, parameters in plan:
+        argv = [sys.executable, '-m', f'preisach_ff.ros.{name}_node', '--ros-args']
+        for p in parameters:
+            if isinstance(p, dict):
+                for key, value in p.items():
+                    value = '[' + ','.join(value) + ']' if isinstance(value, list) else value
+                    argv += ['-p', f'{key}:={value}']
+            else:
+                argv += ['--params-file', p]
+        procs[name] = ros_process(argv, name=name)
+    # The generator starts once plant and recorder are matched (min_subscribers: 2).
+    assert procs['reference_generator'].wait(timeout=120) == 0
+    time.sleep(2.0)     # the last outputs reach the recorder (no assertion on time)
+    from preisach_ff.app import processes
+    processes.stop(procs['recorder'])
+    # The same run offline: the plant answers the same commands in the same order.
+    offline = tmp_path / 'offline'
+    assert cli.main(['simulate', str(config), '--out', str(offline), '--quiet']) == 0
+    fits = []
+    for k, rec in enumerate((tmp_path / 'run.mcap', offline / 'run.mcap')):
+        out = tmp_path / f'identified{k}'
+        assert cli.main(['identify', str(rec), '--out', str(out), '--mesh', '12',
+                         '--no-figures']) == 0
+        m = json.load(open(out / 'metrics.json'))
+        assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == 1501
+        fits.append(np.load(out / 'density.npy'))
+    assert np.max(np.abs(fits[0] - fits[1])) < 1e-12
+
+
+@pytest.mark.ros
+def test_node_loads_identified_yaml_from_another_directory(ros_env, tmp_path):
+    """``ros2 run ... --params-file identified.yaml`` works wherever the user stands."""
+    u, y = _exc_data(3)
+    csv = _csv(tmp_path / 'm.csv', np.c_[np.arange(len(u)) * 1e-3, u, y])
+    out = tmp_path / 'identified'
+    assert cli.main(['identify', csv, '--out', str(out), '--mesh', '10', '--no-figures']) == 0
+    elsewhere = tmp_path / 'elsewhere'
+    elsewhere.mkdir()
+    log = tmp_path / 'compensator.log'
+    from preisach_ff.app import processes
+    with open(log, 'wb') as f:
+        proc = subprocess.Popen([sys.executable, '-m', 'preisach_ff.ros.compensator_node',
+                                 '--ros-args', '--params-file', str(out / 'identified.yaml')],
+                                cwd=elsewhere, env=ros_env, stdout=f, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        for _ in range(600):
+            text = log.read_text()
+            if 'compensating' in text or proc.poll() is not None:
+                break
+            time.sleep(0.1)
+        assert 'compensating' in text and 'mesh 10' in text, text
+        assert str(out / 'density.npy') in text
+    finally:
+        processes.stop(proc)
+
+
+def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+    from preisach_ff.experiment import contract
+    u, y = _exc_data(4)
+    path = str(tmp_path / 'lost.mcap')
+    with McapRecorder(path) as rec:
+        rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
+        rec.add_channel('/output', 'sensor_msgs/msg/JointState')
+        for k, (uk, yk) in enumerate(zip(u.tolist(), y.tolist())):
+            stamp = 5_000_000_000 + k * 1_000_000
+            rec.write('/commands', serialize_message(Float64MultiArray(
+                data=[uk], layout=MultiArrayLayout(dim=[MultiArrayDimension(
+                    label=contract.command_label(stamp), size=1, stride=1)]))), stamp)
+            if k != 1234:            # this output never arrives
+                out = JointState(name=['actuator'], position=[yk])
+                contract.set_stamp(out.header.stamp, stamp)
+                rec.write('/output', serialize_message(out), stamp + 300_000)
+    t, uu, yy = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
+    keep = np.arange(len(u)) != 1234
+    assert np.array_equal(uu, u[keep]) and np.array_equal(yy, y[keep])
