@@ -87,15 +87,17 @@ class Driver:
     """
     The reference stream and the answers' reception times, in this process.
 
-    No executor: one loop sleeps until the next sample is due, publishes it and
-    takes whatever waits on the subscriptions (the middleware's reception
-    timestamps do not depend on when a sample is taken), so this process costs
-    little CPU next to the two nodes under test.
+    One loop sleeps until the next sample is due, publishes it and handles
+    whatever waits on the subscriptions (raw, keeping only the middleware's
+    reception timestamp from the message info, which does not depend on when a
+    sample is handled), so this process costs little CPU next to the nodes under
+    test.
     """
 
     def __init__(self, domain_id, signal, rate, duration, channels):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import JointState
@@ -113,29 +115,34 @@ class Driver:
         self.pub_ns, self.cmd_recv, self.echo_recv = [], [], []
         self.diagnostics = {}
         self.pub = self.node.create_publisher(JointState, 'reference', qos)
-        self.subs = [self.node.create_subscription(Float64MultiArray, topic, print, qos,
-                                                   raw=True)
-                     for topic in ('commands', 'echo')]
-        self._diag = self.node.create_subscription(DiagnosticArray, '/diagnostics', print, 10)
-        self._targets = (self.cmd_recv, self.echo_recv)
+        self._taken = 0
+        self.subs = [self.node.create_subscription(Float64MultiArray, topic,
+                                                   self._receiver(target), qos, raw=True)
+                     for topic, target in (('commands', self.cmd_recv),
+                                           ('echo', self.echo_recv))]
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _receiver(self, target):
+        """Return a callback keeping the middleware's reception time of each answer."""
+        def receive(_, info):
+            self._taken += 1
+            target.append(info['received_timestamp'])
+        return receive
+
+    def _on_diag(self, msg):
+        self._taken += 1
+        for status in msg.status:
+            self.diagnostics[status.hardware_id] = {kv.key: kv.value for kv in status.values}
 
     def poll(self):
         """Take every waiting answer (reception times) and diagnostics message."""
-        for sub, target in zip(self.subs, self._targets):
-            with sub.handle:
-                while True:
-                    taken = sub.handle.take_message(sub.msg_type, True)
-                    if taken is None:
-                        break
-                    target.append(taken[1]['received_timestamp'])
-        with self._diag.handle:
-            while True:
-                taken = self._diag.handle.take_message(self._diag.msg_type, False)
-                if taken is None:
-                    break
-                for status in taken[0].status:
-                    self.diagnostics[status.hardware_id] = {
-                        kv.key: kv.value for kv in status.values}
+        while True:
+            before = self._taken
+            self.executor.spin_once(timeout_sec=0.0)
+            if self._taken == before:
+                return
 
     def stream(self):
         """Publish the samples on their grid (catching up by index), polling in between."""

@@ -25,7 +25,7 @@ GAUSS = dict(mean=(0.2, -0.2), cov=[[0.15, 0.05], [0.05, 0.15]])
 LAYOUT = """
 /**:
   ros__parameters:
-    channels: [x, y, z]
+    channels: [x, 'y', z]
     mesh: 20
     mode: continuous
     y:

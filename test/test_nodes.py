@@ -28,9 +28,10 @@ import yaml
 DEMO = os.path.join(REPO_ROOT, 'config', 'demo.yaml')
 NS = 1_000_000_000
 MS = 1_000_000
-#: Stamps of the references the tests publish: a minute ahead of the clock, so a
-#: pause in them is a gap, never a sample that waited in a queue (see StampGrid).
-T0_NS = time.time_ns() + 60 * NS
+#: Stamps of the references the tests publish: an hour ahead of the clock (taken at
+#: collection, so ahead for the whole session), so a pause in them is a gap, never a
+#: sample that waited in a queue (see StampGrid).
+T0_NS = time.time_ns() + 3600 * NS
 
 
 def write_params(path, shared=None, **sections):

@@ -26,8 +26,7 @@ import subprocess
 import sys
 import time
 
-import yaml
-
+from ..experiment import schema
 from ..experiment.contract import TOPICS
 from ..io import run_reader
 from . import launch_support, processes
@@ -131,7 +130,7 @@ class ClosedLoop:
             # A later parameters file wins for the node (a global -p would not).
             files.append(os.path.join(self.logs, f'{name}.overrides.yaml'))
             with open(files[-1], 'w') as f:
-                yaml.safe_dump({name: {'ros__parameters': values}}, f)
+                schema.dump_file({name: {'ros__parameters': values}}, f)
         return self._start(name, [
             sys.executable, '-m', f'preisach_ff.ros.{module}', '--ros-args',
             *[arg for path in files for arg in ('--params-file', path)]])

@@ -32,6 +32,7 @@ import yaml
 
 from ..core import identification
 from ..core.identification import IdentificationError
+from ..experiment import schema
 
 __all__ = ['add_arguments', 'run', 'read_pairs', 'open_loop', 'launch_plan', 'MAX_NONFINITE',
            'RECORDED']
@@ -94,7 +95,7 @@ def open_loop(config, path, progress=None):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
-    from ..experiment import build, contract, schema
+    from ..experiment import build, contract
     from ..io.mcap_writer import McapRecorder
     from ..io.runfile import experiment_metadata
     params = schema.load_file(config)
@@ -158,7 +159,7 @@ def launch_plan(config, plant='true', output='.'):
         import tempfile
         with tempfile.NamedTemporaryFile('w', prefix=f'identify_{node}_', suffix='.yaml',
                                          delete=False) as f:
-            yaml.safe_dump({node: {'ros__parameters': found}}, f)
+            schema.dump_file({node: {'ros__parameters': found}}, f)
         return [path, f.name]
     return ([('plant_simulator', files('plant_simulator'))] if with_plant else []) + [
         ('recorder', [recorder]), (launch_support.GENERATOR, files(launch_support.GENERATOR))]
@@ -474,7 +475,7 @@ def _run(args, out):
         f.write(f'# preisach-ff identify {os.path.abspath(args.recording)}\n'
                 '# The densities are on the identification mesh (mesh: M); a model with '
                 'another mesh\n# resamples them, each region keeping its weight.\n')
-        yaml.safe_dump(_sections(results), f, sort_keys=False, default_flow_style=None)
+        schema.dump_file(_sections(results), f)
     if len(pairs) > 1:
         with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
             json.dump({'channels': metrics}, f, indent=2)

@@ -16,6 +16,7 @@ returns a channel's effective values (see ``config/README.md``).
 
 import math
 import os
+import re
 from dataclasses import dataclass, replace
 
 import yaml
@@ -24,8 +25,54 @@ from ..core import density, signals
 from ..core.compensator import METHODS
 from ..core.preisach import INITIAL_STATES, MODES
 
-__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'load_file',
-           'validate', 'defaults', 'packaged_config', 'param', 'channel_values']
+__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'ROS_BOOLEANS',
+           'load_file', 'dump_file', 'validate', 'defaults', 'packaged_config', 'param',
+           'channel_values']
+
+#: Plain scalars that ROS 2's parameters-file parser (rcl_yaml_param_parser) reads as
+#: booleans; PyYAML reads ``y``/``n`` as strings, so both loaders are taught the same.
+ROS_BOOLEANS = {v: True for v in (
+    'y', 'Y', 'yes', 'Yes', 'YES', 'true', 'True', 'TRUE', 'on', 'On', 'ON')}
+ROS_BOOLEANS.update((v, False) for v in ('n', 'N', 'no', 'No', 'NO', 'false', 'False',
+                                         'FALSE', 'off', 'Off', 'OFF'))
+
+
+class _RosLoader(yaml.SafeLoader):
+    """A YAML loader that types plain scalars as ROS 2 does (``y`` is a boolean)."""
+
+    def construct_yaml_bool(self, node):
+        """Return the boolean of a plain scalar in :data:`ROS_BOOLEANS`."""
+        return ROS_BOOLEANS[self.construct_scalar(node)]
+
+    def construct_mapping(self, node, deep=False):
+        """Return a mapping whose keys are names, as ROS 2 reads them (``y:`` is ``'y'``)."""
+        self.flatten_mapping(node)
+        return {key.value if isinstance(key, yaml.ScalarNode)
+                else self.construct_object(key, deep=deep):
+                self.construct_object(value, deep=deep) for key, value in node.value}
+
+
+_RosLoader.add_constructor('tag:yaml.org,2002:bool', _RosLoader.construct_yaml_bool)
+_RosLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:bool', re.compile('^(?:' + '|'.join(ROS_BOOLEANS) + ')$'),
+    list('yYnNtTfFoO'))
+
+
+class _RosDumper(yaml.SafeDumper):
+    """A YAML dumper that quotes every string ROS 2 would read as a boolean."""
+
+    def represent_str(self, data):
+        """Represent ``data``, single-quoted when it is one of :data:`ROS_BOOLEANS`."""
+        style = "'" if data in ROS_BOOLEANS else None
+        return self.represent_scalar('tag:yaml.org,2002:str', data, style=style)
+
+
+_RosDumper.add_representer(str, _RosDumper.represent_str)
+
+
+def dump_file(doc, stream):
+    """Write ``doc`` (``{node: {'ros__parameters': {...}}}``) as ROS 2 reads it back."""
+    yaml.dump(doc, stream, Dumper=_RosDumper, sort_keys=False, default_flow_style=None)
 
 
 class ConfigError(ValueError):
@@ -330,7 +377,7 @@ def load_file(path, base_dir=None):
     """
     try:
         with open(path) as f:
-            doc = yaml.safe_load(f)
+            doc = yaml.load(f, Loader=_RosLoader)
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
     if not isinstance(doc, dict):
