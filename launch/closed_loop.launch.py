@@ -28,12 +28,9 @@ from launch_ros.actions import Node
 from preisach_ff.app import launch_support
 
 
-def _on_exit(name):
-    """Return the exit handler of node ``name``: shut down when done, raise on failure."""
-    def on_exit(event, context):
-        reason = launch_support.node_exit(name, event.returncode, context.is_shutdown)
-        return [EmitEvent(event=Shutdown(reason=reason))] if reason else []
-    return on_exit
+def _shutdown(reason):
+    """Return the actions that end the launch for ``reason``."""
+    return [EmitEvent(event=Shutdown(reason=reason))]
 
 
 def _nodes(context):
@@ -48,9 +45,9 @@ def _nodes(context):
     nodes = [Node(package='preisach_ff', executable=name, name=name, output='screen',
                   parameters=recorder if name == 'recorder' else [checked.config])
              for name in names]
-    handlers = [RegisterEventHandler(OnProcessExit(target_action=node,
-                                                   on_exit=_on_exit(name)))
-                for name, node in zip(names, nodes)]
+    handlers = [RegisterEventHandler(OnProcessExit(
+        target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
+        for name, node in zip(names, nodes)]
     return nodes + handlers
 
 

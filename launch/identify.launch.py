@@ -30,12 +30,9 @@ from preisach_ff.app import launch_support
 from preisach_ff.app.identify import launch_plan
 
 
-def _on_exit(name):
-    """Return the exit handler of node ``name``: shut down when done, raise on failure."""
-    def on_exit(event, context):
-        reason = launch_support.node_exit(name, event.returncode, context.is_shutdown)
-        return [EmitEvent(event=Shutdown(reason=reason))] if reason else []
-    return on_exit
+def _shutdown(reason):
+    """Return the actions that end the launch for ``reason``."""
+    return [EmitEvent(event=Shutdown(reason=reason))]
 
 
 def _nodes(context):
@@ -44,9 +41,9 @@ def _nodes(context):
                          for name in ('config', 'plant', 'output')))
     nodes = [Node(package='preisach_ff', executable=name, name=name, output='screen',
                   parameters=parameters) for name, parameters in plan]
-    return nodes + [RegisterEventHandler(OnProcessExit(target_action=node,
-                                                       on_exit=_on_exit(name)))
-                    for (name, _), node in zip(plan, nodes)]
+    return nodes + [RegisterEventHandler(OnProcessExit(
+        target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
+        for (name, _), node in zip(plan, nodes)]
 
 
 def generate_launch_description():

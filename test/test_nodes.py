@@ -499,7 +499,16 @@ def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
     assert 'restored the memory of 1 channel(s)' in log, log
     count = len(outputs)
     after = [(T0_NS + (n_before + 1000 + j) * MS, _r_after(j)) for j in range(n_after)]
-    publish(after)
+    # Discovery may still list the killed node's subscription: repeat the first sample
+    # (it only sets the time base after a restore; a repeat is refused as not after it)
+    # until the new node answers it, so that no sample goes to a subscription that is gone.
+    first_stamp, first_r = after[0]
+    for _ in range(300):
+        pub.publish(reference(['actuator'], [first_r], first_stamp))
+        if harness.spin_until(lambda: len(outputs) > count
+                              and stamp_of(outputs[-1]) == first_stamp, 0.2):
+            break
+    publish(after[1:])
     got = {stamp_of(m): m.position[0] for m in outputs[count:]}
     assert sorted(got) == [stamp for stamp, _ in after]
     error = max(abs(r - got[stamp]) for stamp, r in after[SETTLE:])

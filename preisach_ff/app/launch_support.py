@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from ..experiment import build, schema
 
 __all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
-           'check_closed_loop', 'node_exit', 'GENERATOR']
+           'check_closed_loop', 'node_exit', 'exit_handler', 'GENERATOR']
 
 #: The node whose exit with status 0 completes a closed-loop launch.
 GENERATOR = 'reference_generator'
@@ -157,3 +157,17 @@ def node_exit(name, returncode, shutting_down):
     if name == GENERATOR:
         return 'reference complete'
     raise LaunchError(f'{name} exited before the reference was complete')
+
+
+def exit_handler(name, shutdown):
+    """
+    Return the ``OnProcessExit`` callback of node ``name`` for a launch file.
+
+    ``shutdown(reason)`` returns the launch actions that end the launch (an
+    ``EmitEvent(Shutdown)``); a failed node raises :class:`LaunchError` through
+    :func:`node_exit`, which makes the launch fail.
+    """
+    def on_exit(event, context):
+        reason = node_exit(name, event.returncode, context.is_shutdown)
+        return shutdown(reason) if reason else []
+    return on_exit

@@ -37,8 +37,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 import rclpy
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -49,7 +47,7 @@ from ..experiment.contract import command_stamp_ns, DIAGNOSTICS, METADATA_NAME, 
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
 from .health import StampGrid, WARN_WINDOW_S
-from .runtime import help_requested, init, print_help, qos, spin, SPIN_TIMEOUT_S, StopSignals
+from .runtime import help_requested, init, print_help, qos, serve, SPIN_TIMEOUT_S, StopSignals
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
@@ -300,21 +298,7 @@ def main(args=None):
         get_logger('recorder').error(f'cannot start: {err}')
         rclpy.try_shutdown()
         return 1
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        spin(executor, signals.stop)
-        drain(executor, node)
-    except ExternalShutdownException:
-        pass
-    finally:
-        if signals.received:
-            node.get_logger().info(f'stopping on {signals.received[0]}')
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown()
-        signals.ignore()
+    serve(node, signals, before_stop=lambda executor: drain(executor, node))
     return 0
 
 

@@ -27,7 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'StopSignals', 'init', 'create_node',
-           'help_requested', 'print_help', 'spin', 'run_node', 'qos', 'warm_up',
+           'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
            'wall_seconds']
 
 #: Exit status of a node whose parameters are invalid.
@@ -161,10 +161,25 @@ def run_node(node_class, args=None, until_done=False):
     if node is None:
         rclpy.try_shutdown()
         return EXIT_BAD_PARAMETER
+    serve(node, signals, node.finished.done if until_done else None)
+    return 0
+
+
+def serve(node, signals, done=None, before_stop=None):
+    """
+    Spin ``node`` on an ``EventsExecutor`` until a signal, shutdown or ``done()``; stop it.
+
+    ``before_stop(executor)`` runs once the spin ends (e.g. the recorder drains
+    its queues); then ``destroy_node`` (where a node finalizes its files), rclpy
+    shuts down, and further signals are ignored (a late second SIGINT must not
+    kill the interpreter while it finalizes).
+    """
     executor = EventsExecutor()
     executor.add_node(node)
     try:
-        spin(executor, signals.stop, node.finished.done if until_done else None)
+        spin(executor, signals.stop, done)
+        if before_stop is not None:
+            before_stop(executor)
     except ExternalShutdownException:
         pass
     finally:
@@ -175,7 +190,6 @@ def run_node(node_class, args=None, until_done=False):
         executor.shutdown()
         rclpy.try_shutdown()
         signals.ignore()
-    return 0
 
 
 def qos(reliability='reliable', depth=10):
