@@ -493,7 +493,9 @@ def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
 
     harness.watch_diagnostics()
     ros_process(node_argv('compensator_node', params), name='compensator2')
-    assert harness.fresh_diagnostics(timeout=60) is not None  # the new one is up
+    # The new node is up and its commands reach the plant (and this harness).
+    assert harness.fresh_diagnostics(timeout=60, check=lambda d: int(
+        d.get('subscribers./commands', 0)) >= 2) is not None, harness.diagnostics
     assert harness.spin_until(lambda: 'restored' in (tmp_path / 'compensator2.log').read_text())
     log = (tmp_path / 'compensator2.log').read_text()
     assert 'restored the memory of 1 channel(s)' in log, log
@@ -501,7 +503,7 @@ def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
     after = [(T0_NS + (n_before + 1000 + j) * MS, _r_after(j)) for j in range(n_after)]
     # Discovery may still list the killed node's subscription: repeat the first sample
     # (it only sets the time base after a restore; a repeat is refused as not after it)
-    # until the new node answers it, so that no sample goes to a subscription that is gone.
+    # until the plant answers it, so that no sample goes to a subscription that is gone.
     first_stamp, first_r = after[0]
     for _ in range(300):
         pub.publish(reference(['actuator'], [first_r], first_stamp))
