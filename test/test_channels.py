@@ -156,7 +156,7 @@ def test_bank_snapshot_restore_round_trip_and_mismatch():
 
     before = json.dumps(other.snapshot())
     renamed = dict(state, channels=['a', 'b', 'c', 'd'])
-    with pytest.raises(ValueError, match='do not match the bank channels'):
+    with pytest.raises(ValueError, match='do not match the channels'):
         other.restore(renamed)
     for index, key, value, message in ((0, 'n', 31, 'mesh 31'), (1, 'mode', 'continuous',
                                                                  'mode'),

@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from . import kernels
+from . import kernels, snapshot
 from .preisach import join, PreisachModel
 
 __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
@@ -47,7 +47,6 @@ __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stabl
 METHODS = ('explicit', 'implicit', 'inverse')
 _CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
           'inverse': kernels.INVERSE}
-_BANK_FORMAT = 1
 _CFG, _INTEG = 11, 4     # columns of the kernels' cfg and integ arrays
 
 
@@ -394,8 +393,7 @@ class CompensatorBank:
 
         ``{'format': 1, 'channels': [names], 'states': {name: Compensator.snapshot()}}``.
         """
-        return {'format': _BANK_FORMAT, 'channels': self.names,
-                'states': {name: comp.snapshot() for name, comp in self.channels.items()}}
+        return snapshot.take(self.channels)
 
     def restore(self, state):
         """
@@ -405,20 +403,4 @@ class CompensatorBank:
         names, or a channel's other mesh, mode or density digest) and then changes
         nothing.
         """
-        try:
-            fmt, names, states = state['format'], list(state['channels']), state['states']
-        except (KeyError, TypeError) as err:
-            raise ValueError(f'not a CompensatorBank snapshot: {err!r}') from None
-        if fmt != _BANK_FORMAT:
-            raise ValueError(f'snapshot format {fmt!r} is not {_BANK_FORMAT}')
-        if names != self.names:
-            raise ValueError(f'snapshot channels {names} do not match the bank channels '
-                             f'{self.names}')
-        parsed = {}
-        for name, comp in self.channels.items():
-            try:
-                parsed[name] = comp.check_snapshot(states[name])
-            except (KeyError, TypeError, ValueError) as err:
-                raise ValueError(f'channel {name!r}: {err}') from None
-        for name, comp in self.channels.items():
-            comp._apply(parsed[name])
+        snapshot.restore('CompensatorBank', state, self.channels)

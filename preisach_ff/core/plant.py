@@ -14,12 +14,10 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from . import kernels
+from . import kernels, snapshot
 from .preisach import join
 
 __all__ = ['Plant', 'PlantBank']
-
-_BANK_FORMAT = 1
 
 
 class Plant:
@@ -182,25 +180,8 @@ class PlantBank(Mapping):
 
         ``{'format': 1, 'channels': [names], 'states': {name: Plant.snapshot()}}``.
         """
-        return {'format': _BANK_FORMAT, 'channels': self.names,
-                'states': {name: plant.snapshot() for name, plant in self._plants.items()}}
+        return snapshot.take(self._plants)
 
     def restore(self, state):
         """Restore a :meth:`snapshot`, all plants or none (``ValueError`` with the reason)."""
-        try:
-            fmt, names, states = state['format'], list(state['channels']), state['states']
-        except (KeyError, TypeError) as err:
-            raise ValueError(f'not a PlantBank snapshot: {err!r}') from None
-        if fmt != _BANK_FORMAT:
-            raise ValueError(f'snapshot format {fmt!r} is not {_BANK_FORMAT}')
-        if names != self.names:
-            raise ValueError(f'snapshot channels {names} do not match the plant channels '
-                             f'{self.names}')
-        parsed = {}
-        for name, plant in self._plants.items():
-            try:
-                parsed[name] = plant.check_snapshot(states[name])
-            except (KeyError, TypeError, ValueError) as err:
-                raise ValueError(f'channel {name!r}: {err}') from None
-        for name, plant in self._plants.items():
-            plant._apply(parsed[name])
+        snapshot.restore('PlantBank', state, self._plants)
