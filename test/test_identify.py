@@ -256,22 +256,21 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     assert distance < 0.1
     assert all(np.abs(found - other).sum() > 5 * distance for other in built_in)
     assert np.allclose(m['output_range'], (-0.8, 1.2), atol=2e-2)
-    # The parameters file loads from another working directory, for simulate and nodes.
+    # Judged as the README says, from another working directory: identified.yaml, then
+    # config/identify_check.yaml (the true actuator as the plant, the paper's chirp).
     elsewhere = tmp_path / 'elsewhere'
     elsewhere.mkdir()
-    loop = tmp_path / 'loop.yaml'
-    doc = yaml.safe_load(open(out / 'identified.yaml'))
-    doc['reference_generator'] = {'ros__parameters': {'signal': 'chirp', 'duration': 2.0,
-                                                      'amplitude': 0.6}}
-    plant = doc['plant_simulator']['ros__parameters']
-    plant['density'] = os.path.join(ROOT, 'config', 'identify_plant.npy')
-    plant['mesh'] = 40
-    plant.update(input_range=[-1.0, 1.0], output_range=[-0.8, 1.2])
-    loop.write_text(yaml.safe_dump(doc))
     done = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'simulate',
-                           str(loop), '--out', str(tmp_path / 'loop'), '--quiet'],
+                           str(out / 'identified.yaml'),
+                           os.path.join(ROOT, 'config', 'identify_check.yaml'),
+                           '--out', str(tmp_path / 'loop'), '--quiet'],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
+    merged = schema.load_file(tmp_path / 'loop' / 'parameters.yaml')
+    assert merged['compensator']['density'] == str(out / 'density.npy')
+    assert merged['compensator']['method'] == 'implicit'
+    assert merged['plant_simulator']['density'] == os.path.join(ROOT, 'config',
+                                                                'identify_plant.npy')
     result = json.load(open(tmp_path / 'loop' / 'metrics.json'))
     assert result['max_abs_error'] < 0.03      # a uniform model leaves about 0.4
 

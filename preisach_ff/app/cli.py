@@ -26,29 +26,35 @@ def _progress(iterable, total):
 
 def _simulate(args):
     from ..experiment import simulation
-    params = schema.load_file(args.config)
+    out_dir = args.out or os.path.join('runs', os.path.splitext(
+        os.path.basename(args.config[-1]))[0])
+    config = args.config[0]
+    if len(args.config) > 1:   # applied in order into one file, the run's parameters
+        doc = schema.merge_files(args.config)
+        os.makedirs(out_dir, exist_ok=True)
+        config = os.path.join(out_dir, 'parameters.yaml')
+        with open(config, 'w') as f:
+            f.write('# ' + ' + '.join(args.config) + ', as preisach-ff simulate applied them\n')
+            schema.dump_file(doc, f)
+    params = schema.load_file(config)
     if params['reference_generator']['publish_as'] == 'command':   # open-loop excitation
         from . import identify
-        out_dir = args.out or os.path.join('runs', os.path.splitext(
-            os.path.basename(args.config))[0])
         os.makedirs(out_dir, exist_ok=True)
-        path, count = identify.open_loop(args.config, os.path.join(out_dir, 'run.mcap'),
+        path, count = identify.open_loop(config, os.path.join(out_dir, 'run.mcap'),
                                          progress=None if args.quiet else _progress)
         print(f'open-loop run (publish_as: command), {count} samples; recording {path}')
         return 0
     params = simulation.apply_overrides(params, args.mode, args.method, args.gain,
                                         args.mesh, args.max_step)
     run = simulation.simulate(params, progress=None if args.quiet else _progress)
-    out_dir = args.out or os.path.join('runs', os.path.splitext(
-        os.path.basename(args.config))[0])
-    results = write_results(out_dir, run, args.config)
+    results = write_results(out_dir, run, config)
     print_summary(results)
     print(f'wall time {run.wall_time_s:.2f} s for {run.t[-1]:g} s simulated; '
           f'results in {out_dir}')
     try:
         from ..io import runfile
         path = runfile.write_run(os.path.join(out_dir, 'run.mcap'), run,
-                                 runfile.experiment_metadata(args.config, run.info))
+                                 runfile.experiment_metadata(config, run.info))
         print(f'recording {path}')
     except ImportError as err:   # rclpy serializes the messages
         print(f'no MCAP recording written: {err}', file=sys.stderr)
@@ -109,8 +115,11 @@ def build_parser():
     p = sub.add_parser('simulate', help='run the closed loop offline from a parameters file',
                        description='Run reference -> compensator -> command -> plant offline '
                        'from a ROS 2 parameters file; write metrics.json and figures.')
-    p.add_argument('config', help='ROS 2 parameters file (e.g. config/paper_uniform_chirp.yaml)')
-    p.add_argument('--out', help='output directory (default runs/<config name>)')
+    p.add_argument('config', nargs='+', help='ROS 2 parameters file(s) (e.g. '
+                   'config/paper_uniform_chirp.yaml); several are applied in order, as '
+                   'several --params-file are (a later entry wins), and written merged to '
+                   '<out>/parameters.yaml')
+    p.add_argument('--out', help='output directory (default runs/<last config name>)')
     p.add_argument('--mode', choices=('discrete', 'continuous'),
                    help='model and plant evaluation mode')
     p.add_argument('--method', choices=('explicit', 'implicit', 'inverse'),

@@ -26,8 +26,8 @@ from ..core.compensator import METHODS
 from ..core.preisach import INITIAL_STATES, MODES
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'ROS_BOOLEANS',
-           'load_file', 'dump_file', 'validate', 'defaults', 'packaged_config', 'param',
-           'channel_values']
+           'load_file', 'merge_files', 'dump_file', 'validate', 'defaults', 'packaged_config',
+           'param', 'channel_values']
 
 #: Plain scalars that ROS 2's parameters-file parser (rcl_yaml_param_parser) reads as
 #: booleans; PyYAML reads ``y``/``n`` as strings, so both loaders are taught the same.
@@ -369,12 +369,45 @@ def load_file(path, base_dir=None):
 
     Sections are matched by node name (with or without a leading ``/`` or a
     namespace); ``/**`` entries apply to every node that declares them.  Sections
-    of other nodes (e.g. ``recorder``) are returned as they are, unvalidated.
-    Nested mappings are per-channel sections (``x: {gain: 8000.0}``), flattened
-    into dotted names (``x.gain``) as rclpy does.  Relative density (also
-    ``<channel>.density``) and CSV paths are taken relative to ``base_dir``
-    (default the file's directory) when they exist there.
+    of other nodes (e.g. ``recorder``) are returned unvalidated.  Nested mappings
+    are per-channel sections (``x: {gain: 8000.0}``), flattened into dotted names
+    (``x.gain``) as rclpy does.  Relative density (also ``<channel>.density``)
+    and CSV paths are taken relative to ``base_dir`` (default the file's
+    directory) when they exist there.
     """
+    sections = _read(path, base_dir)
+    shared = sections.pop('**', {})
+    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
+    if stray:
+        raise ConfigError('/**', stray[0], 'is not a parameter of any node')
+    result = {}
+    for node in NODES:
+        values = {k: v for k, v in shared.items() if param(node, k) is not None}
+        values.update(sections.pop(node, {}))
+        result[node] = validate(node, values)
+    result.update(sections)
+    return result
+
+
+def merge_files(paths):
+    """
+    Return the parameters document of several files applied in order.
+
+    As with several ``--params-file`` arguments, a later file's entry wins over
+    an earlier one's, key by key within a section; a node's own section beats
+    ``/**`` (see :func:`load_file`).  File paths in it are made absolute, so the
+    document (written with :func:`dump_file`) loads from anywhere.
+    """
+    merged = {}
+    for path in paths:
+        for name, values in _read(path).items():
+            merged.setdefault(name, {}).update(values)
+    return {('/**' if name == '**' else name): {'ros__parameters': values}
+            for name, values in merged.items()}
+
+
+def _read(path, base_dir=None):
+    """Return ``{section: flattened values}`` of a parameters file, file paths resolved."""
     try:
         with open(path) as f:
             doc = yaml.load(f, Loader=_RosLoader)
@@ -382,31 +415,20 @@ def load_file(path, base_dir=None):
         raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
     if not isinstance(doc, dict):
         raise ConfigError('file', os.fspath(path), 'expected a mapping of node sections')
+    base_dir = os.path.dirname(os.path.abspath(path)) if base_dir is None else base_dir
     sections = {}
     for name, body in doc.items():
         if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
             raise ConfigError(str(name), 'ros__parameters', 'each section needs a '
                               'ros__parameters mapping')
-        sections[str(name).strip('/').split('/')[-1] or '**'] = body['ros__parameters']
-    shared = _flatten(sections.pop('**', {}))
-    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
-    if stray:
-        raise ConfigError('/**', stray[0], 'is not a parameter of any node')
-    base_dir = os.path.dirname(os.path.abspath(path)) if base_dir is None else base_dir
-    result = {}
-    for node in NODES:
-        values = {k: v for k, v in shared.items() if param(node, k) is not None}
-        values.update(_flatten(sections.pop(node, {})))
+        values = _flatten(body['ros__parameters'])
         for key, value in values.items():
-            if key.rpartition('.')[2] not in ('density', 'csv_path') or not value \
-                    or not isinstance(value, str) or os.path.isabs(value):
-                continue
-            candidate = os.path.join(base_dir, value)
-            if os.path.exists(candidate):
-                values[key] = candidate
-        result[node] = validate(node, values)
-    result.update(sections)
-    return result
+            if key.rpartition('.')[2] in ('density', 'csv_path') and value \
+                    and isinstance(value, str) and not os.path.isabs(value) \
+                    and os.path.exists(os.path.join(base_dir, value)):
+                values[key] = os.path.abspath(os.path.join(base_dir, value))
+        sections.setdefault(str(name).strip('/').split('/')[-1] or '**', {}).update(values)
+    return sections
 
 
 def _flatten(mapping, prefix=''):
