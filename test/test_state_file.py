@@ -5,7 +5,7 @@ import math
 
 from preisach_ff.experiment import build, schema
 from preisach_ff.io import state_file
-from preisach_ff.ros.health import StampGrid
+from preisach_ff.experiment.contract import StampGrid
 import pytest
 
 MS = 1_000_000

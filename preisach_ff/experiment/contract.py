@@ -30,12 +30,13 @@ Nothing here imports ``rclpy``: messages are duck-typed.
 """
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
-           'command_label', 'label_stamp_ns', 'command_stamp_ns', 'Pairing',
+           'command_label', 'label_stamp_ns', 'command_stamp_ns', 'StampGrid', 'Pairing',
            'reference_period_ns', 'pair']
 
 
@@ -165,6 +166,75 @@ class Pairing:
                 **{name: getattr(self, name) for name in self.COUNTS}}
 
 
+class StampGrid:
+    """
+    Samples missing from a stream whose stamps lie on a regular grid.
+
+    Parameters
+    ----------
+    period_ns : int
+        Expected period (ns); 0 learns it as the median of the first
+        :data:`LEARN` steps of at most ``timeout_ns`` (the samples missing
+        meanwhile are counted once it is known).
+    timeout_ns : float
+        A longer step is a pause of the stream (a gap), not a loss -- unless
+        the sample after it arrives more than ``timeout_ns`` late: then it
+        waited in this node's queue, which dropped the samples between (a
+        keep-last queue overflowing while the node was stalled).
+
+    Notes
+    -----
+    A step ``d`` of more than 1.5 periods, and at most ``timeout_ns`` or late,
+    misses ``round(d / period) - 1`` samples.  Stamps not after the last one
+    are ignored.  ``lost`` is the total, ``longest`` the longest run of
+    consecutive missing samples, ``gaps`` the pauses.
+
+    """
+
+    LEARN = 16
+
+    def __init__(self, period_ns=0, timeout_ns=math.inf):
+        self.period_ns = int(period_ns) or None
+        self.timeout_ns = timeout_ns
+        self.last_ns = None
+        self.lost = self.longest = self.gaps = 0
+        self._learning = []
+
+    def observe(self, stamp_ns, late_ns=0):
+        """
+        Take the next stamp (ns), received ``late_ns`` after it; return the samples missing.
+
+        A pause (see the class notes) counts in :attr:`gaps` and misses none.
+        """
+        last = self.last_ns
+        if last is not None and stamp_ns <= last:
+            return 0
+        self.last_ns = stamp_ns
+        if last is None:
+            return 0
+        step = stamp_ns - last
+        if step > self.timeout_ns and late_ns <= self.timeout_ns:
+            self.gaps += 1
+            return 0
+        if self.period_ns is not None:
+            return self._count(step)
+        self._learning.append(step)
+        short = [d for d in self._learning if d <= self.timeout_ns]
+        if len(short) < self.LEARN:
+            return 0
+        steps, self._learning = self._learning, []
+        self.period_ns = int(np.median(short))
+        return sum(self._count(d) for d in steps)
+
+    def _count(self, step):
+        if step <= 1.5 * self.period_ns:
+            return 0
+        missing = int(round(step / self.period_ns)) - 1
+        self.lost += missing
+        self.longest = max(self.longest, missing)
+        return missing
+
+
 def reference_period_ns(stamps):
     """Return the median step of increasing reference stamps (ns), or None below two."""
     steps = np.diff(np.asarray(stamps, dtype=np.int64))
@@ -199,17 +269,16 @@ def pair(refs, states, outputs, channels, gap_ns=None):
             unstamped.append(dict(zip(names, pos)))
     # Outputs on the stamp contract pair by stamp only; otherwise all by order.
     waiting = iter(() if by_stamp else unstamped)
-    period = reference_period_ns(ref_stamps)
+    grid = StampGrid(reference_period_ns(ref_stamps) or 0,
+                     math.inf if gap_ns is None else gap_ns)
     rows, result = [], Pairing(None, None, None, None, None, references=len(refs))
-    run, previous = 0, None
+    run = 0
     for stamp, names, pos in refs:
-        if previous is not None and period and 1.5 * period < stamp - previous and (
-                gap_ns is None or stamp - previous <= gap_ns):
-            lost = int(round((stamp - previous) / period)) - 1
+        lost = grid.observe(stamp)
+        if lost:
             result.missing_references += lost
             run += lost
             result.longest_miss_run = max(result.longest_miss_run, run)
-        previous = stamp
         state = states.get(stamp)
         out = by_stamp.get(stamp)
         if state is not None and out is None:

@@ -86,7 +86,7 @@ from std_srvs.srv import Trigger
 from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
-from .health import Health, StampGrid
+from .health import Health
 from .runtime import wall_seconds
 from .state import StateKeeper
 
@@ -118,7 +118,7 @@ class CompensatorNode(Node):
         self._first_ns = None
         self._last_ns = None
 
-        self.health = Health(self, REASONS, self.channels, grid=StampGrid(
+        self.health = Health(self, REASONS, self.channels, grid=contract.StampGrid(
             self._values['reference_period'] * 1e9, self._timeout_ns))
         self._update_extra()
         zero = dict.fromkeys(self.channels, 0.0)

@@ -3,8 +3,9 @@ Message counters of a node, published as ``diagnostic_msgs/DiagnosticArray``.
 
 :class:`Health` keeps the per-message counters (handled, rejected by reason,
 lost by reason, gaps, saturation, compute time, lateness) and publishes them on
-``/diagnostics`` at 1 Hz; :class:`StampGrid` finds the samples missing from a
-stream of stamps on a regular grid, :class:`Histogram` keeps percentiles.
+``/diagnostics`` at 1 Hz, the samples missing from the input found by
+:class:`~preisach_ff.experiment.contract.StampGrid`; :class:`Histogram` keeps
+percentiles.
 """
 
 import collections
@@ -15,10 +16,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import rclpy.logging
 
-from ..experiment.contract import DIAGNOSTICS
+from ..experiment.contract import DIAGNOSTICS, StampGrid
 from .runtime import qos
 
-__all__ = ['Health', 'Histogram', 'StampGrid', 'LOST_REASONS', 'WARN_WINDOW_S']
+__all__ = ['Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']
 
 #: Reasons a sample is counted as lost: missing from the stamp grid, or reported
 #: lost by the middleware (an rmw ``message_lost`` event).
@@ -66,75 +67,6 @@ class Histogram:
         return min(self._LOW_S * 10.0 ** ((k + 0.5) / self.BINS_PER_DECADE), self.max)
 
 
-class StampGrid:
-    """
-    Samples missing from a stream whose stamps lie on a regular grid.
-
-    Parameters
-    ----------
-    period_ns : int
-        Expected period (ns); 0 learns it as the median of the first
-        :data:`LEARN` steps of at most ``timeout_ns`` (the samples missing
-        meanwhile are counted once it is known).
-    timeout_ns : float
-        A longer step is a pause of the stream (a gap), not a loss -- unless
-        the sample after it arrives more than ``timeout_ns`` late: then it
-        waited in this node's queue, which dropped the samples between (a
-        keep-last queue overflowing while the node was stalled).
-
-    Notes
-    -----
-    A step ``d`` of more than 1.5 periods, and at most ``timeout_ns`` or late,
-    misses ``round(d / period) - 1`` samples.  Stamps not after the last one
-    are ignored.  ``lost`` is the total, ``longest`` the longest run of
-    consecutive missing samples, ``gaps`` the pauses.
-
-    """
-
-    LEARN = 16
-
-    def __init__(self, period_ns=0, timeout_ns=math.inf):
-        self.period_ns = int(period_ns) or None
-        self.timeout_ns = timeout_ns
-        self.last_ns = None
-        self.lost = self.longest = self.gaps = 0
-        self._learning = []
-
-    def observe(self, stamp_ns, late_ns=0):
-        """
-        Take the next stamp (ns), received ``late_ns`` after it; return the samples missing.
-
-        A pause (see the class notes) counts in :attr:`gaps` and misses none.
-        """
-        last = self.last_ns
-        if last is not None and stamp_ns <= last:
-            return 0
-        self.last_ns = stamp_ns
-        if last is None:
-            return 0
-        step = stamp_ns - last
-        if step > self.timeout_ns and late_ns <= self.timeout_ns:
-            self.gaps += 1
-            return 0
-        if self.period_ns is not None:
-            return self._count(step)
-        self._learning.append(step)
-        short = [d for d in self._learning if d <= self.timeout_ns]
-        if len(short) < self.LEARN:
-            return 0
-        steps, self._learning = self._learning, []
-        self.period_ns = int(np.median(short))
-        return sum(self._count(d) for d in steps)
-
-    def _count(self, step):
-        if step <= 1.5 * self.period_ns:
-            return 0
-        missing = int(round(step / self.period_ns)) - 1
-        self.lost += missing
-        self.longest = max(self.longest, missing)
-        return missing
-
-
 class Health:
     """
     Message counters of a node, published on ``/diagnostics`` at 1 Hz.
@@ -173,7 +105,7 @@ class Health:
 
     def __init__(self, node, reasons, channels=(), period=1.0, grid=None):
         self.node = node
-        self.handled, self.gaps, self.resets = 0, 0, 0
+        self.handled, self.resets = 0, 0
         self.rejected = {reason: 0 for reason in reasons}
         self.lost = {reason: 0 for reason in LOST_REASONS}
         self.saturated = {name: 0 for name in channels}
@@ -188,6 +120,11 @@ class Health:
         self._logger_name = node.get_logger().name
         self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos('reliable', 10))
         self._timer = node.create_timer(period, self.publish)
+
+    @property
+    def gaps(self):
+        """Return the pauses of the input stream (steps beyond the grid's timeout)."""
+        return self.grid.gaps
 
     def _snapshot(self):
         return (sum(self.rejected.values()), self.gaps, sum(self.saturated.values()))
@@ -214,13 +151,11 @@ class Health:
         the stream counts in ``gaps``) and its lateness; returns the number
         missing.
         """
-        gaps = self.grid.gaps
         self.late.add((now_ns - stamp_ns) * 1e-9)
         missing = self.grid.observe(stamp_ns, now_ns - stamp_ns)
         if missing:
             self.count_lost('stamp_step', missing, f'{missing} sample(s) before stamp '
                             f'{stamp_ns * 1e-9:.9f} s')
-        self.gaps += self.grid.gaps - gaps
         return missing
 
     def count_lost(self, reason, count, detail=''):

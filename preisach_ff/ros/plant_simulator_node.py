@@ -40,7 +40,7 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract
-from .health import Health, StampGrid
+from .health import Health
 from .runtime import wall_seconds
 from .state import StateKeeper
 
@@ -63,7 +63,7 @@ class PlantSimulatorNode(Node):
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
         self._first_ns = None
-        self.health = Health(self, REASONS, grid=StampGrid(
+        self.health = Health(self, REASONS, grid=contract.StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
         self.state = StateKeeper(self, self._values, self.plants,

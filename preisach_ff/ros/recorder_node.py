@@ -13,7 +13,7 @@ What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.experiment.contract.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.ros.health.StampGrid`, steps up to ``stamp_timeout``), and
+them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``), and
 on every topic the messages the middleware reports lost.  ``/diagnostics`` (1 Hz)
 carries ``recorded.<topic>``, ``lost.<topic>`` and ``lost_middleware.<topic>``
 (WARN for 10 s after a loss); the final log line repeats them.
@@ -43,10 +43,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
-from ..experiment.contract import command_stamp_ns, DIAGNOSTICS, METADATA_NAME, TOPICS
+from ..experiment.contract import (command_stamp_ns, DIAGNOSTICS, METADATA_NAME, StampGrid,
+                                   TOPICS)
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
-from .health import StampGrid, WARN_WINDOW_S
+from .health import WARN_WINDOW_S
 from .runtime import help_requested, init, print_help, qos, serve, SPIN_TIMEOUT_S, StopSignals
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
