@@ -28,7 +28,6 @@ import os
 import sys
 
 import numpy as np
-import yaml
 
 from ..core import identification
 from ..core.identification import IdentificationError
@@ -199,19 +198,13 @@ def _shift(t_u, u, t_y, y, delay):
 
 
 def _recorded_channels(metadata):
-    """Return the ``channels`` of the run's parameters file in the metadata record, or None."""
+    """Return the channels of the run's parameters file in the metadata record, or None."""
     from ..experiment.contract import METADATA_NAME
+    text = metadata.get(METADATA_NAME, {}).get('config_yaml')
     try:
-        doc = yaml.safe_load(metadata.get(METADATA_NAME, {}).get('config_yaml', '')) or {}
-    except yaml.YAMLError:
+        return list(schema.load_text(text)['reference_generator']['channels']) if text else None
+    except schema.ConfigError:
         return None
-    for section in ('reference_generator', 'plant_simulator', 'compensator', '/**'):
-        for name, body in doc.items():
-            if str(name).strip('/').split('/')[-1] == section.strip('/') or name == section:
-                channels = (body or {}).get('ros__parameters', {}).get('channels')
-                if channels:
-                    return [str(c) for c in channels]
-    return None
 
 
 def _columns(messages, names):

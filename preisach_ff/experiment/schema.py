@@ -26,8 +26,8 @@ from ..core.compensator import METHODS
 from ..core.preisach import INITIAL_STATES, MODES
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'ROS_BOOLEANS',
-           'load_file', 'merge_files', 'dump_file', 'validate', 'defaults', 'packaged_config',
-           'param', 'channel_values']
+           'load_file', 'load_text', 'merge_files', 'dump_file', 'validate', 'defaults',
+           'packaged_config', 'param', 'channel_values']
 
 #: Plain scalars that ROS 2's parameters-file parser (rcl_yaml_param_parser) reads as
 #: booleans; PyYAML reads ``y``/``n`` as strings, so both loaders are taught the same.
@@ -375,7 +375,25 @@ def load_file(path, base_dir=None):
     and CSV paths are taken relative to ``base_dir`` (default the file's
     directory) when they exist there.
     """
-    sections = _read(path, base_dir)
+    return _validated(_read(path, base_dir))
+
+
+def load_text(text, base_dir=None):
+    """
+    Read the text of a ROS 2 parameters file as :func:`load_file` reads a file.
+
+    E.g. the run's parameters file kept in a recording's metadata record;
+    relative file paths are taken relative to ``base_dir`` (default: kept).
+    """
+    try:
+        doc = yaml.load(text, Loader=_RosLoader)
+    except yaml.YAMLError as err:
+        raise ConfigError('file', '<text>', f'cannot read parameters: {err}') from None
+    return _validated(_sections(doc, '<text>', base_dir))
+
+
+def _validated(sections):
+    """Return ``{node: values}`` of flattened sections, the three nodes validated."""
     shared = sections.pop('**', {})
     stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
     if stray:
@@ -413,9 +431,14 @@ def _read(path, base_dir=None):
             doc = yaml.load(f, Loader=_RosLoader)
     except (OSError, yaml.YAMLError) as err:
         raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
+    return _sections(doc, os.fspath(path), os.path.dirname(os.path.abspath(path))
+                     if base_dir is None else base_dir)
+
+
+def _sections(doc, source, base_dir):
+    """Return ``{section: flattened values}`` of a document, paths resolved in ``base_dir``."""
     if not isinstance(doc, dict):
-        raise ConfigError('file', os.fspath(path), 'expected a mapping of node sections')
-    base_dir = os.path.dirname(os.path.abspath(path)) if base_dir is None else base_dir
+        raise ConfigError('file', source, 'expected a mapping of node sections')
     sections = {}
     for name, body in doc.items():
         if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
@@ -423,8 +446,8 @@ def _read(path, base_dir=None):
                               'ros__parameters mapping')
         values = _flatten(body['ros__parameters'])
         for key, value in values.items():
-            if key.rpartition('.')[2] in ('density', 'csv_path') and value \
-                    and isinstance(value, str) and not os.path.isabs(value) \
+            if base_dir is not None and key.rpartition('.')[2] in ('density', 'csv_path') \
+                    and value and isinstance(value, str) and not os.path.isabs(value) \
                     and os.path.exists(os.path.join(base_dir, value)):
                 values[key] = os.path.abspath(os.path.join(base_dir, value))
         sections.setdefault(str(name).strip('/').split('/')[-1] or '**', {}).update(values)
