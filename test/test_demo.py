@@ -8,7 +8,7 @@ import types
 
 from mcap.reader import make_reader
 from preisach_ff.app import demo
-from preisach_ff.experiment import schema
+from preisach_ff.experiment import build, schema
 from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 
@@ -99,7 +99,7 @@ def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
                 rec.write(channel.topic, message.data, message.log_time, message.publish_time)
     loop = types.SimpleNamespace(
         recording=str(lossy), out_dir=str(tmp_path / 'out'), wall_time_s=3.5,
-        expected=demo.sample_count(params['reference_generator']), monitor_outputs=3000,
+        expected=build.sample_count(params['reference_generator']), monitor_outputs=3000,
         domain=0, exit_codes={})
     assert demo.report(loop, 'demo.yaml') == 1
     err = capsys.readouterr().err

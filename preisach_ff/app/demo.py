@@ -26,13 +26,13 @@ import subprocess
 import sys
 import time
 
-from ..experiment import schema
+from ..experiment import build, schema
 from ..experiment.contract import TOPICS
 from ..io import run_reader
 from . import launch_support, processes
 from .report import print_summary, write_results
 
-__all__ = ['add_arguments', 'run', 'DemoError', 'ClosedLoop', 'sample_count']
+__all__ = ['add_arguments', 'run', 'DemoError', 'ClosedLoop']
 
 #: Seconds to wait for nodes to come up and subscriptions to match.
 GRAPH_TIMEOUT_S = 60.0
@@ -63,11 +63,6 @@ def ros_domain_id(text):
     if not 1 <= value <= processes.MAX_DOMAIN_ID:
         raise ValueError(text)
     return value
-
-
-def sample_count(reference):
-    """Return the number of samples the reference generator's parameters publish."""
-    return int(round(reference['duration'] * reference['rate'])) + 1
 
 
 def _log_tail(path, lines=5):
@@ -107,7 +102,7 @@ class ClosedLoop:
         reference = dict(params['reference_generator'],
                          **self.overrides.get('reference_generator', {}))
         self.reference = reference
-        self.expected = sample_count(reference)
+        self.expected = build.sample_count(reference)
         self.logs = os.path.join(out_dir, 'logs')
         os.makedirs(self.logs, exist_ok=True)
         self.recording = os.path.join(out_dir, f'{name}.mcap')

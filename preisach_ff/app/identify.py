@@ -102,7 +102,7 @@ def open_loop(config, path, progress=None):
     plants = build.build_plants(params['plant_simulator'])
     signal = build.build_signal(ref)
     names = list(params['plant_simulator']['channels'])
-    count = int(round(ref['duration'] * ref['rate'])) + 1
+    count = build.sample_count(ref)
     values = np.asarray(signal(np.arange(count) / ref['rate']), dtype=float).tolist()
     commands, output = (contract.TOPICS[role].recorded for role in ('commands', 'output'))
     indices = range(count) if progress is None else progress(range(count), count)

@@ -16,7 +16,8 @@ from ..core.preisach import PreisachModel
 from . import schema
 from .schema import ConfigError
 
-__all__ = ['build_weights', 'build_model', 'build_bank', 'build_plants', 'build_signal']
+__all__ = ['build_weights', 'build_model', 'build_bank', 'build_plants', 'build_signal',
+           'sample_count']
 
 
 def build_weights(values, node='compensator'):
@@ -91,6 +92,11 @@ def build_plants(values):
         name: Plant(model, lag_time_constant=own['lag_time_constant'],
                     noise_std=own['noise_std'], seed=values['seed'] + index)
         for index, (name, own, model) in enumerate(_channels(values, 'plant_simulator'))})
+
+
+def sample_count(values):
+    """Return the samples ``N = round(duration * rate) + 1`` the reference generator publishes."""
+    return int(round(values['duration'] * values['rate'])) + 1
 
 
 def build_signal(values):

@@ -104,7 +104,7 @@ def simulate(params, progress=None):
     bank = build.build_bank(comp)
     plants = build.build_plants(plant_cfg)
     signal = build.build_signal(ref)
-    count = int(round(ref['duration'] * ref['rate'])) + 1
+    count = build.sample_count(ref)
     t = np.arange(count) / ref['rate']
     r_one = np.asarray(signal(t), dtype=float)
     names = bank.names

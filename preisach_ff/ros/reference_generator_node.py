@@ -63,7 +63,7 @@ class ReferenceGeneratorNode(Node):
         self.signal = build.build_signal(values)
         self.channels = list(values['channels'])
         self.rate = values['rate']
-        self.total = int(round(values['duration'] * self.rate)) + 1
+        self.total = build.sample_count(values)
         self.published = 0
         self.finished = Future()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
