@@ -108,21 +108,17 @@ def declare(node, schema_name):
     :class:`schema.ConfigError` naming the key.
     """
     overrides = given(node)
-    for param in schema.SCHEMAS[schema_name]:
+    to_declare = list(schema.SCHEMAS[schema_name])
+    plain = {p.name for p in to_declare}
+    to_declare += [schema.param(schema_name, name) for name in sorted(overrides)  # <ch>.<key>
+                   if name not in plain and schema.param(schema_name, name) is not None]
+    for param in to_declare:
         try:
             node.declare_parameter(param.name, param.default, descriptor(param))
         except (InvalidParameterTypeException, InvalidParameterValueException) as err:
             value = overrides[param.name].value if param.name in overrides else None
             raise _override_error(schema_name, param, value, str(err)) from None
-    for name in sorted(overrides):
-        param = schema.param(schema_name, name)
-        if param is not None and not node.has_parameter(name):   # <channel>.<key>
-            try:
-                node.declare_parameter(name, param.default, descriptor(param))
-            except (InvalidParameterTypeException, InvalidParameterValueException) as err:
-                raise _override_error(schema_name, param, overrides[name].value,
-                                      str(err)) from None
-    known = {p.name for schema in schema.SCHEMAS.values() for p in schema}
+    known = {p.name for declared in schema.SCHEMAS.values() for p in declared}
     for name in sorted(overrides):
         if name not in known and not node.has_parameter(name) \
                 and not any(schema.param(other, name) for other in schema.NODES) \
