@@ -20,11 +20,11 @@ export PYTHONUNBUFFERED := 1
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 unexport ROS_LOCALHOST_ONLY
 
-.PHONY: venv lint test test-fast demo soak clean
+.PHONY: venv lint test test-fast docs demo soak clean
 
 venv: $(VENV)/.stamp
 
-$(VENV)/.stamp: requirements.txt requirements-dev.txt setup.py setup.cfg
+$(VENV)/.stamp: requirements.txt requirements-dev.txt requirements-docs.txt setup.py setup.cfg
 	@$(PYTHON) -c 'import ensurepip, venv' 2>/dev/null || { \
 	  echo "$(PYTHON) lacks venv/ensurepip (Debian: apt-get install python3-venv)"; \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
@@ -41,6 +41,16 @@ $(VENV)/.stamp: requirements.txt requirements-dev.txt setup.py setup.cfg
 lint: venv
 	$(VENV)/bin/flake8 --max-line-length 99 preisach_ff test scripts launch setup.py
 	$(VENV)/bin/pytest -p no:cacheprovider -q -m linter test
+
+# The manual (docs/, rosdoc2's layout) into build/docs/html: a fresh environment (-E),
+# every cross-reference resolved (-n) and warnings as errors (-W); test/test_docs.py runs
+# this target (also with DOCS_SRC/DOCS_OUT of its own, to show a broken reference fails).
+DOCS_SRC ?= docs
+DOCS_OUT ?= build/docs/html
+SPHINXOPTS := -E -n -W --keep-going -q
+docs: venv
+	@mkdir -p $(ROS_LOG_DIR)
+	$(VENV)/bin/sphinx-build $(SPHINXOPTS) -c docs -b html $(DOCS_SRC) $(DOCS_OUT)
 
 test: venv
 	@mkdir -p $(ROS_LOG_DIR)

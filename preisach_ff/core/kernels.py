@@ -9,7 +9,7 @@ below, and the banks run every channel in one call.  All work is on the
 normalized plane ``[-1, 1]`` (section III).
 
 Arrays of a set of channels (``N`` channels, ``D`` distinct densities)
----------------------------------------------------------------------
+----------------------------------------------------------------------
 ``G`` : float64 ``(D, m + 1, m + 1)``, read-only
     Everett tables, one per distinct density (``m`` the largest mesh):
     ``G[d, hi, lo]`` is the weight of the cells ``lo <= j <= i < hi`` (eq. (5)

@@ -147,7 +147,7 @@ class PreisachModel:
     ----------
     weights : array_like, shape (n, n)
         Hysteron weights ``weights[i, j]`` for ``alpha = c_i >= beta = c_j``; see
-        :mod:`preisach_ff.density`.  They are validated and normalized.
+        :mod:`preisach_ff.core.density`.  They are validated and normalized.
     mode : {'discrete', 'continuous'}
         Relay hysterons (staircase output) or the C0 cell-uniform density.
     u_range, y_range : (float, float)

@@ -5,7 +5,7 @@ Topics
 ------
 ``commands`` (in, ``std_msgs/Float64MultiArray``, reliable, keep-last 1000)
     One command per channel in the order of parameter ``channels``.  Each
-    message steps every channel's :class:`~preisach_ff.plant.Plant` at the
+    message steps every channel's :class:`~preisach_ff.core.plant.Plant` at the
     receive time (node clock; seconds relative to the first command received,
     which only matters for the input lag) and is answered by one output.
 ``output`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)

@@ -1,0 +1,94 @@
+"""The manual: `make docs` builds it nitpicky with warnings as errors, from the package."""
+
+import ast
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, 'docs', '_ext'))
+import preisach_docs  # noqa: E402
+from preisach_ff.experiment import schema  # noqa: E402
+
+
+def make_docs(src, out):
+    return subprocess.run(['make', '-C', REPO, 'docs', f'DOCS_SRC={src}', f'DOCS_OUT={out}'],
+                          capture_output=True, text=True, timeout=600)
+
+
+def recorder_parameter_names():
+    """The names the recorder declares, read from its source (not from the docs code)."""
+    path = os.path.join(REPO, 'preisach_ff', 'ros', 'recorder_node.py')
+    tree = ast.parse(open(path).read())
+    return [node.args[0].value for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and getattr(node.func, 'attr', '') ==
+            'declare_parameter']
+
+
+@pytest.fixture(scope='module')
+def manual(tmp_path_factory):
+    out = tmp_path_factory.mktemp('html')
+    proc = make_docs(os.path.join(REPO, 'docs'), out)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out
+
+
+def section_text(page, label):
+    """The text of the page's section labelled ``label``, tags stripped."""
+    html = page.read_text()
+    html = html[html.index(f'id="{label}"'):]
+    html = html[:html.find('<section', 1)] if '<section' in html[1:] else html
+    return re.sub(r'\s+', ' ', re.sub(r'<[^>]+>', ' ', html))
+
+
+def test_every_parameter_of_every_node_is_in_the_reference(manual):
+    page = manual / 'configuration.html'
+    for node, params in schema.SCHEMAS.items():
+        section = section_text(page, 'config-' + node.replace('_', '-'))
+        for p in params:
+            assert f' {p.name} ' in section, (node, p.name)
+            if p.low is not None:
+                assert f'{p.low:g},' in section, (node, p.name)
+    section = section_text(page, 'config-recorder')
+    names = recorder_parameter_names()
+    assert len(names) >= 6
+    for name in names:
+        assert f' {name} ' in section, name
+    assert '[1024, 2147483647]' in section          # chunk_size's declared range
+
+
+def test_api_reference_documents_every_module(manual):
+    html = (manual / 'api.html').read_text()
+    for root, _, files in os.walk(os.path.join(REPO, 'preisach_ff')):
+        for name in files:
+            if name.endswith('.py') and name != '__init__.py':
+                module = os.path.relpath(os.path.join(root, name[:-3]), REPO)
+                assert f'id="module-{module.replace(os.sep, ".")}"' in html, module
+    assert 'id="preisach_ff.core.preisach.PreisachModel"' in html
+
+
+def test_a_parameter_added_to_the_schema_appears(monkeypatch):
+    added = schema.Param('docs_probe', 'double', 2.5, 'a parameter the docs never named',
+                         0.5, 7.0)
+    monkeypatch.setitem(schema.SCHEMAS, 'compensator', schema.SCHEMAS['compensator'] + (added,))
+    rows = {row[0]: row for row in preisach_docs.parameter_rows('compensator')}
+    assert rows['docs_probe'][1:4] == ('double', '[0.5, 7]', '2.5')
+    assert rows['docs_probe'][5] == 'a parameter the docs never named'
+
+
+@pytest.mark.parametrize('target, fails', [('preisach_ff.core.density.uniform', False),
+                                           ('preisach_ff.core.density.no_such', True),
+                                           ('preisach_ff.density_helpers.uniform', True)])
+def test_a_broken_reference_fails_the_build(tmp_path, target, fails):
+    src = tmp_path / 'src'
+    src.mkdir()
+    (src / 'index.rst').write_text(
+        'Probe\n=====\n\n.. automodule:: preisach_ff.core.density\n\n'
+        f'See :func:`{target}`.\n')
+    proc = make_docs(src, tmp_path / 'out')
+    assert (proc.returncode != 0) == fails, proc.stdout + proc.stderr
+    if fails:
+        assert f'reference target not found: {target}' in proc.stdout + proc.stderr
