@@ -39,7 +39,7 @@ $(VENV)/.stamp: requirements.txt requirements-dev.txt requirements-docs.txt setu
 	@touch $@
 
 lint: venv
-	$(VENV)/bin/flake8 --max-line-length 99 preisach_ff test scripts launch setup.py
+	$(VENV)/bin/flake8 --max-line-length 99 preisach_ff test scripts launch docs setup.py
 	$(VENV)/bin/pytest -p no:cacheprovider -q -m linter test
 
 # The manual (docs/, rosdoc2's layout) into build/docs/html: a fresh environment (-E),

@@ -20,7 +20,7 @@ def make_docs(src, out):
 
 
 def recorder_parameter_names():
-    """The names the recorder declares, read from its source (not from the docs code)."""
+    """Return the names the recorder declares, read from its source (not the docs code)."""
     path = os.path.join(REPO, 'preisach_ff', 'ros', 'recorder_node.py')
     tree = ast.parse(open(path).read())
     return [node.args[0].value for node in ast.walk(tree)
@@ -37,7 +37,7 @@ def manual(tmp_path_factory):
 
 
 def section_text(page, label):
-    """The text of the page's section labelled ``label``, tags stripped."""
+    """Return the text of the page's section labelled ``label``, tags stripped."""
     html = page.read_text()
     html = html[html.index(f'id="{label}"'):]
     html = html[:html.find('<section', 1)] if '<section' in html[1:] else html

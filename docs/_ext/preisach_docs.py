@@ -238,10 +238,9 @@ def resolve_suffix(app, env, node, contnode):
 
 def _resolve_undocumented(app, domain, node, target, contnode):
     """
-    Link a name that exists but has no entry of its own (a constant without a doc
-    comment, a helper outside ``__all__``) to its module's page.
+    Link a name that exists but has no entry of its own to its module's page.
 
-    The name is looked up for real: relative to the current module, else as written.
+    E.g. a constant without a doc comment or a helper outside ``__all__``.  The name is looked up for real: relative to the current module, else as written.
     """
     module = node.get('py:module') or ''
     for full in ([f'{module}.{target}'] if module else []) + [target]:
