@@ -240,7 +240,8 @@ def _resolve_undocumented(app, domain, node, target, contnode):
     """
     Link a name that exists but has no entry of its own to its module's page.
 
-    E.g. a constant without a doc comment or a helper outside ``__all__``.  The name is looked up for real: relative to the current module, else as written.
+    E.g. a constant without a doc comment or a helper outside ``__all__``.  The
+    name is looked up for real: relative to the current module, else as written.
     """
     module = node.get('py:module') or ''
     for full in ([f'{module}.{target}'] if module else []) + [target]:
