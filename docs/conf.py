@@ -9,18 +9,25 @@ over the package.  The API pages here are generated from the package itself
 """
 
 import os
+import re
 import sys
 
 import catkin_pkg.package
 
-_HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _source_dir():
+    """Return this file's directory, also when rosdoc2 execs it from its wrapping conf.py."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    if not os.path.isfile(os.path.join(here, '..', 'package.xml')):
+        # rosdoc2's wrapping conf.py runs exec(open("<this file>").read())
+        with open(__file__) as f:
+            here = os.path.dirname(re.search(r'exec\(open\("(.+?)"\)', f.read()).group(1))
+    return here
+
+
+_HERE = _source_dir()
 _ROOT = os.path.dirname(_HERE)
-# Under rosdoc2 this file is exec'd from the wrapping directory, beside which it
-# copies docs/; the package root is then found through package.xml's location.
-for _candidate in (_ROOT, os.environ.get('PREISACH_FF_ROOT', '')):
-    if os.path.isfile(os.path.join(_candidate, 'package.xml')):
-        _ROOT = _candidate
-        break
 sys.path.insert(0, os.path.join(_HERE, '_ext'))
 sys.path.insert(0, _ROOT)
 
