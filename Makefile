@@ -20,7 +20,7 @@ export PYTHONUNBUFFERED := 1
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 unexport ROS_LOCALHOST_ONLY
 
-.PHONY: venv lint test test-fast docs demo soak clean
+.PHONY: venv lint test test-fast docs docs-rosdoc2 demo soak clean
 
 venv: $(VENV)/.stamp
 
@@ -51,6 +51,14 @@ SPHINXOPTS := -E -n -W --keep-going -q
 docs: venv
 	@mkdir -p $(ROS_LOG_DIR)
 	$(VENV)/bin/sphinx-build $(SPHINXOPTS) -c docs -b html $(DOCS_SRC) $(DOCS_OUT)
+
+# The same manual as docs.ros.org builds it: rosdoc2 over the package (its pages in
+# $(ROSDOC2_OUT)/docs_output/preisach_ff/; rosdoc2 adds README and package.xml pages).
+ROSDOC2_OUT ?= build/rosdoc2
+docs-rosdoc2: venv
+	@mkdir -p $(ROS_LOG_DIR) $(ROSDOC2_OUT)
+	cd $(ROSDOC2_OUT) && PATH="$(CURDIR)/$(VENV)/bin:$$PATH" \
+	  $(CURDIR)/$(VENV)/bin/rosdoc2 build --package-path $(CURDIR)
 
 test: venv
 	@mkdir -p $(ROS_LOG_DIR)

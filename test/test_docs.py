@@ -92,3 +92,15 @@ def test_a_broken_reference_fails_the_build(tmp_path, target, fails):
     assert (proc.returncode != 0) == fails, proc.stdout + proc.stderr
     if fails:
         assert f'reference target not found: {target}' in proc.stdout + proc.stderr
+
+
+def test_rosdoc2_builds_the_same_pages(tmp_path):
+    proc = subprocess.run(['make', '-C', REPO, 'docs-rosdoc2', f'ROSDOC2_OUT={tmp_path}'],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    out = tmp_path / 'docs_output' / 'preisach_ff'
+    for page in ('index', 'configuration', 'nodes', 'api', 'python', 'viewers'):
+        assert (out / f'{page}.html').is_file(), page
+    assert 'stamp_timeout' in section_text(out / 'configuration.html', 'config-recorder')
+    # the pages are ours, not sphinx-apidoc's
+    assert not (out / 'modules.html').exists()
