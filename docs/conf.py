@@ -15,7 +15,6 @@ import sys
 import catkin_pkg.package
 
 
-
 def _source_dir():
     """Return this file's directory, also when rosdoc2 execs it from its wrapping conf.py."""
     here = os.path.dirname(os.path.abspath(__file__))
