@@ -65,12 +65,14 @@ def declared_rows(declare):
     """
     Return the rows of the parameters that ``declare(node)`` declares on a real node.
 
-    A private rclpy context and a node without parameter services: nothing is published.
+    A private rclpy context in a domain of its own (no other participant sees it) and a
+    node without parameter services.
     """
     import rclpy
     from rcl_interfaces.msg import ParameterType
+    from preisach_ff.app.processes import pick_domain_id
     context = rclpy.Context()
-    rclpy.init(args=[], context=context)
+    rclpy.init(args=[], context=context, domain_id=pick_domain_id())
     try:
         node = rclpy.create_node('preisach_ff_docs', context=context,
                                  start_parameter_services=False, enable_rosout=False)
