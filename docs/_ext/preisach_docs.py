@@ -6,8 +6,9 @@ choices, default, read-only flag, description) from its single source: the
 schema :data:`preisach_ff.experiment.schema.SCHEMAS` for the nodes it holds, else
 the node's own ``declare_parameter`` calls (the recorder's), replayed on a real rclpy
 node.  ``.. preisach-topics::`` renders the run contract's topics
-(:data:`preisach_ff.experiment.contract.TOPICS`), ``.. preisach-exports::`` the
-names of :mod:`preisach_ff`.  ``.. preisach-api::`` emits an
+(:data:`preisach_ff.experiment.contract.TOPICS`), ``.. preisach-channel-keys::`` the
+per-channel keys (:data:`preisach_ff.experiment.schema.CHANNEL_KEYS`),
+``.. preisach-exports::`` the names of :mod:`preisach_ff`.  ``.. preisach-api::`` emits an
 ``automodule`` for every module of the package, so a new module is documented
 without touching the docs.
 """
@@ -152,6 +153,17 @@ class TopicsDirective(SphinxDirective):
                       '15 25 30 30')
 
 
+class ChannelKeysDirective(SphinxDirective):
+    """``.. preisach-channel-keys::``: the keys a channel may override, per node."""
+
+    def run(self):
+        """Return the table nodes."""
+        from preisach_ff.experiment import schema
+        rows = [(f'``{node}``', ', '.join(f'``{key}``' for key in keys))
+                for node, keys in schema.CHANNEL_KEYS.items() if keys]
+        return _table(self, ('node', 'keys a channel may override'), rows, '25 75')
+
+
 class ExportsDirective(SphinxDirective):
     """``.. preisach-exports::``: the names of the Python face and what each one is."""
 
@@ -270,6 +282,7 @@ def setup(app):
     app.connect('missing-reference', resolve_suffix)
     app.add_directive('preisach-parameters', ParametersDirective)
     app.add_directive('preisach-topics', TopicsDirective)
+    app.add_directive('preisach-channel-keys', ChannelKeysDirective)
     app.add_directive('preisach-exports', ExportsDirective)
     app.add_directive('preisach-api', ApiDirective)
     return {'parallel_read_safe': True, 'parallel_write_safe': True}
