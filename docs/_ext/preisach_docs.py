@@ -57,7 +57,7 @@ def schema_rows(node):
             high = math.inf if p.high is None else p.high
             each = 'each ' if p.kind.endswith('_array') else ''
             allowed.append(f'{each}[{_number(low)}, {_number(high)}]')
-        rows.append((p.name, _KINDS[p.kind], '; '.join(allowed) or 'any',
+        rows.append((p.name, _KINDS.get(p.kind, p.kind), '; '.join(allowed) or 'any',
                      _literal(p.default), p.read_only, p.description))
     return rows
 
