@@ -37,6 +37,7 @@ setup(
             'plant_simulator = preisach_ff.ros.plant_simulator_node:main',
             'reference_generator = preisach_ff.ros.reference_generator_node:main',
             'recorder = preisach_ff.ros.recorder_node:main',
+            'test_bench = preisach_ff.ros.test_bench:main',
         ],
     },
 )

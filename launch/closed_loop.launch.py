@@ -1,20 +1,22 @@
 """
-Launch the closed loop: plant simulator, compensator, recorder, reference generator.
+Launch the closed loop: the compensator and its test bench.
 
 Usage::
 
     ros2 launch preisach_ff closed_loop.launch.py [config:=<params.yaml>]
         [record:=true|false] [output:=<directory or file.mcap>]
 
-All nodes read the same ROS 2 parameters file (default the installed
-``share/preisach_ff/config/demo.yaml``).  Before any node starts, the file is
+Two processes: ``compensator`` and ``test_bench`` (reference generator, plant
+simulator and, with ``record:=true``, the recorder, composed in one process:
+:mod:`preisach_ff.ros.test_bench`).  All nodes read the same ROS 2 parameters
+file (default the installed ``share/preisach_ff/config/demo.yaml``).  Before any node starts, the file is
 checked as ``preisach-ff simulate`` checks it (it must exist and parse, the
 schema and the builders must accept it) and ``output`` must be a directory
 (created if missing; the recorder writes ``run-<UTC time>.mcap`` in it) or a path
 ending ``.mcap``: otherwise the launch fails with the reason and starts nothing
 (see :mod:`preisach_ff.app.launch_support`).  The reference generator publishes
-one run and exits with status 0; that ends the launch (the other nodes are
-stopped with SIGINT).  A node that exits with a non-zero status, or before the
+one run; once its outputs are recorded the bench exits with status 0, and that
+ends the launch (the compensator is stopped with SIGINT).  A node that exits with a non-zero status, or before the
 run is complete, makes the launch fail with the reason (exit status 1).
 """
 
@@ -39,12 +41,13 @@ def _nodes(context):
         LaunchConfiguration('config').perform(context),
         LaunchConfiguration('record').perform(context),
         LaunchConfiguration('output').perform(context))
-    names = ['plant_simulator', 'compensator'] + (['recorder'] if checked.record else []) \
-        + [launch_support.GENERATOR]
-    recorder = [{'output': checked.output, 'experiment': checked.config}]
-    nodes = [Node(package='preisach_ff', executable=name, name=name, output='screen',
-                  parameters=recorder if name == 'recorder' else [checked.config])
-             for name in names]
+    names = ['compensator', launch_support.BENCH]
+    nodes = [Node(package='preisach_ff', executable='compensator', name='compensator',
+                  output='screen', parameters=[checked.config]),
+             # no name=: it would rename every node of the bench's process
+             Node(package='preisach_ff', executable=launch_support.BENCH, output='screen',
+                  parameters=launch_support.bench_parameters(checked),
+                  arguments=[] if checked.record else ['--no-recorder'])]
     handlers = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
         for name, node in zip(names, nodes)]

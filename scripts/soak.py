@@ -116,15 +116,14 @@ def main(argv=None):
     loop = demo.ClosedLoop(config, params, out, overrides, name='soak',
                            domain_id=args.domain_id)
     deadline = time.time() + args.duration + demo.GRAPH_TIMEOUT_S + 120.0
-    # spawned, not forked: a hog must not inherit the pipe that tells the monitor the end
+    # spawned, not forked: a hog shares no state with this process
     spawn = multiprocessing.get_context('spawn')
     hogs = [spawn.Process(target=_hog, args=(deadline,), daemon=True)
             for _ in range(args.hogs)]
     peaks = {}
 
     def sample():
-        running = dict(loop.procs, monitor=(loop.monitor, None))
-        for name, (proc, _) in running.items():
+        for name, (proc, _) in loop.procs.items():
             if proc is not None and proc.poll() is None:
                 kib = peak_memory_kib(proc.pid)
                 if kib is not None:
@@ -133,26 +132,31 @@ def main(argv=None):
     print(f'soak: {args.duration:g} s at {loop.reference["rate"]:g} Hz ({loop.expected} '
           f'samples), {args.hogs} CPU hogs, domain {loop.domain}; logs in {loop.logs}')
     started = time.monotonic()
+    failure = None
     try:
         with loop:
             loop.start()
             for hog in hogs:
                 hog.start()
-            loop.run_reference(poll=sample)
+            loop.run(poll=sample)
             end = time.monotonic() + LINGER_S
             while time.monotonic() < end:
                 sample()
                 time.sleep(0.2)
     except demo.DemoError as err:
-        print(f'soak: {err}', file=sys.stderr)
-        return 1
+        print(f'soak: {err}; reporting what was recorded', file=sys.stderr)
+        failure = err
     finally:
         for hog in hogs:
             if hog.is_alive():
                 hog.kill()
             hog.join()
     print(f'wall time {time.monotonic() - started:.1f} s; exit codes {loop.exit_codes}')
-    replay = run_reader.replay(loop.recording)
+    try:
+        replay = run_reader.replay(loop.recording)
+    except run_reader.RecordingError as err:
+        print(f'soak: no run to report: {err}\nexit codes {loop.exit_codes}', file=sys.stderr)
+        return 1
     counts = replay.recording.counts
     diagnostics = last_diagnostics(loop.recording)
     comp, plant = (diagnostics.get(node, {}) for node in ('/compensator', '/plant_simulator'))
@@ -166,14 +170,13 @@ def main(argv=None):
     late = latencies(loop.recording, stamped)
     recorder = diagnostics.get('/recorder', {})
     print(f'\n| topic | published | recorded | lost by the recorder (its diagnostics: grid '
-          f'holes + middleware) | late (> {args.late_ms:g} ms) | receive - stamp p50 / p99 / '
+          f'holes) | late (> {args.late_ms:g} ms) | receive - stamp p50 / p99 / '
           'max (ms) |\n|---|---|---|---|---|---|')
     recorder_lost = {}
     for topic, sent in published.items():
         n = counts.get(topic, 0)
         recorder_lost[topic] = sent - n
-        told = ' + '.join(recorder.get(f'{key}.{topic}', '?')
-                          for key in ('lost', 'lost_middleware'))
+        told = recorder.get(f'lost.{topic}', '?')
         cells = ['-', '-']
         if topic in late and late[topic].size:
             ms = late[topic]
@@ -214,7 +217,7 @@ def main(argv=None):
     print(('the two accounts agree' if agree else 'the two accounts DISAGREE (or a sample '
            'lost more than one message)') +
           f'; lost {analyzed} of {loop.expected} samples, longest run {p.longest_miss_run}')
-    return 0 if analyzed == 0 and agree else 1
+    return 0 if analyzed == 0 and agree and failure is None else 1
 
 
 if __name__ == '__main__':

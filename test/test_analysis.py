@@ -92,14 +92,32 @@ def test_missing_topic_is_named(tmp_path, simulated):
     assert '/reference (sensor_msgs/msg/JointState): 3001' in proc.stderr
 
 
-def test_truncated_recording_is_reported(tmp_path, simulated):
+def test_truncated_recording_is_read_to_its_damage_and_reported(tmp_path, simulated):
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
     data = (simulated / 'run.mcap').read_bytes()
     path = tmp_path / 'cut.mcap'
     path.write_bytes(data[:len(data) // 2])
-    proc = cli('analyze', str(path))
+    # what an independent streaming read finds complete before the cut
+    topics, references = {}, 0
+    with open(path, 'rb') as f:
+        try:
+            for record in StreamReader(f).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    references += topics[record.channel_id] == '/reference'
+        except Exception:   # noqa: B902  (the cut)
+            pass
+    assert 0 < references < 3001
+    proc = cli('analyze', str(path), '--out', str(tmp_path / 'a'))
+    assert proc.returncode == 0, proc.stderr
+    assert f'TRUNCATED recording: {path} read up to its last complete message' in proc.stdout
+    metrics = json.loads((tmp_path / 'a' / 'metrics.json').read_text())
+    assert metrics['truncated'] == [str(path)] and metrics['references'] == references
+    proc = cli('analyze', str(path), '--out', str(tmp_path / 'b'), '--strict')
     assert proc.returncode == 1
-    line = proc.stderr.strip()
-    assert 'truncated' in line and len(line.splitlines()) == 1
+    assert 'recording truncated (--strict)' in proc.stderr
 
 
 def test_unreadable_recording(tmp_path):

@@ -15,7 +15,7 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KEYS = ('config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step',
         'reference_rate_hz', 'wall_time_s', 'reference_messages', 'commands_messages',
-        'state_messages', 'output_messages', 'monitor_outputs', 'samples', 'references',
+        'state_messages', 'output_messages', 'samples', 'references',
         'missing_references', 'missing_commands', 'missing_outputs', 'longest_miss_run',
         'max_abs_error', 'rms_error', 'model_max_abs_error', 'model_rms_error',
         'band_edges_hz', 'band_max_abs_error')
@@ -51,7 +51,7 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
     assert metrics['reference_samples'] == metrics['references'] == samples
     assert metrics['reference_messages'] == metrics['commands_messages'] == \
         metrics['state_messages'] == metrics['output_messages'] == metrics['samples'] == \
-        metrics['monitor_outputs'] == samples
+        samples
     assert metrics['missing_references'] == metrics['missing_commands'] == \
         metrics['missing_outputs'] == metrics['longest_miss_run'] == 0
     assert metrics['exit_codes'] == {name: 0 for name in demo.STOP_ORDER}
@@ -99,7 +99,7 @@ def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
                 rec.write(channel.topic, message.data, message.log_time, message.publish_time)
     loop = types.SimpleNamespace(
         recording=str(lossy), out_dir=str(tmp_path / 'out'), wall_time_s=3.5,
-        expected=build.sample_count(params['reference_generator']), monitor_outputs=3000,
+        expected=build.sample_count(params['reference_generator']),
         domain=0, exit_codes={})
     assert demo.report(loop, 'demo.yaml') == 1
     err = capsys.readouterr().err

@@ -140,8 +140,7 @@ def _launch_setup(monkeypatch, launch_file, arguments):
 
 
 @pytest.mark.parametrize('launch_file, arguments, names, config', [
-    ('closed_loop.launch.py', {'record': 'true'},
-     ['plant_simulator', 'compensator', 'recorder', 'reference_generator'], DEMO),
+    ('closed_loop.launch.py', {'record': 'true'}, ['compensator', 'test_bench'], DEMO),
     ('identify.launch.py', {'plant': 'true'}, ['plant_simulator', 'recorder',
                                                'reference_generator'],
      os.path.join(REPO, 'config', 'identify_forc.yaml')),
@@ -155,9 +154,15 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
     arguments.update(config=config, output=str(tmp_path / 'rec'))
     entities = setup()
     nodes = [e for e in entities if 'executable' in e.kwargs]
-    assert [n.kwargs['name'] for n in nodes] == names
+    assert [n.kwargs['executable'] for n in nodes] == names
     assert nodes[0].kwargs['parameters'][0] == config
-    recorder = nodes[names.index('recorder')].kwargs['parameters'][0]
+    recording = 'recorder' if 'recorder' in names else 'test_bench'   # or the bench's
+    parameters = nodes[names.index(recording)].kwargs['parameters']
+    if isinstance(parameters[0], dict):
+        recorder = parameters[0]
+    else:
+        with open(parameters[1]) as f:
+            recorder = yaml.safe_load(f)['recorder']['ros__parameters']
     assert recorder['output'] == str(tmp_path / 'rec') and recorder['experiment'] == config
     assert (tmp_path / 'rec').is_dir()
     handlers = [e for e in entities if e not in nodes]
@@ -165,7 +170,7 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
     assert [e['target_action'] for e in exits] == nodes
     # the recorder dying makes the launch fail; the generator's exit 0 shuts it down
     running = types.SimpleNamespace(is_shutdown=False)
-    with pytest.raises(LaunchError, match='recorder exited with status 1'):
-        exits[names.index('recorder')]['on_exit'](types.SimpleNamespace(returncode=1), running)
+    with pytest.raises(LaunchError, match=f'{recording} exited with status 1'):
+        exits[names.index(recording)]['on_exit'](types.SimpleNamespace(returncode=1), running)
     shutdown, = exits[-1]['on_exit'](types.SimpleNamespace(returncode=0), running)
     assert shutdown.kwargs['event'].kwargs == {'reason': 'reference complete'}

@@ -136,7 +136,7 @@ def test_counts_references_missing_from_the_stamp_grid(ros_env, ros_process, tmp
     assert processes.stop(recorder, timeout=TIMEOUT) == 0
     log = log_text(tmp_path, 'recorder')
     assert f'/reference: {count - len(skip)}, /commands: {count}; ' \
-        f'lost./reference {len(skip)}, lost./commands 0, ' in log, log
+        f'lost./reference {len(skip)}, lost./commands 0)' in log, log
 
 
 def read_prefix(path):

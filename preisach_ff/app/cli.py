@@ -86,7 +86,8 @@ def _analyze(args):
         print(line)
     print(f'results in {out_dir}')
     if args.strict and not replay.complete:
-        print(f'preisach-ff analyze: {replay.pairing.missing} samples missing (--strict)',
+        print(f'preisach-ff analyze: {replay.pairing.missing} samples missing'
+              f'{", recording truncated" if replay.recording.truncated else ""} (--strict)',
               file=sys.stderr)
         return 1
     return 0

@@ -1,28 +1,25 @@
 """
 ``preisach-ff demo``: the closed loop as ROS 2 processes on a private localhost domain.
 
-The plant simulator, the compensator and the MCAP recorder (writing
-``<out>/demo.mcap``) run as separate processes (logs in ``<out>/logs``), all in
-the isolated environment of :func:`~preisach_ff.app.processes.ros_environment`
-(a private ``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``); so
-does the monitor (:mod:`preisach_ff.app.monitor`), the one ROS participant the
-demo adds.  This process joins no domain and leaves its own environment alone.
-Once the monitor reports every publisher matched, the reference generator
-publishes its ``N = round(duration * rate) + 1`` samples (the parameters say how
-many) and exits; the monitor counts the outputs until all ``N`` arrived (or
-none for a second), the nodes are stopped with SIGINT, the recorder finalizes
-its file, and the recording is analyzed as ``preisach-ff analyze --strict``
-does: paired by stamp, every missing reference, command and output counted.
-``<out>/metrics.json`` and the figures are those ``preisach-ff simulate``
-writes for the offline loop, plus the counts.
+Two processes, each in the isolated environment of
+:func:`~preisach_ff.app.processes.ros_environment` (a private ``ROS_DOMAIN_ID``,
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; logs in ``<out>/logs``): the
+compensator under test, and the test bench (:mod:`preisach_ff.ros.test_bench`:
+reference generator, plant simulator and the MCAP recorder writing
+``<out>/demo.mcap``, composed in one process).  This process joins no domain and
+leaves its own environment alone.  Once every subscription is matched the bench
+publishes the ``N = round(duration * rate) + 1`` reference samples, waits for the
+``N`` outputs to be recorded, finalizes the recording and exits; the compensator
+is stopped with SIGINT, and the recording is analyzed as ``preisach-ff analyze
+--strict`` does: paired by stamp, every missing reference, command and output
+counted.  ``<out>/metrics.json`` and the figures are those ``preisach-ff
+simulate`` writes for the offline loop, plus the counts.
 
-Exit status: 0 on success, 1 when a node died, a wait timed out or any sample
+Exit status: 0 on success, 1 when a process died, a wait timed out or any sample
 is missing (with the counts), 2 for a bad parameters file.
 """
 
 import os
-import selectors
-import subprocess
 import sys
 import time
 
@@ -36,10 +33,8 @@ __all__ = ['add_arguments', 'run', 'DemoError', 'ClosedLoop']
 
 #: Seconds to wait for nodes to come up and subscriptions to match.
 GRAPH_TIMEOUT_S = 60.0
-#: Seconds without a new output that end the drain after the run, and its bound.
-DRAIN_QUIET_S, DRAIN_TIMEOUT_S = 1.0, 30.0
-#: Order in which the loop's nodes are stopped (the recorder last: it drains).
-STOP_ORDER = ('reference_generator', 'compensator', 'plant_simulator', 'recorder')
+#: Order in which the loop's processes are stopped (the bench last: its recorder drains).
+STOP_ORDER = ('compensator', 'test_bench')
 
 
 class DemoError(RuntimeError):
@@ -75,7 +70,7 @@ def _log_tail(path, lines=5):
 
 class ClosedLoop:
     """
-    The loop's processes: plant, compensator, recorder, monitor, reference generator.
+    The loop's processes: the compensator and the test bench.
 
     Parameters
     ----------
@@ -109,107 +104,60 @@ class ClosedLoop:
         self.domain = processes.pick_domain_id() if domain_id is None else int(domain_id)
         self.env = processes.ros_environment(self.domain, os.path.join(out_dir, 'ros_home'))
         self.procs, self.exit_codes = {}, {}
-        self.monitor = None
-        self.monitor_outputs = None
         self.wall_time_s = None
 
-    def _start(self, name, argv):
-        log = os.path.join(self.logs, f'{name}.log')
-        self.procs[name] = (processes.start(argv, self.env, log), log)
-        return self.procs[name][0]
-
-    def _node(self, name, module, **values):
+    def _start(self, name, module, sections):
+        """Start ``python -m preisach_ff.ros.<module>`` with the config and ``sections``."""
         files = [self.config_path]
-        values = {**self.overrides.get(name, {}), **values}
-        if values:
+        if sections:
             # A later parameters file wins for the node (a global -p would not).
             files.append(os.path.join(self.logs, f'{name}.overrides.yaml'))
             with open(files[-1], 'w') as f:
-                schema.dump_file({name: {'ros__parameters': values}}, f)
-        return self._start(name, [
-            sys.executable, '-m', f'preisach_ff.ros.{module}', '--ros-args',
-            *[arg for path in files for arg in ('--params-file', path)]])
+                schema.dump_file({node: {'ros__parameters': values}
+                                  for node, values in sections.items()}, f)
+        log = os.path.join(self.logs, f'{name}.log')
+        self.procs[name] = (processes.start(
+            [sys.executable, '-m', f'preisach_ff.ros.{module}', '--ros-args',
+             *[arg for path in files for arg in ('--params-file', path)]],
+            self.env, log), log)
+        return self.procs[name][0]
 
-    def _check_alive(self):
-        for name, (proc, log) in self.procs.items():
-            if name != 'reference_generator' and proc.poll() is not None:
-                raise DemoError(f'{name} exited with status {proc.returncode}:\n'
-                                f'{_log_tail(log)}')
-
-    def _monitor_line(self, timeout):
-        """Return the monitor's next stdout line, checking the nodes meanwhile."""
-        selector = selectors.DefaultSelector()
-        selector.register(self.monitor.stdout, selectors.EVENT_READ)
-        end = time.monotonic() + timeout
-        try:
-            while time.monotonic() < end:
-                self._check_alive()
-                if selector.select(timeout=0.2):
-                    line = self.monitor.stdout.readline()
-                    if not line:
-                        raise DemoError(f'the monitor exited ({self.monitor.wait()}):\n'
-                                        f'{_log_tail(self.monitor.stderr_log)}')
-                    return line.strip()
-        finally:
-            selector.close()
-        raise DemoError(f'the monitor did not answer within {timeout:g} s; logs in '
-                        f'{self.logs}')
+    def _check_alive(self, name):
+        proc, log = self.procs[name]
+        if proc.poll() is not None:
+            raise DemoError(f'{name} exited with status {proc.returncode}:\n{_log_tail(log)}')
 
     def start(self):
-        """Start plant, compensator, recorder and the monitor; wait until all is matched."""
-        self._node('plant_simulator', 'plant_simulator_node')
-        self._node('compensator', 'compensator_node')
-        self._start('recorder', [
-            sys.executable, '-m', 'preisach_ff.ros.recorder_node', '--ros-args',
-            '-p', f'output:={self.recording}', '-p', f'experiment:={self.config_path}'])
-        stderr_log = os.path.join(self.logs, 'monitor.log')
-        with open(stderr_log, 'wb') as err:
-            self.monitor = subprocess.Popen(
-                [sys.executable, '-m', 'preisach_ff.app.monitor',
-                 '--expect', str(self.expected), '--quiet', str(DRAIN_QUIET_S),
-                 '--timeout', str(GRAPH_TIMEOUT_S),
-                 '--wait', '/compensator', '/commands', '2',            # plant, recorder
-                 '--wait', '/compensator', '/compensator/state', '1',   # recorder
-                 '--wait', '/plant_simulator', '/output', '2'],         # recorder, monitor
-                env=self.env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err,
-                text=True, start_new_session=True)
-        self.monitor.stderr_log = stderr_log
-        if self._monitor_line(GRAPH_TIMEOUT_S + 10.0) != 'ready':
-            raise DemoError(f'unexpected monitor output; see {stderr_log}')
+        """Start the compensator, then the test bench (it waits until all is matched)."""
+        self._start('compensator', 'compensator_node',
+                    {k: v for k, v in self.overrides.items() if k == 'compensator'})
+        bench = {node: dict(self.overrides.get(node, {}))
+                 for node in ('reference_generator', 'plant_simulator')}
+        bench['reference_generator']['min_subscribers'] = 2   # compensator and recorder
+        bench['recorder'] = {'output': self.recording, 'experiment': self.config_path}
+        self._start('test_bench', 'test_bench', bench)
 
-    def run_reference(self, poll=None):
-        """Run the reference generator to its end; ``poll()`` is called about every 0.2 s."""
+    def run(self, poll=None):
+        """Wait until the bench ends the run; ``poll()`` is called about every 0.2 s."""
         started = time.monotonic()
-        generator = self._node('reference_generator', 'reference_generator_node',
-                               min_subscribers=2)   # the compensator and the recorder
-        timeout = self.reference['start_delay'] + 3.0 * self.reference['duration'] + 90.0
-        end = started + timeout
-        while generator.poll() is None:
-            if time.monotonic() > end:
-                raise DemoError(f'the reference generator did not finish within {timeout:g} s')
-            self._check_alive()
+        bench = self.procs['test_bench'][0]
+        timeout = GRAPH_TIMEOUT_S + self.reference['start_delay'] \
+            + 3.0 * self.reference['duration'] + 90.0
+        while bench.poll() is None:
+            if time.monotonic() - started > timeout:
+                raise DemoError(f'the test bench did not finish within {timeout:g} s; logs '
+                                f'in {self.logs}')
+            self._check_alive('compensator')
             if poll is not None:
                 poll()
             time.sleep(0.2)
         self.wall_time_s = time.monotonic() - started
-        if generator.returncode != 0:
-            raise DemoError(f'reference_generator exited with status {generator.returncode}:\n'
-                            f'{_log_tail(self.procs["reference_generator"][1])}')
-        try:
-            self.monitor.stdin.close()      # the monitor stops once the outputs stop
-        except BrokenPipeError:             # it already counted every output and exited
-            pass
-        line = self._monitor_line(DRAIN_TIMEOUT_S)
-        self.monitor_outputs = int(line.split()[1]) if line.startswith('outputs ') else None
-        try:
-            self.monitor.wait(timeout=DRAIN_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            pass                            # stop() interrupts it
+        self.exit_codes['test_bench'] = bench.returncode
+        if bench.returncode:
+            self._check_alive('test_bench')
 
     def stop(self):
         """Stop every process with SIGINT (in :data:`STOP_ORDER`); return the exit codes."""
-        if self.monitor is not None:
-            processes.stop(self.monitor)
         for name in STOP_ORDER:
             if name in self.procs:
                 self.exit_codes[name] = processes.stop(self.procs[name][0])
@@ -240,14 +188,9 @@ def run(args):
     try:
         with loop:
             loop.start()
-            loop.run_reference()
+            loop.run()
     except DemoError as err:
         print(f'preisach-ff demo: {err}', file=sys.stderr)
-        return 1
-    if loop.exit_codes.get('recorder') != 0:
-        print(f'preisach-ff demo: the recorder exited with status '
-              f'{loop.exit_codes.get("recorder")}; see {loop.procs["recorder"][1]}',
-              file=sys.stderr)
         return 1
     status = report(loop, checked.config)
     print(f'demo wall time {time.monotonic() - started:.1f} s; results in {out_dir}')
@@ -265,14 +208,13 @@ def report(loop, config_path):
     extra = {'wall_time_s': loop.wall_time_s, 'reference_samples': loop.expected,
              **{f'{role}_messages': counts.get(topic.recorded, 0)
                 for role, topic in TOPICS.items()},
-             'monitor_outputs': loop.monitor_outputs, 'domain_id': loop.domain,
+             'domain_id': loop.domain,
              'exit_codes': loop.exit_codes, 'recording_path': loop.recording,
              **replay.report()}
     results = write_results(loop.out_dir, replay.run, config_path, extra=extra)
     print(f'{"topic":22s} {"recorded":>9s}')
     for topic in sorted(counts):
         print(f'{topic:22s} {counts[topic]:9d}')
-    print(f'{"output (monitor)":22s} {loop.monitor_outputs!s:>9s}')
     print_summary(results)
     for line in replay.describe():
         print(line)
@@ -281,6 +223,10 @@ def report(loop, config_path):
     p = replay.pairing
     lost_references = loop.expected - p.references
     missing = lost_references + p.missing_commands + p.missing_outputs
+    if replay.recording.truncated:
+        print(f'preisach-ff demo: the recording is truncated: {replay.recording.truncated}',
+              file=sys.stderr)
+        return 1
     if missing:
         print(f'preisach-ff demo: {missing} of {loop.expected} samples missing (references '
               f'{lost_references}, commands {p.missing_commands}, outputs '

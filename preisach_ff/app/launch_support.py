@@ -14,10 +14,13 @@ from dataclasses import dataclass
 from ..experiment import build, schema
 
 __all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
-           'check_closed_loop', 'node_exit', 'exit_handler', 'GENERATOR']
+           'check_closed_loop', 'bench_parameters', 'node_exit', 'exit_handler', 'GENERATOR',
+           'BENCH']
 
 #: The node whose exit with status 0 completes a closed-loop launch.
 GENERATOR = 'reference_generator'
+#: The test bench executable (generator, plant, recorder in one process).
+BENCH = 'test_bench'
 
 
 class LaunchError(RuntimeError):
@@ -135,13 +138,34 @@ def check_closed_loop(config, record='true', output='.'):
     return Checked(config, params, record, check_output(output) if record else '')
 
 
+def bench_parameters(checked):
+    """
+    Return the parameters files of the test bench of a closed-loop launch.
+
+    The config, then a file (in the system's temporary directory) of the bench
+    nodes' own sections: the recorder's ``output`` and ``experiment``, and the
+    generator's ``min_subscribers`` (the compensator, and the recorder if any).
+    Node sections, not a launch dict: a dict is a ``/**`` entry, which every node
+    of the bench would get and the config's sections would beat.
+    """
+    import tempfile
+    sections = {GENERATOR: {'min_subscribers': 2 if checked.record else 1}}
+    if checked.record:
+        sections['recorder'] = {'output': checked.output, 'experiment': checked.config}
+    with tempfile.NamedTemporaryFile('w', prefix='closed_loop_bench_', suffix='.yaml',
+                                     delete=False) as f:
+        schema.dump_file({node: {'ros__parameters': values}
+                          for node, values in sections.items()}, f)
+    return [checked.config, f.name]
+
+
 def node_exit(name, returncode, shutting_down):
     """
     Judge a node's exit during a closed-loop launch; return the shutdown reason or None.
 
-    The reference generator's exit with status 0 completes the run (the reason
-    ``reference complete``); any node's exit with status 0 during the shutdown
-    is the expected one (None).
+    The reference generator's (or the test bench's) exit with status 0 completes
+    the run (the reason ``reference complete``); any node's exit with status 0
+    during the shutdown is the expected one (None).
 
     Raises
     ------
@@ -154,7 +178,7 @@ def node_exit(name, returncode, shutting_down):
         raise LaunchError(f'{name} exited with status {returncode}')
     if shutting_down:
         return None
-    if name == GENERATOR:
+    if name in (GENERATOR, BENCH):
         return 'reference complete'
     raise LaunchError(f'{name} exited before the reference was complete')
 

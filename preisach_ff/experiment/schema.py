@@ -217,6 +217,10 @@ SCHEMAS = {
               'the missing commands as lost', 0.0, 3600.0, read_only=True),
         Param('command_timeout', 'double', 0.1, 'a longer step between command stamps is a '
               'pause of the stream, not a loss (s)', 1e-6, 3600.0, read_only=True),
+        Param('command_reliability', 'string', 'reliable', 'QoS reliability of the '
+              'commands subscription', choices=('reliable', 'best_effort'), read_only=True),
+        Param('command_depth', 'integer', 1000, 'QoS keep-last depth of the commands '
+              'subscription', 1, 100000, read_only=True),
     ) + _state_params('plant_simulator'),
     'reference_generator': (_CHANNELS,) + (
         Param('signal', 'string', 'chirp', 'reference signal', choices=tuple(signals.KINDS),

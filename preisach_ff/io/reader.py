@@ -6,7 +6,9 @@ and one or more split ``.mcap`` files; they are read in the order
 ``metadata.yaml`` lists them (``relative_file_paths``), or by name when it lists
 none.  Only the topics asked for are decoded (with ``mcap_ros2``); every other
 topic, service events included, is skipped and reported in
-:attr:`Recording.skipped`.  Nothing here imports ``rclpy``.
+:attr:`Recording.skipped`.  A file without its summary (a recorder killed or
+stopped mid-run) is read up to its last complete message and listed in
+:attr:`Recording.truncated` instead of failing.  Nothing here imports ``rclpy``.
 """
 
 import os
@@ -29,7 +31,8 @@ class Recording:
     ``files`` are the ``.mcap`` files in reading order; ``topics`` maps each
     topic to its message type, ``counts`` to its number of messages;
     ``metadata`` maps metadata record names to their dicts; ``skipped`` lists
-    the topics a :func:`read_messages` call did not decode.
+    the topics a :func:`read_messages` call did not decode; ``truncated`` the
+    ``(file, reason)`` of each file read only up to its damage.
     """
 
     path: str
@@ -38,6 +41,7 @@ class Recording:
     counts: dict = field(default_factory=dict)
     metadata: dict = field(default_factory=dict)
     skipped: list = field(default_factory=list)
+    truncated: list = field(default_factory=list)
 
     def describe(self):
         """Return ``'topic (type): count, ...'`` for error messages."""
@@ -75,23 +79,49 @@ def recording_files(path):
     return files
 
 
-def _damaged(path, err):
-    """Return the error for a damaged file, with what a streaming reader gets out of it."""
-    from mcap.records import Channel, Message
+def _stream(path):
+    """
+    Return the complete records of a damaged file: ``(schemas, channels, metadata, messages)``.
+
+    A streaming read up to the first incomplete or corrupt record (a chunk that
+    was being written when the recorder stopped is lost); ``schemas`` and
+    ``channels`` map ids to records, ``messages`` are in file order.
+    """
+    from mcap.records import Channel, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
-    topics, counts = {}, {}
+    schemas, channels, metadata, messages = {}, {}, [], []
     try:
         with open(path, 'rb') as f:
             for record in StreamReader(f, skip_magic=False).records:
-                if isinstance(record, Channel):
-                    topics[record.id] = record.topic
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    metadata.append(record)
                 elif isinstance(record, Message):
-                    topic = topics.get(record.channel_id, '?')
-                    counts[topic] = counts.get(topic, 0) + 1
-    except Exception:   # stop at the damage; report what came before it
+                    messages.append(record)
+    except Exception:   # noqa: B902  (stop at the damage; keep what came before it)
         pass
-    read = ', '.join(f'{t}: {n}' for t, n in sorted(counts.items())) or 'no messages'
-    return RecordingError(f'{path}: recording is truncated or corrupt ({err}); read {read}')
+    return schemas, channels, metadata, messages
+
+
+def _truncated_summary(path, recording, err):
+    """Add what the complete records of a damaged file hold to ``recording``."""
+    schemas, channels, metadata, messages = _stream(path)
+    if not channels:
+        raise RecordingError(f'{path}: recording is corrupt ({err}); no complete message')
+    for channel in channels.values():
+        schema = schemas.get(channel.schema_id)
+        recording.topics[channel.topic] = schema.name if schema else ''
+        recording.counts.setdefault(channel.topic, 0)
+    for message in messages:
+        topic = channels[message.channel_id].topic
+        recording.counts[topic] += 1
+    for record in metadata:
+        recording.metadata.setdefault(record.name, dict(record.metadata))
+    recording.truncated.append((path, f'read up to its last complete message, '
+                                      f'{len(messages)} messages ({err})'))
 
 
 def _summary(path, recording):
@@ -101,7 +131,7 @@ def _summary(path, recording):
         reader = make_reader(f, validate_crcs=True)
         summary = reader.get_summary()
         if summary is None:
-            raise RecordingError(f'{path}: recording has no summary section')
+            raise ValueError('no summary section')
         counts = summary.statistics.channel_message_counts if summary.statistics else {}
         for cid, channel in summary.channels.items():
             schema = summary.schemas.get(channel.schema_id)
@@ -120,10 +150,8 @@ def open_recording(path):
             _summary(file, recording)
         except OSError as err:
             raise RecordingError(f'cannot read recording {file}: {err}') from None
-        except RecordingError:
-            raise
-        except Exception as err:   # the mcap readers raise several types on damage
-            raise _damaged(file, err) from None
+        except Exception as err:   # noqa: B902  (the mcap readers raise several types)
+            _truncated_summary(file, recording, err)
     return recording
 
 
@@ -146,7 +174,11 @@ def read_messages(path, topics):
                              f'it has {recording.describe()}')
     recording.skipped = sorted(set(recording.topics) - set(topics))
     messages = {t: [] for t in topics}
+    damaged = {path for path, _ in recording.truncated}
     for file in recording.files:
+        if file in damaged:
+            _decode_stream(file, topics, messages, DecoderFactory())
+            continue
         try:
             with open(file, 'rb') as f:
                 reader = make_reader(f, validate_crcs=True,
@@ -156,6 +188,23 @@ def read_messages(path, topics):
                     messages[channel.topic].append((message.log_time, decoded))
         except OSError as err:
             raise RecordingError(f'cannot read recording {file}: {err}') from None
-        except Exception as err:   # the mcap readers raise several types on damage
-            raise _damaged(file, err) from None
+        except Exception as err:   # noqa: B902  (the mcap readers raise several types)
+            raise RecordingError(f'{file}: recording is corrupt ({err})') from None
     return recording, messages
+
+
+def _decode_stream(path, topics, messages, factory):
+    """Decode the complete messages of ``topics`` in a damaged file into ``messages``."""
+    schemas, channels, _, records = _stream(path)
+    decoders = {}
+    found = []
+    for record in records:
+        channel = channels[record.channel_id]
+        if channel.topic not in messages:
+            continue
+        if channel.id not in decoders:
+            decoders[channel.id] = factory.decoder_for(channel.message_encoding,
+                                                       schemas.get(channel.schema_id))
+        found.append((record.log_time, channel.topic, decoders[channel.id](record.data)))
+    for log_time, topic, decoded in sorted(found, key=lambda item: item[0]):
+        messages[topic].append((log_time, decoded))

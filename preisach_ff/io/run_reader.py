@@ -48,8 +48,8 @@ class Replay:
 
     @property
     def complete(self):
-        """Return whether no sample is missing."""
-        return self.pairing.missing == 0
+        """Return whether no sample is missing and no file was truncated."""
+        return self.pairing.missing == 0 and not self.recording.truncated
 
     def describe(self):
         """Return the loss accounting as summary lines."""
@@ -62,12 +62,15 @@ class Replay:
                          'reference)')
         topics = ', '.join(f'{role} {name}' for role, name in self.topics.items())
         lines.append(f'topics: {topics}; skipped: {", ".join(self.recording.skipped) or "none"}')
+        lines += [f'TRUNCATED recording: {path} {reason}'
+                  for path, reason in self.recording.truncated]
         return lines
 
     def report(self):
         """Return the loss counts and topics for metrics.json."""
         return {**self.pairing.counts(), 'topics': dict(self.topics),
-                'skipped_topics': list(self.recording.skipped)}
+                'skipped_topics': list(self.recording.skipped),
+                'truncated': [path for path, _ in self.recording.truncated]}
 
 
 def _match(recording_topics, role):
@@ -123,7 +126,8 @@ def replay(path, topics=None, chirp=None, reference_timeout=None):
     ------
     RecordingError
         When a needed topic is missing (the message lists the topics present),
-        the file is truncated, or no sample is complete.
+        or no sample is complete.  A truncated file is read up to its last
+        complete message (``recording.truncated`` says so).
 
     """
     names = resolve_topics(open_recording(path).topics, topics)

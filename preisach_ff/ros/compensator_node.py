@@ -23,8 +23,8 @@ Topics
     order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
     One message per command.  Reliable, keep-last 1000.
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
-    ``handled``, ``rejected.<reason>``, ``lost.<reason>`` (references missing
-    from the stamp grid, or lost in the middleware), ``lost_longest_run``,
+    ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
+    from the stamp grid), ``lost_longest_run``, ``stalls``,
     ``period_ms``, ``gaps``, ``resets``, ``saturated.<channel>``, lateness
     (receive time minus stamp) p50/p99/max and compute time mean/max/p50/p99
     in ms, matched subscribers of ``commands`` and ``state`` (see
@@ -62,7 +62,13 @@ reference after a restart only sets the time base, as after a gap.
 Malformed references are dropped, counted by reason and logged (throttled):
 ``short_array`` (fewer positions than names), ``duplicate_channel``,
 ``unknown_channel``, ``missing_channel``, ``non_finite`` (NaN/Inf),
-``stamp_backwards`` (stamp not after the previous one); no command is sent.
+``stamp_backwards`` (stamp not after the previous one), ``invalid`` (the bank
+refused the sample), ``non_finite_command`` (the model diverged: nothing is sent
+that the actuator should not receive); no command is sent.
+
+Messages are taken and published as CDR bytes (:mod:`preisach_ff.io.cdr`): a
+reference with exactly the channels in order is read in place, any other is
+deserialized and checked.
 
 Parameters are those of ``schema.SCHEMAS['compensator']`` and the per-channel
 ``<channel>.<key>`` ones the parameters file gives (``config/README.md``);
@@ -77,15 +83,16 @@ import math
 import time
 
 import numpy as np
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
+from ..io import cdr
 from .health import Health
 from .runtime import wall_seconds
 from .state import StateKeeper
@@ -113,7 +120,8 @@ class CompensatorNode(Node):
         self.bank = build.build_bank(self._values)
         self.channels = list(self._values['channels'])
         self._index = {name: k for k, name in enumerate(self.channels)}
-        self._state_names = contract.state_names(self.channels)
+        self._codec = cdr.JointStateCodec(self.channels)
+        self._state_codec = cdr.JointStateCodec(contract.state_names(self.channels))
         self._timeout_ns = self._values['reference_timeout'] * 1e9
         self._first_ns = None
         self._last_ns = None
@@ -136,9 +144,7 @@ class CompensatorNode(Node):
         self._reference = self.create_subscription(
             JointState, contract.TOPICS['reference'].name, self._handle_reference,
             runtime.qos(self._values['reference_reliability'],
-                        self._values['reference_depth']),
-            event_callbacks=SubscriptionEventCallbacks(
-                message_lost=self.health.on_message_lost))
+                        self._values['reference_depth']), raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -168,15 +174,38 @@ class CompensatorNode(Node):
             return 'non_finite', f'{bad}'
         return None, refs
 
-    def _handle_reference(self, msg):
-        start = wall_seconds()
-        health = self.health
-        now_ns = contract.stamp_ns(msg.header.stamp)
-        health.stamped(now_ns, time.time_ns())
+    def _references(self, data, health):
+        """
+        Return ``(stamp_ns, r)`` of a serialized reference (``r`` in channel order), or None.
+
+        The common message (exactly the channels, in order) is read in place
+        (:class:`~preisach_ff.io.cdr.JointStateCodec`); any other is deserialized
+        and checked by :meth:`_parse`, and a rejected one is counted.
+        """
+        fast = self._codec.decode(data)
+        if fast is not None:
+            stamp, r = fast
+            health.stamped(stamp, time.time_ns())
+            if not np.isfinite(r).all():
+                health.reject('non_finite', dict(zip(self.channels, r.tolist())))
+                return None
+            return stamp, r
+        msg = deserialize_message(data, JointState)
+        stamp = contract.stamp_ns(msg.header.stamp)
+        health.stamped(stamp, time.time_ns())
         reason, refs = self._parse(msg)
         if reason is not None:
             health.reject(reason, refs)
+            return None
+        return stamp, [refs[name] for name in self.channels]
+
+    def _handle_reference(self, data):
+        start = wall_seconds()
+        health = self.health
+        parsed = self._references(data, health)
+        if parsed is None:
             return
+        now_ns, r = parsed
         if self._last_ns is not None and now_ns <= self._last_ns:
             health.reject('stamp_backwards',
                           f'stamp {now_ns * 1e-9:.9f} s not after {self._last_ns * 1e-9:.9f} s')
@@ -191,7 +220,7 @@ class CompensatorNode(Node):
         t = (now_ns - self._first_ns) * 1e-9
         compute = wall_seconds()
         try:
-            commands = self.bank.update(t, refs)
+            commands = self.bank.update_array(t, r)
         except ValueError as err:
             health.reject('invalid', str(err))
             return
@@ -200,16 +229,12 @@ class CompensatorNode(Node):
             health.reject('non_finite_command', f'{commands}')
             return
         self._last_ns = now_ns
-        self._commands.publish(Float64MultiArray(layout=MultiArrayLayout(dim=[
-            MultiArrayDimension(label=contract.command_label(now_ns), size=len(commands),
-                                stride=len(commands))]), data=commands))
+        self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank
         values = np.column_stack([bank.commands, bank.model_outputs, bank.errors]).ravel()
         for k in np.flatnonzero(bank.saturated).tolist():
             health.saturated[self.channels[k]] += 1
-        state = JointState(name=self._state_names, position=values.tolist())
-        state.header.stamp = msg.header.stamp
-        self._state.publish(state)
+        self._state.publish(self._state_codec.encode(now_ns, values))
         health.record(compute, wall_seconds() - start)
 
     # ------------------------------------------------------------------ services

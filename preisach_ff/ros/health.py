@@ -17,13 +17,14 @@ import numpy as np
 import rclpy.logging
 
 from ..experiment.contract import DIAGNOSTICS, StampGrid
-from .runtime import qos
+from .runtime import LIVENESS, qos
 
 __all__ = ['Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']
 
-#: Reasons a sample is counted as lost: missing from the stamp grid, or reported
-#: lost by the middleware (an rmw ``message_lost`` event).
-LOST_REASONS = ('stamp_step', 'middleware')
+#: Reasons a sample is counted as lost: missing from the stamp grid of its input.
+#: (No rmw ``message_lost`` events: see :mod:`preisach_ff.ros.runtime`; a sample the
+#: middleware drops is missing from the grid all the same.)
+LOST_REASONS = ('stamp_step',)
 
 #: Seconds a loss keeps the diagnostics level at WARN.
 WARN_WINDOW_S = 10.0
@@ -88,18 +89,20 @@ class Health:
     -----
     The status reports ``handled``, ``rejected`` and ``rejected.<reason>``;
     ``lost`` and ``lost.<reason>`` (:data:`LOST_REASONS`: ``stamp_step``
-    samples missing from the input's stamp grid, ``middleware`` samples the rmw
-    reported lost), ``lost_longest_run`` (consecutive missing samples) and
+    samples missing from the input's stamp grid), ``lost_longest_run``
+    (consecutive missing samples) and
     ``period_ms`` (the expected input period, 0 until learned); ``gaps``,
     ``resets``, ``saturated.<channel>`` (messages with the command at a limit);
     ``late_ms_p50``/``_p99``/``_max`` (receive time minus the input's stamp);
     ``compute_ms_mean``/``_max``/``_p50``/``_p99`` (since start, see
     :class:`Histogram`), ``handle_ms_mean``/``_max`` (whole callback);
     ``subscribers.<topic>`` (matched subscriptions of each publisher in
-    :attr:`publishers`), plus any ``extra`` values.
-    The level is WARN while a sample was lost in the last :data:`WARN_WINDOW_S`
-    seconds, or messages were rejected, a gap occurred or a channel saturated
-    since the previous report; else OK.
+    :attr:`publishers`), ``stalls`` and ``stall_max_s`` (the executor thread's,
+    :data:`~preisach_ff.ros.runtime.LIVENESS`), plus any ``extra`` values.
+    The level is ERROR after a stall since the previous report; WARN while a
+    sample was lost in the last :data:`WARN_WINDOW_S` seconds, or messages were
+    rejected, a gap occurred or a channel saturated since the previous report;
+    else OK.
 
     """
 
@@ -127,7 +130,8 @@ class Health:
         return self.grid.gaps
 
     def _snapshot(self):
-        return (sum(self.rejected.values()), self.gaps, sum(self.saturated.values()))
+        return (sum(self.rejected.values()), self.gaps, sum(self.saturated.values()),
+                LIVENESS.stalls)
 
     def reject(self, reason, detail=''):
         """Count a dropped message and log it, throttled to one line a second."""
@@ -166,12 +170,6 @@ class Health:
             f'lost {detail or count} ({reason}) [{sum(self.lost.values())} so far]',
             throttle_duration_sec=1.0)
 
-    def on_message_lost(self, event):
-        """Count an rmw ``message_lost`` event (``SubscriptionEventCallbacks``)."""
-        if event.total_count_change:
-            self.count_lost('middleware', event.total_count_change,
-                            f'{event.total_count_change} message(s) in the middleware')
-
     def record(self, compute_s, handle_s):
         """Record a handled message's compute and whole-callback times (s)."""
         self.handled += 1
@@ -200,6 +198,7 @@ class Health:
                    handle_ms_max=1e3 * self._handle_max)
         out.update((f'subscribers.{pub.topic_name}', pub.get_subscription_count())
                    for pub in self.publishers)
+        out.update(stalls=LIVENESS.stalls, stall_max_s=LIVENESS.longest_s)
         out.update(self.extra)
         return out
 
@@ -208,10 +207,12 @@ class Health:
         now = self._snapshot()
         warn = any(a > b for a, b in zip(now, self._last)) \
             or time.monotonic() - self._lost_at < WARN_WINDOW_S
+        stalled = now[-1] > self._last[-1]
         self._last = now
         values = self.values()
         status = DiagnosticStatus(
-            level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
+            level=(DiagnosticStatus.ERROR if stalled else
+                   DiagnosticStatus.WARN if warn else DiagnosticStatus.OK),
             name=f'{self.node.get_name()}: messages',
             hardware_id=self.node.get_fully_qualified_name(),
             message=(f'{values["handled"]} handled, {values["rejected"]} rejected, '

@@ -3,7 +3,8 @@ ROS 2 node ``plant_simulator``: simulated hysteretic actuators driven by command
 
 Topics
 ------
-``commands`` (in, ``std_msgs/Float64MultiArray``, reliable, keep-last 1000)
+``commands`` (in, ``std_msgs/Float64MultiArray``, ``command_reliability``
+(default reliable), keep-last ``command_depth`` (default 1000))
     One command per channel in the order of parameter ``channels``.  Each
     message steps every channel's :class:`~preisach_ff.core.plant.Plant` at the
     receive time (node clock; seconds relative to the first command received,
@@ -13,10 +14,11 @@ Topics
     ``header.stamp`` the stamp the command carries (that of the reference it
     answers, :func:`contract.command_stamp_ns`), else its receive time.
 ``/diagnostics`` (out, 1 Hz)
-    ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``),
-    ``lost.<reason>`` (commands missing from the grid of their stamps, period
-    ``command_period`` or learned, steps up to ``command_timeout``; or lost in
-    the middleware), ``gaps``, lateness, compute time (see
+    ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``,
+    ``invalid``: the plant refused the command), ``lost.stamp_step`` (commands
+    missing from the grid of their stamps, period ``command_period`` or
+    learned, steps up to ``command_timeout``), ``gaps``, ``stalls``, lateness,
+    compute time (see
     :class:`preisach_ff.ros.health.Health`).
 
 Services
@@ -30,9 +32,7 @@ downtime).  Parameters are those of ``schema.SCHEMAS['plant_simulator']``, all
 read-only; a bad value at start-up logs one error line and exits with status 2.
 """
 
-import math
-
-from rclpy.event_handler import SubscriptionEventCallbacks
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -40,6 +40,7 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract
+from ..io import cdr
 from .health import Health
 from .runtime import wall_seconds
 from .state import StateKeeper
@@ -71,13 +72,14 @@ class PlantSimulatorNode(Node):
         restored = self.state.load()
         if restored is not None:  # plant time continues through the downtime
             self._first_ns = restored.get('time_base_ns')
+        self._codec = cdr.JointStateCodec(self.channels)
         self._output = self.create_publisher(JointState, contract.TOPICS['output'].name,
                                              runtime.qos('reliable', _DEPTH))
         self.health.publishers.append(self._output)
         self._commands = self.create_subscription(
             Float64MultiArray, contract.TOPICS['commands'].name, self._handle_commands,
-            runtime.qos('reliable', _DEPTH), event_callbacks=SubscriptionEventCallbacks(
-                message_lost=self.health.on_message_lost))
+            runtime.qos(self._values['command_reliability'], self._values['command_depth']),
+            raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'simulating {self.channels}: mesh {self._values["mesh"]}, '
@@ -85,38 +87,36 @@ class PlantSimulatorNode(Node):
             f'lag {self._values["lag_time_constant"]:g} s, noise {self._values["noise_std"]:g}'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
 
-    def _handle_commands(self, msg):
+    def _handle_commands(self, data):
         start = wall_seconds()
-        now = self.get_clock().now()
-        stamp_ns = contract.command_stamp_ns(msg)
+        now_ns = self.get_clock().now().nanoseconds
+        stamp_ns, values = cdr.decode_commands(data)
         if stamp_ns is not None:
-            self.health.stamped(stamp_ns, now.nanoseconds)
-        data = msg.data
-        if len(data) != len(self.channels):
-            self.health.reject('wrong_length', f'{len(data)} values for {len(self.channels)} '
-                               'channels')
+            self.health.stamped(stamp_ns, now_ns)
+        if len(values) != len(self.channels):
+            self.health.reject('wrong_length', f'{len(values)} values for '
+                               f'{len(self.channels)} channels')
             return
-        if not all(math.isfinite(u) for u in data):
-            self.health.reject('non_finite', f'{list(data)}')
+        if not np.isfinite(values).all():
+            self.health.reject('non_finite', f'{values.tolist()}')
             return
-        now_ns = now.nanoseconds
         if self._first_ns is None:
             self._first_ns = now_ns
         t = (now_ns - self._first_ns) * 1e-9
         compute = wall_seconds()
         try:
-            outputs = self.plants.step(t, data)
+            outputs = self.plants.step(t, values)
         except ValueError as err:
             self.health.reject('invalid', str(err))
             return
         compute = wall_seconds() - compute
-        out = JointState(name=self.channels, position=outputs)
-        if stamp_ns is None:
-            out.header.stamp = now.to_msg()
-        else:
-            contract.set_stamp(out.header.stamp, stamp_ns)
-        self._output.publish(out)
+        self._output.publish(self._codec.encode(now_ns if stamp_ns is None else stamp_ns,
+                                                outputs))
         self.health.record(compute, wall_seconds() - start)
+
+    def commands_matched(self):
+        """Return the number of publishers matched to the ``commands`` subscription."""
+        return self._commands.get_publisher_count()
 
     def _on_reset(self, request, response):
         for plant in self.plants.values():

@@ -13,10 +13,12 @@ What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.experiment.contract.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``), and
-on every topic the messages the middleware reports lost.  ``/diagnostics`` (1 Hz)
-carries ``recorded.<topic>``, ``lost.<topic>`` and ``lost_middleware.<topic>``
-(WARN for 10 s after a loss); the final log line repeats them.
+them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
+``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
+``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
+thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
+subscription registers a QoS event callback (see there), and a stop that the stalled
+executor cannot reach still finalizes the file.
 
 Parameters (all read-only): ``topics`` (string array), ``output`` (file or directory,
 default ``.``: ``./run-<UTC time>.mcap``), ``chunk_size`` (bytes, >= 1024),
@@ -35,20 +37,18 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
-from std_msgs.msg import Float64MultiArray
 
-from ..experiment.contract import (command_stamp_ns, DIAGNOSTICS, METADATA_NAME, StampGrid,
-                                   TOPICS)
+from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, StampGrid, TOPICS
+from ..io.cdr import command_stamp_ns
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
 from .health import WARN_WINDOW_S
-from .runtime import help_requested, init, print_help, qos, serve, SPIN_TIMEOUT_S, StopSignals
+from .runtime import (help_requested, init, LIVENESS, print_help, qos, serve, SPIN_TIMEOUT_S,
+                      StopSignals)
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
@@ -102,8 +102,9 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
         self._warned = set()
-        self.grids, self.lost_middleware = {}, {}
+        self.grids = {}
         self._lost_at = -math.inf
+        self._stalls = 0
         try:
             self._declare_parameters()
             self._pending = {}
@@ -126,6 +127,7 @@ class RecorderNode(Node):
         except BaseException:
             self.destroy_node()
             raise
+        LIVENESS.finalizers.append(self.close)
         self.get_logger().info(f'recording to {os.path.abspath(self._recorder.path)}')
         self._timeout_ns = self.get_parameter('stamp_timeout').value * 1e9
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS,
@@ -191,12 +193,9 @@ class RecorderNode(Node):
                 self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
                 continue
             del self._pending[topic]
-            self.lost_middleware[topic] = 0
             self.create_subscription(
                 msg_type, topic, self._callback(topic),
-                subscription_qos([p.qos_profile for p in publishers]), raw=True,
-                event_callbacks=SubscriptionEventCallbacks(
-                    message_lost=lambda event, topic=topic: self._on_lost(topic, event)))
+                subscription_qos([p.qos_profile for p in publishers]), raw=True)
             self.get_logger().info(f'recording {topic} ({types[0]})')
         if not self._pending:
             self._timer.cancel()
@@ -208,11 +207,7 @@ class RecorderNode(Node):
         if topic not in STAMPED and topic != COMMANDS:
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
-
-        def stamp(data):
-            if topic == COMMANDS:
-                return command_stamp_ns(deserialize_message(data, Float64MultiArray))
-            return header_stamp_ns(data)
+        stamp = command_stamp_ns if topic == COMMANDS else header_stamp_ns
 
         def on_message(data):
             write(topic, data, now())
@@ -222,23 +217,32 @@ class RecorderNode(Node):
 
         return on_message
 
-    def _on_lost(self, topic, event):
-        self.lost_middleware[topic] += event.total_count_change
-        self._lost_at = time.monotonic()
+    def settled(self):
+        """
+        Whether every topic offered on the graph is subscribed and matched to its publishers.
+
+        A start condition of the test bench (:mod:`preisach_ff.ros.test_bench`).
+        """
+        if any(self.count_publishers(topic) for topic in self._pending):
+            return False
+        return all(sub.get_publisher_count() >= max(1, self.count_publishers(sub.topic_name))
+                   for sub in self.subscriptions)
 
     def report(self):
-        """Return ``{key: count}``: ``recorded.``, ``lost.`` and ``lost_middleware.<topic>``."""
+        """Return ``{key: count}``: ``recorded.<topic>`` and ``lost.<topic>``."""
         out = {f'recorded.{t}': n for t, n in self._recorder.counts.items()}
         out.update((f'lost.{t}', g.lost) for t, g in self.grids.items())
-        out.update((f'lost_middleware.{t}', n) for t, n in self.lost_middleware.items())
         return out
 
     def _publish_diagnostics(self):
         values = self.report()
         lost = sum(v for k, v in values.items() if k.startswith('lost'))
         warn = time.monotonic() - self._lost_at < WARN_WINDOW_S
+        stalled, self._stalls = LIVENESS.stalls > self._stalls, LIVENESS.stalls
+        values.update(stalls=LIVENESS.stalls, stall_max_s=f'{LIVENESS.longest_s:.6g}')
         msg = DiagnosticArray(status=[DiagnosticStatus(
-            level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
+            level=(DiagnosticStatus.ERROR if stalled else
+                   DiagnosticStatus.WARN if warn else DiagnosticStatus.OK),
             name='recorder: messages', hardware_id=self.get_fully_qualified_name(),
             message=f'{sum(self._recorder.counts.values())} recorded, {lost} lost',
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
@@ -275,6 +279,7 @@ def drain(executor, node):
     for _ in range(QUEUE_DEPTH * len(list(node.subscriptions)) + 1):
         before = sum(node.counts.values())
         executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        LIVENESS.beat()
         if sum(node.counts.values()) == before:
             return
 

@@ -3,8 +3,10 @@ ROS 2 node ``reference_generator``: one finite reference run on a strict time gr
 
 After ``start_delay`` seconds and once at least ``min_subscribers`` (default
 1) subscribers of ``reference`` and every one the graph shows are matched, with
-no change for :data:`STABLE_S` (after :data:`SUBSCRIBER_TIMEOUT_S` it starts
-anyway, with a warning), the node publishes
+no change for :data:`STABLE_S` -- and, in the test bench
+(:mod:`preisach_ff.ros.test_bench`), every other node of the bench matched --
+(after :data:`SUBSCRIBER_TIMEOUT_S` it starts anyway, with a warning), the node
+publishes
 ``N = round(duration * rate) + 1`` samples, ``k = 0 .. N - 1``:
 
 ``reference`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
@@ -34,10 +36,11 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+from std_msgs.msg import Float64MultiArray
 
 from . import params, runtime
 from ..experiment import build, contract
+from ..io import cdr
 
 __all__ = ['ReferenceGeneratorNode', 'main', 'SUBSCRIBER_TIMEOUT_S']
 
@@ -72,6 +75,9 @@ class ReferenceGeneratorNode(Node):
         self._waiting_logged = False
         self._counts, self._counts_since = None, self._created_ns
         self._as_command = values['publish_as'] == 'command'
+        self._codec = cdr.JointStateCodec(self.channels)
+        #: Further start condition (a callable, e.g. the test bench's other nodes matched).
+        self.ready = None
         msg_type, role = ((Float64MultiArray, 'commands') if self._as_command
                           else (JointState, 'reference'))
         self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
@@ -92,6 +98,8 @@ class ReferenceGeneratorNode(Node):
             self.get_logger().info(f'reference subscribers matched/on graph: {counts}')
             self._counts, self._counts_since = counts, now
         needed = max(self._values.get('min_subscribers', 1), counts[1])
+        if self.ready is not None and not self.ready():
+            self._counts_since = now
         return counts[0] >= needed and now - self._counts_since >= STABLE_S * 1e9
 
     def _wait(self):
@@ -128,18 +136,11 @@ class ReferenceGeneratorNode(Node):
     def _publish_due(self):
         elapsed_ns = self._steady.now().nanoseconds - self._start_ns
         due = min(self.total, int(elapsed_ns * self.rate // 1e9) + 1)
-        names, n = self.channels, len(self.channels)
+        n = len(self.channels)
+        encode = cdr.encode_commands if self._as_command else self._codec.encode
         while self.published < due:
             k = self.published
-            value = [float(self.signal(k / self.rate))] * n
-            if self._as_command:
-                msg = Float64MultiArray(data=value, layout=MultiArrayLayout(dim=[
-                    MultiArrayDimension(label=contract.command_label(self.stamp_ns(k)),
-                                        size=n, stride=n)]))
-            else:
-                msg = JointState(name=names, position=value)
-                contract.set_stamp(msg.header.stamp, self.stamp_ns(k))
-            self._pub.publish(msg)
+            self._pub.publish(encode(self.stamp_ns(k), [float(self.signal(k / self.rate))] * n))
             self.published += 1
         if self.published >= self.total and not self.finished.done():
             self._finish()

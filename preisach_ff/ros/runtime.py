@@ -9,8 +9,17 @@ published), the spin loop returns, the node finalizes in ``destroy_node``
 (state file, recording), and rclpy shuts down.  Callbacks run on rclpy's
 ``EventsExecutor``, which dispatches a message about ten times cheaper than the
 ``SingleThreadedExecutor`` (that rebuilds its wait set for every message).
+No subscription registers a QoS event callback (``message_lost``): with the
+``EventsExecutor``, the pinned ``rmw_fastrtps_cpp`` 8.4.3 can deadlock between
+a lost sample and the executor taking the event (ros2/rmw_fastrtps#890), so
+losses are counted from the stamps alone.  :data:`LIVENESS` watches the
+executor thread from a second thread: a spin that does not come back within
+:data:`STALL_S` is logged as an error and counted in ``/diagnostics``; a stop
+that the spin does not reach within :data:`STOP_GRACE_S` finalizes the nodes'
+files from that thread and ends the process (status 1) instead of hanging.
 """
 
+import os
 import signal
 import sys
 import threading
@@ -26,15 +35,21 @@ from rclpy.signals import SignalHandlerOptions
 
 from ..experiment import schema
 
-__all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'StopSignals', 'init', 'create_node',
-           'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
-           'wall_seconds']
+__all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'StopSignals',
+           'Liveness', 'LIVENESS', 'init', 'create_node', 'help_requested', 'print_help',
+           'spin', 'serve', 'run_node', 'qos', 'warm_up', 'wall_seconds']
 
 #: Exit status of a node whose parameters are invalid.
 EXIT_BAD_PARAMETER = 2
 
 #: Longest wait of one executor call (s): how soon a signal is seen while idle.
 SPIN_TIMEOUT_S = 0.1
+
+#: A spin call that has not returned for this long (s) is a stall of the executor thread.
+STALL_S = 1.0
+
+#: Longest time (s) a requested stop may wait for the spin loop before the process ends.
+STOP_GRACE_S = 5.0
 
 
 class StopSignals:
@@ -69,6 +84,68 @@ class StopSignals:
         """
         for sig in self.SIGNALS:
             signal.signal(sig, signal.SIG_IGN)
+
+
+class Liveness:
+    """
+    The executor thread's heartbeat, watched from a daemon thread.
+
+    :func:`spin` calls :meth:`beat` after every executor call (at least every
+    :data:`SPIN_TIMEOUT_S` while idle), so a heartbeat older than
+    :data:`STALL_S` means a callback or the middleware holds the thread: it is
+    logged as an error once per stall, counted in :attr:`stalls`, and its
+    length kept in :attr:`longest_s` (both in every node's ``/diagnostics``).
+    Once a stop was requested, a spin loop still stuck after
+    :data:`STOP_GRACE_S` runs the :attr:`finalizers` (the recorder closes its
+    file) from the watch thread and ends the process with status 1.
+    """
+
+    def __init__(self):
+        self.stalls, self.longest_s = 0, 0.0
+        self.finalizers = []
+        self._beat = time.monotonic()
+        self._thread = None
+        self._logger = None
+
+    def beat(self):
+        """Record that the executor thread is alive."""
+        self._beat = time.monotonic()
+
+    def start(self, logger, stop):
+        """Start watching (once per process); ``stop`` is the process's stop event."""
+        self._logger, self._beat = logger, time.monotonic()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._watch, args=(stop,), daemon=True,
+                                            name='liveness')
+            self._thread.start()
+
+    def _watch(self, stop):
+        stalled, stop_seen = False, None
+        while True:
+            time.sleep(STALL_S / 4)
+            late = time.monotonic() - self._beat
+            if late > STALL_S:
+                if not stalled:
+                    self.stalls += 1
+                    self._logger.error(f'executor stalled: no spin for {late:.1f} s '
+                                       f'[{self.stalls} stall(s) so far]')
+                stalled = True
+                self.longest_s = max(self.longest_s, late)
+            elif stalled:
+                stalled = False
+                self._logger.warning(f'executor resumed after {self.longest_s:.1f} s')
+            if stop.is_set():
+                stop_seen = stop_seen or time.monotonic()
+                if time.monotonic() - stop_seen > STOP_GRACE_S and late > STOP_GRACE_S:
+                    self._logger.error('stop requested but the executor is stuck: '
+                                       'finalizing and exiting')
+                    for finalize in self.finalizers:
+                        finalize()
+                    os._exit(1)
+
+
+#: The liveness watch of this process (one executor thread per process).
+LIVENESS = Liveness()
 
 
 def init(args, name):
@@ -134,8 +211,10 @@ def spin(executor, stop, done=None):
     One call waits at most :data:`SPIN_TIMEOUT_S`, so that a signal (which only
     sets ``stop``) is seen while idle; every callback started runs to its end.
     """
+    beat = LIVENESS.beat
     while not stop.is_set() and rclpy.ok() and not (done is not None and done()):
         executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        beat()
 
 
 def run_node(node_class, args=None, until_done=False):
@@ -165,17 +244,22 @@ def run_node(node_class, args=None, until_done=False):
     return 0
 
 
-def serve(node, signals, done=None, before_stop=None):
+def serve(nodes, signals, done=None, before_stop=None):
     """
-    Spin ``node`` on an ``EventsExecutor`` until a signal, shutdown or ``done()``; stop it.
+    Spin ``nodes`` on one ``EventsExecutor`` until a signal, shutdown or ``done()``; stop.
 
-    ``before_stop(executor)`` runs once the spin ends (e.g. the recorder drains
-    its queues); then ``destroy_node`` (where a node finalizes its files), rclpy
-    shuts down, and further signals are ignored (a late second SIGINT must not
-    kill the interpreter while it finalizes).
+    ``nodes`` is a node or a list of nodes sharing the process (composition),
+    watched by :data:`LIVENESS`.  ``before_stop(executor)`` runs once the spin
+    ends (e.g. the recorder drains its queues); then ``destroy_node`` of each
+    (where a node finalizes its files), rclpy shuts down, and further signals
+    are ignored (a late second SIGINT must not kill the interpreter while it
+    finalizes).
     """
+    nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
     executor = EventsExecutor()
-    executor.add_node(node)
+    for node in nodes:
+        executor.add_node(node)
+    LIVENESS.start(nodes[0].get_logger(), signals.stop)
     try:
         spin(executor, signals.stop, done)
         if before_stop is not None:
@@ -184,9 +268,10 @@ def serve(node, signals, done=None, before_stop=None):
         pass
     finally:
         if signals.received:
-            node.get_logger().info(f'stopping on {signals.received[0]}')
-        executor.remove_node(node)
-        node.destroy_node()
+            nodes[0].get_logger().info(f'stopping on {signals.received[0]}')
+        for node in nodes:
+            executor.remove_node(node)
+            node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown()
         signals.ignore()

@@ -1,0 +1,229 @@
+"""
+The run's messages as CDR bytes, without building ROS message objects.
+
+A node at 1 kHz spends most of its time turning Python message objects into
+bytes and back; the loop's messages have a fixed shape, so they are encoded
+and decoded here directly (XCDR1 little endian, as rmw_fastrtps serializes;
+``rclpy`` publishes and takes such ``bytes`` as they are).  Two types:
+
+``sensor_msgs/JointState`` (references, the compensator's state, outputs)
+    :class:`JointStateCodec` for a fixed list of names: the bytes up to the
+    positions are a template, so encoding is one ``struct.pack`` and decoding
+    of a message with exactly these names (in this order, empty ``frame_id``
+    or not) is a comparison and a ``numpy.frombuffer``.  Any other message
+    decodes to None: the caller deserializes it the general way and says why
+    it is refused.
+``std_msgs/Float64MultiArray`` (commands)
+    :func:`encode_commands` writes the one-dimension layout whose label is the
+    reference stamp (:func:`~preisach_ff.experiment.contract.command_label`);
+    :func:`decode_commands` reads any layout.
+
+Nothing here imports ``rclpy``; ``test/test_cdr.py`` checks every byte
+against ``rclpy.serialization``.
+"""
+
+import struct
+
+import numpy as np
+
+from ..experiment.contract import command_label, label_stamp_ns
+
+__all__ = ['CdrError', 'JointStateCodec', 'encode_commands', 'decode_commands',
+           'command_stamp_ns']
+
+#: Encapsulation header of little-endian plain CDR (``CDR_LE``).
+ENCAPSULATION = b'\x00\x01\x00\x00'
+_HEAD = len(ENCAPSULATION)
+
+
+class CdrError(ValueError):
+    """Bytes that are not a well-formed message of the expected type."""
+
+
+def _pad(offset, alignment):
+    """Return the padding that aligns body ``offset`` (after the header) to ``alignment``."""
+    return -offset % alignment
+
+
+class _Writer:
+    """Append CDR fields to a body (alignment relative to the body start)."""
+
+    def __init__(self):
+        self.parts, self.mask, self.size = [], [], 0
+
+    def _append(self, data, pad=0):
+        self.parts.append(b'\x00' * pad + data)
+        self.mask.append(b'\x00' * pad + b'\xff' * len(data))   # padding may be any byte
+        self.size += pad + len(data)
+
+    def uint32(self, value):
+        self._append(struct.pack('<I', value), _pad(self.size, 4))
+
+    def string(self, text):
+        raw = text.encode() + b'\x00'
+        self.uint32(len(raw))
+        self._append(raw)
+
+    def align(self, alignment):
+        self._append(b'', _pad(self.size, alignment))
+
+    def bytes(self):
+        return ENCAPSULATION + b''.join(self.parts)
+
+
+class _Reader:
+    """Read CDR fields of a little-endian body; :class:`CdrError` when it runs short."""
+
+    def __init__(self, data):
+        if len(data) < _HEAD or data[1] != 1:
+            raise CdrError('not little-endian CDR')
+        self.data, self.pos = data, _HEAD
+
+    def _get(self, alignment, fmt):
+        self.pos += _pad(self.pos - _HEAD, alignment)
+        try:
+            values = struct.unpack_from('<' + fmt, self.data, self.pos)
+        except struct.error:
+            raise CdrError('message ends early') from None
+        self.pos += struct.calcsize('<' + fmt)
+        return values
+
+    def uint32(self):
+        return self._get(4, 'I')[0]
+
+    def string(self):
+        size = self.uint32()
+        end = self.pos + size
+        if size < 1 or end > len(self.data):
+            raise CdrError('bad string length')
+        text = bytes(self.data[self.pos:end - 1]).decode(errors='replace')
+        self.pos = end
+        return text
+
+    def float64s(self):
+        count = self.uint32()
+        if count:
+            self.pos += _pad(self.pos - _HEAD, 8)
+        end = self.pos + 8 * count
+        if end > len(self.data):
+            raise CdrError('float64 sequence ends early')
+        values = np.frombuffer(self.data, '<f8', count, self.pos)
+        self.pos = end
+        return values
+
+
+class JointStateCodec:
+    """
+    ``sensor_msgs/JointState`` with fixed ``names``: stamp and positions in, bytes out.
+
+    Encoded messages have an empty ``frame_id``, velocity and effort.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The ``name[]`` of every message (e.g. the channels).
+
+    """
+
+    def __init__(self, names):
+        self.names = list(names)
+        n = len(self.names)
+        w = _Writer()
+        w.uint32(0)                    # stamp.sec, stamp.nanosec: patched per message
+        w.uint32(0)
+        w.string('')
+        w.uint32(n)
+        for name in self.names:
+            w.string(name)
+        w.uint32(n)                    # position count
+        if n:
+            w.align(8)
+        body = b''.join(w.parts)[8:]   # from the end of the stamp to the first position
+        self._prefix = body
+        self._positions_at = _HEAD + 8 + len(body)
+        #: The (start, bytes) runs of ``body`` that are not padding, as offsets in a message.
+        self._runs = _runs(body, b''.join(w.mask)[8:], _HEAD + 8)
+        self._format = f'<4siI{len(body)}s{n}dII'
+
+    def encode(self, stamp_ns, positions):
+        """Return the message stamped ``stamp_ns`` (int ns) with ``positions`` as bytes."""
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        return struct.pack(self._format, ENCAPSULATION, sec, nanosec, self._prefix,
+                           *positions, 0, 0)
+
+    def decode(self, data):
+        """
+        Return ``(stamp_ns, positions)`` of a message with exactly these names, else None.
+
+        ``positions`` is a read-only float array of one value per name.  None
+        for any other message (other names or order, a ``frame_id``, fewer
+        positions than names): decode it the general way to say why.
+        """
+        n, at = len(self.names), self._positions_at
+        if len(data) < at + 8 * n or data[:4] != ENCAPSULATION:
+            return None
+        for start, run in self._runs:
+            if data[start:start + len(run)] != run:
+                return None
+        sec, nanosec = struct.unpack_from('<iI', data, _HEAD)
+        return sec * 1_000_000_000 + nanosec, np.frombuffer(data, '<f8', n, at)
+
+
+def _runs(body, mask, offset):
+    """Return the ``(offset + start, bytes)`` runs of ``body`` where ``mask`` is not 0."""
+    runs, start = [], None
+    for k, m in enumerate(mask + b'\x00'):
+        if m and start is None:
+            start = k
+        elif not m and start is not None:
+            runs.append((offset + start, body[start:k]))
+            start = None
+    return runs
+
+
+def encode_commands(stamp_ns, values):
+    """
+    Return a ``std_msgs/Float64MultiArray`` command answering reference ``stamp_ns``.
+
+    One ``layout.dim``: label :func:`~preisach_ff.experiment.contract.command_label`,
+    size and stride the number of values; ``data_offset`` 0.
+    """
+    n = len(values)
+    w = _Writer()
+    w.uint32(1)
+    w.string(command_label(stamp_ns))
+    w.uint32(n)
+    w.uint32(n)
+    w.uint32(0)                       # data_offset
+    w.uint32(n)
+    if n:
+        w.align(8)
+    return w.bytes() + struct.pack(f'<{n}d', *values)
+
+
+def decode_commands(data):
+    """
+    Return ``(stamp_ns, values)`` of a ``std_msgs/Float64MultiArray`` in CDR bytes.
+
+    ``stamp_ns`` is that of the first layout label made by ``command_label`` (None
+    without one); ``values`` a read-only float array.  Raises :class:`CdrError`
+    for bytes that are not such a message.
+    """
+    r = _Reader(data)
+    stamp = None
+    for _ in range(r.uint32()):
+        label = r.string()
+        r.uint32()
+        r.uint32()
+        if stamp is None:
+            stamp = label_stamp_ns(label)
+    r.uint32()                        # data_offset
+    return stamp, r.float64s()
+
+
+def command_stamp_ns(data):
+    """Return the reference stamp a command in CDR bytes answers, or None (also if malformed)."""
+    try:
+        return decode_commands(data)[0]
+    except CdrError:
+        return None

@@ -1,0 +1,151 @@
+"""
+ROS 2 executable ``test_bench``: the compensator's test equipment in one process.
+
+The reference generator, the plant simulator and the recorder -- everything
+around the compensator under test -- run as their three nodes on one
+``EventsExecutor`` in one process (ordinary ROS 2 composition).  That costs a
+fraction of three processes: one interpreter, one DDS participant, in-process
+delivery among the three.  Each node reads its own section of the parameters
+files (``reference_generator``, ``plant_simulator``, ``recorder``, and ``/**``)
+exactly as its separate executable does, and keeps its topics, services and
+``/diagnostics``; the executables stay for those who want them apart.
+
+Options (before ``--ros-args``): ``--no-plant`` (a real actuator answers the
+commands), ``--no-recorder``.
+
+Start: besides its own conditions, the generator waits until the plant's
+``commands`` subscription and every topic the recorder finds on the graph are
+matched to their publishers (so the compensator is past its start-up, its
+kernels compiled, before the first sample).  End: once the run is complete and
+its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- the recorder
+drains its queues and finalizes the file, and the process exits with status 0.
+SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2, an
+output the recorder cannot write with 1.
+"""
+
+import argparse
+import sys
+import time
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.logging import get_logger
+from rclpy.utilities import remove_ros_args
+
+from . import runtime
+from ..experiment import contract, schema
+from .plant_simulator_node import PlantSimulatorNode
+from .recorder_node import drain, RecorderNode
+from .reference_generator_node import ReferenceGeneratorNode
+
+__all__ = ['Bench', 'main', 'QUIET_S']
+
+#: Seconds without a new output, after the run, that end the bench.
+QUIET_S = 1.0
+
+NAME = 'test_bench'
+
+
+class Bench:
+    """
+    The bench's start condition and end of run over its nodes.
+
+    Parameters
+    ----------
+    generator : ReferenceGeneratorNode
+        Publishes the run; its ``ready`` hook is set to :meth:`ready`.
+    plant : PlantSimulatorNode or None
+        Answers the commands.
+    recorder : RecorderNode or None
+        Records the run.
+
+    """
+
+    def __init__(self, generator, plant=None, recorder=None):
+        self.generator, self.plant, self.recorder = generator, plant, recorder
+        generator.ready = self.ready
+        self._outputs, self._since = -1, None
+
+    def ready(self):
+        """Whether the plant's commands and every recorder topic are matched."""
+        plant, recorder = self.plant, self.recorder
+        if plant is not None and plant.commands_matched() < 1:
+            return False
+        return recorder is None or recorder.settled()
+
+    def outputs(self):
+        """Return the outputs of the run so far (recorded, else published by the plant)."""
+        if self.recorder is not None:
+            return self.recorder.counts.get(contract.TOPICS['output'].recorded, 0)
+        return self.plant.health.handled if self.plant is not None else 0
+
+    def done(self):
+        """Whether the run is complete: every output in, or none for :data:`QUIET_S`."""
+        if not self.generator.finished.done():
+            return False
+        if self.plant is None and self.recorder is None:
+            return True
+        outputs, now = self.outputs(), time.monotonic()
+        if outputs != self._outputs:
+            self._outputs, self._since = outputs, now
+        return outputs >= self.generator.total or now - self._since > QUIET_S
+
+
+def _parser():
+    parser = argparse.ArgumentParser(
+        prog='ros2 run preisach_ff test_bench',
+        usage='%(prog)s [--no-plant] [--no-recorder] [--ros-args --params-file FILE ...]',
+        description=__doc__.strip().split('\n\n')[0])
+    parser.add_argument('--no-plant', action='store_true',
+                        help='no plant simulator (a real actuator answers the commands)')
+    parser.add_argument('--no-recorder', action='store_true', help='no recorder')
+    return parser
+
+
+def _create(node_class):
+    """Construct one of the bench's nodes; None (after one error line) if it cannot start."""
+    if node_class is not RecorderNode:
+        return runtime.create_node(node_class)
+    try:
+        return node_class()
+    except (OSError, ValueError, ParameterException) as err:
+        get_logger('recorder').error(f'cannot start: {err}')
+        return None
+
+
+def main(args=None):
+    """Run the test bench (see the module docstring); return the exit status."""
+    argv = sys.argv if args is None else list(args)
+    parser = _parser()
+    if runtime.help_requested(argv):
+        parser.print_help()
+        print('\n' + __doc__.strip())
+        for node_name in ('reference_generator', 'plant_simulator'):
+            print(f'\n{node_name} parameters (see ros2 run preisach_ff {node_name} --help):')
+            print('  ' + ', '.join(p.name for p in schema.SCHEMAS[node_name]))
+        return 0
+    options = parser.parse_args(remove_ros_args(argv)[1:])
+    classes = [ReferenceGeneratorNode] + ([] if options.no_plant else [PlantSimulatorNode]) \
+        + ([] if options.no_recorder else [RecorderNode])
+    signals = runtime.StopSignals()
+    if not runtime.init(argv, NAME):
+        return runtime.EXIT_BAD_PARAMETER
+    nodes = []
+    for node_class in classes:
+        node = _create(node_class)
+        if node is None:
+            for made in nodes:
+                made.destroy_node()
+            rclpy.try_shutdown()
+            return 1 if node_class is RecorderNode else runtime.EXIT_BAD_PARAMETER
+        nodes.append(node)
+    by_class = {type(node): node for node in nodes}
+    recorder = by_class.get(RecorderNode)
+    bench = Bench(nodes[0], by_class.get(PlantSimulatorNode), recorder)
+    runtime.serve(nodes, signals, bench.done, before_stop=None if recorder is None
+                  else lambda executor: drain(executor, recorder))
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,200 @@
+#!/usr/bin/env python3
+"""
+CPU of every process of the demo loop at 1 kHz, as a share of one core.
+
+Runs ``preisach-ff demo`` (of this checkout, or of another with ``--python``)
+on a copy of ``--config`` lasting ``--duration`` s, and samples ``utime +
+stime`` of the demo process and of every process below it from
+``/proc/<pid>/stat`` every 50 ms.  The steady part is taken from the recording
+itself: from ``--settle`` s after the first recorded ``/reference`` message to
+the last one (receive times).  Reported per process and in total: the CPU share
+of one core over the steady part, per 1 kHz channel, and the start-up CPU (from
+the start of each process to the first reference).  With ``--extra N``, N
+plain subscribers of ``/reference``, ``/commands``, ``/compensator/state`` and
+``/output`` (what ``ros2 topic echo`` does) run beside the loop, to show what a
+listener costs.  Prints a markdown table with ``nproc`` and the CPU model.
+
+Example::
+
+    .venv/bin/python scripts/benchmark_loop_cpu.py --duration 10
+"""
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import yaml
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from preisach_ff.app import processes  # noqa: E402
+
+TICKS = os.sysconf('SC_CLK_TCK')
+LISTENER = os.path.join(REPO, 'test', 'helpers', 'listener.py')
+
+
+def parse_args(argv=None):
+    """Return the parsed command line."""
+    p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    p.add_argument('--config', default=os.path.join(REPO, 'config', 'demo.yaml'),
+                   help='parameters file (default config/demo.yaml)')
+    p.add_argument('--duration', type=float, default=10.0, help='reference length (s)')
+    p.add_argument('--settle', type=float, default=1.0,
+                   help='seconds after the first reference before the steady part')
+    p.add_argument('--python', default=sys.executable,
+                   help='interpreter whose preisach_ff runs the demo (default this one)')
+    p.add_argument('--extra', type=int, default=0, help='extra plain subscriber processes')
+    p.add_argument('--out', default=None, help='demo output directory (default a temp dir)')
+    return p.parse_args(argv)
+
+
+def cpu_seconds(pid):
+    """Return ``utime + stime`` of ``pid`` in seconds, or None once it is gone."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / TICKS
+
+
+def children(pid):
+    """Return the pids of every process below ``pid``."""
+    parents = {}
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            try:
+                with open(f'/proc/{entry}/stat') as f:
+                    parents[int(entry)] = int(f.read().rsplit(')', 1)[1].split()[1])
+            except OSError:
+                pass
+    found, frontier = [], [pid]
+    while frontier:
+        parent = frontier.pop()
+        kids = [p for p, pp in parents.items() if pp == parent]
+        found += kids
+        frontier += kids
+    return found
+
+
+def process_name(pid):
+    """Return a short name of a process from its command line."""
+    try:
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            argv = f.read().decode(errors='replace').split('\0')
+    except OSError:
+        return str(pid)
+    if '-m' in argv:
+        return argv[argv.index('-m') + 1].rsplit('.', 1)[-1].removesuffix('_node')
+    return os.path.basename(argv[1] if len(argv) > 1 and argv[1] else argv[0])
+
+
+class Sampler(threading.Thread):
+    """Sample the CPU seconds of a process tree every 50 ms: ``{pid: [(time, s), ...]}``."""
+
+    def __init__(self, roots):
+        super().__init__(daemon=True)
+        self.roots, self.samples, self.names = list(roots), {}, {}
+        self.started = {}
+        self.stop = threading.Event()
+
+    def run(self):
+        while not self.stop.is_set():
+            now = time.time()
+            for pid in self.roots + [c for r in self.roots for c in children(r)]:
+                seconds = cpu_seconds(pid)
+                if seconds is None:
+                    continue
+                if pid not in self.samples:
+                    self.names[pid] = process_name(pid)
+                    self.samples[pid] = []
+                self.samples[pid].append((now, seconds))
+            time.sleep(0.05)
+
+    def at(self, pid, when):
+        """Return the CPU seconds of ``pid`` at time ``when`` (linear between samples)."""
+        points = self.samples[pid]
+        before = [p for p in points if p[0] <= when]
+        after = [p for p in points if p[0] >= when]
+        if not before:
+            return 0.0
+        if not after:
+            return before[-1][1]
+        (t0, c0), (t1, c1) = before[-1], after[0]
+        return c0 if t1 == t0 else c0 + (c1 - c0) * (when - t0) / (t1 - t0)
+
+
+def reference_window(path):
+    """Return the first and last receive times (s) of the recorded ``/reference``."""
+    from mcap.reader import make_reader
+    with open(path, 'rb') as f:
+        times = [m.log_time * 1e-9 for _, _, m in make_reader(f).iter_messages(
+            topics=['/reference'], log_time_order=True)]
+    return times[0], times[-1], len(times)
+
+
+def main(argv=None):
+    """Run the benchmark; return the exit status."""
+    args = parse_args(argv)
+    out = args.out or tempfile.mkdtemp(prefix='loop_cpu_')
+    with open(args.config) as f:
+        config = yaml.safe_load(f)
+    config.setdefault('reference_generator', {}).setdefault('ros__parameters', {})
+    config['reference_generator']['ros__parameters']['duration'] = float(args.duration)
+    channels = config.get('/**', {}).get('ros__parameters', {}).get('channels', ['actuator'])
+    config_path = os.path.join(out, 'loop.yaml')
+    os.makedirs(out, exist_ok=True)
+    with open(config_path, 'w') as f:
+        yaml.safe_dump(config, f)
+    domain = processes.pick_domain_id()
+    env = processes.ros_environment(domain, os.path.join(out, 'ros_home'))
+    extra = [processes.start([sys.executable, LISTENER], env, os.path.join(out, f'l{k}.log'))
+             for k in range(args.extra)]
+    demo = subprocess.Popen([args.python, '-m', 'preisach_ff.app.cli', 'demo', '--config',
+                             config_path, '--out', out, '--domain-id', str(domain)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sampler = Sampler([demo.pid] + [p.pid for p in extra])
+    sampler.start()
+    output = demo.communicate()[0]
+    sampler.stop.set()
+    sampler.join()
+    for proc in extra:
+        processes.stop(proc)
+    try:
+        first, last, count = reference_window(os.path.join(out, 'demo.mcap'))
+    except Exception as err:  # noqa: B902  (no file, a damaged one, no reference)
+        print(output + f'\nno recording to measure: {err}', file=sys.stderr)
+        return 1
+    start, end = first + args.settle, last
+    rows = []
+    for pid, points in sampler.samples.items():
+        name = sampler.names[pid]
+        if name == 'cli':
+            name = 'demo (preisach-ff)'
+        share = (sampler.at(pid, end) - sampler.at(pid, start)) / (end - start)
+        rows.append((name, share, sampler.at(pid, first)))
+    rows.sort(key=lambda row: -row[1])
+    with open('/proc/cpuinfo') as f:
+        model = next((line.split(':', 1)[1].strip() for line in f
+                      if line.startswith('model name')), 'unknown CPU')
+    print(f'{os.cpu_count()} cores ({model}); {count} references in {last - first:.2f} s, '
+          f'steady part {end - start:.2f} s; {len(channels)} channel(s); '
+          f'demo exit status {demo.returncode}')
+    print('\n| process | steady CPU (share of one core) | start-up CPU (s) |\n|---|---|---|')
+    for name, share, startup in rows:
+        print(f'| {name} | {share:.3f} | {startup:.2f} |')
+    total = sum(row[1] for row in rows)
+    print(f'| **total** | **{total:.3f}** ({total / len(channels):.3f} per channel) | '
+          f'**{sum(row[2] for row in rows):.2f}** |')
+    missing = [line for line in output.splitlines() if 'missing' in line]
+    print('\n' + (missing[-1] if missing else output.strip().splitlines()[-1]))
+    return demo.returncode
+
+
+if __name__ == '__main__':
+    sys.exit(main())

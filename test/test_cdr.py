@@ -1,0 +1,73 @@
+"""The run's messages as CDR bytes (``io.cdr``) against rclpy's own serialization."""
+
+import random
+
+from preisach_ff.io import cdr
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+
+NAMES = [['actuator'], ['a', 'bb', 'ccc', 'dddd', 'eeeee'], [],
+         ['x/command', 'x/model_output', 'x/error']]
+STAMPS = [1, 999_999_999, 1_765_000_000_123_456_789]
+
+
+def _joint_state(names, stamp, positions, frame_id=''):
+    msg = JointState(name=names, position=positions)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10 ** 9)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+@pytest.mark.parametrize('names', NAMES)
+@pytest.mark.parametrize('stamp', STAMPS)
+def test_joint_state_bytes_are_what_rclpy_reads_and_writes(names, stamp):
+    codec = cdr.JointStateCodec(names)
+    positions = [random.uniform(-1e3, 1e3) for _ in names]
+    assert deserialize_message(codec.encode(stamp, positions), JointState) == \
+        _joint_state(names, stamp, positions)
+    decoded_stamp, decoded = codec.decode(serialize_message(_joint_state(names, stamp,
+                                                                          positions)))
+    assert decoded_stamp == stamp and decoded.tolist() == positions
+
+
+@pytest.mark.parametrize('msg', [
+    _joint_state(['actuator'], 5, [0.5], frame_id='base'),       # a frame id
+    _joint_state(['other'], 5, [0.5]),                           # another name
+    _joint_state(['actuato'], 5, [0.5]),                         # a shorter one
+    _joint_state(['actuator', 'x'], 5, [0.5, 1.0]),              # one more channel
+    _joint_state(['actuator'], 5, []),                           # no position
+    _joint_state([], 5, [0.5]),                                  # no name
+])
+def test_any_other_joint_state_is_left_to_the_general_path(msg):
+    assert cdr.JointStateCodec(['actuator']).decode(serialize_message(msg)) is None
+
+
+@pytest.mark.parametrize('values', [[], [0.5], [1.0, -2.0, 3.5]])
+@pytest.mark.parametrize('stamp', STAMPS)
+def test_command_bytes_are_what_rclpy_reads_and_writes(values, stamp):
+    msg = Float64MultiArray(data=values, layout=MultiArrayLayout(dim=[MultiArrayDimension(
+        label=f'stamp_ns={stamp}', size=len(values), stride=len(values))]))
+    assert deserialize_message(cdr.encode_commands(stamp, values), Float64MultiArray) == msg
+    decoded_stamp, decoded = cdr.decode_commands(serialize_message(msg))
+    assert decoded_stamp == stamp and decoded.tolist() == values
+
+
+def test_commands_of_other_publishers_decode_without_a_stamp():
+    plain = serialize_message(Float64MultiArray(data=[0.25, 0.5]))
+    assert cdr.decode_commands(plain)[0] is None
+    assert cdr.decode_commands(plain)[1].tolist() == [0.25, 0.5]
+    two = Float64MultiArray(data=[1.0], layout=MultiArrayLayout(dim=[
+        MultiArrayDimension(label='rows', size=1, stride=1),
+        MultiArrayDimension(label='stamp_ns=42', size=1, stride=1)], data_offset=0))
+    assert cdr.command_stamp_ns(serialize_message(two)) == 42
+
+
+def test_malformed_bytes_are_refused():
+    data = cdr.encode_commands(7, [1.0, 2.0])
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_commands(data[:-3])
+    with pytest.raises(cdr.CdrError):
+        cdr.decode_commands(b'\x00\x00\x00\x00' + data[4:])    # big endian header
+    assert cdr.command_stamp_ns(data[:10]) is None
