@@ -9,15 +9,16 @@ Usage::
 Two processes: ``compensator`` and ``test_bench`` (reference generator, plant
 simulator and, with ``record:=true``, the recorder, composed in one process:
 :mod:`preisach_ff.ros.test_bench`).  All nodes read the same ROS 2 parameters
-file (default the installed ``share/preisach_ff/config/demo.yaml``).  Before any node starts, the file is
-checked as ``preisach-ff simulate`` checks it (it must exist and parse, the
-schema and the builders must accept it) and ``output`` must be a directory
-(created if missing; the recorder writes ``run-<UTC time>.mcap`` in it) or a path
-ending ``.mcap``: otherwise the launch fails with the reason and starts nothing
-(see :mod:`preisach_ff.app.launch_support`).  The reference generator publishes
-one run; once its outputs are recorded the bench exits with status 0, and that
-ends the launch (the compensator is stopped with SIGINT).  A node that exits with a non-zero status, or before the
-run is complete, makes the launch fail with the reason (exit status 1).
+file (default the installed ``share/preisach_ff/config/demo.yaml``).  Before any
+node starts, the file is checked as ``preisach-ff simulate`` checks it (it must
+exist and parse, the schema and the builders must accept it) and ``output`` must
+be a directory (created if missing; the recorder writes ``run-<UTC time>.mcap``
+in it) or a path ending ``.mcap``: otherwise the launch fails with the reason and
+starts nothing (see :mod:`preisach_ff.app.launch_support`).  The reference
+generator publishes one run; once its outputs are recorded the bench exits with
+status 0, and that ends the launch (the compensator is stopped with SIGINT).  A
+process that exits with a non-zero status, or before the run is complete, makes
+the launch fail with the reason (exit status 1).
 """
 
 from launch import LaunchDescription

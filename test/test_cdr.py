@@ -27,8 +27,8 @@ def test_joint_state_bytes_are_what_rclpy_reads_and_writes(names, stamp):
     positions = [random.uniform(-1e3, 1e3) for _ in names]
     assert deserialize_message(codec.encode(stamp, positions), JointState) == \
         _joint_state(names, stamp, positions)
-    decoded_stamp, decoded = codec.decode(serialize_message(_joint_state(names, stamp,
-                                                                          positions)))
+    message = serialize_message(_joint_state(names, stamp, positions))
+    decoded_stamp, decoded = codec.decode(message)
     assert decoded_stamp == stamp and decoded.tolist() == positions
 
 

@@ -3,8 +3,9 @@ ROS 2 node ``plant_simulator``: simulated hysteretic actuators driven by command
 
 Topics
 ------
-``commands`` (in, ``std_msgs/Float64MultiArray``, ``command_reliability``
-(default reliable), keep-last ``command_depth`` (default 1000))
+``commands`` (in, ``std_msgs/Float64MultiArray``)
+    QoS ``command_reliability`` (default reliable), keep-last ``command_depth``
+    (default 1000).
     One command per channel in the order of parameter ``channels``.  Each
     message steps every channel's :class:`~preisach_ff.core.plant.Plant` at the
     receive time (node clock; seconds relative to the first command received,

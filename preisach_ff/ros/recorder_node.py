@@ -21,8 +21,10 @@ subscription registers a QoS event callback (see there), and a stop that the sta
 executor cannot reach still finalizes the file.
 
 Parameters (all read-only): ``topics`` (string array), ``output`` (file or directory,
-default ``.``: ``./run-<UTC time>.mcap``), ``chunk_size`` (bytes, >= 1024),
-``compression`` (``zstd``, ``lz4`` or ``none``) and ``stamp_timeout`` (s).  SIGINT
+default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
+kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
+``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages) and
+``stamp_timeout`` (s).  SIGINT
 (also repeated) and SIGTERM stop it with status 0: the messages already received are
 recorded, the file is finalized; after SIGKILL only the chunk being filled is lost.
 An output that cannot be written is reported on one error line and exits with status 1.
@@ -56,7 +58,7 @@ DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTIC
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
 POLL_PERIOD = 0.2
 
-#: History depth of the subscriptions (1 s of messages at 1 kHz).
+#: Default history depth of the subscriptions (1 s of messages at 1 kHz).
 QUEUE_DEPTH = 1000
 
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
@@ -70,18 +72,18 @@ def import_message(type_name):
     return getattr(importlib.import_module(f'{package}.{namespace}'), name)
 
 
-def subscription_qos(offered):
+def subscription_qos(offered, depth=QUEUE_DEPTH):
     """
     Return the subscription QoS for publishers offering ``offered`` profiles.
 
     Reliable (best effort if any publisher is), transient local if every publisher is,
-    keep last :data:`QUEUE_DEPTH`.
+    keep last ``depth``.
     """
     reliable = all(p.reliability != ReliabilityPolicy.BEST_EFFORT for p in offered)
     latched = bool(offered) and all(
         p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -154,6 +156,9 @@ class RecorderNode(Node):
         self.declare_parameter('compression', 'zstd', ParameterDescriptor(
             description='Chunk compression.', read_only=True,
             additional_constraints="one of 'zstd', 'lz4', 'none'"))
+        self.declare_parameter('queue_depth', QUEUE_DEPTH, ParameterDescriptor(
+            description='Keep-last history depth of every subscription (messages).',
+            read_only=True, integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
         self.declare_parameter('stamp_timeout', 0.1, ParameterDescriptor(
             description='A longer stamp step of a run topic is a pause, not a loss (s).',
             read_only=True,
@@ -195,7 +200,8 @@ class RecorderNode(Node):
             del self._pending[topic]
             self.create_subscription(
                 msg_type, topic, self._callback(topic),
-                subscription_qos([p.qos_profile for p in publishers]), raw=True)
+                subscription_qos([p.qos_profile for p in publishers],
+                                 self.get_parameter('queue_depth').value), raw=True)
             self.get_logger().info(f'recording {topic} ({types[0]})')
         if not self._pending:
             self._timer.cancel()
@@ -273,10 +279,11 @@ def drain(executor, node):
     """
     Record the messages queued in the middleware: spin until a wait brings none.
 
-    At most :data:`QUEUE_DEPTH` per subscription (what the queues can hold), so
+    At most ``queue_depth`` per subscription (what the queues can hold), so
     that publishers still running cannot keep it going.
     """
-    for _ in range(QUEUE_DEPTH * len(list(node.subscriptions)) + 1):
+    depth = node.get_parameter('queue_depth').value
+    for _ in range(depth * len(list(node.subscriptions)) + 1):
         before = sum(node.counts.values())
         executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
         LIVENESS.beat()
