@@ -157,7 +157,8 @@ def main(argv=None):
              for k in range(args.extra)]
     demo = subprocess.Popen([args.python, '-m', 'preisach_ff.app.cli', 'demo', '--config',
                              config_path, '--out', out, '--domain-id', str(domain)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=out)   # not this checkout: --python's preisach_ff runs
     sampler = Sampler([demo.pid] + [p.pid for p in extra])
     sampler.start()
     output = demo.communicate()[0]

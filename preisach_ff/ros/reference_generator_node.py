@@ -52,6 +52,8 @@ STABLE_S = 0.5
 MIN_TIMER_PERIOD_S = 0.0005
 #: Longest wait for the subscribers' acknowledgements of the last samples (s).
 ACK_TIMEOUT_S = 5.0
+#: Period of the look for those acknowledgements (s); the executor is never blocked.
+ACK_POLL_S = 0.01
 _DEPTH = 1000
 
 
@@ -83,7 +85,7 @@ class ReferenceGeneratorNode(Node):
         self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
                                           runtime.qos('reliable', _DEPTH))
         self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
-        self._tick_timer = None
+        self._tick_timer = self._ack_timer = None
         self.get_logger().info(
             f'{values["signal"]} {values["publish_as"]} for {self.channels}: {self.total} '
             f'samples at '
@@ -146,9 +148,19 @@ class ReferenceGeneratorNode(Node):
             self._finish()
 
     def _finish(self):
+        """Wait for the acknowledgements from a timer: the executor may serve other nodes."""
         if self._tick_timer is not None:
             self._tick_timer.cancel()
-        if not self._pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S)):
+            self._tick_timer = None
+        if self._ack_timer is None:
+            self._ack_since = self._steady.now().nanoseconds
+            self._ack_timer = self.create_timer(ACK_POLL_S, self._finish, clock=self._steady)
+        acked = self._pub.wait_for_all_acked(Duration(seconds=0))
+        waited = (self._steady.now().nanoseconds - self._ack_since) * 1e-9
+        if not acked and waited < ACK_TIMEOUT_S:
+            return
+        self._ack_timer.cancel()
+        if not acked:
             self.get_logger().warning(
                 f'not every subscriber acknowledged the last samples within {ACK_TIMEOUT_S:g} s')
         self.get_logger().info(f'reference complete: {self.published} samples')
