@@ -35,7 +35,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from ..experiment import schema
 
-__all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'StopSignals',
+__all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
+           'StopSignals',
            'Liveness', 'LIVENESS', 'init', 'create_node', 'help_requested', 'print_help',
            'spin', 'serve', 'run_node', 'qos', 'warm_up', 'wall_seconds']
 
@@ -50,6 +51,9 @@ STALL_S = 1.0
 
 #: Longest time (s) a requested stop may wait for the spin loop before the process ends.
 STOP_GRACE_S = 5.0
+
+#: Longest time (s) the nodes may take to finalize once the spin loop has returned.
+FINISH_GRACE_S = 60.0
 
 
 class StopSignals:
@@ -97,15 +101,23 @@ class Liveness:
     length kept in :attr:`longest_s` (both in every node's ``/diagnostics``).
     Once a stop was requested, a spin loop still stuck after
     :data:`STOP_GRACE_S` runs the :attr:`finalizers` (the recorder closes its
-    file) from the watch thread and ends the process with status 1.
+    file) from the watch thread and ends the process with status 1.  After the
+    spin loop returned, :meth:`finishing` gives the nodes' own finalization
+    :data:`FINISH_GRACE_S` instead, without counting stalls.
     """
 
     def __init__(self):
         self.stalls, self.longest_s = 0, 0.0
         self.finalizers = []
         self._beat = time.monotonic()
+        self._grace = STOP_GRACE_S
         self._thread = None
         self._logger = None
+
+    def finishing(self):
+        """The spin loop has returned: the nodes finalize (no stalls counted from now)."""
+        self._grace = FINISH_GRACE_S
+        self.beat()
 
     def beat(self):
         """Record that the executor thread is alive."""
@@ -124,7 +136,7 @@ class Liveness:
         while True:
             time.sleep(STALL_S / 4)
             late = time.monotonic() - self._beat
-            if late > STALL_S:
+            if late > STALL_S and self._grace == STOP_GRACE_S:
                 if not stalled:
                     self.stalls += 1
                     self._logger.error(f'executor stalled: no spin for {late:.1f} s '
@@ -136,7 +148,7 @@ class Liveness:
                 self._logger.warning(f'executor resumed after {self.longest_s:.1f} s')
             if stop.is_set():
                 stop_seen = stop_seen or time.monotonic()
-                if time.monotonic() - stop_seen > STOP_GRACE_S and late > STOP_GRACE_S:
+                if time.monotonic() - stop_seen > self._grace and late > self._grace:
                     self._logger.error('stop requested but the executor is stuck: '
                                        'finalizing and exiting')
                     for finalize in self.finalizers:
@@ -267,6 +279,8 @@ def serve(nodes, signals, done=None, before_stop=None):
     except ExternalShutdownException:
         pass
     finally:
+        LIVENESS.finishing()
+        signals.stop.set()      # what the watch needs to end a stuck finalization
         if signals.received:
             nodes[0].get_logger().info(f'stopping on {signals.received[0]}')
         for node in nodes:

@@ -17,8 +17,9 @@ Start: besides its own conditions, the generator waits until the plant's
 ``commands`` subscription and every topic the recorder finds on the graph are
 matched to their publishers (so the compensator is past its start-up, its
 kernels compiled, before the first sample).  End: once the run is complete and
-its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- the recorder
-drains its queues and finalizes the file, and the process exits with status 0.
+its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- the plant
+publishes its final ``/diagnostics``, the recorder drains its queues and finalizes
+the file, and the process exits with status 0.
 SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2, an
 output the recorder cannot write with 1.
 """
@@ -90,6 +91,13 @@ class Bench:
             self._outputs, self._since = outputs, now
         return outputs >= self.generator.total or now - self._since > QUIET_S
 
+    def finish(self, executor):
+        """After the run: the plant's final ``/diagnostics``, then record what is queued."""
+        if self.plant is not None:
+            self.plant.health.publish()
+        if self.recorder is not None:
+            drain(executor, self.recorder)
+
 
 def _parser():
     parser = argparse.ArgumentParser(
@@ -140,10 +148,8 @@ def main(args=None):
             return 1 if node_class is RecorderNode else runtime.EXIT_BAD_PARAMETER
         nodes.append(node)
     by_class = {type(node): node for node in nodes}
-    recorder = by_class.get(RecorderNode)
-    bench = Bench(nodes[0], by_class.get(PlantSimulatorNode), recorder)
-    runtime.serve(nodes, signals, bench.done, before_stop=None if recorder is None
-                  else lambda executor: drain(executor, recorder))
+    bench = Bench(nodes[0], by_class.get(PlantSimulatorNode), by_class.get(RecorderNode))
+    runtime.serve(nodes, signals, bench.done, before_stop=bench.finish)
     return 0
 
 
