@@ -133,7 +133,6 @@ class ClosedLoop:
                     {k: v for k, v in self.overrides.items() if k == 'compensator'})
         bench = {node: dict(self.overrides.get(node, {}))
                  for node in ('reference_generator', 'plant_simulator')}
-        bench['reference_generator']['min_subscribers'] = 2   # compensator and recorder
         bench['recorder'] = {'output': self.recording, 'experiment': self.config_path}
         self._start('test_bench', 'test_bench', bench)
 

@@ -142,20 +142,18 @@ def bench_parameters(checked):
     """
     Return the parameters files of the test bench of a closed-loop launch.
 
-    The config, then a file (in the system's temporary directory) of the bench
-    nodes' own sections: the recorder's ``output`` and ``experiment``, and the
-    generator's ``min_subscribers`` (the compensator, and the recorder if any).
-    Node sections, not a launch dict: a dict is a ``/**`` entry, which every node
-    of the bench would get and the config's sections would beat.
+    The config, and with ``record`` a file (in the system's temporary directory)
+    of the recorder's own section: its ``output`` and ``experiment``.  A node
+    section, not a launch dict: a dict is a ``/**`` entry, which every node of
+    the bench would get.
     """
+    if not checked.record:
+        return [checked.config]
     import tempfile
-    sections = {GENERATOR: {'min_subscribers': 2 if checked.record else 1}}
-    if checked.record:
-        sections['recorder'] = {'output': checked.output, 'experiment': checked.config}
     with tempfile.NamedTemporaryFile('w', prefix='closed_loop_bench_', suffix='.yaml',
                                      delete=False) as f:
-        schema.dump_file({node: {'ros__parameters': values}
-                          for node, values in sections.items()}, f)
+        schema.dump_file({'recorder': {'ros__parameters': {
+            'output': checked.output, 'experiment': checked.config}}}, f)
     return [checked.config, f.name]
 
 

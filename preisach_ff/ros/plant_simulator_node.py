@@ -74,6 +74,9 @@ class PlantSimulatorNode(Node):
         if restored is not None:  # plant time continues through the downtime
             self._first_ns = restored.get('time_base_ns')
         self._codec = cdr.JointStateCodec(self.channels)
+        #: Called with the bytes of every command taken and output published (a composed
+        #: recorder's taps), or None.
+        self.commands_tap = self.output_tap = None
         self._output = self.create_publisher(JointState, contract.TOPICS['output'].name,
                                              runtime.qos('reliable', _DEPTH))
         self.health.publishers.append(self._output)
@@ -90,6 +93,8 @@ class PlantSimulatorNode(Node):
 
     def _handle_commands(self, data):
         start = wall_seconds()
+        if self.commands_tap is not None:
+            self.commands_tap(data)
         now_ns = self.get_clock().now().nanoseconds
         stamp_ns, values = cdr.decode_commands(data)
         if stamp_ns is not None:
@@ -111,8 +116,10 @@ class PlantSimulatorNode(Node):
             self.health.reject('invalid', str(err))
             return
         compute = wall_seconds() - compute
-        self._output.publish(self._codec.encode(now_ns if stamp_ns is None else stamp_ns,
-                                                outputs))
+        output = self._codec.encode(now_ns if stamp_ns is None else stamp_ns, outputs)
+        self._output.publish(output)
+        if self.output_tap is not None:
+            self.output_tap(output)
         self.health.record(compute, wall_seconds() - start)
 
     def commands_matched(self):

@@ -179,30 +179,43 @@ class RecorderNode(Node):
             self._warned.add(key)
             self.get_logger().warning(text)
 
+    def _add_channel(self, topic):
+        """
+        Add ``topic``'s channel with the type and QoS its publishers offer; return the type.
+
+        None (warned once) while the graph shows no publisher, publishers that
+        disagree on the type, or a type that cannot be recorded.
+        """
+        publishers = self.get_publishers_info_by_topic(topic)
+        types = sorted({p.topic_type for p in publishers})
+        if not types:
+            return None
+        if len(types) > 1:
+            self._warn_once(topic, f'not recording {topic} yet: publishers disagree on '
+                            f'its type ({", ".join(types)})')
+            return None
+        try:
+            msg_type = import_message(types[0])
+            self._recorder.add_channel(
+                topic, types[0], qos=[p.qos_profile for p in publishers],
+                type_hash=str(publishers[0].topic_type_hash))
+        except (ImportError, AttributeError, LookupError, ValueError) as err:
+            self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
+            return None
+        self.get_logger().info(f'recording {topic} ({types[0]})')
+        return msg_type
+
     def _poll_graph(self):
         for topic in list(self._pending):
-            publishers = self.get_publishers_info_by_topic(topic)
-            types = sorted({p.topic_type for p in publishers})
-            if not types:
-                continue
-            if len(types) > 1:
-                self._warn_once(topic, f'not recording {topic} yet: publishers disagree on '
-                                f'its type ({", ".join(types)})')
-                continue
-            try:
-                msg_type = import_message(types[0])
-                self._recorder.add_channel(
-                    topic, types[0], qos=[p.qos_profile for p in publishers],
-                    type_hash=str(publishers[0].topic_type_hash))
-            except (ImportError, AttributeError, LookupError, ValueError) as err:
-                self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
+            msg_type = self._add_channel(topic)
+            if msg_type is None:
                 continue
             del self._pending[topic]
+            publishers = self.get_publishers_info_by_topic(topic)
             self.create_subscription(
                 msg_type, topic, self._callback(topic),
                 subscription_qos([p.qos_profile for p in publishers],
                                  self.get_parameter('queue_depth').value), raw=True)
-            self.get_logger().info(f'recording {topic} ({types[0]})')
         if not self._pending:
             self._timer.cancel()
 
@@ -222,6 +235,28 @@ class RecorderNode(Node):
                 self._lost_at = time.monotonic()
 
         return on_message
+
+    def tap(self, topic):
+        """
+        Return a function recording ``topic``'s messages handed over in the process, or None.
+
+        For nodes composed with the recorder (:mod:`preisach_ff.ros.test_bench`):
+        a message the process publishes, or takes from its own subscription, is
+        recorded as it passes (raw CDR, logged at that time), without a second
+        subscription delivering it again; loss counting is the same.  None when
+        ``topic`` is not one of the recorder's topics.
+        """
+        topic = self.resolve_topic_name(topic)
+        if self._pending.pop(topic, None) is None:
+            return None
+        on_message, added = self._callback(topic), False
+
+        def record(data):
+            nonlocal added
+            added = added or self._add_channel(topic) is not None
+            if added:
+                on_message(data)
+        return record
 
     def settled(self):
         """

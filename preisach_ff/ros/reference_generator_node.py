@@ -80,6 +80,8 @@ class ReferenceGeneratorNode(Node):
         self._codec = cdr.JointStateCodec(self.channels)
         #: Further start condition (a callable, e.g. the test bench's other nodes matched).
         self.ready = None
+        #: Called with every published message's bytes (a composed recorder's tap), or None.
+        self.tap = None
         msg_type, role = ((Float64MultiArray, 'commands') if self._as_command
                           else (JointState, 'reference'))
         self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
@@ -131,6 +133,11 @@ class ReferenceGeneratorNode(Node):
             self._tick_timer = self.create_timer(
                 max(1.0 / self.rate, MIN_TIMER_PERIOD_S), self._publish_due, clock=self._steady)
 
+    @property
+    def topic_name(self):
+        """Return the topic the run is published on (``reference`` or ``commands``)."""
+        return self._pub.topic_name
+
     def stamp_ns(self, k):
         """Stamp of sample ``k`` in nanoseconds: ``t0 + k / rate``."""
         return self._t0_ns + round(k * 1e9 / self.rate)
@@ -142,7 +149,10 @@ class ReferenceGeneratorNode(Node):
         encode = cdr.encode_commands if self._as_command else self._codec.encode
         while self.published < due:
             k = self.published
-            self._pub.publish(encode(self.stamp_ns(k), [float(self.signal(k / self.rate))] * n))
+            data = encode(self.stamp_ns(k), [float(self.signal(k / self.rate))] * n)
+            self._pub.publish(data)
+            if self.tap is not None:
+                self.tap(data)
             self.published += 1
         if self.published >= self.total and not self.finished.done():
             self._finish()

@@ -115,7 +115,7 @@ class Liveness:
         self._logger = None
 
     def finishing(self):
-        """The spin loop has returned: the nodes finalize (no stalls counted from now)."""
+        """Mark that the spin loop has returned: the nodes finalize (no stalls counted now)."""
         self._grace = FINISH_GRACE_S
         self.beat()
 

@@ -4,11 +4,14 @@ ROS 2 executable ``test_bench``: the compensator's test equipment in one process
 The reference generator, the plant simulator and the recorder -- everything
 around the compensator under test -- run as their three nodes on one
 ``EventsExecutor`` in one process (ordinary ROS 2 composition).  That costs a
-fraction of three processes: one interpreter, one DDS participant, in-process
-delivery among the three.  Each node reads its own section of the parameters
-files (``reference_generator``, ``plant_simulator``, ``recorder``, and ``/**``)
-exactly as its separate executable does, and keeps its topics, services and
-``/diagnostics``; the executables stay for those who want them apart.
+fraction of three processes: one interpreter, one DDS participant, and the
+recorder takes what the bench itself publishes (the reference, the outputs) and
+the commands the plant takes as they pass, without a second delivery by the
+middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  Each
+node reads its own section of the parameters files (``reference_generator``,
+``plant_simulator``, ``recorder``, and ``/**``) exactly as its separate
+executable does, and keeps its topics, services and ``/diagnostics``; the
+executables stay for those who want them apart.
 
 Options (before ``--ros-args``): ``--no-plant`` (a real actuator answers the
 commands), ``--no-recorder``.
@@ -66,6 +69,11 @@ class Bench:
         self.generator, self.plant, self.recorder = generator, plant, recorder
         generator.ready = self.ready
         self._outputs, self._since = -1, None
+        if recorder is not None:   # what passes through the bench is recorded as it passes
+            generator.tap = recorder.tap(generator.topic_name)
+            if plant is not None:
+                plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
+                plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
 
     def ready(self):
         """Whether the plant's commands and every recorder topic are matched."""
@@ -133,8 +141,9 @@ def main(args=None):
             print('  ' + ', '.join(p.name for p in schema.SCHEMAS[node_name]))
         return 0
     options = parser.parse_args(remove_ros_args(argv)[1:])
-    classes = [ReferenceGeneratorNode] + ([] if options.no_plant else [PlantSimulatorNode]) \
-        + ([] if options.no_recorder else [RecorderNode])
+    # the recorder first: it must not subscribe to what it is then handed over (taps)
+    classes = ([] if options.no_recorder else [RecorderNode]) + [ReferenceGeneratorNode] \
+        + ([] if options.no_plant else [PlantSimulatorNode])
     signals = runtime.StopSignals()
     if not runtime.init(argv, NAME):
         return runtime.EXIT_BAD_PARAMETER
@@ -148,8 +157,11 @@ def main(args=None):
             return 1 if node_class is RecorderNode else runtime.EXIT_BAD_PARAMETER
         nodes.append(node)
     by_class = {type(node): node for node in nodes}
-    bench = Bench(nodes[0], by_class.get(PlantSimulatorNode), by_class.get(RecorderNode))
-    runtime.serve(nodes, signals, bench.done, before_stop=bench.finish)
+    bench = Bench(by_class[ReferenceGeneratorNode], by_class.get(PlantSimulatorNode),
+                  by_class.get(RecorderNode))
+    # destroyed in this order: the recorder last, once nothing publishes into it
+    runtime.serve(nodes[1:] + nodes[:1] if RecorderNode in by_class else nodes, signals,
+                  bench.done, before_stop=bench.finish)
     return 0
 
 
