@@ -21,6 +21,10 @@ The three methods:
 ``implicit``
     Backward Euler over each interval, ``u_k + dt K H[u_k] = u_{k-1} + dt K r_k``,
     solved exactly on the model's monotone branch; stable for any ``K dt``.
+
+A model with a reversible part, ``y* = H[u] + R(u)``, needs nothing else: the
+loop integrates the whole output, the implicit solve walks ``H + R`` and the
+explicit bound takes the largest slope of ``H + R``.
 ``inverse``
     The ``K -> inf`` limit, ``u_k = H^-1(r_k)`` on the present branch, as a
     baseline.
@@ -269,8 +273,8 @@ class Compensator:
             raise ValueError(f'sample time {t!r} is not after the previous {float(last)!r}')
         self._r1[0] = r
         model = self.model
-        kernels.update(model._G, model._info, model._cur, model._stk, self._cfg, self._integ,
-                       self._k, self._k + 1, t, self._r1)
+        kernels.update(model._G, model._info, model._cur, model._stk, model._rev, self._cfg,
+                       self._integ, self._k, self._k + 1, t, self._r1)
         return float(self._integ[self._k, 0])
 
 

@@ -14,14 +14,21 @@ Arrays of a set of channels (``N`` channels, ``D`` distinct densities)
     Everett tables, one per distinct density (``m`` the largest mesh):
     ``G[d, hi, lo]`` is the weight of the cells ``lo <= j <= i < hi`` (eq. (5)
     on mesh cells).  Cell weights, row and column sums are differences of it.
-``info`` : int64 ``(N, 4)``
-    Per channel: table index ``d``, mesh ``n``, continuous mode (0/1) and the
-    memory depth (entries of the stack in use).
+``info`` : int64 ``(N, 5)``
+    Per channel: table index ``d``, mesh ``n``, continuous mode (0/1), the
+    memory depth (entries of the stack in use) and the pieces ``m`` of the
+    reversible part (0: none).
 ``cur`` : float64 ``(N, 4)``
     Per channel: input ``x``, output ``Y``, rising (0/1) and the unit slope
     bound ``S`` (``|dY/dx| <= S``).
 ``stk`` : float64 ``(N, cap, 2)``
     The memory: reversal points ``(x, Y)``, alternating extrema, oldest first.
+``rev`` : float64 ``(N, m_max + 1)``
+    The reversible part ``R``, single-valued and non-decreasing, piecewise
+    linear on ``m`` equal pieces of ``[-1, 1]``: its values at the ``m + 1``
+    nodes, from ``R(-1) = -rho`` to ``R(1) = rho``.  The model output is
+    ``Z = (1 - rho) Y + R(x)`` (:func:`output`), ``Y`` the hysteretic part that
+    the memory holds; without a reversible part ``Z = Y``.
 
 Memory bound: in discrete mode an extremum is wiped out as soon as the input
 reaches its threshold class (no relay threshold between them: the relays'
@@ -68,7 +75,8 @@ if CACHE_DIR is not None:
     numba.config.CACHE_DIR = CACHE_DIR
 
 __all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'tables', 'everett', 'step', 'run', 'solve',
-           'update', 'plant_step', 'closed_loop', 'EXPLICIT', 'IMPLICIT', 'INVERSE']
+           'output', 'solve_output', 'update', 'plant_step', 'closed_loop', 'EXPLICIT',
+           'IMPLICIT', 'INVERSE']
 
 #: Stack entries beyond ``n`` in continuous mode (see the module docstring).
 EXTRA_DEPTH = 64
@@ -422,9 +430,63 @@ def solve(G, info, cur, stk, k, a, c, d, lo, hi):
     return min(max(_walk(G, info, cur, stk, k, a, c, d, lo, hi), lo), hi)
 
 
+# ---------------------------------------------------------------------- reversible part
+@_jit
+def _piece(m, x):
+    """Piece ``j`` of ``x`` in ``[-1, 1]`` cut into ``m`` equal pieces, and its fraction."""
+    z = (min(max(x, -1.0), 1.0) + 1.0) * (0.5 * m)
+    j = min(int(z), m - 1)
+    return j, z - j
+
+
+@_jit
+def output(info, rev, k, x, y):
+    """Model output ``(1 - rho) Y + R(x)`` of channel k from its hysteretic part ``y``."""
+    m = info[k, 4]
+    if m == 0:
+        return y
+    j, f = _piece(m, x)
+    return (1.0 - rev[k, m]) * y + rev[k, j] + f * (rev[k, j + 1] - rev[k, j])
+
+
+@_jit
+def solve_output(G, info, cur, stk, rev, k, a, c, d, lo, hi):
+    """
+    Solve ``a x + c Z(x) = d`` for channel k, ``Z = (1 - rho) Y + R`` (see :func:`output`).
+
+    On a piece of the reversible part ``R(x) = R_j + s_j (x - x_j)``, so the
+    equation is ``(a + c s_j) x + c (1 - rho) Y(x) = d - c (R_j - s_j x_j)``,
+    solved by :func:`solve` within the piece; the pieces are tried in the
+    direction of the root until it lies inside one.
+    """
+    m = info[k, 4]
+    if m == 0:
+        return solve(G, info, cur, stk, k, a, c, d, lo, hi)
+    hold, width = 1.0 - rev[k, m], 2.0 / m
+    x = min(max(cur[k, 0], lo), hi)
+    j, f = _piece(m, x)
+    rising = a * cur[k, 0] + c * output(info, rev, k, cur[k, 0], cur[k, 1]) < d
+    if not rising and j > 0 and f == 0.0:
+        j -= 1
+    while True:
+        x0 = -1.0 + j * width
+        s = (rev[k, j + 1] - rev[k, j]) / width
+        p_lo, p_hi = max(lo, x0), min(hi, x0 + width)
+        root = solve(G, info, cur, stk, k, a + c * s, c * hold, d - c * (rev[k, j] - s * x0),
+                     p_lo, p_hi)
+        if rising:
+            if root < p_hi or p_hi >= hi or j == m - 1:
+                return root
+            j += 1
+        else:
+            if root > p_lo or p_lo <= lo or j == 0:
+                return root
+            j -= 1
+
+
 # ---------------------------------------------------------------------- compensator
 @_jit
-def update(G, info, cur, stk, cfg, integ, k0, k1, t, r):
+def update(G, info, cur, stk, rev, cfg, integ, k0, k1, t, r):
     """
     Advance the compensators of channels ``k0 <= k < k1`` to the sample ``(t, r[k - k0])``.
 
@@ -433,7 +495,8 @@ def update(G, info, cur, stk, cfg, integ, k0, k1, t, r):
     first sample or after a resync: the sample then only sets the time base).
     Eq. (7): explicit forward Euler in ``ceil(dt / h)`` steps, implicit backward
     Euler ``u + dt K H[u] = u_prev + dt K r`` solved exactly on the branch, or
-    the inverse ``H[u] = r``.  Inputs are checked by the caller.
+    the inverse ``H[u] = r``; ``H`` here is the whole model output, reversible
+    part included (:func:`output`).  Inputs are checked by the caller.
     """
     for k in range(k0, k1):
         rk = r[k - k0]
@@ -452,7 +515,7 @@ def update(G, info, cur, stk, cfg, integ, k0, k1, t, r):
                 for i in range(1, m + 1):
                     x += gn * (r0 + i * dr - y)
                     x = x_lo if x < x_lo else x_hi if x > x_hi else x
-                    y = step(G, info, cur, stk, k, x)
+                    y = output(info, rev, k, x, step(G, info, cur, stk, k, x))
             else:
                 if method == INVERSE:
                     a, c, d = 0.0, 1.0, (rk - y_mid) / y_half
@@ -460,8 +523,8 @@ def update(G, info, cur, stk, cfg, integ, k0, k1, t, r):
                     kd = dt * gain
                     a, c = 1.0, kd * y_half / u_half
                     d = (integ[k, 0] - u_mid + kd * (rk - y_mid)) / u_half
-                x = solve(G, info, cur, stk, k, a, c, d, x_lo, x_hi)
-                y = step(G, info, cur, stk, k, x)
+                x = solve_output(G, info, cur, stk, rev, k, a, c, d, x_lo, x_hi)
+                y = output(info, rev, k, x, step(G, info, cur, stk, k, x))
             # a command at a limit is the limit itself
             integ[k, 0] = (cfg[k, 3] if x == x_lo else cfg[k, 4] if x == x_hi
                            else u_mid + u_half * x)
@@ -471,7 +534,7 @@ def update(G, info, cur, stk, cfg, integ, k0, k1, t, r):
 
 # ---------------------------------------------------------------------- plant
 @_jit
-def plant_step(G, info, cur, stk, pcfg, pstate, k0, k1, t, u, out):
+def plant_step(G, info, cur, stk, rev, pcfg, pstate, k0, k1, t, u, out):
     """
     Apply the command ``u[k - k0]`` at time t to the plants ``k0 <= k < k1``.
 
@@ -490,13 +553,14 @@ def plant_step(G, info, cur, stk, pcfg, pstate, k0, k1, t, u, out):
                 pstate[k, 2] - pstate[k, 0])
         pstate[k, 1], pstate[k, 2] = t, uk
         x = (2.0 * pstate[k, 0] - pcfg[k, 2]) / pcfg[k, 3]
-        out[k - k0] = pcfg[k, 4] + pcfg[k, 5] * step(G, info, cur, stk, k, x)
+        out[k - k0] = pcfg[k, 4] + pcfg[k, 5] * output(info, rev, k, x,
+                                                       step(G, info, cur, stk, k, x))
 
 
 # ---------------------------------------------------------------------- closed loop
 @_jit
-def closed_loop(G, info, cur, stk, cfg, integ, PG, pinfo, pcur, pstk, pcfg, pstate,
-                times, r, noise, u_out, ym_out, y_out):
+def closed_loop(G, info, cur, stk, rev, cfg, integ, PG, pinfo, pcur, pstk, prev, pcfg,
+                pstate, times, r, noise, u_out, ym_out, y_out):
     """
     Run compensators and plants over the samples ``(times[i], r[i])`` (Fig. 1).
 
@@ -507,10 +571,10 @@ def closed_loop(G, info, cur, stk, cfg, integ, PG, pinfo, pcur, pstk, pcfg, psta
     m = r.shape[1]
     first = np.int64(0)     # not a literal 0: the same compiled update as from Python
     for i in range(times.shape[0]):
-        update(G, info, cur, stk, cfg, integ, first, m, times[i], r[i])
+        update(G, info, cur, stk, rev, cfg, integ, first, m, times[i], r[i])
         for k in range(m):
             u_out[i, k], ym_out[i, k] = integ[k, 0], integ[k, 1]
-        plant_step(PG, pinfo, pcur, pstk, pcfg, pstate, first, m, times[i], u_out[i],
+        plant_step(PG, pinfo, pcur, pstk, prev, pcfg, pstate, first, m, times[i], u_out[i],
                    y_out[i])
         for k in range(m):
             y_out[i, k] += noise[i, k]

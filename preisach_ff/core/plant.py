@@ -75,8 +75,8 @@ class Plant:
             raise ValueError(f'plant command must be finite, got t={t!r}, u={u!r}')
         self._u1[0] = u
         model = self.model
-        kernels.plant_step(model._G, model._info, model._cur, model._stk, self._pcfg,
-                           self._pstate, self._k, self._k + 1, t, self._u1, self._y1)
+        kernels.plant_step(model._G, model._info, model._cur, model._stk, model._rev,
+                           self._pcfg, self._pstate, self._k, self._k + 1, t, self._u1, self._y1)
         y = float(self._y1[0])
         if self.noise_std > 0.0:
             y += self._rng.normal(0.0, self.noise_std)
@@ -159,7 +159,7 @@ class PlantBank(Mapping):
         return y.tolist()
 
     def kernel_arrays(self):
-        """Return the arrays ``(G, info, cur, stk, pcfg, pstate)`` of the plant kernel."""
+        """Return the arrays ``(G, info, cur, stk, rev, pcfg, pstate)`` of the plant kernel."""
         return self._arrays + (self._pcfg, self._pstate)
 
     def noise(self, count):

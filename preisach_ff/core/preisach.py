@@ -27,6 +27,13 @@ Two evaluation modes share this memory:
 Inputs and outputs are mapped affinely from ``u_range`` and ``y_range`` onto the
 normalized plane ``[-1, 1]`` (section III); the memory is kept normalized.
 
+A model may carry a reversible part ``R`` beside the hysteresis, ``y = H[u] +
+R(u)``: a single-valued, non-decreasing function of the present input, piecewise
+linear on ``m`` equal pieces of the input range (``m = 1``: a linear term), as
+Preisach models of magnets and piezo stacks carry it.  It takes the share
+``rho`` of the output range, the hysteresis the rest, so saturation still gives
+the ends of ``y_range``; without it the model is the pure operator of eq. (3).
+
 The evaluation runs in the compiled kernels of :mod:`.kernels`; a model is a
 view on one row of a set of channel arrays (its own, or a bank's after
 :func:`join`).  The Everett table of a density is built once per distinct
@@ -44,7 +51,8 @@ import numpy as np
 from . import density, kernels
 from .density import gaussian, load, uniform
 
-__all__ = ['PreisachModel', 'MODES', 'INITIAL_STATES', 'uniform', 'gaussian', 'load', 'join']
+__all__ = ['PreisachModel', 'MODES', 'INITIAL_STATES', 'uniform', 'gaussian', 'load', 'join',
+           'check_reversible']
 
 MODES = ('discrete', 'continuous')
 INITIAL_STATES = ('negative', 'positive', 'demagnetized')
@@ -56,6 +64,35 @@ def _range(name, value):
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise ValueError(f'{name} must be two finite numbers with min < max, got {value!r}')
     return lo, hi
+
+
+def check_reversible(reversible):
+    """
+    Check a reversible part; return its weights as a read-only array, or None for none.
+
+    ``reversible`` lists the increments of ``R`` over ``m`` equal pieces of the
+    input range as shares of the output range: each ``>= 0`` (``R`` is
+    non-decreasing) and their sum, the reversible share ``rho``, below 1 (the
+    hysteresis keeps some weight).  None, an empty list or all zeros: no
+    reversible part.
+    """
+    if reversible is None:
+        return None
+    v = np.array(reversible, dtype=float).ravel()
+    if not np.all(np.isfinite(v)):
+        raise ValueError('reversible part must be finite numbers, got '
+                         f'{np.asarray(reversible).tolist()}')
+    if np.any(v < 0.0):
+        j = int(np.argmax(v < 0.0))
+        raise ValueError(f'reversible part decreases on piece {j} ({v[j]:g} < 0): R must be '
+                         'non-decreasing, every piece >= 0')
+    if not v.sum() < 1.0:
+        raise ValueError(f'reversible share {v.sum():g} must be < 1 (the sum of the pieces; '
+                         'the hysteresis carries the rest of the output range)')
+    if not v.any():
+        return None
+    v.flags.writeable = False
+    return v
 
 
 class _Density:
@@ -100,10 +137,10 @@ class _Density:
         return found
 
 
-def _arrays(count, n_max):
-    """Fresh channel arrays ``(info, cur, stk)`` of :mod:`.kernels` for ``count`` channels."""
-    return (np.zeros((count, 4), dtype=np.int64), np.zeros((count, 4)),
-            np.zeros((count, n_max + kernels.EXTRA_DEPTH, 2)))
+def _arrays(count, n_max, m_max):
+    """Fresh channel arrays ``(info, cur, stk, rev)`` of :mod:`.kernels` for ``count``."""
+    return (np.zeros((count, 5), dtype=np.int64), np.zeros((count, 4)),
+            np.zeros((count, n_max + kernels.EXTRA_DEPTH, 2)), np.zeros((count, m_max + 1)))
 
 
 def join(models):
@@ -112,10 +149,11 @@ def join(models):
 
     The distinct densities' tables are stacked once (not copied when all share
     one); every model becomes a view on its row, its memory unchanged.  Returns
-    the arrays ``(G, info, cur, stk)``.
+    the arrays ``(G, info, cur, stk, rev)``.
     """
     models = list(models)
     n_max = max(m.n for m in models)
+    m_max = max(m._info[m._k, 4] for m in models)
     slots = {}
     for m in models:
         slots.setdefault(m._density.digest, m._density)
@@ -128,15 +166,16 @@ def join(models):
             dens.release()
         table.flags.writeable = False
     index = {digest: d for d, digest in enumerate(slots)}
-    info, cur, stk = _arrays(len(models), n_max)
+    info, cur, stk, rev = _arrays(len(models), n_max, m_max)
     for k, m in enumerate(models):
-        depth = m._info[m._k, 3]
-        info[k] = (index[m._density.digest], m.n, m.mode == 'continuous', depth)
+        depth, pieces = m._info[m._k, 3:5]
+        info[k] = (index[m._density.digest], m.n, m.mode == 'continuous', depth, pieces)
         cur[k] = m._cur[m._k]
         stk[k, :depth] = m._stk[m._k, :depth]
+        rev[k, :pieces + 1] = m._rev[m._k, :pieces + 1]
     for k, m in enumerate(models):
-        m._bind(table, info, cur, stk, k)
-    return table, info, cur, stk
+        m._bind(table, info, cur, stk, rev, k)
+    return table, info, cur, stk, rev
 
 
 class PreisachModel:
@@ -156,11 +195,14 @@ class PreisachModel:
         Initial memory: negative or positive saturation, or the AC-demagnetized
         state left by a decaying alternating input (``y = 0`` for symmetric
         densities).
+    reversible : array_like, optional
+        The reversible part ``R`` (see :func:`check_reversible`): increments
+        over ``m`` equal pieces of ``u_range`` as shares of the output range.
 
     """
 
     def __init__(self, weights, mode='discrete', u_range=(-1.0, 1.0), y_range=(-1.0, 1.0),
-                 initial='negative'):
+                 initial='negative', reversible=None):
         if mode not in MODES:
             raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
         self._density = _Density.of(weights)
@@ -173,16 +215,26 @@ class PreisachModel:
         self._u_sum, self._u_diff = u_lo + u_hi, u_hi - u_lo
         self._y_mid, self._y_half = 0.5 * (y_lo + y_hi), 0.5 * (y_hi - y_lo)
         self._unit_slope = self._density.unit_slope
-        self._max_slope = self._unit_slope * self._y_half * 2.0 / self._u_diff
-        info, cur, stk = _arrays(1, n)
+        self.reversible = check_reversible(reversible)
+        pieces = 0 if self.reversible is None else len(self.reversible)
+        info, cur, stk, rev = _arrays(1, n, pieces)
         info[0, 1:3] = n, mode == 'continuous'
+        info[0, 4] = pieces
         cur[0, 3] = self._unit_slope
-        self._bind(self._density.table, info, cur, stk, 0)
+        unit = self._unit_slope
+        if pieces:
+            share = float(self.reversible.sum())
+            rev[0] = -share + 2.0 * np.r_[0.0, np.cumsum(self.reversible)]
+            unit = (1.0 - share) * unit + float(self.reversible.max()) * pieces
+            self._nodes = np.linspace(-1.0, 1.0, pieces + 1)
+        self._max_slope = unit * self._y_half * 2.0 / self._u_diff
+        self._bind(self._density.table, info, cur, stk, rev, 0)
         self.reset(initial)
 
-    def _bind(self, table, info, cur, stk, k):
+    def _bind(self, table, info, cur, stk, rev, k):
         """Become the view on row k of the channel arrays (see :func:`join`)."""
-        self._G, self._info, self._cur, self._stk, self._k = table, info, cur, stk, k
+        self._G, self._info, self._cur, self._stk, self._rev, self._k = (
+            table, info, cur, stk, rev, k)
         self._args = (table, info, cur, stk, k)
 
     # ------------------------------------------------------------------ Everett function
@@ -195,6 +247,19 @@ class PreisachModel:
     def digest(self):
         """SHA-1 digest of the normalized weights (identifies the density)."""
         return self._density.digest
+
+    @property
+    def reversible_share(self):
+        """Share ``rho`` of the output range carried by the reversible part (0: none)."""
+        return 0.0 if self.reversible is None else float(self.reversible.sum())
+
+    def reversible_output(self, u):
+        """Return the reversible part ``R(u)`` in output units (0 without one)."""
+        x = np.clip(self._to_unit(np.asarray(u, dtype=float)), -1.0, 1.0)
+        if self.reversible is None:
+            return np.zeros_like(x)
+        nodes = self._rev[self._k, :len(self.reversible) + 1]
+        return self._y_half * np.interp(x, self._nodes, nodes)
 
     def everett(self, alpha, beta):
         """
@@ -220,6 +285,7 @@ class PreisachModel:
 
         In continuous mode it is the Lipschitz constant of the operator; in discrete
         mode it bounds the staircase's mean slope over one cell (jump / cell width).
+        A reversible part adds its steepest piece to the hysteresis' bound.
         """
         return self._max_slope
 
@@ -249,13 +315,17 @@ class PreisachModel:
     @property
     def output(self):
         """Return the present model output ``y``."""
-        return self._y_mid + self._y_half * self._cur[self._k, 1]
+        k = self._k
+        return self._y_mid + self._y_half * kernels.output(self._info, self._rev, k,
+                                                           self._cur[k, 0], self._cur[k, 1])
 
     @property
     def reversals(self):
         """Return the memory: alternating reversal points ``(u, y)``, oldest first."""
-        return [(self._from_unit(x), self._y_mid + self._y_half * y)
-                for x, y in self._stk[self._k, :self._info[self._k, 3]].tolist()]
+        k = self._k
+        return [(self._from_unit(x),
+                 self._y_mid + self._y_half * kernels.output(self._info, self._rev, k, x, y))
+                for x, y in self._stk[k, :self._info[k, 3]].tolist()]
 
     def snapshot(self):
         """Return the memory as a plain JSON-serializable dict (normalized units)."""
@@ -264,15 +334,20 @@ class PreisachModel:
         return {'format': _SNAPSHOT_FORMAT, 'mode': self.mode, 'n': self.n,
                 'density_sha1': self._density.digest, 'u': u, 'y': y,
                 'rising': bool(rising),
-                'reversals': self._stk[k, :self._info[k, 3]].tolist()}
+                'reversals': self._stk[k, :self._info[k, 3]].tolist(),
+                **self._reversible_entry()}
+
+    def _reversible_entry(self):
+        """The snapshot's ``reversible`` entry (the pieces of R), none without R."""
+        return {} if self.reversible is None else {'reversible': self.reversible.tolist()}
 
     def check_snapshot(self, state):
         """
         Check a :meth:`snapshot` against this model; return the parsed memory.
 
         Raises ``ValueError`` with the reason when it is not a snapshot, belongs
-        to a model with another mesh, mode or density (SHA-1 digest of the
-        weights) or holds more reversal points than the memory's bound.
+        to a model with another mesh, mode, density (SHA-1 digest of the
+        weights) or reversible part, or holds more reversal points than the memory's bound.
         """
         try:
             fmt, n, mode, digest = (state['format'], state['n'], state['mode'],
@@ -285,7 +360,9 @@ class PreisachModel:
         if fmt != _SNAPSHOT_FORMAT:
             raise ValueError(f'snapshot format {fmt!r} is not {_SNAPSHOT_FORMAT}')
         for what, theirs, ours in (('mesh', n, self.n), ('mode', mode, self.mode),
-                                   ('density sha1', digest, self._density.digest)):
+                                   ('density sha1', digest, self._density.digest),
+                                   ('reversible part', state.get('reversible'),
+                                    self._reversible_entry().get('reversible'))):
             if theirs != ours:
                 raise ValueError('snapshot belongs to a model with another mesh, mode or '
                                  f'density: {what} {theirs!r}, the model has {ours!r}')
@@ -319,7 +396,10 @@ class PreisachModel:
         x = self._to_unit(u)
         if not math.isfinite(x):
             raise ValueError(f'Preisach input must be finite, got {u!r}')
-        return self._y_mid + self._y_half * kernels.step(*self._args, x)
+        y = kernels.step(*self._args, x)
+        if self.reversible is not None:
+            y = kernels.output(self._info, self._rev, self._k, x, y)
+        return self._y_mid + self._y_half * y
 
     def run(self, u):
         """Apply an input sequence; return the array of outputs (memory carries on)."""
@@ -329,6 +409,9 @@ class PreisachModel:
         x = (2.0 * u - self._u_sum) / self._u_diff
         out = np.empty_like(x)
         kernels.run(*self._args, x, out)
+        if self.reversible is not None:
+            out *= 1.0 - self.reversible_share
+            return self._y_mid + self._y_half * out + self.reversible_output(u)
         return self._y_mid + self._y_half * out
 
     def normalize(self):
@@ -345,9 +428,10 @@ class PreisachModel:
         Apply a normalized input ``x`` and return the normalized output (eq. (3)).
 
         No validation, the caller keeps ``x`` finite; see :meth:`normalize` for
-        the affine maps.
+        the affine maps.  The output includes the reversible part.
         """
-        return kernels.step(*self._args, float(x))
+        x = float(x)
+        return kernels.output(self._info, self._rev, self._k, x, kernels.step(*self._args, x))
 
     # ------------------------------------------------------------------ branch solver
     def solve_normalized(self, a, c, d, lo=-1.0, hi=1.0):
@@ -361,6 +445,8 @@ class PreisachModel:
         backward-Euler step of the control law (7), ``a = 0``, ``c = 1`` the exact
         inverse ``H^-1`` on the present branch.  The branches are walked cell by
         cell (a quadratic per cell in continuous mode); in discrete mode a root on
-        a relay jump is the jump's input.  No validation.
+        a relay jump is the jump's input.  ``Y`` includes the reversible part (one
+        solve per piece of it that the root lies beyond).  No validation.
         """
-        return kernels.solve(*self._args, float(a), float(c), float(d), float(lo), float(hi))
+        return kernels.solve_output(self._G, self._info, self._cur, self._stk, self._rev,
+                                    self._k, float(a), float(c), float(d), float(lo), float(hi))

@@ -12,11 +12,12 @@ naming the parameter.
 from ..core import density, signals
 from ..core.compensator import Compensator, CompensatorBank, InvalidSetting
 from ..core.plant import Plant, PlantBank
-from ..core.preisach import PreisachModel
+from ..core.preisach import PreisachModel, check_reversible
 from . import schema
 from .schema import ConfigError
 
-__all__ = ['build_weights', 'build_model', 'build_bank', 'build_plants', 'build_signal',
+__all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'build_plants',
+           'build_signal',
            'sample_count']
 
 
@@ -40,11 +41,20 @@ def _weights(values):
     return density.resample(weights, n) if weights.shape[0] != n else weights
 
 
+def build_reversible(values, node='compensator'):
+    """Return the checked reversible part of a node's parameters, None for none."""
+    try:
+        return check_reversible(values['reversible'])
+    except ValueError as err:
+        raise ConfigError(node, 'reversible', str(err)) from None
+
+
 def build_model(values, weights=None, node='compensator'):
     """Build the :class:`PreisachModel` of a node's parameters (``weights`` if built)."""
     return PreisachModel(build_weights(values, node) if weights is None else weights,
                          mode=values['mode'], u_range=values['input_range'],
-                         y_range=values['output_range'], initial=values['initial_state'])
+                         y_range=values['output_range'], initial=values['initial_state'],
+                         reversible=build_reversible(values, node))
 
 
 def _channels(values, node):
@@ -65,7 +75,11 @@ def _channels(values, node):
                 prefix = '' if own['density'] == values['density'] else f'{name}.'
                 raise ConfigError(node, prefix + 'density', str(err).split(': ', 1)[1]) \
                     from None
-        model = build_model(own, built[key], node)
+        try:
+            model = build_model(own, built[key], node)
+        except ConfigError as err:
+            prefix = '' if own[err.key] == values[err.key] else f'{name}.'
+            raise ConfigError(node, prefix + err.key, str(err).split(': ', 1)[1]) from None
         built[key] = model.weights      # the shared, validated weights: no copy, no digest
         yield name, own, model
 

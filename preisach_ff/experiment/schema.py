@@ -159,6 +159,11 @@ def _model_params(prefix_help):
         Param('density_cov', 'double_array', [0.15, 0.05, 0.05, 0.15], 'gaussian density '
               'covariance [s_aa, s_ab, s_ba, s_bb], symmetric positive definite', -100.0, 100.0,
               length=4, read_only=True),
+        Param('reversible', 'double_array', [0.0], f'{prefix_help} reversible part R(u) '
+              'beside the hysteresis, y = H[u] + R(u): its increments over m equal pieces of '
+              'input_range as shares of the output range (each >= 0, R non-decreasing; sum '
+              '< 1, the hysteresis carries the rest); [0.0]: none, [0.9]: a linear term '
+              'carrying 90 %', -1e9, 1e9, read_only=True),
         Param('input_range', 'double_array', [-1.0, 1.0], f'{prefix_help} input domain '
               '[u_min, u_max] mapped onto [-1, 1]', -1e9, 1e9, length=2, read_only=True),
         Param('output_range', 'double_array', [-1.0, 1.0], f'{prefix_help} output range '
