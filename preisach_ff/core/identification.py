@@ -39,17 +39,16 @@ import numpy as np
 from . import density
 from .preisach import MODES
 
-__all__ = ['IdentificationError', 'Fit', 'identify', 'design', 'default_mesh', 'memory_start',
-           'unexcited_fraction', 'MIN_SAMPLES', 'MAX_UNEXCITED', 'MAX_DEFAULT_MESH']
+__all__ = ['IdentificationError', 'Fit', 'identify', 'design', 'memory_start', 'nnls_gram',
+           'reversible_columns', 'unexcited_fraction', 'MIN_SAMPLES', 'MAX_UNEXCITED',
+           'MESHES', 'FOLDS', 'CV_SAMPLES']
 
 #: Fewest samples a fit takes (training part, after the left-out start).
 MIN_SAMPLES = 20
 #: Largest share of the plane the data may leave unswitched before the fit is refused.
 MAX_UNEXCITED = 0.5
-#: Largest mesh chosen by default (the NNLS costs O(M^6); pass --mesh for more).
-MAX_DEFAULT_MESH = 40
 #: Penalty weights tried, relative to trace(H) / trace(L^T L) of the normal equations.
-LAMBDA_GRID = (0.0,) + tuple(10.0 ** k for k in range(-6, 0))
+LAMBDA_GRID = tuple(10.0 ** k for k in range(-6, 1))
 
 
 class IdentificationError(ValueError):
@@ -311,23 +310,237 @@ def memory_start(u):
     return int(max(np.argmax(u >= u.max() - tol), np.argmax(u <= u.min() + tol)))
 
 
-def default_mesh(x, samples):
-    """
-    Return ``(mesh, reason)``: the mesh the data support.
+def _factor(A, idx):
+    """Return the lower Cholesky factor of ``A[idx, idx]``."""
+    from scipy import linalg
+    if not len(idx):
+        return np.zeros((0, 0))
+    return linalg.cholesky(A[np.ix_(idx, idx)], lower=True, check_finite=False)
 
-    At most the number of distinct reversal levels of the input (to 1e-3 of its
-    range) less one (the cells between them), at most ``sqrt(samples / 5)``
-    (some ten samples per cell of the half-plane) and at most
-    :data:`MAX_DEFAULT_MESH`.
+
+def _factor_solve(L, rhs):
+    """Return ``(L L')^-1 rhs``."""
+    from scipy import linalg
+    if not len(rhs):
+        return rhs
+    half = linalg.solve_triangular(L, rhs, lower=True, check_finite=False)
+    return linalg.solve_triangular(L, half, lower=True, trans='T', check_finite=False)
+
+
+def nnls_gram(A, b, passive=None):
     """
-    moves = np.flatnonzero(np.diff(x))
-    step = np.sign(np.diff(x)[moves])
-    turns = moves[1:][step[1:] != step[:-1]]         # samples where the input reverses
-    levels = max(len(np.unique(np.round(x[turns] * 500.0))) - 1, 1)
-    by_samples = int(math.sqrt(samples / 5.0))
-    mesh = max(2, min(levels, by_samples, MAX_DEFAULT_MESH))
-    return mesh, (f'{levels} distinct reversal levels, {samples} samples '
-                  f'(<= sqrt(samples / 5) = {by_samples}), at most {MAX_DEFAULT_MESH}')
+    Minimize ``x' A x / 2 - b' x`` over ``x >= 0`` (NNLS on its Gram matrix ``A``).
+
+    The Lawson-Hanson active-set method on the normal equations (R. Bro and S. de
+    Jong, J. Chemometrics 11, 1997): each step frees the variable of the largest
+    gradient and solves on the free set only, whose Cholesky factor grows by one
+    row per step (refactored when a variable leaves), so a step costs
+    ``O(F^2 + n F)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
+    set of a previous solution, e.g. of a neighbouring penalty; default none)
+    starts it warm, pruned to where its solution is positive.  ``A`` must be
+    symmetric positive definite.  Returns ``(x, passive)``.
+    """
+    from scipy import linalg
+    size = len(b)
+    tol = 1e-10 * max(float(np.abs(b).max()), 1e-300)
+    idx = np.flatnonzero(passive) if passive is not None else np.zeros(0, np.int64)
+    x, z = np.zeros(size), np.zeros(size)
+    L = _factor(A, idx)
+    x[idx] = np.maximum(_factor_solve(L, b[idx]), 0.0)
+    if len(idx) and not np.all(x[idx] > 0.0):
+        idx = idx[x[idx] > 0.0]
+        L = _factor(A, idx)
+    z[idx] = _factor_solve(L, b[idx])
+    for _ in range(3 * size + 10):
+        nnls_gram.iterations += 1
+        while not np.all(z[idx] > 0.0):   # back along x -> z to the first zero
+            low = idx[z[idx] <= 0.0]
+            step = np.min(x[low] / (x[low] - z[low]))
+            x[idx] += step * (z[idx] - x[idx])
+            keep = x[idx] > 0.0
+            x[idx[~keep]] = 0.0
+            idx = idx[keep]
+            L = _factor(A, idx)
+            z[:] = 0.0
+            z[idx] = _factor_solve(L, b[idx])
+        x[:] = 0.0
+        x[idx] = z[idx]
+        grad = b - A[:, idx] @ x[idx]
+        grad[idx] = -np.inf
+        j = int(np.argmax(grad))
+        if not grad[j] > tol:
+            break
+        row = linalg.solve_triangular(L, A[idx, j], lower=True, check_finite=False) \
+            if len(idx) else np.zeros(0)
+        pivot = A[j, j] - row @ row
+        if not pivot > 0.0:      # rounding: j depends on the free set, converged
+            break
+        grown = np.zeros((len(idx) + 1,) * 2)
+        grown[:-1, :-1], grown[-1, :-1], grown[-1, -1] = L, row, np.sqrt(pivot)
+        trial = _factor_solve(grown, b[np.r_[idx, j]])
+        if not trial[-1] > 0.0:   # rounding: the freed variable cannot move, converged
+            break
+        L, idx = grown, np.r_[idx, j]
+        z[:] = 0.0
+        z[idx] = trial
+    free = np.zeros(size, bool)
+    free[idx] = True
+    return x, free
+
+
+nnls_gram.iterations = 0
+
+
+def reversible_columns(x, pieces):
+    """Return ``phi[k, j]``, the part of piece j (of ``pieces`` on [-1, 1]) below ``x_k``."""
+    e = density.edges(pieces)
+    return np.clip((np.asarray(x, float)[:, None] - e[None, :-1]) * (0.5 * pieces), 0.0, 1.0)
+
+
+def reversible_smoothness(pieces):
+    """Return the first differences ``(pieces - 1) x pieces`` of the reversible increments."""
+    return np.eye(pieces - 1, pieces, 1) - np.eye(pieces - 1, pieces)
+
+
+@dataclass
+class _Normal:
+    """Normal equations of a block of samples, unknowns ``[v (cells); r (pieces)]``."""
+
+    H: np.ndarray
+    b: np.ndarray
+    s: np.ndarray
+    count: int
+    total: float
+
+    def __add__(self, other):
+        return _Normal(self.H + other.H, self.b + other.b, self.s + other.s,
+                       self.count + other.count, self.total + other.total)
+
+    def __sub__(self, other):
+        return _Normal(self.H - other.H, self.b - other.b, self.s - other.s,
+                       self.count - other.count, self.total - other.total)
+
+
+def _normal(des, phi, y, lo, hi):
+    """Return the :class:`_Normal` of samples ``lo:hi`` of the design and reversible columns."""
+    from scipy import sparse
+    n = des.n
+    S, Q = des.rows(lo, hi)
+    yb, pb = y[lo:hi], phi[lo:hi]
+    counts = np.asarray(S.sum(axis=0)).ravel()
+    SQ = (S.T @ Q).tocsr()
+    P = des.P
+    K = (P.T @ sparse.diags(counts) @ P + P.T @ SQ + SQ.T @ P + Q.T @ Q).toarray()
+    Hvv = _cumulate_t(_cumulate_t(K, n).T.copy(), n)
+    del K
+    Hvr = _cumulate_t(np.asarray(P.T @ (S.T @ pb) + Q.T @ pb), n)
+    cells = len(Hvv)
+    H = np.empty((cells + pb.shape[1],) * 2)
+    H[:cells, :cells], H[:cells, cells:], H[cells:, :cells] = Hvv, Hvr, Hvr.T
+    H[cells:, cells:] = pb.T @ pb
+    ones = np.ones(hi - lo)
+    b = np.r_[_cumulate_t((P.T @ (S.T @ yb) + Q.T @ yb)[:, None], n)[:, 0], pb.T @ yb]
+    s = np.r_[_cumulate_t((P.T @ counts + Q.T @ ones)[:, None], n)[:, 0], pb.sum(axis=0)]
+    return _Normal(H, b, s, hi - lo, float(yb.sum()))
+
+
+#: Meshes tried by default (those the data excite), scored on held-out data.
+MESHES = (5, 10, 20, 30, 40)
+#: Smoothness weights of the reversible increments tried (relative, see LAMBDA_GRID);
+#: None: a linear reversible part (one increment on every piece).
+REVERSIBLE_GRID = (None, 1e-4, 1e-2, 1.0)
+#: Contiguous blocks of a k-fold validation (records shorter than CV_SAMPLES, or no holdout).
+FOLDS = 5
+#: Shortest held-out part (samples) that scores the candidates alone; else k-fold blocks.
+CV_SAMPLES = 2000
+
+
+class _Problem:
+    """
+    The least-squares problem of one mesh: normal equations per block, penalties.
+
+    ``solve(train, rel, rev)`` returns the parameters ``(v, r, offset)`` fitted
+    to the blocks ``train`` with the smoothness weight ``rel`` (relative) and the
+    reversible variant ``rev`` (None: linear, else the relative weight of its
+    smoothness penalty).
+    """
+
+    def __init__(self, des, phi, y, blocks, fixed):
+        self.des, self.phi, self.y, self.fixed = des, phi, y, fixed
+        self.cells, self.pieces = des.n * (des.n + 1) // 2, phi.shape[1]
+        self.ranges, self.blocks = blocks, {}
+        self.LtL = (lambda L: (L.T @ L).toarray())(smoothness(des.n))
+        Lr = reversible_smoothness(self.pieces)
+        self.LrtLr = Lr.T @ Lr
+        self.warm = {}
+
+    def _normal(self, train):
+        """Return the summed normal equations of the blocks ``train`` (all less one: one sum)."""
+        train = tuple(train)
+        if train not in self.blocks:
+            if len(train) == 1:
+                self.blocks[train] = _normal(self.des, self.phi, self.y, *self.ranges[train[0]])
+            else:
+                every = tuple(range(len(self.ranges)))
+                for i in every:
+                    self._normal((i,))
+                if every not in self.blocks:
+                    self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
+                                             self.blocks[(0,)])
+                out, = set(every) - set(train)
+                self.blocks[train] = self.blocks[every] - self.blocks[(out,)]
+        return self.blocks[train]
+
+    def system(self, train, rel, rev):
+        """Return ``(A, b, normal, penalty)`` of the penalized problem (unknowns solved)."""
+        eq = self._normal(train)
+        H, b = eq.H.copy(), eq.b.copy()
+        c = self.cells
+        if self.fixed is None:
+            H -= np.outer(eq.s, eq.s) / eq.count
+            b -= eq.s * (eq.total / eq.count)
+        else:
+            b -= eq.s * self.fixed[0]
+        trace = np.trace(H[:c, :c])
+        if not trace > 0.0:
+            raise IdentificationError('singular fit: the output does not depend on the '
+                                      'input (no cell is switched by the data)')
+        penalty = rel * trace / max(np.trace(self.LtL), 1e-300)
+        H[:c, :c] += penalty * self.LtL
+        if rev is None:      # r = 1 z: one unknown
+            Hz = np.empty((c + 1, c + 1))
+            Hz[:c, :c] = H[:c, :c]
+            Hz[:c, c] = Hz[c, :c] = H[:c, c:].sum(axis=1)
+            Hz[c, c] = H[c:, c:].sum()
+            H, b = Hz, np.r_[b[:c], b[c:].sum()]
+        else:
+            rr = H[c:, c:]
+            rr += (rev * max(np.trace(rr), 1e-300) / np.trace(self.LrtLr)) * self.LrtLr
+        if self.fixed is not None:  # total weight y_max - y_min by a heavy penalty row
+            ones = np.ones(len(b))
+            if rev is None:
+                ones[c] = self.pieces
+            mu = 1e6 * np.trace(H) / len(b)
+            H += mu * np.outer(ones, ones)
+            b = b + mu * (self.fixed[1] - self.fixed[0]) * ones
+        H[np.diag_indices_from(H)] += 1e-12 * np.trace(H) / len(b)
+        return H, b, eq, penalty
+
+    def solve(self, train, rel, rev):
+        """Return ``(v, r, offset)`` of the NNLS fit (warm-started per blocks and variant)."""
+        A, b, eq, self.penalty = self.system(train, rel, rev)
+        key = (tuple(train), rev is None)
+        theta, self.warm[key] = nnls_gram(A, b, self.warm.get(key))
+        v = theta[:self.cells]
+        r = (np.full(self.pieces, theta[-1]) if rev is None else theta[self.cells:])
+        offset = self.fixed[0] if self.fixed else (eq.total - eq.s @ np.r_[v, r]) / eq.count
+        return v, r, offset
+
+    def predict(self, params, lo, hi):
+        """Return the model output of samples ``lo:hi``."""
+        v, r, offset = params
+        return offset + self.des.predict(cumulate(v, self.des.n), lo, hi) + \
+            self.phi[lo:hi] @ r
 
 
 @dataclass
@@ -335,11 +548,14 @@ class Fit:
     """
     An identified Preisach model and how well it fits.
 
-    ``weights`` follow :mod:`.density`; ``prediction`` is the model output for
-    the samples from ``start`` on (``split`` ends the training part).
+    ``weights`` follow :mod:`.density`; ``reversible`` the pieces of the
+    reversible part (:func:`~preisach_ff.core.preisach.check_reversible`, None
+    for none); ``prediction`` is the model output for the samples from
+    ``start`` on (``split`` ends the training part).
     """
 
     weights: np.ndarray
+    reversible: object
     mesh: int
     mode: str
     input_range: tuple
@@ -371,17 +587,82 @@ def _max(e):
     return float(np.max(np.abs(e))) if len(e) else None
 
 
-def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
-             output_range=None, leave_out_start=True):
+def _baseline(u, y, start, split):
+    """Return the errors of the straight line fitted to ``start:split``, on ``start:``."""
+    line = np.polyfit(u[start:split], y[start:split], 1)
+    return y[start:] - np.polyval(line, u[start:])
+
+
+def _blocks(start, split, end):
     """
-    Fit a Preisach model ``y = H[u]`` to samples in time order.
+    Return ``(blocks, folds, how)``: the sample blocks and the (train, score) pairs.
+
+    A held-out end of at least :data:`CV_SAMPLES` samples scores alone, else
+    :data:`FOLDS` contiguous blocks of the fitted part each score the fit to the
+    others (the memory path is known everywhere, so a block continues it).
+    """
+    if end - split >= CV_SAMPLES:
+        return [(start, split), (split, end)], [([0], [1])], 'holdout'
+    edges = np.linspace(start, split, FOLDS + 1).round().astype(int)
+    blocks = list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+    folds = [([j for j in range(FOLDS) if j != i], [i]) for i in range(FOLDS)]
+    return blocks, folds, f'{FOLDS}-fold blocks of the fitted part'
+
+
+def _score(problem, blocks, folds, rel, rev):
+    """Return the RMS over the scoring blocks of the fits to the training blocks."""
+    err = []
+    for train, test in folds:
+        params = problem.solve(train, rel, rev)
+        for i in test:
+            lo, hi = blocks[i]
+            err.append(problem.y[lo:hi] - problem.predict(params, lo, hi))
+    return _rms(np.concatenate(err))
+
+
+def _search(problem, blocks, folds, tried):
+    """
+    Return ``(score, rel, rev)`` of the best penalty pair of one mesh.
+
+    The hysteresis penalty over :data:`LAMBDA_GRID`, largest first, with a linear
+    reversible part, until the score has risen twice in a row; then the
+    reversible variants of :data:`REVERSIBLE_GRID` at the best of it.  Every
+    candidate goes into ``tried``.
+    """
+    best, rises = None, 0
+
+    def attempt(rel, rev):
+        nonlocal best
+        score = _score(problem, blocks, folds, rel, rev)
+        tried.append({'mesh': problem.des.n, 'regularization_relative': rel,
+                      'reversible': 'linear' if rev is None else rev,
+                      'validation_rms': score})
+        better = best is None or score < best[0]
+        if better:
+            best = (score, rel, rev)
+        return better
+
+    for rel in sorted(LAMBDA_GRID, reverse=True):
+        rises = 0 if attempt(rel, None) else rises + 1
+        if rises == 2:
+            break
+    for rev in REVERSIBLE_GRID[1:]:
+        attempt(best[1], rev)
+    return best
+
+
+def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
+             output_range=None, leave_out_start=True, progress=None):
+    """
+    Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
     Parameters
     ----------
     u, y : array_like
         Input (command) and measured output, one sample each, finite.
     mesh : int, optional
-        Identification mesh ``M``; default :func:`default_mesh`.
+        Identification mesh ``M``; default the best of :data:`MESHES` on held-out
+        data.
     mode : {'continuous', 'discrete'}
         Model to fit (see :mod:`.preisach`).
     holdout : float
@@ -393,6 +674,14 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
     leave_out_start : bool
         Leave out the samples before the input first reaches both its extremes
         (the unknown initial memory is wiped there).
+    progress : callable, optional
+        ``progress(iterable, total)`` wraps the loop over the candidate meshes.
+
+    The mesh, the smoothness weight and the reversible variant (linear, or
+    piecewise on the mesh with its own smoothness weight) are those with the
+    lowest RMS on held-out data: the held-out end when it has at least
+    :data:`CV_SAMPLES` samples, else :data:`FOLDS` contiguous blocks of the
+    fitted part in turn.  ``metrics['search']`` lists every candidate.
 
     Raises
     ------
@@ -402,7 +691,6 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
         singular fit.
 
     """
-    from scipy import linalg, optimize
     started = time.perf_counter()
     u, y = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     notes = []
@@ -432,104 +720,79 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
                      'both its extremes the initial memory is unknown (it is wiped there)')
     split = start + int(round((len(u) - start) * (1.0 - holdout)))
     fit_count = split - start
-    if fit_count < MIN_SAMPLES:
+    if fit_count < max(MIN_SAMPLES, 2 * FOLDS):
         raise IdentificationError(f'too few samples: {fit_count} to fit after leaving out '
                                   f'{start} and holding out {len(u) - split} (at least '
                                   f'{MIN_SAMPLES})')
-    if mesh is None:
-        mesh, reason = default_mesh(x[start:split], fit_count)
-        notes.append(f'mesh {mesh} from the data: {reason}')
-    mesh = int(mesh)
-    if mesh < 1:
+    fixed = None
+    if output_range is not None:
+        fixed, why = _range(y, output_range, 'output range')
+        notes.append(why)
+    if mesh is not None and (isinstance(mesh, bool) or int(mesh) != mesh or mesh < 1):
         raise IdentificationError(f'mesh must be a positive integer, got {mesh}')
-    unexcited = unexcited_fraction(x[start:split], mesh)
-    if unexcited > MAX_UNEXCITED:
+    meshes = MESHES if mesh is None else (int(mesh),)
+    excited = {}
+    for m in meshes:
+        excited[m] = unexcited_fraction(x[start:split], m)
+    usable = [m for m in meshes if excited[m] <= MAX_UNEXCITED]
+    if not usable:
+        m = meshes[0]
         raise IdentificationError(
-            f'unexcited_fraction {unexcited:.2f}: the input [{u[start:split].min():g}, '
+            f'unexcited_fraction {excited[m]:.2f}: the input [{u[start:split].min():g}, '
             f'{u[start:split].max():g}] never switches most of the plane of input range '
             f'[{u_lo:g}, {u_hi:g}] (at most {MAX_UNEXCITED:g}); narrow --input-range')
+    blocks, folds, how = _blocks(start, split, len(u))
+    tried, best = [], None
+    for m in (usable if progress is None else progress(usable, len(usable))):
+        problem = _Problem(design(x, m, mode), reversible_columns(x, m), y, blocks, fixed)
+        score, rel, rev = _search(problem, blocks, folds, tried)
+        if best is None or score < best[0]:
+            best = (score, m, rel, rev, problem)
+    _, mesh, rel, rev, problem = best
+    if len(meshes) > 1:
+        notes.append(f'mesh {mesh} of {", ".join(map(str, usable))}: the lowest RMS on '
+                     f'{how} (metrics search)')
+    unexcited = excited[mesh]
     if unexcited > 0.05:
         notes.append(f'warning: unexcited_fraction {unexcited:.2f}: those cells keep the '
                      'smoothness prior')
-
-    des = design(x, mesh, mode)
-    S, Q = des.rows(start, split)
-    yf = y[start:split]
-    counts = np.asarray(S.sum(axis=0)).ravel()
-    SQ = (S.T @ Q).tocsr()
-    P = des.P
-    from scipy import sparse
-    K = (P.T @ sparse.diags(counts) @ P + P.T @ SQ + SQ.T @ P + Q.T @ Q).toarray()
-    b = _cumulate_t((P.T @ (S.T @ yf) + Q.T @ yf)[:, None], mesh)[:, 0]
-    s = _cumulate_t((P.T @ counts + np.asarray(Q.sum(axis=0)).ravel())[:, None], mesh)[:, 0]
-    H = _cumulate_t(_cumulate_t(K, mesh).T.copy(), mesh)
-    del K
-    size = len(b)
-    L = smoothness(mesh)
-    LtL = (L.T @ L).toarray()
-    if output_range is None:
-        # Offset free: eliminate it (centring), y_min = (sum y - s.v) / N.
-        H -= np.outer(s, s) / fit_count
-        b = b - s * (yf.sum() / fit_count)
-        fixed = None
-    else:
-        # Offset y_min fixed, total weight y_max - y_min enforced by a heavy penalty row.
-        (y_lo, y_hi), why = _range(y, output_range, 'output range')
-        notes.append(why)
-        b = b - s * y_lo
-        fixed = (y_lo, y_hi)
-    scale = np.trace(H) / max(np.trace(LtL), 1e-300)
-    if not scale > 0.0:
-        raise IdentificationError('singular fit: the output does not depend on the input '
-                                  '(no cell is switched by the data)')
-    if fixed:
-        mu = 1e6 * np.trace(H) / size
-        H += mu
-        b = b + mu * (fixed[1] - fixed[0])
-
-    def offset_of(v):
-        return fixed[0] if fixed else (yf.sum() - s @ v) / fit_count
-
-    def predict(v, lo, hi):
-        return offset_of(v) + des.predict(cumulate(v, mesh), lo, hi)
-
-    best = None
-    for rel in LAMBDA_GRID:
-        try:
-            factor = linalg.cho_factor(H + (rel * scale) * LtL, check_finite=False)
-        except linalg.LinAlgError:
-            continue
-        v = linalg.cho_solve(factor, b, check_finite=False)
-        if split < len(u):
-            score = _rms(y[split:] - predict(v, split, len(u)))
-        else:
-            score = _rms(yf - predict(v, start, split))
-        if best is None or score < best[0]:
-            best = (score, rel, factor)
-    if best is None:
-        raise IdentificationError('singular fit: the normal equations are not positive '
-                                  'definite for any penalty weight')
-    _, rel, (chol, lower) = best
-    R = np.triu(chol) if not lower else np.tril(chol).T
-    z = linalg.solve_triangular(R, b, trans='T', check_finite=False)
-    v, _ = optimize.nnls(R, z, maxiter=50 * size)
-    total = float(v.sum())
-    if not total > 0.0:
-        raise IdentificationError('singular fit: every weight is zero (does the output fall '
-                                  'as the input rises? then swap the output sign)')
-    offset = offset_of(v)
-    weights = _embed(v / total, mesh)
-    prediction = predict(v, start, len(u))
+    train = [i for i, (lo, hi) in enumerate(blocks) if hi <= split]
+    v, r, offset = problem.solve(train, rel, rev)
+    hyst, rev_total = float(v.sum()), float(r.sum())
+    total = hyst + rev_total
+    if not hyst > 0.0:
+        raise IdentificationError(
+            'the fit found no hysteresis: the actuator is a straight line' if total > 0.0
+            else 'singular fit: every weight is zero (does the output fall as the input '
+            'rises? then swap the output sign)')
+    weights = _embed(v / hyst, mesh)
+    reversible = None
+    if rev_total > 0.0:
+        reversible = r / total if rev is not None else np.array([rev_total / total])
+    prediction = problem.predict((v, r, offset), start, len(u))
     e_fit, e_val = y[start:split] - prediction[:fit_count], y[split:] - prediction[fit_count:]
+    e_line = _baseline(u, y, start, split)
+    e_line = e_line[fit_count:] if len(e_val) else e_line
     out_range = fixed or (float(offset), float(offset + total))
     metrics = {
         'samples_fit': int(fit_count), 'samples_validation': int(len(u) - split),
         'samples_left_out': int(start), 'mesh': mesh, 'mode': mode,
-        'regularization': float(rel * scale), 'regularization_relative': float(rel),
+        'regularization': float(problem.penalty),
+        'regularization_relative': float(rel),
+        'reversible': 'linear' if rev is None else 'piecewise',
+        'reversible_regularization_relative': None if rev is None else float(rev),
+        'reversible_share': rev_total / total,
         'fit_rms': _rms(e_fit), 'fit_max_abs': _max(e_fit),
         'validation_rms': _rms(e_val), 'validation_max_abs': _max(e_val),
+        'baseline_rms': _rms(e_line), 'baseline_max_abs': _max(e_line),
+        'selection': how, 'search': tried,
         'input_range': [u_lo, u_hi], 'output_range': list(out_range),
         'unexcited_fraction': unexcited, 'wall_time_s': time.perf_counter() - started,
     }
-    return Fit(weights, mesh, mode, (u_lo, u_hi), out_range, float(rel * scale), start, split,
-               prediction, metrics, notes)
+    judged = metrics['validation_rms'] if len(e_val) else metrics['fit_rms']
+    if not judged < metrics['baseline_rms']:
+        notes.append(f'warning: the model does not beat a straight line (rms {judged:.3e}, '
+                     f'the line {metrics["baseline_rms"]:.3e}): the data may not show '
+                     'hysteresis, or need another --mesh or --mode')
+    return Fit(weights, reversible, mesh, mode, (u_lo, u_hi), out_range,
+               metrics['regularization'], start, split, prediction, metrics, notes)
