@@ -48,7 +48,7 @@ MIN_SAMPLES = 20
 #: Largest share of the plane the data may leave unswitched before the fit is refused.
 MAX_UNEXCITED = 0.5
 #: Penalty weights tried, relative to trace(H) / trace(L^T L) of the normal equations.
-LAMBDA_GRID = tuple(10.0 ** k for k in range(-6, 1))
+LAMBDA_GRID = (0.0,) + tuple(10.0 ** k for k in range(-6, 1))
 
 
 class IdentificationError(ValueError):
@@ -449,8 +449,10 @@ MESHES = (5, 10, 20, 30, 40)
 #: Smoothness weights of the reversible increments tried (relative, see LAMBDA_GRID);
 #: None: a linear reversible part (one increment on every piece).
 REVERSIBLE_GRID = (None, 1e-4, 1e-2, 1.0)
-#: Contiguous blocks of a k-fold validation (records shorter than CV_SAMPLES, or no holdout).
+#: Folds of the k-fold validation (held-out ends shorter than CV_SAMPLES, or none).
 FOLDS = 5
+#: Contiguous blocks per fold, interleaved along the record.
+BLOCKS_PER_FOLD = 2
 #: Shortest held-out part (samples) that scores the candidates alone; else k-fold blocks.
 CV_SAMPLES = 2000
 
@@ -475,20 +477,20 @@ class _Problem:
         self.warm = {}
 
     def _normal(self, train):
-        """Return the summed normal equations of the blocks ``train`` (all less one: one sum)."""
+        """Return the summed normal equations of the blocks ``train`` (all less the rest)."""
         train = tuple(train)
         if train not in self.blocks:
-            if len(train) == 1:
-                self.blocks[train] = _normal(self.des, self.phi, self.y, *self.ranges[train[0]])
-            else:
-                every = tuple(range(len(self.ranges)))
-                for i in every:
-                    self._normal((i,))
-                if every not in self.blocks:
-                    self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
-                                             self.blocks[(0,)])
-                out, = set(every) - set(train)
-                self.blocks[train] = self.blocks[every] - self.blocks[(out,)]
+            for i in set(train) | set(range(len(self.ranges))):
+                if (i,) not in self.blocks:
+                    self.blocks[(i,)] = _normal(self.des, self.phi, self.y, *self.ranges[i])
+            every = tuple(range(len(self.ranges)))
+            if every not in self.blocks:
+                self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
+                                         self.blocks[(0,)])
+            rest = [i for i in every if i not in train]
+            self.blocks[train] = sum((self.blocks[(i,)] for i in rest[1:]),
+                                     self.blocks[every] - self.blocks[(rest[0],)]) \
+                if rest else self.blocks[every]
         return self.blocks[train]
 
     def system(self, train, rel, rev):
@@ -597,16 +599,19 @@ def _blocks(start, split, end):
     """
     Return ``(blocks, folds, how)``: the sample blocks and the (train, score) pairs.
 
-    A held-out end of at least :data:`CV_SAMPLES` samples scores alone, else
-    :data:`FOLDS` contiguous blocks of the fitted part each score the fit to the
-    others (the memory path is known everywhere, so a block continues it).
+    A held-out end of at least :data:`CV_SAMPLES` samples scores alone.  Else the
+    fitted part is cut into ``FOLDS * BLOCKS_PER_FOLD`` contiguous blocks and
+    fold i scores blocks ``i, i + FOLDS, ...`` with the fit to the others (the
+    memory path is known everywhere, so a block continues it).
     """
     if end - split >= CV_SAMPLES:
         return [(start, split), (split, end)], [([0], [1])], 'holdout'
-    edges = np.linspace(start, split, FOLDS + 1).round().astype(int)
+    count = FOLDS * BLOCKS_PER_FOLD
+    edges = np.linspace(start, split, count + 1).round().astype(int)
     blocks = list(zip(edges[:-1].tolist(), edges[1:].tolist()))
-    folds = [([j for j in range(FOLDS) if j != i], [i]) for i in range(FOLDS)]
-    return blocks, folds, f'{FOLDS}-fold blocks of the fitted part'
+    folds = [([j for j in range(count) if j % FOLDS != i], list(range(i, count, FOLDS)))
+             for i in range(FOLDS)]
+    return blocks, folds, f'{FOLDS}-fold, {count} interleaved blocks of the fitted part'
 
 
 def _score(problem, blocks, folds, rel, rev):
@@ -720,7 +725,7 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
                      'both its extremes the initial memory is unknown (it is wiped there)')
     split = start + int(round((len(u) - start) * (1.0 - holdout)))
     fit_count = split - start
-    if fit_count < max(MIN_SAMPLES, 2 * FOLDS):
+    if fit_count < max(MIN_SAMPLES, 2 * FOLDS * BLOCKS_PER_FOLD):
         raise IdentificationError(f'too few samples: {fit_count} to fit after leaving out '
                                   f'{start} and holding out {len(u) - split} (at least '
                                   f'{MIN_SAMPLES})')
