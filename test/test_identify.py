@@ -49,11 +49,10 @@ def test_design_rows_reproduce_the_model_output(mode):
 @pytest.mark.parametrize('mode', ['continuous', 'discrete'])
 def test_noise_free_forc_recovers_the_density(mode):
     w, u, y = _forc_data(8, mode, np.random.default_rng(1))
-    # Without a holdout the penalty is chosen on 5-fold blocks: each block of a FORC
-    # holds levels the others do not, so a slight smoothness wins (error ~1e-6).
+    # Without a holdout the penalty is chosen on 5 folds of interleaved blocks.
     fit = identification.identify(u, y, mesh=8, mode=mode, holdout=0.0)
     assert fit.metrics['unexcited_fraction'] == 0.0
-    assert fit.metrics['selection'] == '5-fold blocks of the fitted part'
+    assert fit.metrics['selection'].startswith('5-fold')
     assert np.max(np.abs(fit.weights - w)) < 1e-5
     assert fit.metrics['reversible_share'] < 1e-5       # the truth has none
     assert fit.input_range == (-2.0, 3.0)

@@ -14,11 +14,15 @@ or when neither applies, each command at log time ``t`` takes the output
 interpolated at ``t + delay``.  Rows with NaN/Inf are dropped and counted; more
 than :data:`MAX_NONFINITE` of them refuse the recording.
 
-Writes to ``--out``: ``density.npy`` (per channel), ``identified.yaml`` (a ROS 2
-parameters file with ``compensator`` and ``plant_simulator`` sections using the
-identified density with absolute paths and ``mesh: M``, the identification
-mesh), ``metrics.json`` and the figures ``density.png``, ``validation.png`` and
-``loops.png``.  Several channels get one identification each, in
+The model is ``y = H[u] + R(u)``, a Preisach plane and a reversible part (see
+:mod:`preisach_ff.core.identification`; mesh and penalties chosen on held-out
+data).  Writes to ``--out``: ``density.npy`` (per channel), ``identified.yaml``
+(a ROS 2 parameters file with ``compensator`` and ``plant_simulator`` sections
+using the identified density with absolute paths, ``mesh: M``, the
+identification mesh, and ``reversible``, the pieces of ``R``), ``metrics.json``
+(with every candidate tried, ``search``, and the straight line's held-out
+error, ``baseline_rms``) and the figures ``density.png`` (the plane and ``R``),
+``validation.png`` and ``loops.png``.  Several channels get one identification each, in
 ``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
 Bad input: one line on stderr and exit status 2.
 """
@@ -59,8 +63,8 @@ def add_arguments(p):
                    '(for a CSV: the name of its channel, default actuator)')
     p.add_argument('--delay', type=float, help='sensor delay (s): a command at t pairs with '
                    'the output at t + delay (default: pair by message order)')
-    p.add_argument('--mesh', type=int, help='identification mesh M (default from the data, '
-                   f'at most {identification.MAX_DEFAULT_MESH})')
+    p.add_argument('--mesh', type=int, help='identification mesh M (default: the best of '
+                   f'{", ".join(map(str, identification.MESHES))} on held-out data)')
     p.add_argument('--mode', choices=('continuous', 'discrete'), default='continuous',
                    help='model to fit (default continuous: a discrete model on a coarse '
                    'mesh is a staircase with steps of 2/M of the input range)')
@@ -334,6 +338,8 @@ def _sections(results):
 
     def keys(fit, path, node):
         out = {'density': path, 'mesh': int(fit.mesh), 'mode': fit.mode,
+               'reversible': [0.0] if fit.reversible is None else
+               [float(v) for v in fit.reversible],
                'input_range': [float(v) for v in fit.input_range],
                'output_range': [float(v) for v in fit.output_range]}
         if node == 'compensator':
@@ -362,11 +368,18 @@ def _figures(out_dir, name, t, u, y, fit):
     scale = 0.5 * (hi - lo)
     e = lo + (edges + 1.0) * scale
     w = np.ma.masked_where(np.triu(np.ones_like(fit.weights), 1) > 0, fit.weights)
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, (ax, side) = plt.subplots(1, 2, figsize=(10, 4.5),
+                                   gridspec_kw={'width_ratios': [1.25, 1.0]})
     mesh = ax.pcolormesh(e, e, w, shading='flat', cmap='viridis')
     fig.colorbar(mesh, ax=ax, label='weight')
+    share = fit.metrics['reversible_share']
     ax.set(xlabel='beta (input units)', ylabel='alpha (input units)', aspect='equal',
-           title=f'{name}: identified density, M = {fit.mesh}, {fit.mode}')
+           title=f'{name}: density, M = {fit.mesh}, {fit.mode} ({1 - share:.1%})')
+    grid = np.linspace(lo, hi, 401)
+    side.plot(grid, _model(fit).reversible_output(grid), color='C1')
+    side.set(xlabel='input u', ylabel='R(u) (output units)',
+             title=f'reversible part R ({share:.1%} of the output range)')
+    side.grid(True, alpha=0.3)
     plots.save(fig, os.path.join(out_dir, 'density.png'))
 
     k = np.arange(len(u)) if t is None else t
@@ -395,16 +408,21 @@ def _figures(out_dir, name, t, u, y, fit):
     plots.save(fig, os.path.join(out_dir, 'loops.png'))
 
 
+def _model(fit):
+    """Return the :class:`~preisach_ff.core.preisach.PreisachModel` of a fit."""
+    from ..core.preisach import PreisachModel
+    return PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
+                         y_range=fit.output_range, reversible=fit.reversible)
+
+
 def _validate(path, args, name, fit):
     """Return the prediction error of ``fit`` on a second recording (its own memory start)."""
-    from ..core.preisach import PreisachModel
     pairs = read_pairs(path, args)
     key = name if name in pairs else (next(iter(pairs)) if len(pairs) == 1 else None)
     if key is None:
         raise IdentificationError(f'{path}: no channel {name!r} to validate on')
     t, u, y = _finite(path, *pairs[key], [])
-    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                          y_range=fit.output_range)
+    model = _model(fit)
     start = identification.memory_start(u)
     e = y[start:] - model.run(u)[start:]
     if len(e) == 0:
@@ -436,7 +454,7 @@ def _run(args, out):
             fit = identification.identify(
                 u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
                 input_range=args.input_range, output_range=args.output_range,
-                leave_out_start=not args.keep_start)
+                leave_out_start=not args.keep_start, progress=_progress)
         except IdentificationError as err:
             raise IdentificationError(f'{label}: {err}' if len(pairs) > 1 else str(err)) \
                 from None
@@ -455,11 +473,13 @@ def _run(args, out):
         results[name], metrics[name] = (fit, path), m
         for note in m['notes']:
             print(f'{name}: {note}', file=out)
-        print(f'{name}: mesh {fit.mesh} {fit.mode}, {m["samples_fit"]} samples fitted '
-              f'(rms {m["fit_rms"]:.3e}), {m["samples_validation"]} held out (rms '
-              f'{_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}), '
-              f'input range {_fmt_range(fit.input_range)}, output range '
-              f'{_fmt_range(fit.output_range)}, {m["wall_time_s"]:.2f} s', file=out)
+        print(f'{name}: mesh {fit.mesh} {fit.mode}, reversible part {m["reversible"]} '
+              f'({m["reversible_share"]:.1%} of the output range), {m["samples_fit"]} '
+              f'samples fitted (rms {m["fit_rms"]:.3e}), {m["samples_validation"]} held out '
+              f'(rms {_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}; a '
+              f'straight line: rms {_fmt(m["baseline_rms"])}), input range '
+              f'{_fmt_range(fit.input_range)}, output range {_fmt_range(fit.output_range)}, '
+              f'{m["wall_time_s"]:.2f} s', file=out)
         if 'validate_rms' in m:
             print(f'{name}: on {args.validate}: rms {m["validate_rms"]:.3e}, max '
                   f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples', file=out)
@@ -474,6 +494,13 @@ def _run(args, out):
             json.dump({'channels': metrics}, f, indent=2)
     print(f'wrote {yaml_path}', file=out)
     return 0
+
+
+def _progress(iterable, total):
+    """Wrap the candidate meshes in a progress bar (shown on a terminal only)."""
+    from tqdm import tqdm
+    return tqdm(iterable, total=total, unit='mesh', mininterval=0.5, disable=None,
+                file=sys.stderr)
 
 
 def _fmt(v):
