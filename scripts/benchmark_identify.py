@@ -1,17 +1,30 @@
 """
 Benchmark of ``preisach-ff identify``: fit time and accuracy on plants off the built-ins.
 
-Each plant has a density that is neither uniform nor a single Gaussian (a mixture
-of two Gaussians and a reversible part on the diagonal), on mesh 80, continuous,
-with output noise of std 1e-3.  A 20 s excitation at 1 kHz (``--signal``) is
-identified on meshes M in {20, 40, 80}; printed per M: the fit wall time, the
-held-out open-loop max |y_model - y_plant| on the 10 s paper chirp (0.1-10 Hz,
-amplitude 0.9, both from negative saturation, noise-free), and the closed-loop
-max |r - y| per chirp band with the identified, the true and a uniform
-compensator model (implicit method, K = 6000).
+Three parts.  (1) Plants whose density is neither uniform nor a single Gaussian
+(a mixture of two Gaussians and a reversible part on the diagonal), on mesh 80,
+continuous, with output noise of std 1e-3: a 20 s excitation at 1 kHz
+(``--signal``) identified with the default options (``default``: mesh and
+penalties chosen on the held-out end) and on meshes M; printed per fit: the
+wall time, the held-out open-loop max |y_model - y_plant| on the 10 s paper
+chirp (0.1-10 Hz, amplitude 0.9, both from negative saturation, noise-free),
+and the closed-loop max |r - y| per chirp band with the identified, the true and
+a uniform compensator model (implicit method, K = 6000).  (2) A synthetic
+nearly-linear magnet (:func:`magnet`: 95 % reversible, a thin loop, six
+quasi-static runs of about 190 setpoints, noise 1e-4 of the output range),
+default options with ``--holdout 0.107``: held-out RMS and max against the
+straight line's.  (3) The default search on a 60 s 1 kHz record and on the
+magnet's setpoints through the ``preisach-ff identify`` command (a CSV), wall
+time and peak memory of that process.
 """
 
 import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -20,6 +33,9 @@ from preisach_ff.core import density, identification, metrics, signals
 from preisach_ff.core.compensator import Compensator
 from preisach_ff.core.plant import Plant
 from preisach_ff.core.preisach import PreisachModel
+
+#: The magnet's output range (tesla m, say) and noise std (1e-4 of the range).
+MAGNET_RANGE, MAGNET_NOISE = (-2.5, 2.5), 5e-4
 
 
 def plant_density(n, variant=0):
@@ -33,6 +49,30 @@ def plant_density(n, variant=0):
     return density.validate(w)
 
 
+def magnet(seed=0):
+    """
+    Return ``(model, u, y)``: a nearly-linear magnet and its quasi-static record.
+
+    95 % of the output range is reversible (a slightly curved ``R``, steeper at
+    the middle), the rest a thin Gaussian loop near the diagonal (mesh 80,
+    continuous); six runs between -a and a (a = 2, 1.5, 2, 1, 2, 1.8 of an input
+    range [-2, 2]) in 16 setpoints per ramp, one sample each, 190 samples, with
+    output noise of std 1e-4 of the range.
+    """
+    n = 80
+    w = density.gaussian(n, (0.02, -0.02), ((0.02, 0.0), (0.0, 0.02)))
+    shape = 1.0 + 0.3 * np.cos(np.pi * density.centers(n))
+    model = PreisachModel(w, 'continuous', (-2.0, 2.0), MAGNET_RANGE,
+                          reversible=0.95 * shape / shape.sum())
+    u = []
+    for a in (2.0, 1.5, 2.0, 1.0, 2.0, 1.8):
+        ramp = np.linspace(-a, a, 17)
+        u += list(ramp[:-1]) + list(ramp[::-1][:-1])
+    u = np.array(u[:190])
+    y = model.run(u) + np.random.default_rng(seed).normal(0.0, MAGNET_NOISE, len(u))
+    return model, u, y
+
+
 def closed_loop(model, plant_weights, chirp, t, gain):
     """Return ``(r, y)`` of the implicit compensator with ``model`` on the true plant."""
     comp = Compensator(model, gain, method='implicit')
@@ -44,15 +84,13 @@ def closed_loop(model, plant_weights, chirp, t, gain):
     return r, y
 
 
-def main(argv=None):
-    """Run the benchmark and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--meshes', type=int, nargs='+', default=[20, 40, 80])
-    parser.add_argument('--plants', type=int, default=1, help='plant variants (default 1)')
-    parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
-    parser.add_argument('--noise', type=float, default=1e-3)
-    parser.add_argument('--gain', type=float, default=6000.0)
-    args = parser.parse_args(argv)
+def _model(fit):
+    return PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
+                         y_range=fit.output_range, reversible=fit.reversible)
+
+
+def synthetic(args):
+    """Print part (1): today's synthetic plants, default options and given meshes."""
     rate, duration = 1000.0, 20.0
     t = np.arange(int(duration * rate) + 1) / rate
     if args.signal == 'forc':
@@ -81,21 +119,92 @@ def main(argv=None):
             rows[label] = metrics.compute(t_chirp, r, r, yc, frequency=freq)
         for mesh in args.meshes:
             start = time.perf_counter()
-            fit = identification.identify(u, y, mesh=mesh)
+            fit = identification.identify(u, y, mesh=None if mesh == 'default' else int(mesh))
             wall = time.perf_counter() - start
-            model = PreisachModel(fit.weights, mode='continuous', u_range=fit.input_range,
-                                  y_range=fit.output_range)
+            model = _model(fit)
             open_loop = float(np.max(np.abs(model.run(chirp(t_chirp)) - y_chirp)))
             model.reset()
             r, yc = closed_loop(model, true_w, chirp, t_chirp, args.gain)
             found = metrics.compute(t_chirp, r, r, yc, frequency=freq)
-            for label, m in (('identified', found), ('true', rows['true']),
-                             ('uniform', rows['uniform'])):
+            label = f'default ({fit.mesh})' if mesh == 'default' else mesh
+            for name, m in (('identified', found), ('true', rows['true']),
+                            ('uniform', rows['uniform'])):
                 bands = ' / '.join('-' if v is None else f'{v:.1e}'
                                    for v in m['band_max_abs_error'])
-                head = (f'| {variant} | {mesh} | {wall:.1f} | {open_loop:.2e} '
-                        if label == 'identified' else '| | | | ')
-                print(f'{head}| {label} | {bands} |', flush=True)
+                head = (f'| {variant} | {label} | {wall:.1f} | {open_loop:.2e} '
+                        if name == 'identified' else '| | | | ')
+                print(f'{head}| {name} | {bands} |', flush=True)
+
+
+def nearly_linear(args):
+    """Print part (2): the synthetic magnet, default options, ``--holdout 0.107``."""
+    print('\n| magnet seed | mesh | reversible (share) | held-out RMS | held-out max | '
+          'straight line RMS | line / model | noise std | fit wall time (s) |')
+    print('|---:|---:|---|---:|---:|---:|---:|---:|---:|')
+    for seed in range(args.magnets):
+        _, u, y = magnet(seed)
+        start = time.perf_counter()
+        fit = identification.identify(u, y, holdout=0.107)
+        wall = time.perf_counter() - start
+        m = fit.metrics
+        print(f'| {seed} | {fit.mesh} | {m["reversible"]} ({m["reversible_share"]:.3f}) | '
+              f'{m["validation_rms"]:.2e} | {m["validation_max_abs"]:.2e} | '
+              f'{m["baseline_rms"]:.2e} | {m["baseline_rms"] / m["validation_rms"]:.0f}x | '
+              f'{MAGNET_NOISE:.0e} | {wall:.2f} |', flush=True)
+
+
+def _command(csv, out, extra=()):
+    """Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout)."""
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'identify', csv,
+                           '--out', out, '--no-figures', *extra],
+                          capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return wall, peak / 1024.0, done.stdout
+
+
+def search_cost(args):
+    """Print part (3): the default search through the command, wall time and memory."""
+    print('\n| record | samples | chosen mesh | held-out RMS | wall time (s) | peak memory (MB) |')
+    print('|---|---:|---:|---:|---:|---:|')
+    with tempfile.TemporaryDirectory() as tmp:
+        rate, duration = 1000.0, 60.0
+        t = np.arange(int(duration * rate) + 1) / rate
+        u = signals.Excitation(600, amplitude=1.0, seed=3, duration=duration)(t)
+        plant = PreisachModel(density.load(os.path.join(os.path.dirname(__file__), '..',
+                                                        'config', 'identify_plant.npy')),
+                              mode='continuous')
+        y = plant.run(u) + np.random.default_rng(1).normal(0.0, 1e-3, len(u))
+        _, um, ym = magnet()
+        # the magnet first: the peak of the children is that of the largest so far
+        for label, (uu, yy), extra in (
+                ('magnet, 190 quasi-static setpoints', (um, ym), ('--holdout', '0.107')),
+                ('60 s at 1 kHz, excitation, config/identify_plant.npy', (u, y), ())):
+            csv = os.path.join(tmp, 'rec.csv')
+            np.savetxt(csv, np.column_stack([uu, yy]), delimiter=',', header='u,y',
+                       comments='')
+            wall, peak, out = _command(csv, os.path.join(tmp, 'out'), extra)
+            m = json.load(open(os.path.join(tmp, 'out', 'metrics.json')))
+            print(f'| {label} | {len(uu)} | {m["mesh"]} | {m["validation_rms"]:.2e} | '
+                  f'{wall:.1f} | {peak:.0f} |', flush=True)
+
+
+def main(argv=None):
+    """Run the benchmark and print the tables."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--meshes', nargs='+', default=['default', 40, 80],
+                        help='meshes of part (1): default (searched) or M')
+    parser.add_argument('--plants', type=int, default=1, help='plant variants (default 1)')
+    parser.add_argument('--magnets', type=int, default=3, help='magnet noise seeds (default 3)')
+    parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
+    parser.add_argument('--noise', type=float, default=1e-3)
+    parser.add_argument('--gain', type=float, default=6000.0)
+    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3))
+    args = parser.parse_args(argv)
+    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost)):
+        if part in args.parts:
+            run(args)
 
 
 if __name__ == '__main__':

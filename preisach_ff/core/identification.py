@@ -631,8 +631,9 @@ def _search(problem, blocks, folds, tried):
 
     The hysteresis penalty over :data:`LAMBDA_GRID`, largest first, with a linear
     reversible part, until the score has risen twice in a row; then the
-    reversible variants of :data:`REVERSIBLE_GRID` at the best of it.  Every
-    candidate goes into ``tried``.
+    reversible variants of :data:`REVERSIBLE_GRID` at the best of it, and with a
+    piecewise one the hysteresis penalties next to it.  Every candidate goes
+    into ``tried``.
     """
     best, rises = None, 0
 
@@ -653,6 +654,11 @@ def _search(problem, blocks, folds, tried):
             break
     for rev in REVERSIBLE_GRID[1:]:
         attempt(best[1], rev)
+    if best[2] is not None:     # the hysteresis penalty's neighbours with that variant
+        rel, rev = best[1], best[2]
+        for near in (rel * 10.0, rel * 0.1):
+            if 0.0 < near <= max(LAMBDA_GRID):
+                attempt(near, rev)
     return best
 
 
