@@ -367,7 +367,8 @@ class PreisachModel:
                 raise ValueError('snapshot belongs to a model with another mesh, mode or '
                                  f'density: {what} {theirs!r}, the model has {ours!r}')
         values = np.append(stack.ravel(), (u, y))
-        if not len(stack) or not np.all(np.isfinite(values) & (np.abs(values) <= 1.0)):
+        inside = np.abs(values) <= 1.0 + 1e-12     # (to rounding: a sum may be 1 + 4e-16)
+        if not len(stack) or not np.all(np.isfinite(values) & inside):
             raise ValueError('snapshot holds values outside the normalized plane [-1, 1]')
         if len(stack) > self.n + kernels.EXTRA_DEPTH:
             raise ValueError(f'snapshot holds {len(stack)} reversal points, more than the '
