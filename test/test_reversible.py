@@ -93,7 +93,7 @@ def test_branch_solver_includes_r(mode):
     for _ in range(300):
         model.step(rng.uniform(-1.1, 1.1))
         before = model.snapshot()
-        x0, z0 = model.input, model.output
+        x0 = model.input
         a, c, d = rng.choice([0.0, 1.0]), 10 ** rng.uniform(-2, 2), rng.uniform(-3, 3)
         x = model.solve_normalized(a, c, d)
         assert model.snapshot() == before
