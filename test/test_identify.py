@@ -96,6 +96,86 @@ def test_resampled_density_keeps_each_region_weight():
     assert density.resample(w, 3)[2].sum() == pytest.approx(w[4:].sum())
 
 
+def _benchmark():
+    """The benchmark script as a module (its synthetic magnet)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        'benchmark_identify', os.path.join(ROOT, 'scripts', 'benchmark_identify.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_nnls_on_the_gram_matrix_equals_scipy_nnls():
+    from scipy import optimize
+    rng = np.random.default_rng(8)
+    for size, rows in ((5, 9), (60, 100), (150, 120)):
+        X = rng.normal(size=(rows, size))
+        y = X @ np.maximum(rng.normal(size=size), 0.0) + rng.normal(size=rows)
+        A, b = X.T @ X + 1e-6 * np.eye(size), X.T @ y
+        ref, _ = optimize.nnls(np.vstack([X, 1e-3 * np.eye(size)]), np.r_[y, np.zeros(size)],
+                               maxiter=50 * size)
+        cold, free = identification.nnls_gram(A, b)
+        warm, _ = identification.nnls_gram(A, b, rng.random(size) < 0.5)   # a wrong start
+        for x in (cold, warm):
+            assert np.max(np.abs(x - ref)) < 1e-8 * (1 + np.abs(ref).max())
+        assert np.array_equal(free, cold > 0.0)
+
+
+def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
+    bench = _benchmark()
+    truth, u, y = bench.magnet(seed=4)
+    fit = identification.identify(u, y, holdout=0.107)
+    m = fit.metrics
+    noise = bench.MAGNET_NOISE
+    assert m['selection'].startswith('5-fold') and m['samples_fit'] < 2000
+    assert m['validation_rms'] <= 2.0 * noise           # the issue's mark
+    assert m['validation_max_abs'] <= 2.5e-3
+    assert m['baseline_rms'] >= 5.0 * m['validation_rms']
+    assert abs(m['reversible_share'] - truth.reversible_share) < 0.05
+    scores = [c['validation_rms'] for c in m['search']]
+    chosen = min(m['search'], key=lambda c: c['validation_rms'])
+    assert len(scores) > 5 and chosen['mesh'] == fit.mesh
+    assert chosen['regularization_relative'] == m['regularization_relative']
+    # the identified model, built as the nodes build it, predicts what the fit reported
+    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
+                          y_range=fit.output_range, reversible=fit.reversible)
+    start = fit.start
+    model.run(u[:start])
+    assert np.max(np.abs(model.run(u[start:]) - fit.prediction)) < 1e-9
+    assert not any('straight line' in note for note in fit.notes)
+
+
+def test_a_model_that_does_not_beat_the_line_says_so():
+    # A falling line plus a loop: the weights are >= 0, so the line wins.
+    u = signals.Excitation(extrema=30, amplitude=1.0, seed=2, duration=3.0)(
+        np.arange(3001) * 1e-3)
+    y = -u + 0.3 * PreisachModel(density.uniform(10), mode='continuous').run(u)
+    fit = identification.identify(u, y, mesh=10)
+    assert fit.metrics['validation_rms'] > fit.metrics['baseline_rms']
+    assert any(note.startswith('warning: the model does not beat a straight line')
+               for note in fit.notes)
+
+
+def test_identified_file_carries_the_reversible_part(tmp_path):
+    _, u, y = _benchmark().magnet(seed=1)
+    csv = tmp_path / 'magnet.csv'
+    np.savetxt(csv, np.column_stack([u, y]), delimiter=',', header='u,y', comments='')
+    out = tmp_path / 'id'
+    assert cli.main(['identify', str(csv), '--out', str(out), '--holdout', '0.107']) == 0
+    m = json.load(open(out / 'metrics.json'))
+    for key in ('baseline_rms', 'reversible_share', 'search', 'selection'):
+        assert key in m, key
+    assert (out / 'density.png').is_file()
+    params = schema.load_file(out / 'identified.yaml')
+    pieces = params['compensator']['reversible']
+    assert len(pieces) == m['mesh'] and sum(pieces) == pytest.approx(m['reversible_share'])
+    plant = build.build_plants(params['plant_simulator'])['actuator']
+    assert plant.model.reversible_share == pytest.approx(m['reversible_share'])
+    assert build.build_bank(params['compensator']).channels['actuator'].model.max_slope() \
+        == pytest.approx(plant.model.max_slope())
+
+
 # ---------------------------------------------------------------------------- input forms
 def _args(**kw):
     parser = cli.build_parser()
