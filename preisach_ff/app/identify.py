@@ -368,16 +368,16 @@ def _figures(out_dir, name, t, u, y, fit):
     scale = 0.5 * (hi - lo)
     e = lo + (edges + 1.0) * scale
     w = np.ma.masked_where(np.triu(np.ones_like(fit.weights), 1) > 0, fit.weights)
-    fig, (ax, side) = plt.subplots(1, 2, figsize=(10, 4.5),
+    fig, (ax, side) = plt.subplots(1, 2, figsize=(11, 4.5), layout='constrained',
                                    gridspec_kw={'width_ratios': [1.25, 1.0]})
     mesh = ax.pcolormesh(e, e, w, shading='flat', cmap='viridis')
     fig.colorbar(mesh, ax=ax, label='weight')
     share = fit.metrics['reversible_share']
     ax.set(xlabel='beta (input units)', ylabel='alpha (input units)', aspect='equal',
-           title=f'{name}: density, M = {fit.mesh}, {fit.mode} ({1 - share:.1%})')
+           title=f'{name}: density, M = {fit.mesh}, {fit.mode}, {1 - share:.1%} of the range')
     grid = np.linspace(lo, hi, 401)
     side.plot(grid, _model(fit).reversible_output(grid), color='C1')
-    side.set(xlabel='input u', ylabel='R(u) (output units)',
+    side.set(xlabel='input u', ylabel='R(u) (output units, about mid-range)',
              title=f'reversible part R ({share:.1%} of the output range)')
     side.grid(True, alpha=0.3)
     plots.save(fig, os.path.join(out_dir, 'density.png'))
