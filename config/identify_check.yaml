@@ -21,6 +21,7 @@ plant_simulator:
     mesh: 40
     mode: continuous
     density: identify_plant.npy
+    reversible: [0.0]         # none of its own (the identified file's R is the model's)
     input_range: [-1.0, 1.0]
     output_range: [-0.8, 1.2]
     noise_std: 0.001

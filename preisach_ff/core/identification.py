@@ -327,6 +327,26 @@ def _factor_solve(L, rhs):
     return linalg.solve_triangular(L, half, lower=True, trans='T', check_finite=False)
 
 
+def _factor_delete(L, positions):
+    """
+    Return the Cholesky factor without the variables at ``positions`` (of the factor's order).
+
+    Row p leaves the factor; Givens rotations of the columns after it bring the
+    rest back to triangular form, ``O(F^2)`` per variable instead of a new factor.
+    """
+    for p in sorted(positions, reverse=True):
+        L = np.delete(L, p, axis=0)
+        for k in range(p, L.shape[0]):
+            a, b = L[k, k], L[k, k + 1]
+            r = math.hypot(a, b)
+            c, s = a / r, b / r
+            left, right = L[k:, k].copy(), L[k:, k + 1]
+            L[k:, k] = c * left + s * right
+            L[k:, k + 1] = c * right - s * left
+        L = L[:, :-1]
+    return L
+
+
 def nnls_gram(A, b, passive=None):
     """
     Minimize ``x' A x / 2 - b' x`` over ``x >= 0`` (NNLS on its Gram matrix ``A``).
@@ -334,8 +354,8 @@ def nnls_gram(A, b, passive=None):
     The Lawson-Hanson active-set method on the normal equations (R. Bro and S. de
     Jong, J. Chemometrics 11, 1997): each step frees the variable of the largest
     gradient and solves on the free set only, whose Cholesky factor grows by one
-    row per step (refactored when a variable leaves), so a step costs
-    ``O(F^2 + n F)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
+    row per step and loses rows by Givens rotations when variables leave, so a
+    step costs ``O(F^2 + n^2)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
     set of a previous solution, e.g. of a neighbouring penalty; default none)
     starts it warm, pruned to where its solution is positive.  ``A`` must be
     symmetric positive definite.  Returns ``(x, passive)``.
@@ -359,13 +379,14 @@ def nnls_gram(A, b, passive=None):
             x[idx] += step * (z[idx] - x[idx])
             keep = x[idx] > 0.0
             x[idx[~keep]] = 0.0
+            L = _factor_delete(L, np.flatnonzero(~keep)) if keep.sum() > 0.75 * len(keep) \
+                else _factor(A, idx[keep])
             idx = idx[keep]
-            L = _factor(A, idx)
             z[:] = 0.0
             z[idx] = _factor_solve(L, b[idx])
         x[:] = 0.0
         x[idx] = z[idx]
-        grad = b - A[:, idx] @ x[idx]
+        grad = b - A @ x
         grad[idx] = -np.inf
         j = int(np.argmax(grad))
         if not grad[j] > tol:
