@@ -356,21 +356,23 @@ def nnls_gram(A, b, passive=None):
     gradient and solves on the free set only, whose Cholesky factor grows by one
     row per step and loses rows by Givens rotations when variables leave, so a
     step costs ``O(F^2 + n^2)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
-    set of a previous solution, e.g. of a neighbouring penalty; default none)
-    starts it warm, pruned to where its solution is positive.  ``A`` must be
+    set of a previous solution, e.g. of a neighbouring penalty; default all)
+    starts it warm, pruned until its free solution is positive.  ``A`` must be
     symmetric positive definite.  Returns ``(x, passive)``.
     """
     from scipy import linalg
     size = len(b)
     tol = 1e-10 * max(float(np.abs(b).max()), 1e-300)
-    idx = np.flatnonzero(passive) if passive is not None else np.zeros(0, np.int64)
+    idx = np.flatnonzero(passive) if passive is not None else np.arange(size)
     x, z = np.zeros(size), np.zeros(size)
-    L = _factor(A, idx)
-    x[idx] = np.maximum(_factor_solve(L, b[idx]), 0.0)
-    if len(idx) and not np.all(x[idx] > 0.0):
-        idx = idx[x[idx] > 0.0]
+    while True:     # prune the start to where its free solution is positive
         L = _factor(A, idx)
-    z[idx] = _factor_solve(L, b[idx])
+        z[:] = 0.0
+        z[idx] = _factor_solve(L, b[idx])
+        if np.all(z[idx] > 0.0):
+            break
+        idx = idx[z[idx] > 0.0]
+    x[:] = z
     for _ in range(3 * size + 10):
         nnls_gram.iterations += 1
         while not np.all(z[idx] > 0.0):   # back along x -> z to the first zero
