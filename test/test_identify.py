@@ -329,15 +329,24 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
                 'fit_rms', 'fit_max_abs', 'validation_rms', 'validation_max_abs',
                 'input_range', 'output_range', 'unexcited_fraction', 'wall_time_s'):
         assert key in m, key
-    assert m['mesh'] == 40 and m['fit_rms'] < 1.5e-3      # noise std 1e-3
+    assert m['mesh'] in identification.MESHES and m['fit_rms'] < 1.5e-3   # noise 1e-3
+    assert {c['mesh'] for c in m['search']} == set(identification.MESHES)
     assert m['validation_max_abs'] < 2e-2     # the top level of the FORCs is held out
-    found = np.load(out / 'density.npy')
-    truth = np.load(os.path.join(ROOT, 'config', 'identify_plant.npy'))
-    built_in = [density.uniform(40), density.gaussian(40, (0.2, -0.2),
-                                                      ((0.15, 0.05), (0.05, 0.15)))]
-    distance = np.abs(found - truth).sum()       # of a total weight of 1
-    assert distance < 0.1
-    assert all(np.abs(found - other).sum() > 5 * distance for other in built_in)
+    assert m['baseline_rms'] > 20 * m['validation_rms']
+    # The identified model (plane and R, as the nodes build it) against the true plant
+    # and the built-ins on an input of its own: the paper's chirp, open loop.
+    params = schema.load_file(out / 'identified.yaml')['plant_simulator']
+    found = build.build_model(params, node='plant_simulator')
+    u = signals.Chirp(offset=0.1)(np.arange(10001) * 1e-3)
+    truth = PreisachModel(np.load(os.path.join(ROOT, 'config', 'identify_plant.npy')),
+                          'continuous', y_range=(-0.8, 1.2))
+    y_true = truth.run(u)
+    error = np.max(np.abs(found.run(u) - y_true))
+    assert error < 2e-2
+    for other in (density.uniform(40), density.gaussian(40, (0.2, -0.2),
+                                                        ((0.15, 0.05), (0.05, 0.15)))):
+        model = PreisachModel(other, 'continuous', y_range=(-0.8, 1.2))
+        assert np.max(np.abs(model.run(u) - y_true)) > 5 * error
     assert np.allclose(m['output_range'], (-0.8, 1.2), atol=2e-2)
     # Judged as the README says, from another working directory: identified.yaml, then
     # config/identify_check.yaml (the true actuator as the plant, the paper's chirp).
