@@ -1,18 +1,24 @@
 """
-Identification of a Preisach density from measured input/output data (ROS-free).
+Identification of a Preisach model with a reversible part from measured data (ROS-free).
 
-Once the memory path of the input is known, the output of the Preisach model of
-eq. (3) is linear in its weights:
+Once the memory path of the input is known, the output of the model
+``y = H[u] + R(u)`` (eq. (3) plus a reversible part, see
+:mod:`.preisach`) is linear in its weights:
 
-    y(t) = y_min + sum_c v_c f_c(t),    v_c = (y_max - y_min) w_c >= 0,
+    y(t) = y_min + sum_c v_c f_c(t) + sum_j r_j phi_j(u(t)),    v_c, r_j >= 0,
 
 where ``f_c`` is the switched-up fraction of mesh cell ``c`` (the relay state in
 ``discrete`` mode, the share of the cell's part of ``alpha >= beta`` in ``P+`` in
-``continuous`` mode).  The weights are the non-negative least-squares fit of the
-measured output, with the output offset ``y_min`` free and a smoothness penalty
+``continuous`` mode) and ``phi_j`` the part of the input's piece ``j`` (of the
+mesh's ``M`` pieces of the input range) below ``u``: the slopes of ``R`` are
+unknowns of the same fit.  The weights are the non-negative least-squares fit of
+the measured output, with the output offset ``y_min`` free, a smoothness penalty
 ``lambda |L v|^2`` on neighbouring cells (off-diagonal cells with their
-off-diagonal neighbours, the diagonal cells -- the reversible part -- along the
-diagonal), ``lambda`` chosen on the held-out end of the record.
+off-diagonal neighbours, the diagonal cells along the diagonal) and one of its own
+on neighbouring pieces of ``R`` (or ``R`` linear, all ``r_j`` equal).  The mesh,
+both penalty weights and the linear or piecewise ``R`` are chosen on held-out
+data: the held-out end of the record, or k-fold blocks of the fitted part when
+that end is short (:func:`identify`).
 
 Memory stays bounded: the switched area ``P+`` of a sample is a signed sum of
 Everett functions ``E(alpha, beta)`` over its stack of reversal points
@@ -20,14 +26,17 @@ Everett functions ``E(alpha, beta)`` over its stack of reversal points
 nodes of the cumulative table ``g`` (the Everett function on the mesh nodes),
 so a sample's design row is sparse in ``g``.  Rows are stored as the stack
 prefix shared by a run of samples plus the running branch term; the normal
-equations are accumulated sparsely and mapped onto the weights by the
-cumulative sums ``g = C v``.  The weights are the scipy NNLS solution
-(Lawson-Hanson) of the Cholesky factor of the normal equations.
+equations are accumulated sparsely per block of samples and mapped onto the
+weights by the cumulative sums ``g = C v``.  The non-negative least squares are
+solved on the normal equations (:func:`nnls_gram`, warm-started across
+penalties).
 
 The saved weights follow :mod:`.density`: ``weights[i, j]`` for
-``alpha = c_i >= beta = c_j``, normalized to sum to one; the input range maps
-onto ``[-1, 1]`` and the output range is ``[y_min, y_min + sum v]`` (the outputs
-at negative and positive saturation).
+``alpha = c_i >= beta = c_j``, normalized to sum to one; the reversible part
+follows :func:`~preisach_ff.core.preisach.check_reversible` (its pieces as shares
+of the output range); the input range maps onto ``[-1, 1]`` and the output range
+is ``[y_min, y_min + sum v + sum r]`` (the outputs at negative and positive
+saturation).
 """
 
 import math
@@ -374,7 +383,6 @@ def nnls_gram(A, b, passive=None):
         idx = idx[z[idx] > 0.0]
     x[:] = z
     for _ in range(3 * size + 10):
-        nnls_gram.iterations += 1
         while not np.all(z[idx] > 0.0):   # back along x -> z to the first zero
             low = idx[z[idx] <= 0.0]
             step = np.min(x[low] / (x[low] - z[low]))
@@ -409,9 +417,6 @@ def nnls_gram(A, b, passive=None):
     free = np.zeros(size, bool)
     free[idx] = True
     return x, free
-
-
-nnls_gram.iterations = 0
 
 
 def reversible_columns(x, pieces):
@@ -494,7 +499,8 @@ class _Problem:
         self.des, self.phi, self.y, self.fixed = des, phi, y, fixed
         self.cells, self.pieces = des.n * (des.n + 1) // 2, phi.shape[1]
         self.ranges, self.blocks = blocks, {}
-        self.LtL = (lambda L: (L.T @ L).toarray())(smoothness(des.n))
+        L = smoothness(des.n)
+        self.LtL = (L.T @ L).toarray()
         Lr = reversible_smoothness(self.pieces)
         self.LrtLr = Lr.T @ Lr
         self.warm = {}
@@ -540,7 +546,7 @@ class _Problem:
             H, b = Hz, np.r_[b[:c], b[c:].sum()]
         else:
             rr = H[c:, c:]
-            rr += (rev * max(np.trace(rr), 1e-300) / np.trace(self.LrtLr)) * self.LrtLr
+            rr += (rev * max(np.trace(rr), 1e-300) / max(np.trace(self.LrtLr), 1e-300)) * self.LrtLr
         if self.fixed is not None:  # total weight y_max - y_min by a heavy penalty row
             ones = np.ones(len(b))
             if rev is None:
