@@ -546,7 +546,8 @@ class _Problem:
             H, b = Hz, np.r_[b[:c], b[c:].sum()]
         else:
             rr = H[c:, c:]
-            rr += (rev * max(np.trace(rr), 1e-300) / max(np.trace(self.LrtLr), 1e-300)) * self.LrtLr
+            scale = max(np.trace(rr), 1e-300) / max(np.trace(self.LrtLr), 1e-300)
+            rr += (rev * scale) * self.LrtLr
         if self.fixed is not None:  # total weight y_max - y_min by a heavy penalty row
             ones = np.ones(len(b))
             if rev is None:
