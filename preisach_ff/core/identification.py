@@ -366,7 +366,8 @@ def nnls_gram(A, b, passive=None):
     row per step and loses rows by Givens rotations when variables leave, so a
     step costs ``O(F^2 + n^2)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
     set of a previous solution, e.g. of a neighbouring penalty; default all)
-    starts it warm, pruned until its free solution is positive.  ``A`` must be
+    starts it warm, pruned until its free solution is positive (from no free
+    variable when most of them have the wrong sign).  ``A`` must be
     symmetric positive definite.  Returns ``(x, passive)``.
     """
     from scipy import linalg
@@ -374,13 +375,18 @@ def nnls_gram(A, b, passive=None):
     tol = 1e-10 * max(float(np.abs(b).max()), 1e-300)
     idx = np.flatnonzero(passive) if passive is not None else np.arange(size)
     x, z = np.zeros(size), np.zeros(size)
-    while True:     # prune the start to where its free solution is positive
+    rounds = 0
+    while len(idx):     # prune the start to where its free solution is positive
         L = _factor(A, idx)
         z[:] = 0.0
         z[idx] = _factor_solve(L, b[idx])
-        if np.all(z[idx] > 0.0):
+        positive = z[idx] > 0.0
+        if positive.all():
             break
-        idx = idx[z[idx] > 0.0]
+        rounds += 1     # a start mostly of the wrong sign: from none, one at a time
+        idx = idx[positive] if positive.mean() > 0.75 and rounds < 4 else idx[:0]
+    if not len(idx):
+        L, z[:] = np.zeros((0, 0)), 0.0
     x[:] = z
     for _ in range(3 * size + 10):
         while not np.all(z[idx] > 0.0):   # back along x -> z to the first zero
@@ -724,6 +730,10 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
     :data:`CV_SAMPLES` samples, else :data:`FOLDS` contiguous blocks of the
     fitted part in turn.  ``metrics['search']`` lists every candidate.
 
+    The solves run on one BLAS thread: many factorizations of a few hundred
+    unknowns gain nothing from more, and lose much to threads waiting for a
+    shared core.
+
     Raises
     ------
     IdentificationError
@@ -732,6 +742,15 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
         singular fit.
 
     """
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1, user_api='blas'):
+        return _identify(u, y, mesh, mode, holdout, input_range, output_range,
+                         leave_out_start, progress)
+
+
+def _identify(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start,
+              progress):
+    """Run :func:`identify` (its arguments, in order)."""
     started = time.perf_counter()
     u, y = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     notes = []
