@@ -21,7 +21,6 @@ time and peak memory of that process.
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -153,15 +152,19 @@ def nearly_linear(args):
               f'{MAGNET_NOISE:.0e} | {wall:.2f} |', flush=True)
 
 
+#: The command in a fresh interpreter that reports its own peak memory (KB) last on stderr.
+_MEASURED = ('import resource, sys; from preisach_ff.app import cli; rc = cli.main(sys.argv[1:]); '
+             'print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); '
+             'sys.exit(rc)')
+
+
 def _command(csv, out, extra=()):
     """Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout)."""
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'identify', csv,
-                           '--out', out, '--no-figures', *extra],
-                          capture_output=True, text=True, check=True)
+    done = subprocess.run([sys.executable, '-c', _MEASURED, 'identify', csv, '--out', out,
+                           '--no-figures', *extra], capture_output=True, text=True, check=True)
     wall = time.perf_counter() - start
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return wall, peak / 1024.0, done.stdout
+    return wall, int(done.stderr.split()[-1]) / 1024.0, done.stdout
 
 
 def search_cost(args):
@@ -177,7 +180,6 @@ def search_cost(args):
                               mode='continuous')
         y = plant.run(u) + np.random.default_rng(1).normal(0.0, 1e-3, len(u))
         _, um, ym = magnet()
-        # the magnet first: the peak of the children is that of the largest so far
         for label, (uu, yy), extra in (
                 ('magnet, 190 quasi-static setpoints', (um, ym), ('--holdout', '0.107')),
                 ('60 s at 1 kHz, excitation, config/identify_plant.npy', (u, y), ())):

@@ -97,7 +97,7 @@ def test_resampled_density_keeps_each_region_weight():
 
 
 def _benchmark():
-    """The benchmark script as a module (its synthetic magnet)."""
+    """Return the benchmark script as a module (for its synthetic magnet)."""
     import importlib.util
     spec = importlib.util.spec_from_file_location(
         'benchmark_identify', os.path.join(ROOT, 'scripts', 'benchmark_identify.py'))

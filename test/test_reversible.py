@@ -86,7 +86,7 @@ def test_without_r_every_model_is_as_before():
 
 @pytest.mark.parametrize('mode', ['continuous', 'discrete'])
 def test_branch_solver_includes_r(mode):
-    """a x + c Z(x) = d on the branch of H + R: the root, or the sign change at a jump."""
+    """Solve a x + c Z(x) = d on the branch of H + R: the root, or the sign change at a jump."""
     rng = np.random.default_rng(7)
     model = PreisachModel(gaussian(24, (0.2, -0.2), ((0.1, 0.03), (0.03, 0.1))), mode,
                           reversible=PIECES)

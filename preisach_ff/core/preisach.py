@@ -338,7 +338,7 @@ class PreisachModel:
                 **self._reversible_entry()}
 
     def _reversible_entry(self):
-        """The snapshot's ``reversible`` entry (the pieces of R), none without R."""
+        """Return the snapshot's ``reversible`` entry (the pieces of R), none without R."""
         return {} if self.reversible is None else {'reversible': self.reversible.tolist()}
 
     def check_snapshot(self, state):
