@@ -356,21 +356,36 @@ def _factor_delete(L, positions):
     return L
 
 
+def _factor_append(L, A, idx, new):
+    """Return the Cholesky factor of the free set ``idx`` grown by ``new``, None if singular."""
+    from scipy import linalg
+    R = linalg.solve_triangular(L, A[np.ix_(idx, new)], lower=True, check_finite=False) \
+        if len(idx) else np.zeros((0, len(new)))
+    try:
+        corner = linalg.cholesky(A[np.ix_(new, new)] - R.T @ R, lower=True, check_finite=False)
+    except linalg.LinAlgError:
+        return None
+    grown = np.zeros((len(idx) + len(new),) * 2)
+    grown[:len(idx), :len(idx)], grown[len(idx):, :len(idx)] = L, R.T
+    grown[len(idx):, len(idx):] = corner
+    return grown
+
+
 def nnls_gram(A, b, passive=None):
     """
     Minimize ``x' A x / 2 - b' x`` over ``x >= 0`` (NNLS on its Gram matrix ``A``).
 
     The Lawson-Hanson active-set method on the normal equations (R. Bro and S. de
-    Jong, J. Chemometrics 11, 1997): each step frees the variable of the largest
-    gradient and solves on the free set only, whose Cholesky factor grows by one
-    row per step and loses rows by Givens rotations when variables leave, so a
-    step costs ``O(F^2 + n^2)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
+    Jong, J. Chemometrics 11, 1997): each step frees the variables of the largest
+    gradient (the larger half of those with a positive one, while that keeps
+    some free; else one) and solves on the free set only, whose Cholesky factor
+    grows by block rows and loses rows by Givens rotations when variables leave,
+    so a step costs ``O(F^2 k + n^2)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
     set of a previous solution, e.g. of a neighbouring penalty; default all)
     starts it warm, pruned until its free solution is positive (from no free
     variable when most of them have the wrong sign).  ``A`` must be
     symmetric positive definite.  Returns ``(x, passive)``.
     """
-    from scipy import linalg
     size = len(b)
     tol = 1e-10 * max(float(np.abs(b).max()), 1e-300)
     idx = np.flatnonzero(passive) if passive is not None else np.arange(size)
@@ -388,6 +403,7 @@ def nnls_gram(A, b, passive=None):
     if not len(idx):
         L, z[:] = np.zeros((0, 0)), 0.0
     x[:] = z
+    block, base = True, None
     for _ in range(3 * size + 10):
         while not np.all(z[idx] > 0.0):   # back along x -> z to the first zero
             low = idx[z[idx] <= 0.0]
@@ -400,24 +416,24 @@ def nnls_gram(A, b, passive=None):
             idx = idx[keep]
             z[:] = 0.0
             z[idx] = _factor_solve(L, b[idx])
+        if base is not None and len(idx) <= base:
+            block = False       # a block that left nothing free: one at a time from now on
         x[:] = 0.0
         x[idx] = z[idx]
         grad = b - A @ x
         grad[idx] = -np.inf
-        j = int(np.argmax(grad))
-        if not grad[j] > tol:
+        new = np.flatnonzero(grad > tol)
+        if not len(new):
             break
-        row = linalg.solve_triangular(L, A[idx, j], lower=True, check_finite=False) \
-            if len(idx) else np.zeros(0)
-        pivot = A[j, j] - row @ row
-        if not pivot > 0.0:      # rounding: j depends on the free set, converged
+        # the larger half of the candidates at once while that makes progress, else one
+        new = new[np.argsort(-grad[new])][:max(1, len(new) // 2) if block else 1]
+        grown = _factor_append(L, A, idx, new)
+        if grown is None:       # rounding: new depends on the free set, converged
             break
-        grown = np.zeros((len(idx) + 1,) * 2)
-        grown[:-1, :-1], grown[-1, :-1], grown[-1, -1] = L, row, np.sqrt(pivot)
-        trial = _factor_solve(grown, b[np.r_[idx, j]])
-        if not trial[-1] > 0.0:   # rounding: the freed variable cannot move, converged
+        trial = _factor_solve(grown, b[np.r_[idx, new]])
+        if not trial[len(idx):].max() > 0.0:   # rounding: none can move, converged
             break
-        L, idx = grown, np.r_[idx, j]
+        L, idx, base = grown, np.r_[idx, new], len(idx)
         z[:] = 0.0
         z[idx] = trial
     free = np.zeros(size, bool)
