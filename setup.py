@@ -17,6 +17,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.npy')),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        ('share/' + package_name + '/config/plotjuggler', glob('config/plotjuggler/*.xml')),
+        ('share/' + package_name + '/config/foxglove', glob('config/foxglove/*.json')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -35,6 +37,7 @@ setup(
             'plant_simulator = preisach_ff.ros.plant_simulator_node:main',
             'reference_generator = preisach_ff.ros.reference_generator_node:main',
             'recorder = preisach_ff.ros.recorder_node:main',
+            'test_bench = preisach_ff.ros.test_bench:main',
         ],
     },
 )

@@ -13,14 +13,18 @@ What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.experiment.contract.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``), and
-on every topic the messages the middleware reports lost.  ``/diagnostics`` (1 Hz)
-carries ``recorded.<topic>``, ``lost.<topic>`` and ``lost_middleware.<topic>``
-(WARN for 10 s after a loss); the final log line repeats them.
+them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
+``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
+``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
+thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
+subscription registers a QoS event callback (see there), and a stop that the stalled
+executor cannot reach still finalizes the file.
 
 Parameters (all read-only): ``topics`` (string array), ``output`` (file or directory,
-default ``.``: ``./run-<UTC time>.mcap``), ``chunk_size`` (bytes, >= 1024),
-``compression`` (``zstd``, ``lz4`` or ``none``) and ``stamp_timeout`` (s).  SIGINT
+default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
+kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
+``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages) and
+``stamp_timeout`` (s).  SIGINT
 (also repeated) and SIGTERM stop it with status 0: the messages already received are
 recorded, the file is finalized; after SIGKILL only the chunk being filled is lost.
 An output that cannot be written is reported on one error line and exits with status 1.
@@ -35,20 +39,18 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
-from std_msgs.msg import Float64MultiArray
 
-from ..experiment.contract import (command_stamp_ns, DIAGNOSTICS, METADATA_NAME, StampGrid,
-                                   TOPICS)
+from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, StampGrid, TOPICS
+from ..io.cdr import command_stamp_ns
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
 from .health import WARN_WINDOW_S
-from .runtime import help_requested, init, print_help, qos, serve, SPIN_TIMEOUT_S, StopSignals
+from .runtime import (help_requested, init, LIVENESS, print_help, qos, serve, SPIN_TIMEOUT_S,
+                      StopSignals)
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
@@ -56,7 +58,7 @@ DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTIC
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
 POLL_PERIOD = 0.2
 
-#: History depth of the subscriptions (1 s of messages at 1 kHz).
+#: Default history depth of the subscriptions (1 s of messages at 1 kHz).
 QUEUE_DEPTH = 1000
 
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
@@ -70,18 +72,18 @@ def import_message(type_name):
     return getattr(importlib.import_module(f'{package}.{namespace}'), name)
 
 
-def subscription_qos(offered):
+def subscription_qos(offered, depth=QUEUE_DEPTH):
     """
     Return the subscription QoS for publishers offering ``offered`` profiles.
 
     Reliable (best effort if any publisher is), transient local if every publisher is,
-    keep last :data:`QUEUE_DEPTH`.
+    keep last ``depth``.
     """
     reliable = all(p.reliability != ReliabilityPolicy.BEST_EFFORT for p in offered)
     latched = bool(offered) and all(
         p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -102,8 +104,9 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
         self._warned = set()
-        self.grids, self.lost_middleware = {}, {}
+        self.grids = {}
         self._lost_at = -math.inf
+        self._stalls = 0
         try:
             self._declare_parameters()
             self._pending = {}
@@ -126,6 +129,7 @@ class RecorderNode(Node):
         except BaseException:
             self.destroy_node()
             raise
+        LIVENESS.finalizers.append(self.close)
         self.get_logger().info(f'recording to {os.path.abspath(self._recorder.path)}')
         self._timeout_ns = self.get_parameter('stamp_timeout').value * 1e9
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS,
@@ -152,6 +156,9 @@ class RecorderNode(Node):
         self.declare_parameter('compression', 'zstd', ParameterDescriptor(
             description='Chunk compression.', read_only=True,
             additional_constraints="one of 'zstd', 'lz4', 'none'"))
+        self.declare_parameter('queue_depth', QUEUE_DEPTH, ParameterDescriptor(
+            description='Keep-last history depth of every subscription (messages).',
+            read_only=True, integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
         self.declare_parameter('stamp_timeout', 0.1, ParameterDescriptor(
             description='A longer stamp step of a run topic is a pause, not a loss (s).',
             read_only=True,
@@ -191,12 +198,10 @@ class RecorderNode(Node):
                 self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
                 continue
             del self._pending[topic]
-            self.lost_middleware[topic] = 0
             self.create_subscription(
                 msg_type, topic, self._callback(topic),
-                subscription_qos([p.qos_profile for p in publishers]), raw=True,
-                event_callbacks=SubscriptionEventCallbacks(
-                    message_lost=lambda event, topic=topic: self._on_lost(topic, event)))
+                subscription_qos([p.qos_profile for p in publishers],
+                                 self.get_parameter('queue_depth').value), raw=True)
             self.get_logger().info(f'recording {topic} ({types[0]})')
         if not self._pending:
             self._timer.cancel()
@@ -208,11 +213,7 @@ class RecorderNode(Node):
         if topic not in STAMPED and topic != COMMANDS:
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
-
-        def stamp(data):
-            if topic == COMMANDS:
-                return command_stamp_ns(deserialize_message(data, Float64MultiArray))
-            return header_stamp_ns(data)
+        stamp = command_stamp_ns if topic == COMMANDS else header_stamp_ns
 
         def on_message(data):
             write(topic, data, now())
@@ -222,23 +223,32 @@ class RecorderNode(Node):
 
         return on_message
 
-    def _on_lost(self, topic, event):
-        self.lost_middleware[topic] += event.total_count_change
-        self._lost_at = time.monotonic()
+    def settled(self):
+        """
+        Whether every topic offered on the graph is subscribed and matched to its publishers.
+
+        A start condition of the test bench (:mod:`preisach_ff.ros.test_bench`).
+        """
+        if any(self.count_publishers(topic) for topic in self._pending):
+            return False
+        return all(sub.get_publisher_count() >= max(1, self.count_publishers(sub.topic_name))
+                   for sub in self.subscriptions)
 
     def report(self):
-        """Return ``{key: count}``: ``recorded.``, ``lost.`` and ``lost_middleware.<topic>``."""
+        """Return ``{key: count}``: ``recorded.<topic>`` and ``lost.<topic>``."""
         out = {f'recorded.{t}': n for t, n in self._recorder.counts.items()}
         out.update((f'lost.{t}', g.lost) for t, g in self.grids.items())
-        out.update((f'lost_middleware.{t}', n) for t, n in self.lost_middleware.items())
         return out
 
     def _publish_diagnostics(self):
         values = self.report()
         lost = sum(v for k, v in values.items() if k.startswith('lost'))
         warn = time.monotonic() - self._lost_at < WARN_WINDOW_S
+        stalled, self._stalls = LIVENESS.stalls > self._stalls, LIVENESS.stalls
+        values.update(stalls=LIVENESS.stalls, stall_max_s=f'{LIVENESS.longest_s:.6g}')
         msg = DiagnosticArray(status=[DiagnosticStatus(
-            level=DiagnosticStatus.WARN if warn else DiagnosticStatus.OK,
+            level=(DiagnosticStatus.ERROR if stalled else
+                   DiagnosticStatus.WARN if warn else DiagnosticStatus.OK),
             name='recorder: messages', hardware_id=self.get_fully_qualified_name(),
             message=f'{sum(self._recorder.counts.values())} recorded, {lost} lost',
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
@@ -269,12 +279,14 @@ def drain(executor, node):
     """
     Record the messages queued in the middleware: spin until a wait brings none.
 
-    At most :data:`QUEUE_DEPTH` per subscription (what the queues can hold), so
+    At most ``queue_depth`` per subscription (what the queues can hold), so
     that publishers still running cannot keep it going.
     """
-    for _ in range(QUEUE_DEPTH * len(list(node.subscriptions)) + 1):
+    depth = node.get_parameter('queue_depth').value
+    for _ in range(depth * len(list(node.subscriptions)) + 1):
         before = sum(node.counts.values())
         executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+        LIVENESS.beat()
         if sum(node.counts.values()) == before:
             return
 
