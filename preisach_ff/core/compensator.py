@@ -22,12 +22,13 @@ The three methods:
     Backward Euler over each interval, ``u_k + dt K H[u_k] = u_{k-1} + dt K r_k``,
     solved exactly on the model's monotone branch; stable for any ``K dt``.
 
-A model with a reversible part, ``y* = H[u] + R(u)``, needs nothing else: the
-loop integrates the whole output, the implicit solve walks ``H + R`` and the
-explicit bound takes the largest slope of ``H + R``.
 ``inverse``
     The ``K -> inf`` limit, ``u_k = H^-1(r_k)`` on the present branch, as a
     baseline.
+
+A model with a reversible part, ``y* = H[u] + R(u)``, needs nothing else: the
+loop integrates the whole output, the implicit solve walks ``H + R`` and the
+explicit bound takes the largest slope of ``H + R``.
 
 
 The integrator is clamped to the command limits intersected with the model's

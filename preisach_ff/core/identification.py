@@ -504,7 +504,7 @@ FOLDS = 5
 #: Contiguous blocks per fold, interleaved along the record.
 BLOCKS_PER_FOLD = 2
 #: Shortest held-out part (samples) that scores the candidates alone; else k-fold blocks.
-CV_SAMPLES = 2000
+CV_SAMPLES = 200
 
 
 class _Problem:
@@ -719,6 +719,15 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
     """
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
+    The mesh, the smoothness weight and the reversible variant (linear, or
+    piecewise on the mesh with its own smoothness weight) are those with the
+    lowest RMS on held-out data: the held-out end when it has at least
+    :data:`CV_SAMPLES` samples, else :data:`FOLDS` folds of interleaved blocks
+    of the fitted part.  ``metrics['search']`` lists every candidate.  The
+    solves run on one BLAS thread (many factorizations of a few hundred
+    unknowns gain nothing from more, and lose much to threads waiting for a
+    shared core).
+
     Parameters
     ----------
     u, y : array_like
@@ -739,16 +748,6 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
         (the unknown initial memory is wiped there).
     progress : callable, optional
         ``progress(iterable, total)`` wraps the loop over the candidate meshes.
-
-    The mesh, the smoothness weight and the reversible variant (linear, or
-    piecewise on the mesh with its own smoothness weight) are those with the
-    lowest RMS on held-out data: the held-out end when it has at least
-    :data:`CV_SAMPLES` samples, else :data:`FOLDS` contiguous blocks of the
-    fitted part in turn.  ``metrics['search']`` lists every candidate.
-
-    The solves run on one BLAS thread: many factorizations of a few hundred
-    unknowns gain nothing from more, and lose much to threads waiting for a
-    shared core.
 
     Raises
     ------
