@@ -152,19 +152,21 @@ def nearly_linear(args):
               f'{MAGNET_NOISE:.0e} | {wall:.2f} |', flush=True)
 
 
-#: The command in a fresh interpreter that reports its own peak memory (KB) last on stderr.
-_MEASURED = ('import resource, sys; from preisach_ff.app import cli; rc = cli.main(sys.argv[1:]); '
-             'print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); '
-             'sys.exit(rc)')
-
-
 def _command(csv, out, extra=()):
-    """Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout)."""
-    start = time.perf_counter()
-    done = subprocess.run([sys.executable, '-c', _MEASURED, 'identify', csv, '--out', out,
-                           '--no-figures', *extra], capture_output=True, text=True, check=True)
-    wall = time.perf_counter() - start
-    return wall, int(done.stderr.split()[-1]) / 1024.0, done.stdout
+    """
+    Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout).
+
+    Through ``/usr/bin/time``: a child's peak memory is counted from its own fork,
+    not from this large process (Linux keeps ``ru_maxrss`` across ``exec``).
+    """
+    with tempfile.NamedTemporaryFile('r') as peak:
+        start = time.perf_counter()
+        done = subprocess.run(['/usr/bin/time', '-f', '%M', '-o', peak.name, sys.executable,
+                               '-m', 'preisach_ff.app.cli', 'identify', csv, '--out', out,
+                               '--no-figures', *extra], capture_output=True, text=True,
+                              check=True)
+        wall = time.perf_counter() - start
+        return wall, int(peak.read().split()[-1]) / 1024.0, done.stdout
 
 
 def search_cost(args):
