@@ -185,12 +185,13 @@ def _args(**kw):
     return parser.parse_args(argv)
 
 
-def _write_mcap(path, u, y, names=('actuator',), stamps=None, metadata=None):
+def _write_mcap(path, u, y, names=('actuator',), stamps=None, metadata=None,
+                chunk_size=1024 * 1024):
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     stamps = np.arange(len(u)) * 1_000_000 if stamps is None else stamps
-    with McapRecorder(path) as rec:
+    with McapRecorder(path, chunk_size=chunk_size) as rec:
         rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
         rec.add_channel('/output', 'sensor_msgs/msg/JointState')
         if metadata:
@@ -470,7 +471,7 @@ def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
     from preisach_ff.experiment import contract
     u, y = _exc_data(4)
     path = str(tmp_path / 'lost.mcap')
-    with McapRecorder(path) as rec:
+    with McapRecorder(path, chunk_size=chunk_size) as rec:
         rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
         rec.add_channel('/output', 'sensor_msgs/msg/JointState')
         for k, (uk, yk) in enumerate(zip(u.tolist(), y.tolist())):
@@ -485,3 +486,18 @@ def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
     t, uu, yy = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
     keep = np.arange(len(u)) != 1234
     assert np.array_equal(uu, u[keep]) and np.array_equal(yy, y[keep])
+
+
+def test_a_truncated_recording_is_fitted_up_to_its_damage_and_said(tmp_path, capsys):
+    u, y = _exc_data()
+    path = tmp_path / 'run.mcap'
+    _write_mcap(str(path), u, y, chunk_size=16384)
+    cut = tmp_path / 'cut.mcap'
+    data = path.read_bytes()
+    cut.write_bytes(data[:len(data) * 2 // 3])      # the recorder stopped mid-run
+    out = str(tmp_path / 'out')
+    assert identify.run(_args(recording=str(cut), out=out, mesh=12)) == 0
+    assert f'TRUNCATED recording {cut}' in capsys.readouterr().err
+    m = json.load(open(os.path.join(out, 'metrics.json')))
+    used = m['samples_fit'] + m['samples_validation'] + m['samples_left_out']
+    assert len(u) // 2 < used < len(u)

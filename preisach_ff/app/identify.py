@@ -263,6 +263,9 @@ def _recording(path, args):
         recording, messages = read_messages(path, topics)
     except RecordingError as err:
         raise IdentificationError(str(err)) from None
+    for file, reason in recording.truncated:
+        print(f'preisach-ff identify: TRUNCATED recording {file}: {reason}; fitting what '
+              'it holds', file=sys.stderr)
     commands, outputs = (messages[t] for t in topics)
     if not commands or not outputs:
         raise IdentificationError(f'{path}: no messages on '
