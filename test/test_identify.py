@@ -471,7 +471,7 @@ def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
     from preisach_ff.experiment import contract
     u, y = _exc_data(4)
     path = str(tmp_path / 'lost.mcap')
-    with McapRecorder(path, chunk_size=chunk_size) as rec:
+    with McapRecorder(path) as rec:
         rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
         rec.add_channel('/output', 'sensor_msgs/msg/JointState')
         for k, (uk, yk) in enumerate(zip(u.tolist(), y.tolist())):
