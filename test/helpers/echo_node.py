@@ -13,7 +13,6 @@ import sys
 
 from preisach_ff.ros import runtime
 import rclpy
-from rclpy.experimental import EventsExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -32,14 +31,7 @@ def main(args=None):
         pub.publish(Float64MultiArray(data=msg.position))
 
     node.create_subscription(JointState, 'reference', echo, qos)
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        runtime.spin(executor, signals.stop)
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    runtime.serve(node, signals)
     return 0
 
 

@@ -12,7 +12,6 @@ import sys
 from preisach_ff.experiment.contract import TOPICS
 from preisach_ff.ros import runtime
 import rclpy
-from rclpy.experimental import EventsExecutor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -28,15 +27,8 @@ def main(args=None):
         node.create_subscription(msg_type, topic.recorded,
                                  lambda msg, role=role: counts.__setitem__(role, counts[role] + 1),
                                  runtime.qos('reliable', 1000))
-    executor = EventsExecutor()
-    executor.add_node(node)
-    try:
-        runtime.spin(executor, signals.stop)
-    finally:
-        print(f'listener counted {counts}', flush=True)
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+    runtime.serve(node, signals)
+    print(f'listener counted {counts}', flush=True)
     return 0
 
 
