@@ -87,3 +87,39 @@ def test_a_flooded_node_counts_its_losses_and_keeps_spinning(kind, ros_env, ros_
         with open(tmp_path / 'flood.mcap', 'rb') as f:
             summary = make_reader(f, validate_crcs=True).get_summary()
         assert sum(summary.statistics.channel_message_counts.values()) == taken
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('kind', ['compensator', 'plant_simulator'])
+def test_bytes_that_are_no_message_are_counted_and_the_node_goes_on(kind, ros_env,
+                                                                    ros_process, tmp_path):
+    from preisach_ff.io import cdr
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    module, _, topic, _, _, _ = KINDS[kind]
+    with open(os.path.join(REPO, 'config', 'demo.yaml')) as f:
+        doc = yaml.safe_load(f)
+    doc['/**']['ros__parameters']['mesh'] = 50
+    params = tmp_path / 'params.yaml'
+    params.write_text(yaml.safe_dump(doc))
+    ros_process(node_argv(module, params), name=kind)
+    harness = Harness(ros_env['ROS_DOMAIN_ID'])
+    try:
+        harness.watch_diagnostics()
+        answer = 'commands' if kind == 'compensator' else 'output'
+        answers = harness.collect(Float64MultiArray if answer == 'commands' else JointState,
+                                  answer)
+        msg_type = JointState if topic == 'reference' else Float64MultiArray
+        pub = harness.node.create_publisher(msg_type, topic, 10)
+        assert harness.spin_until(lambda: pub.get_subscription_count() > 0, 60)
+        assert harness.wait_matched([answer], 60)
+        pub.publish(b'\x00\x01\x00\x00\x05\x00\x00\x00')   # a field that ends early
+        good = (cdr.JointStateCodec(['actuator']).encode if kind == 'compensator'
+                else cdr.encode_commands)
+        pub.publish(good(123_000_000, [0.25]))
+        assert harness.spin_until(lambda: len(answers) == 1, 30)
+        diag = harness.fresh_diagnostics(f'/{kind}', timeout=10,
+                                         check=lambda d: d['handled'] == '1')
+        assert diag['rejected.malformed'] == '1' and diag['rejected'] == '1', diag
+    finally:
+        harness.close()

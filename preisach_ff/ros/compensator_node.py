@@ -64,7 +64,8 @@ Malformed references are dropped, counted by reason and logged (throttled):
 ``unknown_channel``, ``missing_channel``, ``non_finite`` (NaN/Inf),
 ``stamp_backwards`` (stamp not after the previous one), ``invalid`` (the bank
 refused the sample), ``non_finite_command`` (the model diverged: nothing is sent
-that the actuator should not receive); no command is sent.
+that the actuator should not receive), ``malformed`` (bytes that are no
+``JointState``, e.g. from a raw publisher); no command is sent.
 
 Messages are taken and published as CDR bytes (:mod:`preisach_ff.io.cdr`): a
 reference with exactly the channels in order is read in place, any other is
@@ -101,7 +102,7 @@ __all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
 
 #: Reasons a reference is dropped for, as counted in the diagnostics.
 REASONS = ('non_finite', 'short_array', 'duplicate_channel', 'unknown_channel',
-           'missing_channel', 'stamp_backwards', 'invalid', 'non_finite_command')
+           'missing_channel', 'stamp_backwards', 'invalid', 'non_finite_command', 'malformed')
 
 #: Parameters that may change while the node runs.
 LIVE_PARAMETERS = ('gain', 'method', 'max_step', 'command_limits', 'reference_timeout')
@@ -190,7 +191,11 @@ class CompensatorNode(Node):
                 health.reject('non_finite', dict(zip(self.channels, r.tolist())))
                 return None
             return stamp, r
-        msg = deserialize_message(data, JointState)
+        try:
+            msg = deserialize_message(data, JointState)
+        except RuntimeError as err:   # rclpy's RMWError: bytes that are no JointState
+            health.reject('malformed', str(err))
+            return None
         stamp = contract.stamp_ns(msg.header.stamp)
         health.stamped(stamp, time.time_ns())
         reason, refs = self._parse(msg)

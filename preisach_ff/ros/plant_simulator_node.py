@@ -16,7 +16,8 @@ Topics
     answers, :func:`contract.command_stamp_ns`), else its receive time.
 ``/diagnostics`` (out, 1 Hz)
     ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``,
-    ``invalid``: the plant refused the command), ``lost.stamp_step`` (commands
+    ``invalid``: the plant refused the command, ``malformed``: bytes that are
+    no ``Float64MultiArray``), ``lost.stamp_step`` (commands
     missing from the grid of their stamps, period ``command_period`` or
     learned, steps up to ``command_timeout``), ``gaps``, ``stalls``, lateness,
     compute time (see
@@ -49,7 +50,7 @@ from .state import StateKeeper
 __all__ = ['PlantSimulatorNode', 'REASONS', 'main']
 
 #: Reasons a command message is dropped for.
-REASONS = ('wrong_length', 'non_finite', 'invalid')
+REASONS = ('wrong_length', 'non_finite', 'invalid', 'malformed')
 
 _DEPTH = 1000
 
@@ -96,7 +97,11 @@ class PlantSimulatorNode(Node):
         if self.commands_tap is not None:
             self.commands_tap(data)
         now_ns = self.get_clock().now().nanoseconds
-        stamp_ns, values = cdr.decode_commands(data)
+        try:
+            stamp_ns, values = cdr.decode_commands(data)
+        except cdr.CdrError as err:
+            self.health.reject('malformed', str(err))
+            return
         if stamp_ns is not None:
             self.health.stamped(stamp_ns, now_ns)
         if len(values) != len(self.channels):
