@@ -5,8 +5,9 @@ The loss-under-load condition of ros2/rmw_implementation#278 (a depth-1
 best-effort subscription flooded at over 10 kHz): ``python flood.py TOPIC KIND
 COUNT`` publishes COUNT ``reference`` (``JointState`` of channel ``actuator``) or
 ``commands`` (``Float64MultiArray``) messages whose stamps lie on a 0.1 ms grid
-from now; the first :data:`SLOW` go out 2 ms apart, so that a subscriber learning
-the period sees it whole.  It waits for a matched subscriber first (exit 2 if none
+from now; the first and the last :data:`SLOW` go out 2 ms apart, so that a
+subscriber learning the period sees it whole, and every sample the flood loses
+lies between two received stamps.  It waits for a matched subscriber first (exit 2 if none
 comes within 30 s), prints ``published COUNT`` and exits 0.
 """
 
@@ -43,7 +44,7 @@ def main(argv):
     t0 = time.time_ns()
     for k in range(count):
         pub.publish(encode(t0 + k * STEP_NS, [0.001 * (k % 500)]))
-        if k < SLOW:
+        if k < SLOW or k >= count - SLOW:
             time.sleep(0.002)
     print(f'published {count}', flush=True)
     node.destroy_node()
