@@ -13,7 +13,7 @@ Topics
 ``output`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
     ``name[]`` the channels, ``position[]`` the outputs ``y``,
     ``header.stamp`` the stamp the command carries (that of the reference it
-    answers, :func:`contract.command_stamp_ns`), else its receive time.
+    answers, :func:`preisach_ff.io.cdr.decode_commands`), else its receive time.
 ``/diagnostics`` (out, 1 Hz)
     ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``,
     ``invalid``: the plant refused the command, ``malformed``: bytes that are

@@ -12,7 +12,7 @@ start with one, else the receive time.
 What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
-:func:`preisach_ff.experiment.contract.command_stamp_ns`), as the compensator counts
+:func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
 them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
 ``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
 ``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
@@ -181,10 +181,11 @@ class RecorderNode(Node):
 
     def _add_channel(self, topic):
         """
-        Add ``topic``'s channel with the type and QoS its publishers offer; return the type.
+        Add ``topic``'s channel with the type and QoS its publishers offer.
 
-        None (warned once) while the graph shows no publisher, publishers that
-        disagree on the type, or a type that cannot be recorded.
+        Returns ``(message type, publishers' QoS profiles)``; None (warned once)
+        while the graph shows no publisher, publishers that disagree on the
+        type, or a type that cannot be recorded.
         """
         publishers = self.get_publishers_info_by_topic(topic)
         types = sorted({p.topic_type for p in publishers})
@@ -203,19 +204,18 @@ class RecorderNode(Node):
             self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
             return None
         self.get_logger().info(f'recording {topic} ({types[0]})')
-        return msg_type
+        return msg_type, [p.qos_profile for p in publishers]
 
     def _poll_graph(self):
         for topic in list(self._pending):
-            msg_type = self._add_channel(topic)
-            if msg_type is None:
+            added = self._add_channel(topic)
+            if added is None:
                 continue
             del self._pending[topic]
-            publishers = self.get_publishers_info_by_topic(topic)
+            msg_type, offered = added
             self.create_subscription(
                 msg_type, topic, self._callback(topic),
-                subscription_qos([p.qos_profile for p in publishers],
-                                 self.get_parameter('queue_depth').value), raw=True)
+                subscription_qos(offered, self.get_parameter('queue_depth').value), raw=True)
         if not self._pending:
             self._timer.cancel()
 
