@@ -110,13 +110,13 @@ class Liveness:
         self.stalls, self.longest_s = 0, 0.0
         self.finalizers = []
         self._beat = time.monotonic()
-        self._grace = STOP_GRACE_S
+        self._finishing = False
         self._thread = None
         self._logger = None
 
     def finishing(self):
         """Mark that the spin loop has returned: the nodes finalize (no stalls counted now)."""
-        self._grace = FINISH_GRACE_S
+        self._finishing = True
         self.beat()
 
     def beat(self):
@@ -136,7 +136,7 @@ class Liveness:
         while True:
             time.sleep(STALL_S / 4)
             late = time.monotonic() - self._beat
-            if late > STALL_S and self._grace == STOP_GRACE_S:
+            if late > STALL_S and not self._finishing:
                 if not stalled:
                     self.stalls += 1
                     self._logger.error(f'executor stalled: no spin for {late:.1f} s '
@@ -148,7 +148,8 @@ class Liveness:
                 self._logger.warning(f'executor resumed after {self.longest_s:.1f} s')
             if stop.is_set():
                 stop_seen = stop_seen or time.monotonic()
-                if time.monotonic() - stop_seen > self._grace and late > self._grace:
+                grace = FINISH_GRACE_S if self._finishing else STOP_GRACE_S
+                if time.monotonic() - stop_seen > grace and late > grace:
                     self._logger.error('stop requested but the executor is stuck: '
                                        'finalizing and exiting')
                     for finalize in self.finalizers:
