@@ -130,7 +130,8 @@ class ClosedLoop:
     def start(self):
         """Start the compensator, then the test bench (it waits until all is matched)."""
         self._start('compensator', 'compensator_node',
-                    {k: v for k, v in self.overrides.items() if k == 'compensator'})
+                    {'compensator': self.overrides['compensator']}
+                    if 'compensator' in self.overrides else {})
         bench = {node: dict(self.overrides.get(node, {}))
                  for node in ('reference_generator', 'plant_simulator')}
         bench['recorder'] = {'output': self.recording, 'experiment': self.config_path}
