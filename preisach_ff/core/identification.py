@@ -324,7 +324,8 @@ def _factor(A, idx):
     from scipy import linalg
     if not len(idx):
         return np.zeros((0, 0))
-    return linalg.cholesky(A[np.ix_(idx, idx)], lower=True, check_finite=False)
+    return linalg.cholesky(np.take(np.take(A, idx, 0), idx, 1), lower=True,
+                           check_finite=False)
 
 
 def _factor_solve(L, rhs):
@@ -340,20 +341,25 @@ def _factor_delete(L, positions):
     """
     Return the Cholesky factor without the variables at ``positions`` (of the factor's order).
 
-    Row p leaves the factor; Givens rotations of the columns after it bring the
-    rest back to triangular form, ``O(F^2)`` per variable instead of a new factor.
+    Their rows leave the factor; each later row then reaches past the diagonal by
+    the number of rows deleted before it, which one Householder reflection of
+    those columns folds back: one pass for all of them, ``O(F^2 d)`` for ``d``
+    variables instead of a new factor.
     """
-    for p in sorted(positions, reverse=True):
-        L = np.delete(L, p, axis=0)
-        for k in range(p, L.shape[0]):
-            a, b = L[k, k], L[k, k + 1]
-            r = math.hypot(a, b)
-            c, s = a / r, b / r
-            left, right = L[k:, k].copy(), L[k:, k + 1]
-            L[k:, k] = c * left + s * right
-            L[k:, k + 1] = c * right - s * left
-        L = L[:, :-1]
-    return L
+    positions = np.unique(positions)
+    reach = np.delete(np.arange(len(L)), positions)    # the last nonzero column of kept rows
+    R = np.empty((len(L), len(reach)))      # their transpose, rows contiguous, by slices
+    for k, (lo, hi) in enumerate(zip(np.r_[-1, positions] + 1, np.r_[positions, len(L)])):
+        R[:, lo - k:hi - k] = L.T[:, lo:hi]
+    for k in range(int(positions[0]), R.shape[1]):
+        s = R[k:reach[k] + 1, k]
+        norm = math.sqrt(float(s @ s))
+        u = s.copy()
+        u[0] = -float(s[1:] @ s[1:]) / (s[0] + norm) if s[0] > 0.0 else s[0] - norm
+        if u @ u > 0.0:
+            block = R[k:reach[k] + 1, k:]
+            block -= np.outer(u * (2.0 / float(u @ u)), u @ block)
+    return R[:R.shape[1]].T
 
 
 def _factor_append(L, A, idx, new):
@@ -365,80 +371,68 @@ def _factor_append(L, A, idx, new):
         corner = linalg.cholesky(A[np.ix_(new, new)] - R.T @ R, lower=True, check_finite=False)
     except linalg.LinAlgError:
         return None
-    grown = np.zeros((len(idx) + len(new),) * 2)
+    grown = np.zeros((len(idx) + len(new),) * 2, order='F')
     grown[:len(idx), :len(idx)], grown[len(idx):, :len(idx)] = L, R.T
     grown[len(idx):, len(idx):] = corner
     return grown
+
+
+#: Full exchanges the block pivoting of :func:`nnls_gram` tries without reducing
+#: the number of infeasible variables before it exchanges one at a time.
+PIVOT_CHANCES = 3
 
 
 def nnls_gram(A, b, passive=None):
     """
     Minimize ``x' A x / 2 - b' x`` over ``x >= 0`` (NNLS on its Gram matrix ``A``).
 
-    The Lawson-Hanson active-set method on the normal equations (R. Bro and S. de
-    Jong, J. Chemometrics 11, 1997): each step frees the variables of the largest
-    gradient (the larger half of those with a positive one, while that keeps
-    some free; else one) and solves on the free set only, whose Cholesky factor
-    grows by block rows and loses rows by Givens rotations when variables leave,
-    so a step costs ``O(F^2 k + n^2)`` for ``F`` free of ``n`` variables.  ``passive`` (the free
-    set of a previous solution, e.g. of a neighbouring penalty; default all)
-    starts it warm, pruned until its free solution is positive (from no free
-    variable when most of them have the wrong sign).  ``A`` must be
-    symmetric positive definite.  Returns ``(x, passive)``.
+    Block principal pivoting (J. J. Judice and F. M. Pires, Comput. Oper. Res. 21,
+    1994; J. Kim and H. Park, SIAM J. Sci. Comput. 33, 2011): solve on the free
+    set, then exchange at once every infeasible variable (free and negative, or
+    bound with a negative gradient ``A x - b``); after :data:`PIVOT_CHANCES`
+    exchanges that do not lower their number, only the last one, which ends it
+    in finitely many steps.  The Cholesky factor of the free set is updated
+    (rows appended by blocks, rows deleted in one pass of reflections) when few
+    variables change, refactored otherwise.  ``passive`` (the free set of a
+    previous solution, e.g. of a neighbouring penalty; default all) starts it
+    warm.  ``A`` must be symmetric positive definite.  Returns ``(x, passive)``.
     """
     size = len(b)
     tol = 1e-10 * max(float(np.abs(b).max()), 1e-300)
-    idx = np.flatnonzero(passive) if passive is not None else np.arange(size)
-    x, z = np.zeros(size), np.zeros(size)
-    rounds = 0
-    while len(idx):     # prune the start to where its free solution is positive
-        L = _factor(A, idx)
-        z[:] = 0.0
-        z[idx] = _factor_solve(L, b[idx])
-        positive = z[idx] > 0.0
-        if positive.all():
-            break
-        rounds += 1     # a start mostly of the wrong sign: from none, one at a time
-        idx = idx[positive] if positive.mean() > 0.75 and rounds < 4 else idx[:0]
-    if not len(idx):
-        L, z[:] = np.zeros((0, 0)), 0.0
-    x[:] = z
-    block, base = True, None
+    free = np.ones(size, bool) if passive is None else np.array(passive, bool)
+    order = np.flatnonzero(free)
+    L = _factor(A, order)
+    x = np.zeros(size)
+    fewest, chances = size + 1, PIVOT_CHANCES
     for _ in range(3 * size + 10):
-        while not np.all(z[idx] > 0.0):   # back along x -> z to the first zero
-            low = idx[z[idx] <= 0.0]
-            step = np.min(x[low] / (x[low] - z[low]))
-            x[idx] += step * (z[idx] - x[idx])
-            keep = x[idx] > 0.0
-            x[idx[~keep]] = 0.0
-            L = _factor_delete(L, np.flatnonzero(~keep)) if keep.sum() > 0.75 * len(keep) \
-                else _factor(A, idx[keep])
-            idx = idx[keep]
-            z[:] = 0.0
-            z[idx] = _factor_solve(L, b[idx])
-        if base is not None and len(idx) <= base:
-            block = False       # a block that left nothing free: one at a time from now on
         x[:] = 0.0
-        x[idx] = z[idx]
-        grad = b - A @ x
-        grad[idx] = -np.inf
-        new = np.flatnonzero(grad > tol)
-        if not len(new):
+        x[order] = _factor_solve(L, b[order])
+        wrong = np.where(free, x < 0.0, A @ x - b < -tol)
+        count = int(wrong.sum())
+        if not count:
             break
-        # the larger half of the candidates at once while that makes progress, else one
-        new = new[np.argsort(-grad[new])][:max(1, len(new) // 2) if block else 1]
-        grown = _factor_append(L, A, idx, new)
-        if grown is None:       # rounding: new depends on the free set, converged
-            break
-        trial = _factor_solve(grown, b[np.r_[idx, new]])
-        if not trial[len(idx):].max() > 0.0:   # rounding: none can move, converged
-            break
-        L, idx, base = grown, np.r_[idx, new], len(idx)
-        z[:] = 0.0
-        z[idx] = trial
-    free = np.zeros(size, bool)
-    free[idx] = True
-    return x, free
+        if count < fewest:
+            fewest, chances = count, PIVOT_CHANCES
+        elif chances:
+            chances -= 1
+        else:
+            wrong[:np.flatnonzero(wrong)[-1]] = False
+        free ^= wrong
+        leave = np.flatnonzero(~free[order])
+        enter = np.flatnonzero(wrong & free)
+        grown = None
+        if 20 * len(leave) + 2 * len(enter) <= len(order):     # cheaper than a new factor
+            if len(leave):
+                L, order = _factor_delete(L, leave), np.delete(order, leave)
+            grown = _factor_append(L, A, order, enter) if len(enter) else L
+        if grown is None:
+            order = np.flatnonzero(free)
+            grown = _factor(A, order)
+        else:
+            order = np.r_[order, enter]
+        L = grown
+    x = np.maximum(x, 0.0)
+    return x, x > 0.0
 
 
 def reversible_columns(x, pieces):
@@ -496,6 +490,8 @@ def _normal(des, phi, y, lo, hi):
 
 #: Meshes tried by default (those the data excite), scored on held-out data.
 MESHES = (5, 10, 20, 30, 40)
+#: Larger meshes search their penalties on half the mesh, then walk from there (:func:`_search`).
+LARGE_MESH = max(MESHES)
 #: Smoothness weights of the reversible increments tried (relative, see LAMBDA_GRID);
 #: None: a linear reversible part (one increment on every piece).
 REVERSIBLE_GRID = (None, 1e-4, 1e-2, 1.0)
@@ -525,23 +521,27 @@ class _Problem:
         self.LtL = (L.T @ L).toarray()
         Lr = reversible_smoothness(self.pieces)
         self.LrtLr = Lr.T @ Lr
-        self.warm = {}
+        self.warm, self.coarse, self.fits = {}, {}, {}
 
     def _normal(self, train):
-        """Return the summed normal equations of the blocks ``train`` (all less the rest)."""
+        """Return the summed normal equations of the blocks ``train`` (or all less the rest)."""
         train = tuple(train)
         if train not in self.blocks:
-            for i in set(train) | set(range(len(self.ranges))):
+            every = tuple(range(len(self.ranges)))
+            rest = [i for i in every if i not in train]
+            for i in train if len(train) <= len(rest) else every:
                 if (i,) not in self.blocks:
                     self.blocks[(i,)] = _normal(self.des, self.phi, self.y, *self.ranges[i])
-            every = tuple(range(len(self.ranges)))
-            if every not in self.blocks:
-                self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
-                                         self.blocks[(0,)])
-            rest = [i for i in every if i not in train]
-            self.blocks[train] = sum((self.blocks[(i,)] for i in rest[1:]),
-                                     self.blocks[every] - self.blocks[(rest[0],)]) \
-                if rest else self.blocks[every]
+            if len(train) <= len(rest):
+                self.blocks[train] = sum((self.blocks[(i,)] for i in train[1:]),
+                                         self.blocks[train[:1]])
+            else:
+                if every not in self.blocks:
+                    self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
+                                             self.blocks[(0,)])
+                self.blocks[train] = sum((self.blocks[(i,)] for i in rest[1:]),
+                                         self.blocks[every] - self.blocks[(rest[0],)]) \
+                    if rest else self.blocks[every]
         return self.blocks[train]
 
     def system(self, train, rel, rev):
@@ -580,15 +580,51 @@ class _Problem:
         H[np.diag_indices_from(H)] += 1e-12 * np.trace(H) / len(b)
         return H, b, eq, penalty
 
+    def _start(self, train, linear, rel):
+        """
+        Return the free set a solve starts from, None for none yet.
+
+        That of the nearest penalty solved on these blocks, of the same variant if
+        any (else the other's cells with every piece of ``R`` free); without one,
+        that of the smaller mesh's (:meth:`refine`).
+        """
+        def distance(other):
+            return abs(math.log10(max(other, 1e-9)) - math.log10(max(rel, 1e-9)))
+        for warm, variant in ((self.warm, linear), (self.warm, not linear),
+                              (self.coarse, linear), (self.coarse, not linear)):
+            done = warm.get((train, variant))
+            if done:
+                free = done[min(done, key=distance)]
+                if variant == linear:
+                    return free
+                return np.r_[free[:self.cells], np.ones(1 if linear else self.pieces, bool)]
+        return None
+
     def solve(self, train, rel, rev):
-        """Return ``(v, r, offset)`` of the NNLS fit (warm-started per blocks and variant)."""
-        A, b, eq, self.penalty = self.system(train, rel, rev)
-        key = (tuple(train), rev is None)
-        theta, self.warm[key] = nnls_gram(A, b, self.warm.get(key))
-        v = theta[:self.cells]
-        r = (np.full(self.pieces, theta[-1]) if rev is None else theta[self.cells:])
-        offset = self.fixed[0] if self.fixed else (eq.total - eq.s @ np.r_[v, r]) / eq.count
-        return v, r, offset
+        """Return ``(v, r, offset)`` of the NNLS fit (warm-started, each fit computed once)."""
+        key = (tuple(train), rel, rev)
+        if key not in self.fits:
+            A, b, eq, penalty = self.system(train, rel, rev)
+            theta, free = nnls_gram(A, b, self._start(key[0], rev is None, rel))
+            self.warm.setdefault((key[0], rev is None), {})[rel] = free
+            v = theta[:self.cells]
+            r = (np.full(self.pieces, theta[-1]) if rev is None else theta[self.cells:])
+            offset = self.fixed[0] if self.fixed else \
+                (eq.total - eq.s @ np.r_[v, r]) / eq.count
+            self.fits[key] = (v, r, offset), penalty
+        params, self.penalty = self.fits[key]
+        return params
+
+    def refine(self, coarse):
+        """Start the solves from the free sets of ``coarse``, a problem on a smaller mesh."""
+        n, m = self.des.n, coarse.des.n
+        i, j = np.tril_indices(n)
+        parent = _tri(i * m // n, j * m // n)
+        pieces = coarse.cells + np.arange(self.pieces) * coarse.pieces // self.pieces
+        for (train, linear), done in coarse.warm.items():
+            self.coarse[train, linear] = {
+                rel: np.r_[free[parent], free[-1:] if linear else free[pieces]]
+                for rel, free in done.items()}
 
     def predict(self, params, lo, hi):
         """Return the model output of samples ``lo:hi``."""
@@ -677,15 +713,18 @@ def _score(problem, blocks, folds, rel, rev):
     return _rms(np.concatenate(err))
 
 
-def _search(problem, blocks, folds, tried):
+def _search(problem, blocks, folds, tried, near=None):
     """
     Return ``(score, rel, rev)`` of the best penalty pair of one mesh.
 
     The hysteresis penalty over :data:`LAMBDA_GRID`, largest first, with a linear
     reversible part, until the score has risen twice in a row; then the
     reversible variants of :data:`REVERSIBLE_GRID` at the best of it, and with a
-    piecewise one the hysteresis penalties next to it.  Every candidate goes
-    into ``tried``.
+    piecewise one the hysteresis penalties next to it.  Given ``near`` (the best
+    ``(rel, rev)`` of a smaller mesh), a walk instead: from the grid's penalty
+    nearest to it, with its reversible variant, to both neighbours and on in
+    the direction that lowers the score until it does not; then the other
+    reversible variants at the best of it.  Every candidate goes into ``tried``.
     """
     best, rises = None, 0
 
@@ -700,6 +739,18 @@ def _search(problem, blocks, folds, tried):
             best = (score, rel, rev)
         return better
 
+    if near is not None:
+        grid = sorted(LAMBDA_GRID, reverse=True)
+        here = int(np.argmin(np.abs(np.array(grid) - near[0])))
+        attempt(grid[here], near[1])
+        for step in (-1, 1):
+            k = here + step
+            while 0 <= k < len(grid) and attempt(grid[k], near[1]):
+                k += step
+        for rev in REVERSIBLE_GRID:
+            if rev != near[1]:
+                attempt(best[1], rev)
+        return best
     for rel in sorted(LAMBDA_GRID, reverse=True):
         rises = 0 if attempt(rel, None) else rises + 1
         if rises == 2:
@@ -820,7 +871,15 @@ def _identify(u, y, mesh, mode, holdout, input_range, output_range, leave_out_st
     tried, best = [], None
     for m in (usable if progress is None else progress(usable, len(usable))):
         problem = _Problem(design(x, m, mode), reversible_columns(x, m), y, blocks, fixed)
-        score, rel, rev = _search(problem, blocks, folds, tried)
+        near = None
+        if m > LARGE_MESH:
+            coarse = _Problem(design(x, m // 2, mode), reversible_columns(x, m // 2), y,
+                              blocks, fixed)
+            near = _search(coarse, blocks, folds, tried)[1:]
+            problem.refine(coarse)
+            notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
+                         f'neighbours on mesh {m} (metrics search)')
+        score, rel, rev = _search(problem, blocks, folds, tried, near)
         if best is None or score < best[0]:
             best = (score, m, rel, rev, problem)
     _, mesh, rel, rev, problem = best
