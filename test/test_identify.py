@@ -106,11 +106,30 @@ def _benchmark():
     return module
 
 
+def test_factor_without_some_variables_is_the_factor_of_the_rest():
+    from scipy import linalg
+    rng = np.random.default_rng(9)
+    X = rng.normal(size=(40, 30))
+    A = X.T @ X
+    L = linalg.cholesky(A, lower=True)
+    for gone in ([0], [29], [7], [3, 4, 5], [0, 11, 12, 20, 29], list(range(1, 30, 2))):
+        keep = np.setdiff1d(np.arange(30), gone)
+        expected = linalg.cholesky(A[np.ix_(keep, keep)], lower=True)
+        got = identification._factor_delete(L, np.array(gone))
+        assert np.max(np.abs(got - expected)) < 1e-12 * np.abs(expected).max()
+
+
 def test_nnls_on_the_gram_matrix_equals_scipy_nnls():
     from scipy import optimize
     rng = np.random.default_rng(8)
-    for size, rows in ((5, 9), (60, 100), (150, 120)):
-        X = rng.normal(size=(rows, size))
+    # Random designs; then correlated ones of low rank (cumulative columns, fewer rows
+    # than unknowns), where exchanging every infeasible variable at once can cycle.
+    cases = [(rng.normal(size=(rows, size)), rng) for size, rows in
+             ((5, 9), (60, 100), (150, 120))]
+    cases += [(np.cumsum(r.normal(size=(rows, size)), axis=1), r) for r, size, rows in
+              ((np.random.default_rng(17), 15, 12), (np.random.default_rng(19), 8, 6))]
+    for X, rng in cases:
+        rows, size = X.shape
         y = X @ np.maximum(rng.normal(size=size), 0.0) + rng.normal(size=rows)
         A, b = X.T @ X + 1e-6 * np.eye(size), X.T @ y
         ref, _ = optimize.nnls(np.vstack([X, 1e-3 * np.eye(size)]), np.r_[y, np.zeros(size)],
@@ -120,6 +139,41 @@ def test_nnls_on_the_gram_matrix_equals_scipy_nnls():
         for x in (cold, warm):
             assert np.max(np.abs(x - ref)) < 1e-8 * (1 + np.abs(ref).max())
         assert np.array_equal(free, cold > 0.0)
+
+
+def test_a_large_mesh_walks_from_the_penalties_of_half_the_mesh():
+    rng = np.random.default_rng(10)
+    w = density.validate(rng.random((6, 6)) + 0.2)
+    u = signals.Excitation(extrema=60, amplitude=1.0, seed=5, duration=6.0)(
+        np.arange(6001) * 1e-3)
+    y = PreisachModel(w, mode='continuous', reversible=[0.1, 0.2]).run(u) + \
+        rng.normal(0.0, 1e-3, len(u))
+    mesh = identification.LARGE_MESH + 2
+    fit = identification.identify(u, y, mesh=mesh)
+    m = fit.metrics
+    assert m['selection'] == 'holdout' and fit.mesh == mesh
+    half = [c for c in m['search'] if c['mesh'] == mesh // 2]
+    own = [c for c in m['search'] if c['mesh'] == mesh]
+    assert len(half) >= 5 and len(half) + len(own) == len(m['search'])
+    assert any(f'searched on mesh {mesh // 2}' in note for note in fit.notes)
+    # the walk starts at the best pair of half the mesh
+    start = min(half, key=lambda c: c['validation_rms'])
+    assert (own[0]['regularization_relative'], own[0]['reversible']) == pytest.approx(
+        (start['regularization_relative'], start['reversible']))
+    # and ends at the best of its own mesh, what the fit reports, with its neighbours on
+    # the penalty grid and the other reversible variants tried and no better
+    chosen = min(own, key=lambda c: c['validation_rms'])
+    assert m['validation_rms'] == pytest.approx(chosen['validation_rms'], rel=1e-9)
+    rel, rev = chosen['regularization_relative'], chosen['reversible']
+    assert m['regularization_relative'] == rel
+    assert m['reversible'] == ('linear' if rev == 'linear' else 'piecewise')
+    grid = sorted(identification.LAMBDA_GRID, reverse=True)
+    k = grid.index(rel)
+    neighbours = [(grid[j], rev) for j in (k - 1, k + 1) if 0 <= j < len(grid)]
+    variants = [(rel, 'linear' if v is None else v) for v in identification.REVERSIBLE_GRID]
+    scores = {(c['regularization_relative'], c['reversible']): c['validation_rms'] for c in own}
+    for pair in neighbours + variants:
+        assert scores[pair] >= chosen['validation_rms']
 
 
 def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
