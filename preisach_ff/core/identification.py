@@ -584,18 +584,18 @@ class _Problem:
         """
         Return the free set a solve starts from, None for none yet.
 
-        That of the nearest penalty solved on these blocks, of the same variant if
-        any (else the other's cells with every piece of ``R`` free); without one,
-        that of the smaller mesh's (:meth:`refine`).
+        That of the nearest penalty solved, on these blocks if any, of the same
+        variant if any (else the other's cells with every piece of ``R`` free);
+        without one, that of the smaller mesh's (:meth:`refine`).
         """
         def distance(other):
             return abs(math.log10(max(other, 1e-9)) - math.log10(max(rel, 1e-9)))
-        for warm, variant in ((self.warm, linear), (self.warm, not linear),
-                              (self.coarse, linear), (self.coarse, not linear)):
-            done = warm.get((train, variant))
-            if done:
+        for sets in (self.warm, self.coarse):
+            if sets:
+                key = min(sets, key=lambda k: (k[0] != train, k[1] != linear))
+                done = sets[key]
                 free = done[min(done, key=distance)]
-                if variant == linear:
+                if key[1] == linear:
                     return free
                 return np.r_[free[:self.cells], np.ones(1 if linear else self.pieces, bool)]
         return None
@@ -868,20 +868,22 @@ def _identify(u, y, mesh, mode, holdout, input_range, output_range, leave_out_st
             f'{u[start:split].max():g}] never switches most of the plane of input range '
             f'[{u_lo:g}, {u_hi:g}] (at most {MAX_UNEXCITED:g}); narrow --input-range')
     blocks, folds, how = _blocks(start, split, len(u))
-    tried, best = [], None
+    tried, best, previous = [], None, None
     for m in (usable if progress is None else progress(usable, len(usable))):
         problem = _Problem(design(x, m, mode), reversible_columns(x, m), y, blocks, fixed)
         near = None
         if m > LARGE_MESH:
-            coarse = _Problem(design(x, m // 2, mode), reversible_columns(x, m // 2), y,
-                              blocks, fixed)
-            near = _search(coarse, blocks, folds, tried)[1:]
-            problem.refine(coarse)
+            previous = _Problem(design(x, m // 2, mode), reversible_columns(x, m // 2), y,
+                                blocks, fixed)
+            near = _search(previous, blocks, folds, tried)[1:]
             notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
                          f'neighbours on mesh {m} (metrics search)')
+        if previous is not None:
+            problem.refine(previous)
         score, rel, rev = _search(problem, blocks, folds, tried, near)
         if best is None or score < best[0]:
             best = (score, m, rel, rev, problem)
+        previous = problem
     _, mesh, rel, rev, problem = best
     if len(meshes) > 1:
         notes.append(f'mesh {mesh} of {", ".join(map(str, usable))}: the lowest RMS on '
