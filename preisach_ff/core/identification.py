@@ -518,7 +518,10 @@ class _Problem:
         self.cells, self.pieces = des.n * (des.n + 1) // 2, phi.shape[1]
         self.ranges, self.blocks = blocks, {}
         L = smoothness(des.n)
-        self.LtL = (L.T @ L).toarray()
+        LtL = (L.T @ L).tocoo()      # sparse: added where it is nonzero
+        LtL.sum_duplicates()
+        self.LtL = (LtL.row * (self.cells + self.pieces) + LtL.col, LtL.data,
+                    float(LtL.diagonal().sum()))
         Lr = reversible_smoothness(self.pieces)
         self.LrtLr = Lr.T @ Lr
         self.warm, self.coarse, self.fits = {}, {}, {}
@@ -558,8 +561,9 @@ class _Problem:
         if not trace > 0.0:
             raise IdentificationError('singular fit: the output does not depend on the '
                                       'input (no cell is switched by the data)')
-        penalty = rel * trace / max(np.trace(self.LtL), 1e-300)
-        H[:c, :c] += penalty * self.LtL
+        at, values, norm = self.LtL
+        penalty = rel * trace / max(norm, 1e-300)
+        H.ravel()[at] += penalty * values
         if rev is None:      # r = 1 z: one unknown
             Hz = np.empty((c + 1, c + 1))
             Hz[:c, :c] = H[:c, :c]
