@@ -882,8 +882,9 @@ def _identify(u, y, mesh, mode, holdout, input_range, output_range, leave_out_st
             near = _search(previous, blocks, folds, tried)[1:]
             notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
                          f'neighbours on mesh {m} (metrics search)')
-        if previous is not None:
+        if previous is not None:     # and let go of its normal equations
             problem.refine(previous)
+            previous = None
         score, rel, rev = _search(problem, blocks, folds, tried, near)
         if best is None or score < best[0]:
             best = (score, m, rel, rev, problem)
