@@ -789,7 +789,8 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
         Input (command) and measured output, one sample each, finite.
     mesh : int, optional
         Identification mesh ``M``; default the best of :data:`MESHES` on held-out
-        data.
+        data.  Above :data:`LARGE_MESH` the penalties are searched on half the mesh
+        first (:func:`_search`).
     mode : {'continuous', 'discrete'}
         Model to fit (see :mod:`.preisach`).
     holdout : float
