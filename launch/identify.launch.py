@@ -12,7 +12,7 @@ The parameters file (default the installed ``config/identify_forc.yaml``) must s
 plant simulator -- or, with ``plant:=false``, a real actuator driver started
 separately -- open loop; the recorder writes ``commands``, ``output`` and
 ``/diagnostics`` to an MCAP file for ``preisach-ff identify``.  The arguments
-are checked before any node starts (:func:`preisach_ff.app.identify.launch_plan`);
+are checked before any node starts (:func:`preisach_ff.app.launch_support.identify_plan`);
 the launch ends by itself when the generator has published the whole run.
 """
 
@@ -27,7 +27,6 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from preisach_ff.app import launch_support
-from preisach_ff.app.identify import launch_plan
 
 
 def _shutdown(reason):
@@ -37,8 +36,8 @@ def _shutdown(reason):
 
 def _nodes(context):
     """Check the arguments (raising before anything runs); return the nodes and handlers."""
-    plan = launch_plan(*(LaunchConfiguration(name).perform(context)
-                         for name in ('config', 'plant', 'output')))
+    plan = launch_support.identify_plan(*(LaunchConfiguration(name).perform(context)
+                                          for name in ('config', 'plant', 'output')))
     nodes = [Node(package='preisach_ff', executable=name, name=name, output='screen',
                   parameters=parameters) for name, parameters in plan]
     return nodes + [RegisterEventHandler(OnProcessExit(

@@ -8,7 +8,7 @@ import sys
 import time
 
 import numpy as np
-from preisach_ff.app import cli, identify
+from preisach_ff.app import cli, identify, launch_support
 from preisach_ff.app.launch_support import LaunchError
 from preisach_ff.core import density, identification, signals
 from preisach_ff.core.preisach import PreisachModel
@@ -369,20 +369,20 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
 
 
 def test_identification_launch_plan(tmp_path):
-    plan = identify.launch_plan(CONFIG, 'true', str(tmp_path))
+    plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path))
     assert [name for name, _ in plan] == ['plant_simulator', 'recorder', 'reference_generator']
     assert plan[0][1][0] == CONFIG and len(plan[0][1]) == 2
     assert yaml.safe_load(open(plan[0][1][1])) == {'plant_simulator': {'ros__parameters': {
         'density': os.path.join(ROOT, 'config', 'identify_plant.npy')}}}
     os.unlink(plan[0][1][1])
-    assert plan[1][1][0]['topics'] == identify.RECORDED
-    assert [name for name, _ in identify.launch_plan(CONFIG, 'false', str(tmp_path))] == \
+    assert plan[1][1][0]['topics'] == launch_support.IDENTIFY_TOPICS
+    assert [name for name, _ in launch_support.identify_plan(CONFIG, 'false', str(tmp_path))] == \
         ['recorder', 'reference_generator']
     closed = os.path.join(ROOT, 'config', 'demo.yaml')
     with pytest.raises(LaunchError, match='publish_as must be command'):
-        identify.launch_plan(closed, 'true', str(tmp_path))
+        launch_support.identify_plan(closed, 'true', str(tmp_path))
     with pytest.raises(LaunchError, match='plant'):
-        identify.launch_plan(CONFIG, 'maybe', str(tmp_path))
+        launch_support.identify_plan(CONFIG, 'maybe', str(tmp_path))
 
 
 def test_signal_too_long_for_duration_is_refused():
@@ -402,7 +402,7 @@ def test_ros_identification_run_is_identified(ros_process, tmp_path):
                                                          rate=500.0)
     assert doc['reference_generator']['ros__parameters']['min_subscribers'] == 2
     config.write_text(yaml.safe_dump(doc))
-    plan = identify.launch_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
+    plan = launch_support.identify_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
     assert len(plan[0][1]) == 2           # the density beside the file, made absolute
     shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
     plan[0][1][1] = str(tmp_path / 'plant_override.yaml')

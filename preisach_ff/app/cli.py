@@ -14,7 +14,7 @@ import sys
 from .. import __version__
 from ..experiment import schema
 from ..experiment.contract import TOPICS
-from .report import print_summary, write_results
+from .report import FIGURES, PER_CHANNEL_FIGURES, print_summary, write_results
 
 __all__ = ['main', 'build_parser']
 
@@ -24,8 +24,14 @@ def _progress(iterable, total):
     return tqdm(iterable, total=total, unit='sample', mininterval=0.5, disable=None)
 
 
+#: Overrides of the compensator only: an open-loop run (publish_as: command) has none.
+_COMPENSATOR_OPTIONS = ('method', 'gain', 'max_step', 'figures')
+
+
 def _simulate(args):
     from ..experiment import simulation
+    from ..experiment.run import run_info
+    from ..io import runfile
     out_dir = args.out or os.path.join('runs', os.path.splitext(
         os.path.basename(args.config[-1]))[0])
     config = args.config[0]
@@ -37,27 +43,30 @@ def _simulate(args):
             f.write('# ' + ' + '.join(args.config) + ', as preisach-ff simulate applied them\n')
             schema.dump_file(doc, f)
     params = schema.load_file(config)
-    if params['reference_generator']['publish_as'] == 'command':   # open-loop excitation
-        from . import identify
-        os.makedirs(out_dir, exist_ok=True)
-        path, count = identify.open_loop(config, os.path.join(out_dir, 'run.mcap'),
-                                         progress=None if args.quiet else _progress)
-        print(f'open-loop run (publish_as: command), {count} samples; recording {path}')
-        return 0
+    open_loop = params['reference_generator']['publish_as'] == 'command'
+    given = [name for name in _COMPENSATOR_OPTIONS if getattr(args, name) is not None]
+    if open_loop and given:
+        print(f'preisach-ff simulate: {", ".join("--" + n.replace("_", "-") for n in given)} '
+              'cannot apply: publish_as: command drives the plant open loop (no compensator, '
+              'no figures); --mode and --mesh apply to the plant', file=sys.stderr)
+        return 2
     params = simulation.apply_overrides(params, args.mode, args.method, args.gain,
                                         args.mesh, args.max_step)
-    run = simulation.simulate(params, progress=None if args.quiet else _progress)
-    results = write_results(out_dir, run, config)
+    progress = None if args.quiet else _progress
+    recording = os.path.join(out_dir, 'run.mcap')
+    if open_loop:
+        channels, t, u, y = simulation.open_loop(params, progress=progress)
+        path = runfile.write_open_loop(recording, channels, t, u, y,
+                                       runfile.experiment_metadata(config, run_info(params)))
+        print(f'open-loop run (publish_as: command), {len(t)} samples; recording {path}')
+        return 0
+    run = simulation.simulate(params, progress=progress)
+    results = write_results(out_dir, run, config, figures=args.figures)
     print_summary(results)
     print(f'wall time {run.wall_time_s:.2f} s for {run.t[-1]:g} s simulated; '
           f'results in {out_dir}')
-    try:
-        from ..io import runfile
-        path = runfile.write_run(os.path.join(out_dir, 'run.mcap'), run,
-                                 runfile.experiment_metadata(config, run.info))
-        print(f'recording {path}')
-    except ImportError as err:   # rclpy serializes the messages
-        print(f'no MCAP recording written: {err}', file=sys.stderr)
+    path = runfile.write_run(recording, run, runfile.experiment_metadata(config, run.info))
+    print(f'recording {path}')
     return 0
 
 
@@ -80,7 +89,7 @@ def _analyze(args):
                            else os.path.splitext(recording)[0])
     results = write_results(out_dir, run, run.info.get('config_path') or args.recording,
                             extra={'recording': os.path.abspath(args.recording),
-                                   **replay.report()})
+                                   **replay.report()}, figures=args.figures)
     print_summary(results)
     for line in replay.describe():
         print(line)
@@ -105,6 +114,14 @@ def _demo(args):
     return demo.run(args)
 
 
+def _figures_argument(p):
+    p.add_argument('--figures', choices=FIGURES,
+                   help='all: the figures of every channel (and summary.png for several); '
+                   'summary: summary.png only (the error distribution over the channels and '
+                   'the worst channels); none: no figures (default: all up to '
+                   f'{PER_CHANNEL_FIGURES} channels, summary above)')
+
+
 def build_parser():
     """Return the argument parser of ``preisach-ff``."""
     parser = argparse.ArgumentParser(
@@ -115,7 +132,11 @@ def build_parser():
 
     p = sub.add_parser('simulate', help='run the closed loop offline from a parameters file',
                        description='Run reference -> compensator -> command -> plant offline '
-                       'from a ROS 2 parameters file; write metrics.json and figures.')
+                       'from a ROS 2 parameters file; write metrics.json, figures and the '
+                       'run.mcap a live run records (ROS-free).  With reference_generator '
+                       'publish_as: command the signal drives the plant open loop and only '
+                       'run.mcap (/commands, /output) is written; --method, --gain, '
+                       '--max-step and --figures are refused there (exit 2).')
     p.add_argument('config', nargs='+', help='ROS 2 parameters file(s) (e.g. '
                    'config/paper_uniform_chirp.yaml); several are applied in order, as '
                    'several --params-file are (a later entry wins), and written merged to '
@@ -128,6 +149,7 @@ def build_parser():
     p.add_argument('--gain', type=float, help='integral gain K (1/s)')
     p.add_argument('--mesh', type=int, help='mesh size n of model and plant')
     p.add_argument('--max-step', type=float, help='largest explicit step h (s)')
+    _figures_argument(p)
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=_simulate)
 
@@ -154,6 +176,7 @@ def build_parser():
                        'found under a namespace)')
     p.add_argument('--strict', action='store_true',
                    help='exit 1 when any sample is missing (references, commands, outputs)')
+    _figures_argument(p)
     p.set_defaults(func=_analyze)
 
     p = sub.add_parser('identify', help='identify a Preisach density from a recording',

@@ -3,16 +3,13 @@
 
 RECORDING is an ``.mcap`` file, a rosbag2 bag directory (``metadata.yaml`` and
 split ``.mcap`` files) or a CSV file whose header names the columns ``u,y`` or
-``t,u,y`` (rows in time order).  Commands are ``std_msgs/Float64MultiArray``
-(one value per channel, in the ``channels`` order of the recording's
-``preisach_ff`` metadata) or ``sensor_msgs/JointState``; outputs are
-``JointState`` or ``Float64MultiArray``.  Without ``--delay`` a command pairs
-with the output of its stamp (the plant simulator stamps its output with the
-stamp the command carries, :mod:`preisach_ff.experiment.contract`), else the
-k-th output answers the k-th command when their counts agree; with ``--delay``,
-or when neither applies, each command at log time ``t`` takes the output
-interpolated at ``t + delay``.  Rows with NaN/Inf are dropped and counted; more
-than :data:`MAX_NONFINITE` of them refuse the recording.
+``t,u,y``, read and paired by :mod:`preisach_ff.io.pairs`: without ``--delay``
+a command pairs with the output of its stamp; when no output carries a
+command's stamp, the k-th output answers the k-th command if their counts
+agree, else the output interpolated at the command's log time; with
+``--delay`` the output interpolated at log time ``t + delay``.  Rows with
+NaN/Inf are dropped and counted; more than
+:data:`preisach_ff.io.pairs.MAX_NONFINITE` of them refuse the recording.
 
 The model is ``y = H[u] + R(u)``, a Preisach plane and a reversible part (see
 :mod:`preisach_ff.core.identification`; mesh and penalties chosen on held-out
@@ -36,17 +33,10 @@ import numpy as np
 from ..core import identification
 from ..core.identification import IdentificationError
 from ..experiment import schema
+from ..experiment.contract import TOPICS
+from ..io import pairs
 
-__all__ = ['add_arguments', 'run', 'read_pairs', 'open_loop', 'launch_plan', 'MAX_NONFINITE',
-           'RECORDED']
-
-#: Largest share of NaN/Inf rows that are dropped; more refuse the recording.
-MAX_NONFINITE = 0.01
-
-_COMMAND_TYPES = ('std_msgs/msg/Float64MultiArray', 'sensor_msgs/msg/JointState')
-
-#: Topics an identification run records.
-RECORDED = ['commands', 'output', '/diagnostics']
+__all__ = ['add_arguments', 'run', 'read_pairs']
 
 
 def add_arguments(p):
@@ -54,15 +44,18 @@ def add_arguments(p):
     p.add_argument('recording', help='.mcap file, rosbag2 bag directory, or CSV with a header '
                    'u,y or t,u,y')
     p.add_argument('--out', required=True, help='output directory')
-    p.add_argument('--command-topic', default='/commands',
-                   help='command topic (Float64MultiArray or JointState; default /commands)')
-    p.add_argument('--output-topic', default='/output',
-                   help='output topic (JointState or Float64MultiArray; default /output)')
+    commands, output = (TOPICS[role].recorded for role in ('commands', 'output'))
+    p.add_argument('--command-topic', default=commands,
+                   help=f'command topic (Float64MultiArray or JointState; default {commands})')
+    p.add_argument('--output-topic', default=output,
+                   help=f'output topic (JointState or Float64MultiArray; default {output})')
     p.add_argument('--channel', help='channel name (joint name, or the name in the recorded '
                    'channels for Float64MultiArray) or element index; default every channel '
                    '(for a CSV: the name of its channel, default actuator)')
-    p.add_argument('--delay', type=float, help='sensor delay (s): a command at t pairs with '
-                   'the output at t + delay (default: pair by message order)')
+    p.add_argument('--delay', type=float, help='sensor delay (s): a command at log time t '
+                   'pairs with the output interpolated at t + delay (default: with the output '
+                   "of the command's stamp; when no output carries one, the k-th output with "
+                   'the k-th command if their counts agree, else the output at t)')
     p.add_argument('--mesh', type=int, help='identification mesh M (default: the best of '
                    f'{", ".join(map(str, identification.MESHES))} on held-out data)')
     p.add_argument('--mode', choices=('continuous', 'discrete'), default='continuous',
@@ -82,256 +75,10 @@ def add_arguments(p):
     p.add_argument('--no-figures', action='store_true', help='write no figures')
 
 
-# ---------------------------------------------------------------------------- excitation
-def open_loop(config, path, progress=None):
-    """
-    Drive the simulated plants of a parameters file open loop; record it as a live run.
-
-    The offline twin of ``launch/identify.launch.py``: the reference generator's
-    signal (``publish_as: command``) is the command of every channel, sampled at
-    its rate, each answered by one plant output.  Writes ``/commands``
-    (``Float64MultiArray``, stamp in the layout label) and ``/output``
-    (``JointState``) with the ``preisach_ff`` metadata record to the MCAP
-    ``path`` and returns ``(path, samples)``.
-    """
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
-
-    from ..experiment import build, contract
-    from ..io.mcap_writer import McapRecorder
-    from ..io.runfile import experiment_metadata
-    params = schema.load_file(config)
-    ref = params['reference_generator']
-    plants = build.build_plants(params['plant_simulator'])
-    signal = build.build_signal(ref)
-    names = list(params['plant_simulator']['channels'])
-    count = build.sample_count(ref)
-    values = np.asarray(signal(np.arange(count) / ref['rate']), dtype=float).tolist()
-    commands, output = (contract.TOPICS[role].recorded for role in ('commands', 'output'))
-    indices = range(count) if progress is None else progress(range(count), count)
-    with McapRecorder(path) as recorder:
-        recorder.add_channel(commands, contract.TOPICS['commands'].type_name)
-        recorder.add_channel(output, contract.TOPICS['output'].type_name)
-        recorder.add_metadata(contract.METADATA_NAME, experiment_metadata(config, {}))
-        for k in indices:
-            stamp = int(round(k * 1e9 / ref['rate']))
-            u = [values[k]] * len(names)
-            y = [plants[name].step(k / ref['rate'], u[0]) for name in names]
-            cmd = Float64MultiArray(data=u, layout=MultiArrayLayout(dim=[MultiArrayDimension(
-                label=contract.command_label(stamp), size=len(names), stride=len(names))]))
-            out = JointState(name=names, position=y)
-            contract.set_stamp(out.header.stamp, stamp)
-            recorder.write(commands, serialize_message(cmd), stamp, stamp)
-            recorder.write(output, serialize_message(out), stamp, stamp)
-        return recorder.path, count
-
-
-def launch_plan(config, plant='true', output='.'):
-    """
-    Check the arguments of ``launch/identify.launch.py``; return the nodes to start.
-
-    Returns ``[(executable, parameters), ...]`` in start order: the plant
-    simulator (unless ``plant`` is false: a real actuator driver answers), the
-    recorder of :data:`RECORDED` and the reference generator, whose exit ends
-    the launch.  The parameters file must pass the checks of
-    :func:`preisach_ff.app.launch_support.check_config` and have
-    ``publish_as: command``; raises ``LaunchError`` with the reason otherwise.
-    Density and CSV paths relative to the parameters file are passed as absolute
-    paths in a second parameters file (in the system's temporary directory).
-    """
-    from . import launch_support
-    path = os.path.abspath(config) if config else config
-    params = launch_support.check_config(path)
-    if params['reference_generator']['publish_as'] != 'command':
-        raise launch_support.LaunchError(
-            f'config:={config}: reference_generator.publish_as must be command for an '
-            'identification run (the signal drives the actuator open loop)')
-    with_plant = launch_support.check_flag('plant', plant)
-    recorder = {'output': launch_support.check_output(output), 'experiment': path,
-                'topics': RECORDED}
-
-    def files(node):
-        # File paths as load_file resolved them (relative to the parameters file), in a
-        # second parameters file of the node's own section (a -p override or a launch
-        # dict is a /** entry, which the node's section of the first file beats).
-        found = {k: v for k, v in params[node].items() if k.rpartition('.')[2] in
-                 ('density', 'csv_path') and isinstance(v, str) and os.path.isabs(v)}
-        if not found:
-            return [path]
-        import tempfile
-        with tempfile.NamedTemporaryFile('w', prefix=f'identify_{node}_', suffix='.yaml',
-                                         delete=False) as f:
-            schema.dump_file({node: {'ros__parameters': found}}, f)
-        return [path, f.name]
-    return ([('plant_simulator', files('plant_simulator'))] if with_plant else []) + [
-        ('recorder', [recorder]), (launch_support.GENERATOR, files(launch_support.GENERATOR))]
-
-
-# ---------------------------------------------------------------------------- reading
-def _csv(path, delay, channel):
-    with open(path) as f:
-        header = [h.strip().lower() for h in f.readline().split(',')]
-    if 'u' not in header or 'y' not in header:
-        raise IdentificationError(f'{path}: the CSV header must name the columns u,y or '
-                                  f't,u,y (got {",".join(header)})')
-    data = np.genfromtxt(path, delimiter=',', skip_header=1, ndmin=2)
-    if data.size == 0:
-        raise IdentificationError(f'{path}: no data rows')
-    if data.shape[1] != len(header):
-        raise IdentificationError(f'{path}: {data.shape[1]} columns in the rows but '
-                                  f'{len(header)} in the header')
-    u, y = data[:, header.index('u')], data[:, header.index('y')]
-    if 't' not in header:
-        if delay:
-            raise IdentificationError(f'{path}: --delay needs a time column t')
-        return {channel or 'actuator': (None, u, y)}
-    t = data[:, header.index('t')]
-    if delay:
-        u, y, t = _shift(t, u, t, y, delay)
-    return {channel or 'actuator': (t, u, y)}
-
-
-def _shift(t_u, u, t_y, y, delay):
-    """Pair each command at ``t`` with the output interpolated at ``t + delay``."""
-    ok = np.isfinite(t_y) & np.isfinite(y)
-    t_y, y = t_y[ok], y[ok]
-    when = t_u + (delay or 0.0)
-    inside = (when >= t_y[0]) & (when <= t_y[-1])
-    return u[inside], np.interp(when[inside], t_y, y), t_u[inside]
-
-
-def _recorded_channels(metadata):
-    """Return the channels of the run's parameters file in the metadata record, or None."""
-    from ..experiment.contract import METADATA_NAME
-    text = metadata.get(METADATA_NAME, {}).get('config_yaml')
-    try:
-        return list(schema.load_text(text)['reference_generator']['channels']) if text else None
-    except schema.ConfigError:
-        return None
-
-
-def _columns(messages, names):
-    """
-    Return ``(log_times_ns, stamps_ns, {name: values})`` of JointState/Float64MultiArray.
-
-    Stamps are the header stamps of JointState and the command stamps of the
-    layout labels (:func:`~preisach_ff.experiment.contract.command_stamp_ns`),
-    -1 where a message has none.
-    """
-    from ..experiment import contract
-    times = np.array([t for t, _ in messages], dtype=np.int64)
-    stamps, out = [], {}
-    for _, m in messages:
-        if hasattr(m, 'name'):
-            values = dict(zip(m.name, m.position))
-            stamps.append(contract.stamp_ns(m.header.stamp))
-        else:
-            values = dict(zip(names, m.data))
-            stamp = contract.command_stamp_ns(m)
-            stamps.append(-1 if stamp is None else stamp)
-        for name in names:
-            out.setdefault(name, []).append(values.get(name, np.nan))
-    return times, np.array(stamps, dtype=np.int64), {
-        k: np.asarray(v, dtype=float) for k, v in out.items()}
-
-
-def _pair_by_stamp(s_u, s_y):
-    """Return index arrays pairing commands and outputs of equal stamps, or None if none do."""
-    if np.all(s_u < 0) or np.all(s_y < 0):
-        return None
-    first = {}
-    for j, stamp in enumerate(s_y.tolist()):
-        first.setdefault(stamp, j)
-    rows = [(i, first[stamp]) for i, stamp in enumerate(s_u.tolist())
-            if stamp >= 0 and stamp in first]
-    if not rows:
-        return None
-    return tuple(np.array(v, dtype=np.int64) for v in zip(*rows))
-
-
-def _recording(path, args):
-    from ..io.reader import RecordingError, open_recording, read_messages
-    try:
-        recording = open_recording(path)
-        topics = (args.command_topic, args.output_topic)
-        for topic, kinds in zip(topics, (_COMMAND_TYPES, _COMMAND_TYPES[::-1])):
-            if topic in recording.topics and recording.topics[topic] not in kinds:
-                raise IdentificationError(
-                    f'{path}: {topic} is {recording.topics[topic]}, not {" or ".join(kinds)}; '
-                    f'it has {recording.describe()}')
-        recording, messages = read_messages(path, topics)
-    except RecordingError as err:
-        raise IdentificationError(str(err)) from None
-    for file, reason in recording.truncated:
-        print(f'preisach-ff identify: TRUNCATED recording {file}: {reason}; fitting what '
-              'it holds', file=sys.stderr)
-    commands, outputs = (messages[t] for t in topics)
-    if not commands or not outputs:
-        raise IdentificationError(f'{path}: no messages on '
-                                  f'{args.command_topic if not commands else args.output_topic}; '
-                                  f'it has {recording.describe()}')
-    first = commands[0][1]
-    if hasattr(first, 'name'):
-        every = list(first.name)
-    else:   # element names: the recorded channels, else the output's joint names
-        width = len(first.data)
-        every = next((names for names in (_recorded_channels(recording.metadata),
-                                          list(getattr(outputs[0][1], 'name', [])))
-                      if names and len(names) == width), [str(k) for k in range(width)])
-    names = every
-    if args.channel is not None:
-        if args.channel in every:
-            names = [args.channel]
-        elif args.channel.isdigit() and int(args.channel) < len(every):
-            names = [every[int(args.channel)]]
-        else:
-            raise IdentificationError(f'{path}: no channel {args.channel!r}; the commands '
-                                      f'have {", ".join(every)}')
-    t_u, s_u, u = _columns(commands, every)
-    t_y, s_y, y = _columns(outputs, every)
-    missing = [n for n in names if np.all(np.isnan(y[n]))]
-    if missing:
-        raise IdentificationError(f'{path}: {args.output_topic} has no {", ".join(missing)}; '
-                                  f'it has {recording.describe()}')
-    by_stamp = _pair_by_stamp(s_u, s_y) if args.delay is None else None
-    pairs = {}
-    t0 = t_u[0]
-    for name in names:
-        tu, ty = (t_u - t0) * 1e-9, (t_y - t0) * 1e-9
-        if by_stamp is not None:       # the plant stamps its output with the command's
-            i, j = by_stamp
-            pairs[name] = (tu[i], u[name][i], y[name][j])
-        elif args.delay is None and len(commands) == len(outputs):
-            pairs[name] = (tu, u[name], y[name])
-        else:
-            uu, yy, tt = _shift(tu, u[name], ty, y[name], args.delay)
-            pairs[name] = (tt, uu, yy)
-    return pairs
-
-
 def read_pairs(path, args):
-    """
-    Return ``{channel: (t or None, u, y)}`` of a recording (see the module docstring).
-
-    Raises :class:`IdentificationError` naming what is missing or mismatched.
-    """
-    path = os.fspath(path)
-    if os.path.isfile(path) and path.lower().endswith('.csv'):
-        return _csv(path, args.delay, args.channel)
-    return _recording(path, args)
-
-
-def _finite(name, t, u, y, notes):
-    """Drop NaN/Inf rows (counted); refuse more than :data:`MAX_NONFINITE` of them."""
-    ok = np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
-    bad = int(len(u) - ok.sum())
-    if bad > MAX_NONFINITE * len(u):
-        raise IdentificationError(f'{name}: {bad} of {len(u)} rows hold NaN/Inf (more than '
-                                  f'{MAX_NONFINITE:.0%}): refusing the recording')
-    if bad:
-        notes.append(f'dropped {bad} of {len(u)} rows with NaN/Inf')
-    return (None if t is None else t[ok]), u[ok], y[ok]
+    """Return :func:`preisach_ff.io.pairs.read_pairs` of ``path`` with the options ``args``."""
+    return pairs.read_pairs(path, args.command_topic, args.output_topic, args.channel,
+                            args.delay)
 
 
 # ---------------------------------------------------------------------------- writing
@@ -420,11 +167,11 @@ def _model(fit):
 
 def _validate(path, args, name, fit):
     """Return the prediction error of ``fit`` on a second recording (its own memory start)."""
-    pairs = read_pairs(path, args)
-    key = name if name in pairs else (next(iter(pairs)) if len(pairs) == 1 else None)
+    found = read_pairs(path, args)
+    key = name if name in found else (next(iter(found)) if len(found) == 1 else None)
     if key is None:
         raise IdentificationError(f'{path}: no channel {name!r} to validate on')
-    t, u, y = _finite(path, *pairs[key], [])
+    t, u, y = pairs.drop_nonfinite(path, *found[key], [])
     model = _model(fit)
     start = identification.memory_start(u)
     e = y[start:] - model.run(u)[start:]
@@ -445,23 +192,23 @@ def run(args, out=None):
 
 
 def _run(args, out):
-    pairs = read_pairs(args.recording, args)
+    found = read_pairs(args.recording, args)
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
     results, metrics = {}, {}
-    for name, (t, u, y) in pairs.items():
+    for name, (t, u, y) in found.items():
         notes = []
-        label = name if len(pairs) > 1 else os.path.basename(os.path.normpath(args.recording))
-        t, u, y = _finite(label, t, u, y, notes)
+        label = name if len(found) > 1 else os.path.basename(os.path.normpath(args.recording))
+        t, u, y = pairs.drop_nonfinite(label, t, u, y, notes)
         try:
             fit = identification.identify(
                 u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
                 input_range=args.input_range, output_range=args.output_range,
                 leave_out_start=not args.keep_start, progress=_progress)
         except IdentificationError as err:
-            raise IdentificationError(f'{label}: {err}' if len(pairs) > 1 else str(err)) \
+            raise IdentificationError(f'{label}: {err}' if len(found) > 1 else str(err)) \
                 from None
-        target = out_dir if len(pairs) == 1 else os.path.join(out_dir, name)
+        target = out_dir if len(found) == 1 else os.path.join(out_dir, name)
         os.makedirs(target, exist_ok=True)
         path = os.path.join(target, 'density.npy')
         np.save(path, fit.weights)
@@ -492,7 +239,7 @@ def _run(args, out):
                 '# The densities are on the identification mesh (mesh: M); a model with '
                 'another mesh\n# resamples them, each region keeping its weight.\n')
         schema.dump_file(_sections(results), f)
-    if len(pairs) > 1:
+    if len(found) > 1:
         with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
             json.dump({'channels': metrics}, f, indent=2)
     print(f'wrote {yaml_path}', file=out)

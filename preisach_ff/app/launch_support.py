@@ -2,7 +2,8 @@
 The checks of the launch files, made before any node starts (ROS-free).
 
 ``launch/closed_loop.launch.py`` calls :func:`check_closed_loop` on its
-arguments and :func:`node_exit` on every node's exit; the tests call them
+arguments, ``launch/identify.launch.py`` :func:`identify_plan`, and both
+:func:`node_exit` on every node's exit; the tests call them
 directly (no ``launch`` package is needed here).  A check that fails raises
 :class:`LaunchError` with a one-line reason, so the launch fails before any
 node runs -- nothing runs on built-in defaults.
@@ -12,15 +13,18 @@ import os
 from dataclasses import dataclass
 
 from ..experiment import build, schema
+from ..experiment.contract import DIAGNOSTICS, TOPICS
 
 __all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
-           'check_closed_loop', 'bench_parameters', 'node_exit', 'exit_handler', 'GENERATOR',
-           'BENCH']
+           'check_closed_loop', 'bench_parameters', 'identify_plan', 'node_exit',
+           'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS']
 
 #: The node whose exit with status 0 completes a closed-loop launch.
 GENERATOR = 'reference_generator'
 #: The test bench executable (generator, plant, recorder in one process).
 BENCH = 'test_bench'
+#: Topics an identification run records (relative names, as the nodes publish them).
+IDENTIFY_TOPICS = [TOPICS['commands'].name, TOPICS['output'].name, DIAGNOSTICS]
 
 
 class LaunchError(RuntimeError):
@@ -155,6 +159,45 @@ def bench_parameters(checked):
         schema.dump_file({'recorder': {'ros__parameters': {
             'output': checked.output, 'experiment': checked.config}}}, f)
     return [checked.config, f.name]
+
+
+def identify_plan(config, plant='true', output='.'):
+    """
+    Check the arguments of ``launch/identify.launch.py``; return the nodes to start.
+
+    Returns ``[(executable, parameters), ...]`` in start order: the plant
+    simulator (unless ``plant`` is false: a real actuator driver answers), the
+    recorder of :data:`IDENTIFY_TOPICS` and the reference generator, whose exit
+    ends the launch.  The parameters file must pass :func:`check_config` and
+    have ``publish_as: command``; raises :class:`LaunchError` with the reason
+    otherwise.  Density and CSV paths relative to the parameters file are passed
+    as absolute paths in a second parameters file (in the system's temporary
+    directory).
+    """
+    path = os.path.abspath(config) if config else config
+    params = check_config(path)
+    if params[GENERATOR]['publish_as'] != 'command':
+        raise LaunchError(f'config:={config}: {GENERATOR}.publish_as must be command for an '
+                          'identification run (the signal drives the actuator open loop)')
+    with_plant = check_flag('plant', plant)
+    recorder = {'output': check_output(output), 'experiment': path,
+                'topics': list(IDENTIFY_TOPICS)}
+
+    def files(node):
+        # File paths as load_file resolved them (relative to the parameters file), in a
+        # second parameters file of the node's own section (a -p override or a launch
+        # dict is a /** entry, which the node's section of the first file beats).
+        found = {k: v for k, v in params[node].items() if k.rpartition('.')[2] in
+                 ('density', 'csv_path') and isinstance(v, str) and os.path.isabs(v)}
+        if not found:
+            return [path]
+        import tempfile
+        with tempfile.NamedTemporaryFile('w', prefix=f'identify_{node}_', suffix='.yaml',
+                                         delete=False) as f:
+            schema.dump_file({node: {'ros__parameters': found}}, f)
+        return [path, f.name]
+    return ([('plant_simulator', files('plant_simulator'))] if with_plant else []) + [
+        ('recorder', [recorder]), (GENERATOR, files(GENERATOR))]
 
 
 def node_exit(name, returncode, shutting_down):

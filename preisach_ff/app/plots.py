@@ -1,5 +1,6 @@
 """
-Figures of one compensation run (the paper's Figs. 7 and 8 and time series).
+Figures of one compensation run (the paper's Figs. 7 and 8 and time series), and a
+summary of many channels.
 
 Uses matplotlib's non-interactive Agg backend, so it works without a display.
 """
@@ -14,7 +15,10 @@ import numpy as np  # noqa: E402
 
 from ..core import metrics  # noqa: E402
 
-__all__ = ['plot_run', 'plot_error_vs_frequency', 'save']
+__all__ = ['plot_run', 'plot_summary', 'plot_error_vs_frequency', 'save', 'WORST']
+
+#: Channels whose errors :func:`plot_summary` draws over time (the largest max |r - y|).
+WORST = 3
 
 
 def save(fig, path):
@@ -95,3 +99,39 @@ def plot_run(out_dir, t, r, u, y_model, y, frequency=None, gain=None, amplitude=
         ax.set_title(title)
         paths.append(save(fig, os.path.join(out_dir, 'error_vs_frequency.png')))
     return paths
+
+
+def plot_summary(path, run, per_channel, title=''):
+    """
+    Write ``summary.png`` of a run of many channels; return ``(path, worst channels)``.
+
+    Left: the distribution over the channels of ``max |r - y|`` and
+    ``max |r - y*|`` (after the settling, as in the metrics); right: ``|r - y|``
+    over time of the :data:`WORST` channels with the largest ``max |r - y|``.
+    """
+    errors = np.array([m['max_abs_error'] for m in per_channel])
+    model = np.array([m['model_max_abs_error'] for m in per_channel])
+    order = np.argsort(-errors, kind='stable')[:WORST]
+    worst = [run.channels[k] for k in order.tolist()]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    both = np.maximum(np.r_[errors, model], 1e-12)
+    bins = np.geomspace(both.min(), both.max() * (1 + 1e-9), 31) \
+        if both.max() > both.min() else 30
+    ax1.hist(np.maximum(errors, 1e-12), bins=bins, alpha=0.7, label='max |r - y|')
+    ax1.hist(np.maximum(model, 1e-12), bins=bins, alpha=0.7, label='max |r - y*|')
+    if both.max() > both.min():
+        ax1.set_xscale('log')
+        ax1.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax1.set(xlabel='error per channel', ylabel='channels',
+            title=f'{len(per_channel)} channels')
+    ax1.legend(fontsize=7)
+    keep = metrics.settled(run.t)
+    for k, name in zip(order.tolist(), worst):
+        ax2.semilogy(run.t[keep], np.maximum(np.abs(run.r[keep, k] - run.y[keep, k]), 1e-12),
+                     lw=0.5, label=f'{name} (max {errors[k]:.2e})')
+    ax2.set(xlabel='time (s)', ylabel='|r - y|', title=f'the {len(worst)} worst channels')
+    ax2.legend(fontsize=7)
+    for ax in (ax1, ax2):
+        ax.grid(True, which='both', alpha=0.3)
+    fig.suptitle(title)
+    return save(fig, path), worst

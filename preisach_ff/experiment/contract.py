@@ -37,7 +37,7 @@ import numpy as np
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
            'command_label', 'label_stamp_ns', 'command_stamp_ns', 'StampGrid', 'Pairing',
-           'reference_period_ns', 'pair']
+           'reference_period_ns', 'match_stamps', 'pair']
 
 
 @dataclass(frozen=True)
@@ -79,9 +79,9 @@ def state_names(channels):
     return [f'{name}/{field}' for name in channels for field in STATE_FIELDS]
 
 
-def state_values(triples):
-    """Return the ``position[]`` of a state message from ``(u, y*, e)`` per channel."""
-    return [v for triple in triples for v in triple]
+def state_values(u, y_model, error):
+    """Return the ``position[]`` of a state message from ``u``, ``y*``, ``e`` per channel."""
+    return np.column_stack([u, y_model, error]).ravel()
 
 
 def stamp_ns(stamp):
@@ -242,6 +242,26 @@ def reference_period_ns(stamps):
     return int(np.median(steps)) if steps.size else None
 
 
+def match_stamps(stamps, output_stamps):
+    """
+    Pair samples with the outputs of their stamps; return ``{sample index: output index}``.
+
+    ``stamps`` are the samples' stamps (integer ns), ``output_stamps`` those of
+    the outputs in receive order; None is no stamp and matches nothing.  A
+    sample takes the first output of its stamp (the plant stamps its output with
+    the stamp its command carries).  Returns None when no output stamp equals
+    any sample's (a plant that stamps its receive time): the caller pairs by
+    order then, or not at all.
+    """
+    first = {}
+    for j, stamp in enumerate(output_stamps):
+        if stamp is not None:
+            first.setdefault(stamp, j)
+    found = {i: first[stamp] for i, stamp in enumerate(stamps)
+             if stamp is not None and stamp in first}
+    return found or None
+
+
 def pair(refs, states, outputs, channels, gap_ns=None):
     """
     Pair the messages of a run by stamp; return a :class:`Pairing`.
@@ -260,15 +280,12 @@ def pair(refs, states, outputs, channels, gap_ns=None):
     refs = sorted(refs, key=lambda ref: ref[0])      # the grid is in stamp order
     states = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
     ref_stamps = [stamp for stamp, _, _ in refs]
-    known = set(ref_stamps) | set(states)
-    by_stamp, unstamped = {}, []
-    for stamp, names, pos in outputs:
-        if stamp in known:
-            by_stamp.setdefault(stamp, dict(zip(names, pos)))
-        else:
-            unstamped.append(dict(zip(names, pos)))
+    outputs = [(stamp, dict(zip(names, pos))) for stamp, names, pos in outputs]
+    known = list(set(ref_stamps) | set(states))
+    by_stamp = match_stamps(known, [stamp for stamp, _ in outputs])
     # Outputs on the stamp contract pair by stamp only; otherwise all by order.
-    waiting = iter(() if by_stamp else unstamped)
+    waiting = iter(() if by_stamp else (out for _, out in outputs))
+    by_stamp = {known[i]: outputs[j][1] for i, j in (by_stamp or {}).items()}
     grid = StampGrid(reference_period_ns(ref_stamps) or 0,
                      math.inf if gap_ns is None else gap_ns)
     rows, result = [], Pairing(None, None, None, None, None, references=len(refs))

@@ -1,65 +1,23 @@
 """
-Offline closed loop reference -> compensator -> command -> plant (Fig. 1, section V).
+Offline runs: the closed loop reference -> compensator -> command -> plant (Fig. 1,
+section V) and the open-loop identification run.
 
 The same parameters file that configures the ROS nodes describes the run: the
 reference generator's signal sampled at its rate, the compensator bank and one
-simulated plant per channel driven by the command samples.
+simulated plant per channel driven by the command samples; with ``publish_as:
+command`` the signal is the command itself (:func:`open_loop`).
 """
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..core import metrics
 from . import build, schema
-from .contract import INFO_KEYS
+from .run import Run, run_info
 
-__all__ = ['Run', 'run_info', 'apply_overrides', 'simulate']
+__all__ = ['apply_overrides', 'simulate', 'open_loop']
 
 _CHUNK = 1000     # samples per compiled call (one progress-bar step)
-
-
-def run_info(params):
-    """Return the experiment keys of metrics.json from validated node parameters."""
-    comp, ref = params['compensator'], params['reference_generator']
-    info = {key: comp[key] for key in INFO_KEYS[:-1]}
-    info['reference_rate_hz'] = ref['rate']
-    info['amplitude'] = ref['amplitude'] if ref['signal'] in ('chirp', 'sine') else None
-    return info
-
-
-@dataclass
-class Run:
-    """
-    Recorded signals of one run, one column per channel.
-
-    ``t`` are the reference sample times from 0; ``r``, ``u``, ``y_model``
-    (``y*``) and ``y`` have shape ``(samples, channels)``; ``frequency`` is the
-    chirp's instantaneous frequency per sample or ``None``; ``info`` holds the
-    experiment keys (:data:`INFO_KEYS`, ``None`` where unknown) and the reference
-    ``amplitude``.
-    """
-
-    channels: list
-    t: np.ndarray
-    r: np.ndarray
-    u: np.ndarray
-    y_model: np.ndarray
-    y: np.ndarray
-    frequency: np.ndarray = None
-    info: dict = field(default_factory=dict)
-    wall_time_s: float = 0.0
-
-    def metrics(self, name=None):
-        """Return the metrics dict of ``simulate``'s metrics.json for one channel."""
-        k = 0 if name is None else self.channels.index(name)
-        out = {key: self.info.get(key) for key in INFO_KEYS}
-        out['channel'] = self.channels[k]
-        out.update(metrics.compute(self.t, self.r[:, k], self.y_model[:, k], self.y[:, k],
-                                   frequency=self.frequency))
-        out['wall_time_s'] = self.wall_time_s
-        return out
 
 
 def apply_overrides(params, mode=None, method=None, gain=None, mesh=None, max_step=None):
@@ -120,3 +78,27 @@ def simulate(params, progress=None):
     wall = time.perf_counter() - start
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
     return Run(names, t, r, u, y_model, y, freq, run_info(params), wall)
+
+
+def open_loop(params, progress=None):
+    """
+    Drive the simulated plants open loop, as ``launch/identify.launch.py`` does.
+
+    The reference generator's signal (``publish_as: command``), sampled at its
+    rate, is the command of every channel; each sample is answered by one
+    plant output (``PlantBank.step``, as the plant simulator node answers a
+    command).  ``progress`` wraps the samples as in :func:`simulate`.  Returns
+    ``(channels, t, u, y)``: the plant's channels, the sample times from 0 and
+    the commands and outputs, shape ``(samples, channels)``.
+    """
+    ref = params['reference_generator']
+    plants = build.build_plants(params['plant_simulator'])
+    signal = build.build_signal(ref)
+    count = build.sample_count(ref)
+    t = np.arange(count) / ref['rate']
+    u = np.repeat(np.asarray(signal(t), dtype=float)[:, None], len(plants), axis=1)
+    y = np.empty_like(u)
+    samples = range(count) if progress is None else progress(range(count), count)
+    for k in samples:
+        y[k] = plants.step(t[k], u[k])
+    return plants.names, t, u, y

@@ -10,7 +10,9 @@ prefixes in ``AMENT_PREFIX_PATH`` and the running interpreter's prefix (the venv
 
 Every finished chunk goes straight to the operating system (the file is unbuffered), so
 a process killed with SIGKILL loses only the chunk still being filled;
-:class:`mcap.stream_reader.StreamReader` reads the rest.
+:class:`mcap.stream_reader.StreamReader` (and :mod:`preisach_ff.io.reader`) reads the
+rest.  :meth:`McapRecorder.flush` finishes that chunk early: the recorder node calls it
+every second, so a killed recorder loses at most the last second.
 
 Offline use (no ROS process; ``rclpy`` only serializes)::
 
@@ -512,7 +514,15 @@ class McapRecorder:
         self._writer.add_metadata(name=name, data={str(k): str(v) for k, v in data.items()})
 
     def flush(self):
-        """Write the open chunk now (smaller chunks compress less well)."""
+        """
+        Write the open chunk now: every message written so far survives a SIGKILL.
+
+        ``mcap.writer.Writer.flush`` (mcap 1.6.0): the chunk in progress, if it
+        holds a message, is finished and written with its message indexes; a
+        file that is not closed afterwards reads back up to here (without a
+        summary, see :mod:`preisach_ff.io.reader`).  Smaller chunks compress
+        less well.
+        """
         self._check_open()
         self._writer.flush()
 

@@ -20,7 +20,7 @@ import numpy as np
 from ..core.metrics import chirp_frequency
 from ..experiment import schema
 from ..experiment.contract import INFO_KEYS, METADATA_NAME, TOPICS, pair, stamp_ns
-from ..experiment.simulation import Run
+from ..experiment.run import Run
 from .reader import open_recording, read_messages, RecordingError
 
 __all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load']
@@ -168,5 +168,5 @@ def replay(path, topics=None, chirp=None, reference_timeout=None):
 
 
 def load(path, chirp=None, topics=None):
-    """Return the :class:`~preisach_ff.experiment.simulation.Run` of :func:`replay`."""
+    """Return the :class:`~preisach_ff.experiment.run.Run` of :func:`replay`."""
     return replay(path, topics=topics, chirp=chirp).run

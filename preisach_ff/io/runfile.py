@@ -2,17 +2,23 @@
 Run files: an offline run recorded as the nodes publish it, and its metadata record.
 
 The topics, types, state layout and stamps are those of
-:mod:`preisach_ff.experiment.contract`, so one analysis
-(:mod:`preisach_ff.io.run_reader`) serves live and offline runs alike.
+:mod:`preisach_ff.experiment.contract`, the messages the CDR bytes the nodes
+publish (:mod:`preisach_ff.io.cdr`: commands carry the ``stamp_ns=`` layout
+label), the schemas the installed ``.msg`` definitions
+(:mod:`preisach_ff.io.mcap_writer`), so one analysis
+(:mod:`preisach_ff.io.run_reader`, ``preisach-ff identify``) serves live and
+offline runs alike.  Nothing here imports ``rclpy`` or builds a model.
 """
 
 import json
 import os
 
-from ..experiment import contract, schema, simulation
+from ..experiment import contract, schema
+from ..experiment.run import run_info
+from .cdr import encode_commands, JointStateCodec
 from .mcap_writer import McapRecorder
 
-__all__ = ['experiment_metadata', 'write_run']
+__all__ = ['experiment_metadata', 'write_run', 'write_open_loop']
 
 
 def experiment_metadata(config_path, info=None):
@@ -24,43 +30,58 @@ def experiment_metadata(config_path, info=None):
     with open(config_path) as f:
         text = f.read()
     if info is None:
-        info = simulation.run_info(schema.load_file(config_path))
+        info = run_info(schema.load_file(config_path))
     return {'config_path': os.path.abspath(config_path), 'config_yaml': text,
             'info': json.dumps(info)}
 
 
 def write_run(path, run, metadata=None, compression='zstd'):
     """
-    Record an offline run as the nodes publish it, so one analysis serves both.
+    Record an offline closed-loop run (a :class:`~preisach_ff.experiment.run.Run`).
 
     Each reference sample ``t_k`` gives a ``/reference``, a ``/commands``, a
     ``/compensator/state`` and an ``/output`` message, all stamped (and logged)
     at ``t_k``; ``metadata`` goes into a ``preisach_ff`` metadata record.
-    ``rclpy`` is needed here only to serialize the messages.  Returns the path.
+    Returns the path.
     """
-    from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
-
     names = list(run.channels)
-    state_names = contract.state_names(names)
-    topics = list(contract.TOPICS.values())
+    joints = JointStateCodec(names)
+    state = JointStateCodec(contract.state_names(names))
+
+    def messages(k, stamp):
+        r, u, y_model = run.r[k], run.u[k], run.y_model[k]
+        return (joints.encode(stamp, r), encode_commands(stamp, u),
+                state.encode(stamp, contract.state_values(u, y_model, r - y_model)),
+                joints.encode(stamp, run.y[k]))
+    return _write(path, ('reference', 'commands', 'state', 'output'), run.t, messages,
+                  metadata, compression)
+
+
+def write_open_loop(path, channels, t, u, y, metadata=None, compression='zstd'):
+    """
+    Record an offline open-loop run (:func:`~preisach_ff.experiment.simulation.open_loop`).
+
+    Each sample ``t_k`` gives a ``/commands`` (``u[k]``) and an ``/output``
+    (``y[k]``) message, stamped (and logged) at ``t_k``, as
+    ``launch/identify.launch.py`` records them.  Returns the path.
+    """
+    joints = JointStateCodec(channels)
+
+    def messages(k, stamp):
+        return encode_commands(stamp, u[k]), joints.encode(stamp, y[k])
+    return _write(path, ('commands', 'output'), t, messages, metadata, compression)
+
+
+def _write(path, roles, t, messages, metadata, compression):
+    """Write ``messages(k, stamp_ns)`` (CDR bytes of the ``roles``) for every sample time."""
+    topics = [contract.TOPICS[role] for role in roles]
     with McapRecorder(path, compression=compression) as recorder:
         for topic in topics:
             recorder.add_channel(topic.recorded, topic.type_name)
         if metadata:
             recorder.add_metadata(contract.METADATA_NAME, metadata)
-        for k, t in enumerate(run.t.tolist()):
-            stamp_ns = int(round(t * 1e9))
-            stamp = contract.set_stamp(JointState().header.stamp, stamp_ns)
-            r, u, y_model, y = (a[k].tolist() for a in (run.r, run.u, run.y_model, run.y))
-            state = contract.state_values(zip(u, y_model, (a - b for a, b in zip(r, y_model))))
-            messages = (JointState(name=names, position=r),
-                        Float64MultiArray(data=u),
-                        JointState(name=state_names, position=state),
-                        JointState(name=names, position=y))
-            for topic, msg in zip(topics, messages):
-                if hasattr(msg, 'header'):
-                    msg.header.stamp = stamp
-                recorder.write(topic.recorded, serialize_message(msg), stamp_ns, stamp_ns)
+        for k, seconds in enumerate(t.tolist()):
+            stamp = int(round(seconds * 1e9))
+            for topic, data in zip(topics, messages(k, stamp)):
+                recorder.write(topic.recorded, data, stamp, stamp)
         return recorder.path

@@ -57,7 +57,11 @@ Memory across restarts: with ``state_file`` set, every channel's memory
 (reversal points, integrator, density digest) is written atomically every
 ``state_period`` s and at shutdown, and restored at start if it fits the model
 (channels, mesh, mode, density, ranges; else exit 2 with the reason); the first
-reference after a restart only sets the time base, as after a gap.
+reference after a restart only sets the time base, as after a gap.  The file also
+holds ``last_stamp_ns``, the stamp of the last reference answered: after a
+restart a reference stamped at or before it is refused as ``stamp_backwards``
+(that memory already holds it), as within one run, until ``~/reset``; a step
+from it longer than ``reference_timeout`` is logged as a gap.
 
 Malformed references are dropped, counted by reason and logged (throttled):
 ``short_array`` (fewer positions than names), ``duplicate_channel``,
@@ -134,8 +138,10 @@ class CompensatorNode(Node):
         runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
         self.state = StateKeeper(self, self._values, self.bank,
                                  extra=lambda: {'last_stamp_ns': self._last_ns})
-        if self.state.load() is not None:
+        restored = self.state.load()
+        if restored is not None:
             self.bank.resync()  # the first reference after a restart sets the time base
+            self._last_ns = self._restored_stamp(restored)
         self._commands = self.create_publisher(
             Float64MultiArray, contract.TOPICS['commands'].name,
             runtime.qos('reliable', _QOS_OUT_DEPTH))
@@ -154,6 +160,19 @@ class CompensatorNode(Node):
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} model'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
+
+    def _restored_stamp(self, doc):
+        """Return the ``last_stamp_ns`` of a state file (None: no reference yet)."""
+        last = doc.get('last_stamp_ns')
+        if last is not None and (isinstance(last, bool) or not isinstance(last, int)):
+            raise schema.ConfigError('compensator', 'state_file', f'refused '
+                                     f'{self.state.path}: last_stamp_ns {last!r} is not '
+                                     'integer nanoseconds')
+        if last is not None:
+            self.get_logger().info(
+                f'the last reference before the restart was stamped {last * 1e-9:.9f} s: '
+                'references not after it are refused (stamp_backwards)')
+        return last
 
     # ------------------------------------------------------------------ references
     def _parse(self, msg):
@@ -236,7 +255,7 @@ class CompensatorNode(Node):
         self._last_ns = now_ns
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank
-        values = np.column_stack([bank.commands, bank.model_outputs, bank.errors]).ravel()
+        values = contract.state_values(bank.commands, bank.model_outputs, bank.errors)
         for k in np.flatnonzero(bank.saturated).tolist():
             health.saturated[self.channels[k]] += 1
         self._state.publish(self._state_codec.encode(now_ns, values))

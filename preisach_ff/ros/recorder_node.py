@@ -26,7 +26,9 @@ kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
 ``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages) and
 ``stamp_timeout`` (s).  SIGINT
 (also repeated) and SIGTERM stop it with status 0: the messages already received are
-recorded, the file is finalized; after SIGKILL only the chunk being filled is lost.
+recorded, the file is finalized; the open chunk is written every
+:data:`FLUSH_PERIOD` s (:meth:`~preisach_ff.io.mcap_writer.McapRecorder.flush`), so
+after SIGKILL only the messages of the last period are lost.
 An output that cannot be written is reported on one error line and exits with status 1.
 """
 
@@ -57,6 +59,9 @@ DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTIC
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
 POLL_PERIOD = 0.2
+
+#: Seconds between two writes of the open chunk (the most a SIGKILL loses).
+FLUSH_PERIOD = 1.0
 
 #: Default history depth of the subscriptions (1 s of messages at 1 kHz).
 QUEUE_DEPTH = 1000
@@ -135,6 +140,7 @@ class RecorderNode(Node):
         self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS,
                                                   qos('reliable', 10))
         self.create_timer(1.0, self._publish_diagnostics)
+        self.create_timer(FLUSH_PERIOD, self._flush)
         self._timer = self.create_timer(POLL_PERIOD, self._poll_graph)
         self._poll_graph()
 
@@ -146,7 +152,8 @@ class RecorderNode(Node):
             description='MCAP file, or directory for a new run-<UTC time>.mcap.',
             read_only=True))
         self.declare_parameter('chunk_size', 1024 * 1024, ParameterDescriptor(
-            description='Uncompressed MCAP chunk size in bytes (lost on SIGKILL at most).',
+            description='Uncompressed MCAP chunk size in bytes (a chunk is also written '
+            'every second; lost on SIGKILL at most).',
             read_only=True,
             integer_range=[IntegerRange(from_value=1024, to_value=2**31 - 1, step=1)]))
         self.declare_parameter('experiment', '', ParameterDescriptor(
@@ -289,6 +296,10 @@ class RecorderNode(Node):
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics.publish(msg)
+
+    def _flush(self):
+        if not self._recorder.closed:
+            self._recorder.flush()
 
     def close(self):
         """Finalize the MCAP file; idempotent."""

@@ -1,0 +1,59 @@
+"""
+The data of one compensation run, as simulated or read back from a recording.
+
+:class:`Run` holds the signals the run contract (:mod:`.contract`) names, one
+column per channel; :func:`run_info` the experiment keys of metrics.json and
+of the recording's metadata record.  Nothing here builds a model: the recorder
+and the readers import it without numba.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core import metrics
+from .contract import INFO_KEYS
+
+__all__ = ['Run', 'run_info']
+
+
+def run_info(params):
+    """Return the experiment keys of metrics.json from validated node parameters."""
+    comp, ref = params['compensator'], params['reference_generator']
+    info = {key: comp[key] for key in INFO_KEYS[:-1]}
+    info['reference_rate_hz'] = ref['rate']
+    info['amplitude'] = ref['amplitude'] if ref['signal'] in ('chirp', 'sine') else None
+    return info
+
+
+@dataclass
+class Run:
+    """
+    Recorded signals of one run, one column per channel.
+
+    ``t`` are the reference sample times from 0; ``r``, ``u``, ``y_model``
+    (``y*``) and ``y`` have shape ``(samples, channels)``; ``frequency`` is the
+    chirp's instantaneous frequency per sample or ``None``; ``info`` holds the
+    experiment keys (:data:`~.contract.INFO_KEYS`, ``None`` where unknown) and
+    the reference ``amplitude``.
+    """
+
+    channels: list
+    t: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    y_model: np.ndarray
+    y: np.ndarray
+    frequency: np.ndarray = None
+    info: dict = field(default_factory=dict)
+    wall_time_s: float = 0.0
+
+    def metrics(self, name=None):
+        """Return the metrics dict of ``simulate``'s metrics.json for one channel."""
+        k = 0 if name is None else self.channels.index(name)
+        out = {key: self.info.get(key) for key in INFO_KEYS}
+        out['channel'] = self.channels[k]
+        out.update(metrics.compute(self.t, self.r[:, k], self.y_model[:, k], self.y[:, k],
+                                   frequency=self.frequency))
+        out['wall_time_s'] = self.wall_time_s
+        return out
