@@ -1,0 +1,237 @@
+"""
+``preisach-ff simulate``'s recording without ROS, read back by an independent reader.
+
+``simulate`` runs in a process where rclpy and every message package are blocked;
+its ``run.mcap`` is then decoded with ``mcap_ros2`` (not the project's reader) and
+checked against the installed ``.msg`` files and the run contract as the nodes
+follow it (stamps, the ``stamp_ns=`` command label, the state layout).  The
+recorded values are compared with the simulation that produced them: a plumbing
+test, asserting equality.  Also: the open-loop run and its overrides, the
+``--figures`` choices, and :func:`~preisach_ff.experiment.contract.match_stamps`.
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+import numpy as np
+from preisach_ff.app import plots
+from preisach_ff.experiment import contract, schema, simulation
+from preisach_ff.io import run_reader
+import pytest
+import yaml
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SEPARATOR = '\n' + '=' * 80 + '\n'
+
+#: simulate, with rclpy and every message package unimportable.
+ROS_FREE_CLI = '''
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        top = name.split(".")[0]
+        if top in ("rclpy", "rosidl_runtime_py") or top.endswith("_msgs") \\
+                or top == "builtin_interfaces":
+            raise ImportError("ROS blocked: " + name)
+sys.meta_path.insert(0, Block())
+from preisach_ff.app import cli
+status = cli.main(sys.argv[1:])
+assert "rclpy" not in sys.modules
+sys.exit(status)
+'''
+
+
+def ros_free_cli(*args):
+    return subprocess.run([sys.executable, '-c', ROS_FREE_CLI, *map(str, args)], cwd=REPO,
+                          capture_output=True, text=True, timeout=600)
+
+
+def installed_msg(type_name):
+    """Return the text of an installed ``.msg`` file (``pkg/Type``), read here directly."""
+    package, name = type_name.split('/')
+    for prefix in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) + [sys.prefix]:
+        path = os.path.join(prefix, 'share', package, 'msg', name + '.msg')
+        if prefix and os.path.isfile(path):
+            with open(path) as f:
+                return f.read()
+    raise AssertionError(f'{type_name}.msg is not installed')
+
+
+#: The dependencies of each recorded type, as the .msg files name them (typed here).
+DEPENDENCIES = {
+    'sensor_msgs/msg/JointState': {'std_msgs/Header', 'builtin_interfaces/Time'},
+    'std_msgs/msg/Float64MultiArray': {'std_msgs/MultiArrayLayout',
+                                       'std_msgs/MultiArrayDimension'},
+}
+
+
+def check_schema(schema_record):
+    assert schema_record.encoding == 'ros2msg'
+    top, *deps = schema_record.data.decode().split(SEPARATOR)
+    package, _, name = schema_record.name.split('/')
+    assert top.rstrip('\n') == installed_msg(f'{package}/{name}').rstrip('\n')
+    names = set()
+    for dep in deps:
+        head, text = dep.split('\n', 1)
+        assert head.startswith('MSG: ')
+        names.add(head[5:])
+        assert text.rstrip('\n') == installed_msg(head[5:]).rstrip('\n')
+    assert names == DEPENDENCIES[schema_record.name]
+
+
+def decode(path):
+    """Return ``{topic: [(log_time, publish_time, message)]}`` and the metadata records."""
+    with open(path, 'rb') as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        for channel in summary.channels.values():
+            assert channel.message_encoding == 'cdr'
+            check_schema(summary.schemas[channel.schema_id])
+        out = {channel.topic: [] for channel in summary.channels.values()}
+        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            out[channel.topic].append((message.log_time, message.publish_time, decoded))
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    return out, metadata
+
+
+def stamp(msg):
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def multi_config(tmp_path, channels=3, duration=1.0, gains=None):
+    """Write a short closed-loop file of ``channels`` channels (gains per channel)."""
+    with open(os.path.join(REPO, 'config', 'demo.yaml')) as f:
+        doc = yaml.safe_load(f)
+    names = [f'c{k}' for k in range(channels)]
+    doc['/**']['ros__parameters'].update(channels=names, mesh=30)
+    doc['reference_generator']['ros__parameters'].update(duration=duration, start_delay=0.0)
+    comp = doc['compensator']['ros__parameters']
+    for name, gain in zip(names, gains or []):
+        comp[name] = {'gain': float(gain)}
+    path = tmp_path / 'multi.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
+    config = multi_config(tmp_path)
+    out = tmp_path / 'run'
+    proc = ros_free_cli('simulate', config, '--out', out, '--quiet', '--figures', 'none')
+    assert proc.returncode == 0, proc.stderr
+    messages, metadata = decode(out / 'run.mcap')
+    assert set(messages) == {t.recorded for t in contract.TOPICS.values()}
+    assert metadata['preisach_ff']['config_yaml'] == config.read_text()
+    names = ['c0', 'c1', 'c2']
+    refs, commands, states, outputs = (messages[contract.TOPICS[role].recorded] for role in
+                                       ('reference', 'commands', 'state', 'output'))
+    count = 1001                                    # 1 s at 1 kHz, both ends
+    assert len(refs) == len(commands) == len(states) == len(outputs) == count
+    run = simulation.simulate(schema.load_file(config))     # what simulate recorded
+    for k in range(count):
+        ns = k * 1_000_000
+        (lr, pr, ref), (lc, pc, cmd), (ls, ps, state), (lo, po, out_msg) = (
+            refs[k], commands[k], states[k], outputs[k])
+        assert {lr, pr, lc, pc, ls, ps, lo, po} == {ns}
+        assert stamp(ref) == stamp(state) == stamp(out_msg) == ns
+        dim, = cmd.layout.dim
+        assert (dim.label, dim.size, dim.stride) == (f'stamp_ns={ns}', 3, 3)
+        assert list(ref.name) == list(out_msg.name) == names
+        assert list(state.name) == [f'{c}/{f}' for c in names
+                                    for f in ('command', 'model_output', 'error')]
+        u, y_model, e = (np.array(state.position[j::3]) for j in range(3))
+        assert np.array_equal(u, cmd.data) and np.array_equal(e, np.array(ref.position)
+                                                              - y_model)
+        assert np.array_equal(ref.position, run.r[k]) and np.array_equal(u, run.u[k])
+        assert np.array_equal(y_model, run.y_model[k])
+        assert np.array_equal(out_msg.position, run.y[k])
+    # ... and the project's analysis reads the same run back, complete.
+    replay = run_reader.replay(out / 'run.mcap')
+    assert replay.complete and replay.pairing.references == count
+    for name in ('r', 'u', 'y_model', 'y'):
+        assert np.array_equal(getattr(replay.run, name), getattr(run, name))
+
+
+def test_open_loop_run_applies_mode_and_mesh_and_refuses_the_compensator_options(tmp_path):
+    with open(os.path.join(REPO, 'config', 'identify_excitation.yaml')) as f:
+        doc = yaml.safe_load(f)
+    doc['reference_generator']['ros__parameters'].update(duration=1.0)
+    shutil.copy(os.path.join(REPO, 'config', 'identify_plant.npy'), tmp_path)  # beside it
+    config = tmp_path / 'open.yaml'
+    config.write_text(yaml.safe_dump(doc))
+    for option in (['--gain', '5'], ['--method', 'inverse'], ['--max-step', '1e-5'],
+                   ['--figures', 'all']):
+        proc = ros_free_cli('simulate', config, '--out', tmp_path / 'refused', *option)
+        assert proc.returncode == 2, (option, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert option[0] in proc.stderr and 'publish_as: command' in proc.stderr
+    assert not (tmp_path / 'refused').exists()
+
+    out = tmp_path / 'open'
+    proc = ros_free_cli('simulate', config, '--out', out, '--quiet', '--mesh', '20',
+                        '--mode', 'discrete')
+    assert proc.returncode == 0, proc.stderr
+    messages, metadata = decode(out / 'run.mcap')
+    assert set(messages) == {'/commands', '/output'}
+    info = json.loads(metadata['preisach_ff']['info'])
+    assert (info['mesh'], info['mode']) == (20, 'discrete')
+    params = schema.load_file(config)
+    names, t, u, y = simulation.open_loop(simulation.apply_overrides(
+        params, mode='discrete', mesh=20))
+    _, _, _, y_file = simulation.open_loop(params)
+    assert not np.array_equal(y, y_file)          # the overrides changed the plant
+    assert len(messages['/commands']) == len(messages['/output']) == len(t) == 1001
+    pairs = zip(messages['/commands'], messages['/output'])
+    for k, ((lc, _, cmd), (lo, _, out_msg)) in enumerate(pairs):
+        ns = k * 1_000_000
+        assert lc == lo == stamp(out_msg) == ns
+        assert cmd.layout.dim[0].label == f'stamp_ns={ns}'
+        assert np.array_equal(cmd.data, u[k]) and np.array_equal(out_msg.position, y[k])
+        assert list(out_msg.name) == names
+
+
+def pngs(directory):
+    return sorted(os.path.relpath(os.path.join(root, name), directory)
+                  for root, _, files in os.walk(directory) for name in files
+                  if name.endswith('.png'))
+
+
+def test_figures_default_to_a_summary_for_many_channels(tmp_path):
+    gains = [6000, 3000, 800, 5000, 300, 4000]        # c4, then c2, then c1 track worst
+    config = multi_config(tmp_path, channels=6, gains=gains)
+    runs = {}
+    for choice in (None, 'all', 'none'):
+        out = tmp_path / f'figures_{choice}'
+        args = ['simulate', config, '--out', out, '--quiet']
+        proc = ros_free_cli(*args, *(['--figures', choice] if choice else []))
+        assert proc.returncode == 0, proc.stderr
+        runs[choice] = pngs(out)
+    per_channel = ['error_vs_frequency.png', 'loops.png', 'time_series.png']
+    assert runs[None] == ['summary.png']
+    assert runs['none'] == []
+    assert runs['all'] == sorted(per_channel + ['summary.png'] + [
+        os.path.join(f'c{k}', name) for k in range(1, 6) for name in per_channel])
+    proc = ros_free_cli('analyze', tmp_path / 'figures_none' / 'run.mcap', '--out',
+                        tmp_path / 'analysis')
+    assert proc.returncode == 0, proc.stderr
+    assert pngs(tmp_path / 'analysis') == ['summary.png']
+    # The summary's worst channels are those of the largest max |r - y| in metrics.json.
+    result = json.load(open(tmp_path / 'figures_none' / 'metrics.json'))
+    ranked = sorted(result['channels'], key=lambda m: -m['max_abs_error'])
+    assert [m['channel'] for m in ranked[:3]] == ['c4', 'c2', 'c1']
+    run = run_reader.load(tmp_path / 'figures_none' / 'run.mcap')
+    _, worst = plots.plot_summary(str(tmp_path / 'summary.png'), run,
+                                  result['channels'])
+    assert worst == ['c4', 'c2', 'c1']
+
+
+@pytest.mark.parametrize('stamps, outputs, expected', [
+    ([10, 20, None, 30], [20, 20, 10, None, 40], {0: 2, 1: 0}),   # the first of a stamp
+    ([10, 20], [None, 11, 21], None),                              # none matches: order
+    ([None, None], [None, None], None),
+])
+def test_match_stamps(stamps, outputs, expected):
+    assert contract.match_stamps(stamps, outputs) == expected
