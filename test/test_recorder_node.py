@@ -180,7 +180,7 @@ def test_sigkill_loses_at_most_one_chunk(ros_env, ros_process, tmp_path):
 
     messages = read_prefix(output)
     recovered = sum(len(m) for m in messages.values())
-    assert 2 * count - per_chunk <= recovered < 2 * count
+    assert 2 * count - per_chunk <= recovered <= 2 * count   # the flush may have written all
     for topic in topics:
         for i, decoded in enumerate(messages[topic]):  # an exact prefix of what was sent
             assert_same(decoded, MAKERS[topic](i), f'{topic}[{i}]')

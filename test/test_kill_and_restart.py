@@ -1,0 +1,133 @@
+"""
+What a killed recorder leaves, and what a restarted compensator remembers.
+
+``McapRecorder.flush`` writes the open chunk: an unclosed file reads back up to
+the flush with the project's reader (:mod:`preisach_ff.io.reader`), and the
+recorder node flushes every second, so a SIGKILL loses only the last second.
+The compensator's state file keeps the last answered stamp (``last_stamp_ns``):
+after a restart, references at or before it are refused.  Real processes on
+real DDS; every wait polls a condition.
+"""
+
+import os
+import shutil
+import signal
+import sys
+import time
+
+from builtin_interfaces.msg import Time
+from helpers.ros_harness import Harness, node_argv, REPO_ROOT
+from preisach_ff.experiment import build, contract, schema
+from preisach_ff.io import reader, state_file
+from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.ros.state import MODEL_KEYS
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+import yaml
+
+NS = 1_000_000_000
+MS = 1_000_000
+#: Reference stamps an hour ahead of the clock (a pause before them is a gap).
+T0_NS = time.time_ns() + 3600 * NS
+
+
+def reference(position, stamp_ns, names=('actuator',)):
+    msg = JointState(name=list(names), position=[float(position)] * len(names))
+    msg.header.stamp = Time(sec=stamp_ns // NS, nanosec=stamp_ns % NS)
+    return msg
+
+
+def readable(path, topic='/reference'):
+    """Return the messages of ``topic`` the project's reader finds in ``path`` (also unclosed)."""
+    try:
+        _, messages = reader.read_messages(path, [topic])
+    except reader.RecordingError:      # no complete chunk yet
+        return []
+    return messages[topic]
+
+
+@pytest.fixture
+def harness(ros_env):
+    h = Harness(ros_env['ROS_DOMAIN_ID'])
+    yield h
+    h.close()
+
+
+def test_a_flushed_unclosed_file_reads_back_up_to_the_flush(tmp_path):
+    path, copy = tmp_path / 'open.mcap', tmp_path / 'killed.mcap'
+    recorder = McapRecorder(path)                    # 1 MB chunks: these all fit in one
+    recorder.add_channel('/reference', 'sensor_msgs/msg/JointState')
+    sent = [serialize_message(reference(0.01 * k, T0_NS + k * MS)) for k in range(80)]
+    for k, data in enumerate(sent[:50]):
+        recorder.write('/reference', data, T0_NS + k * MS)
+    shutil.copyfile(path, copy)                      # a SIGKILL before the flush
+    assert readable(copy) == []
+    recorder.flush()
+    for k, data in enumerate(sent[50:], 50):
+        recorder.write('/reference', data, T0_NS + k * MS)
+    shutil.copyfile(path, copy)                      # a SIGKILL after it
+    recorder.close()
+    back = readable(copy)
+    assert [round(m.position[0] * 100) for _, m in back] == list(range(50))
+    assert [log for log, _ in back] == [T0_NS + k * MS for k in range(50)]
+    assert reader.open_recording(copy).truncated     # said, not hidden
+    assert len(readable(path)) == 80                 # the closed file holds every one
+
+
+@pytest.mark.ros
+def test_a_killed_recorder_leaves_every_message_of_before_its_last_flush(
+        harness, ros_process, tmp_path):
+    output = tmp_path / 'run.mcap'
+    recorder = ros_process([sys.executable, '-m', 'preisach_ff.ros.recorder_node',
+                            '--ros-args', '-p', f'output:={output}',
+                            '-p', "topics:=['reference']"], name='recorder')
+    pub = harness.node.create_publisher(JointState, 'reference', 1000)
+    assert harness.spin_until(lambda: pub.get_subscription_count() > 0, 60), \
+        (tmp_path / 'recorder.log').read_text()
+    count = 50                                       # a few kB: far from a full chunk
+    for k in range(count):
+        pub.publish(reference(0.01 * k, T0_NS + k * MS))
+    # The recorder's periodic flush puts them on disk; without it they stay in memory.
+    assert harness.spin_until(lambda: len(readable(output)) == count, 60)
+    os.killpg(recorder.pid, signal.SIGKILL)
+    recorder.wait(timeout=30)
+    back = readable(output)
+    assert [contract.stamp_ns(m.header.stamp) for _, m in back] == \
+        [T0_NS + k * MS for k in range(count)]
+
+
+@pytest.mark.ros
+def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
+        harness, ros_process, tmp_path):
+    with open(os.path.join(REPO_ROOT, 'config', 'demo.yaml')) as f:
+        doc = yaml.safe_load(f)
+    doc['/**']['ros__parameters']['mesh'] = 100
+    state = tmp_path / 'compensator_state.json'
+    doc['compensator']['ros__parameters'].update(state_file=str(state), state_period=0.0)
+    params = tmp_path / 'p.yaml'
+    params.write_text(yaml.safe_dump(doc))
+    # The state file a compensator leaves after answering the reference stamped `last`.
+    values = schema.load_file(params)['compensator']
+    last = T0_NS + 500 * MS
+    state_file.write(state, 'compensator', {
+        'model': {k: v for k, v in sorted(values.items()) if k in MODEL_KEYS},
+        'bank': build.build_bank(values).snapshot(), 'written_ns': time.time_ns(),
+        'last_stamp_ns': last})
+
+    commands = harness.collect(Float64MultiArray, 'commands')
+    harness.watch_diagnostics()
+    ros_process(node_argv('compensator_node', params), name='compensator')
+    pub = harness.node.create_publisher(JointState, 'reference', 100)
+    assert harness.spin_until(lambda: pub.get_subscription_count() > 0, 60) and \
+        harness.wait_matched(['commands'], 60), (tmp_path / 'compensator.log').read_text()
+    for stamp in (last - MS, last, last + MS):      # answered before the restart, then new
+        pub.publish(reference(0.1, stamp))
+    assert harness.spin_until(lambda: len(commands) >= 1, 30)
+    assert [contract.command_stamp_ns(m) for m in commands] == [last + MS]
+    diag = harness.fresh_diagnostics(check=lambda d: int(d['handled']) == 1)
+    assert diag is not None, harness.diagnostics
+    assert (diag['rejected'], diag['rejected.stamp_backwards']) == ('2', '2'), diag
+    log = (tmp_path / 'compensator.log').read_text()
+    assert 'references not after it are refused' in log, log
