@@ -17,7 +17,7 @@ from ..core import metrics  # noqa: E402
 
 __all__ = ['plot_run', 'plot_summary', 'plot_error_vs_frequency', 'save', 'WORST']
 
-#: Channels whose errors :func:`plot_summary` draws over time (the largest max |r - y|).
+#: Channels whose errors :func:`plot_summary` draws over time (the largest ``max |r - y|``).
 WORST = 3
 
 

@@ -16,9 +16,12 @@ the measured output, with the output offset ``y_min`` free, a smoothness penalty
 ``lambda |L v|^2`` on neighbouring cells (off-diagonal cells with their
 off-diagonal neighbours, the diagonal cells along the diagonal) and one of its own
 on neighbouring pieces of ``R`` (or ``R`` linear, all ``r_j`` equal).  The mesh,
-both penalty weights and the linear or piecewise ``R`` are chosen on held-out
-data: the held-out end of the record, or k-fold blocks of the fitted part when
-that end is short (:func:`identify`).
+both penalty weights and the linear or piecewise ``R`` are chosen by the RMS
+of constrained (non-negative) fits on samples those fits did not see: the
+held-out end of the record, fitted on the part before it, when that end has at
+least :data:`CV_SAMPLES` samples; else (a shorter end, or ``holdout=0``) k-fold
+blocks of the fitted part, each scored by the fit to the other blocks
+(:func:`identify`).  No candidate is scored on the samples it was fitted to.
 
 Memory stays bounded: the switched area ``P+`` of a sample is a signed sum of
 Everett functions ``E(alpha, beta)`` over its stack of reversal points
@@ -720,10 +723,17 @@ def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
     The mesh, the smoothness weight and the reversible variant (linear, or
-    piecewise on the mesh with its own smoothness weight) are those with the
-    lowest RMS on held-out data: the held-out end when it has at least
+    piecewise on the mesh with its own smoothness weight) are those whose
+    non-negative fit has the lowest RMS on samples it was not fitted to: the
+    held-out end (fit: the part before it) when it has at least
     :data:`CV_SAMPLES` samples, else :data:`FOLDS` folds of interleaved blocks
-    of the fitted part.  ``metrics['search']`` lists every candidate.  The
+    of the fitted part (fit: the other blocks; so also with ``holdout=0``).
+    The model returned is then fitted to the whole fitted part.  With the
+    held-out end scoring, ``metrics['validation_rms']`` is the chosen
+    candidate's own score (the end chose it: an optimistic error); with the
+    k-fold blocks the held-out end, if any, took no part in the choice.
+    ``metrics['search']`` lists every candidate, ``metrics['selection']`` says
+    which scoring chose.  The
     solves run on one BLAS thread (many factorizations of a few hundred
     unknowns gain nothing from more, and lose much to threads waiting for a
     shared core).
