@@ -12,14 +12,15 @@ NaN/Inf are dropped and counted; more than
 :data:`preisach_ff.io.pairs.MAX_NONFINITE` of them refuse the recording.
 
 The model is ``y = H[u] + R(u)``, a Preisach plane and a reversible part (see
-:mod:`preisach_ff.core.identification`; mesh and penalties chosen on held-out
-data).  Writes to ``--out``: ``density.npy`` (per channel), ``identified.yaml``
-(a ROS 2 parameters file with ``compensator`` and ``plant_simulator`` sections
-using the identified density with absolute paths, ``mesh: M``, the
-identification mesh, and ``reversible``, the pieces of ``R``), ``metrics.json``
-(with every candidate tried, ``search``, and the straight line's held-out
-error, ``baseline_rms``) and the figures ``density.png`` (the plane and ``R``),
-``validation.png`` and ``loops.png``.  Several channels get one identification each, in
+:mod:`preisach_ff.core.identification`: mesh and penalties chosen by fits scored
+on samples they did not see, the held-out end or k-fold blocks).  Writes to
+``--out``: ``density.npy`` (per channel), ``identified.yaml`` (a ROS 2
+parameters file with ``compensator`` and ``plant_simulator`` sections using the
+identified density with absolute paths, ``mesh: M``, the identification mesh,
+and ``reversible``, the pieces of ``R``), ``metrics.json`` (with every candidate
+tried, ``search``, and the straight line's held-out error, ``baseline_rms``) and
+the figures ``density.png`` (the plane and ``R``), ``validation.png`` and
+``loops.png``.  Several channels get one identification each, in
 ``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
 Bad input: one line on stderr and exit status 2.
 """
