@@ -200,8 +200,8 @@ def pngs(directory):
 
 
 def test_figures_default_to_a_summary_for_many_channels(tmp_path):
-    gains = [6000, 3000, 800, 5000, 300, 4000]        # c4, then c2, then c1 track worst
-    config = multi_config(tmp_path, channels=6, gains=gains)
+    gains = [6000, 3000, 800, 5000, 300]              # c4, then c2, then c1 track worst
+    config = multi_config(tmp_path, channels=5, gains=gains)
     runs = {}
     for choice in (None, 'all', 'none'):
         out = tmp_path / f'figures_{choice}'
@@ -213,7 +213,7 @@ def test_figures_default_to_a_summary_for_many_channels(tmp_path):
     assert runs[None] == ['summary.png']
     assert runs['none'] == []
     assert runs['all'] == sorted(per_channel + ['summary.png'] + [
-        os.path.join(f'c{k}', name) for k in range(1, 6) for name in per_channel])
+        os.path.join(f'c{k}', name) for k in range(1, 5) for name in per_channel])
     proc = ros_free_cli('analyze', tmp_path / 'figures_none' / 'run.mcap', '--out',
                         tmp_path / 'analysis')
     assert proc.returncode == 0, proc.stderr

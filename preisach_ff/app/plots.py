@@ -1,6 +1,8 @@
 """
-Figures of one compensation run (the paper's Figs. 7 and 8 and time series), and a
-summary of many channels.
+Figures of a compensation run: per channel and a summary of many channels.
+
+Per channel the paper's Figs. 7 and 8 and time series; for many channels the error
+distribution and the worst channels.
 
 Uses matplotlib's non-interactive Agg backend, so it works without a display.
 """

@@ -1,11 +1,11 @@
 """
-Offline runs: the closed loop reference -> compensator -> command -> plant (Fig. 1,
-section V) and the open-loop identification run.
+Offline runs: the closed loop (Fig. 1, section V) and the open-loop identification run.
 
 The same parameters file that configures the ROS nodes describes the run: the
 reference generator's signal sampled at its rate, the compensator bank and one
-simulated plant per channel driven by the command samples; with ``publish_as:
-command`` the signal is the command itself (:func:`open_loop`).
+simulated plant per channel driven by the command samples (reference ->
+compensator -> command -> plant); with ``publish_as: command`` the signal is the
+command itself (:func:`open_loop`).
 """
 
 import time
