@@ -88,8 +88,8 @@ _EXPORTS = {
     'CompensatorBank': ('.core.compensator', 'CompensatorBank'),
     'Plant': ('.core.plant', 'Plant'),
     'identify': ('.core.identification', 'identify'),
-    'load_config': ('.experiment.schema', 'load_file'),
-    'packaged_config': ('.experiment.schema', 'packaged_config'),
+    'load_config': ('.experiment.params_file', 'load_file'),
+    'packaged_config': ('.experiment.params_file', 'packaged_config'),
     'simulate': ('.experiment.simulation', 'simulate'),
     'read_recording': ('.io.run_reader', 'load'),
 }

@@ -9,7 +9,7 @@ One channel, the paper's mesh (n = 400) and K = 6000, for the explicit method
 
 import argparse
 
-from preisach_ff.experiment import schema, simulation
+from preisach_ff.experiment import params_file, simulation
 
 
 def main(argv=None):
@@ -21,7 +21,7 @@ def main(argv=None):
     print('| density | mode | method | wall time (s) | real-time factor | max abs(r - y) |')
     print('|---|---|---|---:|---:|---:|')
     for name in ('uniform', 'gaussian'):
-        params = schema.load_file(schema.packaged_config(f'paper_{name}_chirp.yaml'))
+        params = params_file.load_file(params_file.packaged_config(f'paper_{name}_chirp.yaml'))
         for mode in ('discrete', 'continuous'):
             for method in ('implicit', 'explicit'):
                 run_params = simulation.apply_overrides(params, mode=mode, method=method,

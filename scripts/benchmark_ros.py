@@ -194,13 +194,13 @@ def _stats(latency):
 
 def run_once(method, channels, args, work):
     """Run one benchmark; return a dict of results."""
-    from preisach_ff.experiment import build, schema
+    from preisach_ff.experiment import build, params_file
 
     tag = f'{method}_{channels}'
     params = os.path.join(work, f'{tag}.yaml')
     write_params(params, args.config, method, args.max_step, args.duration, args.rate,
                  channels)
-    values = schema.load_file(params)
+    values = params_file.load_file(params)
     domain = args.domain_id or processes.pick_domain_id()
     env = processes.ros_environment(domain, os.path.join(work, f'ros_home_{tag}'))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

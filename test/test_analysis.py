@@ -10,7 +10,7 @@ from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from preisach_ff.core import metrics
-from preisach_ff.experiment import build, contract, schema, simulation
+from preisach_ff.experiment import build, contract, params_file, schema, simulation
 from preisach_ff.experiment.contract import TOPICS
 from preisach_ff.io import reader, run_reader
 from preisach_ff.io.mcap_writer import McapRecorder
@@ -126,7 +126,7 @@ def test_unreadable_recording(tmp_path):
 
 
 def test_recording_round_trips_the_run(simulated):
-    params = schema.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
+    params = params_file.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
     run = simulation.simulate(simulation.apply_overrides(params, mesh=100))
     back = run_reader.load(simulated / 'run.mcap')
     for name in ('r', 'u', 'y_model', 'y'):

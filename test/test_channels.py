@@ -11,7 +11,7 @@ from preisach_ff.core import density, kernels
 from preisach_ff.core.compensator import Compensator, CompensatorBank
 from preisach_ff.core.plant import Plant, PlantBank
 from preisach_ff.core.preisach import gaussian, PreisachModel, uniform
-from preisach_ff.experiment import build, schema
+from preisach_ff.experiment import build, params_file, schema
 import pytest
 from rcl_interfaces.srv import GetParameters
 from test_nodes import harness  # noqa: F401  (the fixture)
@@ -49,7 +49,7 @@ plant_simulator:
 def test_per_channel_sections_override_the_node_values(tmp_path):
     np.save(tmp_path / 'w.npy', np.random.default_rng(1).random((20, 20)))
     (tmp_path / 'p.yaml').write_text(LAYOUT)
-    params = schema.load_file(tmp_path / 'p.yaml')
+    params = params_file.load_file(tmp_path / 'p.yaml')
     comp = params['compensator']
     assert comp['x.density'] == str(tmp_path / 'w.npy')      # relative to the file
     x, y, z = (schema.channel_values(comp, name) for name in ('x', 'y', 'z'))
@@ -278,7 +278,7 @@ def test_node_per_channel_parameters_and_live_change(harness, ros_process, tmp_p
                        GetParameters.Request(names=['x.gain', 'gain', 'z.density']))
     assert [v.double_value for v in got.values[:2]] == [8000.0, 6000.0]
     assert got.values[2].string_value == 'uniform'
-    bank = build.build_bank(schema.load_file(params)['compensator'])
+    bank = build.build_bank(params_file.load_file(params)['compensator'])
     r = [(0.3 * k, -0.2 * k) for k in range(6)]
     msgs = [reference(['x', 'z'], rk, T0_NS + k * NS // 1000) for k, rk in enumerate(r)]
     send(harness, pub, msgs, commands, len(msgs))

@@ -8,7 +8,7 @@ import types
 
 from mcap.reader import make_reader
 from preisach_ff.app import demo
-from preisach_ff.experiment import build, schema
+from preisach_ff.experiment import build, params_file
 from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 
@@ -81,7 +81,7 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
 
 
 def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
-    params = schema.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
+    params = params_file.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
     proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out',
                str(tmp_path / 'sim'), '--quiet', '--mesh', '50')
     assert proc.returncode == 0, proc.stderr

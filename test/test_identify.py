@@ -12,7 +12,7 @@ from preisach_ff.app import cli, identify
 from preisach_ff.app.launch_support import LaunchError
 from preisach_ff.core import density, identification, signals
 from preisach_ff.core.preisach import PreisachModel
-from preisach_ff.experiment import build, schema
+from preisach_ff.experiment import build, params_file, schema
 from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 import yaml
@@ -167,7 +167,7 @@ def test_identified_file_carries_the_reversible_part(tmp_path):
     for key in ('baseline_rms', 'reversible_share', 'search', 'selection'):
         assert key in m, key
     assert (out / 'density.png').is_file()
-    params = schema.load_file(out / 'identified.yaml')
+    params = params_file.load_file(out / 'identified.yaml')
     pieces = params['compensator']['reversible']
     assert len(pieces) == m['mesh'] and sum(pieces) == pytest.approx(m['reversible_share'])
     plant = build.build_plants(params['plant_simulator'])['actuator']
@@ -261,7 +261,7 @@ def test_channel_selection_and_delay(tmp_path):
     doc = yaml.safe_load(open(os.path.join(out, 'identified.yaml')))
     comp = doc['compensator']['ros__parameters']
     assert comp['channels'] == ['x', 'z'] and comp['z']['mesh'] == 8
-    params = schema.load_file(os.path.join(out, 'identified.yaml'))
+    params = params_file.load_file(os.path.join(out, 'identified.yaml'))
     assert schema.channel_values(params['compensator'], 'z')['density'] == \
         os.path.join(out, 'z', 'density.npy')
 
@@ -336,7 +336,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     assert m['baseline_rms'] > 20 * m['validation_rms']
     # The identified model (plane and R, as the nodes build it) against the true plant
     # and the built-ins on an input of its own: the paper's chirp, open loop.
-    params = schema.load_file(out / 'identified.yaml')['plant_simulator']
+    params = params_file.load_file(out / 'identified.yaml')['plant_simulator']
     found = build.build_model(params, node='plant_simulator')
     u = signals.Chirp(offset=0.1)(np.arange(10001) * 1e-3)
     truth = PreisachModel(np.load(os.path.join(ROOT, 'config', 'identify_plant.npy')),
@@ -359,7 +359,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
                            '--out', str(tmp_path / 'loop'), '--quiet'],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    merged = schema.load_file(tmp_path / 'loop' / 'parameters.yaml')
+    merged = params_file.load_file(tmp_path / 'loop' / 'parameters.yaml')
     assert merged['compensator']['density'] == str(out / 'density.npy')
     assert merged['compensator']['method'] == 'implicit'
     assert merged['plant_simulator']['density'] == os.path.join(ROOT, 'config',

@@ -16,7 +16,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
 import numpy as np
-from preisach_ff.experiment import build, contract, schema
+from preisach_ff.experiment import build, contract, params_file
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -112,7 +112,7 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     """Every reference gets one command; errors equal the offline simulation's."""
     params = write_params(tmp_path / 'p.yaml', reference_generator={
         'duration': 1.5, 'start_delay': 0.5})
-    values = schema.load_file(params)
+    values = params_file.load_file(params)
     total = round(1.5 * 1000.0) + 1
     refs = harness.collect(JointState, 'reference')
     commands = harness.collect(Float64MultiArray, 'commands')
@@ -225,7 +225,7 @@ def test_live_parameters(harness, ros_process, tmp_path):
     assert not bad.successful and 'read-only' in bad.reason
 
     # Explicit with a step beyond the stability limit K h A+ < 2: refused, says unstable.
-    comp = build.build_bank(schema.load_file(params)['compensator']).channels['actuator']
+    comp = build.build_bank(params_file.load_file(params)['compensator']).channels['actuator']
     h_max = 2.0 / (3000.0 * comp.model.max_slope())
     result = harness.call(SetParametersAtomically, '/compensator/set_parameters_atomically',
                           SetParametersAtomically.Request(parameters=[
@@ -457,7 +457,7 @@ def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
     state = tmp_path / 'state' / 'compensator.json'
     params = write_params(tmp_path / 'p.yaml', compensator={
         'state_file': str(state), 'state_period': 0.05})
-    values = schema.load_file(params)
+    values = params_file.load_file(params)
     n_before, n_after = 600, 400
     base = _offline_error(values, n_before, n_after, fresh=False)
     assert _offline_error(values, n_before, n_after, fresh=True) > 2 * base + 0.01

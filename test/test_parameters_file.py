@@ -3,7 +3,7 @@
 import os
 import sys
 
-from preisach_ff.experiment import schema
+from preisach_ff.experiment import params_file, schema
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), 'helpers'))
@@ -33,10 +33,10 @@ def _ros_channels(path, domain_id):
 def test_dumped_channel_names_survive_the_ros_parser(tmp_path, ros_env):
     path = tmp_path / 'params.yaml'
     with open(path, 'w') as f:
-        schema.dump_file({'compensator': {'ros__parameters': {
+        params_file.dump_file({'compensator': {'ros__parameters': {
             'channels': CHANNELS, 'y': {'gain': 8000.0}}}}, f)
     assert _ros_channels(path, int(ros_env['ROS_DOMAIN_ID'])) == (CHANNELS, 8000.0)
-    values = schema.load_file(path)['compensator']
+    values = params_file.load_file(path)['compensator']
     assert values['channels'] == CHANNELS and values['y.gain'] == 8000.0
 
 
@@ -44,5 +44,5 @@ def test_unquoted_ros_booleans_are_refused_as_ros_refuses_them(tmp_path):
     path = tmp_path / 'params.yaml'
     path.write_text('compensator:\n  ros__parameters:\n    channels: [x, y, z]\n')
     with pytest.raises(schema.ConfigError) as err:
-        schema.load_file(path)
+        params_file.load_file(path)
     assert err.value.key == 'channels' and 'True' in str(err.value)

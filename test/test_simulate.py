@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from preisach_ff.experiment import schema, simulation
+from preisach_ff.experiment import params_file, simulation
 import pytest
 import yaml
 
@@ -57,7 +57,7 @@ def test_simulate_matches_library_run(tmp_path):
     path = short_config(tmp_path)
     out = tmp_path / 'out'
     assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
-    run = simulation.simulate(schema.load_file(path))
+    run = simulation.simulate(params_file.load_file(path))
     want = run.metrics()
     got = json.loads((out / 'metrics.json').read_text())
     assert got['max_abs_error'] == want['max_abs_error']

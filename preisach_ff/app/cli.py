@@ -12,7 +12,7 @@ import os
 import sys
 
 from .. import __version__
-from ..experiment import schema
+from ..experiment import params_file, schema
 from ..experiment.contract import TOPICS
 from .report import print_summary, write_results
 
@@ -30,13 +30,13 @@ def _simulate(args):
         os.path.basename(args.config[-1]))[0])
     config = args.config[0]
     if len(args.config) > 1:   # applied in order into one file, the run's parameters
-        doc = schema.merge_files(args.config)
+        doc = params_file.merge_files(args.config)
         os.makedirs(out_dir, exist_ok=True)
         config = os.path.join(out_dir, 'parameters.yaml')
         with open(config, 'w') as f:
             f.write('# ' + ' + '.join(args.config) + ', as preisach-ff simulate applied them\n')
-            schema.dump_file(doc, f)
-    params = schema.load_file(config)
+            params_file.dump_file(doc, f)
+    params = params_file.load_file(config)
     if params['reference_generator']['publish_as'] == 'command':   # open-loop excitation
         from . import identify
         os.makedirs(out_dir, exist_ok=True)

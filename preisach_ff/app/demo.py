@@ -23,7 +23,7 @@ import os
 import sys
 import time
 
-from ..experiment import build, schema
+from ..experiment import build, params_file
 from ..experiment.contract import TOPICS
 from ..io import run_reader
 from . import launch_support, processes
@@ -113,8 +113,8 @@ class ClosedLoop:
             # A later parameters file wins for the node (a global -p would not).
             files.append(os.path.join(self.logs, f'{name}.overrides.yaml'))
             with open(files[-1], 'w') as f:
-                schema.dump_file({node: {'ros__parameters': values}
-                                  for node, values in sections.items()}, f)
+                params_file.dump_file({node: {'ros__parameters': values}
+                                       for node, values in sections.items()}, f)
         log = os.path.join(self.logs, f'{name}.log')
         self.procs[name] = (processes.start(
             [sys.executable, '-m', f'preisach_ff.ros.{module}', '--ros-args',

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..core import identification
 from ..core.identification import IdentificationError
-from ..experiment import schema
+from ..experiment import params_file, schema
 
 __all__ = ['add_arguments', 'run', 'read_pairs', 'open_loop', 'launch_plan', 'MAX_NONFINITE',
            'RECORDED']
@@ -101,7 +101,7 @@ def open_loop(config, path, progress=None):
     from ..experiment import build, contract
     from ..io.mcap_writer import McapRecorder
     from ..io.runfile import experiment_metadata
-    params = schema.load_file(config)
+    params = params_file.load_file(config)
     ref = params['reference_generator']
     plants = build.build_plants(params['plant_simulator'])
     signal = build.build_signal(ref)
@@ -162,7 +162,7 @@ def launch_plan(config, plant='true', output='.'):
         import tempfile
         with tempfile.NamedTemporaryFile('w', prefix=f'identify_{node}_', suffix='.yaml',
                                          delete=False) as f:
-            schema.dump_file({node: {'ros__parameters': found}}, f)
+            params_file.dump_file({node: {'ros__parameters': found}}, f)
         return [path, f.name]
     return ([('plant_simulator', files('plant_simulator'))] if with_plant else []) + [
         ('recorder', [recorder]), (launch_support.GENERATOR, files(launch_support.GENERATOR))]
@@ -206,7 +206,8 @@ def _recorded_channels(metadata):
     from ..experiment.contract import METADATA_NAME
     text = metadata.get(METADATA_NAME, {}).get('config_yaml')
     try:
-        return list(schema.load_text(text)['reference_generator']['channels']) if text else None
+        params = params_file.load_text(text) if text else None
+        return list(params['reference_generator']['channels']) if params else None
     except schema.ConfigError:
         return None
 
@@ -491,7 +492,7 @@ def _run(args, out):
         f.write(f'# preisach-ff identify {os.path.abspath(args.recording)}\n'
                 '# The densities are on the identification mesh (mesh: M); a model with '
                 'another mesh\n# resamples them, each region keeping its weight.\n')
-        schema.dump_file(_sections(results), f)
+        params_file.dump_file(_sections(results), f)
     if len(pairs) > 1:
         with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
             json.dump({'channels': metrics}, f, indent=2)

@@ -11,7 +11,7 @@ node runs -- nothing runs on built-in defaults.
 import os
 from dataclasses import dataclass
 
-from ..experiment import build, schema
+from ..experiment import build, params_file, schema
 
 __all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
            'check_closed_loop', 'bench_parameters', 'node_exit', 'exit_handler', 'GENERATOR',
@@ -42,7 +42,7 @@ def check_config(path):
     Return the validated parameters of a launch's ``config:=`` file.
 
     The file must exist and parse; the schema must accept every section
-    (:func:`~preisach_ff.experiment.schema.load_file`), and the builders every
+    (:func:`~preisach_ff.experiment.params_file.load_file`), and the builders every
     value only they can judge (a density file, the explicit method's stability
     ``K h A+ < 2``, a CSV reference); the channels of the three nodes must agree.
 
@@ -59,7 +59,7 @@ def check_config(path):
         raise LaunchError(f'{where}: no such file' if not os.path.exists(path)
                           else f'{where}: not a file')
     try:
-        params = schema.load_file(path)
+        params = params_file.load_file(path)
         build.build_bank(params['compensator'])
         build.build_plants(params['plant_simulator'])
         build.build_signal(params['reference_generator'])
@@ -132,7 +132,7 @@ def check_closed_loop(config, record='true', output='.'):
     ``config`` defaults to the packaged ``config/demo.yaml`` when empty; the
     output is checked (and its directory created) only when ``record`` is true.
     """
-    config = os.path.abspath(config) if config else schema.packaged_config('demo.yaml')
+    config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
     params = check_config(config)
     record = check_flag('record', record)
     return Checked(config, params, record, check_output(output) if record else '')
@@ -152,7 +152,7 @@ def bench_parameters(checked):
     import tempfile
     with tempfile.NamedTemporaryFile('w', prefix='closed_loop_bench_', suffix='.yaml',
                                      delete=False) as f:
-        schema.dump_file({'recorder': {'ros__parameters': {
+        params_file.dump_file({'recorder': {'ros__parameters': {
             'output': checked.output, 'experiment': checked.config}}}, f)
     return [checked.config, f.name]
 

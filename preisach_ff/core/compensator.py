@@ -45,11 +45,11 @@ import math
 import numpy as np
 
 from . import kernels, snapshot
+from .options import METHODS
 from .preisach import join, PreisachModel
 
 __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
 
-METHODS = ('explicit', 'implicit', 'inverse')
 _CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
           'inverse': kernels.INVERSE}
 _CFG, _INTEG = 11, 4     # columns of the kernels' cfg and integ arrays

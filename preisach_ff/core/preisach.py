@@ -50,12 +50,11 @@ import numpy as np
 
 from . import density, kernels
 from .density import gaussian, load, uniform
+from .options import INITIAL_STATES, MODES
 
 __all__ = ['PreisachModel', 'MODES', 'INITIAL_STATES', 'uniform', 'gaussian', 'load', 'join',
            'check_reversible']
 
-MODES = ('discrete', 'continuous')
-INITIAL_STATES = ('negative', 'positive', 'demagnetized')
 _SNAPSHOT_FORMAT = 1
 
 

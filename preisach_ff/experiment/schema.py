@@ -1,12 +1,13 @@
 """
-Parameters of the three nodes, shared by the ROS nodes and the offline simulator.
+The parameter schema of the three nodes, shared by the ROS nodes and the offline simulator.
 
-One ROS 2 parameters file (a section per node, ``/**`` for shared entries, each
-with ``ros__parameters``) describes an experiment; ``preisach-ff simulate`` reads
-it with :func:`load_file` and the nodes declare the same parameters from
-:data:`SCHEMAS`, so both validate every value the same way.  Validation builds
-nothing: the checks that need the model (a density file's weights, the explicit
-method's stability) are made once, when :mod:`.build` builds it.
+Every parameter is declared once in :data:`SCHEMAS` (kind, default, range or choices,
+description); the nodes declare theirs from it (:mod:`preisach_ff.ros.params`) and
+``preisach-ff simulate`` validates a parameters file's values with :func:`validate`
+(read by :mod:`.params_file`), so both check every value the same way.  Validation
+builds nothing and imports no compiled code: the checks that need the model (a
+density file's weights, the explicit method's stability) are made once, when
+:mod:`.build` builds it.
 
 Per channel, the compensator and the plant simulator take ``<channel>.<key>``
 entries (a nested mapping per channel in the file) that override ``<key>`` for
@@ -16,63 +17,13 @@ returns a channel's effective values (see ``config/README.md``).
 
 import math
 import os
-import re
 from dataclasses import dataclass, replace
 
-import yaml
-
 from ..core import density, signals
-from ..core.compensator import METHODS
-from ..core.preisach import INITIAL_STATES, MODES
+from ..core.options import INITIAL_STATES, METHODS, MODES
 
-__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'ROS_BOOLEANS',
-           'load_file', 'load_text', 'merge_files', 'dump_file', 'validate', 'defaults',
-           'packaged_config', 'param', 'channel_values']
-
-#: Plain scalars that ROS 2's parameters-file parser (rcl_yaml_param_parser) reads as
-#: booleans; PyYAML reads ``y``/``n`` as strings, so both loaders are taught the same.
-ROS_BOOLEANS = {v: True for v in (
-    'y', 'Y', 'yes', 'Yes', 'YES', 'true', 'True', 'TRUE', 'on', 'On', 'ON')}
-ROS_BOOLEANS.update((v, False) for v in ('n', 'N', 'no', 'No', 'NO', 'false', 'False',
-                                         'FALSE', 'off', 'Off', 'OFF'))
-
-
-class _RosLoader(yaml.SafeLoader):
-    """A YAML loader that types plain scalars as ROS 2 does (``y`` is a boolean)."""
-
-    def construct_yaml_bool(self, node):
-        """Return the boolean of a plain scalar in :data:`ROS_BOOLEANS`."""
-        return ROS_BOOLEANS[self.construct_scalar(node)]
-
-    def construct_mapping(self, node, deep=False):
-        """Return a mapping whose keys are names, as ROS 2 reads them (``y:`` is ``'y'``)."""
-        self.flatten_mapping(node)
-        return {key.value if isinstance(key, yaml.ScalarNode)
-                else self.construct_object(key, deep=deep):
-                self.construct_object(value, deep=deep) for key, value in node.value}
-
-
-_RosLoader.add_constructor('tag:yaml.org,2002:bool', _RosLoader.construct_yaml_bool)
-_RosLoader.add_implicit_resolver(
-    'tag:yaml.org,2002:bool', re.compile('^(?:' + '|'.join(ROS_BOOLEANS) + ')$'),
-    list('yYnNtTfFoO'))
-
-
-class _RosDumper(yaml.SafeDumper):
-    """A YAML dumper that quotes every string ROS 2 would read as a boolean."""
-
-    def represent_str(self, data):
-        """Represent ``data``, single-quoted when it is one of :data:`ROS_BOOLEANS`."""
-        style = "'" if data in ROS_BOOLEANS else None
-        return self.represent_scalar('tag:yaml.org,2002:str', data, style=style)
-
-
-_RosDumper.add_representer(str, _RosDumper.represent_str)
-
-
-def dump_file(doc, stream):
-    """Write ``doc`` (``{node: {'ros__parameters': {...}}}``) as ROS 2 reads it back."""
-    yaml.dump(doc, stream, Dumper=_RosDumper, sort_keys=False, default_flow_style=None)
+__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'validate', 'defaults',
+           'param', 'channel_values']
 
 
 class ConfigError(ValueError):
@@ -360,115 +311,3 @@ def _check_rules(node, out, prefix):
     elif node == 'reference_generator' and out['signal'] == 'csv' and not os.path.isfile(
             out['csv_path']):
         raise ConfigError(node, 'csv_path', f'no such file {out["csv_path"]!r}')
-
-
-def packaged_config(name):
-    """Return the path of a parameters file shipped in the package's ``config/``."""
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    source = os.path.join(root, 'config', name)
-    if os.path.exists(source):
-        return source
-    from ament_index_python.packages import get_package_share_directory
-    return os.path.join(get_package_share_directory('preisach_ff'), 'config', name)
-
-
-def load_file(path, base_dir=None):
-    """
-    Read a ROS 2 parameters file into ``{node: values}`` for the three nodes.
-
-    Sections are matched by node name (with or without a leading ``/`` or a
-    namespace); ``/**`` entries apply to every node that declares them.  Sections
-    of other nodes (e.g. ``recorder``) are returned unvalidated.  Nested mappings
-    are per-channel sections (``x: {gain: 8000.0}``), flattened into dotted names
-    (``x.gain``) as rclpy does.  Relative density (also ``<channel>.density``)
-    and CSV paths are taken relative to ``base_dir`` (default the file's
-    directory) when they exist there.
-    """
-    return _validated(_read(path, base_dir))
-
-
-def load_text(text, base_dir=None):
-    """
-    Read the text of a ROS 2 parameters file as :func:`load_file` reads a file.
-
-    E.g. the run's parameters file kept in a recording's metadata record;
-    relative file paths are taken relative to ``base_dir`` (default: kept).
-    """
-    try:
-        doc = yaml.load(text, Loader=_RosLoader)
-    except yaml.YAMLError as err:
-        raise ConfigError('file', '<text>', f'cannot read parameters: {err}') from None
-    return _validated(_sections(doc, '<text>', base_dir))
-
-
-def _validated(sections):
-    """Return ``{node: values}`` of flattened sections, the three nodes validated."""
-    shared = sections.pop('**', {})
-    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
-    if stray:
-        raise ConfigError('/**', stray[0], 'is not a parameter of any node')
-    result = {}
-    for node in NODES:
-        values = {k: v for k, v in shared.items() if param(node, k) is not None}
-        values.update(sections.pop(node, {}))
-        result[node] = validate(node, values)
-    result.update(sections)
-    return result
-
-
-def merge_files(paths):
-    """
-    Return the parameters document of several files applied in order.
-
-    As with several ``--params-file`` arguments, a later file's entry wins over
-    an earlier one's, key by key within a section; a node's own section beats
-    ``/**`` (see :func:`load_file`).  File paths in it are made absolute, so the
-    document (written with :func:`dump_file`) loads from anywhere.
-    """
-    merged = {}
-    for path in paths:
-        for name, values in _read(path).items():
-            merged.setdefault(name, {}).update(values)
-    return {('/**' if name == '**' else name): {'ros__parameters': values}
-            for name, values in merged.items()}
-
-
-def _read(path, base_dir=None):
-    """Return ``{section: flattened values}`` of a parameters file, file paths resolved."""
-    try:
-        with open(path) as f:
-            doc = yaml.load(f, Loader=_RosLoader)
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
-    return _sections(doc, os.fspath(path), os.path.dirname(os.path.abspath(path))
-                     if base_dir is None else base_dir)
-
-
-def _sections(doc, source, base_dir):
-    """Return ``{section: flattened values}`` of a document, paths resolved in ``base_dir``."""
-    if not isinstance(doc, dict):
-        raise ConfigError('file', source, 'expected a mapping of node sections')
-    sections = {}
-    for name, body in doc.items():
-        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
-            raise ConfigError(str(name), 'ros__parameters', 'each section needs a '
-                              'ros__parameters mapping')
-        values = _flatten(body['ros__parameters'])
-        for key, value in values.items():
-            if base_dir is not None and key.rpartition('.')[2] in ('density', 'csv_path') \
-                    and value and isinstance(value, str) and not os.path.isabs(value) \
-                    and os.path.exists(os.path.join(base_dir, value)):
-                values[key] = os.path.abspath(os.path.join(base_dir, value))
-        sections.setdefault(str(name).strip('/').split('/')[-1] or '**', {}).update(values)
-    return sections
-
-
-def _flatten(mapping, prefix=''):
-    """Flatten nested mappings into dotted names, as rclpy does with a parameters file."""
-    out = {}
-    for key, value in mapping.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f'{prefix}{key}.'))
-        else:
-            out[f'{prefix}{key}'] = value
-    return out

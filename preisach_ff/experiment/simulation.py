@@ -88,7 +88,7 @@ def simulate(params, progress=None):
     Parameters
     ----------
     params : dict
-        Validated parameters ``{node: values}``, as from :func:`.schema.load_file`.
+        Validated parameters ``{node: values}``, as from :func:`.params_file.load_file`.
     progress : callable, optional
         ``progress(iterable, total)`` wrapper for a progress bar (e.g. tqdm).
 

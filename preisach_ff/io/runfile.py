@@ -9,7 +9,7 @@ The topics, types, state layout and stamps are those of
 import json
 import os
 
-from ..experiment import contract, schema, simulation
+from ..experiment import contract, params_file, simulation
 from .mcap_writer import McapRecorder
 
 __all__ = ['experiment_metadata', 'write_run']
@@ -24,7 +24,7 @@ def experiment_metadata(config_path, info=None):
     with open(config_path) as f:
         text = f.read()
     if info is None:
-        info = simulation.run_info(schema.load_file(config_path))
+        info = simulation.run_info(params_file.load_file(config_path))
     return {'config_path': os.path.abspath(config_path), 'config_yaml': text,
             'info': json.dumps(info)}
 

@@ -1,0 +1,134 @@
+"""
+ROS 2 parameters files of an experiment: read, merged and written.
+
+One file (a section per node, ``/**`` for shared entries, each with
+``ros__parameters``) describes an experiment.  :func:`load_file` reads it into
+``{node: values}`` validated by :func:`.schema.validate`, as the nodes read the
+same file through rcl; :func:`merge_files` applies several files in order as
+several ``--params-file`` arguments would; :func:`dump_file` writes a document that
+ROS 2 reads back the same (the dialect is :mod:`.ros_yaml`).
+"""
+
+import os
+
+from . import ros_yaml
+from .schema import ConfigError, NODES, param, validate
+
+__all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
+
+
+def dump_file(doc, stream):
+    """Write ``doc`` (``{node: {'ros__parameters': {...}}}``) as ROS 2 reads it back."""
+    ros_yaml.dump(doc, stream)
+
+
+def packaged_config(name):
+    """Return the path of a parameters file shipped in the package's ``config/``."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    source = os.path.join(root, 'config', name)
+    if os.path.exists(source):
+        return source
+    from ament_index_python.packages import get_package_share_directory
+    return os.path.join(get_package_share_directory('preisach_ff'), 'config', name)
+
+
+def load_file(path, base_dir=None):
+    """
+    Read a ROS 2 parameters file into ``{node: values}`` for the three nodes.
+
+    Sections are matched by node name (with or without a leading ``/`` or a
+    namespace); ``/**`` entries apply to every node that declares them.  Sections
+    of other nodes (e.g. ``recorder``) are returned unvalidated.  Nested mappings
+    are per-channel sections (``x: {gain: 8000.0}``), flattened into dotted names
+    (``x.gain``) as rclpy does.  Relative density (also ``<channel>.density``)
+    and CSV paths are taken relative to ``base_dir`` (default the file's
+    directory) when they exist there.
+    """
+    return _validated(_read(path, base_dir))
+
+
+def load_text(text, base_dir=None):
+    """
+    Read the text of a ROS 2 parameters file as :func:`load_file` reads a file.
+
+    E.g. the run's parameters file kept in a recording's metadata record;
+    relative file paths are taken relative to ``base_dir`` (default: kept).
+    """
+    try:
+        doc = ros_yaml.load(text)
+    except ros_yaml.YAMLError as err:
+        raise ConfigError('file', '<text>', f'cannot read parameters: {err}') from None
+    return _validated(_sections(doc, '<text>', base_dir))
+
+
+def _validated(sections):
+    """Return ``{node: values}`` of flattened sections, the three nodes validated."""
+    shared = sections.pop('**', {})
+    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
+    if stray:
+        raise ConfigError('/**', stray[0], 'is not a parameter of any node')
+    result = {}
+    for node in NODES:
+        values = {k: v for k, v in shared.items() if param(node, k) is not None}
+        values.update(sections.pop(node, {}))
+        result[node] = validate(node, values)
+    result.update(sections)
+    return result
+
+
+def merge_files(paths):
+    """
+    Return the parameters document of several files applied in order.
+
+    As with several ``--params-file`` arguments, a later file's entry wins over
+    an earlier one's, key by key within a section; a node's own section beats
+    ``/**`` (see :func:`load_file`).  File paths in it are made absolute, so the
+    document (written with :func:`dump_file`) loads from anywhere.
+    """
+    merged = {}
+    for path in paths:
+        for name, values in _read(path).items():
+            merged.setdefault(name, {}).update(values)
+    return {('/**' if name == '**' else name): {'ros__parameters': values}
+            for name, values in merged.items()}
+
+
+def _read(path, base_dir=None):
+    """Return ``{section: flattened values}`` of a parameters file, file paths resolved."""
+    try:
+        with open(path) as f:
+            doc = ros_yaml.load(f)
+    except (OSError, ros_yaml.YAMLError) as err:
+        raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
+    return _sections(doc, os.fspath(path), os.path.dirname(os.path.abspath(path))
+                     if base_dir is None else base_dir)
+
+
+def _sections(doc, source, base_dir):
+    """Return ``{section: flattened values}`` of a document, paths resolved in ``base_dir``."""
+    if not isinstance(doc, dict):
+        raise ConfigError('file', source, 'expected a mapping of node sections')
+    sections = {}
+    for name, body in doc.items():
+        if not isinstance(body, dict) or not isinstance(body.get('ros__parameters'), dict):
+            raise ConfigError(str(name), 'ros__parameters', 'each section needs a '
+                              'ros__parameters mapping')
+        values = _flatten(body['ros__parameters'])
+        for key, value in values.items():
+            if base_dir is not None and key.rpartition('.')[2] in ('density', 'csv_path') \
+                    and value and isinstance(value, str) and not os.path.isabs(value) \
+                    and os.path.exists(os.path.join(base_dir, value)):
+                values[key] = os.path.abspath(os.path.join(base_dir, value))
+        sections.setdefault(str(name).strip('/').split('/')[-1] or '**', {}).update(values)
+    return sections
+
+
+def _flatten(mapping, prefix=''):
+    """Flatten nested mappings into dotted names, as rclpy does with a parameters file."""
+    out = {}
+    for key, value in mapping.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
