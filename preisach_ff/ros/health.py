@@ -1,11 +1,14 @@
 """
-Message counters of a node, published as ``diagnostic_msgs/DiagnosticArray``.
+A node's status on ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) and its counters.
 
-:class:`Health` keeps the per-message counters (handled, rejected by reason,
-lost by reason, gaps, saturation, compute time, lateness) and publishes them on
-``/diagnostics`` at 1 Hz, the samples missing from the input found by
-:class:`~preisach_ff.experiment.contract.StampGrid`; :class:`Histogram` keeps
-percentiles.
+:class:`Diagnostics` publishes a node's status at 1 Hz, with the level rules every
+node shares (ERROR after a stall of the executor thread, WARN for
+:data:`WARN_WINDOW_S` after a loss); the recorder reports through it directly.
+:class:`Health` keeps the per-message counters of the loop's nodes (handled,
+rejected by reason, lost by reason, gaps, saturation, compute time, lateness),
+the samples missing from the input found by
+:class:`~preisach_ff.experiment.contract.StampGrid`, and reports them through a
+:class:`Diagnostics`; :class:`Histogram` keeps percentiles.
 """
 
 import collections
@@ -19,7 +22,7 @@ import rclpy.logging
 from ..experiment.contract import DIAGNOSTICS, StampGrid
 from .runtime import LIVENESS, qos
 
-__all__ = ['Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']
+__all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']
 
 #: Reasons a sample is counted as lost: missing from the stamp grid of its input.
 #: (No rmw ``message_lost`` events: see :mod:`preisach_ff.ros.runtime`; a sample the
@@ -28,6 +31,48 @@ LOST_REASONS = ('stamp_step',)
 
 #: Seconds a loss keeps the diagnostics level at WARN.
 WARN_WINDOW_S = 10.0
+
+
+class Diagnostics:
+    """
+    A node's status on ``/diagnostics``, one ``DiagnosticArray`` every ``period`` s.
+
+    ``report()`` returns ``(message, values, warn)``: the status message, the
+    values (an ordered mapping of name -> number or text) and whether something
+    since the previous report warrants WARN.  Every status also carries
+    ``stalls`` and ``stall_max_s`` (the executor thread's,
+    :data:`~preisach_ff.ros.runtime.LIVENESS`).  The level is ERROR after a
+    stall since the previous report; WARN while a loss (:meth:`lost`) is less
+    than :data:`WARN_WINDOW_S` old, or ``warn``; else OK.  The status is named
+    ``<node>: messages``, its hardware id the node's fully qualified name.
+    """
+
+    def __init__(self, node, report, period=1.0):
+        self.node, self._report = node, report
+        self._stalls = LIVENESS.stalls
+        self._lost_at = -math.inf
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos('reliable', 10))
+        self._timer = node.create_timer(period, self.publish)
+
+    def lost(self):
+        """Note a loss now: the level stays WARN for :data:`WARN_WINDOW_S`."""
+        self._lost_at = time.monotonic()
+
+    def publish(self):
+        """Publish one ``DiagnosticArray`` with the node's status now."""
+        message, values, warn = self._report()
+        stalled, self._stalls = LIVENESS.stalls > self._stalls, LIVENESS.stalls
+        warn = warn or time.monotonic() - self._lost_at < WARN_WINDOW_S
+        values = dict(values, stalls=LIVENESS.stalls, stall_max_s=LIVENESS.longest_s)
+        node = self.node
+        status = DiagnosticStatus(
+            level=(DiagnosticStatus.ERROR if stalled else
+                   DiagnosticStatus.WARN if warn else DiagnosticStatus.OK),
+            name=f'{node.get_name()}: messages', hardware_id=node.get_fully_qualified_name(),
+            message=message, values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = node.get_clock().now().to_msg()
+        self._pub.publish(msg)
 
 
 class Histogram:
@@ -97,12 +142,11 @@ class Health:
     ``compute_ms_mean``/``_max``/``_p50``/``_p99`` (since start, see
     :class:`Histogram`), ``handle_ms_mean``/``_max`` (whole callback);
     ``subscribers.<topic>`` (matched subscriptions of each publisher in
-    :attr:`publishers`), ``stalls`` and ``stall_max_s`` (the executor thread's,
-    :data:`~preisach_ff.ros.runtime.LIVENESS`), plus any ``extra`` values.
-    The level is ERROR after a stall since the previous report; WARN while a
-    sample was lost in the last :data:`WARN_WINDOW_S` seconds, or messages were
-    rejected, a gap occurred or a channel saturated since the previous report;
-    else OK.
+    :attr:`publishers`), plus any ``extra`` values, then ``stalls`` and
+    ``stall_max_s`` (:class:`Diagnostics`).  The level follows
+    :class:`Diagnostics`: ERROR after a stall, WARN for :data:`WARN_WINDOW_S`
+    after a lost sample, or when messages were rejected, a gap occurred or a
+    channel saturated since the previous report; else OK.
 
     """
 
@@ -117,12 +161,10 @@ class Health:
         self.publishers = []
         self.compute, self.late = Histogram(), Histogram()
         self._handle_sum = self._handle_max = 0.0
-        self._lost_at = -math.inf
         self._last = self._snapshot()
         self._loggers = {}
         self._logger_name = node.get_logger().name
-        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, qos('reliable', 10))
-        self._timer = node.create_timer(period, self.publish)
+        self._diagnostics = Diagnostics(node, self._report, period)
 
     @property
     def gaps(self):
@@ -130,8 +172,7 @@ class Health:
         return self.grid.gaps
 
     def _snapshot(self):
-        return (sum(self.rejected.values()), self.gaps, sum(self.saturated.values()),
-                LIVENESS.stalls)
+        return sum(self.rejected.values()), self.gaps, sum(self.saturated.values())
 
     def reject(self, reason, detail=''):
         """Count a dropped message and log it, throttled to one line a second."""
@@ -165,7 +206,7 @@ class Health:
     def count_lost(self, reason, count, detail=''):
         """Count ``count`` lost samples for ``reason`` and log it, throttled."""
         self.lost[reason] += count
-        self._lost_at = time.monotonic()
+        self._diagnostics.lost()
         self._log('lost.' + reason).warning(
             f'lost {detail or count} ({reason}) [{sum(self.lost.values())} so far]',
             throttle_duration_sec=1.0)
@@ -198,29 +239,19 @@ class Health:
                    handle_ms_max=1e3 * self._handle_max)
         out.update((f'subscribers.{pub.topic_name}', pub.get_subscription_count())
                    for pub in self.publishers)
-        out.update(stalls=LIVENESS.stalls, stall_max_s=LIVENESS.longest_s)
         out.update(self.extra)
         return out
 
+    def _report(self):
+        """Return ``(message, values, warn)`` for :class:`Diagnostics`."""
+        now, values = self._snapshot(), self.values()
+        warn, self._last = any(a > b for a, b in zip(now, self._last)), now
+        return (f'{values["handled"]} handled, {values["rejected"]} rejected, '
+                f'{values["lost"]} lost, {values["gaps"]} gaps'), values, warn
+
     def publish(self):
-        """Publish one ``DiagnosticArray`` with this node's status."""
-        now = self._snapshot()
-        warn = any(a > b for a, b in zip(now, self._last)) \
-            or time.monotonic() - self._lost_at < WARN_WINDOW_S
-        stalled = now[-1] > self._last[-1]
-        self._last = now
-        values = self.values()
-        status = DiagnosticStatus(
-            level=(DiagnosticStatus.ERROR if stalled else
-                   DiagnosticStatus.WARN if warn else DiagnosticStatus.OK),
-            name=f'{self.node.get_name()}: messages',
-            hardware_id=self.node.get_fully_qualified_name(),
-            message=(f'{values["handled"]} handled, {values["rejected"]} rejected, '
-                     f'{values["lost"]} lost, {values["gaps"]} gaps'),
-            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        self._pub.publish(msg)
+        """Publish one ``DiagnosticArray`` with this node's status now."""
+        self._diagnostics.publish()
 
 
 def _fmt(value):

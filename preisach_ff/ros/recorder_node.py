@@ -31,26 +31,23 @@ An output that cannot be written is reported on one error line and exits with st
 """
 
 import importlib
-import math
 import os
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
-from rclpy.exceptions import ParameterException
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, StampGrid, TOPICS
+from ..experiment.schema import ConfigError
 from ..io.cdr import command_stamp_ns
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
-from .health import WARN_WINDOW_S
-from .runtime import (help_requested, init, LIVENESS, print_help, qos, serve, SPIN_TIMEOUT_S,
-                      StopSignals)
+from . import runtime
+from .health import Diagnostics
+from .runtime import LIVENESS, SPIN_TIMEOUT_S
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
 DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
@@ -96,17 +93,19 @@ class RecorderNode(Node):
     ------
     OSError
         If the output file cannot be created.
-    ValueError
+    ConfigError
         For invalid parameters.
 
     """
 
+    NODE_NAME = 'recorder'
+    #: Exit status of the recorder for a bad parameter or an output it cannot create.
+    EXIT_BAD_PARAMETER = 1
+
     def __init__(self, **kwargs):
-        super().__init__('recorder', **kwargs)
+        super().__init__(self.NODE_NAME, **kwargs)
         self._warned = set()
         self.grids = {}
-        self._lost_at = -math.inf
-        self._stalls = 0
         try:
             self._declare_parameters()
             self._pending = {}
@@ -114,11 +113,12 @@ class RecorderNode(Node):
                 try:
                     self._pending.setdefault(self.resolve_topic_name(topic), topic)
                 except Exception as err:  # rclpy's RCLError
-                    raise ValueError(f"invalid topic name '{topic}': {err}") from None
+                    raise ConfigError(self.NODE_NAME, 'topics',
+                                      f"invalid topic name '{topic}': {err}") from None
             compression = self.get_parameter('compression').value
             if compression not in COMPRESSIONS:
-                raise ValueError(f'parameter compression must be one of '
-                                 f"{sorted(COMPRESSIONS)}, not '{compression}'")
+                raise ConfigError(self.NODE_NAME, 'compression', f'must be one of '
+                                  f"{sorted(COMPRESSIONS)}, not '{compression}'")
             experiment = self.get_parameter('experiment').value
             metadata = experiment_metadata(experiment) if experiment else None
             self._recorder = McapRecorder(self.get_parameter('output').value,
@@ -132,9 +132,7 @@ class RecorderNode(Node):
         LIVENESS.finalizers.append(self.close)
         self.get_logger().info(f'recording to {os.path.abspath(self._recorder.path)}')
         self._timeout_ns = self.get_parameter('stamp_timeout').value * 1e9
-        self._diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS,
-                                                  qos('reliable', 10))
-        self.create_timer(1.0, self._publish_diagnostics)
+        self._diagnostics = Diagnostics(self, self._report)
         self._timer = self.create_timer(POLL_PERIOD, self._poll_graph)
         self._poll_graph()
 
@@ -227,12 +225,13 @@ class RecorderNode(Node):
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
         stamp = command_stamp_ns if topic == COMMANDS else header_stamp_ns
+        lost = self._diagnostics.lost
 
         def on_message(data):
             write(topic, data, now())
             stamp_ns = stamp(data)
             if stamp_ns is not None and grid.observe(stamp_ns):
-                self._lost_at = time.monotonic()
+                lost()
 
         return on_message
 
@@ -275,20 +274,11 @@ class RecorderNode(Node):
         out.update((f'lost.{t}', g.lost) for t, g in self.grids.items())
         return out
 
-    def _publish_diagnostics(self):
+    def _report(self):
+        """Return ``(message, values, warn)`` for :class:`~.health.Diagnostics`."""
         values = self.report()
         lost = sum(v for k, v in values.items() if k.startswith('lost'))
-        warn = time.monotonic() - self._lost_at < WARN_WINDOW_S
-        stalled, self._stalls = LIVENESS.stalls > self._stalls, LIVENESS.stalls
-        values.update(stalls=LIVENESS.stalls, stall_max_s=f'{LIVENESS.longest_s:.6g}')
-        msg = DiagnosticArray(status=[DiagnosticStatus(
-            level=(DiagnosticStatus.ERROR if stalled else
-                   DiagnosticStatus.WARN if warn else DiagnosticStatus.OK),
-            name='recorder: messages', hardware_id=self.get_fully_qualified_name(),
-            message=f'{sum(self._recorder.counts.values())} recorded, {lost} lost',
-            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self._diagnostics.publish(msg)
+        return f'{sum(self._recorder.counts.values())} recorded, {lost} lost', values, False
 
     def close(self):
         """Finalize the MCAP file; idempotent."""
@@ -328,26 +318,13 @@ def drain(executor, node):
 
 def main(args=None):
     """
-    Run the recorder until SIGINT/SIGTERM; return the exit status.
+    Run the recorder until SIGINT/SIGTERM; return the exit status (1 if it cannot start).
 
     A signal only stops the spin loop (:class:`~preisach_ff.ros.runtime.StopSignals`):
     the messages still queued in the middleware are recorded (:func:`drain`), the file
     is finalized, and only then is rclpy shut down.
     """
-    if help_requested(args):
-        print_help('recorder', __doc__)
-        return 0
-    signals = StopSignals()
-    if not init(args, 'recorder'):
-        return 1
-    try:
-        node = RecorderNode()
-    except (OSError, ValueError, ParameterException) as err:
-        get_logger('recorder').error(f'cannot start: {err}')
-        rclpy.try_shutdown()
-        return 1
-    serve(node, signals, before_stop=lambda executor: drain(executor, node))
-    return 0
+    return runtime.run_node(RecorderNode, args, before_stop=drain)
 
 
 if __name__ == '__main__':

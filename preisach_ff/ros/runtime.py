@@ -1,9 +1,10 @@
 """
 The ``main()`` of every node, its ``--help``, signals, executor, QoS and timing helpers.
 
-A bad parameter ends a node at start-up with one error line naming the key and
-exit status :data:`EXIT_BAD_PARAMETER`.  SIGINT (once or repeatedly) and
-SIGTERM end it cleanly with status 0: a signal only sets a flag
+A bad parameter (or an output file it cannot create) ends a node at start-up with
+one error line naming the key and exit status :data:`EXIT_BAD_PARAMETER` (the
+node class's own ``EXIT_BAD_PARAMETER`` if it sets one: the recorder's is 1).
+SIGINT (once or repeatedly) and SIGTERM end it cleanly with status 0: a signal only sets a flag
 (:class:`StopSignals`), the callback in progress completes (nothing is half
 published), the spin loop returns, the node finalizes in ``destroy_node``
 (state file, recording), and rclpy shuts down.  Callbacks run on rclpy's
@@ -36,9 +37,9 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
-           'StopSignals',
-           'Liveness', 'LIVENESS', 'init', 'create_node', 'help_requested', 'print_help',
-           'spin', 'serve', 'run_node', 'qos', 'warm_up', 'wall_seconds']
+           'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
+           'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
+           'wall_seconds']
 
 #: Exit status of a node whose parameters are invalid.
 EXIT_BAD_PARAMETER = 2
@@ -177,21 +178,28 @@ def init(args, name):
     return True
 
 
+def bad_parameter_status(node_class):
+    """Return the exit status of ``node_class`` for a bad parameter (see :func:`create_node`)."""
+    return getattr(node_class, 'EXIT_BAD_PARAMETER', EXIT_BAD_PARAMETER)
+
+
 def create_node(node_class, *args, **kwargs):
     """
     Construct ``node_class``; on a bad parameter log one error line and return None.
 
     Call after ``rclpy.init``.  The line reads ``bad parameter <node>.<key>: why
-    (got value)`` on the node's logger; the caller exits with
-    :data:`EXIT_BAD_PARAMETER`.
+    (got value)`` (or ``cannot start: why`` for a file it cannot create) on the
+    node's logger; the caller exits with :func:`bad_parameter_status`.
     """
-    name = getattr(node_class, 'NODE_NAME', node_class.__name__)
+    log = rclpy.logging.get_logger(getattr(node_class, 'NODE_NAME', node_class.__name__))
     try:
         return node_class(*args, **kwargs)
     except schema.ConfigError as err:
-        rclpy.logging.get_logger(name).error(f'bad parameter {err}')
+        log.error(f'bad parameter {err}')
     except ParameterException as err:
-        rclpy.logging.get_logger(name).error(f'bad parameter: {err}')
+        log.error(f'bad parameter: {err}')
+    except OSError as err:
+        log.error(f'cannot start: {err}')
     return None
 
 
@@ -230,30 +238,33 @@ def spin(executor, stop, done=None):
         beat()
 
 
-def run_node(node_class, args=None, until_done=False):
+def run_node(node_class, args=None, until_done=False, before_stop=None):
     """
     Run a node as its process ``main()``; return the process exit status.
 
     Signals as :class:`StopSignals`; ``rclpy.init``; construct (a bad parameter
-    gives :data:`EXIT_BAD_PARAMETER`); spin on an ``EventsExecutor`` until SIGINT,
+    gives :func:`bad_parameter_status`); spin on an ``EventsExecutor`` until SIGINT,
     SIGTERM or external shutdown -- or, with ``until_done``, until the node's
-    ``finished`` future completes; ``destroy_node`` (where a node finalizes);
+    ``finished`` future completes; ``before_stop(executor, node)`` if given (the
+    recorder drains its queues); ``destroy_node`` (where a node finalizes);
     try_shutdown.  Status 0, also when interrupted.  ``-h``/``--help`` prints the
-    node's docstring and parameters instead.
+    node's docstring and parameters (its :data:`~preisach_ff.experiment.schema.SCHEMAS`
+    entry, if any) instead.
     """
-    name = getattr(node_class, 'NODE_NAME', node_class.__name__)
+    name = node_class.NODE_NAME
     if help_requested(args):
-        print_help(node_class.NODE_NAME, sys.modules[node_class.__module__].__doc__,
-                   schema.SCHEMAS[node_class.NODE_NAME])
+        print_help(name, sys.modules[node_class.__module__].__doc__,
+                   schema.SCHEMAS.get(name, ()))
         return 0
     signals = StopSignals()
     if not init(args, name):
-        return EXIT_BAD_PARAMETER
+        return bad_parameter_status(node_class)
     node = create_node(node_class)
     if node is None:
         rclpy.try_shutdown()
-        return EXIT_BAD_PARAMETER
-    serve(node, signals, node.finished.done if until_done else None)
+        return bad_parameter_status(node_class)
+    serve(node, signals, node.finished.done if until_done else None,
+          None if before_stop is None else lambda executor: before_stop(executor, node))
     return 0
 
 

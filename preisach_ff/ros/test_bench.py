@@ -32,8 +32,6 @@ import sys
 import time
 
 import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.logging import get_logger
 from rclpy.utilities import remove_ros_args
 
 from . import runtime
@@ -118,17 +116,6 @@ def _parser():
     return parser
 
 
-def _create(node_class):
-    """Construct one of the bench's nodes; None (after one error line) if it cannot start."""
-    if node_class is not RecorderNode:
-        return runtime.create_node(node_class)
-    try:
-        return node_class()
-    except (OSError, ValueError, ParameterException) as err:
-        get_logger('recorder').error(f'cannot start: {err}')
-        return None
-
-
 def main(args=None):
     """Run the test bench (see the module docstring); return the exit status."""
     argv = sys.argv if args is None else list(args)
@@ -149,12 +136,12 @@ def main(args=None):
         return runtime.EXIT_BAD_PARAMETER
     nodes = []
     for node_class in classes:
-        node = _create(node_class)
+        node = runtime.create_node(node_class)
         if node is None:
             for made in nodes:
                 made.destroy_node()
             rclpy.try_shutdown()
-            return 1 if node_class is RecorderNode else runtime.EXIT_BAD_PARAMETER
+            return runtime.bad_parameter_status(node_class)
         nodes.append(node)
     by_class = {type(node): node for node in nodes}
     bench = Bench(by_class[ReferenceGeneratorNode], by_class.get(PlantSimulatorNode),
