@@ -17,8 +17,7 @@ from . import schema
 from .schema import ConfigError
 
 __all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'build_plants',
-           'build_signal',
-           'sample_count']
+           'build_signal', 'SIGNAL_ARGUMENTS', 'sample_count']
 
 
 def build_weights(values, node='compensator'):
@@ -113,41 +112,39 @@ def sample_count(values):
     return int(round(values['duration'] * values['rate'])) + 1
 
 
+#: The constructor arguments of each signal kind (:data:`~preisach_ff.core.signals.KINDS`)
+#: and the reference generator parameters that give them.
+SIGNAL_ARGUMENTS = {
+    'chirp': {k: k for k in ('amplitude', 'f0', 'f1', 'duration', 'offset')},
+    'zigzag': {k: k for k in ('duration', 'periods', 'amplitude_start', 'amplitude_end')},
+    'sine': {k: k for k in ('amplitude', 'frequency', 'offset')},
+    'constant': {'value': 'value'},
+    'csv': {'path': 'csv_path'},
+    'forc': {'levels': 'forc_levels', 'amplitude': 'amplitude', 'offset': 'offset',
+             'ramp_rate': 'ramp_rate', 'duration': 'duration'},
+    'excitation': {'extrema': 'excitation_extrema', 'amplitude': 'amplitude',
+                   'offset': 'offset', 'seed': 'seed', 'ramp_rate': 'ramp_rate',
+                   'duration': 'duration'},
+}
+
+
 def build_signal(values):
-    """Build the reference signal that the reference generator's parameters describe."""
+    """
+    Build the reference signal that the reference generator's parameters describe.
+
+    :func:`preisach_ff.core.signals.make` with the arguments of
+    :data:`SIGNAL_ARGUMENTS`; a forc or excitation signal must fit in ``duration``
+    (a :class:`~.schema.ConfigError` if not, as for an unreadable CSV).
+    """
     kind = values['signal']
-    if kind == 'chirp':
-        return signals.Chirp(values['amplitude'], values['f0'], values['f1'],
-                             values['duration'], values['offset'])
-    if kind == 'zigzag':
-        return signals.Zigzag(values['duration'], values['periods'],
-                              values['amplitude_start'], values['amplitude_end'])
-    if kind == 'sine':
-        return signals.Sine(values['amplitude'], values['frequency'], values['offset'])
-    if kind == 'constant':
-        return signals.Constant(values['value'])
-    if kind in ('forc', 'excitation'):
-        return _ramps(values)
+    arguments = {arg: values[key] for arg, key in SIGNAL_ARGUMENTS[kind].items()}
     try:
-        return signals.CsvPlayback(values['csv_path'])
+        signal = signals.make(kind, **arguments)
     except ValueError as err:
-        raise ConfigError('reference_generator', 'csv_path', str(err)) from None
-
-
-def _ramps(values):
-    """Build a forc or excitation signal; it must fit in ``duration`` (ConfigError if not)."""
-    common = {'amplitude': values['amplitude'], 'offset': values['offset'],
-              'ramp_rate': values['ramp_rate'], 'duration': values['duration']}
-    try:
-        if values['signal'] == 'forc':
-            signal = signals.Forc(values['forc_levels'], **common)
-        else:
-            signal = signals.Excitation(values['excitation_extrema'], seed=values['seed'],
-                                        **common)
-    except ValueError as err:
-        raise ConfigError('reference_generator', 'signal', str(err)) from None
-    if signal.duration > values['duration'] * (1.0 + 1e-9):
-        raise ConfigError('reference_generator', 'duration', f'the {values["signal"]} '
+        raise ConfigError('reference_generator', 'csv_path' if kind == 'csv' else 'signal',
+                          str(err)) from None
+    if kind in ('forc', 'excitation') and signal.duration > values['duration'] * (1.0 + 1e-9):
+        raise ConfigError('reference_generator', 'duration', f'the {kind} '
                           f'signal at ramp_rate {values["ramp_rate"]:g} takes '
                           f'{signal.duration:g} s; set duration >= that or ramp_rate 0')
     return signal
