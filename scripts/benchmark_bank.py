@@ -63,7 +63,7 @@ def measure(channels, method, layout, mesh, samples, mode):
     bank = build.build_bank(schema.validate('compensator', values))
     build_s = time.perf_counter() - start
     grown = rss_mb() - before
-    state = sum(a.nbytes for a in bank._arrays[1:] + (bank._cfg, bank._integ))
+    state = sum(a.nbytes for a in bank.kernel_arrays()[1:])   # all but the Everett tables
     phase = np.linspace(0.0, 2 * np.pi, channels, endpoint=False)
     times, cpu = np.empty(samples), np.empty(samples)
     for k in range(samples):

@@ -37,22 +37,28 @@ would only wind up); tracking resumes as soon as the reference is reachable.
 
 All three run in :func:`preisach_ff.core.kernels.update`, over every channel of
 a :class:`CompensatorBank` in one call; a :class:`Compensator` is a view on one
-row of its bank's arrays (or of its own, before it joins a bank).
+row of its bank's arrays (or of its own, before it joins a bank; see
+:mod:`.bank`).
 """
 
 import math
 
 import numpy as np
 
-from . import kernels, snapshot
+from . import kernels
+from .bank import Bank, Channel
+from .kernels import (CFG_GAIN, CFG_METHOD, CFG_STEP, CFG_U_HALF, CFG_U_HI, CFG_U_LO, CFG_U_MID,
+                      CFG_X_HI, CFG_X_LO, CFG_Y_HALF, CFG_Y_MID, INTEG_R, INTEG_T, INTEG_U,
+                      INTEG_Y)
 from .options import METHODS
-from .preisach import join, PreisachModel
+from .preisach import PreisachModel
 
 __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
 
 _CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
           'inverse': kernels.INVERSE}
-_CFG, _INTEG = 11, 4     # columns of the kernels' cfg and integ arrays
+#: The columns of ``integ`` in the order of a parsed snapshot: u, y*, r, t.
+_STATE = [INTEG_U, INTEG_Y, INTEG_R, INTEG_T]
 
 
 def stable_step(gain, slope):
@@ -80,7 +86,7 @@ def _finite(name, value):
     return value
 
 
-class Compensator:
+class Compensator(Channel):
     """
     One channel of the feedforward compensator ``u = K int(r - y*) dt`` (eq. (7)).
 
@@ -107,10 +113,9 @@ class Compensator:
                  initial_command=0.0):
         if not isinstance(model, PreisachModel):
             raise TypeError('model must be a PreisachModel')
-        self.model = model
+        super().__init__(model, kernels.compensator_arrays(1))
         self._initial_memory = model.snapshot()
         self._scale = model.normalize()       # u = u_mid + u_half x, y = y_mid + y_half Y
-        self._bind(np.zeros((1, _CFG)), np.full((1, _INTEG), math.nan), 0)
         self._r1 = np.zeros(1)
         self._ready = False
         self.configure(gain=gain, method=method, max_step=max_step,
@@ -119,9 +124,10 @@ class Compensator:
         self._ready = True
         self.reset()
 
-    def _bind(self, cfg, integ, k):
-        """Become the view on row k of the bank's ``cfg``/``integ`` arrays (and the model's)."""
-        self._cfg, self._integ, self._k = cfg, integ, k
+    def _bind(self, rows, k):
+        """Become the view on row k of ``(cfg, integ)``, its own or its bank's."""
+        super()._bind(rows, k)
+        self._cfg, self._integ = rows
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -186,33 +192,37 @@ class Compensator:
         lo, hi = self.model.u_range
         self._lo, self._hi = max(self._limits[0], lo), min(self._limits[1], hi)
         u_mid, u_half, y_mid, y_half = self._scale
-        self._cfg[self._k] = (_CODES[self._method], self._gain, self._max_step,
-                              self._lo, self._hi, (self._lo - u_mid) / u_half,
-                              (self._hi - u_mid) / u_half, u_mid, u_half, y_mid, y_half)
+        cfg = self._cfg[self._k]
+        cfg[CFG_METHOD] = _CODES[self._method]
+        cfg[CFG_GAIN], cfg[CFG_STEP] = self._gain, self._max_step
+        cfg[CFG_U_LO], cfg[CFG_U_HI] = self._lo, self._hi
+        cfg[CFG_X_LO], cfg[CFG_X_HI] = (self._lo - u_mid) / u_half, (self._hi - u_mid) / u_half
+        cfg[CFG_U_MID], cfg[CFG_U_HALF], cfg[CFG_Y_MID], cfg[CFG_Y_HALF] = (u_mid, u_half,
+                                                                            y_mid, y_half)
         if self._ready and not self._lo <= self.command <= self._hi:
             u = min(max(self.command, self._lo), self._hi)
-            self._integ[self._k, :2] = u, self.model.step(u)
+            self._integ[self._k, INTEG_U], self._integ[self._k, INTEG_Y] = u, self.model.step(u)
 
     # ------------------------------------------------------------------ state
     @property
     def command(self):
         """Return the present command ``u``."""
-        return float(self._integ[self._k, 0])
+        return float(self._integ[self._k, INTEG_U])
 
     @property
     def model_output(self):
         """Return the model output ``y* = H[u]``."""
-        return float(self._integ[self._k, 1])
+        return float(self._integ[self._k, INTEG_Y])
 
     @property
     def error(self):
         """Return the loop error ``e = r - y*`` at the last reference sample."""
-        return float(self._integ[self._k, 2] - self._integ[self._k, 1])
+        return float(self._integ[self._k, INTEG_R] - self._integ[self._k, INTEG_Y])
 
     @property
     def time(self):
         """Time of the last reference sample, or None before the first."""
-        t = float(self._integ[self._k, 3])
+        t = float(self._integ[self._k, INTEG_T])
         return None if math.isnan(t) else t
 
     @property
@@ -225,16 +235,16 @@ class Compensator:
         self.model.restore(self._initial_memory)
         u = min(max(self._u0, self._lo), self._hi)
         y = self.model.step(u)
-        self._integ[self._k] = (u, y, y, math.nan)
+        self._integ[self._k, _STATE] = u, y, y, math.nan
 
     def resync(self):
         """Forget the last sample time: the next sample holds the command (a gap)."""
-        self._integ[self._k, 3] = math.nan
+        self._integ[self._k, INTEG_T] = math.nan
 
     def snapshot(self):
         """Integrator and model memory as a plain JSON-serializable dict."""
         return {'u': self.command, 'y': self.model_output,
-                'r': float(self._integ[self._k, 2]), 't': self.time,
+                'r': float(self._integ[self._k, INTEG_R]), 't': self.time,
                 'model': self.model.snapshot()}
 
     def check_snapshot(self, state):
@@ -249,13 +259,10 @@ class Compensator:
             raise ValueError('snapshot holds a non-finite command, output, reference or time')
         return model, (u, y, r, t)
 
-    def restore(self, state):
-        """Restore a state taken by :meth:`snapshot`; ``ValueError`` if it does not fit."""
-        self._apply(self.check_snapshot(state))
-
-    def _apply(self, parsed):
-        model, self._integ[self._k] = parsed
-        self.model._apply(model)
+    def restore_checked(self, parsed):
+        """Restore the state that :meth:`check_snapshot` returned (no checks)."""
+        model, self._integ[self._k, _STATE] = parsed
+        self.model.restore_checked(model)
 
     # ------------------------------------------------------------------ the loop
     def update(self, t, r):
@@ -269,41 +276,27 @@ class Compensator:
         t, r = float(t), float(r)
         if not (math.isfinite(t) and math.isfinite(r)):
             raise ValueError(f'reference sample must be finite, got t={t!r}, r={r!r}')
-        last = self._integ[self._k, 3]
+        last = self._integ[self._k, INTEG_T]
         if not t > last and not math.isnan(last):
             raise ValueError(f'sample time {t!r} is not after the previous {float(last)!r}')
         self._r1[0] = r
-        model = self.model
-        kernels.update(model._G, model._info, model._cur, model._stk, model._rev, self._cfg,
-                       self._integ, self._k, self._k + 1, t, self._r1)
-        return float(self._integ[self._k, 0])
+        kernels.update(*self.model.arrays, self._cfg, self._integ, self._k, self._k + 1, t,
+                       self._r1)
+        return float(self._integ[self._k, INTEG_U])
 
 
-class CompensatorBank:
+class CompensatorBank(Bank):
     """
     Independent compensator channels, each with its own model, gain and limits.
 
     The channels' memories and integrators are rows of shared arrays (the
-    distinct densities' tables stacked once), advanced together by one compiled
-    call per sample.
+    distinct densities' tables stacked once, see :class:`~.bank.Bank`), advanced
+    together by one compiled call per sample.
     """
 
     def __init__(self, channels):
-        self.channels = dict(channels)
-        if not self.channels:
-            raise ValueError('a compensator bank needs at least one channel')
-        comps = list(self.channels.values())
-        self._arrays = join(c.model for c in comps)
-        self._cfg = np.array([c._cfg[c._k] for c in comps])
-        self._integ = np.array([c._integ[c._k] for c in comps])
-        for k, comp in enumerate(comps):
-            comp._bind(self._cfg, self._integ, k)
-        self._names = list(self.channels)
-
-    @property
-    def names(self):
-        """Channel names in order."""
-        return list(self._names)
+        super().__init__('compensator', channels)
+        self._cfg, self._integ = self._rows
 
     def update(self, t, references):
         """
@@ -331,12 +324,12 @@ class CompensatorBank:
             bad = int(np.argmin(np.isfinite(r)))
             raise ValueError(f'reference for {self._names[bad]!r} must be finite, got '
                              f'{float(r[bad])!r} (t={t!r})')
-        last = self._integ[:, 3]
+        last = self._integ[:, INTEG_T]
         if not (np.isnan(last) | (t > last)).all():
             prev = float(np.nanmax(last))
             raise ValueError(f'sample time {t!r} is not after the previous {prev!r}')
         kernels.update(*self._arrays, self._cfg, self._integ, 0, len(self._names), t, r)
-        return self._integ[:, 0].tolist()
+        return self._integ[:, INTEG_U].tolist()
 
     def run_loop(self, plants, t, r):
         """
@@ -352,7 +345,7 @@ class CompensatorBank:
         if r.shape != (t.size, len(self._names)) or plants.names != self._names:
             raise ValueError('run_loop needs one reference per sample and channel and the '
                              'plants of the same channels')
-        last = self._integ[:, 3]
+        last = self._integ[:, INTEG_T]
         ordered = t.size == 0 or ((np.diff(t) > 0.0).all()
                                   and (np.isnan(last) | (t[0] > last)).all())
         if not (ordered and np.isfinite(t).all() and np.isfinite(r).all()):
@@ -365,47 +358,24 @@ class CompensatorBank:
     @property
     def commands(self):
         """Every channel's command ``u``, in order (an array)."""
-        return self._integ[:, 0].copy()
+        return self._integ[:, INTEG_U].copy()
 
     @property
     def model_outputs(self):
         """Every channel's model output ``y* = H[u]``, in order (an array)."""
-        return self._integ[:, 1].copy()
+        return self._integ[:, INTEG_Y].copy()
 
     @property
     def errors(self):
         """Every channel's loop error ``e = r - y*``, in order (an array)."""
-        return self._integ[:, 2] - self._integ[:, 1]
+        return self._integ[:, INTEG_R] - self._integ[:, INTEG_Y]
 
     @property
     def saturated(self):
         """Whether each channel's command sits at a limit, in order (a bool array)."""
-        u = self._integ[:, 0]
-        return (u <= self._cfg[:, 3]) | (u >= self._cfg[:, 4])
-
-    def reset(self):
-        """Reset every channel."""
-        for comp in self.channels.values():
-            comp.reset()
+        u = self._integ[:, INTEG_U]
+        return (u <= self._cfg[:, CFG_U_LO]) | (u >= self._cfg[:, CFG_U_HI])
 
     def resync(self):
         """Hold every channel's command at the next sample (after a gap)."""
-        self._integ[:, 3] = math.nan
-
-    def snapshot(self):
-        """
-        Every channel's memory, integrator and density digest as a JSON-serializable dict.
-
-        ``{'format': 1, 'channels': [names], 'states': {name: Compensator.snapshot()}}``.
-        """
-        return snapshot.take(self.channels)
-
-    def restore(self, state):
-        """
-        Restore a :meth:`snapshot`; all channels or none.
-
-        Raises ``ValueError`` naming the reason (not a bank snapshot, other channel
-        names, or a channel's other mesh, mode or density digest) and then changes
-        nothing.
-        """
-        snapshot.restore('CompensatorBank', state, self.channels)
+        self._integ[:, INTEG_T] = math.nan

@@ -14,21 +14,36 @@ Arrays of a set of channels (``N`` channels, ``D`` distinct densities)
     Everett tables, one per distinct density (``m`` the largest mesh):
     ``G[d, hi, lo]`` is the weight of the cells ``lo <= j <= i < hi`` (eq. (5)
     on mesh cells).  Cell weights, row and column sums are differences of it.
-``info`` : int64 ``(N, 5)``
-    Per channel: table index ``d``, mesh ``n``, continuous mode (0/1), the
-    memory depth (entries of the stack in use) and the pieces ``m`` of the
-    reversible part (0: none).
-``cur`` : float64 ``(N, 4)``
-    Per channel: input ``x``, output ``Y``, rising (0/1) and the unit slope
-    bound ``S`` (``|dY/dx| <= S``).
+``info`` : int64 ``(N, INFO_COLUMNS)``
+    Per channel: table index ``d`` (:data:`INFO_TABLE`), mesh ``n``
+    (:data:`INFO_MESH`), continuous mode 0/1 (:data:`INFO_CONTINUOUS`), the
+    memory depth, the entries of the stack in use (:data:`INFO_DEPTH`), and the
+    pieces ``m`` of the reversible part, 0 for none (:data:`INFO_PIECES`).
+``cur`` : float64 ``(N, CUR_COLUMNS)``
+    Per channel: input ``x`` (:data:`CUR_X`), output ``Y`` (:data:`CUR_Y`),
+    rising 0/1 (:data:`CUR_RISING`) and the unit slope bound ``S``, ``|dY/dx| <=
+    S`` (:data:`CUR_SLOPE`).
 ``stk`` : float64 ``(N, cap, 2)``
-    The memory: reversal points ``(x, Y)``, alternating extrema, oldest first.
+    The memory: reversal points ``(x, Y)`` (:data:`STK_X`, :data:`STK_Y`),
+    alternating extrema, oldest first.
 ``rev`` : float64 ``(N, m_max + 1)``
     The reversible part ``R``, single-valued and non-decreasing, piecewise
     linear on ``m`` equal pieces of ``[-1, 1]``: its values at the ``m + 1``
     nodes, from ``R(-1) = -rho`` to ``R(1) = rho``.  The model output is
     ``Z = (1 - rho) Y + R(x)`` (:func:`output`), ``Y`` the hysteretic part that
     the memory holds; without a reversible part ``Z = Y``.
+
+Arrays of the compensators and of the plants (one row per channel)
+------------------------------------------------------------------
+``cfg`` : float64 ``(N, CFG_COLUMNS)``, ``integ`` : float64 ``(N, INTEG_COLUMNS)``
+    A compensator's settings and integrator state, see :func:`update`.
+``pcfg`` : float64 ``(N, PCFG_COLUMNS)``, ``pstate`` : float64 ``(N, PSTATE_COLUMNS)``
+    A plant's settings and state, see :func:`plant_step`.
+
+Every column is named once, by the ``INFO_``, ``CUR_``, ``STK_``, ``CFG_``,
+``INTEG_``, ``PCFG_`` and ``PSTATE_`` constants below (plain integers, frozen into
+the compiled code); :func:`channel_arrays`, :func:`compensator_arrays` and
+:func:`plant_arrays` allocate the arrays.
 
 Memory bound: in discrete mode an extremum is wiped out as soon as the input
 reaches its threshold class (no relay threshold between them: the relays'
@@ -74,18 +89,78 @@ import numpy as np  # noqa: E402
 if CACHE_DIR is not None:
     numba.config.CACHE_DIR = CACHE_DIR
 
-__all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'tables', 'everett', 'step', 'run', 'solve',
-           'output', 'solve_output', 'update', 'plant_step', 'closed_loop', 'EXPLICIT',
-           'IMPLICIT', 'INVERSE']
+__all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'jit_options', 'tables', 'everett', 'step', 'run',
+           'solve', 'output', 'solve_output', 'update', 'plant_step', 'closed_loop',
+           'channel_arrays', 'compensator_arrays', 'plant_arrays', 'EXPLICIT', 'IMPLICIT',
+           'INVERSE', 'INFO_TABLE', 'INFO_MESH', 'INFO_CONTINUOUS', 'INFO_DEPTH',
+           'INFO_PIECES', 'INFO_COLUMNS', 'CUR_X', 'CUR_Y', 'CUR_RISING', 'CUR_SLOPE',
+           'CUR_COLUMNS', 'STK_X', 'STK_Y', 'CFG_METHOD', 'CFG_GAIN', 'CFG_STEP', 'CFG_U_LO',
+           'CFG_U_HI', 'CFG_X_LO', 'CFG_X_HI', 'CFG_U_MID', 'CFG_U_HALF', 'CFG_Y_MID',
+           'CFG_Y_HALF', 'CFG_COLUMNS', 'INTEG_U', 'INTEG_Y', 'INTEG_R', 'INTEG_T',
+           'INTEG_COLUMNS', 'PCFG_TAU', 'PCFG_NOISE', 'PCFG_U_SUM', 'PCFG_U_DIFF',
+           'PCFG_Y_MID', 'PCFG_Y_HALF', 'PCFG_COLUMNS', 'PSTATE_INPUT', 'PSTATE_T',
+           'PSTATE_HELD', 'PSTATE_COLUMNS']
 
 #: Stack entries beyond ``n`` in continuous mode (see the module docstring).
 EXTRA_DEPTH = 64
-#: Method codes of :func:`update` (column 0 of ``cfg``).
+#: Method codes of :func:`update` (column :data:`CFG_METHOD` of ``cfg``).
 EXPLICIT, IMPLICIT, INVERSE = 0, 1, 2
 
-# The kernels allocate nothing: without NRT reference counting (``_nrt=False``) an
-# array passed between kernels costs no atomic increments (some 40 ns a call).
-_jit = numba.njit(cache=True, nogil=True, _nrt=False)
+# ---------------------------------------------------------------------- array columns
+#: Columns of ``info``: table index, mesh, continuous (0/1), memory depth, reversible pieces.
+INFO_TABLE, INFO_MESH, INFO_CONTINUOUS, INFO_DEPTH, INFO_PIECES = 0, 1, 2, 3, 4
+INFO_COLUMNS = 5
+#: Columns of ``cur``: input x, hysteretic output Y, rising (0/1), unit slope bound S.
+CUR_X, CUR_Y, CUR_RISING, CUR_SLOPE = 0, 1, 2, 3
+CUR_COLUMNS = 4
+#: Columns of a reversal point ``stk[k, i]``: its input x and hysteretic output Y.
+STK_X, STK_Y = 0, 1
+#: Columns of ``cfg``: method code, gain K, largest explicit step h, command limits
+#: (physical, then normalized; within the model's input range), the affine maps.
+(CFG_METHOD, CFG_GAIN, CFG_STEP, CFG_U_LO, CFG_U_HI, CFG_X_LO, CFG_X_HI,
+ CFG_U_MID, CFG_U_HALF, CFG_Y_MID, CFG_Y_HALF) = range(11)
+CFG_COLUMNS = 11
+#: Columns of ``integ``: command u, model output y*, reference r, time t (physical units).
+INTEG_U, INTEG_Y, INTEG_R, INTEG_T = 0, 1, 2, 3
+INTEG_COLUMNS = 4
+#: Columns of ``pcfg``: lag tau, noise std, u_min + u_max, u_max - u_min, y_mid, y_half.
+PCFG_TAU, PCFG_NOISE, PCFG_U_SUM, PCFG_U_DIFF, PCFG_Y_MID, PCFG_Y_HALF = range(6)
+PCFG_COLUMNS = 6
+#: Columns of ``pstate``: lagged input, time of the last command, held command.
+PSTATE_INPUT, PSTATE_T, PSTATE_HELD = 0, 1, 2
+PSTATE_COLUMNS = 3
+
+
+def jit_options():
+    """
+    Return the ``numba.njit`` options of every kernel: cached, GIL released, no NRT.
+
+    The kernels allocate nothing, so they run without numba's reference-counting
+    runtime (NRT): an array passed between kernels then costs no atomic increments
+    (some 40 ns a call).  numba offers that only as the private option ``_nrt``
+    (numba/numba#1204 declined to make it public); it is used here alone, and
+    ``test/test_structure.py`` fails if the pinned numba stops honouring it.
+    """
+    return {'cache': True, 'nogil': True, '_nrt': False}
+
+
+_jit = numba.njit(**jit_options())
+
+
+def channel_arrays(count, n_max, m_max):
+    """Return zeroed ``(info, cur, stk, rev)`` for ``count`` channels (mesh, pieces at most)."""
+    return (np.zeros((count, INFO_COLUMNS), dtype=np.int64), np.zeros((count, CUR_COLUMNS)),
+            np.zeros((count, n_max + EXTRA_DEPTH, 2)), np.zeros((count, m_max + 1)))
+
+
+def compensator_arrays(count):
+    """Return ``(cfg, integ)`` for ``count`` compensators: zero settings, no state (NaN)."""
+    return np.zeros((count, CFG_COLUMNS)), np.full((count, INTEG_COLUMNS), math.nan)
+
+
+def plant_arrays(count):
+    """Return zeroed ``(pcfg, pstate)`` for ``count`` plants."""
+    return np.zeros((count, PCFG_COLUMNS)), np.zeros((count, PSTATE_COLUMNS))
 
 
 def tables(w):
@@ -203,55 +278,56 @@ def everett(G, info, k, alpha, beta):
     beta = min(max(beta, -1.0), 1.0)
     if not alpha > beta:
         return 0.0
-    return _everett(G, info[k, 0], info[k, 1], info[k, 2] != 0, alpha, beta)
+    return _everett(G, info[k, INFO_TABLE], info[k, INFO_MESH], info[k, INFO_CONTINUOUS] != 0,
+                    alpha, beta)
 
 
 # ---------------------------------------------------------------------- operator step
 @_jit
 def step(G, info, cur, stk, k, x):
     """Apply the normalized input x to channel k; return the output (eq. (3))."""
-    if x == cur[k, 0]:
-        return cur[k, 1]
+    if x == cur[k, CUR_X]:
+        return cur[k, CUR_Y]
     if x >= 1.0 or x <= -1.0:
         sat = 1.0 if x > 0.0 else -1.0
-        cur[k, 0], cur[k, 1], cur[k, 2] = sat, sat, 1.0 if sat < 0.0 else 0.0
-        stk[k, 0, 0], stk[k, 0, 1] = sat, sat
-        info[k, 3] = 1
+        cur[k, CUR_X], cur[k, CUR_Y], cur[k, CUR_RISING] = sat, sat, 1.0 if sat < 0.0 else 0.0
+        stk[k, 0, STK_X], stk[k, 0, STK_Y] = sat, sat
+        info[k, INFO_DEPTH] = 1
         return sat
-    ti, n, cont = info[k, 0], info[k, 1], info[k, 2] != 0
-    depth = info[k, 3]
-    rising = x > cur[k, 0]
-    if rising != (cur[k, 2] != 0.0):
+    ti, n, cont = info[k, INFO_TABLE], info[k, INFO_MESH], info[k, INFO_CONTINUOUS] != 0
+    depth = info[k, INFO_DEPTH]
+    rising = x > cur[k, CUR_X]
+    if rising != (cur[k, CUR_RISING] != 0.0):
         if depth == stk.shape[1]:        # continuous only: forget the innermost pair
             depth -= 2
-        stk[k, depth, 0], stk[k, depth, 1] = cur[k, 0], cur[k, 1]
+        stk[k, depth, STK_X], stk[k, depth, STK_Y] = cur[k, CUR_X], cur[k, CUR_Y]
         depth += 1
-        cur[k, 2] = 1.0 if rising else 0.0
+        cur[k, CUR_RISING] = 1.0 if rising else 0.0
     if cont:
         if rising:
-            while depth > 1 and x >= stk[k, depth - 2, 0]:
+            while depth > 1 and x >= stk[k, depth - 2, STK_X]:
                 depth -= 2
         else:
-            while depth > 1 and x <= stk[k, depth - 2, 0]:
+            while depth > 1 and x <= stk[k, depth - 2, STK_X]:
                 depth -= 2
     else:   # wipe out extrema of the same threshold class (no relay between them)
         h = 2.0 / n
         if rising:
             c = _count_le(x, n)
-            while depth > 1 and (x >= stk[k, depth - 2, 0] or (
-                    stk[k, depth - 2, 0] - x < h
-                    and c == _count_le(stk[k, depth - 2, 0], n))):
+            while depth > 1 and (x >= stk[k, depth - 2, STK_X] or (
+                    stk[k, depth - 2, STK_X] - x < h
+                    and c == _count_le(stk[k, depth - 2, STK_X], n))):
                 depth -= 2
         else:
             c = _count_lt(x, n)
-            while depth > 1 and (x <= stk[k, depth - 2, 0] or (
-                    x - stk[k, depth - 2, 0] < h
-                    and c == _count_lt(stk[k, depth - 2, 0], n))):
+            while depth > 1 and (x <= stk[k, depth - 2, STK_X] or (
+                    x - stk[k, depth - 2, STK_X] < h
+                    and c == _count_lt(stk[k, depth - 2, STK_X], n))):
                 depth -= 2
         if depth < 1:    # the saturated base's class: saturated, then moved to x
             depth, rising = 1, not rising
-            cur[k, 2] = 1.0 if rising else 0.0
-        origin, y0 = stk[k, depth - 1, 0], stk[k, depth - 1, 1]
+            cur[k, CUR_RISING] = 1.0 if rising else 0.0
+        origin, y0 = stk[k, depth - 1, STK_X], stk[k, depth - 1, STK_Y]
         if rising:
             b = _count_lt(origin, n)
             y = y0 + 2.0 * (G[ti, _count_le(x, n), b] - _tie(G, ti, n, b, origin))
@@ -259,15 +335,15 @@ def step(G, info, cur, stk, k, x):
             b = _count_lt(x, n)
             a = _count_le(origin, n)
             y = y0 - 2.0 * (G[ti, a, b] - _tie(G, ti, n, b, x) if b < a else 0.0)
-        info[k, 3] = depth
-        cur[k, 0], cur[k, 1] = x, y
+        info[k, INFO_DEPTH] = depth
+        cur[k, CUR_X], cur[k, CUR_Y] = x, y
         return y
     if rising:
-        y = stk[k, depth - 1, 1] + 2.0 * _everett(G, ti, n, True, x, stk[k, depth - 1, 0])
+        y = stk[k, depth - 1, STK_Y] + 2.0 * _everett(G, ti, n, True, x, stk[k, depth - 1, STK_X])
     else:
-        y = stk[k, depth - 1, 1] - 2.0 * _everett(G, ti, n, True, stk[k, depth - 1, 0], x)
-    info[k, 3] = depth
-    cur[k, 0], cur[k, 1] = x, y
+        y = stk[k, depth - 1, STK_Y] - 2.0 * _everett(G, ti, n, True, stk[k, depth - 1, STK_X], x)
+    info[k, INFO_DEPTH] = depth
+    cur[k, CUR_X], cur[k, CUR_Y] = x, y
     return y
 
 
@@ -378,9 +454,9 @@ def _branch_continuous(G, ti, n, rising, x, limit, origin, y0, a, c, d):
 
 @_jit
 def _walk(G, info, cur, stk, k, a, c, d, lo, hi):
-    ti, n, cont = info[k, 0], info[k, 1], info[k, 2] != 0
-    slope = cur[k, 3]
-    x, y = cur[k, 0], cur[k, 1]
+    ti, n, cont = info[k, INFO_TABLE], info[k, INFO_MESH], info[k, INFO_CONTINUOUS] != 0
+    slope = cur[k, CUR_SLOPE]
+    x, y = cur[k, CUR_X], cur[k, CUR_Y]
     f0 = a * x + c * y
     if f0 == d:
         return x
@@ -388,16 +464,16 @@ def _walk(G, info, cur, stk, k, a, c, d, lo, hi):
     end = hi if rising else lo
     if (end <= x) if rising else (end >= x):
         return end
-    depth = info[k, 3]
-    if rising == (cur[k, 2] != 0.0):
-        origin, y0, bound_at = stk[k, depth - 1, 0], stk[k, depth - 1, 1], depth - 2
+    depth = info[k, INFO_DEPTH]
+    if rising == (cur[k, CUR_RISING] != 0.0):
+        origin, y0, bound_at = stk[k, depth - 1, STK_X], stk[k, depth - 1, STK_Y], depth - 2
     else:   # a reversal at the present input, pushed virtually
         origin, y0, bound_at = x, y, depth - 1
     if cont:   # |dY/dx| <= S bounds the root away from x: skip the cells before it
         x = x + (d - f0) / (a + c * slope)
     while True:
         if bound_at >= 0:
-            bound, y_bound = stk[k, bound_at, 0], stk[k, bound_at, 1]
+            bound, y_bound = stk[k, bound_at, STK_X], stk[k, bound_at, STK_Y]
         else:
             bound, y_bound = end, 0.0
         limit = min(bound, end) if rising else max(bound, end)
@@ -412,7 +488,7 @@ def _walk(G, info, cur, stk, k, a, c, d, lo, hi):
                 return x
         if x != bound or bound_at < 1:
             return x
-        origin, y0 = stk[k, bound_at - 1, 0], stk[k, bound_at - 1, 1]
+        origin, y0 = stk[k, bound_at - 1, STK_X], stk[k, bound_at - 1, STK_Y]
         bound_at -= 2
         if cont:
             x = x + (d - a * x - c * y_bound) / (a + c * slope)
@@ -442,7 +518,7 @@ def _piece(m, x):
 @_jit
 def output(info, rev, k, x, y):
     """Model output ``(1 - rho) Y + R(x)`` of channel k from its hysteretic part ``y``."""
-    m = info[k, 4]
+    m = info[k, INFO_PIECES]
     if m == 0:
         return y
     j, f = _piece(m, x)
@@ -459,13 +535,13 @@ def solve_output(G, info, cur, stk, rev, k, a, c, d, lo, hi):
     solved by :func:`solve` within the piece; the pieces are tried in the
     direction of the root until it lies inside one.
     """
-    m = info[k, 4]
+    m = info[k, INFO_PIECES]
     if m == 0:
         return solve(G, info, cur, stk, k, a, c, d, lo, hi)
     hold, width = 1.0 - rev[k, m], 2.0 / m
-    x = min(max(cur[k, 0], lo), hi)
+    x = min(max(cur[k, CUR_X], lo), hi)
     j, f = _piece(m, x)
-    rising = a * cur[k, 0] + c * output(info, rev, k, cur[k, 0], cur[k, 1]) < d
+    rising = a * cur[k, CUR_X] + c * output(info, rev, k, cur[k, CUR_X], cur[k, CUR_Y]) < d
     if not rising and j > 0 and f == 0.0:
         j -= 1
     while True:
@@ -490,9 +566,11 @@ def update(G, info, cur, stk, rev, cfg, integ, k0, k1, t, r):
     """
     Advance the compensators of channels ``k0 <= k < k1`` to the sample ``(t, r[k - k0])``.
 
-    ``cfg[k]`` = (method, K, h, u_lo, u_hi, x_lo, x_hi, u_mid, u_half, y_mid,
-    y_half), ``integ[k]`` = (u, y*, r, t) in physical units (``t`` NaN before the
-    first sample or after a resync: the sample then only sets the time base).
+    ``cfg[k]`` holds the settings (columns ``CFG_*``: method, K, h, the command
+    limits ``u_lo, u_hi`` and normalized ``x_lo, x_hi``, the maps ``u_mid,
+    u_half, y_mid, y_half``), ``integ[k]`` the state (``INTEG_*``: u, y*, r, t in
+    physical units; ``t`` NaN before the first sample or after a resync: the
+    sample then only sets the time base).
     Eq. (7): explicit forward Euler in ``ceil(dt / h)`` steps, implicit backward
     Euler ``u + dt K H[u] = u_prev + dt K r`` solved exactly on the branch, or
     the inverse ``H[u] = r``; ``H`` here is the whole model output, reversible
@@ -500,18 +578,19 @@ def update(G, info, cur, stk, rev, cfg, integ, k0, k1, t, r):
     """
     for k in range(k0, k1):
         rk = r[k - k0]
-        if not math.isnan(integ[k, 3]):
-            dt = t - integ[k, 3]
-            method, gain, h = int(cfg[k, 0]), cfg[k, 1], cfg[k, 2]
-            x_lo, x_hi = cfg[k, 5], cfg[k, 6]
-            u_mid, u_half, y_mid, y_half = cfg[k, 7], cfg[k, 8], cfg[k, 9], cfg[k, 10]
+        if not math.isnan(integ[k, INTEG_T]):
+            dt = t - integ[k, INTEG_T]
+            method, gain, h = int(cfg[k, CFG_METHOD]), cfg[k, CFG_GAIN], cfg[k, CFG_STEP]
+            x_lo, x_hi = cfg[k, CFG_X_LO], cfg[k, CFG_X_HI]
+            u_mid, u_half = cfg[k, CFG_U_MID], cfg[k, CFG_U_HALF]
+            y_mid, y_half = cfg[k, CFG_Y_MID], cfg[k, CFG_Y_HALF]
             if method == EXPLICIT:
                 m = max(1, int(math.ceil(dt / h - 1e-9)))
                 gn = dt / m * gain * y_half / u_half
-                r0 = (integ[k, 2] - y_mid) / y_half
-                dr = (rk - integ[k, 2]) / (m * y_half)
-                x = (integ[k, 0] - u_mid) / u_half
-                y = (integ[k, 1] - y_mid) / y_half
+                r0 = (integ[k, INTEG_R] - y_mid) / y_half
+                dr = (rk - integ[k, INTEG_R]) / (m * y_half)
+                x = (integ[k, INTEG_U] - u_mid) / u_half
+                y = (integ[k, INTEG_Y] - y_mid) / y_half
                 for i in range(1, m + 1):
                     x += gn * (r0 + i * dr - y)
                     x = x_lo if x < x_lo else x_hi if x > x_hi else x
@@ -522,14 +601,14 @@ def update(G, info, cur, stk, rev, cfg, integ, k0, k1, t, r):
                 else:
                     kd = dt * gain
                     a, c = 1.0, kd * y_half / u_half
-                    d = (integ[k, 0] - u_mid + kd * (rk - y_mid)) / u_half
+                    d = (integ[k, INTEG_U] - u_mid + kd * (rk - y_mid)) / u_half
                 x = solve_output(G, info, cur, stk, rev, k, a, c, d, x_lo, x_hi)
                 y = output(info, rev, k, x, step(G, info, cur, stk, k, x))
             # a command at a limit is the limit itself
-            integ[k, 0] = (cfg[k, 3] if x == x_lo else cfg[k, 4] if x == x_hi
-                           else u_mid + u_half * x)
-            integ[k, 1] = y_mid + y_half * y
-        integ[k, 2], integ[k, 3] = rk, t
+            integ[k, INTEG_U] = (cfg[k, CFG_U_LO] if x == x_lo else cfg[k, CFG_U_HI]
+                                 if x == x_hi else u_mid + u_half * x)
+            integ[k, INTEG_Y] = y_mid + y_half * y
+        integ[k, INTEG_R], integ[k, INTEG_T] = rk, t
 
 
 # ---------------------------------------------------------------------- plant
@@ -538,23 +617,24 @@ def plant_step(G, info, cur, stk, rev, pcfg, pstate, k0, k1, t, u, out):
     """
     Apply the command ``u[k - k0]`` at time t to the plants ``k0 <= k < k1``.
 
-    ``pcfg[k]`` = (tau, noise_std, u_min + u_max, u_max - u_min, y_mid, y_half),
-    ``pstate[k]`` = (lagged input, time, held command), time NaN before the first
-    command.  The first-order lag is integrated exactly over the zero-order hold;
+    ``pcfg[k]`` holds the settings (columns ``PCFG_*``: tau, noise_std, u_min +
+    u_max, u_max - u_min, y_mid, y_half), ``pstate[k]`` the state
+    (``PSTATE_*``: lagged input, time, held command; time NaN before the first
+    command).  The first-order lag is integrated exactly over the zero-order hold;
     the output (without noise) goes to ``out[k - k0]``.
     """
     for k in range(k0, k1):
         uk = u[k - k0]
-        tau = pcfg[k, 0]
-        if tau == 0.0 or math.isnan(pstate[k, 1]):
-            pstate[k, 0] = uk
-        elif t > pstate[k, 1]:
-            pstate[k, 0] += (1.0 - math.exp(-(t - pstate[k, 1]) / tau)) * (
-                pstate[k, 2] - pstate[k, 0])
-        pstate[k, 1], pstate[k, 2] = t, uk
-        x = (2.0 * pstate[k, 0] - pcfg[k, 2]) / pcfg[k, 3]
-        out[k - k0] = pcfg[k, 4] + pcfg[k, 5] * output(info, rev, k, x,
-                                                       step(G, info, cur, stk, k, x))
+        tau = pcfg[k, PCFG_TAU]
+        if tau == 0.0 or math.isnan(pstate[k, PSTATE_T]):
+            pstate[k, PSTATE_INPUT] = uk
+        elif t > pstate[k, PSTATE_T]:
+            pstate[k, PSTATE_INPUT] += (1.0 - math.exp(-(t - pstate[k, PSTATE_T]) / tau)) * (
+                pstate[k, PSTATE_HELD] - pstate[k, PSTATE_INPUT])
+        pstate[k, PSTATE_T], pstate[k, PSTATE_HELD] = t, uk
+        x = (2.0 * pstate[k, PSTATE_INPUT] - pcfg[k, PCFG_U_SUM]) / pcfg[k, PCFG_U_DIFF]
+        y = output(info, rev, k, x, step(G, info, cur, stk, k, x))
+        out[k - k0] = pcfg[k, PCFG_Y_MID] + pcfg[k, PCFG_Y_HALF] * y
 
 
 # ---------------------------------------------------------------------- closed loop
@@ -573,7 +653,7 @@ def closed_loop(G, info, cur, stk, rev, cfg, integ, PG, pinfo, pcur, pstk, prev,
     for i in range(times.shape[0]):
         update(G, info, cur, stk, rev, cfg, integ, first, m, times[i], r[i])
         for k in range(m):
-            u_out[i, k], ym_out[i, k] = integ[k, 0], integ[k, 1]
+            u_out[i, k], ym_out[i, k] = integ[k, INTEG_U], integ[k, INTEG_Y]
         plant_step(PG, pinfo, pcur, pstk, prev, pcfg, pstate, first, m, times[i], u_out[i],
                    y_out[i])
         for k in range(m):

@@ -6,7 +6,7 @@ compensator's, to study model mismatch), with an optional first-order lag on
 its input (driver bandwidth) and additive Gaussian output noise.  The lag and
 the model step run in :func:`preisach_ff.core.kernels.plant_step`, for every
 channel of a :class:`PlantBank` in one call; a :class:`Plant` is a view on one
-row of its bank's arrays.
+row of its bank's arrays (see :mod:`.bank`).
 """
 
 import math
@@ -14,13 +14,18 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from . import kernels, snapshot
-from .preisach import join
+from . import kernels
+from .bank import Bank, Channel
+from .kernels import (PCFG_NOISE, PCFG_TAU, PCFG_U_DIFF, PCFG_U_SUM, PCFG_Y_HALF, PCFG_Y_MID,
+                      PSTATE_HELD, PSTATE_INPUT, PSTATE_T)
 
 __all__ = ['Plant', 'PlantBank']
 
+#: The columns of ``pstate`` in the order of a snapshot: input, time, held command.
+_STATE = [PSTATE_INPUT, PSTATE_T, PSTATE_HELD]
 
-class Plant:
+
+class Plant(Channel):
     """
     Hysteresis plant driven by command samples.
 
@@ -42,31 +47,33 @@ class Plant:
     def __init__(self, model, lag_time_constant=0.0, noise_std=0.0, seed=0):
         if not (lag_time_constant >= 0.0 and noise_std >= 0.0):
             raise ValueError('lag_time_constant and noise_std must be >= 0')
-        self.model = model
+        super().__init__(model, kernels.plant_arrays(1))
         self.lag_time_constant, self.noise_std, self.seed = (
             float(lag_time_constant), float(noise_std), int(seed))
         u_mid, u_half, y_mid, y_half = model.normalize()
-        cfg = np.array([[self.lag_time_constant, self.noise_std, 2.0 * u_mid, 2.0 * u_half,
-                         y_mid, y_half]])
-        self._bind(cfg, np.zeros((1, 3)), 0)
+        cfg = self._pcfg[0]
+        cfg[PCFG_TAU], cfg[PCFG_NOISE] = self.lag_time_constant, self.noise_std
+        cfg[PCFG_U_SUM], cfg[PCFG_U_DIFF] = 2.0 * u_mid, 2.0 * u_half
+        cfg[PCFG_Y_MID], cfg[PCFG_Y_HALF] = y_mid, y_half
         self._u1, self._y1 = np.zeros(1), np.zeros(1)
         self._initial_memory = model.snapshot()
         self.reset()
 
-    def _bind(self, cfg, state, k):
-        """Become the view on row k of the bank's ``pcfg``/``pstate`` arrays."""
-        self._pcfg, self._pstate, self._k = cfg, state, k
+    def _bind(self, rows, k):
+        """Become the view on row k of ``(pcfg, pstate)``, its own or its bank's."""
+        super()._bind(rows, k)
+        self._pcfg, self._pstate = rows
 
     @property
     def input(self):
         """Return the lagged input that drives the hysteresis."""
-        return float(self._pstate[self._k, 0])
+        return float(self._pstate[self._k, PSTATE_INPUT])
 
     def reset(self):
         """Restore the initial memory, the lag state and the noise generator."""
         self.model.restore(self._initial_memory)
         self._rng = np.random.default_rng(self.seed)
-        self._pstate[self._k] = (self.model.input, math.nan, math.nan)
+        self._pstate[self._k, _STATE] = self.model.input, math.nan, math.nan
 
     def step(self, t, u):
         """Apply command ``u`` at time ``t``; return the output ``y`` (with noise)."""
@@ -74,9 +81,8 @@ class Plant:
         if not (math.isfinite(t) and math.isfinite(u)):
             raise ValueError(f'plant command must be finite, got t={t!r}, u={u!r}')
         self._u1[0] = u
-        model = self.model
-        kernels.plant_step(model._G, model._info, model._cur, model._stk, model._rev,
-                           self._pcfg, self._pstate, self._k, self._k + 1, t, self._u1, self._y1)
+        kernels.plant_step(*self.model.arrays, self._pcfg, self._pstate, self._k, self._k + 1,
+                           t, self._u1, self._y1)
         y = float(self._y1[0])
         if self.noise_std > 0.0:
             y += self._rng.normal(0.0, self.noise_std)
@@ -84,7 +90,7 @@ class Plant:
 
     def snapshot(self):
         """Memory, lag state and noise generator state as a JSON-serializable dict."""
-        inp, t, held = self._pstate[self._k].tolist()
+        inp, t, held = self._pstate[self._k, _STATE].tolist()
         return {'model': self.model.snapshot(), 'input': inp,
                 't': None if math.isnan(t) else t, 'held': None if math.isnan(held) else held,
                 'rng': self._rng.bit_generator.state}
@@ -103,16 +109,13 @@ class Plant:
             raise ValueError('snapshot holds a missing or non-finite input, time or command')
         return model, values, rng
 
-    def restore(self, state):
-        """Restore a :meth:`snapshot`; ``ValueError`` (and no change) if it does not fit."""
-        self._apply(self.check_snapshot(state))
-
-    def _apply(self, parsed):
-        model, self._pstate[self._k], self._rng = parsed
-        self.model._apply(model)
+    def restore_checked(self, parsed):
+        """Restore the state that :meth:`check_snapshot` returned (no checks)."""
+        model, self._pstate[self._k, _STATE], self._rng = parsed
+        self.model.restore_checked(model)
 
 
-class PlantBank(Mapping):
+class PlantBank(Bank, Mapping):
     """
     The plants of all channels, a read-only mapping ``{name: Plant}`` in order.
 
@@ -120,36 +123,25 @@ class PlantBank(Mapping):
     """
 
     def __init__(self, plants):
-        self._plants = dict(plants)
-        if not self._plants:
-            raise ValueError('a plant bank needs at least one channel')
-        plants = list(self._plants.values())
-        self._arrays = join(p.model for p in plants)
-        self._pcfg = np.array([p._pcfg[p._k] for p in plants])
-        self._pstate = np.array([p._pstate[p._k] for p in plants])
-        for k, plant in enumerate(plants):
-            plant._bind(self._pcfg, self._pstate, k)
-        self._noisy = [(k, p) for k, p in enumerate(plants) if p.noise_std > 0.0]
+        super().__init__('plant', plants)
+        self._pcfg, self._pstate = self._rows
+        self._noisy = [(k, p) for k, p in enumerate(self.channels.values())
+                       if p.noise_std > 0.0]
 
     def __getitem__(self, name):
-        return self._plants[name]
+        return self.channels[name]
 
     def __iter__(self):
-        return iter(self._plants)
+        return iter(self.channels)
 
     def __len__(self):
-        return len(self._plants)
-
-    @property
-    def names(self):
-        """Channel names in order."""
-        return list(self._plants)
+        return len(self.channels)
 
     def step(self, t, commands):
         """Apply one command per channel (in order) at time ``t``; return the outputs."""
         t, u = float(t), np.asarray(commands, dtype=float)
-        if u.shape != (len(self._plants),):
-            raise ValueError(f'{u.size} commands for {len(self._plants)} channels')
+        if u.shape != (len(self.channels),):
+            raise ValueError(f'{u.size} commands for {len(self.channels)} channels')
         if not (math.isfinite(t) and np.isfinite(u).all()):
             raise ValueError(f'plant commands must be finite, got t={t!r}, u={u.tolist()}')
         y = np.empty(len(u))
@@ -158,30 +150,9 @@ class PlantBank(Mapping):
             y[k] += plant._rng.normal(0.0, plant.noise_std)
         return y.tolist()
 
-    def kernel_arrays(self):
-        """Return the arrays ``(G, info, cur, stk, rev, pcfg, pstate)`` of the plant kernel."""
-        return self._arrays + (self._pcfg, self._pstate)
-
     def noise(self, count):
         """Draw the output noise of the next ``count`` samples, shape ``(count, channels)``."""
-        out = np.zeros((count, len(self._plants)))
+        out = np.zeros((count, len(self.channels)))
         for k, plant in self._noisy:
             out[:, k] = plant._rng.normal(0.0, plant.noise_std, count)
         return out
-
-    def reset(self):
-        """Reset every plant."""
-        for plant in self._plants.values():
-            plant.reset()
-
-    def snapshot(self):
-        """
-        Every plant's state as a JSON-serializable dict.
-
-        ``{'format': 1, 'channels': [names], 'states': {name: Plant.snapshot()}}``.
-        """
-        return snapshot.take(self._plants)
-
-    def restore(self, state):
-        """Restore a :meth:`snapshot`, all plants or none (``ValueError`` with the reason)."""
-        snapshot.restore('PlantBank', state, self._plants)

@@ -50,6 +50,8 @@ import numpy as np
 
 from . import density, kernels
 from .density import gaussian, load, uniform
+from .kernels import (CUR_RISING, CUR_SLOPE, CUR_X, CUR_Y, INFO_CONTINUOUS, INFO_DEPTH,
+                      INFO_MESH, INFO_PIECES, INFO_TABLE)
 from .options import INITIAL_STATES, MODES
 
 __all__ = ['PreisachModel', 'MODES', 'INITIAL_STATES', 'uniform', 'gaussian', 'load', 'join',
@@ -136,12 +138,6 @@ class _Density:
         return found
 
 
-def _arrays(count, n_max, m_max):
-    """Fresh channel arrays ``(info, cur, stk, rev)`` of :mod:`.kernels` for ``count``."""
-    return (np.zeros((count, 5), dtype=np.int64), np.zeros((count, 4)),
-            np.zeros((count, n_max + kernels.EXTRA_DEPTH, 2)), np.zeros((count, m_max + 1)))
-
-
 def join(models):
     """
     Move the models' memories into one set of channel arrays, row k for ``models[k]``.
@@ -152,7 +148,7 @@ def join(models):
     """
     models = list(models)
     n_max = max(m.n for m in models)
-    m_max = max(m._info[m._k, 4] for m in models)
+    m_max = max(m._info[m._k, INFO_PIECES] for m in models)
     slots = {}
     for m in models:
         slots.setdefault(m._density.digest, m._density)
@@ -165,10 +161,11 @@ def join(models):
             dens.release()
         table.flags.writeable = False
     index = {digest: d for d, digest in enumerate(slots)}
-    info, cur, stk, rev = _arrays(len(models), n_max, m_max)
+    info, cur, stk, rev = kernels.channel_arrays(len(models), n_max, m_max)
     for k, m in enumerate(models):
-        depth, pieces = m._info[m._k, 3:5]
-        info[k] = (index[m._density.digest], m.n, m.mode == 'continuous', depth, pieces)
+        info[k] = m._info[m._k]
+        info[k, INFO_TABLE] = index[m._density.digest]
+        depth, pieces = info[k, INFO_DEPTH], info[k, INFO_PIECES]
         cur[k] = m._cur[m._k]
         stk[k, :depth] = m._stk[m._k, :depth]
         rev[k, :pieces + 1] = m._rev[m._k, :pieces + 1]
@@ -216,10 +213,10 @@ class PreisachModel:
         self._unit_slope = self._density.unit_slope
         self.reversible = check_reversible(reversible)
         pieces = 0 if self.reversible is None else len(self.reversible)
-        info, cur, stk, rev = _arrays(1, n, pieces)
-        info[0, 1:3] = n, mode == 'continuous'
-        info[0, 4] = pieces
-        cur[0, 3] = self._unit_slope
+        info, cur, stk, rev = kernels.channel_arrays(1, n, pieces)
+        info[0, INFO_MESH], info[0, INFO_CONTINUOUS] = n, mode == 'continuous'
+        info[0, INFO_PIECES] = pieces
+        cur[0, CUR_SLOPE] = self._unit_slope
         unit = self._unit_slope
         if pieces:
             share = float(self.reversible.sum())
@@ -234,7 +231,13 @@ class PreisachModel:
         """Become the view on row k of the channel arrays (see :func:`join`)."""
         self._G, self._info, self._cur, self._stk, self._rev, self._k = (
             table, info, cur, stk, rev, k)
+        self._arrays = (table, info, cur, stk, rev)
         self._args = (table, info, cur, stk, k)
+
+    @property
+    def arrays(self):
+        """Return the kernels' channel arrays ``(G, info, cur, stk, rev)`` it is a row of."""
+        return self._arrays
 
     # ------------------------------------------------------------------ Everett function
     @property
@@ -301,22 +304,20 @@ class PreisachModel:
         return self.output
 
     def _saturate(self, x):
-        k = self._k
-        self._cur[k, :3] = (x, x, x < 0.0)
-        self._stk[k, 0] = (x, x)
-        self._info[k, 3] = 1
+        self._apply(x, x, x < 0.0, [(x, x)])
 
     @property
     def input(self):
         """Return the last input ``u`` applied to the model."""
-        return self._from_unit(self._cur[self._k, 0])
+        return self._from_unit(self._cur[self._k, CUR_X])
 
     @property
     def output(self):
         """Return the present model output ``y``."""
         k = self._k
         return self._y_mid + self._y_half * kernels.output(self._info, self._rev, k,
-                                                           self._cur[k, 0], self._cur[k, 1])
+                                                           self._cur[k, CUR_X],
+                                                           self._cur[k, CUR_Y])
 
     @property
     def reversals(self):
@@ -324,16 +325,16 @@ class PreisachModel:
         k = self._k
         return [(self._from_unit(x),
                  self._y_mid + self._y_half * kernels.output(self._info, self._rev, k, x, y))
-                for x, y in self._stk[k, :self._info[k, 3]].tolist()]
+                for x, y in self._stk[k, :self._info[k, INFO_DEPTH]].tolist()]
 
     def snapshot(self):
         """Return the memory as a plain JSON-serializable dict (normalized units)."""
         k = self._k
-        u, y, rising = self._cur[k, :3].tolist()
+        cur = self._cur[k]
         return {'format': _SNAPSHOT_FORMAT, 'mode': self.mode, 'n': self.n,
-                'density_sha1': self._density.digest, 'u': u, 'y': y,
-                'rising': bool(rising),
-                'reversals': self._stk[k, :self._info[k, 3]].tolist(),
+                'density_sha1': self._density.digest, 'u': float(cur[CUR_X]),
+                'y': float(cur[CUR_Y]), 'rising': bool(cur[CUR_RISING]),
+                'reversals': self._stk[k, :self._info[k, INFO_DEPTH]].tolist(),
                 **self._reversible_entry()}
 
     def _reversible_entry(self):
@@ -376,14 +377,18 @@ class PreisachModel:
 
     def restore(self, state):
         """Restore a memory taken by :meth:`snapshot` of a model with the same density."""
-        self._apply(self.check_snapshot(state))
+        self.restore_checked(self.check_snapshot(state))
 
-    def _apply(self, parsed):
-        u, y, rising, stack = parsed
+    def restore_checked(self, parsed):
+        """Restore the memory that :meth:`check_snapshot` returned (no checks)."""
+        self._apply(*parsed)
+
+    def _apply(self, u, y, rising, stack):
+        """Set the present input ``u``, output ``y``, direction and the memory ``stack``."""
         k = self._k
-        self._cur[k, :3] = (u, y, rising)
+        self._cur[k, CUR_X], self._cur[k, CUR_Y], self._cur[k, CUR_RISING] = u, y, rising
         self._stk[k, :len(stack)] = stack
-        self._info[k, 3] = len(stack)
+        self._info[k, INFO_DEPTH] = len(stack)
 
     # ------------------------------------------------------------------ evaluation
     def step(self, u):
