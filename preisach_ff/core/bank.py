@@ -28,7 +28,7 @@ class Channel:
     One channel: ``model`` and row ``k`` of its per-channel arrays ``rows``.
 
     A subclass passes its own one-row arrays (e.g.
-    :func:`~.kernels.compensator_arrays` of 1) and reads them in :meth:`_bind`;
+    :func:`~.kernels.compensator_arrays` of 1) and reads them in ``_bind``;
     it provides ``reset``, ``snapshot``, ``check_snapshot`` (the parsed state, or
     ``ValueError``) and ``restore_checked`` (apply a parsed state).
     """

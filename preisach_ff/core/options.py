@@ -1,6 +1,5 @@
 """
-The named options of the core: the model's evaluation modes and initial memories, the
-compensator's integration methods.
+The named options of the core: evaluation modes, initial memories, integration methods.
 
 Plain constants, importable without the compiled kernels (:mod:`.kernels`), so that
 the parameter schema (:mod:`preisach_ff.experiment.schema`) and what imports it (the
