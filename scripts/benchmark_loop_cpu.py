@@ -110,10 +110,9 @@ class Sampler(threading.Thread):
                 seconds = cpu_seconds(pid)
                 if seconds is None:
                     continue
-                if pid not in self.samples:
-                    self.names[pid] = process_name(pid)
-                    self.samples[pid] = []
-                self.samples[pid].append((now, seconds))
+                # named again while it runs: a child is seen first between fork and exec
+                self.names[pid] = process_name(pid) or self.names.get(pid, str(pid))
+                self.samples.setdefault(pid, []).append((now, seconds))
             time.sleep(0.05)
 
     def at(self, pid, when):
