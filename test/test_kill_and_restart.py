@@ -12,12 +12,13 @@ real DDS; every wait polls a condition.
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import time
 
 from builtin_interfaces.msg import Time
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
-from preisach_ff.experiment import build, contract, schema
+from preisach_ff.experiment import build, contract, params_file
 from preisach_ff.io import reader, state_file
 from preisach_ff.io.mcap_writer import McapRecorder
 from preisach_ff.ros.state import MODEL_KEYS
@@ -109,7 +110,7 @@ def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
     params = tmp_path / 'p.yaml'
     params.write_text(yaml.safe_dump(doc))
     # The state file a compensator leaves after answering the reference stamped `last`.
-    values = schema.load_file(params)['compensator']
+    values = params_file.load_file(params)['compensator']
     last = T0_NS + 500 * MS
     state_file.write(state, 'compensator', {
         'model': {k: v for k, v in sorted(values.items()) if k in MODEL_KEYS},
@@ -131,3 +132,10 @@ def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
     assert (diag['rejected'], diag['rejected.stamp_backwards']) == ('2', '2'), diag
     log = (tmp_path / 'compensator.log').read_text()
     assert 'references not after it are refused' in log, log
+
+
+def test_the_recorder_imports_nothing_numerical():
+    code = 'import sys, preisach_ff.ros.recorder_node; assert "numba" not in sys.modules'
+    proc = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr

@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from preisach_ff.app import plots
-from preisach_ff.experiment import contract, schema, simulation
+from preisach_ff.experiment import contract, params_file, simulation
 from preisach_ff.io import run_reader
 import pytest
 import yaml
@@ -130,7 +130,7 @@ def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
                                        ('reference', 'commands', 'state', 'output'))
     count = 1001                                    # 1 s at 1 kHz, both ends
     assert len(refs) == len(commands) == len(states) == len(outputs) == count
-    run = simulation.simulate(schema.load_file(config))     # what simulate recorded
+    run = simulation.simulate(params_file.load_file(config))     # what simulate recorded
     for k in range(count):
         ns = k * 1_000_000
         (lr, pr, ref), (lc, pc, cmd), (ls, ps, state), (lo, po, out_msg) = (
@@ -178,7 +178,7 @@ def test_open_loop_run_applies_mode_and_mesh_and_refuses_the_compensator_options
     assert set(messages) == {'/commands', '/output'}
     info = json.loads(metadata['preisach_ff']['info'])
     assert (info['mesh'], info['mode']) == (20, 'discrete')
-    params = schema.load_file(config)
+    params = params_file.load_file(config)
     names, t, u, y = simulation.open_loop(simulation.apply_overrides(
         params, mode='discrete', mesh=20))
     _, _, _, y_file = simulation.open_loop(params)

@@ -12,7 +12,7 @@ import os
 import sys
 
 from .. import __version__
-from ..experiment import schema
+from ..experiment import params_file, schema
 from ..experiment.contract import TOPICS
 from .report import FIGURES, PER_CHANNEL_FIGURES, print_summary, write_results
 
@@ -36,13 +36,13 @@ def _simulate(args):
         os.path.basename(args.config[-1]))[0])
     config = args.config[0]
     if len(args.config) > 1:   # applied in order into one file, the run's parameters
-        doc = schema.merge_files(args.config)
+        doc = params_file.merge_files(args.config)
         os.makedirs(out_dir, exist_ok=True)
         config = os.path.join(out_dir, 'parameters.yaml')
         with open(config, 'w') as f:
             f.write('# ' + ' + '.join(args.config) + ', as preisach-ff simulate applied them\n')
-            schema.dump_file(doc, f)
-    params = schema.load_file(config)
+            params_file.dump_file(doc, f)
+    params = params_file.load_file(config)
     open_loop = params['reference_generator']['publish_as'] == 'command'
     given = [name for name in _COMPENSATOR_OPTIONS if getattr(args, name) is not None]
     if open_loop and given:

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core import identification
 from ..core.identification import IdentificationError
-from ..experiment import schema
+from ..experiment import params_file
 from ..experiment.contract import TOPICS
 from ..io import pairs
 
@@ -239,7 +239,7 @@ def _run(args, out):
         f.write(f'# preisach-ff identify {os.path.abspath(args.recording)}\n'
                 '# The densities are on the identification mesh (mesh: M); a model with '
                 'another mesh\n# resamples them, each region keeping its weight.\n')
-        schema.dump_file(_sections(results), f)
+        params_file.dump_file(_sections(results), f)
     if len(found) > 1:
         with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
             json.dump({'channels': metrics}, f, indent=2)

@@ -12,7 +12,7 @@ node runs -- nothing runs on built-in defaults.
 import os
 from dataclasses import dataclass
 
-from ..experiment import build, schema
+from ..experiment import build, params_file, schema
 from ..experiment.contract import DIAGNOSTICS, TOPICS
 
 __all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
@@ -46,7 +46,7 @@ def check_config(path):
     Return the validated parameters of a launch's ``config:=`` file.
 
     The file must exist and parse; the schema must accept every section
-    (:func:`~preisach_ff.experiment.schema.load_file`), and the builders every
+    (:func:`~preisach_ff.experiment.params_file.load_file`), and the builders every
     value only they can judge (a density file, the explicit method's stability
     ``K h A+ < 2``, a CSV reference); the channels of the three nodes must agree.
 
@@ -63,7 +63,7 @@ def check_config(path):
         raise LaunchError(f'{where}: no such file' if not os.path.exists(path)
                           else f'{where}: not a file')
     try:
-        params = schema.load_file(path)
+        params = params_file.load_file(path)
         build.build_bank(params['compensator'])
         build.build_plants(params['plant_simulator'])
         build.build_signal(params['reference_generator'])
@@ -136,7 +136,7 @@ def check_closed_loop(config, record='true', output='.'):
     ``config`` defaults to the packaged ``config/demo.yaml`` when empty; the
     output is checked (and its directory created) only when ``record`` is true.
     """
-    config = os.path.abspath(config) if config else schema.packaged_config('demo.yaml')
+    config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
     params = check_config(config)
     record = check_flag('record', record)
     return Checked(config, params, record, check_output(output) if record else '')
@@ -156,7 +156,7 @@ def bench_parameters(checked):
     import tempfile
     with tempfile.NamedTemporaryFile('w', prefix='closed_loop_bench_', suffix='.yaml',
                                      delete=False) as f:
-        schema.dump_file({'recorder': {'ros__parameters': {
+        params_file.dump_file({'recorder': {'ros__parameters': {
             'output': checked.output, 'experiment': checked.config}}}, f)
     return [checked.config, f.name]
 
@@ -194,7 +194,7 @@ def identify_plan(config, plant='true', output='.'):
         import tempfile
         with tempfile.NamedTemporaryFile('w', prefix=f'identify_{node}_', suffix='.yaml',
                                          delete=False) as f:
-            schema.dump_file({node: {'ros__parameters': found}}, f)
+            params_file.dump_file({node: {'ros__parameters': found}}, f)
         return [path, f.name]
     return ([('plant_simulator', files('plant_simulator'))] if with_plant else []) + [
         ('recorder', [recorder]), (GENERATOR, files(GENERATOR))]

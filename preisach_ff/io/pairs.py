@@ -22,7 +22,7 @@ import sys
 import numpy as np
 
 from ..core.identification import IdentificationError
-from ..experiment import contract, schema
+from ..experiment import contract, params_file, schema
 from .reader import open_recording, read_messages, RecordingError
 
 __all__ = ['read_pairs', 'drop_nonfinite', 'MAX_NONFINITE', 'COMMAND_TYPES']
@@ -98,8 +98,10 @@ def _shift(t_u, u, t_y, y, delay):
 def _recorded_channels(metadata):
     """Return the channels of the run's parameters file in the metadata record, or None."""
     text = metadata.get(contract.METADATA_NAME, {}).get('config_yaml')
+    if not text:
+        return None
     try:
-        return list(schema.load_text(text)['reference_generator']['channels']) if text else None
+        return list(params_file.load_text(text)['reference_generator']['channels'])
     except schema.ConfigError:
         return None
 

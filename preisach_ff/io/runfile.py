@@ -13,7 +13,7 @@ offline runs alike.  Nothing here imports ``rclpy`` or builds a model.
 import json
 import os
 
-from ..experiment import contract, schema
+from ..experiment import contract, params_file
 from ..experiment.run import run_info
 from .cdr import encode_commands, JointStateCodec
 from .mcap_writer import McapRecorder
@@ -30,7 +30,7 @@ def experiment_metadata(config_path, info=None):
     with open(config_path) as f:
         text = f.read()
     if info is None:
-        info = run_info(schema.load_file(config_path))
+        info = run_info(params_file.load_file(config_path))
     return {'config_path': os.path.abspath(config_path), 'config_yaml': text,
             'info': json.dumps(info)}
 
