@@ -24,8 +24,9 @@ def _progress(iterable, total):
     return tqdm(iterable, total=total, unit='sample', mininterval=0.5, disable=None)
 
 
-#: Overrides of the compensator only: an open-loop run (publish_as: command) has none.
-_COMPENSATOR_OPTIONS = ('method', 'gain', 'max_step', 'figures')
+#: Options of a closed-loop run only: an open-loop run (publish_as: command) has no
+#: compensator and draws no figures.
+_CLOSED_LOOP_OPTIONS = ('method', 'gain', 'max_step', 'figures')
 
 
 def _simulate(args):
@@ -44,7 +45,7 @@ def _simulate(args):
             params_file.dump_file(doc, f)
     params = params_file.load_file(config)
     open_loop = params['reference_generator']['publish_as'] == 'command'
-    given = [name for name in _COMPENSATOR_OPTIONS if getattr(args, name) is not None]
+    given = [name for name in _CLOSED_LOOP_OPTIONS if getattr(args, name) is not None]
     if open_loop and given:
         print(f'preisach-ff simulate: {", ".join("--" + n.replace("_", "-") for n in given)} '
               'cannot apply: publish_as: command drives the plant open loop (no compensator, '
