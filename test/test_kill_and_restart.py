@@ -99,9 +99,8 @@ def test_a_killed_recorder_leaves_every_message_of_before_its_last_flush(
         [T0_NS + k * MS for k in range(count)]
 
 
-@pytest.mark.ros
-def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
-        harness, ros_process, tmp_path):
+def restart_files(tmp_path, last):
+    """Write a parameters file and the state file a compensator leaves at ``last``."""
     with open(os.path.join(REPO_ROOT, 'config', 'demo.yaml')) as f:
         doc = yaml.safe_load(f)
     doc['/**']['ros__parameters']['mesh'] = 100
@@ -109,14 +108,19 @@ def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
     doc['compensator']['ros__parameters'].update(state_file=str(state), state_period=0.0)
     params = tmp_path / 'p.yaml'
     params.write_text(yaml.safe_dump(doc))
-    # The state file a compensator leaves after answering the reference stamped `last`.
     values = params_file.load_file(params)['compensator']
-    last = T0_NS + 500 * MS
     state_file.write(state, 'compensator', {
         'model': {k: v for k, v in sorted(values.items()) if k in MODEL_KEYS},
         'bank': build.build_bank(values).snapshot(), 'written_ns': time.time_ns(),
         'last_stamp_ns': last})
+    return params
 
+
+@pytest.mark.ros
+def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
+        harness, ros_process, tmp_path):
+    last = T0_NS + 500 * MS
+    params = restart_files(tmp_path, last)
     commands = harness.collect(Float64MultiArray, 'commands')
     harness.watch_diagnostics()
     ros_process(node_argv('compensator_node', params), name='compensator')
@@ -132,6 +136,16 @@ def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
     assert (diag['rejected'], diag['rejected.stamp_backwards']) == ('2', '2'), diag
     log = (tmp_path / 'compensator.log').read_text()
     assert 'references not after it are refused' in log, log
+
+
+@pytest.mark.ros
+def test_a_state_file_with_a_bad_last_stamp_is_refused(ros_process, tmp_path):
+    proc = ros_process(node_argv('compensator_node', restart_files(tmp_path, 'soon')),
+                       name='compensator')
+    assert proc.wait(timeout=60) == 2
+    errors = [line for line in (tmp_path / 'compensator.log').read_text().splitlines()
+              if 'last_stamp_ns' in line]
+    assert len(errors) == 1 and "'soon' is not integer nanoseconds" in errors[0], errors
 
 
 def test_the_recorder_imports_nothing_numerical():
