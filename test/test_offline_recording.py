@@ -22,6 +22,8 @@ import numpy as np
 from preisach_ff.app import plots
 from preisach_ff.experiment import contract, params_file, simulation
 from preisach_ff.io import run_reader
+from preisach_ff.io.cdr import JointStateCodec
+from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 import yaml
 
@@ -118,7 +120,7 @@ def multi_config(tmp_path, channels=3, duration=1.0, gains=None):
 
 
 def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
-    config = multi_config(tmp_path)
+    config = multi_config(tmp_path, gains=(6e3, 3e3, 8e2))     # three different channels
     out = tmp_path / 'run'
     proc = ros_free_cli('simulate', config, '--out', out, '--quiet', '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
@@ -131,6 +133,7 @@ def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
     count = 1001                                    # 1 s at 1 kHz, both ends
     assert len(refs) == len(commands) == len(states) == len(outputs) == count
     run = simulation.simulate(params_file.load_file(config))     # what simulate recorded
+    assert not np.array_equal(run.y[:, 0], run.y[:, 2])
     for k in range(count):
         ns = k * 1_000_000
         (lr, pr, ref), (lc, pc, cmd), (ls, ps, state), (lo, po, out_msg) = (
@@ -226,6 +229,32 @@ def test_figures_default_to_a_summary_for_many_channels(tmp_path):
     _, worst = plots.plot_summary(str(tmp_path / 'summary.png'), run,
                                   result['channels'])
     assert worst == ['c4', 'c2', 'c1']
+
+
+def test_messages_in_another_name_order_are_read_by_name(tmp_path):
+    """analyze reads a run's messages in place while the names repeat; others by name."""
+    out, config = tmp_path / 'run', multi_config(tmp_path, 3, 0.2, (6e3, 3e3, 8e2))
+    proc = ros_free_cli('simulate', config, '--out', out, '--quiet', '--figures', 'none')
+    assert proc.returncode == 0, proc.stderr
+    names = ['c0', 'c1', 'c2']
+    same, turned = JointStateCodec(names), JointStateCodec(names[::-1])
+    changed = tmp_path / 'turned.mcap'
+    with open(out / 'run.mcap', 'rb') as f, McapRecorder(changed) as recorder:
+        reader = make_reader(f)
+        for topic in reader.get_summary().channels.values():
+            recorder.add_channel(topic.topic, reader.get_summary().schemas[
+                topic.schema_id].name)
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            data = message.data
+            if channel.topic == '/output' and message.log_time // 1_000_000 in (5, 6, 50):
+                stamp_ns, y = same.decode(data)
+                data = turned.encode(stamp_ns, y[::-1])       # c2, c1, c0
+            recorder.write(channel.topic, data, message.log_time, message.publish_time)
+    want = simulation.simulate(params_file.load_file(config))   # what simulate recorded
+    got = run_reader.replay(changed).run
+    assert want.channels == got.channels == names
+    for name in ('r', 'u', 'y_model', 'y'):
+        assert np.array_equal(getattr(got, name), getattr(want, name))
 
 
 @pytest.mark.parametrize('stamps, outputs, expected', [

@@ -4,7 +4,8 @@ Read recordings as ROS users make them: an ``.mcap`` file or a rosbag2 bag direc
 A bag directory (what ``ros2 bag record -s mcap`` writes) holds ``metadata.yaml``
 and one or more split ``.mcap`` files; they are read in the order
 ``metadata.yaml`` lists them (``relative_file_paths``), or by name when it lists
-none.  Only the topics asked for are decoded (with ``mcap_ros2``); every other
+none.  Only the topics asked for are decoded (with ``mcap_ros2``, or a decoder
+the caller gives, see :func:`read_messages`); every other
 topic, service events included, is skipped and reported in
 :attr:`Recording.skipped`.  A file without its summary (a recorder killed or
 stopped mid-run) is read up to its last complete message and listed in
@@ -155,13 +156,16 @@ def open_recording(path):
     return recording
 
 
-def read_messages(path, topics):
+def read_messages(path, topics, decoders=None):
     """
     Decode the messages of ``topics`` from a file or bag directory.
 
     Returns ``(recording, messages)``: the :class:`Recording` summary and
     ``{topic: [(log_time_ns, message), ...]}`` in log-time order per file, files
-    in order.  Raises :class:`RecordingError` listing the topics present when one
+    in order.  ``decoders`` maps a topic to ``decode(data, general)``, which
+    returns the message of the CDR bytes ``data`` in a form of its own (e.g.
+    read in place) or calls ``general(data)``, the ``mcap_ros2`` decoder of the
+    channel.  Raises :class:`RecordingError` listing the topics present when one
     of ``topics`` is not recorded.
     """
     from mcap.reader import make_reader
@@ -174,18 +178,19 @@ def read_messages(path, topics):
                              f'it has {recording.describe()}')
     recording.skipped = sorted(set(recording.topics) - set(topics))
     messages = {t: [] for t in topics}
+    decode = _Decoders(DecoderFactory(), decoders or {})
     damaged = {path for path, _ in recording.truncated}
     for file in recording.files:
         if file in damaged:
-            _decode_stream(file, topics, messages, DecoderFactory())
+            _decode_stream(file, topics, messages, decode)
             continue
         try:
             with open(file, 'rb') as f:
-                reader = make_reader(f, validate_crcs=True,
-                                     decoder_factories=[DecoderFactory()])
-                for _, channel, message, decoded in reader.iter_decoded_messages(
-                        topics=topics, log_time_order=True):
-                    messages[channel.topic].append((message.log_time, decoded))
+                reader = make_reader(f, validate_crcs=True)
+                for schema, channel, message in reader.iter_messages(topics=topics,
+                                                                     log_time_order=True):
+                    messages[channel.topic].append(
+                        (message.log_time, decode(channel, schema, message.data)))
         except OSError as err:
             raise RecordingError(f'cannot read recording {file}: {err}') from None
         except Exception as err:   # noqa: B902  (the mcap readers raise several types)
@@ -193,18 +198,30 @@ def read_messages(path, topics):
     return recording, messages
 
 
-def _decode_stream(path, topics, messages, factory):
+class _Decoders:
+    """Decode a message of a channel: the topic's own decoder, else ``mcap_ros2``'s."""
+
+    def __init__(self, factory, own):
+        self._factory, self._own, self._general = factory, own, {}
+
+    def __call__(self, channel, schema, data):
+        general = self._general.get(channel.id)
+        if general is None:
+            general = self._general[channel.id] = self._factory.decoder_for(
+                channel.message_encoding, schema)
+        own = self._own.get(channel.topic)
+        return general(data) if own is None else own(data, general)
+
+
+def _decode_stream(path, topics, messages, decode):
     """Decode the complete messages of ``topics`` in a damaged file into ``messages``."""
     schemas, channels, _, records = _stream(path)
-    decoders = {}
     found = []
     for record in records:
         channel = channels[record.channel_id]
         if channel.topic not in messages:
             continue
-        if channel.id not in decoders:
-            decoders[channel.id] = factory.decoder_for(channel.message_encoding,
-                                                       schemas.get(channel.schema_id))
-        found.append((record.log_time, channel.topic, decoders[channel.id](record.data)))
+        found.append((record.log_time, channel.topic,
+                      decode(channel, schemas.get(channel.schema_id), record.data)))
     for log_time, topic, decoded in sorted(found, key=lambda item: item[0]):
         messages[topic].append((log_time, decoded))

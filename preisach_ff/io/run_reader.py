@@ -4,7 +4,9 @@ Replay analysis of a recorded compensation run (ROS-free).
 Reads what the ``recorder`` node, ``preisach-ff simulate`` or ``ros2 bag record
 -s mcap`` wrote -- an ``.mcap`` file or a bag directory of split files -- and
 decodes only the reference, compensator state and plant output topics (every
-other topic is skipped and listed).  The three streams are paired by stamp
+other topic is skipped and listed), each message read in place while its names
+are those of the message before (:class:`~preisach_ff.io.cdr.JointStateCodec`,
+the common case), any other with ``mcap_ros2``.  The three streams are paired by stamp
 (:func:`~preisach_ff.experiment.contract.pair`): the state and the output of a
 sample carry its reference's stamp; outputs stamped otherwise (a plant that
 stamps the receive time) fall back to order.  What is missing is counted, not
@@ -21,6 +23,7 @@ from ..core.metrics import chirp_frequency
 from ..experiment import schema
 from ..experiment.contract import INFO_KEYS, METADATA_NAME, TOPICS, pair, stamp_ns
 from ..experiment.run import Run
+from .cdr import JointStateCodec
 from .reader import open_recording, read_messages, RecordingError
 
 __all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load']
@@ -96,9 +99,32 @@ def resolve_topics(recording_topics, topics=None):
             else _match(recording_topics, role) for role in ROLES}
 
 
-def _samples(messages):
-    return [(stamp_ns(m.header.stamp), list(m.name), list(m.position))
-            for _, m in sorted(messages, key=lambda item: item[0])]
+class _Samples:
+    """
+    Decode one topic's JointState bytes to ``(stamp_ns, names, positions)``.
+
+    In place (:class:`~preisach_ff.io.cdr.JointStateCodec`) while the names are
+    those of the message before, which a run's messages are; any other message
+    the general way (``mcap_ros2``), whose names the next ones are then read
+    against.
+    """
+
+    def __init__(self):
+        self._codec = None
+
+    def __call__(self, data, general):
+        fast = self._codec.decode(data) if self._codec is not None else None
+        if fast is not None:
+            return fast[0], self._codec.names, fast[1].tolist()
+        msg = general(data)
+        names = list(msg.name)
+        if self._codec is None or names != self._codec.names:
+            self._codec = JointStateCodec(names)
+        return stamp_ns(msg.header.stamp), names, list(msg.position)
+
+
+def _in_order(messages):
+    return [sample for _, sample in sorted(messages, key=lambda item: item[0])]
 
 
 def replay(path, topics=None, chirp=None, reference_timeout=None):
@@ -131,13 +157,14 @@ def replay(path, topics=None, chirp=None, reference_timeout=None):
 
     """
     names = resolve_topics(open_recording(path).topics, topics)
-    recording, messages = read_messages(path, list(dict.fromkeys(names.values())))
+    topics = list(dict.fromkeys(names.values()))
+    recording, messages = read_messages(path, topics, {topic: _Samples() for topic in topics})
     read = recording.describe()
     empty = [name for name in names.values() if not messages[name]]
     if empty:
         raise RecordingError(f'{path}: recording has no messages on {", ".join(empty)}; '
                              f'it has {read}')
-    refs, states, outputs = (_samples(messages[names[role]]) for role in ROLES)
+    refs, states, outputs = (_in_order(messages[names[role]]) for role in ROLES)
     if reference_timeout is None:
         reference_timeout = schema.defaults('compensator')['reference_timeout']
     channels = refs[0][1]
