@@ -232,7 +232,7 @@ def test_figures_default_to_a_summary_for_many_channels(tmp_path):
 
 
 def test_messages_in_another_name_order_are_read_by_name(tmp_path):
-    """analyze reads a run's messages in place while the names repeat; others by name."""
+    """The reader reads a run's messages in place while the names repeat; others by name."""
     out, config = tmp_path / 'run', multi_config(tmp_path, 3, 0.2, (6e3, 3e3, 8e2))
     proc = ros_free_cli('simulate', config, '--out', out, '--quiet', '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
