@@ -111,18 +111,28 @@ def test_paper_chirp_errors_within_section_iv_bounds(density):
 
 @pytest.mark.parametrize('method', ['explicit', 'implicit', 'inverse'])
 def test_anti_windup(method):
+    """
+    A reference beyond reach holds the command at its limit; tracking resumes at once.
+
+    The hold is long enough that an integrator winding up behind the limit would
+    need far more than the 5 samples allowed to unwind: it would have gathered
+    ``K sum(r - y*) dt`` beyond the limit and can lose at most ``K |r - y*| dt <=
+    K (1.5 + 1) dt`` per sample (``y*`` stays in ``y_range``, ``|r| <= 1.5``).
+    """
+    gain, dt = 6000.0, 1e-3
     model = PreisachModel(uniform(100), mode='continuous', y_range=(-1.0, 1.0))
-    comp = Compensator(model, 6000.0, method=method, max_step=1e-5, limits=(-0.8, 0.8))
-    reach = PreisachModel(uniform(100), mode='continuous').step(0.8)
-    t = np.arange(0.0, 1.5, 1e-3)
+    comp = Compensator(model, gain, method=method, max_step=1e-5, limits=(-0.8, 0.8))
+    t = np.arange(0.0, 1.5, dt)
     r = np.where((t > 0.3) & (t < 0.8), 1.5, 0.3 * np.sin(2 * math.pi * t))
     u, y = drive(comp, t, r)
     held = (t > 0.4) & (t < 0.8)
     assert np.all(u[held] == 0.8)                         # saturated, not wound up
     assert np.max(u) <= 0.8
+    assert np.all(np.diff(y[held]) == 0.0)                # the model sits at H[0.8]
+    windup = gain * np.sum((r - y)[held]) * dt
+    assert windup / (gain * 2.5 * dt) > 50                # a wound-up integrator's unwinding
     back = int(np.argmax(t >= 0.8))
     assert np.all(np.abs(r - y)[back + 5:] < 5e-3)        # tracking within 5 samples
-    assert reach < 1.0
 
 
 def test_inverse_baseline_is_exact_on_reachable_references():

@@ -24,6 +24,7 @@ from rclpy.serialization import serialize_message
 HELPERS = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'helpers')
 sys.path.insert(0, HELPERS)
 
+from helpers.ros_harness import Harness  # noqa: E402
 import publish_burst  # noqa: E402
 from test_recording import assert_same  # noqa: E402
 
@@ -84,6 +85,18 @@ def test_records_everything_until_sigint(ros_env, ros_process, tmp_path):
     recorder = ros_process(recorder_argv(output, 'chunk_size:=8192'), name='recorder')
     assert run_burst(ros_env, tmp_path, count, diagnostics) == 0, \
         (tmp_path / 'publisher.log').read_text()
+    # The recorder's own report, once it has taken every message: exact counts.
+    harness = Harness(ros_env['ROS_DOMAIN_ID'])
+    try:
+        harness.watch_diagnostics()
+        report = harness.fresh_diagnostics('/recorder', timeout=TIMEOUT, check=lambda d: min(
+            int(d.get(f'recorded./{t}', 0)) for t in ('reference', 'commands')) >= count)
+    finally:
+        harness.close()
+    assert report is not None, log_text(tmp_path, 'recorder')
+    assert (report['recorded./reference'], report['recorded./commands'],
+            report['lost./reference'], report['lost./commands']) == \
+        (str(count), str(count), '0', '0'), report
     assert processes.stop(recorder, timeout=TIMEOUT) == 0
     log = log_text(tmp_path, 'recorder')
     assert f'recording to {output}' in log
@@ -119,9 +132,11 @@ def test_records_everything_until_sigint(ros_env, ros_process, tmp_path):
                 assert message.publish_time == publish_burst.stamp_ns(i)
     assert dict(seen) == {t: expected_count(t, count, diagnostics) for t in TYPES}
     assert counts['/diagnostics'] == diagnostics + len(own)
-    # The recorder's diagnostics count what it recorded; the burst's stamps lose none.
-    assert own and own[-1]['lost./reference'] == '0'
-    assert int(own[-1]['recorded./reference']) <= count
+    # Each of the recorder's reports in the file counts what it had recorded by then:
+    # never less than the report before it, never more than was sent.
+    recorded = [int(d.get('recorded./reference', 0)) for d in own]
+    assert recorded == sorted(recorded) and recorded[-1] <= count, recorded
+    assert all(d.get('lost./reference', '0') == '0' for d in own), own
     log = log_text(tmp_path, 'recorder')
     assert f'/reference: {count}' in log and 'lost./reference 0' in log, log
 
