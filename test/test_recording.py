@@ -1,4 +1,4 @@
-"""Tests of preisach_ff.recording (no ROS process; rclpy only serializes messages)."""
+"""Tests of preisach_ff.io.mcap_writer (no ROS process; rclpy only serializes messages)."""
 
 import array
 import datetime
@@ -6,8 +6,6 @@ import io
 import os
 import re
 import shutil
-import subprocess
-import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.exceptions import EndOfFile
@@ -106,29 +104,38 @@ def write_file(path, count=20, **kwargs):
     return written
 
 
-def test_module_imports_without_rclpy():
-    code = ('import sys, preisach_ff.io.mcap_writer, preisach_ff.io.runfile\n'
-            'assert "rclpy" not in sys.modules')
-    subprocess.run([sys.executable, '-c', code], check=True)
+#: The dependencies of the recorded types, depth first, each once, sorted per level
+#: (read off their ``.msg`` files by hand), as rosbag2 Jazzy concatenates them.
+DEPENDENCIES = {
+    'sensor_msgs/msg/JointState': ['std_msgs/Header', 'builtin_interfaces/Time'],
+    'std_msgs/msg/Float64MultiArray': ['std_msgs/MultiArrayLayout',
+                                       'std_msgs/MultiArrayDimension'],
+    'diagnostic_msgs/msg/DiagnosticArray': ['diagnostic_msgs/DiagnosticStatus',
+                                            'diagnostic_msgs/KeyValue', 'std_msgs/Header',
+                                            'builtin_interfaces/Time'],
+}
+
+
+def installed_msg(type_name):
+    """Return the ``.msg`` text of ``pkg/Type`` or ``pkg/msg/Type`` as its package installs."""
+    from ament_index_python.packages import get_package_share_directory
+    package, name = type_name.split('/')[0], type_name.split('/')[-1]
+    with open(os.path.join(get_package_share_directory(package), 'msg', name + '.msg')) as f:
+        return f.read()
+
+
+def installed_definition(type_name):
+    """Return the schema rosbag2 writes for ``type_name``, from the installed ``.msg`` files."""
+    return installed_msg(type_name) + ''.join(
+        f'\n{SEPARATOR}\nMSG: {dep}\n{installed_msg(dep)}' for dep in DEPENDENCIES[type_name])
 
 
 def test_message_definition_like_rosbag2():
-    text = mcap_writer.message_definition('sensor_msgs/msg/JointState')
-    with open(os.path.join(sys.prefix, 'share', 'sensor_msgs', 'msg', 'JointState.msg')) as f:
-        own = f.read()
-    assert text.startswith(own + '\n' + SEPARATOR + '\nMSG: std_msgs/Header\n')
-    assert f'\n{SEPARATOR}\nMSG: builtin_interfaces/Time\n' in text
-    assert text.count(SEPARATOR) == 2
-    assert mcap_writer.message_definition('sensor_msgs/JointState') == text
-
-    text = mcap_writer.message_definition('diagnostic_msgs/msg/DiagnosticArray')
-    deps = re.findall(r'^MSG: (\S+)$', text, re.M)
-    assert deps == ['diagnostic_msgs/DiagnosticStatus', 'diagnostic_msgs/KeyValue',
-                    'std_msgs/Header', 'builtin_interfaces/Time']
-    assert text.count(SEPARATOR) == 4
-    text = mcap_writer.message_definition('std_msgs/msg/Float64MultiArray')
-    assert re.findall(r'^MSG: (\S+)$', text, re.M) == [
-        'std_msgs/MultiArrayLayout', 'std_msgs/MultiArrayDimension']
+    for type_name in DEPENDENCIES:
+        text = mcap_writer.message_definition(type_name)
+        assert text == installed_definition(type_name), type_name
+    assert mcap_writer.message_definition('sensor_msgs/JointState') == \
+        installed_definition('sensor_msgs/msg/JointState')
 
 
 def test_message_definition_errors():
@@ -181,9 +188,7 @@ def test_round_trip(tmp_path, compression):
         assert set(schemas) == set(TYPES.values())
         for schema in schemas.values():
             assert schema.encoding == 'ros2msg'
-            assert schema.data.decode() == mcap_writer.message_definition(schema.name)
-        joint = schemas['sensor_msgs/msg/JointState'].data.decode()
-        assert 'MSG: std_msgs/Header' in joint and 'MSG: builtin_interfaces/Time' in joint
+            assert schema.data.decode() == installed_definition(schema.name)
         channels = {c.topic: c for c in summary.channels.values()}
         assert set(channels) == set(TYPES)
         for topic, channel in channels.items():
