@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+from helpers import independent
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
@@ -58,11 +59,19 @@ def test_analyze_reproduces_simulate_metrics(simulated, tmp_path):
                 'band_edges_hz', 'channel'):
         assert got[key] == want[key], key
     assert got['reference_rate_hz'] == pytest.approx(1000.0)
+    # The errors, computed here from the decoded messages (helpers/independent.py):
+    # config/demo.yaml's chirp runs from 0.1 to 3 Hz in 3 s.
+    expected = independent.run_metrics(simulated / 'run.mcap', chirp=(0.1, 3.0, 3.0))
+    assert got['samples'] == expected['samples'] == 3001
     for key in ('max_abs_error', 'rms_error', 'model_max_abs_error'):
-        assert got[key] == pytest.approx(want[key], rel=1e-12)
+        assert got[key] == pytest.approx(expected[key], rel=1e-12, abs=0), key
+        assert want[key] == pytest.approx(expected[key], rel=1e-12, abs=0), key
     for key in ('band_max_abs_error', 'model_band_max_abs_error'):
-        assert np.allclose([v or 0 for v in got[key]], [v or 0 for v in want[key]],
-                           rtol=1e-9)
+        for metrics_json in (got, want):
+            assert [v is None for v in metrics_json[key]] == \
+                [v is None for v in expected[key]], key
+            assert np.allclose([v or 0 for v in metrics_json[key]],
+                               [v or 0 for v in expected[key]], rtol=1e-12, atol=0), key
     assert got['config'].endswith('demo.yaml')
     for name in ('loops.png', 'time_series.png', 'error_vs_frequency.png'):
         assert (tmp_path / name).exists()
@@ -72,7 +81,7 @@ def test_chirp_frequency_is_recovered_from_the_reference():
     t = np.arange(0, 10001) / 1000.0
     chirp = build.build_signal(schema.validate('reference_generator', {}))
     freq = metrics.chirp_frequency(t, chirp(t))
-    assert np.max(np.abs(freq - chirp.frequency(t))) < 1e-3
+    assert np.max(np.abs(freq - (0.1 + 0.99 * t))) < 1e-3     # the default: 0.1 to 10 Hz in 10 s
     assert metrics.chirp_frequency(t, np.sin(2 * np.pi * t)) is None
 
 
@@ -126,6 +135,7 @@ def test_unreadable_recording(tmp_path):
 
 
 def test_recording_round_trips_the_run(simulated):
+    """Plumbing: the arrays of the run that simulate wrote come back bit for bit."""
     params = schema.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
     run = simulation.simulate(simulation.apply_overrides(params, mesh=100))
     back = run_reader.load(simulated / 'run.mcap')
@@ -206,11 +216,8 @@ def test_bag_directory_of_split_files_analyzes_like_the_single_file(simulated, t
     (bag / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': {
         'version': 9, 'storage_identifier': 'mcap',
         'relative_file_paths': [os.path.basename(first), os.path.basename(second)]}}))
-    with open(first, 'rb') as f:     # the service event channel cannot be decoded at all
-        with pytest.raises(Exception):
-            list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
-                topics=[SERVICE_EVENT]))
-
+    # (the service event's schema, a .srv text, does not parse as ros2msg: the
+    # readers below must count that channel without decoding it)
     recording, messages = reader.read_messages(bag, ['/reference'])
     assert recording.files == [first, second]
     times = [t for t, _ in messages['/reference']]

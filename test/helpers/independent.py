@@ -1,0 +1,73 @@
+"""
+Expected values computed without the code under test.
+
+A run recording is decoded with ``mcap_ros2`` (not :mod:`preisach_ff.io`), samples
+are paired by their header stamps, and the metrics are computed as ``metrics.json``
+defines them: ``|r - y|`` after the first 10 ms, its maximum and rms, and for a
+linear chirp ``f(t) = f0 + (f1 - f0) t / T`` the maximum per band of the
+instantaneous frequency (bands ``[lo, hi)``, the last one closed).
+"""
+
+import numpy as np
+
+BAND_EDGES_HZ = [0.1, 0.2, 0.5, 1, 2, 5, 10]
+SETTLE_S = 0.01
+
+
+def decode_run(path, channel='actuator'):
+    """
+    Return ``{topic: {stamp_ns: value}}`` of one channel of a run recording.
+
+    ``/reference`` and ``/output`` give the channel's position, ``/compensator/state``
+    the tuple (command, model output).
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = {'/reference': {}, '/output': {}, '/compensator/state': {}}
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel_record, _, msg in reader.iter_decoded_messages(topics=list(out)):
+            topic = channel_record.topic
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            names = list(msg.name)
+            if topic == '/compensator/state':
+                out[topic][stamp] = (msg.position[names.index(f'{channel}/command')],
+                                     msg.position[names.index(f'{channel}/model_output')])
+            else:
+                out[topic][stamp] = msg.position[names.index(channel)]
+    return out
+
+
+def _band_max(err, freq):
+    bands = []
+    for k, (lo, hi) in enumerate(zip(BAND_EDGES_HZ[:-1], BAND_EDGES_HZ[1:])):
+        sel = (freq >= lo) & ((freq <= hi) if k == len(BAND_EDGES_HZ) - 2 else (freq < hi))
+        bands.append(float(np.max(err[sel])) if sel.any() else None)
+    return bands
+
+
+def run_metrics(path, chirp=None, channel='actuator'):
+    """
+    Return the metrics of a recorded run, from its messages.
+
+    ``chirp`` is ``(f0, f1, duration)`` of a linear chirp starting at the first
+    reference stamp: adds ``band_max_abs_error`` and ``model_band_max_abs_error``.
+    """
+    run = decode_run(path, channel)
+    stamps = sorted(set(run['/reference']) & set(run['/output']) & set(run['/compensator/state']))
+    t = (np.array(stamps) - min(run['/reference'])) * 1e-9
+    r = np.array([run['/reference'][s] for s in stamps])
+    y = np.array([run['/output'][s] for s in stamps])
+    y_model = np.array([run['/compensator/state'][s][1] for s in stamps])
+    keep = t - t[0] >= SETTLE_S - 1e-9
+    err, model_err = np.abs(r - y)[keep], np.abs(r - y_model)[keep]
+    out = {'samples': len(stamps), 'max_abs_error': float(err.max()),
+           'rms_error': float(np.sqrt(np.mean(err ** 2))),
+           'model_max_abs_error': float(model_err.max()),
+           'model_rms_error': float(np.sqrt(np.mean(model_err ** 2)))}
+    if chirp is not None:
+        f0, f1, duration = chirp
+        freq = (f0 + (f1 - f0) * t / duration)[keep]
+        out['band_max_abs_error'] = _band_max(err, freq)
+        out['model_band_max_abs_error'] = _band_max(model_err, freq)
+    return out
