@@ -5,8 +5,11 @@ import os
 import subprocess
 import sys
 
-from preisach_ff.experiment import schema, simulation
+from helpers import independent
+import numpy as np
+from preisach_ff.core.density import uniform
 import pytest
+from test_preisach import brute_force
 import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -53,15 +56,30 @@ def test_simulate_writes_metrics_and_figures(tmp_path):
     assert 'max|r-y|' in proc.stdout
 
 
-def test_simulate_matches_library_run(tmp_path):
+def test_simulate_metrics_are_those_of_its_recording(tmp_path):
+    """
+    metrics.json against values computed here from the decoded run.mcap.
+
+    The plant (an identical discrete model, lag and noise 0) is checked against the
+    brute-force relays of eq. (3) driven by the recorded commands; the errors are
+    recomputed from the recorded samples (helpers/independent.py).
+    """
     path = short_config(tmp_path)
     out = tmp_path / 'out'
     assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
-    run = simulation.simulate(schema.load_file(path))
-    want = run.metrics()
     got = json.loads((out / 'metrics.json').read_text())
-    assert got['max_abs_error'] == want['max_abs_error']
-    assert got['band_max_abs_error'] == want['band_max_abs_error']
+    run = independent.decode_run(out / 'run.mcap')
+    stamps = sorted(run['/reference'])
+    assert len(stamps) == got['samples'] == 2001
+    u = np.array([run['/compensator/state'][s][0] for s in stamps])
+    y = np.array([run['/output'][s] for s in stamps])
+    assert np.max(np.abs(y - brute_force(uniform(80), u))) <= 1e-12
+    want = independent.run_metrics(out / 'run.mcap', chirp=(0.1, 2.0, 2.0))
+    for key in ('max_abs_error', 'rms_error', 'model_max_abs_error'):
+        assert got[key] == pytest.approx(want[key], rel=1e-12, abs=0), key
+    assert got['band_max_abs_error'][5] is want['band_max_abs_error'][5] is None
+    assert got['band_max_abs_error'][:5] == pytest.approx(
+        want['band_max_abs_error'][:5], rel=1e-12, abs=0)
 
 
 def test_zigzag_has_no_band_entries(tmp_path):
