@@ -1,6 +1,5 @@
 """Tests of the pinned reference signals of section V."""
 
-import math
 
 import numpy as np
 from preisach_ff.core import signals
@@ -8,17 +7,27 @@ import pytest
 
 
 def test_chirp_is_the_standard_linear_chirp():
+    """
+    Fig. 8's chirp, measured: amplitude 0.9, starting at 0 rising, 0.1 to 10 Hz in 10 s.
+
+    Between two zero crossings the phase advances by half a cycle, so ``1 / (2 dt)``
+    is the mean frequency over the interval, which for a linear sweep is the
+    frequency at its midpoint: ``0.1 + 0.99 t``.
+    """
     chirp = signals.Chirp()
-    t = np.linspace(0.0, 10.0, 100001)
+    t = np.linspace(0.0, 10.0, 1000001)
     r = chirp(t)
+    assert r[0] == 0.0 and r[1] > 0.0
     assert np.max(np.abs(r)) == pytest.approx(0.9, abs=1e-6)
-    phase = 0.1 * t + 9.9 * t * t / 20.0
-    assert np.allclose(r, 0.9 * np.sin(2 * math.pi * phase))
+    k = np.flatnonzero(np.sign(r[1:-1]) != np.sign(r[2:])) + 1      # r[k], r[k + 1] differ
+    crossings = t[k] - r[k] * (t[k + 1] - t[k]) / (r[k + 1] - r[k])
+    assert len(crossings) == 100            # 50.5 cycles in 10 s: the 101st crossing is t = 10
+    mid = 0.5 * (crossings[1:] + crossings[:-1])
+    measured = 0.5 / np.diff(crossings)
+    assert np.max(np.abs(measured - (0.1 + 0.99 * mid))) < 1e-4
     assert chirp.frequency(0.0) == pytest.approx(0.1)
     assert chirp.frequency(10.0) == pytest.approx(10.0)
-    # the instantaneous frequency is the phase derivative
-    dphase = np.gradient(phase, t)
-    assert np.allclose(dphase[1:-1], chirp.frequency(t[1:-1]), atol=1e-6)
+    assert np.allclose(chirp.frequency(mid), 0.1 + 0.99 * mid, rtol=0, atol=1e-12)
 
 
 def test_zigzag_starts_at_zero_rising_with_growing_amplitude():
