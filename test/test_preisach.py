@@ -1,5 +1,6 @@
 """Tests of the Preisach operator against a brute-force simulation of every relay."""
 
+import collections
 import json
 import math
 
@@ -187,12 +188,49 @@ def test_snapshot_restore_round_trip_through_json(mode):
     assert np.array_equal(other.run(tail), want)
 
 
+def _clipped_area(a0, a1, b0, b1):
+    """Area of ``[a0, a1] x [b0, b1]`` with ``b <= a``: the integral of a piecewise line."""
+    if a1 <= a0 or b1 <= b0:
+        return 0.0
+    a = np.unique(np.clip([a0, a1, b0, b1], a0, a1))        # the kinks of the height
+    height = np.clip(a - b0, 0.0, b1 - b0)
+    return float(np.sum(0.5 * (height[1:] + height[:-1]) * np.diff(a)))
+
+
+def everett_by_area(weights, alpha, beta):
+    """
+    Everett function of the continuous model, cell by cell from areas (eq. (5)).
+
+    Each cell's weight is spread evenly over its part of ``a >= b``; the triangle
+    ``beta <= b <= a <= alpha`` takes the share of that part it covers.
+    """
+    n = weights.shape[0]
+    e = density.edges(n)
+    total = 0.0
+    for i in range(n):
+        for j in range(i + 1):
+            if weights[i, j] == 0.0:
+                continue
+            cell = _clipped_area(e[i], e[i + 1], e[j], e[j + 1])
+            part = _clipped_area(e[i], min(e[i + 1], alpha), max(e[j], beta), e[j + 1])
+            total += weights[i, j] * part / cell
+    return total
+
+
 def test_everett_function():
     model = PreisachModel(uniform(10), mode='continuous')
-    assert model.everett(1.0, -1.0) == pytest.approx(1.0)
+    assert model.everett(1.0, -1.0) == pytest.approx(1.0, abs=1e-12)
     assert model.everett(-0.5, 0.5) == 0.0
-    # uniform weights: the triangle's share of the half-plane (within the diagonal cells)
-    assert model.everett(1.0, 0.0) == pytest.approx(0.25, abs=0.1)
+    # uniform weights, 0 a cell edge: the 15 of the 55 cells above it (5 on the diagonal)
+    assert model.everett(1.0, 0.0) == pytest.approx(15 / 55, abs=1e-12)
+    rng = np.random.default_rng(12)
+    for weights in (gaussian(12, (0.2, -0.2), [[0.15, 0.05], [0.05, 0.15]]),
+                    density.validate(rng.random((7, 7)))):
+        model = PreisachModel(weights, mode='continuous')
+        for _ in range(40):
+            beta, alpha = np.sort(rng.uniform(-1.0, 1.0, 2))
+            assert model.everett(alpha, beta) == pytest.approx(
+                everett_by_area(model.weights, alpha, beta), abs=1e-12), (alpha, beta)
 
 
 @pytest.mark.parametrize('bad', [float('nan'), float('inf'), -float('inf')])
@@ -270,6 +308,7 @@ def test_branch_solver_roots(mode):
     """solve_normalized: x + c Y(x) = d (backward Euler) and Y(x) = r (inverse) on the branch."""
     rng = np.random.default_rng(9)
     model = PreisachModel(gaussian(60, (0.2, -0.2), [[0.15, 0.05], [0.05, 0.15]]), mode=mode)
+    checked = collections.Counter()
     for _ in range(300):
         model.step(rng.uniform(-1.1, 1.1))
         before = model.snapshot()
@@ -282,18 +321,32 @@ def test_branch_solver_roots(mode):
         model.restore(before)
         y_inv = model.step_normalized(x_inv)
         model.restore(before)
+        # At a bound of [-1, 1] the root lies beyond it: the left side there is still
+        # short of d (at +1) or past it (at -1); likewise the inverse's output.
+        if x in (-1.0, 1.0):
+            checked['bound'] += 1
+            assert (x + c * y <= d + 1e-12) if x == 1.0 else (x + c * y >= d - 1e-12)
+        if x_inv in (-1.0, 1.0):
+            checked['bound'] += 1
+            assert (y_inv <= target + 1e-12) if x_inv == 1.0 else (y_inv >= target - 1e-12)
         if mode == 'continuous':
             if -1.0 < x < 1.0:
+                checked['root'] += 1
                 assert abs(x + c * y - d) <= 1e-11 * (1 + abs(d))
             if -1.0 < x_inv < 1.0:
+                checked['inverse'] += 1
                 assert abs(y_inv - target) <= 1e-12
         else:   # a staircase: x + c Y - d changes sign at the root, along the motion
             x0, y0 = before['u'], before['y']
             rising = x0 + c * y0 < d
             near = x - 1e-9 if rising else x + 1e-9
             if (near > x0) if rising else (near < x0):
+                checked['before_root'] += 1
                 y_near = model.step_normalized(near)
                 model.restore(before)
                 assert (near + c * y_near < d) == rising
             if -1.0 < x < 1.0:
+                checked['root'] += 1
                 assert (x + c * y >= d) == rising or x + c * y == d
+    # every case was checked one way or the other, and each way often
+    assert len(checked) == 3 and min(checked.values()) >= 100, checked
