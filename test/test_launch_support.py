@@ -96,27 +96,204 @@ def test_node_exits_decide_the_launch_status():
         assert str(info.value) == reason
 
 
-class _Stub:
-    """Stands in for a launch action: keeps its arguments."""
+# ---------------------------------------------------------------------------- launch files
+# No wheel of launch/launch_ros exists here, so the launch files run against strict
+# stand-ins of the launch API they use.  Each declares the constructor parameters of the
+# ROS 2 Jazzy class it stands for (ros2/launch 3.4 and ros2/launch_ros 0.26, jazzy
+# branch) and Python refuses any other; the types the Jazzy constructors check are
+# checked too.  The signatures mirrored, with what ``**kwargs`` passes on to:
+#   launch.LaunchDescription(initial_entities=None, *, deprecated_reason=None)
+#   launch.Action(*, condition=None)
+#   launch.actions.DeclareLaunchArgument(name, *, default_value=None, description=None,
+#       choices=None, **kwargs -> Action)
+#   launch.actions.OpaqueFunction(*, function, args=None, kwargs=None,
+#       **left_over_kwargs -> Action)
+#   launch.actions.EmitEvent(*, event, **kwargs -> Action)
+#   launch.actions.RegisterEventHandler(event_handler, **kwargs -> Action)
+#   launch.actions.ExecuteLocal(*, process_description, shell=False, sigterm_timeout=...,
+#       sigkill_timeout=..., emulate_tty=False, output='log', output_format=...,
+#       cached_output=False, log_cmd=False, on_exit=None, respawn=False,
+#       respawn_delay=None, respawn_max_retries=-1, **kwargs -> Action)
+#   launch.actions.ExecuteProcess(*, cmd, prefix=None, name=None, cwd=None, env=None,
+#       additional_env=None, **kwargs -> ExecuteLocal)
+#   launch.event_handler.BaseEventHandler(*, matcher, entities=None, handle_once=False)
+#   launch.event_handlers.OnProcessExit(*, target_action=None, on_exit,
+#       **kwargs -> BaseEventHandler)
+#   launch.events.Shutdown(*, reason='reason not given', due_to_sigint=False)
+#   launch.substitutions.LaunchConfiguration(variable_name, *, default=None)
+#   launch_ros.actions.Node(*, executable, package=None, name=None, namespace=None,
+#       exec_name=None, parameters=None, remappings=None, ros_arguments=None,
+#       arguments=None, **kwargs -> ExecuteProcess, with name=exec_name)
+OUTPUTS = ('screen', 'log', 'both', 'own_log', 'full')
 
-    def __init__(self, *args, **kwargs):
-        self.args, self.kwargs = args, kwargs
+
+def _require(condition, what):
+    if not condition:
+        raise TypeError(what)
 
 
-def _stub_launch(monkeypatch, arguments):
-    """Install stub ``launch``, ``launch_ros`` modules; configurations come from ``arguments``."""
-    class Configuration(_Stub):
-        def perform(self, context):
-            return arguments[self.args[0]]
+def _text(value):
+    """Whether ``value`` is a substitution type as these launch files use it."""
+    return isinstance(value, (str, LaunchConfiguration))
 
+
+class LaunchDescriptionEntity:
+    """``launch.LaunchDescriptionEntity``."""
+
+
+class Action(LaunchDescriptionEntity):
+    """``launch.Action``."""
+
+    def __init__(self, *, condition=None):
+        self.condition = condition
+
+
+class LaunchDescription(LaunchDescriptionEntity):
+    """``launch.LaunchDescription``."""
+
+    def __init__(self, initial_entities=None, *, deprecated_reason=None):
+        self.entities = list(initial_entities or [])
+        for entity in self.entities:
+            _require(isinstance(entity, LaunchDescriptionEntity), f'not an entity: {entity!r}')
+
+
+class LaunchConfiguration:
+    """``launch.substitutions.LaunchConfiguration``: the value from the context."""
+
+    def __init__(self, variable_name, *, default=None):
+        _require(isinstance(variable_name, str), 'variable_name')
+        self.variable_name, self.default = variable_name, default
+
+    def perform(self, context):
+        if self.variable_name in context.launch_configurations:
+            return context.launch_configurations[self.variable_name]
+        _require(self.default is not None, f"launch configuration '{self.variable_name}' "
+                 'does not exist')
+        return self.default
+
+
+class DeclareLaunchArgument(Action):
+    """``launch.actions.DeclareLaunchArgument``."""
+
+    def __init__(self, name, *, default_value=None, description=None, choices=None,
+                 **kwargs):
+        super().__init__(**kwargs)
+        _require(isinstance(name, str), 'name')
+        _require(default_value is None or _text(default_value), 'default_value')
+        _require(description is None or isinstance(description, str), 'description')
+        self.name, self.default_value = name, default_value
+
+
+class OpaqueFunction(Action):
+    """``launch.actions.OpaqueFunction``: ``function(context, *args, **kwargs)``."""
+
+    def __init__(self, *, function, args=None, kwargs=None, **left_over_kwargs):
+        super().__init__(**left_over_kwargs)
+        _require(callable(function), 'function')
+        self.function, self.args, self.kwargs = function, args or [], kwargs or {}
+
+    def execute(self, context):
+        return self.function(context, *self.args, **self.kwargs)
+
+
+class Event:
+    """``launch.Event``."""
+
+
+class Shutdown(Event):
+    """``launch.events.Shutdown``."""
+
+    def __init__(self, *, reason='reason not given', due_to_sigint=False):
+        _require(isinstance(reason, str), 'reason')
+        self.reason, self.due_to_sigint = reason, due_to_sigint
+
+
+class EmitEvent(Action):
+    """``launch.actions.EmitEvent``."""
+
+    def __init__(self, *, event, **kwargs):
+        super().__init__(**kwargs)
+        _require(isinstance(event, Event), 'event must be a launch.Event')
+        self.event = event
+
+
+class ExecuteLocal(Action):
+    """``launch.actions.ExecuteLocal``."""
+
+    def __init__(self, *, process_description, shell=False, sigterm_timeout=5,
+                 sigkill_timeout=5, emulate_tty=False, output='log', output_format='',
+                 cached_output=False, log_cmd=False, on_exit=None, respawn=False,
+                 respawn_delay=None, respawn_max_retries=-1, **kwargs):
+        super().__init__(**kwargs)
+        _require(isinstance(output, dict) or output in OUTPUTS, f'output {output!r}')
+        self.output = output
+
+
+class ExecuteProcess(ExecuteLocal):
+    """``launch.actions.ExecuteProcess``."""
+
+    def __init__(self, *, cmd, prefix=None, name=None, cwd=None, env=None,
+                 additional_env=None, **kwargs):
+        super().__init__(process_description=cmd, **kwargs)
+        _require(all(_text(part) for part in cmd), f'cmd {cmd!r}')
+        self.cmd, self.name = cmd, name
+
+
+class Node(ExecuteProcess):
+    """``launch_ros.actions.Node``."""
+
+    def __init__(self, *, executable, package=None, name=None, namespace=None,
+                 exec_name=None, parameters=None, remappings=None, ros_arguments=None,
+                 arguments=None, **kwargs):
+        _require(parameters is None or isinstance(parameters, list), 'parameters: list')
+        for p in parameters or []:
+            _require(isinstance(p, (str, os.PathLike, dict)), f'parameter {p!r}')
+        _require(arguments is None or not isinstance(arguments, str), 'arguments: list')
+        kwargs['name'] = exec_name
+        super().__init__(cmd=[executable, *(arguments or []), '--ros-args'], **kwargs)
+        self.package, self.executable, self.node_name = package, executable, name
+        self.parameters, self.arguments = parameters, arguments
+
+
+class BaseEventHandler:
+    """``launch.event_handler.BaseEventHandler``."""
+
+    def __init__(self, *, matcher, entities=None, handle_once=False):
+        _require(callable(matcher), 'matcher')
+
+
+class OnProcessExit(BaseEventHandler):
+    """``launch.event_handlers.OnProcessExit``."""
+
+    def __init__(self, *, target_action=None, on_exit, **kwargs):
+        _require(target_action is None or callable(target_action)
+                 or isinstance(target_action, ExecuteProcess), 'target_action')
+        _require(callable(on_exit) or isinstance(on_exit, LaunchDescriptionEntity), 'on_exit')
+        super().__init__(matcher=lambda event: True, **kwargs)
+        self.target_action, self.on_exit = target_action, on_exit
+
+
+class RegisterEventHandler(Action):
+    """``launch.actions.RegisterEventHandler``."""
+
+    def __init__(self, event_handler, **kwargs):
+        super().__init__(**kwargs)
+        _require(isinstance(event_handler, BaseEventHandler), 'event_handler')
+        self.event_handler = event_handler
+
+
+def _stub_launch(monkeypatch):
+    """Install the stand-ins as the ``launch`` and ``launch_ros`` modules."""
     modules = {
-        'launch': {'LaunchDescription': _Stub},
-        'launch.actions': {name: _Stub for name in (
-            'DeclareLaunchArgument', 'EmitEvent', 'OpaqueFunction', 'RegisterEventHandler')},
-        'launch.event_handlers': {'OnProcessExit': _Stub},
-        'launch.events': {'Shutdown': _Stub},
-        'launch.substitutions': {'LaunchConfiguration': Configuration},
-        'launch_ros': {}, 'launch_ros.actions': {'Node': _Stub},
+        'launch': {'LaunchDescription': LaunchDescription, 'Action': Action,
+                   'Event': Event, 'LaunchDescriptionEntity': LaunchDescriptionEntity},
+        'launch.actions': {c.__name__: c for c in (
+            DeclareLaunchArgument, EmitEvent, ExecuteLocal, ExecuteProcess, OpaqueFunction,
+            RegisterEventHandler)},
+        'launch.event_handlers': {'OnProcessExit': OnProcessExit},
+        'launch.events': {'Shutdown': Shutdown},
+        'launch.substitutions': {'LaunchConfiguration': LaunchConfiguration},
+        'launch_ros': {}, 'launch_ros.actions': {'Node': Node},
     }
     for name, attrs in modules.items():
         module = types.ModuleType(name)
@@ -125,8 +302,8 @@ def _stub_launch(monkeypatch, arguments):
 
 
 def _launch_setup(monkeypatch, launch_file, arguments):
-    """Return the launch file's OpaqueFunction body, executed with stub ``launch`` modules."""
-    _stub_launch(monkeypatch, arguments)
+    """Return the launch file's OpaqueFunction, executed as ``ros2 launch`` would."""
+    _stub_launch(monkeypatch)
     share = types.ModuleType('ament_index_python.packages')
     share.get_package_share_directory = lambda package: REPO   # the source tree's config/
     monkeypatch.setitem(sys.modules, 'ament_index_python.packages', share)
@@ -135,8 +312,36 @@ def _launch_setup(monkeypatch, launch_file, arguments):
     with open(path) as f:
         exec(compile(f.read(), path, 'exec'), namespace)
     description = namespace['generate_launch_description']()
-    opaque, = [a for a in description.args[0] if 'function' in a.kwargs]
-    return lambda: opaque.kwargs['function'](None)
+    assert isinstance(description, LaunchDescription)
+    declared = {a.name: a.default_value for a in description.entities
+                if isinstance(a, DeclareLaunchArgument)}
+    opaque, = [a for a in description.entities if isinstance(a, OpaqueFunction)]
+    # ros2 launch: the declared defaults, then the command line's name:=value
+    context = types.SimpleNamespace(launch_configurations={**declared, **arguments})
+    assert set(arguments) <= set(declared), (arguments, declared)
+    return lambda: opaque.execute(context)
+
+
+def test_the_stand_ins_refuse_what_jazzy_refuses():
+    """A wrong use of the launch API fails here as it would with Jazzy."""
+    with pytest.raises(TypeError, match='node_name'):         # removed after Humble
+        Node(package='p', executable='x', node_name='n')
+    with pytest.raises(TypeError, match='parameters'):
+        Node(package='p', executable='x', parameters='params.yaml')
+    with pytest.raises(TypeError, match='output'):
+        Node(package='p', executable='x', output='screne')
+    with pytest.raises(TypeError, match='event'):
+        EmitEvent(event='shutdown')
+    with pytest.raises(TypeError):
+        Shutdown('reference complete')                       # keyword only
+    with pytest.raises(TypeError, match='on_exit'):
+        OnProcessExit(target_action=Node(package='p', executable='x'))
+    with pytest.raises(TypeError, match='event_handler'):
+        RegisterEventHandler(lambda event, context: None)
+    with pytest.raises(TypeError, match='default'):
+        DeclareLaunchArgument('a', default='1')
+    with pytest.raises(TypeError, match="'b' does not exist"):
+        LaunchConfiguration('b').perform(types.SimpleNamespace(launch_configurations={}))
 
 
 @pytest.mark.parametrize('launch_file, arguments, names, config', [
@@ -152,12 +357,14 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
     with pytest.raises(LaunchError, match='no such file'):
         setup()
     arguments.update(config=config, output=str(tmp_path / 'rec'))
+    setup = _launch_setup(monkeypatch, launch_file, arguments)
     entities = setup()
-    nodes = [e for e in entities if 'executable' in e.kwargs]
-    assert [n.kwargs['executable'] for n in nodes] == names
-    assert nodes[0].kwargs['parameters'][0] == config
+    nodes = [e for e in entities if isinstance(e, Node)]
+    assert [n.executable for n in nodes] == names
+    assert all(n.package == 'preisach_ff' and n.output == 'screen' for n in nodes)
+    assert nodes[0].parameters[0] == config
     recording = 'recorder' if 'recorder' in names else 'test_bench'   # or the bench's
-    parameters = nodes[names.index(recording)].kwargs['parameters']
+    parameters = nodes[names.index(recording)].parameters
     if isinstance(parameters[0], dict):
         recorder = parameters[0]
     else:
@@ -165,12 +372,12 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
             recorder = yaml.safe_load(f)['recorder']['ros__parameters']
     assert recorder['output'] == str(tmp_path / 'rec') and recorder['experiment'] == config
     assert (tmp_path / 'rec').is_dir()
-    handlers = [e for e in entities if e not in nodes]
-    exits = [h.args[0].kwargs for h in handlers]
-    assert [e['target_action'] for e in exits] == nodes
+    handlers = [e.event_handler for e in entities if isinstance(e, RegisterEventHandler)]
+    assert len(handlers) + len(nodes) == len(entities)
+    assert [h.target_action for h in handlers] == nodes
     # the recorder dying makes the launch fail; the generator's exit 0 shuts it down
     running = types.SimpleNamespace(is_shutdown=False)
     with pytest.raises(LaunchError, match=f'{recording} exited with status 1'):
-        exits[names.index(recording)]['on_exit'](types.SimpleNamespace(returncode=1), running)
-    shutdown, = exits[-1]['on_exit'](types.SimpleNamespace(returncode=0), running)
-    assert shutdown.kwargs['event'].kwargs == {'reason': 'reference complete'}
+        handlers[names.index(recording)].on_exit(types.SimpleNamespace(returncode=1), running)
+    shutdown, = handlers[-1].on_exit(types.SimpleNamespace(returncode=0), running)
+    assert isinstance(shutdown, EmitEvent) and shutdown.event.reason == 'reference complete'
