@@ -1,5 +1,6 @@
 """Tests of per-channel models, shared density tables, bank state and the compiled kernels."""
 
+import ctypes
 import json
 import os
 import shutil
@@ -220,50 +221,93 @@ def test_continuous_memory_is_capped_and_stays_continuous():
     assert steps.all()
 
 
-def _read_only_runner(package_root):
-    """Argv prefix that runs a command with ``package_root`` read-only (or None)."""
+def _tree(root):
+    """Return ``{path: (size, mtime_ns)}`` of everything under ``root``."""
+    out = {}
+    for path, dirs, files in os.walk(root):
+        for name in dirs + files:
+            st = os.lstat(os.path.join(path, name))
+            out[os.path.join(path, name)] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _drop_dac_override():
+    """
+    Take CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH out of the bounding set (a preexec_fn).
+
+    Root keeps its uid but, after the exec, not the capabilities that let it
+    write where the permissions say no (PR_CAPBSET_DROP = 24, capabilities 1 and 2).
+    """
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (1, 2):
+        if libc.prctl(24, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), f'prctl(PR_CAPBSET_DROP, {cap}) failed')
+
+
+def _read_only_runners(site):
+    """
+    Return ``{how: (argv prefix, preexec_fn)}``: the ways to run with ``site`` read-only here.
+
+    The files' permissions say read-only; root ignores them, so as root: a child
+    without the DAC override capabilities (always possible: dropping needs only
+    CAP_SETPCAP) and, where the kernel allows a mount namespace (``unshare -m``), a
+    read-only bind mount as well.
+    """
+    for path, dirs, files in os.walk(site):
+        for name in dirs + files:
+            os.chmod(os.path.join(path, name), 0o555 if name in dirs else 0o444)
+    os.chmod(site, 0o555)
     if os.getuid() != 0:
-        for root, dirs, files in os.walk(package_root):
-            for name in dirs + files:
-                os.chmod(os.path.join(root, name), 0o555 if name in dirs else 0o444)
-        os.chmod(package_root, 0o555)
-        return []
+        return {'permissions': ([], None)}
+    runners = {'root without DAC override': ([], _drop_dac_override)}
     unshare = shutil.which('unshare')
-    if unshare is None:
-        return None
-    probe = subprocess.run([unshare, '-m', 'sh', '-c', f'mount --bind -o ro {package_root} '
-                            f'{package_root} && ! touch {package_root}/probe'],
-                           capture_output=True)
-    if probe.returncode != 0:
-        return None
-    return [unshare, '-m', 'sh', '-c', f'mount --bind -o ro {package_root} {package_root} '
-            '&& exec "$0" "$@"']
+    mount = f'mount --bind -o ro {site} {site}'
+    if unshare and subprocess.run([unshare, '-m', 'sh', '-c', f'{mount} && ! touch {site}/p'],
+                                  capture_output=True).returncode == 0:
+        runners['read-only bind mount'] = ([unshare, '-m', 'sh', '-c',
+                                            f'{mount} && exec "$0" "$@"'], None)
+    return runners
 
 
 def test_read_only_install_compiles_into_ros_home(tmp_path):
-    """A read-only package directory (colcon install space): the cache goes to ROS_HOME."""
+    """
+    A read-only package directory (colcon install space): the cache goes to ROS_HOME.
+
+    Run every way this machine can make the package read-only (as root, CI's case,
+    at least one always works); the package's tree is the same afterwards.
+    """
     site = tmp_path / 'site'
     shutil.copytree(os.path.join(REPO, 'preisach_ff'), site / 'preisach_ff',
                     ignore=shutil.ignore_patterns('__pycache__'))
-    runner = _read_only_runner(site)
-    if runner is None:
-        pytest.skip('cannot make a directory read-only here (root without mount namespaces)')
-    script = ('from preisach_ff.core import kernels\n'
+    runners = _read_only_runners(site)
+    before = _tree(site)
+    script = ('import os\n'
+              'from preisach_ff.core import kernels\n'
               'from preisach_ff.core.preisach import PreisachModel, uniform\n'
+              'assert not os.access(os.path.dirname(kernels.__file__), os.W_OK)\n'
               'print(kernels.CACHE_DIR)\n'
               'print(PreisachModel(uniform(10)).run([0.5, -0.2]).tolist())\n')
-    env = dict(os.environ, PYTHONPATH=str(site), ROS_HOME=str(tmp_path / 'ros_home'))
-    env.pop('NUMBA_CACHE_DIR', None)
-    for _ in range(2):       # compile, then load from the cache
-        proc = subprocess.run(runner + [sys.executable, '-c', script], env=env, cwd=tmp_path,
-                              capture_output=True, text=True, timeout=300)
-        assert proc.returncode == 0, proc.stderr
-        cache_dir, outputs = proc.stdout.splitlines()[-2:]
-        assert cache_dir == str(tmp_path / 'ros_home' / 'numba_cache')
-        want = PreisachModel(uniform(10)).run([0.5, -0.2]).tolist()
-        assert json.loads(outputs) == want
-    cached = [f for _, _, files in os.walk(cache_dir) for f in files if f.endswith('.nbi')]
-    assert cached, 'no kernel was cached'
+    want = brute_force(uniform(10), [0.5, -0.2]).tolist()
+    try:
+        for how, (argv, preexec) in runners.items():
+            ros_home = tmp_path / how.replace(' ', '_')
+            env = dict(os.environ, PYTHONPATH=str(site), ROS_HOME=str(ros_home))
+            env.pop('NUMBA_CACHE_DIR', None)
+            for _ in range(2):       # compile, then load from the cache
+                proc = subprocess.run(argv + [sys.executable, '-c', script], env=env,
+                                      cwd=tmp_path, capture_output=True, text=True,
+                                      timeout=300, preexec_fn=preexec)
+                assert proc.returncode == 0, (how, proc.stderr)
+                cache_dir, outputs = proc.stdout.splitlines()[-2:]
+                assert cache_dir == str(ros_home / 'numba_cache'), how
+                assert json.loads(outputs) == pytest.approx(want, abs=1e-12), how
+            cached = [f for _, _, files in os.walk(cache_dir) for f in files
+                      if f.endswith('.nbi')]
+            assert cached, f'no kernel was cached ({how})'
+        assert _tree(site) == before      # nothing was written into the package
+    finally:
+        for path, dirs, _ in os.walk(site):   # let pytest remove it
+            os.chmod(path, 0o755)
 
 
 @pytest.mark.ros
