@@ -312,7 +312,12 @@ def test_read_only_install_compiles_into_ros_home(tmp_path):
 
 @pytest.mark.ros
 def test_node_per_channel_parameters_and_live_change(harness, ros_process, tmp_path):  # noqa: F811
-    """Per-channel models from the file; ``x.gain`` is a parameter, set live, checked."""
+    """
+    Per-channel models from the file; ``x.gain`` is a parameter, set live, checked.
+
+    A plumbing test: the node's commands are those of the core bank built from the
+    same file (whose numbers the core tests check), bit for bit.
+    """
     params = write_params(tmp_path / 'p.yaml', shared={'channels': ['x', 'z']},
                           compensator={'x': {'gain': 8000.0}, 'z': {'density': 'uniform'}})
     with open(params) as f:
@@ -326,8 +331,11 @@ def test_node_per_channel_parameters_and_live_change(harness, ros_process, tmp_p
     r = [(0.3 * k, -0.2 * k) for k in range(6)]
     msgs = [reference(['x', 'z'], rk, T0_NS + k * NS // 1000) for k, rk in enumerate(r)]
     send(harness, pub, msgs, commands, len(msgs))
-    want = [bank.update(k * 1e-3, {'x': rk[0], 'z': rk[1]}) for k, rk in enumerate(r)]
-    assert np.max(np.abs(np.array([list(c.data) for c in commands]) - want)) <= 1e-12
+
+    def t(k):                  # the node's time: (stamp_ns - first stamp_ns) * 1e-9
+        return (k * NS // 1000) * 1e-9
+    want = [bank.update(t(k), {'x': rk[0], 'z': rk[1]}) for k, rk in enumerate(r)]
+    assert np.array_equal([list(c.data) for c in commands], want)
 
     (bad,) = set_params(harness, ('x.gain', -1.0))
     assert not bad.successful and 'x.gain' in bad.reason
@@ -336,5 +344,5 @@ def test_node_per_channel_parameters_and_live_change(harness, ros_process, tmp_p
     bank.channels['x'].configure(gain=2000.0)
     more = [reference(['x', 'z'], (0.5, 0.4), T0_NS + (6 + k) * NS // 1000) for k in range(3)]
     send(harness, pub, more, commands, len(msgs) + len(more))
-    want = [bank.update((6 + k) * 1e-3, {'x': 0.5, 'z': 0.4}) for k in range(3)]
-    assert np.max(np.abs(np.array([list(c.data) for c in commands[-3:]]) - want)) <= 1e-12
+    want = [bank.update(t(6 + k), {'x': 0.5, 'z': 0.4}) for k in range(3)]
+    assert np.array_equal([list(c.data) for c in commands[-3:]], want)
