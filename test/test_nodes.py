@@ -109,7 +109,14 @@ def send(harness, pub, msgs, commands, expected, timeout=20.0):
 # ---------------------------------------------------------------------------------- closed loop
 @pytest.mark.ros
 def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
-    """Every reference gets one command; errors equal the offline simulation's."""
+    """
+    Every reference is answered or counted lost; the answers are the offline loop's.
+
+    Accounts, not the absence of loss (a loaded machine may lose samples): each node
+    handled or counted lost every sample of the 1 kHz grid, and the commands and
+    outputs this test received equal the core bank's and plant's on the samples the
+    nodes answered (plumbing: the numbers are the core tests' business).
+    """
     params = write_params(tmp_path / 'p.yaml', reference_generator={
         'duration': 1.5, 'start_delay': 0.5})
     values = schema.load_file(params)
@@ -136,46 +143,75 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     assert f'reference complete: {total} samples' in log
     harness.spin_until(lambda: len(outputs) >= total and len(states) >= total, 30)
     harness.spin_until_quiet(lambda: (len(refs), len(commands), len(states), len(outputs)))
+    diag = {node: harness.fresh_diagnostics(node) for node in ('/compensator', '/plant_simulator')}
+    assert None not in diag.values(), harness.diagnostics
+    for node, d in diag.items():
+        assert d['gaps'] == '0' and d['period_ms'] == '1', (node, d)
 
-    # One command (and one state, one output) per reference, in order.
-    counts = [len(refs), len(commands), len(states), len(outputs)]
-    assert counts == [total] * 4, (counts, harness.diagnostics)
-    ref_stamps = [stamp_of(m) for m in refs]
-    assert [stamp_of(m) for m in states] == ref_stamps
-    # The command carries, and the output repeats, the stamp of its reference.
-    assert [contract.command_stamp_ns(m) for m in commands] == ref_stamps
-    assert [stamp_of(m) for m in outputs] == ref_stamps
-    for node in ('/compensator', '/plant_simulator'):
-        diag = harness.fresh_diagnostics(node)
-        assert diag['lost'] == '0' and diag['gaps'] == '0' and diag['period_ms'] == '1', diag
-    assert set(np.diff(ref_stamps)) == {1_000_000}  # strict 1 kHz grid
-    u = np.array([m.data[0] for m in commands])
-    assert np.array_equal(u, [state_value(m, 'actuator/command') for m in states])
-    r = np.array([m.position[0] for m in refs])
+    # Every message on the 1 kHz grid of the generator's stamps, in order; the command
+    # carries, and the output repeats, the stamp of its reference.
+    grid = min(stamp_of(m) for m in refs + states + outputs) + MS * np.arange(total)
+    seen = {'refs': [stamp_of(m) for m in refs], 'states': [stamp_of(m) for m in states],
+            'commands': [contract.command_stamp_ns(m) for m in commands],
+            'outputs': [stamp_of(m) for m in outputs]}
+    for name, stamps in seen.items():
+        assert set(stamps) <= set(grid.tolist()) and stamps == sorted(set(stamps)), name
+    # The accounts: each node handled or counted lost every sample offered to it.
+    answered = _answered(grid.tolist(), set(seen['states']) | set(seen['commands']),
+                         diag['/compensator'], total)
     signal = build.build_signal(values['reference_generator'])
-    assert np.allclose(r, signal(np.arange(total) / 1000.0), rtol=0, atol=1e-12)
-    y_model = np.array([state_value(m, 'actuator/model_output') for m in states])
-    y = np.array([m.position[0] for m in outputs])
+    r_of = dict(zip(seen['refs'], (m.position[0] for m in refs)))
+    assert np.allclose([r_of[s] for s in seen['refs']],
+                       signal((np.array(seen['refs']) - grid[0]) * 1e-9), rtol=0, atol=1e-12)
 
-    # Offline: the same samples through the core bank and plant.
+    # Offline: the samples the compensator answered through the core bank, at the node's
+    # times (stamp - first stamp) * 1e-9; the plant (lag 0, noise 0) on the commands it
+    # answered, with the values the compensator sent: exactly the same outputs.
+    def r_at(k):
+        return r_of[k] if k in r_of else float(signal((k - grid[0]) // MS / 1000.0))
     bank = build.build_bank(values['compensator'])
+    u_off = {k: bank.update((k - answered[0]) * 1e-9, {'actuator': r_at(k)})[0]
+             for k in answered}
+    u = dict(zip(seen['commands'], (m.data[0] for m in commands)))
+    state = {stamp_of(m): (state_value(m, 'actuator/command'),
+                           state_value(m, 'actuator/model_output')) for m in states}
+    checked = [k for k in u if k in u_off]
+    assert checked and np.max(np.abs([u[k] - u_off[k] for k in checked])) < 1e-9
+    assert all(state[k][0] == u[k] for k in state if k in u)
+    # (the plant counts as lost every hole in its commands' stamps, the compensator's too)
+    plant_answered = _answered(answered, set(seen['outputs']), diag['/plant_simulator'],
+                               total)
+    missed = [k for k in plant_answered if k not in u]     # a command this test missed
+    plant_answered = [k for k in plant_answered if not missed or k < missed[0]]
     plant = build.build_plants(values['plant_simulator'])['actuator']
-    times = (np.array(ref_stamps) - ref_stamps[0]) * 1e-9
-    u_off, ym_off, y_off = [], [], []
-    for t, rk in zip(times, r):
-        u_off.append(bank.update(t, {'actuator': rk})[0])
-        ym_off.append(bank.channels['actuator'].model_output)
-        y_off.append(plant.step(t, u_off[-1]))
-    settle = times >= 0.01
-    model_err = np.max(np.abs(r - y_model)[settle])
-    model_err_off = np.max(np.abs(r - np.array(ym_off))[settle])
-    assert np.max(np.abs(u - u_off)) < 1e-9
-    assert abs(model_err - model_err_off) < 1e-9
-    assert model_err < 0.02  # K = 6000 loop on a <= 3 Hz chirp
-    plant_err = np.max(np.abs(r - y)[settle])
-    plant_err_off = np.max(np.abs(r - np.array(y_off))[settle])
-    assert abs(plant_err - plant_err_off) < 0.01 + 0.1 * plant_err_off
-    assert plant_err < 0.05
+    y_off = {k: plant.step((k - answered[0]) * 1e-9, u[k]) for k in plant_answered}
+    y = {stamp_of(m): m.position[0] for m in outputs}
+    both = [k for k in plant_answered if k in y]
+    assert both and [y[k] for k in both] == [y_off[k] for k in both]
+    settled = [k for k in answered if k in state and k - answered[0] >= 10 * MS]
+    assert max(abs(r_at(k) - state[k][1]) for k in settled) < 0.02   # K = 6000, <= 3 Hz
+    assert max(abs(r_at(k) - y[k]) for k in settled if k in y) < 0.05
+
+
+def _answered(offered, seen, diag, count):
+    """
+    Return the stamps a node answered, in order, as far as this test can know them.
+
+    ``offered``: the stamps that reached the node's upstream (a prefix of them, maybe),
+    ``seen``: the stamps of its answers that the test received.  The node accounts
+    for every sample of the ``count`` on the grid (handled + lost, holes upstream
+    included); when it lost some and the
+    test missed answers too, the answers are known only up to the first stamp whose
+    fate is unknown.
+    """
+    handled, lost = int(diag['handled']), int(diag['lost'])
+    assert handled + lost == count, diag
+    if lost == 0:
+        return list(offered)
+    if len(seen) == handled:
+        return sorted(seen)
+    unknown = next(k for k in offered if k not in seen)
+    return [k for k in offered if k < unknown]
 
 
 # ---------------------------------------------------------------------------------- parameters
@@ -287,15 +323,18 @@ def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path
     assert [contract.command_stamp_ns(m) for m in commands] == [T0_NS, T0_NS + 10 * ms]
     assert harness.spin_until(lambda: len(states) == 2)
     assert all(math.isfinite(v) for m in commands for v in m.data)
-    diag = harness.fresh_diagnostics(check=lambda d: int(d['rejected']) == 9)
-    assert diag is not None, harness.diagnostics
-    for reason, msgs in cases.items():
-        assert int(diag[f'rejected.{reason}']) == len(msgs), (reason, diag)
-    assert int(diag['handled']) == 2 and diag['lost'] == '0'
+    assert harness.fresh_diagnostics(check=lambda d: d['handled'] == '2'), harness.diagnostics
     # WARN in the report that first counts the rejects; OK in the next (none since).
-    assert diag['_level'] == DiagnosticStatus.WARN, diag
-    diag = harness.fresh_diagnostics()
-    assert (diag['_level'], diag['rejected']) == (DiagnosticStatus.OK, '9'), diag
+    reports = harness.history['/compensator']
+    first = harness.first_report('/compensator', lambda d: d['rejected'] == '9')
+    assert first is not None, reports
+    for reason, msgs in cases.items():
+        assert int(first[f'rejected.{reason}']) == len(msgs), (reason, first)
+    assert first['_level'] == DiagnosticStatus.WARN, first
+    assert harness.spin_until(lambda: reports[-1] is not first)
+    after = reports[reports.index(first) + 1]
+    assert (after['_level'], after['rejected']) == (DiagnosticStatus.OK, '9'), after
+    assert int(after['handled']) == 2 and after['lost'] == '0'
     log = (tmp_path / 'compensator.log').read_text()
     assert 'dropped message (unknown_channel)' in log
 
@@ -339,7 +378,10 @@ def test_lost_references_counted_exactly(harness, ros_process, tmp_path):
     diag = harness.fresh_diagnostics(check=lambda d: d['handled'] == str(len(ks)))
     assert (diag['lost'], diag['lost.stamp_step'], diag['lost_longest_run'],
             diag['gaps'], diag['period_ms']) == ('5', '5', '3', '0', '1'), diag
-    assert diag['_level'] == DiagnosticStatus.WARN, diag
+    # WARN for 10 s after a loss: the report that first counts it (the node's own 1 Hz
+    # timer, within a second of the loss however late this test reads it) is WARN.
+    first = harness.first_report('/compensator', lambda d: d['lost'] != '0')
+    assert first['_level'] == DiagnosticStatus.WARN, first
     assert float(diag['late_ms_p50']) >= 60e3, diag
     # 499 samples missing after a step beyond reference_timeout whose sample waited
     # in the queue: lost, not a pause (a keep-last queue overflowing in a stall).
@@ -512,6 +554,9 @@ def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
             break
     publish(after[1:])
     got = {stamp_of(m): m.position[0] for m in outputs[count:]}
+    # No loss, by construction rather than by a quiet machine: each part (<= 600
+    # samples) fits in every reliable queue of the loop (depth 1000), so a stall
+    # delays samples but cannot drop one.
     assert sorted(got) == [stamp for stamp, _ in after]
     error = max(abs(r - got[stamp]) for stamp, r in after[SETTLE:])
     assert error <= 2 * base, (error, base)

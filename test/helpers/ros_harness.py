@@ -50,6 +50,7 @@ class Harness:
         self.executor.add_node(self.node)
         self.subscriptions = {}
         self.diagnostics = {}
+        self.history = {}
         self.received = {}
 
     def close(self):
@@ -92,7 +93,11 @@ class Harness:
         return got
 
     def watch_diagnostics(self):
-        """Keep the latest ``/diagnostics`` values per node (``hardware_id``) as dicts."""
+        """
+        Keep the ``/diagnostics`` values per node (``hardware_id``) as dicts.
+
+        ``diagnostics[node]`` is the latest, ``history[node]`` every one in order.
+        """
         from diagnostic_msgs.msg import DiagnosticArray
 
         def on_msg(msg):
@@ -100,8 +105,16 @@ class Harness:
                 values = {kv.key: kv.value for kv in status.values}
                 values['_level'] = status.level
                 self.diagnostics[status.hardware_id] = values
+                self.history.setdefault(status.hardware_id, []).append(values)
         self.subscriptions['/diagnostics'] = self.node.create_subscription(
             DiagnosticArray, '/diagnostics', on_msg, reliable(100))
+
+    def first_report(self, node, check, timeout=10.0):
+        """Wait for, and return, the first report of ``node`` that satisfies ``check``."""
+        def found():
+            return next((d for d in self.history.get(node, []) if check(d)), None)
+        self.spin_until(lambda: found() is not None, timeout)
+        return found()
 
     def fresh_diagnostics(self, node='/compensator', timeout=10.0, check=None):
         """Wait for the next diagnostics of ``node`` (satisfying ``check``); return them."""
