@@ -393,7 +393,7 @@ def test_signal_too_long_for_duration_is_refused():
 
 
 @pytest.mark.ros
-def test_ros_identification_run_is_identified(ros_process, tmp_path):
+def test_ros_identification_run_is_identified(ros_env, ros_process, tmp_path):
     """reference_generator publish_as:=command -> plant_simulator -> recorder -> identify."""
     config = tmp_path / 'id.yaml'
     doc = yaml.safe_load(open(CONFIG))      # density: identify_plant.npy, beside the file
@@ -406,6 +406,9 @@ def test_ros_identification_run_is_identified(ros_process, tmp_path):
     assert len(plan[0][1]) == 2           # the density beside the file, made absolute
     shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
     plan[0][1][1] = str(tmp_path / 'plant_override.yaml')
+    from helpers.ros_harness import Harness
+    harness = Harness(ros_env['ROS_DOMAIN_ID'])
+    harness.watch_diagnostics()
     procs = {}
     for name, parameters in plan:
         argv = [sys.executable, '-m', f'preisach_ff.ros.{name}_node', '--ros-args']
@@ -418,10 +421,26 @@ def test_ros_identification_run_is_identified(ros_process, tmp_path):
                 argv += ['--params-file', p]
         procs[name] = ros_process(argv, name=name)
     # The generator starts once plant and recorder are matched (min_subscribers: 2).
-    assert procs['reference_generator'].wait(timeout=120) == 0
-    time.sleep(2.0)     # the last outputs reach the recorder (no assertion on time)
+    samples = 1501                       # 3 s at 500 Hz
+    try:
+        assert harness.spin_until(lambda: procs['reference_generator'].poll() is not None,
+                                  120) and procs['reference_generator'].returncode == 0
+        # Stop the recorder once its own report has every sample of both topics
+        # recorded or counted lost (its queues hold 2 s of the run: a loss would
+        # take a stall that long).
+
+        def reached(d):
+            return all(int(d.get(f'recorded./{t}', 0)) + int(d.get(f'lost./{t}', 0))
+                       >= samples for t in ('commands', 'output'))
+        report = harness.first_report('/recorder', reached, timeout=60)
+    finally:
+        harness.close()
+    assert report is not None, (tmp_path / 'recorder.log').read_text()
+    assert (report['recorded./commands'], report['recorded./output'],
+            report['lost./commands'], report['lost./output']) == \
+        (str(samples), str(samples), '0', '0'), report
     from preisach_ff.app import processes
-    processes.stop(procs['recorder'])
+    assert processes.stop(procs['recorder']) == 0
     # The same run offline: the plant answers the same commands in the same order.
     offline = tmp_path / 'offline'
     assert cli.main(['simulate', str(config), '--out', str(offline), '--quiet']) == 0
@@ -431,7 +450,7 @@ def test_ros_identification_run_is_identified(ros_process, tmp_path):
         assert cli.main(['identify', str(rec), '--out', str(out), '--mesh', '12',
                          '--no-figures']) == 0
         m = json.load(open(out / 'metrics.json'))
-        assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == 1501
+        assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == samples
         fits.append(np.load(out / 'density.npy'))
     assert np.max(np.abs(fits[0] - fits[1])) < 1e-12
 
