@@ -21,20 +21,40 @@ class _Log:
         self.lines.append(('warning', text))
 
 
+def _wait_for(predicate, timeout=30.0):
+    """Poll ``predicate`` until it holds (True) or ``timeout`` s pass (False)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def test_a_stall_is_logged_counted_and_its_end_seen():
     watch, log = runtime.Liveness(), _Log()
     watch.start(log, threading.Event())
+    beats = [time.monotonic()]
     for _ in range(4):                       # a live executor: beats, no stall
         time.sleep(0.2)
         watch.beat()
-    assert watch.stalls == 0 and log.lines == []
-    time.sleep(runtime.STALL_S + 0.6)        # the executor thread is held
-    assert watch.stalls == 1 and log.lines[0][0] == 'error'
-    assert 'executor stalled' in log.lines[0][1]
+        beats.append(time.monotonic())
+    # (a loaded machine may stretch this thread's own gaps between beats: a gap of
+    # more than STALL_S may be a stall, of more than twice that (the watch looks
+    # every STALL_S / 4) surely is one)
+    gaps = [b - a for a, b in zip(beats, beats[1:])]
+    late = watch.stalls
+    assert sum(g > 2 * runtime.STALL_S for g in gaps) <= late <= sum(
+        g > runtime.STALL_S for g in gaps) and len(log.lines) == late, (gaps, log.lines)
+    # The executor thread held for twice STALL_S (the watch looks every STALL_S / 4:
+    # four looks of headroom for a loaded machine), then running again.
+    time.sleep(2 * runtime.STALL_S)
     watch.beat()
-    time.sleep(0.5)
-    assert watch.stalls == 1 and watch.longest_s > runtime.STALL_S
-    assert log.lines[-1][0] == 'warning' and 'resumed' in log.lines[-1][1]
+    assert _wait_for(lambda: log.lines and 'resumed' in log.lines[-1][1]), log.lines
+    assert watch.stalls == late + 1, log.lines
+    assert log.lines[-2][0] == 'error' and 'executor stalled' in log.lines[-2][1]
+    assert log.lines[-1][0] == 'warning'
+    assert runtime.STALL_S < watch.longest_s
 
 
 STUCK = '''
