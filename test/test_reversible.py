@@ -1,5 +1,6 @@
 """Tests of the reversible part ``y = H[u] + R(u)`` in the operator, compensator and plant."""
 
+import collections
 import json
 import os
 import subprocess
@@ -90,6 +91,7 @@ def test_branch_solver_includes_r(mode):
     rng = np.random.default_rng(7)
     model = PreisachModel(gaussian(24, (0.2, -0.2), ((0.1, 0.03), (0.03, 0.1))), mode,
                           reversible=PIECES)
+    checked = collections.Counter()
     for _ in range(300):
         model.step(rng.uniform(-1.1, 1.1))
         before = model.snapshot()
@@ -102,17 +104,23 @@ def test_branch_solver_includes_r(mode):
             z = model.step_normalized(v)
             model.restore(before)
             return a * v + c * z
-        if not -1.0 < x < 1.0:
+        tol = 1e-12 * (1 + abs(d))
+        if not -1.0 < x < 1.0:            # the root lies beyond the bound
+            checked['bound'] += 1
+            assert (f(x) <= d + tol) if x == 1.0 else (f(x) >= d - tol)
             continue
+        checked['root'] += 1
         if mode == 'continuous':
             assert abs(f(x) - d) <= 1e-10 * (1 + abs(d))
         # F is non-decreasing along the branch: d lies between its values either side
-        tol = 1e-12 * (1 + abs(d))
         below, above = x - 1e-9, x + 1e-9
         if (below > x0) == (x > x0):      # between the present input and the root
+            checked['below'] += 1
             assert f(below) <= d + tol
         if (above > x0) == (x > x0):
+            checked['above'] += 1
             assert f(above) >= d - tol
+    assert len(checked) == 4 and min(checked.values()) >= 30, checked
 
 
 def test_implicit_and_inverse_solve_the_whole_output():
@@ -123,16 +131,17 @@ def test_implicit_and_inverse_solve_the_whole_output():
         comp = Compensator(PreisachModel(w, 'continuous', U_RANGE, Y_RANGE,
                                          reversible=PIECES), 6000.0, method=method,
                            initial_command=1.0)
-        worst = 0.0
+        worst, inside = 0.0, 0
         for k, (tk, rk) in enumerate(zip(t, r)):
             before = comp.command
             u = comp.update(tk, rk)
-            if k and 1e-9 < u < 2.0 - 1e-9:
+            if k and 1e-9 < u < 2.0 - 1e-9:     # off the command limits: the exact root
+                inside += 1
                 y = comp.model_output
                 residual = (u + 1e-3 * 6000.0 * (y - rk) - before if method == 'implicit'
                             else y - rk)
                 worst = max(worst, abs(residual))
-        assert worst < 1e-11
+        assert worst < 1e-11 and inside > 1000, (worst, inside)
         assert comp.model_output == comp.model.output
 
 
