@@ -93,7 +93,8 @@ def test_paper_chirp_errors_within_section_iv_bounds(density):
     # to about A = 1/4 away from reversals (where r' vanishes), hence the factor 4.
     # The discrete model adds its staircase: jumps of up to max_slope * cell width
     # in y*, and chattering of the loop across them.
-    bound = 4.0 * metrics.error_bound(np.array(edges[1:]), 6000.0, 0.9)
+    w = 2 * math.pi * np.array(edges[1:])
+    bound = 4.0 * 0.9 * w / np.hypot(w, 6000.0)           # |r| |jw / (jw + K)|
     model = PreisachModel(uniform(200) if density == 'uniform' else gaussian(200, **GAUSS))
     stair = model.max_slope() * 2.0 / 200
     result = {mode: run.metrics() for mode, run in runs.items()}
