@@ -170,14 +170,21 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     def r_at(k):
         return r_of[k] if k in r_of else float(signal((k - grid[0]) // MS / 1000.0))
     bank = build.build_bank(values['compensator'])
-    u_off = {k: bank.update((k - answered[0]) * 1e-9, {'actuator': r_at(k)})[0]
-             for k in answered}
+    off = {}
+    for k in answered:
+        off[k] = (bank.update((k - answered[0]) * 1e-9, {'actuator': r_at(k)})[0],
+                  bank.channels['actuator'].model_output)
     u = dict(zip(seen['commands'], (m.data[0] for m in commands)))
     state = {stamp_of(m): (state_value(m, 'actuator/command'),
                            state_value(m, 'actuator/model_output')) for m in states}
-    checked = [k for k in u if k in u_off]
-    assert checked and np.max(np.abs([u[k] - u_off[k] for k in checked])) < 1e-9
     assert all(state[k][0] == u[k] for k in state if k in u)
+    # bit for bit where this test has every reference the node had; else the closed
+    # form's last bits may differ from the generator's
+    tol = 0.0 if set(answered) <= set(r_of) else 1e-9
+    checked = [k for k in state if k in off]
+    assert checked and max(abs(state[k][0] - off[k][0]) + abs(state[k][1] - off[k][1])
+                           for k in checked) <= tol
+    assert all(abs(u[k] - off[k][0]) <= tol for k in u if k in off)
     # (the plant counts as lost every hole in its commands' stamps, the compensator's too)
     plant_answered = _answered(answered, set(seen['outputs']), diag['/plant_simulator'],
                                total)
