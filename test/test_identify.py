@@ -420,18 +420,18 @@ def test_ros_identification_run_is_identified(ros_env, ros_process, tmp_path):
             else:
                 argv += ['--params-file', p]
         procs[name] = ros_process(argv, name=name)
-    # The generator starts once plant and recorder are matched (min_subscribers: 2).
     samples = 1501                       # 3 s at 500 Hz
+
+    def reached(d):
+        return all(int(d.get(f'recorded./{t}', 0)) + int(d.get(f'lost./{t}', 0))
+                   >= samples for t in ('commands', 'output'))
+    # The generator starts once plant and recorder are matched (min_subscribers: 2).
+    # The recorder is stopped once its own report has every sample of both topics
+    # recorded or counted lost (every queue holds 2 s of the run: a loss would take
+    # a stall that long).
     try:
         assert harness.spin_until(lambda: procs['reference_generator'].poll() is not None,
                                   120) and procs['reference_generator'].returncode == 0
-        # Stop the recorder once its own report has every sample of both topics
-        # recorded or counted lost (its queues hold 2 s of the run: a loss would
-        # take a stall that long).
-
-        def reached(d):
-            return all(int(d.get(f'recorded./{t}', 0)) + int(d.get(f'lost./{t}', 0))
-                       >= samples for t in ('commands', 'output'))
         report = harness.first_report('/recorder', reached, timeout=60)
     finally:
         harness.close()
