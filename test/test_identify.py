@@ -407,29 +407,30 @@ def test_ros_identification_run_is_identified(ros_env, ros_process, tmp_path):
     shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
     plan[0][1][1] = str(tmp_path / 'plant_override.yaml')
     from helpers.ros_harness import Harness
-    harness = Harness(ros_env['ROS_DOMAIN_ID'])
-    harness.watch_diagnostics()
-    procs = {}
-    for name, parameters in plan:
-        argv = [sys.executable, '-m', f'preisach_ff.ros.{name}_node', '--ros-args']
-        for p in parameters:
-            if isinstance(p, dict):
-                for key, value in p.items():
-                    value = '[' + ','.join(value) + ']' if isinstance(value, list) else value
-                    argv += ['-p', f'{key}:={value}']
-            else:
-                argv += ['--params-file', p]
-        procs[name] = ros_process(argv, name=name)
     samples = 1501                       # 3 s at 500 Hz
 
     def reached(d):
         return all(int(d.get(f'recorded./{t}', 0)) + int(d.get(f'lost./{t}', 0))
                    >= samples for t in ('commands', 'output'))
-    # The generator starts once plant and recorder are matched (min_subscribers: 2).
-    # The recorder is stopped once its own report has every sample of both topics
-    # recorded or counted lost (every queue holds 2 s of the run: a loss would take
-    # a stall that long).
+    harness = Harness(ros_env['ROS_DOMAIN_ID'])
     try:
+        harness.watch_diagnostics()
+        procs = {}
+        for name, parameters in plan:
+            argv = [sys.executable, '-m', f'preisach_ff.ros.{name}_node', '--ros-args']
+            for p in parameters:
+                if isinstance(p, dict):
+                    for key, value in p.items():
+                        value = '[' + ','.join(value) + ']' if isinstance(value, list) \
+                            else value
+                        argv += ['-p', f'{key}:={value}']
+                else:
+                    argv += ['--params-file', p]
+            procs[name] = ros_process(argv, name=name)
+        # The generator starts once plant and recorder are matched (min_subscribers: 2).
+        # The recorder is stopped once its own report has every sample of both topics
+        # recorded or counted lost (every queue holds 2 s of the run: a loss would take
+        # a stall that long).
         assert harness.spin_until(lambda: procs['reference_generator'].poll() is not None,
                                   120) and procs['reference_generator'].returncode == 0
         report = harness.first_report('/recorder', reached, timeout=60)
