@@ -288,19 +288,20 @@ def test_read_only_install_compiles_into_ros_home(tmp_path):
               'print(kernels.CACHE_DIR)\n'
               'print(PreisachModel(uniform(10)).run([0.5, -0.2]).tolist())\n')
     want = brute_force(uniform(10), [0.5, -0.2]).tolist()
+    ros_home = tmp_path / 'ros_home'
+    env = dict(os.environ, PYTHONPATH=str(site), ROS_HOME=str(ros_home))
+    env.pop('NUMBA_CACHE_DIR', None)
+    # the first run compiles into ROS_HOME, every later one loads from there
+    runs = [next(iter(runners.items()))] + list(runners.items())
     try:
-        for how, (argv, preexec) in runners.items():
-            ros_home = tmp_path / how.replace(' ', '_')
-            env = dict(os.environ, PYTHONPATH=str(site), ROS_HOME=str(ros_home))
-            env.pop('NUMBA_CACHE_DIR', None)
-            for _ in range(2):       # compile, then load from the cache
-                proc = subprocess.run(argv + [sys.executable, '-c', script], env=env,
-                                      cwd=tmp_path, capture_output=True, text=True,
-                                      timeout=300, preexec_fn=preexec)
-                assert proc.returncode == 0, (how, proc.stderr)
-                cache_dir, outputs = proc.stdout.splitlines()[-2:]
-                assert cache_dir == str(ros_home / 'numba_cache'), how
-                assert json.loads(outputs) == pytest.approx(want, abs=1e-12), how
+        for how, (argv, preexec) in runs:
+            proc = subprocess.run(argv + [sys.executable, '-c', script], env=env,
+                                  cwd=tmp_path, capture_output=True, text=True,
+                                  timeout=300, preexec_fn=preexec)
+            assert proc.returncode == 0, (how, proc.stderr)
+            cache_dir, outputs = proc.stdout.splitlines()[-2:]
+            assert cache_dir == str(ros_home / 'numba_cache'), how
+            assert json.loads(outputs) == pytest.approx(want, abs=1e-12), how
             cached = [f for _, _, files in os.walk(cache_dir) for f in files
                       if f.endswith('.nbi')]
             assert cached, f'no kernel was cached ({how})'
