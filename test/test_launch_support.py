@@ -113,7 +113,7 @@ def test_node_exits_decide_the_launch_status():
 #   launch.actions.ExecuteLocal(*, process_description, shell=False, sigterm_timeout=...,
 #       sigkill_timeout=..., emulate_tty=False, output='log', output_format=...,
 #       cached_output=False, log_cmd=False, on_exit=None, respawn=False,
-#       respawn_delay=None, respawn_max_retries=-1, **kwargs -> Action)
+#       respawn_delay=None, **kwargs -> Action)
 #   launch.actions.ExecuteProcess(*, cmd, prefix=None, name=None, cwd=None, env=None,
 #       additional_env=None, **kwargs -> ExecuteLocal)
 #   launch.event_handler.BaseEventHandler(*, matcher, entities=None, handle_once=False)
@@ -223,7 +223,7 @@ class ExecuteLocal(Action):
     def __init__(self, *, process_description, shell=False, sigterm_timeout=5,
                  sigkill_timeout=5, emulate_tty=False, output='log', output_format='',
                  cached_output=False, log_cmd=False, on_exit=None, respawn=False,
-                 respawn_delay=None, respawn_max_retries=-1, **kwargs):
+                 respawn_delay=None, **kwargs):
         super().__init__(**kwargs)
         _require(isinstance(output, dict) or output in OUTPUTS, f'output {output!r}')
         self.output = output
