@@ -267,7 +267,7 @@ class OnProcessExit(BaseEventHandler):
 
     def __init__(self, *, target_action=None, on_exit, **kwargs):
         _require(target_action is None or callable(target_action)
-                 or isinstance(target_action, ExecuteProcess), 'target_action')
+                 or isinstance(target_action, ExecuteLocal), 'target_action')
         _require(callable(on_exit) or isinstance(on_exit, LaunchDescriptionEntity), 'on_exit')
         super().__init__(matcher=lambda event: True, **kwargs)
         self.target_action, self.on_exit = target_action, on_exit
