@@ -8,11 +8,11 @@ import sys
 import time
 
 import numpy as np
-from preisach_ff.app import cli, identify
+from preisach_ff.app import cli, identify, launch_support
 from preisach_ff.app.launch_support import LaunchError
 from preisach_ff.core import density, identification, signals
 from preisach_ff.core.preisach import PreisachModel
-from preisach_ff.experiment import build, schema
+from preisach_ff.experiment import build, params_file, schema
 from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 import yaml
@@ -221,7 +221,7 @@ def test_identified_file_carries_the_reversible_part(tmp_path):
     for key in ('baseline_rms', 'reversible_share', 'search', 'selection'):
         assert key in m, key
     assert (out / 'density.png').is_file()
-    params = schema.load_file(out / 'identified.yaml')
+    params = params_file.load_file(out / 'identified.yaml')
     pieces = params['compensator']['reversible']
     assert len(pieces) == m['mesh'] and sum(pieces) == pytest.approx(m['reversible_share'])
     plant = build.build_plants(params['plant_simulator'])['actuator']
@@ -315,7 +315,7 @@ def test_channel_selection_and_delay(tmp_path):
     doc = yaml.safe_load(open(os.path.join(out, 'identified.yaml')))
     comp = doc['compensator']['ros__parameters']
     assert comp['channels'] == ['x', 'z'] and comp['z']['mesh'] == 8
-    params = schema.load_file(os.path.join(out, 'identified.yaml'))
+    params = params_file.load_file(os.path.join(out, 'identified.yaml'))
     assert schema.channel_values(params['compensator'], 'z')['density'] == \
         os.path.join(out, 'z', 'density.npy')
 
@@ -390,7 +390,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     assert m['baseline_rms'] > 20 * m['validation_rms']
     # The identified model (plane and R, as the nodes build it) against the true plant
     # and the built-ins on an input of its own: the paper's chirp, open loop.
-    params = schema.load_file(out / 'identified.yaml')['plant_simulator']
+    params = params_file.load_file(out / 'identified.yaml')['plant_simulator']
     found = build.build_model(params, node='plant_simulator')
     u = signals.Chirp(offset=0.1)(np.arange(10001) * 1e-3)
     truth = PreisachModel(np.load(os.path.join(ROOT, 'config', 'identify_plant.npy')),
@@ -413,7 +413,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
                            '--out', str(tmp_path / 'loop'), '--quiet'],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    merged = schema.load_file(tmp_path / 'loop' / 'parameters.yaml')
+    merged = params_file.load_file(tmp_path / 'loop' / 'parameters.yaml')
     assert merged['compensator']['density'] == str(out / 'density.npy')
     assert merged['compensator']['method'] == 'implicit'
     assert merged['plant_simulator']['density'] == os.path.join(ROOT, 'config',
@@ -423,20 +423,20 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
 
 
 def test_identification_launch_plan(tmp_path):
-    plan = identify.launch_plan(CONFIG, 'true', str(tmp_path))
+    plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path))
     assert [name for name, _ in plan] == ['plant_simulator', 'recorder', 'reference_generator']
     assert plan[0][1][0] == CONFIG and len(plan[0][1]) == 2
     assert yaml.safe_load(open(plan[0][1][1])) == {'plant_simulator': {'ros__parameters': {
         'density': os.path.join(ROOT, 'config', 'identify_plant.npy')}}}
     os.unlink(plan[0][1][1])
-    assert plan[1][1][0]['topics'] == identify.RECORDED
-    assert [name for name, _ in identify.launch_plan(CONFIG, 'false', str(tmp_path))] == \
+    assert plan[1][1][0]['topics'] == launch_support.IDENTIFY_TOPICS
+    assert [name for name, _ in launch_support.identify_plan(CONFIG, 'false', str(tmp_path))] == \
         ['recorder', 'reference_generator']
     closed = os.path.join(ROOT, 'config', 'demo.yaml')
     with pytest.raises(LaunchError, match='publish_as must be command'):
-        identify.launch_plan(closed, 'true', str(tmp_path))
+        launch_support.identify_plan(closed, 'true', str(tmp_path))
     with pytest.raises(LaunchError, match='plant'):
-        identify.launch_plan(CONFIG, 'maybe', str(tmp_path))
+        launch_support.identify_plan(CONFIG, 'maybe', str(tmp_path))
 
 
 def test_signal_too_long_for_duration_is_refused():
@@ -447,7 +447,7 @@ def test_signal_too_long_for_duration_is_refused():
 
 
 @pytest.mark.ros
-def test_ros_identification_run_is_identified(ros_process, tmp_path):
+def test_ros_identification_run_is_identified(ros_env, ros_process, tmp_path):
     """reference_generator publish_as:=command -> plant_simulator -> recorder -> identify."""
     config = tmp_path / 'id.yaml'
     doc = yaml.safe_load(open(CONFIG))      # density: identify_plant.npy, beside the file
@@ -456,26 +456,46 @@ def test_ros_identification_run_is_identified(ros_process, tmp_path):
                                                          rate=500.0)
     assert doc['reference_generator']['ros__parameters']['min_subscribers'] == 2
     config.write_text(yaml.safe_dump(doc))
-    plan = identify.launch_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
+    plan = launch_support.identify_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
     assert len(plan[0][1]) == 2           # the density beside the file, made absolute
     shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
     plan[0][1][1] = str(tmp_path / 'plant_override.yaml')
-    procs = {}
-    for name, parameters in plan:
-        argv = [sys.executable, '-m', f'preisach_ff.ros.{name}_node', '--ros-args']
-        for p in parameters:
-            if isinstance(p, dict):
-                for key, value in p.items():
-                    value = '[' + ','.join(value) + ']' if isinstance(value, list) else value
-                    argv += ['-p', f'{key}:={value}']
-            else:
-                argv += ['--params-file', p]
-        procs[name] = ros_process(argv, name=name)
-    # The generator starts once plant and recorder are matched (min_subscribers: 2).
-    assert procs['reference_generator'].wait(timeout=120) == 0
-    time.sleep(2.0)     # the last outputs reach the recorder (no assertion on time)
+    from helpers.ros_harness import Harness
+    samples = 1501                       # 3 s at 500 Hz
+
+    def reached(d):
+        return all(int(d.get(f'recorded./{t}', 0)) + int(d.get(f'lost./{t}', 0))
+                   >= samples for t in ('commands', 'output'))
+    harness = Harness(ros_env['ROS_DOMAIN_ID'])
+    try:
+        harness.watch_diagnostics()
+        procs = {}
+        for name, parameters in plan:
+            argv = [sys.executable, '-m', f'preisach_ff.ros.{name}_node', '--ros-args']
+            for p in parameters:
+                if isinstance(p, dict):
+                    for key, value in p.items():
+                        value = '[' + ','.join(value) + ']' if isinstance(value, list) \
+                            else value
+                        argv += ['-p', f'{key}:={value}']
+                else:
+                    argv += ['--params-file', p]
+            procs[name] = ros_process(argv, name=name)
+        # The generator starts once plant and recorder are matched (min_subscribers: 2).
+        # The recorder is stopped once its own report has every sample of both topics
+        # recorded or counted lost (every queue holds 2 s of the run: a loss would take
+        # a stall that long).
+        assert harness.spin_until(lambda: procs['reference_generator'].poll() is not None,
+                                  120) and procs['reference_generator'].returncode == 0
+        report = harness.first_report('/recorder', reached, timeout=60)
+    finally:
+        harness.close()
+    assert report is not None, (tmp_path / 'recorder.log').read_text()
+    assert (report['recorded./commands'], report['recorded./output'],
+            report['lost./commands'], report['lost./output']) == \
+        (str(samples), str(samples), '0', '0'), report
     from preisach_ff.app import processes
-    processes.stop(procs['recorder'])
+    assert processes.stop(procs['recorder']) == 0
     # The same run offline: the plant answers the same commands in the same order.
     offline = tmp_path / 'offline'
     assert cli.main(['simulate', str(config), '--out', str(offline), '--quiet']) == 0
@@ -485,7 +505,7 @@ def test_ros_identification_run_is_identified(ros_process, tmp_path):
         assert cli.main(['identify', str(rec), '--out', str(out), '--mesh', '12',
                          '--no-figures']) == 0
         m = json.load(open(out / 'metrics.json'))
-        assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == 1501
+        assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == samples
         fits.append(np.load(out / 'density.npy'))
     assert np.max(np.abs(fits[0] - fits[1])) < 1e-12
 
