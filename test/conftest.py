@@ -2,10 +2,10 @@
 Shared pytest fixtures: an isolated ROS 2 environment per test.
 
 ``ros_env`` gives each test its own ``ROS_DOMAIN_ID`` (1..101, never 0; see
-:func:`preisach_ff.processes.pick_domain_id`: disjoint blocks per
+:func:`preisach_ff.app.processes.pick_domain_id`: disjoint blocks per
 pytest-xdist worker, a per-process counter offset by the pid), DDS discovery
 limited to localhost, and ``ROS_HOME``/``ROS_LOG_DIR`` under ``tmp_path``.
-Start and stop processes with ``preisach_ff.processes.start``/``stop``.
+Start and stop processes with ``preisach_ff.app.processes.start``/``stop``.
 """
 
 import os

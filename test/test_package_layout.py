@@ -1,6 +1,7 @@
 """The package manifest and the layering of ``preisach_ff`` (docs/architecture.md)."""
 
 import ast
+import graphlib
 import os
 import subprocess
 import sys
@@ -25,32 +26,32 @@ def _modules():
                 yield layer, module, os.path.join(PACKAGE, layer, name)
 
 
-def _imported_layers(module, path):
-    """Return the package layers that ``module`` imports (module level and functions)."""
+def _imported_modules(module, path, known=None):
+    """Return the modules of ``known`` (default: the package's) that ``module`` imports."""
     with open(path) as f:
         tree = ast.parse(f.read(), path)
     package = module.split('.')
     if not path.endswith('__init__.py'):
         package = package[:-1]
+    known = known or {m for _, m, _ in _modules()}
     found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package[:len(package) - node.level + 1]
-                target = base + (node.module.split('.') if node.module else [])
-                if len(target) == 1:   # ``from .. import x`` names submodules
-                    target = target + [node.names[0].name]
+                target = '.'.join(base + (node.module.split('.') if node.module else []))
             else:
-                target = (node.module or '').split('.')
-            names = [target]
+                target = node.module or ''
+            for alias in node.names:       # ``from .. import x`` names a submodule
+                found |= {f'{target}.{alias.name}'} & known or {target} & known
         elif isinstance(node, ast.Import):
-            names = [alias.name.split('.') for alias in node.names]
-        else:
-            continue
-        for target in names:
-            if target[0] == 'preisach_ff' and len(target) > 1 and target[1] in LAYERS:
-                found.add(target[1])
+            found |= {alias.name for alias in node.names} & known
     return found
+
+
+def _imported_layers(module, path):
+    """Return the package layers that ``module`` imports."""
+    return {name.split('.')[1] for name in _imported_modules(module, path)}
 
 
 def test_every_module_is_in_a_layer():
@@ -71,6 +72,67 @@ def test_layer_check_catches_an_upward_import(tmp_path):
     bad = tmp_path / 'bad.py'
     bad.write_text('from ..app import cli\n\n\ndef f():\n    from ..ros import params\n')
     assert _imported_layers('preisach_ff.core.bad', str(bad)) == {'app', 'ros'}
+
+
+def _import_cycle(graph):
+    """Return one import cycle of ``graph`` (module -> imported modules), or None."""
+    try:
+        tuple(graphlib.TopologicalSorter(graph).static_order())
+    except graphlib.CycleError as err:
+        return err.args[1]
+    return None
+
+
+def test_no_import_cycle():
+    graph = {module: _imported_modules(module, path) for _, module, path in _modules()}
+    assert sum(map(len, graph.values())) >= 40
+    cycle = _import_cycle(graph)
+    assert cycle is None, f'import cycle {" -> ".join(cycle)}'
+
+
+def test_cycle_check_catches_a_cycle_within_a_layer(tmp_path):
+    (tmp_path / 'a.py').write_text('from . import b\n')
+    (tmp_path / 'b.py').write_text('def f():\n    from .a import g\n')
+    known = {'preisach_ff.core.a', 'preisach_ff.core.b'}
+    graph = {m: _imported_modules(m, str(tmp_path / f'{m[-1]}.py'), known) for m in known}
+    assert graph == {'preisach_ff.core.a': {'preisach_ff.core.b'},
+                     'preisach_ff.core.b': {'preisach_ff.core.a'}}
+    assert set(_import_cycle(graph)) == known
+
+
+def _spelled_topics(path, topics):
+    """Return ``(line, name)`` of the string constants in ``path`` (no docstring) in ``topics``."""
+    with open(path) as f:
+        tree = ast.parse(f.read(), path)
+    docstrings = {id(node.body[0].value) for node in ast.walk(tree)
+                  if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef,
+                                       ast.AsyncFunctionDef))
+                  and node.body and isinstance(node.body[0], ast.Expr)}
+    return [(node.lineno, node.value) for node in ast.walk(tree)
+            if isinstance(node, ast.Constant) and node.value in topics
+            and id(node) not in docstrings]
+
+
+def _recorded_topics():
+    from preisach_ff.experiment import contract
+    return {t.recorded for t in contract.TOPICS.values()} | {contract.DIAGNOSTICS}
+
+
+def test_topic_names_are_spelled_only_in_the_contract():
+    topics = _recorded_topics()
+    assert {'/reference', '/commands', '/compensator/state', '/output'} <= topics
+    spelled = [(module, line, name) for _, module, path in _modules()
+               if module != 'preisach_ff.experiment.contract'
+               for line, name in _spelled_topics(path, topics)]
+    assert spelled == [], f'topic names outside experiment/contract.py: {spelled}'
+
+
+def test_topic_check_catches_a_spelled_topic(tmp_path):
+    path = tmp_path / 'm.py'
+    path.write_text('"""Reads ``/output``."""\n\n\ndef f(topic=\'/output\'):\n'
+                    '    """Read \'/output\'."""\n    return {\'/commands\': 1}\n')
+    assert sorted(_spelled_topics(str(path), _recorded_topics())) == [
+        (4, '/output'), (6, '/commands')]
 
 
 def test_lower_layers_import_without_ros():

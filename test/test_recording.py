@@ -1,4 +1,4 @@
-"""Tests of preisach_ff.recording (no ROS process; rclpy only serializes messages)."""
+"""Tests of preisach_ff.io.mcap_writer (no ROS process; rclpy only serializes messages)."""
 
 import array
 import datetime

@@ -109,7 +109,7 @@ def start(argv, env, log_path=None):
     Parameters
     ----------
     argv : sequence of str
-        Command line, e.g. ``[sys.executable, '-m', 'preisach_ff.cli', 'demo']``.
+        Command line, e.g. ``[sys.executable, '-m', 'preisach_ff.app.cli', 'demo']``.
     env : dict
         Environment, usually from :func:`ros_environment`.
     log_path : str or os.PathLike, optional
