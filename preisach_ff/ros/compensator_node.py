@@ -71,7 +71,13 @@ Messages are taken and published as CDR bytes (:mod:`preisach_ff.io.cdr`): a
 reference with exactly the channels in order is read in place, any other is
 deserialized and checked.
 
-Parameters are those of ``schema.SCHEMAS['compensator']`` and the per-channel
+Parameters are those of ``schema.SCHEMAS['compensator']`` (types, ranges and
+defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``, ``density``
+(``density_mean``, ``density_cov``), ``reversible``, ``input_range``,
+``output_range``, ``initial_state``; the loop ``gain``, ``method``, ``max_step``,
+``command_limits``, ``initial_command``; the references ``reference_timeout``,
+``reference_reliability``, ``reference_depth``, ``reference_period``; the memory
+across restarts ``state_file``, ``state_period`` -- and the per-channel
 ``<channel>.<key>`` ones the parameters file gives (``config/README.md``);
 ``gain``, ``method``, ``max_step``, ``command_limits`` (also per channel, e.g.
 ``x.gain``) and ``reference_timeout`` can be changed live (validated per

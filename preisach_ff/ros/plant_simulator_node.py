@@ -30,8 +30,14 @@ Services
 
 ``state_file``/``state_period`` keep every plant's memory, lag and noise state
 across restarts as the compensator's do (plant time continues through the
-downtime).  Parameters are those of ``schema.SCHEMAS['plant_simulator']``, all
-read-only; a bad value at start-up logs one error line and exits with status 2.
+downtime).  Parameters are those of ``schema.SCHEMAS['plant_simulator']`` (types,
+ranges and defaults in ``--help``), all read-only: ``channels``; the model ``mesh``,
+``mode``, ``density`` (``density_mean``, ``density_cov``), ``reversible``,
+``input_range``, ``output_range``, ``initial_state``; the actuator ``noise_std``,
+``seed``, ``lag_time_constant``; the commands ``command_period``,
+``command_timeout``, ``command_reliability``, ``command_depth``; and
+``state_file``, ``state_period``.  A bad value at start-up logs one error line and
+exits with status 2.
 """
 
 import numpy as np

@@ -29,6 +29,15 @@ reliable subscribers, up to :data:`ACK_TIMEOUT_S`), the node logs
 SIGINT (also repeated) or SIGTERM before that stops it between two samples,
 logs ``reference interrupted: k of N samples`` and exits with 0 too; a bad
 parameter exits with 2.
+
+Parameters are those of ``schema.SCHEMAS['reference_generator']`` (types, ranges
+and defaults in ``--help``), all read-only: ``channels``, ``signal``, ``rate``,
+``duration``; per signal ``amplitude``, ``offset`` (chirp, sine, forc, excitation),
+``f0``, ``f1`` (chirp), ``frequency`` (sine), ``periods``, ``amplitude_start``,
+``amplitude_end`` (zigzag), ``value`` (constant), ``csv_path`` (csv),
+``forc_levels`` (forc), ``excitation_extrema``, ``seed`` (excitation),
+``ramp_rate`` (forc, excitation); ``publish_as``, ``start_delay`` and
+``min_subscribers`` (above).
 """
 
 from rclpy.clock import Clock, ClockType

@@ -1,0 +1,241 @@
+"""
+Docs that match the code: every ``preisach_ff.`` name resolves, nodes list their parameters.
+
+Names are collected from the docstrings and ``#:`` doc comments of every Python file
+(package, scripts, launch files, tests, the docs' own code) and from every Markdown
+and reST page (README, ``docs/``, ``config/README.md``): ``preisach_ff.<module>.<name>`` anywhere,
+and ``x.y`` written as code when ``x`` is a layer (``ros.runtime.run_node``).  A name
+resolves if it is
+a module of the package or an attribute reached from one: the ROS-free layers and the
+package's own names (:data:`preisach_ff.__all__`) are imported, the ``ros`` and
+``app`` modules are read without importing them (their top-level names, a class's
+body and the ``self.`` attributes its methods assign), imported only for a name their
+source does not show (e.g. a method inherited from ``rclpy.node.Node``).
+
+Each node's module docstring names every parameter the node declares and every reason
+it drops a message under; ``docs/architecture.md`` names every module of each layer.
+"""
+
+import ast
+import glob
+import importlib
+import os
+import re
+
+from lint_paths import REPO_ROOT
+from preisach_ff.experiment import schema
+import pytest
+from test_docs import recorder_parameter_names
+from test_package_layout import LAYERS
+
+NAME = re.compile(r'\bpreisach_ff(?:\.[A-Za-z_]\w*)+')
+#: A name relative to the package, written as code: ``ros.runtime.run_node``.
+RELATIVE = re.compile(rf'(?<=`)(?:{"|".join(LAYERS)})(?:\.[A-Za-z_]\w*)+(?=`)')
+#: Layers read from their source instead of imported (they import rclpy).
+ROS_LAYERS = ('ros', 'app')
+PYTHON = ['preisach_ff/**/*.py', 'scripts/*.py', 'launch/*.py', 'test/**/*.py',
+          'docs/**/*.py', 'setup.py']
+PAGES = ['README.md', 'config/README.md', 'docs/**/*.md', 'docs/**/*.rst']
+
+
+def _files(patterns):
+    return sorted({path for pattern in patterns
+                   for path in glob.glob(os.path.join(REPO_ROOT, pattern), recursive=True)})
+
+
+def docstrings(path):
+    """Return ``(line, text)`` of the docstrings and ``#:`` comments of a Python file."""
+    with open(path) as f:
+        source = f.read()
+    found = [(n + 1, line) for n, line in enumerate(source.splitlines())
+             if line.lstrip().startswith('#:')]
+    for node in ast.walk(ast.parse(source, path)):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            text = ast.get_docstring(node, clean=False)
+            if text is not None:
+                found.append((node.body[0].lineno, text))
+    return found
+
+
+def named(text):
+    """Return the dotted ``preisach_ff.`` names in ``text``, also those relative to it."""
+    return NAME.findall(text) + ['preisach_ff.' + name for name in RELATIVE.findall(text)]
+
+
+def _source_path(module):
+    """Return the file of a package module, or None if there is none."""
+    base = os.path.join(REPO_ROOT, *module.split('.'))
+    for path in (base + '.py', os.path.join(base, '__init__.py')):
+        if os.path.isfile(path):
+            return path
+    return None
+
+
+def _defined(body):
+    """Return the names a module or class body binds (also under ``if``/``try``)."""
+    names = set()
+    for node in body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in getattr(node, 'targets', [getattr(node, 'target', None)]):
+                names |= {n.id for n in ast.walk(target) if isinstance(n, ast.Name)}
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names |= {(a.asname or a.name).split('.')[0] for a in node.names}
+        elif isinstance(node, (ast.If, ast.Try)):
+            names |= _defined(node.body + node.orelse + getattr(node, 'finalbody', []) +
+                              [n for h in getattr(node, 'handlers', []) for n in h.body])
+    return names
+
+
+def _statically(path, attributes):
+    """Return whether ``attributes`` (a top-level name, then a class member) are in ``path``."""
+    with open(path) as f:
+        tree = ast.parse(f.read(), path)
+    if attributes[0] not in _defined(tree.body):
+        return False
+    if len(attributes) == 1:
+        return True
+    classes = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == attributes[0]]
+    if len(attributes) > 2 or not classes:
+        return False
+    members = _defined(classes[0].body) | {
+        n.attr for n in ast.walk(classes[0]) if isinstance(n, ast.Attribute)
+        and isinstance(n.ctx, ast.Store) and getattr(n.value, 'id', '') == 'self'}
+    return attributes[1] in members
+
+
+def resolves(name):
+    """Return whether the dotted ``name`` is a package module or an attribute of one."""
+    parts = name.split('.')
+    cut = max(n for n in range(1, len(parts) + 1) if _source_path('.'.join(parts[:n])))
+    module, attributes = '.'.join(parts[:cut]), parts[cut:]
+    if not attributes:
+        return True
+    layer = module.split('.')[1] if '.' in module else None
+    if layer in ROS_LAYERS and _statically(_source_path(module), attributes):
+        return True
+    obj = importlib.import_module(module)
+    for attribute in attributes:
+        if not hasattr(obj, attribute):
+            return False
+        obj = getattr(obj, attribute)
+    return True
+
+
+def _all_names():
+    """Return ``{name: [where, ...]}`` of every name the docs mention."""
+    found = {}
+    for path in _files(PYTHON):
+        for line, text in docstrings(path):
+            for name in named(text):
+                found.setdefault(name, []).append(f'{os.path.relpath(path, REPO_ROOT)}:{line}')
+    for path in _files(PAGES):
+        with open(path) as f:
+            for line, text in enumerate(f, 1):
+                for name in named(text):
+                    found.setdefault(name, []).append(
+                        f'{os.path.relpath(path, REPO_ROOT)}:{line}')
+    return found
+
+
+def test_every_named_object_exists():
+    found = _all_names()
+    assert len(found) >= 50
+    assert any(where.startswith('docs/') for places in found.values() for where in places)
+    stale = {name: places for name, places in found.items() if not resolves(name)}
+    assert stale == {}, f'names that are no module or attribute of preisach_ff: {stale}'
+
+
+@pytest.mark.parametrize('name, exists', [
+    ('preisach_ff.core.density.uniform', True),
+    ('preisach_ff.density', True),                      # the package's own name
+    ('preisach_ff.ros.recorder_node.RecorderNode.tap', True),
+    ('preisach_ff.ros.compensator_node.CompensatorNode.get_logger', True),   # inherited
+    ('preisach_ff.app.cli', True),
+    ('preisach_ff.cli', False),
+    ('preisach_ff.plant.Plant', False),
+    ('preisach_ff.core.density.no_such', False),
+    ('preisach_ff.ros.health.Health.no_such', False),
+    ('preisach_ff.app.processes.no_such', False),
+])
+def test_a_wrong_name_does_not_resolve(name, exists):
+    assert resolves(name) == exists
+
+
+def test_names_are_found_in_docstrings_and_comments(tmp_path):
+    path = tmp_path / 'm.py'
+    path.write_text('"""See :mod:`preisach_ff.cli`."""\n\n'
+                    '#: As preisach_ff.plant.Plant, `io.cdr`.\nX = 1\n'
+                    "\n\ndef f():\n    '''Like preisach_ff.core.plant.Plant.'''\n"
+                    "    return 'preisach_ff.recorder'\n")
+    names = [name for _, text in docstrings(str(path)) for name in named(text)]
+    assert sorted(names) == ['preisach_ff.cli', 'preisach_ff.core.plant.Plant',
+                             'preisach_ff.io.cdr', 'preisach_ff.plant.Plant']
+
+
+def _nodes():
+    """Return ``{node name: module path}`` of every ``ros/*_node.py``."""
+    paths = glob.glob(os.path.join(REPO_ROOT, 'preisach_ff', 'ros', '*_node.py'))
+    return {os.path.basename(p)[:-len('_node.py')]: p for p in sorted(paths)}
+
+
+def declared_parameters(node):
+    """Return the parameters ``node`` declares: its schema's, the recorder's own calls."""
+    if node in schema.SCHEMAS:
+        return [p.name for p in schema.SCHEMAS[node]]
+    assert node == 'recorder', node
+    return recorder_parameter_names()
+
+
+def drop_reasons(path):
+    """Return the reasons a node counts a dropped message under, read from its source."""
+    with open(path) as f:
+        tree = ast.parse(f.read(), path)
+    reasons = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, 'attr', '') == 'reject' and \
+                node.args and isinstance(node.args[0], ast.Constant):
+            reasons.add(node.args[0].value)
+        elif isinstance(node, ast.Return) and isinstance(node.value, ast.Tuple) and \
+                isinstance(node.value.elts[0], ast.Constant) and \
+                isinstance(node.value.elts[0].value, str):    # ``return 'reason', detail``
+            reasons.add(node.value.elts[0].value)
+    return reasons
+
+
+def module_docstring(path):
+    with open(path) as f:
+        return ast.get_docstring(ast.parse(f.read(), path))
+
+
+def test_every_node_docstring_lists_its_parameters():
+    nodes = _nodes()
+    assert set(nodes) == set(schema.SCHEMAS) | {'recorder'}
+    missing = {node: [p for p in declared_parameters(node)
+                      if f'``{p}``' not in module_docstring(path)]
+               for node, path in nodes.items()}
+    assert missing == {node: [] for node in nodes}
+
+
+def test_every_node_docstring_lists_its_drop_reasons():
+    nodes = _nodes()
+    reasons = {node: drop_reasons(path) for node, path in nodes.items()}
+    assert {'invalid', 'non_finite_command', 'short_array'} <= reasons['compensator']
+    assert {'invalid', 'wrong_length'} <= reasons['plant_simulator']
+    missing = {node: sorted(r for r in reasons[node]
+                            if f'``{r}``' not in module_docstring(path))
+               for node, path in nodes.items()}
+    assert missing == {node: [] for node in nodes}
+
+
+def test_architecture_names_every_module():
+    with open(os.path.join(REPO_ROOT, 'docs', 'architecture.md')) as f:
+        rows = dict(re.findall(r'^\| `(\w+)/` \| (.*?) \|', f.read(), re.M))
+    assert set(rows) == set(LAYERS)
+    missing = {layer: [name[:-3] for name in sorted(os.listdir(
+                   os.path.join(REPO_ROOT, 'preisach_ff', layer)))
+                   if name.endswith('.py') and name != '__init__.py'
+                   and f'`{name[:-3]}`' not in rows[layer]]
+               for layer in LAYERS}
+    assert missing == {layer: [] for layer in LAYERS}, 'modules docs/architecture.md omits'
