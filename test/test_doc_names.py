@@ -3,14 +3,14 @@ Docs that match the code: every ``preisach_ff.`` name resolves, nodes list their
 
 Names are collected from the docstrings and ``#:`` doc comments of every Python file
 (package, scripts, launch files, tests, the docs' own code) and from every Markdown
-and reST page (README, ``docs/``, ``config/README.md``): ``preisach_ff.<module>.<name>`` anywhere,
-and ``x.y`` written as code when ``x`` is a layer (``ros.runtime.run_node``).  A name
-resolves if it is
-a module of the package or an attribute reached from one: the ROS-free layers and the
-package's own names (:data:`preisach_ff.__all__`) are imported, the ``ros`` and
-``app`` modules are read without importing them (their top-level names, a class's
-body and the ``self.`` attributes its methods assign), imported only for a name their
-source does not show (e.g. a method inherited from ``rclpy.node.Node``).
+and reST page (README, ``docs/``, ``config/README.md``): ``preisach_ff.<module>...``
+anywhere, and ``x.y`` written as code when ``x`` is a layer (``ros.runtime.run_node``).
+A name resolves if it is a module of the package or an attribute reached from one: the
+ROS-free layers and the package's own names (:data:`preisach_ff.__all__`) are
+imported, the ``ros`` and ``app`` modules are read without importing them (their
+top-level names, a class's body and the ``self.`` attributes its methods assign),
+imported only for a name their source does not show (e.g. a method inherited from
+``rclpy.node.Node``).
 
 Each node's module docstring names every parameter the node declares and every reason
 it drops a message under; ``docs/architecture.md`` names every module of each layer.
