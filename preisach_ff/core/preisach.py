@@ -98,8 +98,8 @@ def check_reversible(reversible):
 class _Density:
     """Validated weights, digest, Everett table and slope bound of one distinct density."""
 
-    _by_digest = weakref.WeakValueDictionary()
-    _by_id = weakref.WeakValueDictionary()
+    _by_digest: 'weakref.WeakValueDictionary[str, _Density]' = weakref.WeakValueDictionary()
+    _by_id: 'weakref.WeakValueDictionary[int, _Density]' = weakref.WeakValueDictionary()
 
     def __init__(self, w, digest):
         w.flags.writeable = False

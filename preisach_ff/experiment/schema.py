@@ -98,10 +98,10 @@ class Param:
     kind: str
     default: object
     description: str
-    low: float = None
-    high: float = None
-    choices: tuple = None
-    length: int = None
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+    length: int | None = None
     read_only: bool = False
 
     def check(self, node, value):

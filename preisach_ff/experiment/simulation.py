@@ -47,7 +47,7 @@ class Run:
     u: np.ndarray
     y_model: np.ndarray
     y: np.ndarray
-    frequency: np.ndarray = None
+    frequency: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
 
