@@ -73,7 +73,7 @@ def test_every_public_function_is_annotated():
 
 PROBE = '''
 def total(values: list[float]) -> int:
-    return sum(values)
+    return values[0]
 
 
 def scale(x: float, k) -> float:
@@ -107,6 +107,7 @@ def test_the_checks_catch_a_wrong_and_a_missing_hint(tmp_path):
     probe = os.path.join('preisach_ff', 'core', 'probe.py')
     proc = mypy('--cache-dir', str(tmp_path / 'cache'), probe, cwd=tmp_path)
     assert proc.returncode == 1, proc.stdout + proc.stderr
-    assert 'probe.py:3: error: Incompatible return value type' in proc.stdout
-    assert 'probe.py:6: error: Function is missing a type annotation for one or more ' \
-        'arguments' in proc.stdout
+    errors = [line.split(': error: ') for line in proc.stdout.splitlines() if ': error: ' in line]
+    assert [(where, message.split()[-1]) for where, message in errors] == [
+        (os.path.join('preisach_ff', 'core', 'probe.py:3'), '[return-value]'),
+        (os.path.join('preisach_ff', 'core', 'probe.py:6'), '[no-untyped-def]')]
