@@ -41,11 +41,16 @@ row of its bank's arrays (or of its own, before it joins a bank).
 """
 
 import math
+from typing import Any, Mapping, Sequence, TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from . import kernels, snapshot
 from .preisach import join, PreisachModel
+
+if TYPE_CHECKING:
+    from .plant import PlantBank
 
 __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
 
@@ -55,7 +60,7 @@ _CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
 _CFG, _INTEG = 11, 4     # columns of the kernels' cfg and integ arrays
 
 
-def stable_step(gain, slope):
+def stable_step(gain: float, slope: float) -> float:
     """Largest forward-Euler step ``h`` with ``K h A+ < 2`` (0 slope: unbounded)."""
     return math.inf if gain * slope == 0.0 else 2.0 / (gain * slope)
 
@@ -68,7 +73,7 @@ class InvalidSetting(ValueError):
     or ``initial_command``), so callers can point at the parameter.
     """
 
-    def __init__(self, setting, message):
+    def __init__(self, setting: str, message: str) -> None:
         super().__init__(message)
         self.setting = setting
 
@@ -103,8 +108,9 @@ class Compensator:
 
     """
 
-    def __init__(self, model, gain, method='explicit', max_step=1e-5, limits=None,
-                 initial_command=0.0):
+    def __init__(self, model: PreisachModel, gain: float, method: str = 'explicit',
+                 max_step: float = 1e-5, limits: Sequence[float] | None = None,
+                 initial_command: float = 0.0) -> None:
         if not isinstance(model, PreisachModel):
             raise TypeError('model must be a PreisachModel')
         self.model = model
@@ -125,26 +131,28 @@ class Compensator:
 
     # ------------------------------------------------------------------ configuration
     @property
-    def gain(self):
+    def gain(self) -> float:
         """Integral gain ``K``."""
         return self._gain
 
     @property
-    def method(self):
+    def method(self) -> str:
         """Integration method name."""
         return self._method
 
     @property
-    def max_step(self):
+    def max_step(self) -> float:
         """Largest explicit internal step ``h``."""
         return self._max_step
 
     @property
-    def limits(self):
+    def limits(self) -> tuple[float, ...]:
         """Command limits ``(u_min, u_max)`` as configured."""
         return self._limits
 
-    def check(self, gain=None, method=None, max_step=None, limits=None):
+    def check(self, gain: float | None = None, method: str | None = None,
+              max_step: float | None = None, limits: Sequence[float] | None = None
+              ) -> tuple[float, str, float, tuple[float, ...]]:
         """
         Validate a configuration change without applying it.
 
@@ -179,7 +187,9 @@ class Compensator:
                 '(or use method implicit)'))
         return gain, method, max_step, limits
 
-    def configure(self, gain=None, method=None, max_step=None, limits=None):
+    def configure(self, gain: float | None = None, method: str | None = None,
+                  max_step: float | None = None, limits: Sequence[float] | None = None
+                  ) -> None:
         """Apply a validated configuration change (see :meth:`check`)."""
         self._gain, self._method, self._max_step, self._limits = self.check(
             gain, method, max_step, limits)
@@ -195,49 +205,49 @@ class Compensator:
 
     # ------------------------------------------------------------------ state
     @property
-    def command(self):
+    def command(self) -> float:
         """Return the present command ``u``."""
         return float(self._integ[self._k, 0])
 
     @property
-    def model_output(self):
+    def model_output(self) -> float:
         """Return the model output ``y* = H[u]``."""
         return float(self._integ[self._k, 1])
 
     @property
-    def error(self):
+    def error(self) -> float:
         """Return the loop error ``e = r - y*`` at the last reference sample."""
         return float(self._integ[self._k, 2] - self._integ[self._k, 1])
 
     @property
-    def time(self):
+    def time(self) -> float | None:
         """Time of the last reference sample, or None before the first."""
         t = float(self._integ[self._k, 3])
         return None if math.isnan(t) else t
 
     @property
-    def saturated(self):
+    def saturated(self) -> bool:
         """Whether the command sits at a limit."""
         return self.command <= self._lo or self.command >= self._hi
 
-    def reset(self):
+    def reset(self) -> None:
         """Restore the initial model memory and the initial command ``u0``."""
         self.model.restore(self._initial_memory)
         u = min(max(self._u0, self._lo), self._hi)
         y = self.model.step(u)
         self._integ[self._k] = (u, y, y, math.nan)
 
-    def resync(self):
+    def resync(self) -> None:
         """Forget the last sample time: the next sample holds the command (a gap)."""
         self._integ[self._k, 3] = math.nan
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """Integrator and model memory as a plain JSON-serializable dict."""
         return {'u': self.command, 'y': self.model_output,
                 'r': float(self._integ[self._k, 2]), 't': self.time,
                 'model': self.model.snapshot()}
 
-    def check_snapshot(self, state):
+    def check_snapshot(self, state: Mapping[str, Any]) -> tuple[Any, tuple[float, ...]]:
         """Check a :meth:`snapshot` against this channel; return the parsed state."""
         try:
             model = self.model.check_snapshot(state['model'])
@@ -249,7 +259,7 @@ class Compensator:
             raise ValueError('snapshot holds a non-finite command, output, reference or time')
         return model, (u, y, r, t)
 
-    def restore(self, state):
+    def restore(self, state: Mapping[str, Any]) -> None:
         """Restore a state taken by :meth:`snapshot`; ``ValueError`` if it does not fit."""
         self._apply(self.check_snapshot(state))
 
@@ -258,7 +268,7 @@ class Compensator:
         self.model._apply(model)
 
     # ------------------------------------------------------------------ the loop
-    def update(self, t, r):
+    def update(self, t: float, r: float) -> float:
         """
         Advance the loop to the reference sample ``(t, r)``; return the command ``u``.
 
@@ -288,7 +298,7 @@ class CompensatorBank:
     call per sample.
     """
 
-    def __init__(self, channels):
+    def __init__(self, channels: Mapping[str, Compensator]) -> None:
         self.channels = dict(channels)
         if not self.channels:
             raise ValueError('a compensator bank needs at least one channel')
@@ -301,11 +311,11 @@ class CompensatorBank:
         self._names = list(self.channels)
 
     @property
-    def names(self):
+    def names(self) -> list[str]:
         """Channel names in order."""
         return list(self._names)
 
-    def update(self, t, references):
+    def update(self, t: float, references: Mapping[str, float]) -> list[float]:
         """
         Advance every channel to ``(t, r[name])``; return the commands in order.
 
@@ -317,7 +327,7 @@ class CompensatorBank:
             raise ValueError(f'reference lacks channels {missing}')
         return self.update_array(t, [references[name] for name in self._names])
 
-    def update_array(self, t, r):
+    def update_array(self, t: float, r: ArrayLike) -> list[float]:
         """
         Advance every channel to ``(t, r[k])``, references in channel order.
 
@@ -338,7 +348,8 @@ class CompensatorBank:
         kernels.update(*self._arrays, self._cfg, self._integ, 0, len(self._names), t, r)
         return self._integ[:, 0].tolist()
 
-    def run_loop(self, plants, t, r):
+    def run_loop(self, plants: 'PlantBank', t: ArrayLike, r: ArrayLike
+                 ) -> tuple[NDArray[np.floating], NDArray[np.floating], NDArray[np.floating]]:
         """
         Close the loop with ``plants`` (a :class:`~.plant.PlantBank`) over many samples.
 
@@ -363,36 +374,36 @@ class CompensatorBank:
         return u, y_model, y
 
     @property
-    def commands(self):
+    def commands(self) -> NDArray[np.floating]:
         """Every channel's command ``u``, in order (an array)."""
         return self._integ[:, 0].copy()
 
     @property
-    def model_outputs(self):
+    def model_outputs(self) -> NDArray[np.floating]:
         """Every channel's model output ``y* = H[u]``, in order (an array)."""
         return self._integ[:, 1].copy()
 
     @property
-    def errors(self):
+    def errors(self) -> NDArray[np.floating]:
         """Every channel's loop error ``e = r - y*``, in order (an array)."""
         return self._integ[:, 2] - self._integ[:, 1]
 
     @property
-    def saturated(self):
+    def saturated(self) -> NDArray[np.bool_]:
         """Whether each channel's command sits at a limit, in order (a bool array)."""
         u = self._integ[:, 0]
         return (u <= self._cfg[:, 3]) | (u >= self._cfg[:, 4])
 
-    def reset(self):
+    def reset(self) -> None:
         """Reset every channel."""
         for comp in self.channels.values():
             comp.reset()
 
-    def resync(self):
+    def resync(self) -> None:
         """Hold every channel's command at the next sample (after a gap)."""
         self._integ[:, 3] = math.nan
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """
         Every channel's memory, integrator and density digest as a JSON-serializable dict.
 
@@ -400,7 +411,7 @@ class CompensatorBank:
         """
         return snapshot.take(self.channels)
 
-    def restore(self, state):
+    def restore(self, state: Mapping[str, Any]) -> None:
         """
         Restore a :meth:`snapshot`; all channels or none.
 

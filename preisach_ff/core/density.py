@@ -13,17 +13,18 @@ that saturation gives the ends of the output range (the condition under eq. (3))
 import os
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['centers', 'edges', 'uniform', 'gaussian', 'check_gaussian', 'load', 'validate',
            'resample']
 
 
-def centers(n):
+def centers(n: int) -> NDArray[np.floating]:
     """Return the hysteron thresholds ``c_k = -1 + (k + 0.5) * 2 / n``."""
     return -1.0 + (np.arange(n) + 0.5) * (2.0 / n)
 
 
-def edges(n):
+def edges(n: int) -> NDArray[np.floating]:
     """Return the ``n + 1`` cell edges ``-1 + 2 k / n`` of the normalized plane."""
     return -1.0 + np.arange(n + 1) * (2.0 / n)
 
@@ -34,7 +35,7 @@ def _mesh_size(n):
     return int(n)
 
 
-def validate(weights):
+def validate(weights: ArrayLike) -> NDArray[np.floating]:
     """
     Check a density and return it as a normalized lower-triangular float array.
 
@@ -73,13 +74,14 @@ def validate(weights):
     return w / total
 
 
-def uniform(n):
+def uniform(n: int) -> NDArray[np.floating]:
     """Uniform density ``rho = const``: every hysteron has the same weight (Fig. 6a)."""
     n = _mesh_size(n)
     return validate(np.ones((n, n)))
 
 
-def check_gaussian(mean, cov):
+def check_gaussian(mean: ArrayLike, cov: ArrayLike
+                   ) -> tuple[NDArray[np.floating], NDArray[np.floating]]:
     """
     Check the parameters of :func:`gaussian`; return them as arrays ``(mu, Sigma)``.
 
@@ -98,7 +100,8 @@ def check_gaussian(mean, cov):
     return mu, sigma
 
 
-def gaussian(n, mean=(0.0, 0.0), cov=((0.1, 0.0), (0.0, 0.1))):
+def gaussian(n: int, mean: ArrayLike = (0.0, 0.0),
+             cov: ArrayLike = ((0.1, 0.0), (0.0, 0.1))) -> NDArray[np.floating]:
     """
     Two-dimensional Gaussian density N(mu, Sigma) over (alpha, beta) (Fig. 6b).
 
@@ -120,7 +123,7 @@ def gaussian(n, mean=(0.0, 0.0), cov=((0.1, 0.0), (0.0, 0.1))):
     return validate(np.exp(-0.5 * q))
 
 
-def load(path):
+def load(path: str | os.PathLike[str]) -> NDArray[np.floating]:
     """Load an ``n x n`` density from a ``.npy`` or ``.csv`` file and validate it."""
     ext = os.path.splitext(str(path))[1].lower()
     if ext not in ('.npy', '.csv'):
@@ -149,7 +152,7 @@ def _ramp_integral(x, b0, b1):
     return inside + (b1 - b0) * np.maximum(x - b1, 0.0)
 
 
-def resample(weights, n):
+def resample(weights: ArrayLike, n: int) -> NDArray[np.floating]:
     """
     Resample a density onto mesh ``n``, each region of the plane keeping its weight.
 

@@ -70,6 +70,7 @@ CACHE_DIR = _cache_dir()
 
 import numba  # noqa: E402  (after the cache directory is chosen)
 import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
 
 if CACHE_DIR is not None:
     numba.config.CACHE_DIR = CACHE_DIR
@@ -78,6 +79,9 @@ __all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'tables', 'everett', 'step', 'run', 'solv
            'output', 'solve_output', 'update', 'plant_step', 'closed_loop', 'EXPLICIT',
            'IMPLICIT', 'INVERSE']
 
+#: The kernels' array arguments: C-contiguous float64 and int64 arrays.
+Floats = NDArray[np.float64]
+Ints = NDArray[np.int64]
 #: Stack entries beyond ``n`` in continuous mode (see the module docstring).
 EXTRA_DEPTH = 64
 #: Method codes of :func:`update` (column 0 of ``cfg``).
@@ -88,7 +92,7 @@ EXPLICIT, IMPLICIT, INVERSE = 0, 1, 2
 _jit = numba.njit(cache=True, nogil=True, _nrt=False)
 
 
-def tables(w):
+def tables(w: Floats) -> Floats:
     """Return the Everett table ``G`` of normalized weights ``w`` (shape ``(n+1, n+1)``)."""
     n = w.shape[0]
     suffix = np.zeros((n, n + 1))
@@ -197,7 +201,7 @@ def _everett(G, ti, n, cont, alpha, beta):
 
 
 @_jit
-def everett(G, info, k, alpha, beta):
+def everett(G: Floats, info: Ints, k: int, alpha: float, beta: float) -> float:
     """Everett function ``E(alpha, beta)`` of channel k (normalized, clipped to [-1, 1])."""
     alpha = min(max(alpha, -1.0), 1.0)
     beta = min(max(beta, -1.0), 1.0)
@@ -208,7 +212,7 @@ def everett(G, info, k, alpha, beta):
 
 # ---------------------------------------------------------------------- operator step
 @_jit
-def step(G, info, cur, stk, k, x):
+def step(G: Floats, info: Ints, cur: Floats, stk: Floats, k: int, x: float) -> float:
     """Apply the normalized input x to channel k; return the output (eq. (3))."""
     if x == cur[k, 0]:
         return cur[k, 1]
@@ -272,7 +276,7 @@ def step(G, info, cur, stk, k, x):
 
 
 @_jit
-def run(G, info, cur, stk, k, xs, out):
+def run(G: Floats, info: Ints, cur: Floats, stk: Floats, k: int, xs: Floats, out: Floats) -> None:
     """Apply the normalized inputs xs to channel k in turn; outputs into ``out``."""
     for i in range(xs.shape[0]):
         out[i] = step(G, info, cur, stk, k, xs[i])
@@ -419,7 +423,8 @@ def _walk(G, info, cur, stk, k, a, c, d, lo, hi):
 
 
 @_jit
-def solve(G, info, cur, stk, k, a, c, d, lo, hi):
+def solve(G: Floats, info: Ints, cur: Floats, stk: Floats, k: int, a: float, c: float, d: float,
+          lo: float, hi: float) -> float:
     """
     Solve ``a x + c Y(x) = d`` for channel k on the normalized plane, ``lo <= x <= hi``.
 
@@ -440,7 +445,7 @@ def _piece(m, x):
 
 
 @_jit
-def output(info, rev, k, x, y):
+def output(info: Ints, rev: Floats, k: int, x: float, y: float) -> float:
     """Model output ``(1 - rho) Y + R(x)`` of channel k from its hysteretic part ``y``."""
     m = info[k, 4]
     if m == 0:
@@ -450,7 +455,8 @@ def output(info, rev, k, x, y):
 
 
 @_jit
-def solve_output(G, info, cur, stk, rev, k, a, c, d, lo, hi):
+def solve_output(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, k: int, a: float,
+                 c: float, d: float, lo: float, hi: float) -> float:
     """
     Solve ``a x + c Z(x) = d`` for channel k, ``Z = (1 - rho) Y + R`` (see :func:`output`).
 
@@ -486,7 +492,8 @@ def solve_output(G, info, cur, stk, rev, k, a, c, d, lo, hi):
 
 # ---------------------------------------------------------------------- compensator
 @_jit
-def update(G, info, cur, stk, rev, cfg, integ, k0, k1, t, r):
+def update(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cfg: Floats,
+           integ: Floats, k0: int, k1: int, t: float, r: Floats) -> None:
     """
     Advance the compensators of channels ``k0 <= k < k1`` to the sample ``(t, r[k - k0])``.
 
@@ -534,7 +541,8 @@ def update(G, info, cur, stk, rev, cfg, integ, k0, k1, t, r):
 
 # ---------------------------------------------------------------------- plant
 @_jit
-def plant_step(G, info, cur, stk, rev, pcfg, pstate, k0, k1, t, u, out):
+def plant_step(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, pcfg: Floats,
+               pstate: Floats, k0: int, k1: int, t: float, u: Floats, out: Floats) -> None:
     """
     Apply the command ``u[k - k0]`` at time t to the plants ``k0 <= k < k1``.
 
@@ -559,8 +567,10 @@ def plant_step(G, info, cur, stk, rev, pcfg, pstate, k0, k1, t, u, out):
 
 # ---------------------------------------------------------------------- closed loop
 @_jit
-def closed_loop(G, info, cur, stk, rev, cfg, integ, PG, pinfo, pcur, pstk, prev, pcfg,
-                pstate, times, r, noise, u_out, ym_out, y_out):
+def closed_loop(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cfg: Floats,
+                integ: Floats, PG: Floats, pinfo: Ints, pcur: Floats, pstk: Floats, prev: Floats,
+                pcfg: Floats, pstate: Floats, times: Floats, r: Floats, noise: Floats,
+                u_out: Floats, ym_out: Floats, y_out: Floats) -> None:
     """
     Run compensators and plants over the samples ``(times[i], r[i])`` (Fig. 1).
 

@@ -8,8 +8,10 @@ the errors are also reported per band of the instantaneous frequency.
 """
 
 import math
+from typing import Any, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound', 'settled', 'chirp_frequency']
 
@@ -17,13 +19,14 @@ BAND_EDGES_HZ = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 SETTLE_S = 0.01
 
 
-def settled(t, settle=SETTLE_S):
+def settled(t: ArrayLike, settle: float = SETTLE_S) -> NDArray[np.bool_]:
     """Return the mask of the samples after the first ``settle`` seconds (1 ns slack)."""
     t = np.asarray(t, dtype=float)
     return t - t[0] >= settle - 1e-9 if t.size else np.zeros(0, bool)
 
 
-def error_bound(frequency_hz, gain, amplitude, slope=1.0):
+def error_bound(frequency_hz: ArrayLike, gain: float, amplitude: float,
+                slope: float = 1.0) -> NDArray[np.floating]:
     """
     Section IV bound of the loop error for a harmonic reference.
 
@@ -43,7 +46,9 @@ def _band_max(err, freq, edges):
     return out
 
 
-def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_EDGES_HZ):
+def compute(t: ArrayLike, r: ArrayLike, y_model: ArrayLike, y: ArrayLike,
+            frequency: ArrayLike | None = None, settle: float = SETTLE_S,
+            band_edges: Sequence[float] = BAND_EDGES_HZ) -> dict[str, Any]:
     """
     Compute the error metrics of one channel.
 
@@ -73,7 +78,7 @@ def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_E
         raise ValueError(f'no samples after the first {settle} s of settling')
     err = np.abs(np.asarray(r, float) - np.asarray(y, float))[keep]
     model_err = np.abs(np.asarray(r, float) - np.asarray(y_model, float))[keep]
-    out = {
+    out: dict[str, Any] = {
         'samples': int(t.size),
         'max_abs_error': float(err.max()),
         'rms_error': float(np.sqrt(np.mean(err ** 2))),
@@ -88,7 +93,7 @@ def compute(t, r, y_model, y, frequency=None, settle=SETTLE_S, band_edges=BAND_E
     return out
 
 
-def chirp_frequency(t, r):
+def chirp_frequency(t: ArrayLike, r: ArrayLike) -> NDArray[np.floating] | None:
     """
     Return the instantaneous frequency of a linear chirp from its zero crossings.
 

@@ -10,12 +10,14 @@ row of its bank's arrays.
 """
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from . import kernels, snapshot
-from .preisach import join
+from .preisach import join, PreisachModel
 
 __all__ = ['Plant', 'PlantBank']
 
@@ -39,7 +41,8 @@ class Plant:
 
     """
 
-    def __init__(self, model, lag_time_constant=0.0, noise_std=0.0, seed=0):
+    def __init__(self, model: PreisachModel, lag_time_constant: float = 0.0,
+                 noise_std: float = 0.0, seed: int = 0) -> None:
         if not (lag_time_constant >= 0.0 and noise_std >= 0.0):
             raise ValueError('lag_time_constant and noise_std must be >= 0')
         self.model = model
@@ -58,17 +61,17 @@ class Plant:
         self._pcfg, self._pstate, self._k = cfg, state, k
 
     @property
-    def input(self):
+    def input(self) -> float:
         """Return the lagged input that drives the hysteresis."""
         return float(self._pstate[self._k, 0])
 
-    def reset(self):
+    def reset(self) -> None:
         """Restore the initial memory, the lag state and the noise generator."""
         self.model.restore(self._initial_memory)
         self._rng = np.random.default_rng(self.seed)
         self._pstate[self._k] = (self.model.input, math.nan, math.nan)
 
-    def step(self, t, u):
+    def step(self, t: float, u: float) -> float:
         """Apply command ``u`` at time ``t``; return the output ``y`` (with noise)."""
         t, u = float(t), float(u)
         if not (math.isfinite(t) and math.isfinite(u)):
@@ -82,14 +85,15 @@ class Plant:
             y += self._rng.normal(0.0, self.noise_std)
         return y
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """Memory, lag state and noise generator state as a JSON-serializable dict."""
         inp, t, held = self._pstate[self._k].tolist()
         return {'model': self.model.snapshot(), 'input': inp,
                 't': None if math.isnan(t) else t, 'held': None if math.isnan(held) else held,
                 'rng': self._rng.bit_generator.state}
 
-    def check_snapshot(self, state):
+    def check_snapshot(self, state: Mapping[str, Any]
+                       ) -> tuple[Any, list[float], np.random.Generator]:
         """Check a :meth:`snapshot` against this plant; return the parsed state."""
         try:
             model = self.model.check_snapshot(state['model'])
@@ -103,7 +107,7 @@ class Plant:
             raise ValueError('snapshot holds a missing or non-finite input, time or command')
         return model, values, rng
 
-    def restore(self, state):
+    def restore(self, state: Mapping[str, Any]) -> None:
         """Restore a :meth:`snapshot`; ``ValueError`` (and no change) if it does not fit."""
         self._apply(self.check_snapshot(state))
 
@@ -112,14 +116,14 @@ class Plant:
         self.model._apply(model)
 
 
-class PlantBank(Mapping):
+class PlantBank(Mapping[str, Plant]):
     """
     The plants of all channels, a read-only mapping ``{name: Plant}`` in order.
 
     :meth:`step` drives every channel with one command sample.
     """
 
-    def __init__(self, plants):
+    def __init__(self, plants: Mapping[str, Plant]) -> None:
         self._plants = dict(plants)
         if not self._plants:
             raise ValueError('a plant bank needs at least one channel')
@@ -131,21 +135,21 @@ class PlantBank(Mapping):
             plant._bind(self._pcfg, self._pstate, k)
         self._noisy = [(k, p) for k, p in enumerate(plants) if p.noise_std > 0.0]
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> Plant:
         return self._plants[name]
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[str]:
         return iter(self._plants)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._plants)
 
     @property
-    def names(self):
+    def names(self) -> list[str]:
         """Channel names in order."""
         return list(self._plants)
 
-    def step(self, t, commands):
+    def step(self, t: float, commands: ArrayLike) -> list[float]:
         """Apply one command per channel (in order) at time ``t``; return the outputs."""
         t, u = float(t), np.asarray(commands, dtype=float)
         if u.shape != (len(self._plants),):
@@ -158,23 +162,23 @@ class PlantBank(Mapping):
             y[k] += plant._rng.normal(0.0, plant.noise_std)
         return y.tolist()
 
-    def kernel_arrays(self):
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
         """Return the arrays ``(G, info, cur, stk, rev, pcfg, pstate)`` of the plant kernel."""
         return self._arrays + (self._pcfg, self._pstate)
 
-    def noise(self, count):
+    def noise(self, count: int) -> NDArray[np.floating]:
         """Draw the output noise of the next ``count`` samples, shape ``(count, channels)``."""
         out = np.zeros((count, len(self._plants)))
         for k, plant in self._noisy:
             out[:, k] = plant._rng.normal(0.0, plant.noise_std, count)
         return out
 
-    def reset(self):
+    def reset(self) -> None:
         """Reset every plant."""
         for plant in self._plants.values():
             plant.reset()
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """
         Every plant's state as a JSON-serializable dict.
 
@@ -182,6 +186,6 @@ class PlantBank(Mapping):
         """
         return snapshot.take(self._plants)
 
-    def restore(self, state):
+    def restore(self, state: Mapping[str, Any]) -> None:
         """Restore a :meth:`snapshot`, all plants or none (``ValueError`` with the reason)."""
         snapshot.restore('PlantBank', state, self._plants)

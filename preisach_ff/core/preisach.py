@@ -45,8 +45,10 @@ see :mod:`.kernels`) and present input and output.
 import hashlib
 import math
 import weakref
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from . import density, kernels
 from .density import gaussian, load, uniform
@@ -66,7 +68,7 @@ def _range(name, value):
     return lo, hi
 
 
-def check_reversible(reversible):
+def check_reversible(reversible: ArrayLike | None) -> NDArray[np.floating] | None:
     """
     Check a reversible part; return its weights as a read-only array, or None for none.
 
@@ -143,7 +145,7 @@ def _arrays(count, n_max, m_max):
             np.zeros((count, n_max + kernels.EXTRA_DEPTH, 2)), np.zeros((count, m_max + 1)))
 
 
-def join(models):
+def join(models: Iterable['PreisachModel']) -> tuple[np.ndarray, ...]:
     """
     Move the models' memories into one set of channel arrays, row k for ``models[k]``.
 
@@ -154,7 +156,7 @@ def join(models):
     models = list(models)
     n_max = max(m.n for m in models)
     m_max = max(m._info[m._k, 4] for m in models)
-    slots = {}
+    slots: dict[str, _Density] = {}
     for m in models:
         slots.setdefault(m._density.digest, m._density)
     if len(slots) == 1 and models[0].n == n_max:
@@ -201,8 +203,9 @@ class PreisachModel:
 
     """
 
-    def __init__(self, weights, mode='discrete', u_range=(-1.0, 1.0), y_range=(-1.0, 1.0),
-                 initial='negative', reversible=None):
+    def __init__(self, weights: ArrayLike, mode: str = 'discrete',
+                 u_range: Sequence[float] = (-1.0, 1.0), y_range: Sequence[float] = (-1.0, 1.0),
+                 initial: str = 'negative', reversible: ArrayLike | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
         self._density = _Density.of(weights)
@@ -222,7 +225,7 @@ class PreisachModel:
         info[0, 4] = pieces
         cur[0, 3] = self._unit_slope
         unit = self._unit_slope
-        if pieces:
+        if self.reversible is not None:
             share = float(self.reversible.sum())
             rev[0] = -share + 2.0 * np.r_[0.0, np.cumsum(self.reversible)]
             unit = (1.0 - share) * unit + float(self.reversible.max()) * pieces
@@ -239,21 +242,21 @@ class PreisachModel:
 
     # ------------------------------------------------------------------ Everett function
     @property
-    def weights(self):
+    def weights(self) -> NDArray[np.floating]:
         """Return a read-only view of the normalized hysteron weights."""
         return self._density.w
 
     @property
-    def digest(self):
+    def digest(self) -> str:
         """SHA-1 digest of the normalized weights (identifies the density)."""
         return self._density.digest
 
     @property
-    def reversible_share(self):
+    def reversible_share(self) -> float:
         """Share ``rho`` of the output range carried by the reversible part (0: none)."""
         return 0.0 if self.reversible is None else float(self.reversible.sum())
 
-    def reversible_output(self, u):
+    def reversible_output(self, u: ArrayLike) -> NDArray[np.floating]:
         """Return the reversible part ``R(u)`` in output units (0 without one)."""
         x = np.clip(self._to_unit(np.asarray(u, dtype=float)), -1.0, 1.0)
         if self.reversible is None:
@@ -261,7 +264,7 @@ class PreisachModel:
         nodes = self._rev[self._k, :len(self.reversible) + 1]
         return self._y_half * np.interp(x, self._nodes, nodes)
 
-    def everett(self, alpha, beta):
+    def everett(self, alpha: float, beta: float) -> float:
         """
         Everett function ``E(alpha, beta)`` in normalized coordinates.
 
@@ -279,7 +282,7 @@ class PreisachModel:
     def _from_unit(self, x):
         return 0.5 * (x * self._u_diff + self._u_sum)
 
-    def max_slope(self):
+    def max_slope(self) -> float:
         """
         Largest ``dy/du`` of the model, ``A+`` of section IV (output per input unit).
 
@@ -290,7 +293,7 @@ class PreisachModel:
         return self._max_slope
 
     # ------------------------------------------------------------------ memory
-    def reset(self, initial='negative'):
+    def reset(self, initial: str = 'negative') -> float:
         """Reset the memory to saturation or to the demagnetized state; return ``y``."""
         if initial not in INITIAL_STATES:
             raise ValueError(f'initial must be one of {INITIAL_STATES}, got {initial!r}')
@@ -308,26 +311,26 @@ class PreisachModel:
         self._info[k, 3] = 1
 
     @property
-    def input(self):
+    def input(self) -> float:
         """Return the last input ``u`` applied to the model."""
         return self._from_unit(self._cur[self._k, 0])
 
     @property
-    def output(self):
+    def output(self) -> float:
         """Return the present model output ``y``."""
         k = self._k
         return self._y_mid + self._y_half * kernels.output(self._info, self._rev, k,
                                                            self._cur[k, 0], self._cur[k, 1])
 
     @property
-    def reversals(self):
+    def reversals(self) -> list[tuple[float, float]]:
         """Return the memory: alternating reversal points ``(u, y)``, oldest first."""
         k = self._k
         return [(self._from_unit(x),
                  self._y_mid + self._y_half * kernels.output(self._info, self._rev, k, x, y))
                 for x, y in self._stk[k, :self._info[k, 3]].tolist()]
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """Return the memory as a plain JSON-serializable dict (normalized units)."""
         k = self._k
         u, y, rising = self._cur[k, :3].tolist()
@@ -341,7 +344,8 @@ class PreisachModel:
         """Return the snapshot's ``reversible`` entry (the pieces of R), none without R."""
         return {} if self.reversible is None else {'reversible': self.reversible.tolist()}
 
-    def check_snapshot(self, state):
+    def check_snapshot(self, state: Mapping[str, Any]
+                       ) -> tuple[float, float, bool, NDArray[np.floating]]:
         """
         Check a :meth:`snapshot` against this model; return the parsed memory.
 
@@ -375,7 +379,7 @@ class PreisachModel:
                              f'memory bound {self.n + kernels.EXTRA_DEPTH}')
         return u, y, rising, stack
 
-    def restore(self, state):
+    def restore(self, state: Mapping[str, Any]) -> None:
         """Restore a memory taken by :meth:`snapshot` of a model with the same density."""
         self._apply(self.check_snapshot(state))
 
@@ -387,7 +391,7 @@ class PreisachModel:
         self._info[k, 3] = len(stack)
 
     # ------------------------------------------------------------------ evaluation
-    def step(self, u):
+    def step(self, u: float) -> float:
         """
         Apply the next input sample and return the output ``y = H[u]`` (eq. (3)).
 
@@ -402,7 +406,7 @@ class PreisachModel:
             y = kernels.output(self._info, self._rev, self._k, x, y)
         return self._y_mid + self._y_half * y
 
-    def run(self, u):
+    def run(self, u: ArrayLike) -> NDArray[np.floating]:
         """Apply an input sequence; return the array of outputs (memory carries on)."""
         u = np.asarray(u, dtype=float).ravel()
         if not np.all(np.isfinite(u)):
@@ -415,7 +419,7 @@ class PreisachModel:
             return self._y_mid + self._y_half * out + self.reversible_output(u)
         return self._y_mid + self._y_half * out
 
-    def normalize(self):
+    def normalize(self) -> tuple[float, float, float, float]:
         """
         Return the affine maps ``(u_mid, u_half, y_mid, y_half)`` onto the plane.
 
@@ -424,7 +428,7 @@ class PreisachModel:
         """
         return 0.5 * self._u_sum, 0.5 * self._u_diff, self._y_mid, self._y_half
 
-    def step_normalized(self, x):
+    def step_normalized(self, x: float) -> float:
         """
         Apply a normalized input ``x`` and return the normalized output (eq. (3)).
 
@@ -435,7 +439,8 @@ class PreisachModel:
         return kernels.output(self._info, self._rev, self._k, x, kernels.step(*self._args, x))
 
     # ------------------------------------------------------------------ branch solver
-    def solve_normalized(self, a, c, d, lo=-1.0, hi=1.0):
+    def solve_normalized(self, a: float, c: float, d: float, lo: float = -1.0,
+                         hi: float = 1.0) -> float:
         """
         Solve ``a x + c Y(x) = d`` on the normalized plane, ``lo <= x <= hi``.
 

@@ -10,11 +10,17 @@ curves (:class:`Forc`) and alternating extrema of decaying random amplitude
 """
 
 import math
+import os
+from typing import Any, Callable
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['Zigzag', 'Chirp', 'Sine', 'Constant', 'CsvPlayback', 'Ramps', 'Forc', 'Excitation',
            'KINDS', 'make']
+
+#: The type of every signal here: ``r = signal(t)``.
+Signal = Callable[[ArrayLike], NDArray[np.floating]]
 
 
 class Zigzag:
@@ -25,11 +31,12 @@ class Zigzag:
     ``amplitude_start`` at ``t = 0`` to ``amplitude_end`` at ``t = duration``.
     """
 
-    def __init__(self, duration=10.0, periods=10, amplitude_start=0.1, amplitude_end=1.0):
+    def __init__(self, duration: float = 10.0, periods: float = 10,
+                 amplitude_start: float = 0.1, amplitude_end: float = 1.0) -> None:
         self.duration, self.periods = float(duration), float(periods)
         self.amplitude_start, self.amplitude_end = float(amplitude_start), float(amplitude_end)
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
         t = np.asarray(t, dtype=float)
         phase = np.mod(t * self.periods / self.duration + 0.25, 1.0)
         growth = self.amplitude_start + (self.amplitude_end - self.amplitude_start) * (
@@ -46,15 +53,16 @@ class Chirp:
     T = 10 s.
     """
 
-    def __init__(self, amplitude=0.9, f0=0.1, f1=10.0, duration=10.0, offset=0.0):
+    def __init__(self, amplitude: float = 0.9, f0: float = 0.1, f1: float = 10.0,
+                 duration: float = 10.0, offset: float = 0.0) -> None:
         self.amplitude, self.f0, self.f1 = float(amplitude), float(f0), float(f1)
         self.duration, self.offset = float(duration), float(offset)
 
-    def frequency(self, t):
+    def frequency(self, t: ArrayLike) -> NDArray[np.floating]:
         """Instantaneous frequency in Hz at time ``t``."""
         return self.f0 + (self.f1 - self.f0) * np.asarray(t, dtype=float) / self.duration
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
         t = np.asarray(t, dtype=float)
         phase = self.f0 * t + (self.f1 - self.f0) * t * t / (2.0 * self.duration)
         return self.offset + self.amplitude * np.sin(2.0 * math.pi * phase)
@@ -63,11 +71,12 @@ class Chirp:
 class Sine:
     """Harmonic ``r = offset + A sin(2 pi f t + phase)``."""
 
-    def __init__(self, amplitude=0.9, frequency=1.0, offset=0.0, phase=0.0):
+    def __init__(self, amplitude: float = 0.9, frequency: float = 1.0, offset: float = 0.0,
+                 phase: float = 0.0) -> None:
         self.amplitude, self.freq = float(amplitude), float(frequency)
         self.offset, self.phase = float(offset), float(phase)
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
         t = np.asarray(t, dtype=float)
         return self.offset + self.amplitude * np.sin(2.0 * math.pi * self.freq * t + self.phase)
 
@@ -75,17 +84,17 @@ class Sine:
 class Constant:
     """Constant reference ``r = value``."""
 
-    def __init__(self, value=0.0):
+    def __init__(self, value: float = 0.0) -> None:
         self.value = float(value)
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
         return np.full_like(np.asarray(t, dtype=float), self.value)
 
 
 class CsvPlayback:
     """Play back a CSV of ``t, r`` rows, linear between rows and held outside them."""
 
-    def __init__(self, path):
+    def __init__(self, path: str | os.PathLike[str]) -> None:
         try:
             data = np.loadtxt(path, delimiter=',', ndmin=2, comments='#')
         except (OSError, ValueError) as err:
@@ -97,7 +106,7 @@ class CsvPlayback:
             raise ValueError(f'reference CSV {path!r} needs finite values and increasing t')
         self.path, self.times, self.values = str(path), t, r
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
         return np.interp(np.asarray(t, dtype=float), self.times, self.values)
 
 
@@ -110,7 +119,7 @@ class Ramps:
     time the last level is reached.
     """
 
-    def __init__(self, levels, ramp_rate):
+    def __init__(self, levels: ArrayLike, ramp_rate: float) -> None:
         levels = np.asarray(levels, dtype=float)
         rate = float(ramp_rate)
         if levels.ndim != 1 or len(levels) < 1 or not np.all(np.isfinite(levels)):
@@ -123,11 +132,11 @@ class Ramps:
         self.duration = float(self.times[-1])
 
     @staticmethod
-    def path_length(levels):
+    def path_length(levels: ArrayLike) -> float:
         """Return the distance travelled through ``levels``."""
         return float(np.sum(np.abs(np.diff(np.asarray(levels, dtype=float)))))
 
-    def __call__(self, t):
+    def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
         return np.interp(np.asarray(t, dtype=float), self.times, self.levels)
 
 
@@ -149,7 +158,8 @@ class Forc(Ramps):
     fills ``duration``.
     """
 
-    def __init__(self, levels=20, amplitude=1.0, offset=0.0, ramp_rate=0.0, duration=60.0):
+    def __init__(self, levels: int = 20, amplitude: float = 1.0, offset: float = 0.0,
+                 ramp_rate: float = 0.0, duration: float = 60.0) -> None:
         levels = int(levels)
         if levels < 1:
             raise ValueError(f'forc_levels must be >= 1, got {levels}')
@@ -177,8 +187,8 @@ class Excitation(Ramps):
     covers the plane less evenly.  Ramps run at ``ramp_rate`` or fill ``duration``.
     """
 
-    def __init__(self, extrema=40, amplitude=1.0, offset=0.0, seed=0, ramp_rate=0.0,
-                 duration=20.0):
+    def __init__(self, extrema: int = 40, amplitude: float = 1.0, offset: float = 0.0,
+                 seed: int = 0, ramp_rate: float = 0.0, duration: float = 20.0) -> None:
         extrema = int(extrema)
         if extrema < 4:
             raise ValueError(f'excitation_extrema must be >= 4, got {extrema}')
@@ -196,7 +206,7 @@ KINDS = {'zigzag': Zigzag, 'chirp': Chirp, 'sine': Sine, 'constant': Constant,
          'csv': CsvPlayback, 'forc': Forc, 'excitation': Excitation}
 
 
-def make(kind, **params):
+def make(kind: str, **params: Any) -> Signal:
     """Build a signal by kind name (one of :data:`KINDS`)."""
     try:
         cls = KINDS[kind]

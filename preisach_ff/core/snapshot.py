@@ -5,19 +5,21 @@ A bank (of compensators or of plants) is restored all channels or none: every
 channel's state is checked by its own ``check_snapshot`` before any is applied.
 """
 
+from typing import Any, Mapping
+
 __all__ = ['BANK_FORMAT', 'take', 'restore']
 
 #: Format number of a bank snapshot.
 BANK_FORMAT = 1
 
 
-def take(members):
+def take(members: Mapping[str, Any]) -> dict[str, Any]:
     """Return ``{'format', 'channels', 'states'}`` of ``members`` (name -> channel)."""
     return {'format': BANK_FORMAT, 'channels': list(members),
             'states': {name: member.snapshot() for name, member in members.items()}}
 
 
-def restore(kind, state, members):
+def restore(kind: str, state: Any, members: Mapping[str, Any]) -> None:
     """
     Restore ``members`` (name -> channel) from a :func:`take` snapshot, all or none.
 

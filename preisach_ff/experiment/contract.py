@@ -31,8 +31,10 @@ Nothing here imports ``rclpy``: messages are duck-typed.
 
 from dataclasses import dataclass
 import math
+from typing import Any, Iterable
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
@@ -74,7 +76,7 @@ COMMAND_STAMP_PREFIX = 'stamp_ns='
 INFO_KEYS = ('density', 'mode', 'method', 'gain', 'mesh', 'max_step', 'reference_rate_hz')
 
 
-def state_names(channels):
+def state_names(channels: Iterable[str]) -> list[str]:
     """Return the ``name[]`` of a state message for ``channels``."""
     return [f'{name}/{field}' for name in channels for field in STATE_FIELDS]
 
@@ -84,23 +86,23 @@ def state_values(triples):
     return [v for triple in triples for v in triple]
 
 
-def stamp_ns(stamp):
+def stamp_ns(stamp: Any) -> int:
     """Return a ``builtin_interfaces/Time`` (``sec``, ``nanosec``) as integer nanoseconds."""
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def set_stamp(stamp, nanoseconds):
+def set_stamp(stamp: Any, nanoseconds: int) -> Any:
     """Fill a ``builtin_interfaces/Time`` from integer nanoseconds; return it."""
     stamp.sec, stamp.nanosec = divmod(int(nanoseconds), 1_000_000_000)
     return stamp
 
 
-def command_label(nanoseconds):
+def command_label(nanoseconds: int) -> str:
     """Return the layout label of a command answering the reference stamped ``nanoseconds``."""
     return f'{COMMAND_STAMP_PREFIX}{int(nanoseconds)}'
 
 
-def label_stamp_ns(label):
+def label_stamp_ns(label: str) -> int | None:
     """Return the stamp (integer ns) in a :func:`command_label`, or None if it has none."""
     if not label.startswith(COMMAND_STAMP_PREFIX):
         return None
@@ -110,7 +112,7 @@ def label_stamp_ns(label):
         return None
 
 
-def command_stamp_ns(msg):
+def command_stamp_ns(msg: Any) -> int | None:
     """
     Return the reference stamp (integer ns) a ``Float64MultiArray`` command answers.
 
@@ -156,11 +158,11 @@ class Pairing:
               'longest_miss_run', 'order_paired')
 
     @property
-    def missing(self):
+    def missing(self) -> int:
         """Return the number of samples lost anywhere (0 for a complete run)."""
         return self.missing_references + self.missing_commands + self.missing_outputs
 
-    def counts(self):
+    def counts(self) -> dict[str, int]:
         """Return ``{name: count}`` of :attr:`COUNTS` with the reference count."""
         return {'references': self.references,
                 **{name: getattr(self, name) for name in self.COUNTS}}
@@ -193,14 +195,14 @@ class StampGrid:
 
     LEARN = 16
 
-    def __init__(self, period_ns=0, timeout_ns=math.inf):
-        self.period_ns = int(period_ns) or None
+    def __init__(self, period_ns: int = 0, timeout_ns: float = math.inf) -> None:
+        self.period_ns: int | None = int(period_ns) or None
         self.timeout_ns = timeout_ns
-        self.last_ns = None
+        self.last_ns: int | None = None
         self.lost = self.longest = self.gaps = 0
-        self._learning = []
+        self._learning: list[int] = []
 
-    def observe(self, stamp_ns, late_ns=0):
+    def observe(self, stamp_ns: int, late_ns: float = 0) -> int:
         """
         Take the next stamp (ns), received ``late_ns`` after it; return the samples missing.
 
@@ -235,7 +237,7 @@ class StampGrid:
         return missing
 
 
-def reference_period_ns(stamps):
+def reference_period_ns(stamps: ArrayLike) -> int | None:
     """Return the median step of increasing reference stamps (ns), or None below two."""
     steps = np.diff(np.asarray(stamps, dtype=np.int64))
     steps = steps[steps > 0]
