@@ -42,8 +42,10 @@ saturation).
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from . import density
 from .preisach import MODES
@@ -182,12 +184,12 @@ class Design:
 
     n: int
     mode: str
-    P: object
-    Q: object
+    P: Any
+    Q: Any
     owner: np.ndarray
     stacks: int
 
-    def rows(self, lo, hi):
+    def rows(self, lo: int, hi: int) -> tuple[Any, Any]:
         """Return ``(S, Q)`` of samples ``lo:hi``: the stack indicator and branch rows."""
         from scipy import sparse
         count = hi - lo
@@ -195,13 +197,13 @@ class Design:
                               shape=(count, self.stacks))
         return S, self.Q[lo:hi]
 
-    def predict(self, g, lo, hi):
+    def predict(self, g: NDArray[np.floating], lo: int, hi: int) -> NDArray[np.floating]:
         """Return ``sum_c v_c f_c`` of samples ``lo:hi`` for node values ``g = C v``."""
         S, Q = self.rows(lo, hi)
         return S @ (self.P @ g) + Q @ g
 
 
-def design(x, n, mode='continuous'):
+def design(x: ArrayLike, n: int, mode: str = 'continuous') -> Design:
     """
     Build the sparse design of a normalized input path ``x`` on mesh ``n``.
 
@@ -240,7 +242,7 @@ def _embed(flat, n):
     return out
 
 
-def cumulate(v, n):
+def cumulate(v: ArrayLike, n: int) -> NDArray[np.floating]:
     """Return ``g = C v``: ``g[hi][lo] = sum of v[i, j] over lo <= j <= i < hi`` (flat)."""
     w = _embed(np.asarray(v, dtype=float), n)
     g = np.cumsum(np.cumsum(w[:, ::-1], axis=1)[:, ::-1], axis=0)
@@ -259,7 +261,7 @@ def _cumulate_t(d, n, block=256):
     return out
 
 
-def smoothness(n):
+def smoothness(n: int) -> Any:
     """Return the sparse first-difference operator ``L`` of the smoothness penalty."""
     from scipy import sparse
     a, b = [], []
@@ -280,7 +282,7 @@ def smoothness(n):
                              shape=(len(a), n * (n + 1) // 2))
 
 
-def unexcited_fraction(x, n):
+def unexcited_fraction(x: ArrayLike, n: int) -> float:
     """
     Share of the plane's area (``alpha >= beta``) whose cell-centre relays never toggle.
 
@@ -305,7 +307,7 @@ def unexcited_fraction(x, n):
     return float(area[~excited].sum() / area.sum())
 
 
-def memory_start(u):
+def memory_start(u: ArrayLike) -> int:
     """
     Return the first sample after the input has reached both its extremes.
 
@@ -371,7 +373,8 @@ def _factor_append(L, A, idx, new):
     return grown
 
 
-def nnls_gram(A, b, passive=None):
+def nnls_gram(A: NDArray[np.floating], b: NDArray[np.floating], passive: ArrayLike | None = None
+              ) -> tuple[NDArray[np.floating], NDArray[np.bool_]]:
     """
     Minimize ``x' A x / 2 - b' x`` over ``x >= 0`` (NNLS on its Gram matrix ``A``).
 
@@ -441,13 +444,13 @@ def nnls_gram(A, b, passive=None):
     return x, free
 
 
-def reversible_columns(x, pieces):
+def reversible_columns(x: ArrayLike, pieces: int) -> NDArray[np.floating]:
     """Return ``phi[k, j]``, the part of piece j (of ``pieces`` on [-1, 1]) below ``x_k``."""
     e = density.edges(pieces)
     return np.clip((np.asarray(x, float)[:, None] - e[None, :-1]) * (0.5 * pieces), 0.0, 1.0)
 
 
-def reversible_smoothness(pieces):
+def reversible_smoothness(pieces: int) -> NDArray[np.floating]:
     """Return the first differences ``(pieces - 1) x pieces`` of the reversible increments."""
     return np.eye(pieces - 1, pieces, 1) - np.eye(pieces - 1, pieces)
 
@@ -714,8 +717,10 @@ def _search(problem, blocks, folds, tried):
     return best
 
 
-def identify(u, y, mesh=None, mode='continuous', holdout=0.2, input_range=None,
-             output_range=None, leave_out_start=True, progress=None):
+def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'continuous',
+             holdout: float = 0.2, input_range: Sequence[float] | None = None,
+             output_range: Sequence[float] | None = None, leave_out_start: bool = True,
+             progress: Callable[..., Iterable[Any]] | None = None) -> Fit:
     """
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
