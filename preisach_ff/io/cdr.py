@@ -23,8 +23,10 @@ against ``rclpy.serialization``.
 """
 
 import struct
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..experiment.contract import command_label, label_stamp_ns
 
@@ -125,7 +127,7 @@ class JointStateCodec:
 
     """
 
-    def __init__(self, names):
+    def __init__(self, names: Iterable[str]) -> None:
         self.names = list(names)
         n = len(self.names)
         w = _Writer()
@@ -145,13 +147,13 @@ class JointStateCodec:
         self._runs = _runs(body, b''.join(w.mask)[8:], _HEAD + 8)
         self._format = f'<4siI{len(body)}s{n}dII'
 
-    def encode(self, stamp_ns, positions):
+    def encode(self, stamp_ns: int, positions: Iterable[float]) -> bytes:
         """Return the message stamped ``stamp_ns`` (int ns) with ``positions`` as bytes."""
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
         return struct.pack(self._format, ENCAPSULATION, sec, nanosec, self._prefix,
                            *positions, 0, 0)
 
-    def decode(self, data):
+    def decode(self, data: bytes) -> tuple[int, NDArray[np.float64]] | None:
         """
         Return ``(stamp_ns, positions)`` of a message with exactly these names, else None.
 
@@ -181,7 +183,7 @@ def _runs(body, mask, offset):
     return runs
 
 
-def encode_commands(stamp_ns, values):
+def encode_commands(stamp_ns: int, values: Sequence[float]) -> bytes:
     """
     Return a ``std_msgs/Float64MultiArray`` command answering reference ``stamp_ns``.
 
@@ -201,7 +203,7 @@ def encode_commands(stamp_ns, values):
     return w.bytes() + struct.pack(f'<{n}d', *values)
 
 
-def decode_commands(data):
+def decode_commands(data: bytes) -> tuple[int | None, NDArray[np.float64]]:
     """
     Return ``(stamp_ns, values)`` of a ``std_msgs/Float64MultiArray`` in CDR bytes.
 
@@ -221,7 +223,7 @@ def decode_commands(data):
     return stamp, r.float64s()
 
 
-def command_stamp_ns(data):
+def command_stamp_ns(data: bytes) -> int | None:
     """Return the reference stamp a command in CDR bytes answers, or None (also if malformed)."""
     try:
         return decode_commands(data)[0]

@@ -36,6 +36,7 @@ import os
 import re
 import struct
 import sys
+from typing import Any, Mapping
 
 from mcap.writer import CompressionType, Writer
 
@@ -87,7 +88,7 @@ class DefinitionNotFoundError(LookupError):
     """No ``.msg`` file was found for a message type."""
 
 
-def split_type_name(type_name):
+def split_type_name(type_name: str) -> tuple[str, str]:
     """
     Split ``'pkg/msg/Type'`` or ``'pkg/Type'`` into ``(pkg, Type)``.
 
@@ -142,7 +143,7 @@ def _field_types(text, package):
         yield '%s/%s' % split_type_name(field_type)
 
 
-def message_definition(type_name):
+def message_definition(type_name: str) -> str:
     """
     Return the ``ros2msg`` schema text for a message type, as rosbag2 Jazzy writes it.
 
@@ -184,7 +185,7 @@ def message_definition(type_name):
     return append(*split_type_name(type_name), 0)
 
 
-def has_header(type_name):
+def has_header(type_name: str) -> bool:
     """Return whether the first field of a message type is a ``std_msgs/Header``."""
     package, name = split_type_name(type_name)
     for field_type in _field_types(_msg_text(package, name, _share_prefixes()), package):
@@ -192,7 +193,7 @@ def has_header(type_name):
     return False
 
 
-def header_stamp_ns(cdr):
+def header_stamp_ns(cdr: bytes) -> int | None:
     """
     Return the ``std_msgs/Header`` stamp at the start of a CDR message, in nanoseconds.
 
@@ -262,7 +263,7 @@ def _qos_profile(profile):
     return '- ' + '\n  '.join(lines)
 
 
-def qos_metadata(profiles=None):
+def qos_metadata(profiles: Any = None) -> str:
     r"""
     Serialize offered QoS profiles as rosbag2 Jazzy does (``offered_qos_profiles``).
 
@@ -294,7 +295,8 @@ def qos_metadata(profiles=None):
     return '\n'.join(_qos_profile(p) for p in profiles)
 
 
-def resolve_output(path, now=None):
+def resolve_output(path: str | os.PathLike[str],
+                   now: datetime.datetime | None = None) -> str:
     """
     Return the MCAP file path for ``path``: a file, or ``run-<UTC>.mcap`` in a directory.
 
@@ -398,7 +400,8 @@ class McapRecorder:
 
     """
 
-    def __init__(self, path, chunk_size=1024 * 1024, compression='zstd', library=None):
+    def __init__(self, path: str | os.PathLike[str], chunk_size: int = 1024 * 1024,
+                 compression: str = 'zstd', library: str | None = None) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f'compression must be one of {sorted(COMPRESSIONS)}, '
                              f'not {compression!r}')
@@ -411,23 +414,24 @@ class McapRecorder:
         self._writer = Writer(self._stream, chunk_size=chunk_size,
                               compression=COMPRESSIONS[compression])
         self._writer.start(profile='ros2', library=library or f'preisach_ff {__version__}')
-        self._schemas = {}
-        self._channels = {}
-        self._header = {}
-        self._counts = {}
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+        self._header: dict[str, bool] = {}
+        self._counts: dict[str, int] = {}
         self._closed = False
 
     @property
-    def counts(self):
+    def counts(self) -> dict[str, int]:
         """Return the number of messages written per topic (a new dict)."""
         return dict(self._counts)
 
     @property
-    def closed(self):
+    def closed(self) -> bool:
         """Return whether :meth:`close` was called."""
         return self._closed
 
-    def add_channel(self, topic, type_name, qos=None, type_hash=None):
+    def add_channel(self, topic: str, type_name: str, qos: Any = None,
+                    type_hash: str | None = None) -> int:
         """
         Register a topic; return its channel id (the same id again for a known topic).
 
@@ -472,7 +476,8 @@ class McapRecorder:
         self._counts[topic] = 0
         return channel_id
 
-    def write(self, topic, cdr_bytes, log_time_ns, publish_time_ns=None):
+    def write(self, topic: str, cdr_bytes: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
         """
         Append one serialized message.
 
@@ -506,7 +511,7 @@ class McapRecorder:
                                  sequence=sequence & 0xFFFFFFFF)
         self._counts[topic] = sequence + 1
 
-    def add_metadata(self, name, data):
+    def add_metadata(self, name: str, data: Mapping[Any, Any]) -> None:
         """Add a metadata record ``name`` with a ``{str: str}`` mapping."""
         self._check_open()
         self._writer.add_metadata(name=name, data={str(k): str(v) for k, v in data.items()})
@@ -516,7 +521,7 @@ class McapRecorder:
         self._check_open()
         self._writer.flush()
 
-    def close(self):
+    def close(self) -> None:
         """Write the last chunk, the summary and the footer, and close the file."""
         if self._closed:
             return
@@ -531,10 +536,10 @@ class McapRecorder:
         if self._closed:
             raise ValueError(f'MCAP file {self.path} is closed')
 
-    def __enter__(self):
+    def __enter__(self) -> 'McapRecorder':
         """Return the recorder."""
         return self
 
-    def __exit__(self, *exc_info):
+    def __exit__(self, *exc_info: object) -> None:
         """Close the recorder."""
         self.close()

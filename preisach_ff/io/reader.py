@@ -13,6 +13,7 @@ stopped mid-run) is read up to its last complete message and listed in
 
 import os
 from dataclasses import dataclass, field
+from typing import Any, Iterable
 
 import yaml
 
@@ -43,13 +44,13 @@ class Recording:
     skipped: list = field(default_factory=list)
     truncated: list = field(default_factory=list)
 
-    def describe(self):
+    def describe(self) -> str:
         """Return ``'topic (type): count, ...'`` for error messages."""
         return ', '.join(f'{t} ({self.topics[t]}): {self.counts.get(t, 0)}'
                          for t in sorted(self.topics)) or 'no topics'
 
 
-def recording_files(path):
+def recording_files(path: str | os.PathLike[str]) -> list[str]:
     """Return the ``.mcap`` files of ``path`` (a file or a bag directory) in order."""
     path = os.fspath(path)
     if os.path.isfile(path):
@@ -142,7 +143,7 @@ def _summary(path, recording):
             recording.metadata.setdefault(record.name, dict(record.metadata))
 
 
-def open_recording(path):
+def open_recording(path: str | os.PathLike[str]) -> Recording:
     """Return the :class:`Recording` summary of a file or bag directory."""
     recording = Recording(os.fspath(path), recording_files(path))
     for file in recording.files:
@@ -155,7 +156,8 @@ def open_recording(path):
     return recording
 
 
-def read_messages(path, topics):
+def read_messages(path: str | os.PathLike[str], topics: Iterable[str]
+                  ) -> tuple[Recording, dict[str, list[tuple[int, Any]]]]:
     """
     Decode the messages of ``topics`` from a file or bag directory.
 
@@ -173,7 +175,7 @@ def read_messages(path, topics):
         raise RecordingError(f'{recording.path}: recording lacks {", ".join(missing)}; '
                              f'it has {recording.describe()}')
     recording.skipped = sorted(set(recording.topics) - set(topics))
-    messages = {t: [] for t in topics}
+    messages: dict[str, list[tuple[int, Any]]] = {t: [] for t in topics}
     damaged = {path for path, _ in recording.truncated}
     for file in recording.files:
         if file in damaged:

@@ -10,6 +10,7 @@ previous complete file or the new complete file, never a part of one.
 import json
 import os
 import tempfile
+from typing import Any, Mapping
 
 __all__ = ['FORMAT', 'write', 'read']
 
@@ -17,7 +18,7 @@ __all__ = ['FORMAT', 'write', 'read']
 FORMAT = 1
 
 
-def write(path, node, state):
+def write(path: str | os.PathLike[str], node: str, state: Mapping[str, Any]) -> None:
     """
     Write ``{'format', 'node', **state}`` to ``path`` atomically.
 
@@ -52,7 +53,7 @@ def write(path, node, state):
         os.close(dir_fd)
 
 
-def read(path, node):
+def read(path: str | os.PathLike[str], node: str) -> dict[str, Any] | None:
     """
     Return the state in ``path`` (as written by :func:`write`), or None if there is none.
 
