@@ -9,6 +9,11 @@ method's stability ``K h A+ < 2``) is reported as a :class:`~.schema.ConfigError
 naming the parameter.
 """
 
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from ..core import density, signals
 from ..core.compensator import Compensator, CompensatorBank, InvalidSetting
 from ..core.plant import Plant, PlantBank
@@ -21,7 +26,7 @@ __all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'bu
            'sample_count']
 
 
-def build_weights(values, node='compensator'):
+def build_weights(values: Mapping[str, Any], node: str = 'compensator') -> NDArray[np.floating]:
     """Build the validated hysteron weights of a node's parameters (ConfigError if bad)."""
     try:
         return _weights(values)
@@ -41,7 +46,8 @@ def _weights(values):
     return density.resample(weights, n) if weights.shape[0] != n else weights
 
 
-def build_reversible(values, node='compensator'):
+def build_reversible(values: Mapping[str, Any], node: str = 'compensator'
+                     ) -> NDArray[np.floating] | None:
     """Return the checked reversible part of a node's parameters, None for none."""
     try:
         return check_reversible(values['reversible'])
@@ -49,7 +55,8 @@ def build_reversible(values, node='compensator'):
         raise ConfigError(node, 'reversible', str(err)) from None
 
 
-def build_model(values, weights=None, node='compensator'):
+def build_model(values: Mapping[str, Any], weights: ArrayLike | None = None,
+                node: str = 'compensator') -> PreisachModel:
     """Build the :class:`PreisachModel` of a node's parameters (``weights`` if built)."""
     return PreisachModel(build_weights(values, node) if weights is None else weights,
                          mode=values['mode'], u_range=values['input_range'],
@@ -84,7 +91,7 @@ def _channels(values, node):
         yield name, own, model
 
 
-def build_bank(values):
+def build_bank(values: Mapping[str, Any]) -> CompensatorBank:
     """Build the compensator bank (one model per channel, own settings) from its parameters."""
     channels = {}
     for name, own, model in _channels(values, 'compensator'):
@@ -100,7 +107,7 @@ def build_bank(values):
     return CompensatorBank(channels)
 
 
-def build_plants(values):
+def build_plants(values: Mapping[str, Any]) -> PlantBank:
     """Build the :class:`PlantBank`, one simulated :class:`Plant` per channel."""
     return PlantBank({
         name: Plant(model, lag_time_constant=own['lag_time_constant'],
@@ -108,7 +115,7 @@ def build_plants(values):
         for index, (name, own, model) in enumerate(_channels(values, 'plant_simulator'))})
 
 
-def sample_count(values):
+def sample_count(values: Mapping[str, Any]) -> int:
     """Return the samples ``N = round(duration * rate) + 1`` the reference generator publishes."""
     return int(round(values['duration'] * values['rate'])) + 1
 

@@ -18,6 +18,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, replace
+from typing import Any, Mapping
 
 import yaml
 
@@ -78,7 +79,7 @@ def dump_file(doc, stream):
 class ConfigError(ValueError):
     """A bad parameter: names the node, the key and what is allowed."""
 
-    def __init__(self, node, key, message):
+    def __init__(self, node: str, key: str, message: str) -> None:
         super().__init__(f'{node}.{key}: {message}')
         self.node, self.key = node, key
 
@@ -104,7 +105,7 @@ class Param:
     length: int | None = None
     read_only: bool = False
 
-    def check(self, node, value):
+    def check(self, node: str, value: Any) -> Any:
         """Return ``value`` if it fits this parameter, else raise :class:`ConfigError`."""
         def fail(why):
             raise ConfigError(node, self.name, f'{why} (got {value!r})')
@@ -277,7 +278,7 @@ CHANNEL_KEYS = {
 }
 
 
-def param(node, name):
+def param(node: str, name: str) -> Param | None:
     """
     Return the :class:`Param` of a node's parameter ``name``, or None if unknown.
 
@@ -294,7 +295,7 @@ def param(node, name):
     return None
 
 
-def channel_values(values, name):
+def channel_values(values: Mapping[str, Any], name: str) -> dict[str, Any]:
     """
     Return the effective values of channel ``name`` from a node's validated values.
 
@@ -307,12 +308,12 @@ def channel_values(values, name):
     return out
 
 
-def defaults(node):
+def defaults(node: str) -> dict[str, Any]:
     """Return the default values of a node's parameters."""
     return {p.name: p.default for p in SCHEMAS[node]}
 
 
-def validate(node, values):
+def validate(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
     """
     Check a node's parameter values and return them complete with defaults.
 
