@@ -12,8 +12,9 @@ top-level names, a class's body and the ``self.`` attributes its methods assign)
 imported only for a name their source does not show (e.g. a method inherited from
 ``rclpy.node.Node``).
 
-Each node's module docstring names every parameter the node declares and every reason
-it drops a message under; ``docs/architecture.md`` names every module of each layer.
+Every file named as code (``core/snapshot.py``) exists.  Each node's module docstring
+names every parameter the node declares and every reason it drops a message under;
+``docs/architecture.md`` names every module of each layer.
 """
 
 import ast
@@ -126,16 +127,9 @@ def resolves(name):
 def _all_names():
     """Return ``{name: [where, ...]}`` of every name the docs mention."""
     found = {}
-    for path in _files(PYTHON):
-        for line, text in docstrings(path):
-            for name in named(text):
-                found.setdefault(name, []).append(f'{os.path.relpath(path, REPO_ROOT)}:{line}')
-    for path in _files(PAGES):
-        with open(path) as f:
-            for line, text in enumerate(f, 1):
-                for name in named(text):
-                    found.setdefault(name, []).append(
-                        f'{os.path.relpath(path, REPO_ROOT)}:{line}')
+    for path, line, text in _texts():
+        for name in named(text):
+            found.setdefault(name, []).append(f'{os.path.relpath(path, REPO_ROOT)}:{line}')
     return found
 
 
@@ -145,6 +139,47 @@ def test_every_named_object_exists():
     assert any(where.startswith('docs/') for places in found.values() for where in places)
     stale = {name: places for name, places in found.items() if not resolves(name)}
     assert stale == {}, f'names that are no module or attribute of preisach_ff: {stale}'
+
+
+#: A file of the repository written as code: ``core/snapshot.py``, ``config/demo.yaml``.
+FILE = re.compile(r'(?<=`)[\w.-]+(?:/[\w.-]+)+\.[a-z]+(?=`)')
+#: Prefixes of paths that a build or an install makes (not in the repository).
+MADE = ('build/', 'share/', 'install/')
+
+
+def _texts():
+    """Yield ``(path, line, text)`` of every docstring, doc comment and page line."""
+    for path in _files(PYTHON):
+        for line, text in docstrings(path):
+            yield path, line, text
+    for path in _files(PAGES):
+        with open(path) as f:
+            for line, text in enumerate(f, 1):
+                yield path, line, text
+
+
+def file_exists(name, where):
+    """Return whether ``name`` is a file of the repo, of the package or beside ``where``."""
+    return name.startswith(MADE) or any(
+        os.path.exists(os.path.join(base, name))
+        for base in (REPO_ROOT, os.path.join(REPO_ROOT, 'preisach_ff'), os.path.dirname(where)))
+
+
+def test_every_named_file_exists():
+    found = [(name, f'{os.path.relpath(path, REPO_ROOT)}:{line}')
+             for path, line, text in _texts() for name in FILE.findall(text)
+             if not file_exists(name, path)]
+    assert found == [], 'files the docs name that do not exist'
+
+
+def test_a_wrong_file_name_is_found():
+    where = os.path.join(REPO_ROOT, 'test', 'test_stress.py')
+    assert FILE.findall('see `core/snapshot.py` and ``helpers/flood.py``') == [
+        'core/snapshot.py', 'helpers/flood.py']
+    assert file_exists('core/snapshot.py', where) and file_exists('helpers/flood.py', where)
+    assert file_exists('share/preisach_ff/config/demo.yaml', where)
+    assert not file_exists('core/snapshots.py', where)
+    assert not file_exists('config/no_such.yaml', where)
 
 
 @pytest.mark.parametrize('name, exists', [
