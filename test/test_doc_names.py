@@ -12,7 +12,7 @@ top-level names, a class's body and the ``self.`` attributes its methods assign)
 imported only for a name their source does not show (e.g. a method inherited from
 ``rclpy.node.Node``).
 
-Every file named as code (``core/snapshot.py``) exists.  Each node's module docstring
+Every file named as code (``core/bank.py``) exists.  Each node's module docstring
 names every parameter the node declares and every reason it drops a message under;
 ``docs/architecture.md`` names every module of each layer.
 """
@@ -141,7 +141,7 @@ def test_every_named_object_exists():
     assert stale == {}, f'names that are no module or attribute of preisach_ff: {stale}'
 
 
-#: A file of the repository written as code: ``core/snapshot.py``, ``config/demo.yaml``.
+#: A file of the repository written as code: ``core/bank.py``, ``config/demo.yaml``.
 FILE = re.compile(r'(?<=`)[\w.-]+(?:/[\w.-]+)+\.[a-z]+(?=`)')
 #: Prefixes of paths that a build or an install makes (not in the repository).
 MADE = ('build/', 'share/', 'install/')
@@ -169,16 +169,16 @@ def test_every_named_file_exists():
     found = [(name, f'{os.path.relpath(path, REPO_ROOT)}:{line}')
              for path, line, text in _texts() for name in FILE.findall(text)
              if not file_exists(name, path)]
-    assert found == [], 'files the docs name that do not exist'
+    assert found == [], f'files the docs name that do not exist: {found}'
 
 
 def test_a_wrong_file_name_is_found():
     where = os.path.join(REPO_ROOT, 'test', 'test_stress.py')
-    assert FILE.findall('see `core/snapshot.py` and ``helpers/flood.py``') == [
-        'core/snapshot.py', 'helpers/flood.py']
-    assert file_exists('core/snapshot.py', where) and file_exists('helpers/flood.py', where)
+    assert FILE.findall('see `core/bank.py` and ``helpers/flood.py``') == [
+        'core/bank.py', 'helpers/flood.py']
+    assert file_exists('core/bank.py', where) and file_exists('helpers/flood.py', where)
     assert file_exists('share/preisach_ff/config/demo.yaml', where)
-    assert not file_exists('core/snapshots.py', where)
+    assert not file_exists('core/banks.py', where)
     assert not file_exists('config/no_such.yaml', where)
 
 
