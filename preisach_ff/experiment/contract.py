@@ -31,15 +31,15 @@ Nothing here imports ``rclpy``: messages are duck-typed.
 
 from dataclasses import dataclass
 import math
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
            'command_label', 'label_stamp_ns', 'command_stamp_ns', 'StampGrid', 'Pairing',
-           'reference_period_ns', 'pair']
+           'reference_period_ns', 'match_stamps', 'pair']
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,9 @@ def state_names(channels: Iterable[str]) -> list[str]:
     return [f'{name}/{field}' for name in channels for field in STATE_FIELDS]
 
 
-def state_values(triples):
-    """Return the ``position[]`` of a state message from ``(u, y*, e)`` per channel."""
-    return [v for triple in triples for v in triple]
+def state_values(u: ArrayLike, y_model: ArrayLike, error: ArrayLike) -> NDArray[np.floating]:
+    """Return the ``position[]`` of a state message from ``u``, ``y*``, ``e`` per channel."""
+    return np.column_stack([u, y_model, error]).ravel()
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -244,7 +244,33 @@ def reference_period_ns(stamps: ArrayLike) -> int | None:
     return int(np.median(steps)) if steps.size else None
 
 
-def pair(refs, states, outputs, channels, gap_ns=None):
+def match_stamps(stamps: Sequence[int | None], output_stamps: Iterable[int | None]
+                 ) -> dict[int, int] | None:
+    """
+    Pair samples with the outputs of their stamps; return ``{sample index: output index}``.
+
+    ``stamps`` are the samples' stamps (integer ns), ``output_stamps`` those of
+    the outputs in receive order; None is no stamp and matches nothing.  A
+    sample takes the first output of its stamp (the plant stamps its output with
+    the stamp its command carries).  Returns None when no output stamp equals
+    any sample's (a plant that stamps its receive time): the caller pairs by
+    order then, or not at all.
+    """
+    first: dict[int, int] = {}
+    for j, stamp in enumerate(output_stamps):
+        if stamp is not None:
+            first.setdefault(stamp, j)
+    found = {i: first[stamp] for i, stamp in enumerate(stamps)
+             if stamp is not None and stamp in first}
+    return found or None
+
+
+#: One message of a run as :func:`pair` takes it: ``(stamp_ns, names, positions)``.
+Sample = tuple[int, Sequence[str], Sequence[float]]
+
+
+def pair(refs: Iterable[Sample], states: Iterable[Sample], outputs: Iterable[Sample],
+         channels: Sequence[str], gap_ns: float | None = None) -> Pairing:
     """
     Pair the messages of a run by stamp; return a :class:`Pairing`.
 
@@ -262,18 +288,16 @@ def pair(refs, states, outputs, channels, gap_ns=None):
     refs = sorted(refs, key=lambda ref: ref[0])      # the grid is in stamp order
     states = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
     ref_stamps = [stamp for stamp, _, _ in refs]
-    known = set(ref_stamps) | set(states)
-    by_stamp, unstamped = {}, []
-    for stamp, names, pos in outputs:
-        if stamp in known:
-            by_stamp.setdefault(stamp, dict(zip(names, pos)))
-        else:
-            unstamped.append(dict(zip(names, pos)))
+    outputs = [(stamp, dict(zip(names, pos))) for stamp, names, pos in outputs]
+    known = list(set(ref_stamps) | set(states))
+    by_stamp = match_stamps(known, [stamp for stamp, _ in outputs])
     # Outputs on the stamp contract pair by stamp only; otherwise all by order.
-    waiting = iter(() if by_stamp else unstamped)
+    waiting = iter(() if by_stamp else (out for _, out in outputs))
+    by_stamp = {known[i]: outputs[j][1] for i, j in (by_stamp or {}).items()}
     grid = StampGrid(reference_period_ns(ref_stamps) or 0,
                      math.inf if gap_ns is None else gap_ns)
-    rows, result = [], Pairing(None, None, None, None, None, references=len(refs))
+    empty = np.empty(0)          # the arrays are filled in below
+    rows, result = [], Pairing(empty, empty, empty, empty, empty, references=len(refs))
     run = 0
     for stamp, names, pos in refs:
         lost = grid.observe(stamp)
