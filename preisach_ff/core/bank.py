@@ -13,9 +13,12 @@ is restored all channels or none: every channel's state is checked by its own
 ``check_snapshot`` before any is applied.
 """
 
+from abc import ABC, abstractmethod
+from typing import Any, Generic, Iterable, Mapping, TypeVar
+
 import numpy as np
 
-from .preisach import join
+from .preisach import join, PreisachModel
 
 __all__ = ['BANK_FORMAT', 'Channel', 'Bank']
 
@@ -23,7 +26,7 @@ __all__ = ['BANK_FORMAT', 'Channel', 'Bank']
 BANK_FORMAT = 1
 
 
-class Channel:
+class Channel(ABC):
     """
     One channel: ``model`` and row ``k`` of its per-channel arrays ``rows``.
 
@@ -33,7 +36,7 @@ class Channel:
     ``ValueError``) and ``restore_checked`` (apply a parsed state).
     """
 
-    def __init__(self, model, rows):
+    def __init__(self, model: PreisachModel, rows: Iterable[np.ndarray]) -> None:
         self.model = model
         self._bind(tuple(rows), 0)
 
@@ -41,19 +44,39 @@ class Channel:
         """Become the view on row ``k`` of ``rows`` (its own arrays, or its bank's)."""
         self._rows, self._k = rows, k
 
-    def restore(self, state):
+    @abstractmethod
+    def reset(self) -> None:
+        """Restore the channel's initial state."""
+
+    @abstractmethod
+    def snapshot(self) -> dict[str, Any]:
+        """Return the channel's state as a JSON-serializable dict."""
+
+    @abstractmethod
+    def check_snapshot(self, state: Mapping[str, Any]) -> Any:
+        """Return the parsed state of a :meth:`snapshot`; ``ValueError`` if it does not fit."""
+
+    @abstractmethod
+    def restore_checked(self, parsed: Any) -> None:
+        """Apply a state that :meth:`check_snapshot` returned (no checks)."""
+
+    def restore(self, state: Mapping[str, Any]) -> None:
         """Restore a ``snapshot()``; ``ValueError`` (and no change) if it does not fit."""
         self.restore_checked(self.check_snapshot(state))
 
 
-class Bank:
+#: The channel type of a bank.
+C = TypeVar('C', bound=Channel)
+
+
+class Bank(Generic[C]):
     """
     Independent channels (name -> :class:`Channel`, in order) sharing stacked arrays.
 
     ``kind`` names the channels in errors (``compensator``, ``plant``).
     """
 
-    def __init__(self, kind, channels):
+    def __init__(self, kind: str, channels: Mapping[str, C]) -> None:
         self.channels = dict(channels)
         if not self.channels:
             raise ValueError(f'a {kind} bank needs at least one channel')
@@ -66,20 +89,20 @@ class Bank:
         self._names = list(self.channels)
 
     @property
-    def names(self):
+    def names(self) -> list[str]:
         """Channel names in order."""
         return list(self._names)
 
-    def kernel_arrays(self):
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
         """Return the channel arrays ``(G, info, cur, stk, rev)`` and the stacked rows."""
         return self._arrays + self._rows
 
-    def reset(self):
+    def reset(self) -> None:
         """Reset every channel."""
         for channel in self.channels.values():
             channel.reset()
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """
         Every channel's state as a JSON-serializable dict.
 
@@ -88,7 +111,7 @@ class Bank:
         return {'format': BANK_FORMAT, 'channels': list(self.channels),
                 'states': {name: c.snapshot() for name, c in self.channels.items()}}
 
-    def restore(self, state):
+    def restore(self, state: Mapping[str, Any]) -> None:
         """
         Restore a :meth:`snapshot`, all channels or none.
 

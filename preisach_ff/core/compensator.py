@@ -42,8 +42,10 @@ row of its bank's arrays (or of its own, before it joins a bank; see
 """
 
 import math
+from typing import Any, Mapping, Sequence, TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
 from .bank import Bank, Channel
@@ -53,6 +55,9 @@ from .kernels import (CFG_GAIN, CFG_METHOD, CFG_STEP, CFG_U_HALF, CFG_U_HI, CFG_
 from .options import METHODS
 from .preisach import PreisachModel
 
+if TYPE_CHECKING:
+    from .plant import PlantBank
+
 __all__ = ['Compensator', 'CompensatorBank', 'InvalidSetting', 'METHODS', 'stable_step']
 
 _CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
@@ -61,7 +66,7 @@ _CODES = {'explicit': kernels.EXPLICIT, 'implicit': kernels.IMPLICIT,
 _STATE = [INTEG_U, INTEG_Y, INTEG_R, INTEG_T]
 
 
-def stable_step(gain, slope):
+def stable_step(gain: float, slope: float) -> float:
     """Largest forward-Euler step ``h`` with ``K h A+ < 2`` (0 slope: unbounded)."""
     return math.inf if gain * slope == 0.0 else 2.0 / (gain * slope)
 
@@ -74,7 +79,7 @@ class InvalidSetting(ValueError):
     or ``initial_command``), so callers can point at the parameter.
     """
 
-    def __init__(self, setting, message):
+    def __init__(self, setting: str, message: str) -> None:
         super().__init__(message)
         self.setting = setting
 
@@ -109,8 +114,9 @@ class Compensator(Channel):
 
     """
 
-    def __init__(self, model, gain, method='explicit', max_step=1e-5, limits=None,
-                 initial_command=0.0):
+    def __init__(self, model: PreisachModel, gain: float, method: str = 'explicit',
+                 max_step: float = 1e-5, limits: Sequence[float] | None = None,
+                 initial_command: float = 0.0) -> None:
         if not isinstance(model, PreisachModel):
             raise TypeError('model must be a PreisachModel')
         super().__init__(model, kernels.compensator_arrays(1))
@@ -131,26 +137,28 @@ class Compensator(Channel):
 
     # ------------------------------------------------------------------ configuration
     @property
-    def gain(self):
+    def gain(self) -> float:
         """Integral gain ``K``."""
         return self._gain
 
     @property
-    def method(self):
+    def method(self) -> str:
         """Integration method name."""
         return self._method
 
     @property
-    def max_step(self):
+    def max_step(self) -> float:
         """Largest explicit internal step ``h``."""
         return self._max_step
 
     @property
-    def limits(self):
+    def limits(self) -> tuple[float, ...]:
         """Command limits ``(u_min, u_max)`` as configured."""
         return self._limits
 
-    def check(self, gain=None, method=None, max_step=None, limits=None):
+    def check(self, gain: float | None = None, method: str | None = None,
+              max_step: float | None = None, limits: Sequence[float] | None = None
+              ) -> tuple[float, str, float, tuple[float, ...]]:
         """
         Validate a configuration change without applying it.
 
@@ -185,7 +193,9 @@ class Compensator(Channel):
                 '(or use method implicit)'))
         return gain, method, max_step, limits
 
-    def configure(self, gain=None, method=None, max_step=None, limits=None):
+    def configure(self, gain: float | None = None, method: str | None = None,
+                  max_step: float | None = None, limits: Sequence[float] | None = None
+                  ) -> None:
         """Apply a validated configuration change (see :meth:`check`)."""
         self._gain, self._method, self._max_step, self._limits = self.check(
             gain, method, max_step, limits)
@@ -205,49 +215,49 @@ class Compensator(Channel):
 
     # ------------------------------------------------------------------ state
     @property
-    def command(self):
+    def command(self) -> float:
         """Return the present command ``u``."""
         return float(self._integ[self._k, INTEG_U])
 
     @property
-    def model_output(self):
+    def model_output(self) -> float:
         """Return the model output ``y* = H[u]``."""
         return float(self._integ[self._k, INTEG_Y])
 
     @property
-    def error(self):
+    def error(self) -> float:
         """Return the loop error ``e = r - y*`` at the last reference sample."""
         return float(self._integ[self._k, INTEG_R] - self._integ[self._k, INTEG_Y])
 
     @property
-    def time(self):
+    def time(self) -> float | None:
         """Time of the last reference sample, or None before the first."""
         t = float(self._integ[self._k, INTEG_T])
         return None if math.isnan(t) else t
 
     @property
-    def saturated(self):
+    def saturated(self) -> bool:
         """Whether the command sits at a limit."""
         return self.command <= self._lo or self.command >= self._hi
 
-    def reset(self):
+    def reset(self) -> None:
         """Restore the initial model memory and the initial command ``u0``."""
         self.model.restore(self._initial_memory)
         u = min(max(self._u0, self._lo), self._hi)
         y = self.model.step(u)
         self._integ[self._k, _STATE] = u, y, y, math.nan
 
-    def resync(self):
+    def resync(self) -> None:
         """Forget the last sample time: the next sample holds the command (a gap)."""
         self._integ[self._k, INTEG_T] = math.nan
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """Integrator and model memory as a plain JSON-serializable dict."""
         return {'u': self.command, 'y': self.model_output,
                 'r': float(self._integ[self._k, INTEG_R]), 't': self.time,
                 'model': self.model.snapshot()}
 
-    def check_snapshot(self, state):
+    def check_snapshot(self, state: Mapping[str, Any]) -> tuple[Any, tuple[float, ...]]:
         """Check a :meth:`snapshot` against this channel; return the parsed state."""
         try:
             model = self.model.check_snapshot(state['model'])
@@ -259,13 +269,13 @@ class Compensator(Channel):
             raise ValueError('snapshot holds a non-finite command, output, reference or time')
         return model, (u, y, r, t)
 
-    def restore_checked(self, parsed):
+    def restore_checked(self, parsed: tuple[Any, tuple[float, ...]]) -> None:
         """Restore the state that :meth:`check_snapshot` returned (no checks)."""
         model, self._integ[self._k, _STATE] = parsed
         self.model.restore_checked(model)
 
     # ------------------------------------------------------------------ the loop
-    def update(self, t, r):
+    def update(self, t: float, r: float) -> float:
         """
         Advance the loop to the reference sample ``(t, r)``; return the command ``u``.
 
@@ -285,7 +295,7 @@ class Compensator(Channel):
         return float(self._integ[self._k, INTEG_U])
 
 
-class CompensatorBank(Bank):
+class CompensatorBank(Bank[Compensator]):
     """
     Independent compensator channels, each with its own model, gain and limits.
 
@@ -294,11 +304,11 @@ class CompensatorBank(Bank):
     together by one compiled call per sample.
     """
 
-    def __init__(self, channels):
+    def __init__(self, channels: Mapping[str, Compensator]) -> None:
         super().__init__('compensator', channels)
         self._cfg, self._integ = self._rows
 
-    def update(self, t, references):
+    def update(self, t: float, references: Mapping[str, float]) -> list[float]:
         """
         Advance every channel to ``(t, r[name])``; return the commands in order.
 
@@ -310,7 +320,7 @@ class CompensatorBank(Bank):
             raise ValueError(f'reference lacks channels {missing}')
         return self.update_array(t, [references[name] for name in self._names])
 
-    def update_array(self, t, r):
+    def update_array(self, t: float, r: ArrayLike) -> list[float]:
         """
         Advance every channel to ``(t, r[k])``, references in channel order.
 
@@ -331,7 +341,8 @@ class CompensatorBank(Bank):
         kernels.update(*self._arrays, self._cfg, self._integ, 0, len(self._names), t, r)
         return self._integ[:, INTEG_U].tolist()
 
-    def run_loop(self, plants, t, r):
+    def run_loop(self, plants: 'PlantBank', t: ArrayLike, r: ArrayLike
+                 ) -> tuple[NDArray[np.floating], NDArray[np.floating], NDArray[np.floating]]:
         """
         Close the loop with ``plants`` (a :class:`~.plant.PlantBank`) over many samples.
 
@@ -356,26 +367,26 @@ class CompensatorBank(Bank):
         return u, y_model, y
 
     @property
-    def commands(self):
+    def commands(self) -> NDArray[np.floating]:
         """Every channel's command ``u``, in order (an array)."""
         return self._integ[:, INTEG_U].copy()
 
     @property
-    def model_outputs(self):
+    def model_outputs(self) -> NDArray[np.floating]:
         """Every channel's model output ``y* = H[u]``, in order (an array)."""
         return self._integ[:, INTEG_Y].copy()
 
     @property
-    def errors(self):
+    def errors(self) -> NDArray[np.floating]:
         """Every channel's loop error ``e = r - y*``, in order (an array)."""
         return self._integ[:, INTEG_R] - self._integ[:, INTEG_Y]
 
     @property
-    def saturated(self):
+    def saturated(self) -> NDArray[np.bool_]:
         """Whether each channel's command sits at a limit, in order (a bool array)."""
         u = self._integ[:, INTEG_U]
         return (u <= self._cfg[:, CFG_U_LO]) | (u >= self._cfg[:, CFG_U_HI])
 
-    def resync(self):
+    def resync(self) -> None:
         """Hold every channel's command at the next sample (after a gap)."""
         self._integ[:, INTEG_T] = math.nan

@@ -10,14 +10,17 @@ row of its bank's arrays (see :mod:`.bank`).
 """
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from . import kernels
 from .bank import Bank, Channel
 from .kernels import (PCFG_NOISE, PCFG_TAU, PCFG_U_DIFF, PCFG_U_SUM, PCFG_Y_HALF, PCFG_Y_MID,
                       PSTATE_HELD, PSTATE_INPUT, PSTATE_T)
+from .preisach import PreisachModel
 
 __all__ = ['Plant', 'PlantBank']
 
@@ -44,7 +47,8 @@ class Plant(Channel):
 
     """
 
-    def __init__(self, model, lag_time_constant=0.0, noise_std=0.0, seed=0):
+    def __init__(self, model: PreisachModel, lag_time_constant: float = 0.0,
+                 noise_std: float = 0.0, seed: int = 0) -> None:
         if not (lag_time_constant >= 0.0 and noise_std >= 0.0):
             raise ValueError('lag_time_constant and noise_std must be >= 0')
         super().__init__(model, kernels.plant_arrays(1))
@@ -65,17 +69,17 @@ class Plant(Channel):
         self._pcfg, self._pstate = rows
 
     @property
-    def input(self):
+    def input(self) -> float:
         """Return the lagged input that drives the hysteresis."""
         return float(self._pstate[self._k, PSTATE_INPUT])
 
-    def reset(self):
+    def reset(self) -> None:
         """Restore the initial memory, the lag state and the noise generator."""
         self.model.restore(self._initial_memory)
         self._rng = np.random.default_rng(self.seed)
         self._pstate[self._k, _STATE] = self.model.input, math.nan, math.nan
 
-    def step(self, t, u):
+    def step(self, t: float, u: float) -> float:
         """Apply command ``u`` at time ``t``; return the output ``y`` (with noise)."""
         t, u = float(t), float(u)
         if not (math.isfinite(t) and math.isfinite(u)):
@@ -88,14 +92,15 @@ class Plant(Channel):
             y += self._rng.normal(0.0, self.noise_std)
         return y
 
-    def snapshot(self):
+    def snapshot(self) -> dict[str, Any]:
         """Memory, lag state and noise generator state as a JSON-serializable dict."""
         inp, t, held = self._pstate[self._k, _STATE].tolist()
         return {'model': self.model.snapshot(), 'input': inp,
                 't': None if math.isnan(t) else t, 'held': None if math.isnan(held) else held,
                 'rng': self._rng.bit_generator.state}
 
-    def check_snapshot(self, state):
+    def check_snapshot(self, state: Mapping[str, Any]
+                       ) -> tuple[Any, list[float], np.random.Generator]:
         """Check a :meth:`snapshot` against this plant; return the parsed state."""
         try:
             model = self.model.check_snapshot(state['model'])
@@ -109,35 +114,35 @@ class Plant(Channel):
             raise ValueError('snapshot holds a missing or non-finite input, time or command')
         return model, values, rng
 
-    def restore_checked(self, parsed):
+    def restore_checked(self, parsed: tuple[Any, list[float], np.random.Generator]) -> None:
         """Restore the state that :meth:`check_snapshot` returned (no checks)."""
         model, self._pstate[self._k, _STATE], self._rng = parsed
         self.model.restore_checked(model)
 
 
-class PlantBank(Bank, Mapping):
+class PlantBank(Bank[Plant], Mapping[str, Plant]):
     """
     The plants of all channels, a read-only mapping ``{name: Plant}`` in order.
 
     :meth:`step` drives every channel with one command sample.
     """
 
-    def __init__(self, plants):
+    def __init__(self, plants: Mapping[str, Plant]) -> None:
         super().__init__('plant', plants)
         self._pcfg, self._pstate = self._rows
         self._noisy = [(k, p) for k, p in enumerate(self.channels.values())
                        if p.noise_std > 0.0]
 
-    def __getitem__(self, name):
+    def __getitem__(self, name: str) -> Plant:
         return self.channels[name]
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[str]:
         return iter(self.channels)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.channels)
 
-    def step(self, t, commands):
+    def step(self, t: float, commands: ArrayLike) -> list[float]:
         """Apply one command per channel (in order) at time ``t``; return the outputs."""
         t, u = float(t), np.asarray(commands, dtype=float)
         if u.shape != (len(self.channels),):
@@ -150,7 +155,7 @@ class PlantBank(Bank, Mapping):
             y[k] += plant._rng.normal(0.0, plant.noise_std)
         return y.tolist()
 
-    def noise(self, count):
+    def noise(self, count: int) -> NDArray[np.floating]:
         """Draw the output noise of the next ``count`` samples, shape ``(count, channels)``."""
         out = np.zeros((count, len(self.channels)))
         for k, plant in self._noisy:

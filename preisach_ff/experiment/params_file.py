@@ -10,6 +10,7 @@ ROS 2 reads back the same (the dialect is :mod:`.ros_yaml`).
 """
 
 import os
+from typing import Any, Iterable, Mapping, TextIO
 
 from . import ros_yaml
 from .schema import ConfigError, NODES, param, validate
@@ -17,12 +18,12 @@ from .schema import ConfigError, NODES, param, validate
 __all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
 
 
-def dump_file(doc, stream):
+def dump_file(doc: Mapping[str, Any], stream: TextIO) -> None:
     """Write ``doc`` (``{node: {'ros__parameters': {...}}}``) as ROS 2 reads it back."""
     ros_yaml.dump(doc, stream)
 
 
-def packaged_config(name):
+def packaged_config(name: str) -> str:
     """Return the path of a parameters file shipped in the package's ``config/``."""
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     source = os.path.join(root, 'config', name)
@@ -32,7 +33,8 @@ def packaged_config(name):
     return os.path.join(get_package_share_directory('preisach_ff'), 'config', name)
 
 
-def load_file(path, base_dir=None):
+def load_file(path: str | os.PathLike[str], base_dir: str | os.PathLike[str] | None = None
+              ) -> dict[str, Any]:
     """
     Read a ROS 2 parameters file into ``{node: values}`` for the three nodes.
 
@@ -47,7 +49,7 @@ def load_file(path, base_dir=None):
     return _validated(_read(path, base_dir))
 
 
-def load_text(text, base_dir=None):
+def load_text(text: str, base_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """
     Read the text of a ROS 2 parameters file as :func:`load_file` reads a file.
 
@@ -76,7 +78,7 @@ def _validated(sections):
     return result
 
 
-def merge_files(paths):
+def merge_files(paths: Iterable[str | os.PathLike[str]]) -> dict[str, Any]:
     """
     Return the parameters document of several files applied in order.
 
@@ -85,7 +87,7 @@ def merge_files(paths):
     ``/**`` (see :func:`load_file`).  File paths in it are made absolute, so the
     document (written with :func:`dump_file`) loads from anywhere.
     """
-    merged = {}
+    merged: dict[str, dict[str, Any]] = {}
     for path in paths:
         for name, values in _read(path).items():
             merged.setdefault(name, {}).update(values)

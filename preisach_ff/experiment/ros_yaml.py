@@ -8,6 +8,7 @@ document the way ROS 2 reads it.
 """
 
 import re
+from typing import Any, IO
 
 import yaml
 
@@ -57,11 +58,11 @@ class _RosDumper(yaml.SafeDumper):
 _RosDumper.add_representer(str, _RosDumper.represent_str)
 
 
-def load(stream):
+def load(stream: str | IO[str]) -> Any:
     """Return the document of ``stream`` (text or file) as ROS 2 types it; :data:`YAMLError`."""
     return yaml.load(stream, Loader=_RosLoader)
 
 
-def dump(doc, stream):
+def dump(doc: Any, stream: IO[str]) -> None:
     """Write ``doc`` to ``stream`` so that ROS 2 reads it back the same (block style)."""
     yaml.dump(doc, stream, Dumper=_RosDumper, sort_keys=False, default_flow_style=None)

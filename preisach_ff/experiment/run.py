@@ -8,6 +8,7 @@ and the readers import it without numba.
 """
 
 from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from .contract import INFO_KEYS
 __all__ = ['Run', 'run_info']
 
 
-def run_info(params):
+def run_info(params: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     """Return the experiment keys of metrics.json from validated node parameters."""
     comp, ref = params['compensator'], params['reference_generator']
     info = {key: comp[key] for key in INFO_KEYS[:-1]}
@@ -44,11 +45,11 @@ class Run:
     u: np.ndarray
     y_model: np.ndarray
     y: np.ndarray
-    frequency: np.ndarray = None
+    frequency: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
 
-    def metrics(self, name=None):
+    def metrics(self, name: str | None = None) -> dict[str, Any]:
         """Return the metrics dict of ``simulate``'s metrics.json for one channel."""
         k = 0 if name is None else self.channels.index(name)
         out = {key: self.info.get(key) for key in INFO_KEYS}

@@ -18,6 +18,7 @@ returns a channel's effective values (see ``config/README.md``).
 import math
 import os
 from dataclasses import dataclass, replace
+from typing import Any, Mapping
 
 from ..core import density, signals
 from ..core.options import INITIAL_STATES, METHODS, MODES
@@ -29,7 +30,7 @@ __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'validate
 class ConfigError(ValueError):
     """A bad parameter: names the node, the key and what is allowed."""
 
-    def __init__(self, node, key, message):
+    def __init__(self, node: str, key: str, message: str) -> None:
         super().__init__(f'{node}.{key}: {message}')
         self.node, self.key = node, key
 
@@ -49,13 +50,13 @@ class Param:
     kind: str
     default: object
     description: str
-    low: float = None
-    high: float = None
-    choices: tuple = None
-    length: int = None
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+    length: int | None = None
     read_only: bool = False
 
-    def check(self, node, value):
+    def check(self, node: str, value: Any) -> Any:
         """Return ``value`` if it fits this parameter, else raise :class:`ConfigError`."""
         def fail(why):
             raise ConfigError(node, self.name, f'{why} (got {value!r})')
@@ -228,7 +229,7 @@ CHANNEL_KEYS = {
 }
 
 
-def param(node, name):
+def param(node: str, name: str) -> Param | None:
     """
     Return the :class:`Param` of a node's parameter ``name``, or None if unknown.
 
@@ -245,7 +246,7 @@ def param(node, name):
     return None
 
 
-def channel_values(values, name):
+def channel_values(values: Mapping[str, Any], name: str) -> dict[str, Any]:
     """
     Return the effective values of channel ``name`` from a node's validated values.
 
@@ -258,12 +259,12 @@ def channel_values(values, name):
     return out
 
 
-def defaults(node):
+def defaults(node: str) -> dict[str, Any]:
     """Return the default values of a node's parameters."""
     return {p.name: p.default for p in SCHEMAS[node]}
 
 
-def validate(node, values):
+def validate(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
     """
     Check a node's parameter values and return them complete with defaults.
 

@@ -9,8 +9,10 @@ command itself (:func:`open_loop`).
 """
 
 import time
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
+from numpy.typing import NDArray
 
 from . import build, schema
 from .run import Run, run_info
@@ -20,7 +22,10 @@ __all__ = ['apply_overrides', 'simulate', 'open_loop']
 _CHUNK = 1000     # samples per compiled call (one progress-bar step)
 
 
-def apply_overrides(params, mode=None, method=None, gain=None, mesh=None, max_step=None):
+def apply_overrides(params: Mapping[str, Mapping[str, Any]], mode: str | None = None,
+                    method: str | None = None, gain: float | None = None,
+                    mesh: int | None = None, max_step: float | None = None
+                    ) -> dict[str, dict[str, Any]]:
     """
     Return a copy of validated node parameters with command-line overrides.
 
@@ -39,7 +44,8 @@ def apply_overrides(params, mode=None, method=None, gain=None, mesh=None, max_st
     return out
 
 
-def simulate(params, progress=None):
+def simulate(params: Mapping[str, Mapping[str, Any]],
+             progress: Callable[..., Iterable[Any]] | None = None) -> Run:
     """
     Run the closed loop offline.
 
@@ -80,7 +86,10 @@ def simulate(params, progress=None):
     return Run(names, t, r, u, y_model, y, freq, run_info(params), wall)
 
 
-def open_loop(params, progress=None):
+def open_loop(params: Mapping[str, Mapping[str, Any]],
+              progress: Callable[..., Iterable[Any]] | None = None
+              ) -> tuple[list[str], NDArray[np.floating], NDArray[np.floating],
+                         NDArray[np.floating]]:
     """
     Drive the simulated plants open loop, as ``launch/identify.launch.py`` does.
 

@@ -20,6 +20,7 @@ import os
 import sys
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..core.identification import IdentificationError
 from ..experiment import contract, params_file, schema
@@ -32,10 +33,16 @@ MAX_NONFINITE = 0.01
 
 #: Message types read as commands (and, in the other order of preference, as outputs).
 COMMAND_TYPES = ('std_msgs/msg/Float64MultiArray', 'sensor_msgs/msg/JointState')
+#: One channel's samples: the times (None without), the commands, the outputs.
+Samples = NDArray[np.floating]
+Pairs = tuple[Samples | None, Samples, Samples]
 
 
-def read_pairs(path, command_topic=contract.TOPICS['commands'].recorded,
-               output_topic=contract.TOPICS['output'].recorded, channel=None, delay=None):
+def read_pairs(path: str | os.PathLike[str],
+               command_topic: str = contract.TOPICS['commands'].recorded,
+               output_topic: str = contract.TOPICS['output'].recorded,
+               channel: str | int | None = None, delay: float | None = None
+               ) -> dict[str, Pairs]:
     """
     Return ``{channel: (t or None, u, y)}`` of a recording or CSV file (module docstring).
 
@@ -51,7 +58,8 @@ def read_pairs(path, command_topic=contract.TOPICS['commands'].recorded,
     return _recording(path, command_topic, output_topic, channel, delay)
 
 
-def drop_nonfinite(name, t, u, y, notes):
+def drop_nonfinite(name: str, t: Samples | None, u: Samples, y: Samples,
+                   notes: list[str]) -> Pairs:
     """Drop NaN/Inf rows (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
     ok = np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
     bad = int(len(u) - ok.sum())

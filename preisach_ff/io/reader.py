@@ -14,6 +14,7 @@ stopped mid-run) is read up to its last complete message and listed in
 
 import os
 from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping
 
 import yaml
 
@@ -44,13 +45,13 @@ class Recording:
     skipped: list = field(default_factory=list)
     truncated: list = field(default_factory=list)
 
-    def describe(self):
+    def describe(self) -> str:
         """Return ``'topic (type): count, ...'`` for error messages."""
         return ', '.join(f'{t} ({self.topics[t]}): {self.counts.get(t, 0)}'
                          for t in sorted(self.topics)) or 'no topics'
 
 
-def recording_files(path):
+def recording_files(path: str | os.PathLike[str]) -> list[str]:
     """Return the ``.mcap`` files of ``path`` (a file or a bag directory) in order."""
     path = os.fspath(path)
     if os.path.isfile(path):
@@ -143,7 +144,7 @@ def _summary(path, recording):
             recording.metadata.setdefault(record.name, dict(record.metadata))
 
 
-def open_recording(path):
+def open_recording(path: str | os.PathLike[str]) -> Recording:
     """Return the :class:`Recording` summary of a file or bag directory."""
     recording = Recording(os.fspath(path), recording_files(path))
     for file in recording.files:
@@ -156,7 +157,9 @@ def open_recording(path):
     return recording
 
 
-def read_messages(path, topics, decoders=None):
+def read_messages(path: str | os.PathLike[str], topics: Iterable[str],
+                  decoders: Mapping[str, Callable[[bytes, Callable[[bytes], Any]], Any]]
+                  | None = None) -> tuple[Recording, dict[str, list[tuple[int, Any]]]]:
     """
     Decode the messages of ``topics`` from a file or bag directory.
 
@@ -177,7 +180,7 @@ def read_messages(path, topics, decoders=None):
         raise RecordingError(f'{recording.path}: recording lacks {", ".join(missing)}; '
                              f'it has {recording.describe()}')
     recording.skipped = sorted(set(recording.topics) - set(topics))
-    messages = {t: [] for t in topics}
+    messages: dict[str, list[tuple[int, Any]]] = {t: [] for t in topics}
     decode = _Decoders(DecoderFactory(), decoders or {})
     damaged = {path for path, _ in recording.truncated}
     for file in recording.files:

@@ -15,16 +15,18 @@ crossings.
 """
 
 import json
+import os
 from dataclasses import dataclass
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
 from ..core.metrics import chirp_frequency
 from ..experiment import schema
-from ..experiment.contract import INFO_KEYS, METADATA_NAME, TOPICS, pair, stamp_ns
+from ..experiment.contract import INFO_KEYS, METADATA_NAME, Pairing, TOPICS, pair, stamp_ns
 from ..experiment.run import Run
 from .cdr import JointStateCodec
-from .reader import open_recording, read_messages, RecordingError
+from .reader import open_recording, read_messages, Recording, RecordingError
 
 __all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load']
 
@@ -45,16 +47,16 @@ class Replay:
     """
 
     run: Run
-    pairing: object
+    pairing: Pairing
     topics: dict
-    recording: object
+    recording: Recording
 
     @property
-    def complete(self):
+    def complete(self) -> bool:
         """Return whether no sample is missing and no file was truncated."""
         return self.pairing.missing == 0 and not self.recording.truncated
 
-    def describe(self):
+    def describe(self) -> list[str]:
         """Return the loss accounting as summary lines."""
         p = self.pairing
         lines = [f'{p.references} references; missing: {p.missing_references} references, '
@@ -69,7 +71,7 @@ class Replay:
                   for path, reason in self.recording.truncated]
         return lines
 
-    def report(self):
+    def report(self) -> dict[str, Any]:
         """Return the loss counts and topics for metrics.json."""
         return {**self.pairing.counts(), 'topics': dict(self.topics),
                 'skipped_topics': list(self.recording.skipped),
@@ -86,7 +88,8 @@ def _match(recording_topics, role):
     return TOPICS[role].recorded
 
 
-def resolve_topics(recording_topics, topics=None):
+def resolve_topics(recording_topics: Iterable[str],
+                   topics: Mapping[str, str | None] | None = None) -> dict[str, str]:
     """
     Return ``{role: recorded topic}`` for :data:`ROLES`.
 
@@ -127,7 +130,8 @@ def _in_order(messages):
     return [sample for _, sample in sorted(messages, key=lambda item: item[0])]
 
 
-def replay(path, topics=None, chirp=None, reference_timeout=None):
+def replay(path: str | os.PathLike[str], topics: Mapping[str, str | None] | None = None,
+           chirp: bool | None = None, reference_timeout: float | None = None) -> Replay:
     """
     Read and pair a recorded run.
 
@@ -194,6 +198,7 @@ def replay(path, topics=None, chirp=None, reference_timeout=None):
     return Replay(run, paired, names, recording)
 
 
-def load(path, chirp=None, topics=None):
+def load(path: str | os.PathLike[str], chirp: bool | None = None,
+         topics: Mapping[str, str | None] | None = None) -> Run:
     """Return the :class:`~preisach_ff.experiment.run.Run` of :func:`replay`."""
     return replay(path, topics=topics, chirp=chirp).run

@@ -12,16 +12,21 @@ offline runs alike.  Nothing here imports ``rclpy`` or builds a model.
 
 import json
 import os
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ..experiment import contract, params_file
-from ..experiment.run import run_info
+from ..experiment.run import Run, run_info
 from .cdr import encode_commands, JointStateCodec
 from .mcap_writer import McapRecorder
 
 __all__ = ['experiment_metadata', 'write_run', 'write_open_loop']
 
 
-def experiment_metadata(config_path, info=None):
+def experiment_metadata(config_path: str | os.PathLike[str], info: Mapping[str, Any] | None = None
+                        ) -> dict[str, str]:
     """
     Return the ``preisach_ff`` metadata record of a run: its parameters file and keys.
 
@@ -35,7 +40,8 @@ def experiment_metadata(config_path, info=None):
             'info': json.dumps(info)}
 
 
-def write_run(path, run, metadata=None, compression='zstd'):
+def write_run(path: str | os.PathLike[str], run: Run, metadata: Mapping[str, Any] | None = None,
+              compression: str = 'zstd') -> str:
     """
     Record an offline closed-loop run (a :class:`~preisach_ff.experiment.run.Run`).
 
@@ -57,7 +63,10 @@ def write_run(path, run, metadata=None, compression='zstd'):
                   metadata, compression)
 
 
-def write_open_loop(path, channels, t, u, y, metadata=None, compression='zstd'):
+def write_open_loop(path: str | os.PathLike[str], channels: Sequence[str], t: ArrayLike,
+                    u: NDArray[np.floating], y: NDArray[np.floating],
+                    metadata: Mapping[str, Any] | None = None, compression: str = 'zstd'
+                    ) -> str:
     """
     Record an offline open-loop run (:func:`~preisach_ff.experiment.simulation.open_loop`).
 
