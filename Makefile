@@ -64,10 +64,12 @@ test: venv
 	@mkdir -p $(ROS_LOG_DIR)
 	$(VENV)/bin/pytest -p no:cacheprovider test
 
-# Everything but the tests that start ROS processes (marker ``ros``).
+# Everything but the tests that start ROS processes (marker ``ros``), on two workers
+# (pytest-xdist): these are CPU-bound; the real-time ROS tests of `make test` run serially.
+TEST_FAST_WORKERS ?= 2
 test-fast: venv
 	@mkdir -p $(ROS_LOG_DIR)
-	$(VENV)/bin/pytest -p no:cacheprovider -m 'not ros' test
+	$(VENV)/bin/pytest -p no:cacheprovider -m 'not ros' -n $(TEST_FAST_WORKERS) test
 
 demo: venv
 	@mkdir -p $(ROS_LOG_DIR) build/demo
