@@ -9,6 +9,7 @@ import types
 from mcap.reader import make_reader
 from preisach_ff.app import demo
 from preisach_ff.experiment import build, params_file
+from preisach_ff.io import reader
 from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 
@@ -87,6 +88,22 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
               for k, v in summary.statistics.channel_message_counts.items()}
     assert counts['/diagnostics'] >= 1
     assert counts['/reference'] == metrics['reference_messages']
+
+    # the recording ends with reports that count the whole run: the compensator's last
+    # one (another process) came in after the last output (test_bench.REPORT_WAIT_S)
+    last = {}
+    for _, msg in reader.read_messages(path, ['/diagnostics'])[1]['/diagnostics']:
+        for status in msg.status:
+            last[status.hardware_id] = {kv.key: int(float(kv.value)) for kv in status.values
+                                        if kv.key in ('handled', 'rejected', 'lost')}
+    comp, plant = last['/compensator'], last['/plant_simulator']
+    assert comp['rejected'] == plant['rejected'] == 0, (comp, plant)
+    # published >= recorded; equal when nothing was missing
+    assert comp['handled'] >= metrics['commands_messages'], (comp, metrics)
+    assert plant['handled'] >= metrics['output_messages'], (plant, metrics)
+    if not missing:
+        assert comp['handled'] == plant['handled'] == expected, (comp, plant)
+        assert comp['lost'] == plant['lost'] == 0, (comp, plant)
 
     # analyze on the live recording gives the live demo's metrics (--strict: no loss)
     proc = cli('analyze', path, '--out', str(tmp_path / 'analysis'),

@@ -20,9 +20,12 @@ Start: besides its own conditions, the generator waits until the plant's
 ``commands`` subscription and every topic the recorder finds on the graph are
 matched to their publishers (so the compensator is past its start-up, its
 kernels compiled, before the first sample).  End: once the run is complete and
-its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- the plant
-publishes its final ``/diagnostics``, the recorder drains its queues and finalizes
-the file, and the process exits with status 0.
+its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- and, with
+the recorder, a ``/diagnostics`` report of every node outside the bench (the
+compensator) has come in after that (at most :data:`REPORT_WAIT_S`, so that the
+recording holds the counts of the whole run), the plant publishes its final
+``/diagnostics``, the recorder drains its queues and finalizes the file, and the
+process exits with status 0.
 SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2, an
 output the recorder cannot write with 1.
 """
@@ -31,6 +34,7 @@ import argparse
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.utilities import remove_ros_args
 
@@ -40,10 +44,13 @@ from .plant_simulator_node import PlantSimulatorNode
 from .recorder_node import drain, RecorderNode
 from .reference_generator_node import ReferenceGeneratorNode
 
-__all__ = ['Bench', 'main', 'QUIET_S']
+__all__ = ['Bench', 'main', 'QUIET_S', 'REPORT_WAIT_S']
 
 #: Seconds without a new output, after the run, that end the bench.
 QUIET_S = 1.0
+#: Longest wait (s), once the outputs are in, for the other nodes' next ``/diagnostics``
+#: (they report at 1 Hz).
+REPORT_WAIT_S = 2.0
 
 NAME = 'test_bench'
 
@@ -67,11 +74,21 @@ class Bench:
         self.generator, self.plant, self.recorder = generator, plant, recorder
         generator.ready = self.ready
         self._outputs, self._since = -1, None
+        self._complete_at = self._foreign_at = None
+        self._own = {node.get_fully_qualified_name()
+                     for node in (generator, plant, recorder) if node is not None}
         if recorder is not None:   # what passes through the bench is recorded as it passes
             generator.tap = recorder.tap(generator.topic_name)
             if plant is not None:
                 plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
                 plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
+            recorder.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
+                                         self._on_diagnostics, runtime.qos('reliable', 10))
+
+    def _on_diagnostics(self, msg):
+        """Note when a report of a node outside the bench came in."""
+        if any(status.hardware_id not in self._own for status in msg.status):
+            self._foreign_at = time.monotonic()
 
     def ready(self):
         """Whether the plant's commands and every recorder topic are matched."""
@@ -87,15 +104,28 @@ class Bench:
         return self.plant.health.handled if self.plant is not None else 0
 
     def done(self):
-        """Whether the run is complete: every output in, or none for :data:`QUIET_S`."""
+        """
+        Whether the run is complete: every output in, or none for :data:`QUIET_S`.
+
+        With the recorder, also a report of the other nodes after that (or
+        :data:`REPORT_WAIT_S` without one).
+        """
         if not self.generator.finished.done():
             return False
         if self.plant is None and self.recorder is None:
             return True
-        outputs, now = self.outputs(), time.monotonic()
-        if outputs != self._outputs:
-            self._outputs, self._since = outputs, now
-        return outputs >= self.generator.total or now - self._since > QUIET_S
+        now = time.monotonic()
+        if self._complete_at is None:
+            outputs = self.outputs()
+            if outputs != self._outputs:
+                self._outputs, self._since = outputs, now
+            if outputs < self.generator.total and now - self._since <= QUIET_S:
+                return False
+            self._complete_at = now
+        if self.recorder is None:
+            return True
+        reported = self._foreign_at is not None and self._foreign_at > self._complete_at
+        return reported or now - self._complete_at > REPORT_WAIT_S
 
     def finish(self, executor):
         """After the run: the plant's final ``/diagnostics``, then record what is queued."""
