@@ -118,12 +118,6 @@ def test_unstable_explicit_names_the_largest_stable_step(tmp_path):
     assert 'unstable' in proc.stderr and 'largest stable step' in proc.stderr
 
 
-@pytest.mark.parametrize('command', [[], ['simulate'], ['figures'], ['demo']])
-def test_help(command):
-    proc = cli(*command, '--help')
-    assert proc.returncode == 0 and 'usage: preisach-ff' in proc.stdout
-
-
 def test_figures_quick(tmp_path):
     proc = cli('figures', '--out', str(tmp_path), '--quick')
     assert proc.returncode == 0, proc.stderr

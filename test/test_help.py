@@ -1,0 +1,55 @@
+"""Every command answers ``--help``: the scripts, the CLI's subcommands, the executables."""
+
+import ast
+import os
+import subprocess
+import sys
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCRIPTS = sorted(name for name in os.listdir(os.path.join(REPO, 'scripts'))
+                 if name.endswith('.py'))
+
+
+def _entry_points():
+    """Return ``(name, module)`` of every console script that setup.py declares."""
+    with open(os.path.join(REPO, 'setup.py')) as f:
+        tree = ast.parse(f.read())
+    found = [ast.literal_eval(node) for node in ast.walk(tree) if isinstance(node, ast.Dict)
+             and any(isinstance(k, ast.Constant) and k.value == 'console_scripts'
+                     for k in node.keys)]
+    entries = found[0]['console_scripts']
+    return [(name.strip(), target.split(':')[0].strip())
+            for name, _, target in (entry.partition('=') for entry in entries)]
+
+
+def _help(argv):
+    proc = subprocess.run([sys.executable, *argv, '--help'], capture_output=True, text=True,
+                          timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.parametrize('script', SCRIPTS)
+def test_every_script_has_help(script):
+    out = _help([os.path.join('scripts', script)])
+    assert out.startswith('usage: ') and script in out.split('\n', 1)[0], out
+
+
+@pytest.mark.parametrize('command', ['simulate', 'figures', 'analyze', 'identify', 'demo'])
+def test_every_cli_subcommand_has_help(command):
+    out = _help(['-m', 'preisach_ff.app.cli', command])
+    assert out.startswith(f'usage: preisach-ff {command}'), out
+
+
+def test_the_cli_lists_exactly_these_subcommands():
+    out = _help(['-m', 'preisach_ff.app.cli'])
+    assert '{simulate,figures,analyze,identify,demo}' in out, out
+
+
+@pytest.mark.parametrize('name, module', _entry_points())
+def test_every_executable_has_help(name, module):
+    out = _help(['-m', module])
+    usage = 'preisach-ff' if name == 'preisach-ff' else f'ros2 run preisach_ff {name}'
+    assert out.startswith(f'usage: {usage}'), out
