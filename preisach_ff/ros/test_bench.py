@@ -82,8 +82,9 @@ class Bench:
             if plant is not None:
                 plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
                 plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
-            recorder.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
-                                         self._on_diagnostics, runtime.qos('reliable', 10))
+            # on the generator: the recorder's own subscriptions are its start condition
+            generator.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
+                                          self._on_diagnostics, runtime.qos('reliable', 10))
 
     def _on_diagnostics(self, msg):
         """Note when a report of a node outside the bench came in."""
