@@ -36,11 +36,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 from preisach_ff.app import demo, launch_support  # noqa: E402
-from preisach_ff.experiment.contract import DIAGNOSTICS, TOPICS  # noqa: E402
+from preisach_ff.experiment.contract import TOPICS  # noqa: E402
 from preisach_ff.io import reader, run_reader  # noqa: E402
-
-#: Seconds after the run, so that the nodes' 1 Hz diagnostics cover every sample.
-LINGER_S = 2.5
 
 
 def parse_args(argv=None):
@@ -92,16 +89,6 @@ def latencies(path, topics):
     return {topic: np.array(values) for topic, values in out.items()}
 
 
-def last_diagnostics(path):
-    """Return ``{node: {key: value}}`` of each node's last recorded diagnostics status."""
-    _, messages = reader.read_messages(path, [DIAGNOSTICS])
-    last = {}
-    for _, msg in messages[DIAGNOSTICS]:
-        for status in msg.status:
-            last[status.hardware_id] = {kv.key: kv.value for kv in status.values}
-    return last
-
-
 def _lost(values):
     return sum(int(v) for k, v in values.items() if k.startswith('lost.'))
 
@@ -138,11 +125,7 @@ def main(argv=None):
             loop.start()
             for hog in hogs:
                 hog.start()
-            loop.run(poll=sample)
-            end = time.monotonic() + LINGER_S
-            while time.monotonic() < end:
-                sample()
-                time.sleep(0.2)
+            loop.run(poll=sample)   # the bench ends after the compensator's last report
     except demo.DemoError as err:
         print(f'soak: {err}; reporting what was recorded', file=sys.stderr)
         failure = err
@@ -158,7 +141,7 @@ def main(argv=None):
         print(f'soak: no run to report: {err}\nexit codes {loop.exit_codes}', file=sys.stderr)
         return 1
     counts = replay.recording.counts
-    diagnostics = last_diagnostics(loop.recording)
+    diagnostics = run_reader.last_diagnostics(loop.recording)
     comp, plant = (diagnostics.get(node, {}) for node in ('/compensator', '/plant_simulator'))
     handled_c, handled_p = (int(d.get('handled', 0)) for d in (comp, plant))
     # What each producer published: the generator every sample, the compensator a command

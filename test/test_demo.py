@@ -9,7 +9,7 @@ import types
 from mcap.reader import make_reader
 from preisach_ff.app import demo
 from preisach_ff.experiment import build, params_file
-from preisach_ff.io import reader
+from preisach_ff.io import run_reader
 from preisach_ff.io.mcap_writer import McapRecorder
 import pytest
 
@@ -91,12 +91,9 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
 
     # the recording ends with reports that count the whole run: the compensator's last
     # one (another process) came in after the last output (test_bench.REPORT_WAIT_S)
-    last = {}
-    for _, msg in reader.read_messages(path, ['/diagnostics'])[1]['/diagnostics']:
-        for status in msg.status:
-            last[status.hardware_id] = {kv.key: int(float(kv.value)) for kv in status.values
-                                        if kv.key in ('handled', 'rejected', 'lost')}
-    comp, plant = last['/compensator'], last['/plant_simulator']
+    last = run_reader.last_diagnostics(path)
+    comp, plant = ({k: int(float(last[node][k])) for k in ('handled', 'rejected', 'lost')}
+                   for node in ('/compensator', '/plant_simulator'))
     assert comp['rejected'] == plant['rejected'] == 0, (comp, plant)
     # published >= recorded; equal when nothing was missing
     assert comp['handled'] >= metrics['commands_messages'], (comp, metrics)

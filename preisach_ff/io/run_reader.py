@@ -23,12 +23,14 @@ import numpy as np
 
 from ..core.metrics import chirp_frequency
 from ..experiment import schema
-from ..experiment.contract import INFO_KEYS, METADATA_NAME, Pairing, TOPICS, pair, stamp_ns
+from ..experiment.contract import (DIAGNOSTICS, INFO_KEYS, METADATA_NAME, Pairing, TOPICS,
+                                   pair, stamp_ns)
 from ..experiment.run import Run
 from .cdr import JointStateCodec
 from .reader import open_recording, read_messages, Recording, RecordingError
 
-__all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load']
+__all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load',
+           'last_diagnostics']
 
 #: The recorded topics a replay needs, by role.
 ROLES = ('reference', 'state', 'output')
@@ -202,3 +204,12 @@ def load(path: str | os.PathLike[str], chirp: bool | None = None,
          topics: Mapping[str, str | None] | None = None) -> Run:
     """Return the :class:`~preisach_ff.experiment.run.Run` of :func:`replay`."""
     return replay(path, topics=topics, chirp=chirp).run
+
+
+def last_diagnostics(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
+    """Return ``{hardware_id: {key: value}}``, each node's last recorded ``/diagnostics``."""
+    last: dict[str, dict[str, str]] = {}
+    for _, msg in read_messages(path, [DIAGNOSTICS])[1][DIAGNOSTICS]:
+        for status in msg.status:
+            last[status.hardware_id] = {kv.key: kv.value for kv in status.values}
+    return last
