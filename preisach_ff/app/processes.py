@@ -25,7 +25,9 @@ def pick_domain_id(worker=None, worker_count=None):
     Under pytest-xdist each worker ``gwN`` gets its own disjoint block of
     ids, so concurrent workers never share a domain; inside one process
     consecutive calls walk through the block, starting at an offset
-    derived from the pid so that unrelated runs rarely collide.
+    derived from the pid so that unrelated runs rarely collide.  Runs that
+    must never collide (suites in parallel on one machine) each set
+    ``PREISACH_FF_DOMAIN_IDS=LOW-HIGH`` to a range of their own.
 
     Parameters
     ----------
@@ -40,6 +42,7 @@ def pick_domain_id(worker=None, worker_count=None):
         The domain id.
 
     """
+    low, high = _domain_pool()
     if worker is None:
         worker = os.environ.get('PYTEST_XDIST_WORKER', '')
     if worker_count is None:
@@ -47,9 +50,25 @@ def pick_domain_id(worker=None, worker_count=None):
     digits = ''.join(c for c in worker if c.isdigit())
     index = int(digits) if digits else 0
     worker_count = max(1, min(worker_count, MAX_DOMAIN_ID))
-    block = MAX_DOMAIN_ID // worker_count
+    worker_count = min(worker_count, high - low + 1)
+    block = (high - low + 1) // worker_count
     slot = (os.getpid() + next(_counter)) % block
-    return 1 + (index % worker_count) * block + slot
+    return low + (index % worker_count) * block + slot
+
+
+def _domain_pool():
+    """Ids ``(low, high)`` to pick from: ``$PREISACH_FF_DOMAIN_IDS`` (``'LOW-HIGH'``) or all."""
+    text = os.environ.get('PREISACH_FF_DOMAIN_IDS', '').strip()
+    if not text:
+        return 1, MAX_DOMAIN_ID
+    try:
+        low, high = (int(part) for part in text.split('-'))
+    except ValueError:
+        raise ValueError(f'PREISACH_FF_DOMAIN_IDS={text!r}: expected LOW-HIGH') from None
+    if not 1 <= low <= high <= MAX_DOMAIN_ID:
+        raise ValueError(f'PREISACH_FF_DOMAIN_IDS={text!r}: expected 1 <= LOW <= HIGH <= '
+                         f'{MAX_DOMAIN_ID}')
+    return low, high
 
 
 def ros_environment(domain_id, ros_home, base=None):
