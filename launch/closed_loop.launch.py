@@ -4,7 +4,7 @@ Launch the closed loop: the compensator and its test bench.
 Usage::
 
     ros2 launch preisach_ff closed_loop.launch.py [config:=<params.yaml>]
-        [record:=true|false] [output:=<directory or file.mcap>]
+        [model:=<identified.yaml>] [record:=true|false] [output:=<directory or file.mcap>]
 
 Two processes: ``compensator`` and ``test_bench`` (reference generator, plant
 simulator and, with ``record:=true``, the recorder, composed in one process:
@@ -14,7 +14,12 @@ node starts, the file is checked as ``preisach-ff simulate`` checks it (it must
 exist and parse, the schema and the builders must accept it) and ``output`` must
 be a directory (created if missing; the recorder writes ``run-<UTC time>.mcap``
 in it) or a path ending ``.mcap``: otherwise the launch fails with the reason and
-starts nothing (see :mod:`preisach_ff.app.launch_support`).  The reference
+starts nothing (see :mod:`preisach_ff.app.launch_support`).  ``model:=`` (e.g. the
+``identified.yaml`` of ``preisach-ff identify``) gives the compensator's model
+(``density``, ``mesh``, ``mode``, ``reversible``, ``input_range``,
+``output_range``, also per channel); everything else -- the loop, the plant, the
+reference -- comes from ``config`` (:func:`preisach_ff.app.launch_support.check_model`).
+The parameters files the launch writes for its nodes are removed at its shutdown.  The reference
 generator publishes one run; once its outputs are recorded the bench exits with
 status 0, and that ends the launch (the compensator is stopped with SIGINT).  A
 process that exits with a non-zero status, or before the run is complete, makes
@@ -24,7 +29,7 @@ the launch fail with the reason (exit status 1).
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
     RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -41,7 +46,8 @@ def _nodes(context):
     checked = launch_support.check_closed_loop(
         LaunchConfiguration('config').perform(context),
         LaunchConfiguration('record').perform(context),
-        LaunchConfiguration('output').perform(context))
+        LaunchConfiguration('output').perform(context),
+        LaunchConfiguration('model').perform(context))
     names = ['compensator', launch_support.BENCH]
     nodes = [Node(package='preisach_ff', executable='compensator', name='compensator',
                   output='screen', parameters=[checked.config]),
@@ -52,6 +58,7 @@ def _nodes(context):
     handlers = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
         for name, node in zip(names, nodes)]
+    handlers.append(RegisterEventHandler(OnShutdown(on_shutdown=checked.scratch.remove)))
     return nodes + handlers
 
 
@@ -61,6 +68,10 @@ def generate_launch_description():
         DeclareLaunchArgument('config', default_value='',
                               description='ROS 2 parameters file of the three nodes '
                               '(default: the installed config/demo.yaml)'),
+        DeclareLaunchArgument('model', default_value='',
+                              description='parameters file of the compensator\'s model (e.g. '
+                              'identified.yaml): density, mesh, mode, reversible, input_range, '
+                              'output_range, also per channel; the rest from config'),
         DeclareLaunchArgument('record', default_value='true',
                               description='start the MCAP recorder (true or false)'),
         DeclareLaunchArgument('output', default_value='.',

@@ -13,7 +13,8 @@ plant simulator -- or, with ``plant:=false``, a real actuator driver started
 separately -- open loop; the recorder writes ``commands``, ``output`` and
 ``/diagnostics`` to an MCAP file for ``preisach-ff identify``.  The arguments
 are checked before any node starts (:func:`preisach_ff.app.launch_support.identify_plan`);
-the launch ends by itself when the generator has published the whole run.
+the launch ends by itself when the generator has published the whole run, and removes
+the recorder's parameters file it wrote.
 """
 
 import os
@@ -22,7 +23,7 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
     RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
@@ -36,13 +37,16 @@ def _shutdown(reason):
 
 def _nodes(context):
     """Check the arguments (raising before anything runs); return the nodes and handlers."""
+    scratch = launch_support.Scratch()     # the recorder's section, removed at shutdown
     plan = launch_support.identify_plan(*(LaunchConfiguration(name).perform(context)
-                                          for name in ('config', 'plant', 'output')))
+                                          for name in ('config', 'plant', 'output')),
+                                        scratch=scratch)
     nodes = [Node(package='preisach_ff', executable=name, name=name, output='screen',
                   parameters=parameters) for name, parameters in plan]
     return nodes + [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
-        for (name, _), node in zip(plan, nodes)]
+        for (name, _), node in zip(plan, nodes)] + [
+        RegisterEventHandler(OnShutdown(on_shutdown=scratch.remove))]
 
 
 def generate_launch_description():

@@ -423,13 +423,17 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
 
 
 def test_identification_launch_plan(tmp_path):
-    plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path))
+    scratch = launch_support.Scratch()
+    plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path), scratch)
     assert [name for name, _ in plan] == ['plant_simulator', 'recorder', 'reference_generator']
-    assert plan[0][1][0] == CONFIG and len(plan[0][1]) == 2
-    assert yaml.safe_load(open(plan[0][1][1])) == {'plant_simulator': {'ros__parameters': {
-        'density': os.path.join(ROOT, 'config', 'identify_plant.npy')}}}
-    os.unlink(plan[0][1][1])
-    assert plan[1][1][0]['topics'] == launch_support.IDENTIFY_TOPICS
+    # the nodes take the file itself: they resolve its relative density path as simulate does
+    assert plan[0][1] == plan[2][1] == [CONFIG]
+    recorder, = plan[1][1]
+    assert scratch.paths == [recorder]
+    assert yaml.safe_load(open(recorder))['recorder']['ros__parameters'] == {
+        'output': str(tmp_path), 'experiment': CONFIG, 'topics': launch_support.IDENTIFY_TOPICS}
+    scratch.remove()          # what the launch file does on OnShutdown
+    assert not os.path.exists(recorder) and scratch.paths == []
     assert [name for name, _ in launch_support.identify_plan(CONFIG, 'false', str(tmp_path))] == \
         ['recorder', 'reference_generator']
     closed = os.path.join(ROOT, 'config', 'demo.yaml')
@@ -457,9 +461,7 @@ def test_ros_identification_run_is_identified(ros_env, ros_process, tmp_path):
     assert doc['reference_generator']['ros__parameters']['min_subscribers'] == 2
     config.write_text(yaml.safe_dump(doc))
     plan = launch_support.identify_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
-    assert len(plan[0][1]) == 2           # the density beside the file, made absolute
-    shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
-    plan[0][1][1] = str(tmp_path / 'plant_override.yaml')
+    assert plan[0][1] == [str(config)]    # the nodes resolve the density beside the file
     from helpers.ros_harness import Harness
     samples = 1501                       # 3 s at 500 Hz
 

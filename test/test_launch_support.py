@@ -2,6 +2,7 @@
 
 import os
 import sys
+import tempfile
 import types
 
 from preisach_ff.app import launch_support
@@ -119,6 +120,7 @@ def test_node_exits_decide_the_launch_status():
 #   launch.event_handler.BaseEventHandler(*, matcher, entities=None, handle_once=False)
 #   launch.event_handlers.OnProcessExit(*, target_action=None, on_exit,
 #       **kwargs -> BaseEventHandler)
+#   launch.event_handlers.OnShutdown(*, on_shutdown, **kwargs -> BaseEventHandler)
 #   launch.events.Shutdown(*, reason='reason not given', due_to_sigint=False)
 #   launch.substitutions.LaunchConfiguration(variable_name, *, default=None)
 #   launch_ros.actions.Node(*, executable, package=None, name=None, namespace=None,
@@ -273,6 +275,16 @@ class OnProcessExit(BaseEventHandler):
         self.target_action, self.on_exit = target_action, on_exit
 
 
+class OnShutdown(BaseEventHandler):
+    """``launch.event_handlers.OnShutdown``: ``on_shutdown(event, context)``."""
+
+    def __init__(self, *, on_shutdown, **kwargs):
+        _require(callable(on_shutdown) or isinstance(on_shutdown, LaunchDescriptionEntity),
+                 'on_shutdown')
+        super().__init__(matcher=lambda event: isinstance(event, Shutdown), **kwargs)
+        self.on_shutdown = on_shutdown
+
+
 class RegisterEventHandler(Action):
     """``launch.actions.RegisterEventHandler``."""
 
@@ -290,7 +302,7 @@ def _stub_launch(monkeypatch):
         'launch.actions': {c.__name__: c for c in (
             DeclareLaunchArgument, EmitEvent, ExecuteLocal, ExecuteProcess, OpaqueFunction,
             RegisterEventHandler)},
-        'launch.event_handlers': {'OnProcessExit': OnProcessExit},
+        'launch.event_handlers': {'OnProcessExit': OnProcessExit, 'OnShutdown': OnShutdown},
         'launch.events': {'Shutdown': Shutdown},
         'launch.substitutions': {'LaunchConfiguration': LaunchConfiguration},
         'launch_ros': {}, 'launch_ros.actions': {'Node': Node},
@@ -365,15 +377,19 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
     assert nodes[0].parameters[0] == config
     recording = 'recorder' if 'recorder' in names else 'test_bench'   # or the bench's
     parameters = nodes[names.index(recording)].parameters
-    if isinstance(parameters[0], dict):
-        recorder = parameters[0]
-    else:
-        with open(parameters[1]) as f:
-            recorder = yaml.safe_load(f)['recorder']['ros__parameters']
+    assert all(isinstance(p, str) for p in parameters)   # a launch dict is a /** entry
+    with open(parameters[-1]) as f:
+        recorder = yaml.safe_load(f)['recorder']['ros__parameters']
     assert recorder['output'] == str(tmp_path / 'rec') and recorder['experiment'] == config
     assert (tmp_path / 'rec').is_dir()
     handlers = [e.event_handler for e in entities if isinstance(e, RegisterEventHandler)]
     assert len(handlers) + len(nodes) == len(entities)
+    # the parameters files the launch wrote for its nodes go at its shutdown
+    on_shutdown, = [h for h in handlers if isinstance(h, OnShutdown)]
+    handlers.remove(on_shutdown)
+    written = [p for n in nodes for p in n.parameters
+               if isinstance(p, str) and p.startswith(tempfile.gettempdir())]
+    assert written and all(os.path.exists(p) for p in written)
     assert [h.target_action for h in handlers] == nodes
     # the recorder dying makes the launch fail; the generator's exit 0 shuts it down
     running = types.SimpleNamespace(is_shutdown=False)
@@ -381,3 +397,78 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
         handlers[names.index(recording)].on_exit(types.SimpleNamespace(returncode=1), running)
     shutdown, = handlers[-1].on_exit(types.SimpleNamespace(returncode=0), running)
     assert isinstance(shutdown, EmitEvent) and shutdown.event.reason == 'reference complete'
+    on_shutdown.on_shutdown(shutdown.event, running)
+    assert not any(os.path.exists(p) for p in written)
+
+
+def _model_file(tmp_path, channels=('actuator',)):
+    """Write a parameters file as ``identify`` writes one (relative density beside it)."""
+    np_path = os.path.join(REPO, 'config', 'identify_plant.npy')
+    (tmp_path / 'density.npy').write_bytes(open(np_path, 'rb').read())
+    model = {'density': 'density.npy', 'mesh': 40, 'mode': 'discrete', 'reversible': [0.1],
+             'input_range': [-2.0, 2.0], 'output_range': [-0.8, 1.2]}
+    doc = {node: {'ros__parameters': {'channels': list(channels), **model}}
+           for node in ('compensator', 'plant_simulator')}
+    doc['compensator']['ros__parameters']['command_limits'] = [-2.0, 2.0]
+    path = tmp_path / 'identified.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    return str(path)
+
+
+def test_model_gives_the_compensator_its_model_and_nothing_else(monkeypatch, tmp_path):
+    """``model:=identified.yaml``: the compensator's model keys from it, the rest from config."""
+    model = _model_file(tmp_path)
+    setup = _launch_setup(monkeypatch, 'closed_loop.launch.py',
+                          {'config': DEMO, 'model': model, 'output': str(tmp_path / 'rec')})
+    entities = setup()
+    compensator, bench = [e for e in entities if isinstance(e, Node)]
+    merged, = compensator.parameters
+    assert bench.parameters[0] == merged
+    got = launch_support.params_file.load_file(merged)
+    demo = launch_support.params_file.load_file(DEMO)
+    expected = dict(demo['compensator'], density=str(tmp_path / 'density.npy'), mesh=40,
+                    mode='discrete', reversible=[0.1], input_range=[-2.0, 2.0],
+                    output_range=[-0.8, 1.2])     # command_limits is the loop's: config's
+    assert got['compensator'] == expected
+    for node in ('plant_simulator', 'reference_generator'):
+        assert got[node] == demo[node], node
+    with open(bench.parameters[1]) as f:        # what the recording says ran
+        assert yaml.safe_load(f)['recorder']['ros__parameters']['experiment'] == merged
+    on_shutdown, = [e.event_handler for e in entities
+                    if isinstance(e, RegisterEventHandler)
+                    and isinstance(e.event_handler, OnShutdown)]
+    on_shutdown.on_shutdown(Shutdown(reason='reference complete'), None)
+    assert not os.path.exists(merged) and not os.path.exists(bench.parameters[1])
+
+
+def test_model_per_channel_replaces_the_configs_model(tmp_path):
+    config = write_config(tmp_path, **{'/**': {'channels': ['x', 'z']}},
+                          compensator={'x': {'density': 'uniform', 'gain': 7000.0}},
+                          plant_simulator={'z': {'mesh': 50}})
+    (tmp_path / 'm').mkdir()
+    model = _model_file(tmp_path / 'm', channels=('x', 'z'))
+    doc = launch_support.check_model(model, config)
+    section = doc['compensator']['ros__parameters']
+    assert 'x.density' not in section and section['x.gain'] == 7000.0
+    assert section['mesh'] == 40 and section['density'] == str(tmp_path / 'm' / 'density.npy')
+    assert doc['plant_simulator']['ros__parameters']['z.mesh'] == 50
+
+
+@pytest.mark.parametrize('case, reason', [
+    ('missing', 'nope.yaml: no such file'),
+    ('channels', "its channels ['q'] are not those of config"),
+    ('bad', 'compensator.mesh: must be >= 1'),
+])
+def test_a_bad_model_starts_nothing(tmp_path, case, reason):
+    path = {'missing': lambda: str(tmp_path / 'nope.yaml'),
+            'channels': lambda: _model_file(tmp_path, channels=('q',)),
+            'bad': lambda: (tmp_path / 'b.yaml').write_text(
+                'compensator:\n  ros__parameters:\n    mesh: 0\n') and str(tmp_path / 'b.yaml'),
+            }[case]()
+    before = set(os.listdir(tempfile.gettempdir()))
+    with pytest.raises(LaunchError) as info:
+        launch_support.check_closed_loop(DEMO, 'true', str(tmp_path), model=path)
+    assert str(info.value).startswith(f'model:={path}') and reason in str(info.value)
+    assert len(str(info.value).splitlines()) == 1
+    assert not [n for n in set(os.listdir(tempfile.gettempdir())) - before
+                if n.startswith('closed_loop_')]

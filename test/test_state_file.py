@@ -65,3 +65,14 @@ def test_stamp_grid_counts_missing_samples_exactly():
 def test_stamp_grid_with_a_set_period():
     grid = StampGrid(period_ns=2 * MS)
     assert [grid.observe(t * MS) for t in (0, 2, 3, 5, 11)] == [0, 0, 0, 0, 2]
+
+
+def test_stamp_grid_does_not_count_rejected_samples_as_missing():
+    """Samples received but rejected between two stamps are not holes (``between``)."""
+    grid = StampGrid(timeout_ns=100 * MS)
+    # learning: two rejected at 5 and 6 ms, one never sent at 30 ms
+    missing = [grid.observe(k * MS, between=2 if k == 7 else 0)
+               for k in range(40) if k not in (5, 6, 30)]
+    assert (sum(missing), grid.lost, grid.longest) == (1, 1, 1)
+    assert grid.observe(43 * MS, between=1) == 2 and grid.lost == 3   # 40-42: one rejected
+    assert grid.observe(45 * MS, between=5) == 0 and grid.lost == 3   # never below 0

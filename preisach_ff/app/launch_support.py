@@ -7,17 +7,24 @@ arguments, ``launch/identify.launch.py`` :func:`identify_plan`, and both
 directly (no ``launch`` package is needed here).  A check that fails raises
 :class:`LaunchError` with a one-line reason, so the launch fails before any
 node runs -- nothing runs on built-in defaults.
+
+The parameters files a launch writes for its nodes (the recorder's section, the
+``config`` with the ``model`` of ``model:=``) are :class:`Scratch` files in the
+system's temporary directory, removed when the launch shuts down
+(:meth:`Scratch.remove`, on launch's ``OnShutdown``): a launch leaves none behind.
 """
 
+import atexit
 import os
-from dataclasses import dataclass
+import tempfile
+from dataclasses import dataclass, field
 
 from ..experiment import build, params_file, schema
 from ..experiment.contract import DIAGNOSTICS, TOPICS
 
-__all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
-           'check_closed_loop', 'bench_parameters', 'identify_plan', 'node_exit',
-           'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS']
+__all__ = ['LaunchError', 'Checked', 'Scratch', 'check_config', 'check_output', 'check_flag',
+           'check_model', 'check_closed_loop', 'bench_parameters', 'identify_plan',
+           'node_exit', 'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS', 'MODEL_KEYS']
 
 #: The node whose exit with status 0 completes a closed-loop launch.
 GENERATOR = 'reference_generator'
@@ -27,18 +34,59 @@ BENCH = 'test_bench'
 IDENTIFY_TOPICS = [TOPICS['commands'].name, TOPICS['output'].name, DIAGNOSTICS]
 
 
+#: The compensator's model keys that ``model:=`` takes from its file (also per channel).
+MODEL_KEYS = ('density', 'mesh', 'mode', 'reversible', 'input_range', 'output_range')
+
+
 class LaunchError(RuntimeError):
     """A launch argument or node exit that makes the launch fail; the message says why."""
 
 
+class Scratch:
+    """
+    The parameters files one launch writes for its nodes, removed at its shutdown.
+
+    :meth:`write` makes one (``<prefix>*.yaml`` in the temporary directory);
+    :meth:`remove` deletes every one made (idempotent): the launch files call it on
+    ``OnShutdown``, and it also runs when the launch process exits.
+    """
+
+    def __init__(self):
+        self.paths = []
+        atexit.register(self.remove)
+
+    def write(self, prefix, doc):
+        """Write the parameters document ``doc`` to a new file; return its path."""
+        with tempfile.NamedTemporaryFile('w', prefix=prefix, suffix='.yaml',
+                                         delete=False) as f:
+            self.paths.append(f.name)
+            params_file.dump_file(doc, f)
+        return f.name
+
+    def remove(self, *_):
+        """Delete the files written (any arguments, e.g. a launch event, are ignored)."""
+        while self.paths:
+            try:
+                os.remove(self.paths.pop())
+            except OSError:
+                pass
+
+
 @dataclass(frozen=True)
 class Checked:
-    """The checked arguments: absolute ``config`` path, its ``params``, ``record``, ``output``."""
+    """
+    The checked arguments: the ``config`` path the nodes get, its ``params``, ``record``, ...
+
+    ``config`` is the absolute path of ``config:=``, or with ``model:=`` the
+    scratch file of both; ``scratch`` the files the launch wrote.
+    """
 
     config: str
     params: dict
     record: bool
     output: str
+    model: str = ''
+    scratch: Scratch = field(default_factory=Scratch, compare=False)
 
 
 def check_config(path):
@@ -129,39 +177,94 @@ def check_flag(name, value):
     raise LaunchError(f'{name}:={value}: expected true or false')
 
 
-def check_closed_loop(config, record='true', output='.'):
+def check_model(model, config):
+    """
+    Return the parameters document of ``config`` with the compensator's model from ``model``.
+
+    ``model`` is a parameters file such as ``identify``'s ``identified.yaml``: its
+    compensator's :data:`MODEL_KEYS` (also ``<channel>.<key>``) replace those of
+    ``config`` (also ``config``'s per-channel ones); everything else -- the loop,
+    the plant, the reference -- stays ``config``'s.  The model's channels must be
+    the config's.  File paths are absolute in the result.
+
+    Raises
+    ------
+    LaunchError
+        Naming ``model:=`` and the reason.
+
+    """
+    where = f'model:={model}'
+    if not os.path.isfile(model):
+        raise LaunchError(f'{where}: no such file' if not os.path.exists(model)
+                          else f'{where}: not a file')
+    try:
+        found = params_file.load_file(model)['compensator']
+        channels = params_file.load_file(config)['compensator']['channels']
+        doc = params_file.merge_files([config])
+    except schema.ConfigError as err:
+        raise LaunchError(f'{where}: {" ".join(str(err).split())}') from None
+    if found['channels'] != channels:
+        raise LaunchError(f'{where}: its channels {found["channels"]} are not those of '
+                          f'config:={config} ({channels})')
+    # A node's own section beats /** (rcl): the model goes into the compensator's section;
+    # the config's per-channel model keys of /** stay the plant's only.
+    shared = doc.get('/**', {}).get('ros__parameters', {})
+    plant = doc.setdefault('plant_simulator', {'ros__parameters': {}})['ros__parameters']
+    for name in [n for n in shared if '.' in n and n.rpartition('.')[2] in MODEL_KEYS]:
+        plant.setdefault(name, shared.pop(name))
+    section = doc.setdefault('compensator', {'ros__parameters': {}})['ros__parameters']
+    for name in [n for n in section if n.rpartition('.')[2] in MODEL_KEYS]:
+        del section[name]
+    section.update((name, value) for name, value in found.items()
+                   if name.rpartition('.')[2] in MODEL_KEYS)
+    return doc
+
+
+def check_closed_loop(config, record='true', output='.', model=''):
     """
     Check the arguments of ``closed_loop.launch.py``; return :class:`Checked`.
 
-    ``config`` defaults to the packaged ``config/demo.yaml`` when empty; the
+    ``config`` defaults to the packaged ``config/demo.yaml`` when empty; with
+    ``model`` (:func:`check_model`) the nodes get one scratch file of both; the
     output is checked (and its directory created) only when ``record`` is true.
     """
     config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
     params = check_config(config)
-    record = check_flag('record', record)
-    return Checked(config, params, record, check_output(output) if record else '')
+    scratch = Scratch()
+    if model:
+        model = os.path.abspath(model)
+        path = scratch.write('closed_loop_model_', check_model(model, config))
+        try:
+            params = check_config(path)
+        except LaunchError as err:
+            scratch.remove()
+            raise LaunchError(str(err).replace(f'config:={path}',
+                                               f'config:={config} model:={model}')) from None
+        config = path
+    try:
+        record = check_flag('record', record)
+        output = check_output(output) if record else ''
+    except LaunchError:
+        scratch.remove()
+        raise
+    return Checked(config, params, record, output, model, scratch)
 
 
 def bench_parameters(checked):
     """
     Return the parameters files of the test bench of a closed-loop launch.
 
-    The config, and with ``record`` a file (in the system's temporary directory)
-    of the recorder's own section: its ``output`` and ``experiment``.  A node
-    section, not a launch dict: a dict is a ``/**`` entry, which every node of
-    the bench would get.
+    The config, and with ``record`` a scratch file of the recorder's own section:
+    its ``output`` and ``experiment``.  A node section, not a launch dict: a dict
+    is a ``/**`` entry, which every node of the bench would get.
     """
     if not checked.record:
         return [checked.config]
-    import tempfile
-    with tempfile.NamedTemporaryFile('w', prefix='closed_loop_bench_', suffix='.yaml',
-                                     delete=False) as f:
-        params_file.dump_file({'recorder': {'ros__parameters': {
-            'output': checked.output, 'experiment': checked.config}}}, f)
-    return [checked.config, f.name]
+    return [checked.config, checked.scratch.write('closed_loop_bench_', {'recorder': {
+        'ros__parameters': {'output': checked.output, 'experiment': checked.config}}})]
 
 
-def identify_plan(config, plant='true', output='.'):
+def identify_plan(config, plant='true', output='.', scratch=None):
     """
     Check the arguments of ``launch/identify.launch.py``; return the nodes to start.
 
@@ -170,9 +273,9 @@ def identify_plan(config, plant='true', output='.'):
     recorder of :data:`IDENTIFY_TOPICS` and the reference generator, whose exit
     ends the launch.  The parameters file must pass :func:`check_config` and
     have ``publish_as: command``; raises :class:`LaunchError` with the reason
-    otherwise.  Density and CSV paths relative to the parameters file are passed
-    as absolute paths in a second parameters file (in the system's temporary
-    directory).
+    otherwise.  The nodes take the file itself (relative density and CSV paths
+    resolve against it in the nodes too, :mod:`preisach_ff.ros.params`); the
+    recorder's section is a file of ``scratch`` (a :class:`Scratch`, default a new one).
     """
     path = os.path.abspath(config) if config else config
     params = check_config(path)
@@ -182,22 +285,11 @@ def identify_plan(config, plant='true', output='.'):
     with_plant = check_flag('plant', plant)
     recorder = {'output': check_output(output), 'experiment': path,
                 'topics': list(IDENTIFY_TOPICS)}
-
-    def files(node):
-        # File paths as load_file resolved them (relative to the parameters file), in a
-        # second parameters file of the node's own section (a -p override or a launch
-        # dict is a /** entry, which the node's section of the first file beats).
-        found = {k: v for k, v in params[node].items() if k.rpartition('.')[2] in
-                 ('density', 'csv_path') and isinstance(v, str) and os.path.isabs(v)}
-        if not found:
-            return [path]
-        import tempfile
-        with tempfile.NamedTemporaryFile('w', prefix=f'identify_{node}_', suffix='.yaml',
-                                         delete=False) as f:
-            params_file.dump_file({node: {'ros__parameters': found}}, f)
-        return [path, f.name]
-    return ([('plant_simulator', files('plant_simulator'))] if with_plant else []) + [
-        ('recorder', [recorder]), (GENERATOR, files(GENERATOR))]
+    scratch = Scratch() if scratch is None else scratch
+    recorder_file = scratch.write('identify_recorder_', {'recorder': {
+        'ros__parameters': recorder}})
+    return ([('plant_simulator', [path])] if with_plant else []) + [
+        ('recorder', [recorder_file]), (GENERATOR, [path])]
 
 
 def node_exit(name, returncode, shutting_down):

@@ -187,9 +187,12 @@ class StampGrid:
     Notes
     -----
     A step ``d`` of more than 1.5 periods, and at most ``timeout_ns`` or late,
-    misses ``round(d / period) - 1`` samples.  Stamps not after the last one
-    are ignored.  ``lost`` is the total, ``longest`` the longest run of
-    consecutive missing samples, ``gaps`` the pauses.
+    misses ``round(d / period) - 1`` samples, less the ``between`` samples that
+    came in meanwhile but were rejected (counted there, not lost).  Stamps not
+    after the last one are ignored.  ``lost`` is the total, ``longest`` the
+    longest run of consecutive missing samples, ``gaps`` the pauses.  Feed it
+    the accepted samples only: a rejected one (a NaN stamped 0) neither moves
+    the grid nor makes a gap.
 
     """
 
@@ -200,13 +203,15 @@ class StampGrid:
         self.timeout_ns = timeout_ns
         self.last_ns: int | None = None
         self.lost = self.longest = self.gaps = 0
-        self._learning: list[int] = []
+        self._learning: list[tuple[int, int]] = []
 
-    def observe(self, stamp_ns: int, late_ns: float = 0) -> int:
+    def observe(self, stamp_ns: int, late_ns: float = 0, between: int = 0) -> int:
         """
         Take the next stamp (ns), received ``late_ns`` after it; return the samples missing.
 
-        A pause (see the class notes) counts in :attr:`gaps` and misses none.
+        ``between``: samples since the last stamp that were received and
+        rejected (not missing).  A pause (see the class notes) counts in
+        :attr:`gaps` and misses none.
         """
         last = self.last_ns
         if last is not None and stamp_ns <= last:
@@ -219,19 +224,21 @@ class StampGrid:
             self.gaps += 1
             return 0
         if self.period_ns is not None:
-            return self._count(step)
-        self._learning.append(step)
-        short = [d for d in self._learning if d <= self.timeout_ns]
+            return self._count(step, between)
+        self._learning.append((step, between))
+        short = [d for d, _ in self._learning if d <= self.timeout_ns]
         if len(short) < self.LEARN:
             return 0
         steps, self._learning = self._learning, []
         self.period_ns = int(np.median(short))
-        return sum(self._count(d) for d in steps)
+        return sum(self._count(d, b) for d, b in steps)
 
-    def _count(self, step):
+    def _count(self, step, between=0):
         if step <= 1.5 * self.period_ns:
             return 0
-        missing = int(round(step / self.period_ns)) - 1
+        missing = max(int(round(step / self.period_ns)) - 1 - between, 0)
+        if not missing:
+            return 0
         self.lost += missing
         self.longest = max(self.longest, missing)
         return missing

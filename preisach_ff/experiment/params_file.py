@@ -15,7 +15,8 @@ from typing import Any, Iterable, Mapping, TextIO
 from . import ros_yaml
 from .schema import ConfigError, NODES, param, validate
 
-__all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
+__all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config',
+           'read_sections']
 
 
 def dump_file(doc: Mapping[str, Any], stream: TextIO) -> None:
@@ -95,6 +96,17 @@ def merge_files(paths: Iterable[str | os.PathLike[str]]) -> dict[str, Any]:
             for name, values in merged.items()}
 
 
+def read_sections(path: str | os.PathLike[str], resolve: bool = True
+                  ) -> dict[str, dict[str, Any]]:
+    """
+    Return ``{section: flattened values}`` of one parameters file, unvalidated.
+
+    Section names as :func:`load_file` matches them (``'**'`` for ``/**``); with
+    ``resolve``, relative file paths that exist next to the file made absolute.
+    """
+    return _read(path) if resolve else _read(path, base_dir=False)
+
+
 def _read(path, base_dir=None):
     """Return ``{section: flattened values}`` of a parameters file, file paths resolved."""
     try:
@@ -103,7 +115,7 @@ def _read(path, base_dir=None):
     except (OSError, ros_yaml.YAMLError) as err:
         raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
     return _sections(doc, os.fspath(path), os.path.dirname(os.path.abspath(path))
-                     if base_dir is None else base_dir)
+                     if base_dir is None else base_dir or None)
 
 
 def _sections(doc, source, base_dir):

@@ -211,9 +211,8 @@ class CompensatorNode(Node):
         fast = self._codec.decode(data)
         if fast is not None:
             stamp, r = fast
-            health.stamped(stamp, time.time_ns())
             if not np.isfinite(r).all():
-                health.reject('non_finite', dict(zip(self.channels, r.tolist())))
+                health.reject('non_finite', dict(zip(self.channels, r.tolist())), stamp)
                 return None
             return stamp, r
         try:
@@ -222,15 +221,15 @@ class CompensatorNode(Node):
             health.reject('malformed', str(err))
             return None
         stamp = contract.stamp_ns(msg.header.stamp)
-        health.stamped(stamp, time.time_ns())
         reason, refs = self._parse(msg)
         if reason is not None:
-            health.reject(reason, refs)
+            health.reject(reason, refs, stamp)
             return None
         return stamp, [refs[name] for name in self.channels]
 
     def _handle_reference(self, data):
         start = wall_seconds()
+        received_ns = time.time_ns()
         health = self.health
         parsed = self._references(data, health)
         if parsed is None:
@@ -252,12 +251,13 @@ class CompensatorNode(Node):
         try:
             commands = self.bank.update_array(t, r)
         except ValueError as err:
-            health.reject('invalid', str(err))
+            health.reject('invalid', str(err), now_ns)
             return
         compute = wall_seconds() - compute
         if not all(math.isfinite(u) for u in commands):
-            health.reject('non_finite_command', f'{commands}')
+            health.reject('non_finite_command', f'{commands}', now_ns)
             return
+        health.stamped(now_ns, received_ns)
         self._last_ns = now_ns
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank

@@ -138,14 +138,17 @@ class Health:
     (consecutive missing samples) and
     ``period_ms`` (the expected input period, 0 until learned); ``gaps``,
     ``resets``, ``saturated.<channel>`` (messages with the command at a limit);
-    ``late_ms_p50``/``_p99``/``_max`` (receive time minus the input's stamp);
+    ``late_ms_p50``/``_p99``/``_max`` (receive time minus the stamp, of the
+    accepted inputs);
     ``compute_ms_mean``/``_max``/``_p50``/``_p99`` (since start, see
     :class:`Histogram`), ``handle_ms_mean``/``_max`` (whole callback);
     ``subscribers.<topic>`` (matched subscriptions of each publisher in
-    :attr:`publishers`), plus any ``extra`` values, then ``stalls`` and
-    ``stall_max_s`` (:class:`Diagnostics`).  The level follows
-    :class:`Diagnostics`: ERROR after a stall, WARN for :data:`WARN_WINDOW_S`
-    after a lost sample, or when messages were rejected, a gap occurred or a
+    :attr:`publishers`, plus the readers in the process that take its messages
+    without a subscription, :attr:`in_process`, also reported alone as
+    ``subscribers_in_process.<topic>``: the graph does not show them), plus
+    any ``extra`` values, then ``stalls`` and ``stall_max_s``
+    (:class:`Diagnostics`).  The level follows :class:`Diagnostics`: ERROR
+    after a stall, WARN for :data:`WARN_WINDOW_S` after a lost sample, or when messages were rejected, a gap occurred or a
     channel saturated since the previous report; else OK.
 
     """
@@ -157,8 +160,12 @@ class Health:
         self.lost = {reason: 0 for reason in LOST_REASONS}
         self.saturated = {name: 0 for name in channels}
         self.grid = StampGrid() if grid is None else grid
+        self._rejected_stamps = []
         self.extra = {}
         self.publishers = []
+        #: ``{topic: n}``: readers in this process that take the messages without a
+        #: subscription (a composed recorder's tap), counted in ``subscribers.<topic>``.
+        self.in_process = {}
         self.compute, self.late = Histogram(), Histogram()
         self._handle_sum = self._handle_max = 0.0
         self._last = self._snapshot()
@@ -174,8 +181,15 @@ class Health:
     def _snapshot(self):
         return sum(self.rejected.values()), self.gaps, sum(self.saturated.values())
 
-    def reject(self, reason, detail=''):
-        """Count a dropped message and log it, throttled to one line a second."""
+    def reject(self, reason, detail='', stamp_ns=None):
+        """
+        Count a dropped message and log it, throttled to one line a second.
+
+        ``stamp_ns``, the message's stamp if it has one: a rejected sample on the
+        grid is not counted as lost by the next :meth:`stamped` (see there).
+        """
+        if stamp_ns is not None:
+            self._rejected_stamps.append(stamp_ns)
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         self._log(reason).warning(
             f'dropped message ({reason}): {detail} [{self.rejected[reason]} so far]',
@@ -190,14 +204,21 @@ class Health:
 
     def stamped(self, stamp_ns, now_ns):
         """
-        Account for an input message stamped ``stamp_ns``, received at ``now_ns``.
+        Account for an accepted input sample stamped ``stamp_ns``, received at ``now_ns``.
 
         Counts the samples missing before it (:class:`StampGrid`; a pause of
         the stream counts in ``gaps``) and its lateness; returns the number
-        missing.
+        missing.  Only accepted samples: a rejected one counts in ``rejected``
+        alone (its stamp, a NaN's 0, says nothing of lateness or gaps), and one
+        rejected between two accepted ones is not missing from the grid.
         """
+        last, rejected = self.grid.last_ns, self._rejected_stamps
+        between = 0
+        if rejected:
+            between = sum(1 for s in rejected if (last is None or s > last) and s < stamp_ns)
+            rejected.clear()
         self.late.add((now_ns - stamp_ns) * 1e-9)
-        missing = self.grid.observe(stamp_ns, now_ns - stamp_ns)
+        missing = self.grid.observe(stamp_ns, now_ns - stamp_ns, between)
         if missing:
             self.count_lost('stamp_step', missing, f'{missing} sample(s) before stamp '
                             f'{stamp_ns * 1e-9:.9f} s')
@@ -237,8 +258,11 @@ class Health:
                    compute_ms_p99=1e3 * compute.percentile(99.0),
                    handle_ms_mean=1e3 * self._handle_sum / max(self.handled, 1),
                    handle_ms_max=1e3 * self._handle_max)
-        out.update((f'subscribers.{pub.topic_name}', pub.get_subscription_count())
-                   for pub in self.publishers)
+        for pub in self.publishers:
+            taps = self.in_process.get(pub.topic_name, 0)
+            out[f'subscribers.{pub.topic_name}'] = pub.get_subscription_count() + taps
+            if taps:
+                out[f'subscribers_in_process.{pub.topic_name}'] = taps
         out.update(self.extra)
         return out
 

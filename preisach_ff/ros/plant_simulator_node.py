@@ -108,14 +108,12 @@ class PlantSimulatorNode(Node):
         except cdr.CdrError as err:
             self.health.reject('malformed', str(err))
             return
-        if stamp_ns is not None:
-            self.health.stamped(stamp_ns, now_ns)
         if len(values) != len(self.channels):
             self.health.reject('wrong_length', f'{len(values)} values for '
-                               f'{len(self.channels)} channels')
+                               f'{len(self.channels)} channels', stamp_ns)
             return
         if not np.isfinite(values).all():
-            self.health.reject('non_finite', f'{values.tolist()}')
+            self.health.reject('non_finite', f'{values.tolist()}', stamp_ns)
             return
         if self._first_ns is None:
             self._first_ns = now_ns
@@ -124,9 +122,11 @@ class PlantSimulatorNode(Node):
         try:
             outputs = self.plants.step(t, values)
         except ValueError as err:
-            self.health.reject('invalid', str(err))
+            self.health.reject('invalid', str(err), stamp_ns)
             return
         compute = wall_seconds() - compute
+        if stamp_ns is not None:
+            self.health.stamped(stamp_ns, now_ns)
         output = self._codec.encode(now_ns if stamp_ns is None else stamp_ns, outputs)
         self._output.publish(output)
         if self.output_tap is not None:

@@ -14,7 +14,9 @@ What it could not keep up with is counted per topic: for the run's topics
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
 them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
-``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
+``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``,
+``recorded_in_process`` (in the test bench: the topics it takes in the process, for
+which ``ros2 topic info -v`` and ``ros2 node info`` show no subscription of it), ``stalls`` and
 ``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
 thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
 subscription registers a QoS event callback (see there), and a stop that the stalled
@@ -111,6 +113,8 @@ class RecorderNode(Node):
         super().__init__(self.NODE_NAME, **kwargs)
         self._warned = set()
         self.grids = {}
+        #: Topics recorded through :meth:`tap` (no subscription on the graph).
+        self.in_process = []
         try:
             self._declare_parameters()
             self._pending = {}
@@ -255,6 +259,7 @@ class RecorderNode(Node):
         topic = self.resolve_topic_name(topic)
         if self._pending.pop(topic, None) is None:
             return None
+        self.in_process.append(topic)
         on_message, added = self._callback(topic), False
 
         def record(data):
@@ -276,9 +281,16 @@ class RecorderNode(Node):
                    for sub in self.subscriptions)
 
     def report(self):
-        """Return ``{key: count}``: ``recorded.<topic>`` and ``lost.<topic>``."""
+        """
+        Return ``{key: count}``: ``recorded.<topic>`` and ``lost.<topic>``.
+
+        With taps (:meth:`tap`), also ``recorded_in_process``: the topics taken
+        in the process, which the graph shows without this node's subscription.
+        """
         out = {f'recorded.{t}': n for t, n in self._recorder.counts.items()}
         out.update((f'lost.{t}', g.lost) for t, g in self.grids.items())
+        if self.in_process:
+            out['recorded_in_process'] = ', '.join(self.in_process)
         return out
 
     def _report(self):
@@ -304,6 +316,22 @@ class RecorderNode(Node):
         # After a shutdown the node's logger cannot publish to /rosout any more.
         logger = self.get_logger() if self.context.ok() else get_logger('preisach_ff.recorder')
         logger.info(f'wrote {recorder.path} ({counts})')
+
+    def discard(self):
+        """
+        Close and remove the file: the process could not start (nothing recorded).
+
+        E.g. the test bench, when another of its nodes has a bad parameter: no
+        empty ``run-<time>.mcap`` is left behind.
+        """
+        recorder = getattr(self, '_recorder', None)
+        if recorder is None or recorder.closed:
+            return
+        recorder.close()
+        try:
+            os.remove(recorder.path)
+        except OSError:
+            pass
 
     def destroy_node(self):
         """Finalize the file, then destroy the node."""

@@ -39,7 +39,7 @@ from ..experiment import schema
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
            'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
            'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
-           'wall_seconds']
+           'wall_seconds', 'init_args']
 
 #: Exit status of a node whose parameters are invalid.
 EXIT_BAD_PARAMETER = 2
@@ -162,14 +162,25 @@ class Liveness:
 LIVENESS = Liveness()
 
 
+_INIT_ARGS = []
+
+
+def init_args():
+    """Return the arguments the process handed to :func:`init` (empty before it)."""
+    return list(_INIT_ARGS)
+
+
 def init(args, name):
     """
     Initialize rclpy with ``args``, without its signal handlers; False if unreadable.
 
     rcl parses ``--params-file`` files here, so a YAML syntax error surfaces
     as ``RCLError`` before any node exists; it gets one error line on logger
-    ``name`` instead of a traceback.
+    ``name`` instead of a traceback.  The arguments are kept (:func:`init_args`):
+    rclpy keeps no view of the parameters files, which
+    :func:`preisach_ff.ros.params.params_files` reads from them.
     """
+    _INIT_ARGS[:] = list(sys.argv if args is None else args)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as err:  # rclpy._rclpy_pybind11.RCLError

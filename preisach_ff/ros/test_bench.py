@@ -7,7 +7,12 @@ around the compensator under test -- run as their three nodes on one
 fraction of three processes: one interpreter, one DDS participant, and the
 recorder takes what the bench itself publishes (the reference, the outputs) and
 the commands the plant takes as they pass, without a second delivery by the
-middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  Each
+middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  The ROS
+graph does not show those taps (``ros2 topic info /output -v`` lists no
+subscription of the recorder, ``ros2 node info /recorder`` only ``/diagnostics``);
+``/diagnostics`` does: the recorder's ``recorded_in_process`` names the topics it
+takes in the process, and the plant's ``subscribers./output`` counts the tap
+(``subscribers_in_process./output``).  Each
 node reads its own section of the parameters files (``reference_generator``,
 ``plant_simulator``, ``recorder``, and ``/**``) exactly as its separate
 executable does, and keeps its topics, services and ``/diagnostics``; the
@@ -26,8 +31,9 @@ compensator) has come in after that (at most :data:`REPORT_WAIT_S`, so that the
 recording holds the counts of the whole run), the plant publishes its final
 ``/diagnostics``, the recorder drains its queues and finalizes the file, and the
 process exits with status 0.
-SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2, an
-output the recorder cannot write with 1.
+SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2 (and
+removes the recorder's file: no empty recording is left), an output the recorder
+cannot write with 1.
 """
 
 import argparse
@@ -81,7 +87,10 @@ class Bench:
             generator.tap = recorder.tap(generator.topic_name)
             if plant is not None:
                 plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
-                plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
+                output = contract.TOPICS['output'].name
+                plant.output_tap = recorder.tap(output)
+                if plant.output_tap is not None:   # what /diagnostics says, the graph cannot
+                    plant.health.in_process[recorder.resolve_topic_name(output)] = 1
             # on the generator: the recorder's own subscriptions are its start condition
             generator.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
                                           self._on_diagnostics, runtime.qos('reliable', 10))
@@ -170,6 +179,8 @@ def main(args=None):
         node = runtime.create_node(node_class)
         if node is None:
             for made in nodes:
+                if isinstance(made, RecorderNode):
+                    made.discard()    # no empty recording of a run that never started
                 made.destroy_node()
             rclpy.try_shutdown()
             return runtime.bad_parameter_status(node_class)
