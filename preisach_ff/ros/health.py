@@ -148,8 +148,9 @@ class Health:
     ``subscribers_in_process.<topic>``: the graph does not show them), plus
     any ``extra`` values, then ``stalls`` and ``stall_max_s``
     (:class:`Diagnostics`).  The level follows :class:`Diagnostics`: ERROR
-    after a stall, WARN for :data:`WARN_WINDOW_S` after a lost sample, or when messages were rejected, a gap occurred or a
-    channel saturated since the previous report; else OK.
+    after a stall, WARN for :data:`WARN_WINDOW_S` after a lost sample, or
+    when messages were rejected, a gap occurred or a channel saturated since
+    the previous report; else OK.
 
     """
 
