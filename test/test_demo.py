@@ -95,6 +95,11 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
     comp, plant = ({k: int(float(last[node][k])) for k in ('handled', 'rejected', 'lost')}
                    for node in ('/compensator', '/plant_simulator'))
     assert comp['rejected'] == plant['rejected'] == 0, (comp, plant)
+    # what the graph cannot show, /diagnostics says: the bench's recorder takes the run's
+    # topics in the process (no subscription of it on the graph), and the plant counts it
+    assert last['/recorder']['recorded_in_process'] == '/reference, /commands, /output', last
+    assert (last['/plant_simulator']['subscribers./output'],
+            last['/plant_simulator']['subscribers_in_process./output']) == ('1', '1'), last
     # published >= recorded; equal when nothing was missing
     assert comp['handled'] >= metrics['commands_messages'], (comp, metrics)
     assert plant['handled'] >= metrics['output_messages'], (plant, metrics)

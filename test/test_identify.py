@@ -1,5 +1,7 @@
 """Tests of the identification: the fit, the input forms, the CLI, the identification run."""
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -375,7 +377,12 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     run = tmp_path / 'run'
     assert cli.main(['simulate', CONFIG, '--out', str(run), '--quiet']) == 0
     out = tmp_path / 'identified'
-    assert cli.main(['identify', str(run / 'run.mcap'), '--out', str(out)]) == 0
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(['identify', str(run / 'run.mcap'), '--out', str(out)]) == 0
+    # it says which file to hand where: live, the compensator's model by model:=
+    assert 'ros2 launch preisach_ff closed_loop.launch.py model:=' \
+        f'{out / "identified.yaml"} config:=' in printed.getvalue(), printed.getvalue()
     for name in ('density.npy', 'identified.yaml', 'metrics.json', 'density.png',
                  'validation.png', 'loops.png'):
         assert (out / name).is_file(), name

@@ -22,7 +22,7 @@ tried, ``search``, and the straight line's held-out error, ``baseline_rms``) and
 the figures ``density.png`` (the plane and ``R``), ``validation.png`` and
 ``loops.png``.  Several channels get one identification each, in
 ``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
-Bad input: one line on stderr and exit status 2.
+It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one line on stderr and exit status 2.
 """
 
 import json
@@ -37,7 +37,7 @@ from ..experiment import params_file
 from ..experiment.contract import TOPICS
 from ..io import pairs
 
-__all__ = ['add_arguments', 'run', 'read_pairs']
+__all__ = ['add_arguments', 'run', 'read_pairs', 'next_steps']
 
 
 def add_arguments(p):
@@ -244,7 +244,29 @@ def _run(args, out):
         with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
             json.dump({'channels': metrics}, f, indent=2)
     print(f'wrote {yaml_path}', file=out)
+    for line in next_steps(yaml_path):
+        print(line, file=out)
     return 0
+
+
+def next_steps(yaml_path):
+    """
+    Return the lines that say which file to hand where after ``identify``.
+
+    The compensator's model is in ``identified.yaml``: offline with ``simulate``
+    (the identified file first, then the experiment's file with the actuator as
+    plant and the reference), live with ``closed_loop.launch.py model:=``
+    (the compensator's model keys from it, the rest from ``config:=``), or the
+    compensator alone on the actuator with ``--params-file``.
+    """
+    return [
+        'next, the compensator with this model (the plant and reference from your experiment '
+        'file):',
+        f'  check offline: preisach-ff simulate {yaml_path} <experiment.yaml>',
+        '  run live:      ros2 launch preisach_ff closed_loop.launch.py '
+        f'model:={yaml_path} config:=<experiment.yaml>',
+        '  on hardware:   ros2 run preisach_ff compensator --ros-args --params-file '
+        f'{yaml_path}']
 
 
 def _progress(iterable, total):
