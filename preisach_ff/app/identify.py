@@ -249,7 +249,14 @@ def _run(args, out):
     return 0
 
 
-def next_steps(yaml_path):
+def _command(argv0):
+    """Return how the user runs ``preisach-ff`` here (``ros2 run`` in a colcon workspace)."""
+    if os.sep + os.path.join('lib', 'preisach_ff') + os.sep in os.path.abspath(argv0):
+        return 'ros2 run preisach_ff preisach-ff'   # ament_python: not on PATH
+    return argv0 if os.path.basename(argv0) == 'preisach-ff' else 'preisach-ff'
+
+
+def next_steps(yaml_path, argv0=None):
     """
     Return the lines that say which file to hand where after ``identify``.
 
@@ -257,12 +264,14 @@ def next_steps(yaml_path):
     (the identified file first, then the experiment's file with the actuator as
     plant and the reference), live with ``closed_loop.launch.py model:=``
     (the compensator's model keys from it, the rest from ``config:=``), or the
-    compensator alone on the actuator with ``--params-file``.
+    compensator alone on the actuator with ``--params-file``.  ``argv0``
+    (default ``sys.argv[0]``) says how ``preisach-ff`` was run, and so how to run it again.
     """
+    command = _command(sys.argv[0] if argv0 is None else argv0)
     return [
         'next, the compensator with this model (the plant and reference from your experiment '
         'file):',
-        f'  check offline: preisach-ff simulate {yaml_path} <experiment.yaml>',
+        f'  check offline: {command} simulate {yaml_path} <experiment.yaml>',
         '  run live:      ros2 launch preisach_ff closed_loop.launch.py '
         f'model:={yaml_path} config:=<experiment.yaml>',
         '  on hardware:   ros2 run preisach_ff compensator --ros-args --params-file '
