@@ -2,16 +2,14 @@
 
 from glob import glob
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 package_name = 'preisach_ff'
-# The layers, each importing only those before it (docs/architecture.md).
-SUBPACKAGES = ('core', 'experiment', 'io', 'ros', 'app')
 
 setup(
     name=package_name,
     version='0.1.0',
-    packages=[package_name] + [f'{package_name}.{sub}' for sub in SUBPACKAGES],
+    packages=find_packages(include=[package_name, f'{package_name}.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

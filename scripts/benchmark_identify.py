@@ -15,7 +15,11 @@ quasi-static runs of about 190 setpoints, noise 1e-4 of the output range),
 default options with ``--holdout 0.107``: held-out RMS and max against the
 straight line's.  (3) The default search on a 60 s 1 kHz record and on the
 magnet's setpoints through the ``preisach-ff identify`` command (a CSV), wall
-time and peak memory of that process.
+time and peak memory of that process.  (4) The non-negative least squares of
+one search step (mesh 30, continuous, the 20 s excitation of part 1, a penalty
+of the grid): :func:`~preisach_ff.core.identification.nnls_gram` cold and
+warm-started from the neighbouring penalty's free set, against
+``scipy.optimize.nnls`` on the Cholesky factor of the same normal equations.
 """
 
 import argparse
@@ -194,6 +198,53 @@ def search_cost(args):
                   f'{wall:.1f} | {peak:.0f} |', flush=True)
 
 
+def nnls_cost(args):
+    """Print part (4): one penalized NNLS of the search, ours cold and warm vs scipy's."""
+    from scipy import linalg, optimize
+    from threadpoolctl import threadpool_limits
+    from preisach_ff.core.identification import nnls, problem, reversible_columns, rows
+    rate, duration, mesh = 1000.0, 20.0, 30
+    t = np.arange(int(duration * rate) + 1) / rate
+    u = signals.Excitation(200, amplitude=1.0, seed=1, duration=duration)(t)
+    y = PreisachModel(plant_density(80), mode='continuous').run(u) + \
+        np.random.default_rng(0).normal(0.0, args.noise, len(u))
+    x = np.clip(u, -1.0, 1.0)
+    blocks = [(0, len(u))]
+    prob = problem._Problem(rows.design(x, mesh), reversible_columns(x, mesh), y, blocks,
+                            None)
+
+    def best_of(f, repeat=5):
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            out = f()
+            times.append(time.perf_counter() - start)
+        return min(times), out
+
+    print('\n| solver (mesh 30, 20 s at 1 kHz, one penalty) | unknowns | wall time (ms) | '
+          'max abs difference to scipy |')
+    print('|---|---:|---:|---:|')
+    with threadpool_limits(limits=1, user_api='blas'):
+        for rel, near in ((1e-3, 1e-2), (1e-5, 1e-4)):
+            A, b, _, _ = prob.system([0], rel, 1e-2)
+            _, (_, warm_set) = best_of(lambda: nnls.nnls_gram(
+                *prob.system([0], near, 1e-2)[:2]), 1)
+            cold_t, (cold, _) = best_of(lambda: nnls.nnls_gram(A, b))
+            warm_t, (warm, _) = best_of(lambda: nnls.nnls_gram(A, b, warm_set))
+
+            def scipy_nnls():
+                R = linalg.cholesky(A, lower=False)
+                c = linalg.solve_triangular(R, b, trans='T')
+                return optimize.nnls(R, c, maxiter=50 * len(b))[0]
+            ref_t, ref = best_of(scipy_nnls)
+            for label, wall, sol in ((f'nnls_gram, cold, penalty {rel:g}', cold_t, cold),
+                                     (f'nnls_gram, warm from {near:g}', warm_t, warm),
+                                     ('scipy.optimize.nnls on the Cholesky factor', ref_t,
+                                      ref)):
+                print(f'| {label} | {len(b)} | {1e3 * wall:.1f} | '
+                      f'{np.max(np.abs(sol - ref)):.1e} |', flush=True)
+
+
 def main(argv=None):
     """Run the benchmark and print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -204,9 +255,9 @@ def main(argv=None):
     parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
     parser.add_argument('--noise', type=float, default=1e-3)
     parser.add_argument('--gain', type=float, default=6000.0)
-    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3))
+    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3, 4))
     args = parser.parse_args(argv)
-    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost)):
+    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost)):
         if part in args.parts:
             run(args)
 

@@ -1,5 +1,5 @@
 """
-On what ``identify`` chooses the mesh and penalties (core/identification.py's claim).
+On what ``identify`` chooses the mesh and penalties (core/identification/selection.py's claim).
 
 Penalized least squares fit their own samples the better the smaller the
 penalty (the training residual never falls as the penalty grows), so a choice

@@ -35,11 +35,18 @@ def _forc_data(n, mode, rng, u_range=(-2.0, 3.0), y_range=(0.5, 4.0)):
 
 @pytest.mark.parametrize('mode', ['continuous', 'discrete'])
 def test_design_rows_reproduce_the_model_output(mode):
+    # The memory walk and the Everett terms are written twice (identification.design,
+    # vectorized rows of the unknown table; core.kernels, the compiled operator): the rows
+    # times the weights are the kernels' output on random paths, with relay ties and with
+    # deeply nested reversals (decaying random extrema, below the continuous stack cap).
     rng = np.random.default_rng(5)
-    for n in (1, 3, 9):
+    for n in (1, 3, 9, 20):
         w = density.validate(rng.random((n, n)))
         x = np.clip(np.cumsum(rng.normal(0.0, 0.2, 1500)), -1.2, 1.2)
         x[::23] = density.centers(n)[rng.integers(0, n, len(x[::23]))]   # relay ties
+        nested = signals.Excitation(extrema=40, amplitude=1.0, seed=n, duration=2.0)(
+            np.arange(2001) * 1e-3)
+        x = np.r_[x, nested]
         d = identification.design(x, n, mode)
         y = -1.0 + 2.0 * d.predict(identification.cumulate(w[np.tril_indices(n)], n),
                                    0, len(x))
@@ -115,7 +122,7 @@ def test_factor_without_some_variables_is_the_factor_of_the_rest():
     for gone in ([0], [29], [7], [3, 4, 5], [0, 11, 12, 20, 29], list(range(1, 30, 2))):
         keep = np.setdiff1d(np.arange(30), gone)
         expected = linalg.cholesky(A[np.ix_(keep, keep)], lower=True)
-        got = identification._factor_delete(L, np.array(gone))
+        got = identification.nnls._factor_delete(L, np.array(gone))
         assert np.max(np.abs(got - expected)) < 1e-12 * np.abs(expected).max()
 
 

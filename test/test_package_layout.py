@@ -163,7 +163,10 @@ def test_setup_lists_every_subpackage():
     proc = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
-    assert set(proc.stdout.split()) == {'preisach_ff'} | {f'preisach_ff.{x}' for x in LAYERS}
+    on_disk = {os.path.relpath(root, REPO_ROOT).replace(os.sep, '.')
+               for root, _, files in os.walk(PACKAGE) if '__init__.py' in files}
+    assert {f'preisach_ff.{x}' for x in LAYERS} <= on_disk     # the layers, and below them
+    assert set(proc.stdout.split()) == on_disk
 
 
 def test_package_xml_format3():

@@ -185,11 +185,12 @@ class ApiDirective(SphinxDirective):
     def run(self):
         """Return the parsed automodule directives."""
         import preisach_ff
-        names = sorted(m.name for m in pkgutil.walk_packages(preisach_ff.__path__,
-                                                             'preisach_ff.'))
+        found = sorted((m.name, m.ispkg) for m in pkgutil.walk_packages(preisach_ff.__path__,
+                                                                        'preisach_ff.'))
         lines = []
-        for name in names:
-            lines += [name, '-' * len(name), '', f'.. automodule:: {name}', '   :members:', '']
+        for name, package in found:    # a package's names are documented in its modules
+            lines += [name, '-' * len(name), '', f'.. automodule:: {name}']
+            lines += ['   :no-members:' if package else '   :members:', '']
         container = nodes.section()
         container.document = self.state.document
         self.state.nested_parse(StringList(lines, 'preisach_docs'), 0, container,
@@ -270,6 +271,11 @@ def _resolve_undocumented(app, domain, node, target, contnode):
                     obj = getattr(obj, attr)
             except (ImportError, AttributeError):
                 break
+            home = f"{getattr(obj, '__module__', '')}.{getattr(obj, '__qualname__', '')}"
+            if home in domain.objects:      # a name re-exported by a package: its own entry
+                entry = domain.objects[home]
+                return make_refnode(app.builder, node['refdoc'], entry.docname, entry.node_id,
+                                    contnode, full)
             entry = domain.modules[modname]
             return make_refnode(app.builder, node['refdoc'], entry.docname, entry.node_id,
                                 contnode, full)

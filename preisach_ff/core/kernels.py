@@ -260,6 +260,8 @@ def _tie(G, ti, n, k, x):
 @_jit
 def _cells(G, ti, p, s, q, t):
     """Continuous Everett function, alpha in cell p (fraction s), beta in cell q (t)."""
+    # identification.rows._everett_terms writes these coefficients of G once more, as
+    # sparse rows of the unknown table (see step); the same test holds the two equal.
     if p == q:
         return (s - t) * (s - t) * _diag(G, ti, p)
     u = 1.0 - t
@@ -291,6 +293,10 @@ def everett(G: Floats, info: Ints, k: int, alpha: float, beta: float) -> float:
 @_jit
 def step(G: Floats, info: Ints, cur: Floats, stk: Floats, k: int, x: float) -> float:
     """Apply the normalized input x to channel k; return the output (eq. (3))."""
+    # The same walk as identification.rows._walk, written twice on purpose: this one
+    # evaluates a table of numbers, compiled and scalar on the 1 kHz path; that one builds
+    # the whole record's rows as coefficients of the unknown table (vectorized numpy).
+    # test_identify.test_design_rows_reproduce_the_model_output holds them equal.
     if x == cur[k, CUR_X]:
         return cur[k, CUR_Y]
     if x >= 1.0 or x <= -1.0:

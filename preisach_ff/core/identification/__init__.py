@@ -1,0 +1,57 @@
+"""
+Identification of a Preisach model with a reversible part from measured data (ROS-free).
+
+Once the memory path of the input is known, the output of the model
+``y = H[u] + R(u)`` (eq. (3) plus a reversible part, see
+:mod:`preisach_ff.core.preisach`) is linear in its weights:
+
+    y(t) = y_min + sum_c v_c f_c(t) + sum_j r_j phi_j(u(t)),    v_c, r_j >= 0,
+
+where ``f_c`` is the switched-up fraction of mesh cell ``c`` (the relay state in
+``discrete`` mode, the share of the cell's part of ``alpha >= beta`` in ``P+`` in
+``continuous`` mode) and ``phi_j`` the part of the input's piece ``j`` (of the
+mesh's ``M`` pieces of the input range) below ``u``: the slopes of ``R`` are
+unknowns of the same fit.  The weights are the non-negative least-squares fit of
+the measured output, with the output offset ``y_min`` free, a smoothness penalty
+``lambda |L v|^2`` on neighbouring cells (off-diagonal cells with their
+off-diagonal neighbours, the diagonal cells along the diagonal) and one of its own
+on neighbouring pieces of ``R`` (or ``R`` linear, all ``r_j`` equal).  The mesh,
+both penalty weights and the linear or piecewise ``R`` are chosen by the RMS
+of constrained (non-negative) fits on samples those fits did not see: the
+held-out end of the record, fitted on the part before it, when that end has at
+least :data:`CV_SAMPLES` samples; else (a shorter end, or ``holdout=0``) k-fold
+blocks of the fitted part, each scored by the fit to the other blocks
+(:func:`identify`).  No candidate is scored on the samples it was fitted to.
+
+One concern a module:
+
+- :mod:`.rows`: the memory walk of the input and each sample's design row,
+  sparse in the Everett table (memory grows with the mesh, not with samples x
+  hysterons), the cumulative sums ``g = C v``, the penalty operators, the
+  excitation checks (:func:`unexcited_fraction`, :func:`memory_start`);
+- :mod:`.nnls`: the non-negative least squares on the normal equations
+  (:func:`nnls_gram`, Cholesky up/downdates, warm starts; why not scipy's);
+- :mod:`.problem`: one mesh's normal equations per block of samples, the
+  penalties, the warm starts across penalties and meshes;
+- :mod:`.selection`: blocks and folds, scores, the search over penalties;
+- :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and
+  its result :class:`Fit`.
+
+The saved weights follow :mod:`preisach_ff.core.density`: ``weights[i, j]`` for
+``alpha = c_i >= beta = c_j``, normalized to sum to one; the reversible part
+follows :func:`~preisach_ff.core.preisach.check_reversible` (its pieces as shares
+of the output range); the input range maps onto ``[-1, 1]`` and the output range
+is ``[y_min, y_min + sum v + sum r]`` (the outputs at negative and positive
+saturation).
+"""
+
+from .rows import (IdentificationError, cumulate, design, memory_start, reversible_columns,
+                   unexcited_fraction)
+from .fit import Fit, identify, MAX_UNEXCITED, MIN_SAMPLES
+from .nnls import nnls_gram
+from .selection import CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MESHES, REVERSIBLE_GRID
+
+__all__ = ['IdentificationError', 'Fit', 'identify', 'design', 'cumulate', 'memory_start',
+           'nnls_gram', 'reversible_columns', 'unexcited_fraction', 'MIN_SAMPLES',
+           'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES', 'LAMBDA_GRID',
+           'REVERSIBLE_GRID']
