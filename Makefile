@@ -64,12 +64,13 @@ test: venv
 	@mkdir -p $(ROS_LOG_DIR)
 	$(VENV)/bin/pytest -p no:cacheprovider test
 
-# Everything but the tests that start ROS processes (marker ``ros``), on two workers
-# (pytest-xdist): these are CPU-bound; the real-time ROS tests of `make test` run serially.
+# Everything but the tests that start ROS processes (marker ``ros``) and those that run
+# the manual's commands (``slow``), on two workers (pytest-xdist): these are CPU-bound;
+# the real-time ROS tests of `make test` run serially.
 TEST_FAST_WORKERS ?= 2
 test-fast: venv
 	@mkdir -p $(ROS_LOG_DIR)
-	$(VENV)/bin/pytest -p no:cacheprovider -m 'not ros' -n $(TEST_FAST_WORKERS) test
+	$(VENV)/bin/pytest -p no:cacheprovider -m 'not ros and not slow' -n $(TEST_FAST_WORKERS) test
 
 demo: venv
 	@mkdir -p $(ROS_LOG_DIR) build/demo

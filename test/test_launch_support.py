@@ -472,3 +472,14 @@ def test_a_bad_model_starts_nothing(tmp_path, case, reason):
     assert len(str(info.value).splitlines()) == 1
     assert not [n for n in set(os.listdir(tempfile.gettempdir())) - before
                 if n.startswith('closed_loop_')]
+
+
+def test_errors_name_the_argument_as_typed(tmp_path, monkeypatch):
+    """The line docs/closed_loop.md quotes: the path as the user typed it."""
+    monkeypatch.chdir(tmp_path)
+    for kwargs, message in (({'config': 'nope.yaml'}, 'config:=nope.yaml: no such file'),
+                            ({'config': DEMO, 'model': 'nope.yaml'},
+                             'model:=nope.yaml: no such file')):
+        with pytest.raises(LaunchError) as info:
+            launch_support.check_closed_loop(**kwargs)
+        assert str(info.value) == message

@@ -201,13 +201,17 @@ def build_parser():
 
 
 def main(argv=None):
-    """Entry point of ``preisach-ff``."""
+    """Entry point of ``preisach-ff``; a bad parameter or a file it cannot write: status 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
     except schema.ConfigError as err:
         print(f'preisach-ff {args.command}: bad parameter {err}', file=sys.stderr)
+        return 2
+    except OSError as err:     # e.g. an --out that cannot be made: one line, no traceback
+        where = f': {err.filename}' if err.filename else ''
+        print(f'preisach-ff {args.command}: {err.strerror or err}{where}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

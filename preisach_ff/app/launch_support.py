@@ -89,9 +89,11 @@ class Checked:
     scratch: Scratch = field(default_factory=Scratch, compare=False)
 
 
-def check_config(path):
+def check_config(path, typed=None):
     """
     Return the validated parameters of a launch's ``config:=`` file.
+
+    Errors name the argument as the user typed it (``typed``, default ``path``).
 
     The file must exist and parse; the schema must accept every section
     (:func:`~preisach_ff.experiment.params_file.load_file`), and the builders every
@@ -104,7 +106,7 @@ def check_config(path):
         Naming the argument, the file and the reason.
 
     """
-    where = f'config:={path}'
+    where = f'config:={path if typed is None else typed}'
     if not path:
         raise LaunchError(f'{where}: no parameters file given')
     if not os.path.isfile(path):
@@ -228,18 +230,18 @@ def check_closed_loop(config, record='true', output='.', model=''):
     ``model`` (:func:`check_model`) the nodes get one scratch file of both; the
     output is checked (and its directory created) only when ``record`` is true.
     """
+    typed = config or None
     config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
-    params = check_config(config)
+    params = check_config(config, typed)
     scratch = Scratch()
     if model:
-        model = os.path.abspath(model)
         path = scratch.write('closed_loop_model_', check_model(model, config))
+        model = os.path.abspath(model)
         try:
-            params = check_config(path)
-        except LaunchError as err:
+            params = check_config(path, f'{typed or config} model:={model}')
+        except LaunchError:
             scratch.remove()
-            raise LaunchError(str(err).replace(f'config:={path}',
-                                               f'config:={config} model:={model}')) from None
+            raise
         config = path
     try:
         record = check_flag('record', record)
@@ -278,7 +280,7 @@ def identify_plan(config, plant='true', output='.', scratch=None):
     recorder's section is a file of ``scratch`` (a :class:`Scratch`, default a new one).
     """
     path = os.path.abspath(config) if config else config
-    params = check_config(path)
+    params = check_config(path, config)
     if params[GENERATOR]['publish_as'] != 'command':
         raise LaunchError(f'config:={config}: {GENERATOR}.publish_as must be command for an '
                           'identification run (the signal drives the actuator open loop)')
