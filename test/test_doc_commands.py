@@ -45,7 +45,9 @@ LOOSE = re.compile(r'^(?: {4}|\t)(?:\$ )?(?:\.venv/bin/|preisach-ff |ros2 |make 
 
 ROS2_STAND_IN = '''#!/bin/bash
 # ros2 as a sourced workspace of preisach_ff answers the two verbs the pages run.
-if [ "$1 $2" = "pkg prefix" ] && [ "$3" = preisach_ff ]; then echo "$PREISACH_FF_PREFIX"; exit 0; fi
+if [ "$1 $2" = "pkg prefix" ] && [ "$3" = preisach_ff ]; then
+  echo "$PREISACH_FF_PREFIX"; exit 0
+fi
 if [ "$1 $2" = "run preisach_ff" ] && [ -n "$3" ]; then
   exe=$3; shift 3; exec "$PREISACH_FF_VENV/bin/$exe" "$@"
 fi

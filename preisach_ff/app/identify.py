@@ -22,7 +22,8 @@ tried, ``search``, and the straight line's held-out error, ``baseline_rms``) and
 the figures ``density.png`` (the plane and ``R``), ``validation.png`` and
 ``loops.png``.  Several channels get one identification each, in
 ``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
-It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one line on stderr and exit status 2.
+It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one
+line on stderr and exit status 2.
 """
 
 import json

@@ -69,7 +69,8 @@ Malformed references are dropped, counted by reason and logged (throttled):
 ``stamp_backwards`` (stamp not after the previous one), ``invalid`` (the bank
 refused the sample), ``non_finite_command`` (the model diverged: nothing is sent
 that the actuator should not receive), ``malformed`` (bytes that are no
-``JointState``, e.g. from a raw publisher); no command is sent.
+``JointState``, e.g. from a raw publisher); no command is sent.  A rejected
+reference counts there only: not in the lateness, not as a gap, not as lost.
 
 Messages are taken and published as CDR bytes (:mod:`preisach_ff.io.cdr`): a
 reference with exactly the channels in order is read in place, any other is
