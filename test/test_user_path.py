@@ -16,23 +16,15 @@ import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import get_parameter_value
-import yaml
+from test_nodes import write_params
 
 DEMO = os.path.join(REPO_ROOT, 'config', 'demo.yaml')
 PLANT = os.path.join(REPO_ROOT, 'config', 'identify_plant.npy')
 
 
 def demo_params(path, **sections):
-    """Write config/demo.yaml at mesh 40 with ``{node: values}`` changes; return the path."""
-    with open(DEMO) as f:
-        doc = yaml.safe_load(f)
-    doc['/**']['ros__parameters']['mesh'] = 40
-    for node, values in sections.items():
-        doc.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(values)
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path, 'w') as f:
-        yaml.safe_dump(doc, f)
-    return path
+    """Write config/demo.yaml (mesh 100) with ``{node: values}`` changes; return the path."""
+    return str(write_params(path, **sections))
 
 
 @pytest.fixture
