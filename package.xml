@@ -26,7 +26,12 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
-  <!-- mcap / mcap-ros2-support have no rosdep key: installed from requirements.txt (PyPI). -->
+  <exec_depend>rosidl_adapter</exec_depend>
+  <!-- rosbags (reading every rosbag2 bag) from PyPI through rosdep's pip key; the version is
+       pinned in requirements.txt. -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- mcap has no rosdep key: installed from requirements.txt (PyPI); so is the tests'
+       mcap-ros2-support (requirements-dev.txt). -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

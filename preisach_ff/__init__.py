@@ -62,13 +62,13 @@ above driven by a decaying triangle wave:
 >>> fit.weights.shape, fit.metrics['validation_max_abs'] < 0.05
 ((10, 10), True)
 
-``read_recording``: a run back from an MCAP file or a rosbag2 directory (what the
-recorder, ``preisach-ff demo`` and ``simulate`` write), paired by stamp:
+``write_recording`` and ``read_recording``: a run recorded as the nodes publish it
+(an MCAP file, what the recorder, ``preisach-ff demo`` and ``simulate`` write) and
+back, paired by stamp (any rosbag2 bag reads, mcap or sqlite3):
 
 >>> import tempfile, os
->>> from preisach_ff.io import runfile
 >>> path = os.path.join(tempfile.mkdtemp(), 'run.mcap')
->>> runfile.write_run(path, run) == path
+>>> pf.write_recording(path, run) == path
 True
 >>> again = pf.read_recording(path)
 >>> bool(np.array_equal(again.y, run.y))
@@ -88,10 +88,11 @@ _EXPORTS = {
     'CompensatorBank': ('.core.compensator', 'CompensatorBank'),
     'Plant': ('.core.plant', 'Plant'),
     'identify': ('.core.identification', 'identify'),
-    'load_config': ('.experiment.params_file', 'load_file'),
+    'load_config': ('.experiment.params_file', 'load_config'),
     'packaged_config': ('.experiment.params_file', 'packaged_config'),
     'simulate': ('.experiment.simulation', 'simulate'),
-    'read_recording': ('.io.run_reader', 'load'),
+    'write_recording': ('.io.recording', 'write_recording'),
+    'read_recording': ('.io.recording', 'read_recording'),
 }
 
 __all__ = list(_EXPORTS)

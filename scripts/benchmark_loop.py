@@ -21,7 +21,7 @@ def main(argv=None):
     print('| density | mode | method | wall time (s) | real-time factor | max abs(r - y) |')
     print('|---|---|---|---:|---:|---:|')
     for name in ('uniform', 'gaussian'):
-        params = params_file.load_file(params_file.packaged_config(f'paper_{name}_chirp.yaml'))
+        params = params_file.load_config(params_file.packaged_config(f'paper_{name}_chirp.yaml'))
         for mode in ('discrete', 'continuous'):
             for method in ('implicit', 'explicit'):
                 run_params = simulation.apply_overrides(params, mode=mode, method=method,

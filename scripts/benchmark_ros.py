@@ -200,7 +200,7 @@ def run_once(method, channels, args, work):
     params = os.path.join(work, f'{tag}.yaml')
     write_params(params, args.config, method, args.max_step, args.duration, args.rate,
                  channels)
-    values = params_file.load_file(params)
+    values = params_file.load_config(params)
     domain = args.domain_id or processes.pick_domain_id()
     env = processes.ros_environment(domain, os.path.join(work, f'ros_home_{tag}'))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

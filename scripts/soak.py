@@ -37,7 +37,7 @@ sys.path.insert(0, REPO)
 
 from preisach_ff.app import demo, launch_support  # noqa: E402
 from preisach_ff.experiment.contract import TOPICS  # noqa: E402
-from preisach_ff.io import reader, run_reader  # noqa: E402
+from preisach_ff.io import cdr, recording  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -79,14 +79,12 @@ def peak_memory_kib(pid):
 
 
 def latencies(path, topics):
-    """Return ``{topic: receive time minus stamp (ms) per message}`` (publish_time = stamp)."""
-    from mcap.reader import make_reader
-    out = {topic: [] for topic in topics}
-    for file in reader.recording_files(path):
-        with open(file, 'rb') as f:
-            for _, channel, message in make_reader(f).iter_messages(topics=topics):
-                out[channel.topic].append((message.log_time - message.publish_time) * 1e-6)
-    return {topic: np.array(values) for topic, values in out.items()}
+    """Return ``{topic: receive time minus header stamp (ms) per message}``."""
+    messages = recording.read_messages(path, topics, {
+        topic: lambda data, general: cdr.header_stamp_ns(data) for topic in topics})[1]
+    return {topic: np.array([(log_time - stamp) * 1e-6 for log_time, stamp in values
+                             if stamp is not None])
+            for topic, values in messages.items()}
 
 
 def _lost(values):
@@ -136,12 +134,12 @@ def main(argv=None):
             hog.join()
     print(f'wall time {time.monotonic() - started:.1f} s; exit codes {loop.exit_codes}')
     try:
-        replay = run_reader.replay(loop.recording)
-    except run_reader.RecordingError as err:
+        recorded = recording.read_run(loop.recording)
+    except recording.RecordingError as err:
         print(f'soak: no run to report: {err}\nexit codes {loop.exit_codes}', file=sys.stderr)
         return 1
-    counts = replay.recording.counts
-    diagnostics = run_reader.last_diagnostics(loop.recording)
+    counts = recorded.recording.counts
+    diagnostics = recording.last_diagnostics(loop.recording)
     comp, plant = (diagnostics.get(node, {}) for node in ('/compensator', '/plant_simulator'))
     handled_c, handled_p = (int(d.get('handled', 0)) for d in (comp, plant))
     # What each producer published: the generator every sample, the compensator a command
@@ -169,19 +167,19 @@ def main(argv=None):
     print('\n| process | peak memory VmHWM (MiB) |\n|---|---|')
     for name, kib in sorted(peaks.items()):
         print(f'| {name} | {kib / 1024:.0f} |')
-    m = replay.run.metrics()
+    m = recorded.run.metrics()
     print(f'\ntracking error (after settling, as simulate reports it): max |r - y| '
           f'{m["max_abs_error"]:.3e}, rms {m["rms_error"]:.3e}, max |r - y*| '
           f'{m["model_max_abs_error"]:.3e} over {m["samples"]} samples')
 
-    print('\nanalyze: ' + '; '.join(replay.describe()))
+    print('\nanalyze: ' + '; '.join(recorded.describe()))
     for node in ('/compensator', '/plant_simulator', '/recorder'):
         values = diagnostics.get(node)
         shown = {k: v for k, v in (values or {}).items()
                  if k in ('handled', 'rejected', 'gaps') or k.startswith(('lost', 'late'))}
         print(f'diagnostics {node}: ' + (', '.join(f'{k} {v}' for k, v in shown.items())
                                          if values is not None else 'none recorded'))
-    p = replay.pairing
+    p = recorded.pairing
     analyzed = (loop.expected - p.references) + p.missing_commands + p.missing_outputs
     in_loop = {'compensator (references not handled)': loop.expected - handled_c,
                'plant simulator (commands not handled)': handled_c - handled_p}

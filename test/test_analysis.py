@@ -1,20 +1,27 @@
-"""Tests of ``preisach-ff analyze`` on real MCAP files and bag directories from ``simulate``."""
+"""
+Tests of ``preisach-ff analyze`` on real recordings from ``simulate``.
+
+The single MCAP file ``simulate`` writes, and the same messages as every kind of
+rosbag2 bag ``rosbags`` writes (mcap and sqlite3 storage, split, file and
+message compression; ``helpers/bags.py``): each analyzes to the same result.
+"""
 
 import json
 import os
 import subprocess
 import sys
 
-from helpers import independent
+from helpers import bags, independent
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from preisach_ff.core import metrics
-from preisach_ff.experiment import build, contract, params_file, schema, simulation
+from preisach_ff.app import cli as ff_cli
+from preisach_ff.experiment import build, params_file, schema, simulation
 from preisach_ff.experiment.contract import TOPICS
-from preisach_ff.io import reader, run_reader
-from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.io import recording
+from preisach_ff.io.recording import McapWriter
 import pytest
 import yaml
 
@@ -88,7 +95,7 @@ def test_chirp_frequency_is_recovered_from_the_reference():
 def test_missing_topic_is_named(tmp_path, simulated):
     # copy the recording without the plant output
     with open(simulated / 'run.mcap', 'rb') as f, \
-            McapRecorder(tmp_path / 'no_output.mcap') as rec:
+            McapWriter(tmp_path / 'no_output.mcap') as rec:
         reader = make_reader(f)
         for msg_schema, channel, message in reader.iter_messages():
             if channel.topic == '/output':
@@ -136,9 +143,9 @@ def test_unreadable_recording(tmp_path):
 
 def test_recording_round_trips_the_run(simulated):
     """Plumbing: the arrays of the run that simulate wrote come back bit for bit."""
-    params = params_file.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
+    params = params_file.load_config(os.path.join(REPO, 'config', 'demo.yaml'))
     run = simulation.simulate(simulation.apply_overrides(params, mesh=100))
-    back = run_reader.load(simulated / 'run.mcap')
+    back = recording.read_recording(simulated / 'run.mcap')
     for name in ('r', 'u', 'y_model', 'y'):
         assert np.array_equal(getattr(back, name), getattr(run, name)), name
     assert np.allclose(back.t, run.t, atol=1e-9)
@@ -147,28 +154,22 @@ def test_recording_round_trips_the_run(simulated):
 SERVICE_EVENT = '/compensator/reset/_service_event'
 
 
-def copy_recording(source, dest, keep=lambda topic, index: True, extra=False, split=None,
-                   rename=None):
+def copy_recording(source, dest, keep=lambda topic, index: True, extra=False, rename=None):
     """
-    Copy an MCAP recording message by message with the mcap Writer; return the paths.
+    Copy an MCAP recording message by message with the mcap Writer; return its path.
 
     ``keep(topic, index)`` drops messages (``index`` counts per topic); ``extra`` adds an
     unrelated ``/chatter`` topic and a service event topic whose schema (a ``.srv`` text,
-    as rosbag2 records service events) the ros2msg decoder cannot parse; ``split`` (a log
-    time) writes the messages before and after it into two files; ``rename`` maps topics
-    to new names.
+    as rosbag2 records service events) the ros2msg decoder cannot parse; ``rename`` maps
+    topics to new names.
     """
     with open(source, 'rb') as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         metadata = list(reader.iter_metadata())
         messages = list(reader.iter_messages(log_time_order=True))
-    paths = [dest] if split is None else [os.path.join(dest, f'{name}.mcap')
-                                          for name in ('part_b', 'part_a')]
-    if split is not None:
-        os.makedirs(dest)
     writers = []
-    for path in paths:
+    for path in [dest]:
         writer = Writer(open(path, 'wb'))
         writer.start(profile='ros2', library='test')
         ids = {}
@@ -184,16 +185,15 @@ def copy_recording(source, dest, keep=lambda topic, index: True, extra=False, sp
             sid = writer.register_schema('std_srvs/srv/Trigger_Event', 'ros2msg',
                                          b'---\nbool success\nstring message\n')
             ids['event'] = writer.register_channel(SERVICE_EVENT, 'cdr', sid)
-        if path == paths[0]:
-            for record in metadata:
-                writer.add_metadata(record.name, record.metadata)
+        for record in metadata:
+            writer.add_metadata(record.name, record.metadata)
         writers.append((writer, ids))
     index = {}
     for msg_schema, channel, message in messages:
         k = index[channel.topic] = index.get(channel.topic, -1) + 1
         if not keep(channel.topic, k):
             continue
-        writer, ids = writers[0 if split is None or message.log_time < split else 1]
+        writer, ids = writers[0]
         writer.add_message(ids[channel.id], message.log_time, message.data,
                            message.publish_time)
         if extra and k % 500 == 0 and channel.topic == '/reference':
@@ -203,46 +203,54 @@ def copy_recording(source, dest, keep=lambda topic, index: True, extra=False, sp
                                message.log_time)
     for writer, _ in writers:
         writer.finish()
-    return paths
+    return dest
 
 
-def test_bag_directory_of_split_files_analyzes_like_the_single_file(simulated, tmp_path):
-    with open(simulated / 'run.mcap', 'rb') as f:
-        summary = make_reader(f).get_summary()
-    middle = (summary.statistics.message_start_time + summary.statistics.message_end_time) // 2
-    bag = tmp_path / 'bag'
-    first, second = copy_recording(simulated / 'run.mcap', str(bag), extra=True, split=middle)
-    # metadata.yaml lists the files in reading order (not their name order), as rosbag2 does
-    (bag / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': {
-        'version': 9, 'storage_identifier': 'mcap',
-        'relative_file_paths': [os.path.basename(first), os.path.basename(second)]}}))
+def _analyze(path, out):
+    """Run ``preisach-ff analyze`` in this process; return its metrics.json."""
+    assert ff_cli.main(['analyze', str(path), '--out', str(out), '--figures', 'none',
+                        '--strict']) == 0
+    return json.loads((out / 'metrics.json').read_text())
+
+
+@pytest.fixture(scope='module')
+def plain_metrics(simulated, tmp_path_factory):
+    return _analyze(simulated / 'run.mcap', tmp_path_factory.mktemp('plain'))
+
+
+@pytest.mark.parametrize('storage', bags.STORAGES)
+@pytest.mark.parametrize('layout', bags.LAYOUTS)
+def test_every_rosbag2_bag_analyzes_like_the_plain_recording(simulated, plain_metrics,
+                                                             tmp_path, storage, layout):
+    bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(simulated / 'run.mcap'),
+                         storage, layout)
+    summary = recording.open_recording(bag)
+    assert summary.storage == storage
+    assert len(summary.files) == (2 if layout == 'split' else 1)
+    assert summary.counts == {t.recorded: 3001 for t in TOPICS.values()}
+    got = _analyze(bag, tmp_path / 'out')
+    # the run's parameters file is a metadata record of the files simulate writes only
+    unknown = {'recording', 'config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step'}
+    assert {k: got[k] for k in set(got) - unknown} == \
+        {k: plain_metrics[k] for k in set(plain_metrics) - unknown}
+    assert got['samples'] == 3001 and got['missing_outputs'] == 0
+
+
+def test_other_topics_are_skipped_and_listed(simulated, tmp_path):
+    path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'extra.mcap'), extra=True)
     # (the service event's schema, a .srv text, does not parse as ros2msg: the
-    # readers below must count that channel without decoding it)
-    recording, messages = reader.read_messages(bag, ['/reference'])
-    assert recording.files == [first, second]
-    times = [t for t, _ in messages['/reference']]
-    assert len(times) == 3001 and times == sorted(times)
-    assert recording.counts[SERVICE_EVENT] == recording.counts['/chatter'] == 7
-
-    proc = cli('analyze', str(bag), '--strict')
-    assert proc.returncode == 0, proc.stderr
-    assert f'skipped: /chatter, /commands, {SERVICE_EVENT}' in proc.stdout
-    got = json.loads((bag / 'analysis' / 'metrics.json').read_text())
-    proc = cli('analyze', str(simulated / 'run.mcap'), '--out', str(tmp_path / 'single'))
-    assert proc.returncode == 0, proc.stderr
-    want = json.loads((tmp_path / 'single' / 'metrics.json').read_text())
+    # reader must count that channel without decoding it)
+    summary, messages = recording.read_messages(path, ['/reference'])
+    assert len(messages['/reference']) == 3001
+    assert summary.counts[SERVICE_EVENT] == summary.counts['/chatter'] == 7
+    got = _analyze(path, tmp_path / 'out')
     assert got['skipped_topics'] == ['/chatter', '/commands', SERVICE_EVENT]
-    assert want['skipped_topics'] == ['/commands']
-    for key in ('recording', 'skipped_topics'):
-        del got[key], want[key]
-    assert got == want
-    assert got['samples'] == 3001 and got['missing_commands'] == 0
 
 
 def test_topic_names_are_settable_and_a_missing_one_lists_the_topics(simulated, tmp_path):
     names = {'/reference': '/ref_in', '/compensator/state': '/comp', '/output': '/plant_y'}
-    path, = copy_recording(simulated / 'run.mcap', str(tmp_path / 'renamed.mcap'),
-                           rename=names)
+    path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'renamed.mcap'),
+                          rename=names)
     proc = cli('analyze', path, '--out', str(tmp_path / 'a'), '--reference', 'ref_in',
                '--state', '/comp', '--output', '/plant_y')
     assert proc.returncode == 0, proc.stderr
@@ -269,8 +277,8 @@ DROPPED = {'/reference': {100, 101, 102, 2000},        # holes in the reference 
 
 
 def test_dropped_samples_are_counted_exactly(simulated, tmp_path):
-    path, = copy_recording(simulated / 'run.mcap', str(tmp_path / 'lossy.mcap'),
-                           keep=lambda topic, k: k not in DROPPED.get(topic, ()))
+    path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'lossy.mcap'),
+                          keep=lambda topic, k: k not in DROPPED.get(topic, ()))
     proc = cli('analyze', path, '--out', str(tmp_path / 'lossy'))
     assert proc.returncode == 0, proc.stderr
     got = json.loads((tmp_path / 'lossy' / 'metrics.json').read_text())
@@ -287,51 +295,29 @@ def test_dropped_samples_are_counted_exactly(simulated, tmp_path):
     assert strict.returncode == 1
     assert '11 samples missing (--strict)' in strict.stderr
     # the complete samples are exactly the original ones
-    full = run_reader.load(simulated / 'run.mcap')
-    lossy = run_reader.replay(path)
+    full = recording.read_recording(simulated / 'run.mcap')
+    lossy = recording.read_run(path)
     lost = {100, 101, 102, 2000, 200, 201, 300, 900, 901, 902, 903}
     keep = [k for k in range(3001) if k not in lost]
     assert np.array_equal(lossy.run.y, full.y[keep])
     assert np.array_equal(lossy.run.u, full.u[keep])
 
 
-def test_outputs_without_the_reference_stamp_pair_by_order():
-    refs = [(1000 * k, ['a'], [0.1 * k]) for k in range(10)]
-    states = [(1000 * k, ['a/command', 'a/model_output', 'a/error'], [k, k, 0.0])
-              for k in range(10) if k != 4]
-    # a plant stamping the receive time: no output stamp matches a reference
-    outputs = [(1000 * k + 7, ['a'], [float(k)]) for k in range(10) if k not in (4, 6)]
-    paired = contract.pair(refs, states, outputs, ['a'])
-    assert paired.missing_commands == 1 and paired.missing_outputs == 1
-    assert paired.order_paired == 8 and paired.longest_miss_run == 1
-    # the k-th answered reference takes the k-th output: the lost one shows at the end
-    assert paired.y[:, 0].tolist() == [0, 1, 2, 3, 5, 7, 8, 9]
-    assert paired.stamps_ns.tolist() == [0, 1000, 2000, 3000, 5000, 6000, 7000, 8000]
-    # a pause longer than gap_ns is not a loss; a shorter hole is
-    stamps = [0, 1000, 2000, 3000, 11000, 12000, 14000, 15000]
-    refs = [(k, ['a'], [0.0]) for k in stamps]
-    states = [(k, ['a/command', 'a/model_output', 'a/error'], [0.0] * 3) for k in stamps]
-    outputs = [(k, ['a'], [0.0]) for k in stamps]
-    paired = contract.pair(refs, states, outputs, ['a'], gap_ns=5000)
-    assert paired.missing_references == 1 and paired.longest_miss_run == 1
-    assert paired.order_paired == 0 and paired.stamps_ns.tolist() == stamps
-    assert contract.pair(refs, states, outputs, ['a']).missing_references == 8
-
-
-def test_bag_directory_errors_and_order(simulated, tmp_path):
+def test_bag_directory_errors(simulated, tmp_path):
     bag = tmp_path / 'bag'
     bag.mkdir()
-    with pytest.raises(reader.RecordingError, match='no .mcap files'):
-        reader.recording_files(bag)
-    for name in ('b_1.mcap', 'a_0.mcap'):
-        (bag / name).write_bytes((simulated / 'run.mcap').read_bytes())
-    assert reader.recording_files(bag) == [str(bag / 'a_0.mcap'), str(bag / 'b_1.mcap')]
-    (bag / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': {
-        'relative_file_paths': ['b_1.mcap', 'c_2.mcap']}}))
-    with pytest.raises(reader.RecordingError, match=r"lists missing files \[.*c_2.mcap'\]"):
-        reader.recording_files(bag)
-    (bag / 'metadata.yaml').write_text(yaml.safe_dump({'rosbag2_bagfile_information': {
-        'relative_file_paths': ['b_1.db3']}}))
-    (bag / 'b_1.db3').write_text('sqlite')
-    proc = cli('analyze', str(bag))
-    assert proc.returncode == 1 and 'only MCAP storage is supported' in proc.stderr
+    with pytest.raises(recording.RecordingError, match='no metadata.yaml and no .mcap'):
+        recording.open_recording(bag)
+    bags.write_bag(tmp_path / 'good', bags.messages_of(simulated / 'run.mcap'), 'sqlite3')
+    meta = yaml.safe_load((tmp_path / 'good' / 'metadata.yaml').read_text())
+    meta['rosbag2_bagfile_information']['relative_file_paths'].append('good_1.db3')
+    (bag / 'metadata.yaml').write_text(yaml.safe_dump(meta))
+    with pytest.raises(recording.RecordingError, match=r"lists missing files \[.*good_1.db3'\]"):
+        recording.open_recording(bag)
+    (tmp_path / 'broken.db3').write_text('not a database')
+    proc = cli('analyze', str(tmp_path / 'broken.db3'))
+    assert proc.returncode == 1 and 'broken.db3: recording is corrupt' in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    (tmp_path / 'notes.txt').write_text('no recording')
+    with pytest.raises(recording.RecordingError, match='not a recording'):
+        recording.open_recording(tmp_path / 'notes.txt')

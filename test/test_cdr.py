@@ -71,3 +71,13 @@ def test_malformed_bytes_are_refused():
     with pytest.raises(cdr.CdrError):
         cdr.decode_commands(b'\x00\x00\x00\x00' + data[4:])    # big endian header
     assert cdr.command_stamp_ns(data[:10]) is None
+
+
+def test_header_stamp_ns():
+    stamped = JointState(name=['a'], position=[1.0])
+    cdr.set_stamp(stamped.header.stamp, 12 * 10**9 + 34)
+    assert cdr.stamp_ns(stamped.header.stamp) == 12 * 10**9 + 34
+    assert cdr.header_stamp_ns(serialize_message(stamped)) == 12 * 10**9 + 34
+    big_endian = b'\x00\x00\x00\x00' + (5).to_bytes(4, 'big') + (6).to_bytes(4, 'big')
+    assert cdr.header_stamp_ns(big_endian) == 5 * 10**9 + 6
+    assert cdr.header_stamp_ns(b'\x00\x01\x00\x00') is None

@@ -50,7 +50,7 @@ plant_simulator:
 def test_per_channel_sections_override_the_node_values(tmp_path):
     np.save(tmp_path / 'w.npy', np.random.default_rng(1).random((20, 20)))
     (tmp_path / 'p.yaml').write_text(LAYOUT)
-    params = params_file.load_file(tmp_path / 'p.yaml')
+    params = params_file.load_config(tmp_path / 'p.yaml')
     comp = params['compensator']
     assert comp['x.density'] == str(tmp_path / 'w.npy')      # relative to the file
     x, y, z = (schema.channel_values(comp, name) for name in ('x', 'y', 'z'))
@@ -286,7 +286,8 @@ def test_read_only_install_compiles_into_ros_home(tmp_path):
               'from preisach_ff.core.preisach import PreisachModel, uniform\n'
               'assert not os.access(os.path.dirname(kernels.__file__), os.W_OK)\n'
               'print(kernels.CACHE_DIR)\n'
-              'print(PreisachModel(uniform(10)).run([0.5, -0.2]).tolist())\n')
+              'print(PreisachModel(uniform(10)).run([0.5, -0.2]).tolist())\n'
+              "assert 'NUMBA_CACHE_DIR' not in os.environ  # the environment is left alone\n")
     want = brute_force(uniform(10), [0.5, -0.2]).tolist()
     ros_home = tmp_path / 'ros_home'
     env = dict(os.environ, PYTHONPATH=str(site), ROS_HOME=str(ros_home))
@@ -328,7 +329,7 @@ def test_node_per_channel_parameters_and_live_change(harness, ros_process, tmp_p
                        GetParameters.Request(names=['x.gain', 'gain', 'z.density']))
     assert [v.double_value for v in got.values[:2]] == [8000.0, 6000.0]
     assert got.values[2].string_value == 'uniform'
-    bank = build.build_bank(params_file.load_file(params)['compensator'])
+    bank = build.build_bank(params_file.load_config(params)['compensator'])
     r = [(0.3 * k, -0.2 * k) for k in range(6)]
     msgs = [reference(['x', 'z'], rk, T0_NS + k * NS // 1000) for k, rk in enumerate(r)]
     send(harness, pub, msgs, commands, len(msgs))

@@ -85,7 +85,7 @@ def test_explicit_rejects_unstable_step():
 @pytest.mark.parametrize('density', ['uniform', 'gaussian'])
 def test_paper_chirp_errors_within_section_iv_bounds(density):
     """Paper chirp, K = 6000, explicit h = 10 us: discrete vs continuous model and plant."""
-    params = params_file.load_file(params_file.packaged_config(f'paper_{density}_chirp.yaml'))
+    params = params_file.load_config(params_file.packaged_config(f'paper_{density}_chirp.yaml'))
     runs = {mode: simulation.simulate(simulation.apply_overrides(params, mode=mode, mesh=200))
             for mode in ('discrete', 'continuous')}
     edges = metrics.BAND_EDGES_HZ

@@ -9,8 +9,8 @@ import types
 from mcap.reader import make_reader
 from preisach_ff.app import demo
 from preisach_ff.experiment import build, params_file
-from preisach_ff.io import run_reader
-from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.io import recording
+from preisach_ff.io.recording import McapWriter
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -91,7 +91,7 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
 
     # the recording ends with reports that count the whole run: the compensator's last
     # one (another process) came in after the last output (test_bench.REPORT_WAIT_S)
-    last = run_reader.last_diagnostics(path)
+    last = recording.last_diagnostics(path)
     comp, plant = ({k: int(float(last[node][k])) for k in ('handled', 'rejected', 'lost')}
                    for node in ('/compensator', '/plant_simulator'))
     assert comp['rejected'] == plant['rejected'] == 0, (comp, plant)
@@ -113,13 +113,13 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
 
 
 def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
-    params = params_file.load_file(os.path.join(REPO, 'config', 'demo.yaml'))
+    params = params_file.load_config(os.path.join(REPO, 'config', 'demo.yaml'))
     proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out',
                str(tmp_path / 'sim'), '--quiet', '--mesh', '50')
     assert proc.returncode == 0, proc.stderr
     drop = {'/reference': {3000}, '/compensator/state': {10, 11}, '/output': {20}}
     lossy = tmp_path / 'lossy.mcap'
-    with open(tmp_path / 'sim' / 'run.mcap', 'rb') as f, McapRecorder(lossy) as rec:
+    with open(tmp_path / 'sim' / 'run.mcap', 'rb') as f, McapWriter(lossy) as rec:
         reader = make_reader(f)
         for record in reader.iter_metadata():
             rec.add_metadata(record.name, record.metadata)

@@ -26,7 +26,6 @@ import re
 from lint_paths import REPO_ROOT
 from preisach_ff.experiment import schema
 import pytest
-from test_docs import recorder_parameter_names
 from test_package_layout import LAYERS
 
 NAME = re.compile(r'\bpreisach_ff(?:\.[A-Za-z_]\w*)+')
@@ -216,11 +215,8 @@ def _nodes():
 
 
 def declared_parameters(node):
-    """Return the parameters ``node`` declares: its schema's, the recorder's own calls."""
-    if node in schema.SCHEMAS:
-        return [p.name for p in schema.SCHEMAS[node]]
-    assert node == 'recorder', node
-    return recorder_parameter_names()
+    """Return the parameters ``node`` declares: its schema's."""
+    return [p.name for p in schema.SCHEMAS[node]]
 
 
 def drop_reasons(path):
@@ -246,7 +242,7 @@ def module_docstring(path):
 
 def test_every_node_docstring_lists_its_parameters():
     nodes = _nodes()
-    assert set(nodes) == set(schema.SCHEMAS) | {'recorder'}
+    assert set(nodes) == set(schema.SCHEMAS)
     missing = {node: [p for p in declared_parameters(node)
                       if f'``{p}``' not in module_docstring(path)]
                for node, path in nodes.items()}

@@ -7,13 +7,15 @@ import subprocess
 import sys
 import time
 
+from helpers import bags
 import numpy as np
 from preisach_ff.app import cli, identify, launch_support
 from preisach_ff.app.launch_support import LaunchError
 from preisach_ff.core import density, identification, signals
 from preisach_ff.core.preisach import PreisachModel
 from preisach_ff.experiment import build, params_file, schema
-from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.io import cdr
+from preisach_ff.io.recording import McapWriter
 import pytest
 import yaml
 
@@ -221,7 +223,7 @@ def test_identified_file_carries_the_reversible_part(tmp_path):
     for key in ('baseline_rms', 'reversible_share', 'search', 'selection'):
         assert key in m, key
     assert (out / 'density.png').is_file()
-    params = params_file.load_file(out / 'identified.yaml')
+    params = params_file.load_config(out / 'identified.yaml')
     pieces = params['compensator']['reversible']
     assert len(pieces) == m['mesh'] and sum(pieces) == pytest.approx(m['reversible_share'])
     plant = build.build_plants(params['plant_simulator'])['actuator']
@@ -245,7 +247,7 @@ def _write_mcap(path, u, y, names=('actuator',), stamps=None, metadata=None,
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     stamps = np.arange(len(u)) * 1_000_000 if stamps is None else stamps
-    with McapRecorder(path, chunk_size=chunk_size) as rec:
+    with McapWriter(path, chunk_size=chunk_size) as rec:
         rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
         rec.add_channel('/output', 'sensor_msgs/msg/JointState')
         if metadata:
@@ -271,22 +273,12 @@ def test_every_input_form_gives_the_same_fit(tmp_path):
     u, y = _exc_data()
     t = np.arange(len(u)) * 1e-3
     mcap = _write_mcap(str(tmp_path / 'run.mcap'), u, y)
-    bag = tmp_path / 'bag'
-    bag.mkdir()
-    half = len(u) // 2
-    files = []
-    for k, part in enumerate((slice(0, half), slice(half, None))):
-        files.append(f'bag_{k}.mcap')
-        _write_mcap(str(bag / files[-1]), u[part], y[part],
-                    stamps=np.arange(len(u))[part] * 1_000_000)
-    (bag / 'metadata.yaml').write_text(yaml.safe_dump(
-        {'rosbag2_bagfile_information': {'relative_file_paths': files,
-                                         'storage_identifier': 'mcap'}}))
+    bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(mcap), 'sqlite3', 'split')
     with_t, without_t = tmp_path / 'tuy.csv', tmp_path / 'uy.csv'
     np.savetxt(with_t, np.c_[t, u, y], delimiter=',', header='t,u,y', comments='')
     np.savetxt(without_t, np.c_[y, u], delimiter=',', header='y,u', comments='')
     fits = []
-    for k, rec in enumerate((mcap, str(bag), str(with_t), str(without_t))):
+    for k, rec in enumerate((mcap, bag, str(with_t), str(without_t))):
         out = str(tmp_path / f'out{k}')
         assert identify.run(_args(recording=rec, out=out, mesh=12)) == 0
         fits.append(np.load(os.path.join(out, 'density.npy')))
@@ -294,6 +286,18 @@ def test_every_input_form_gives_the_same_fit(tmp_path):
         assert m['samples_fit'] + m['samples_validation'] + m['samples_left_out'] == len(u)
     for other in fits[1:]:
         assert np.max(np.abs(other - fits[0])) < 1e-12
+
+
+@pytest.mark.parametrize('storage', bags.STORAGES)
+@pytest.mark.parametrize('layout', bags.LAYOUTS)
+def test_every_rosbag2_bag_gives_the_pairs_of_the_plain_recording(tmp_path, storage, layout):
+    u, y = _exc_data(2)
+    mcap = _write_mcap(str(tmp_path / 'run.mcap'), u, y)
+    bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(mcap), storage, layout)
+    args = _args(recording=bag, out='.')
+    (t, uu, yy), = identify.read_pairs(bag, args).values()
+    assert np.array_equal(uu, u) and np.array_equal(yy, y)
+    assert np.allclose(t, np.arange(len(u)) * 1e-3, atol=1e-12, rtol=0)
 
 
 def test_channel_selection_and_delay(tmp_path):
@@ -315,7 +319,7 @@ def test_channel_selection_and_delay(tmp_path):
     doc = yaml.safe_load(open(os.path.join(out, 'identified.yaml')))
     comp = doc['compensator']['ros__parameters']
     assert comp['channels'] == ['x', 'z'] and comp['z']['mesh'] == 8
-    params = params_file.load_file(os.path.join(out, 'identified.yaml'))
+    params = params_file.load_config(os.path.join(out, 'identified.yaml'))
     assert schema.channel_values(params['compensator'], 'z')['density'] == \
         os.path.join(out, 'z', 'density.npy')
 
@@ -390,7 +394,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     assert m['baseline_rms'] > 20 * m['validation_rms']
     # The identified model (plane and R, as the nodes build it) against the true plant
     # and the built-ins on an input of its own: the paper's chirp, open loop.
-    params = params_file.load_file(out / 'identified.yaml')['plant_simulator']
+    params = params_file.load_config(out / 'identified.yaml')['plant_simulator']
     found = build.build_model(params, node='plant_simulator')
     u = signals.Chirp(offset=0.1)(np.arange(10001) * 1e-3)
     truth = PreisachModel(np.load(os.path.join(ROOT, 'config', 'identify_plant.npy')),
@@ -413,7 +417,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
                            '--out', str(tmp_path / 'loop'), '--quiet'],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    merged = params_file.load_file(tmp_path / 'loop' / 'parameters.yaml')
+    merged = params_file.load_config(tmp_path / 'loop' / 'parameters.yaml')
     assert merged['compensator']['density'] == str(out / 'density.npy')
     assert merged['compensator']['method'] == 'implicit'
     assert merged['plant_simulator']['density'] == os.path.join(ROOT, 'config',
@@ -542,20 +546,19 @@ def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
-    from preisach_ff.experiment import contract
     u, y = _exc_data(4)
     path = str(tmp_path / 'lost.mcap')
-    with McapRecorder(path) as rec:
+    with McapWriter(path) as rec:
         rec.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
         rec.add_channel('/output', 'sensor_msgs/msg/JointState')
         for k, (uk, yk) in enumerate(zip(u.tolist(), y.tolist())):
             stamp = 5_000_000_000 + k * 1_000_000
             rec.write('/commands', serialize_message(Float64MultiArray(
                 data=[uk], layout=MultiArrayLayout(dim=[MultiArrayDimension(
-                    label=contract.command_label(stamp), size=1, stride=1)]))), stamp)
+                    label=cdr.command_label(stamp), size=1, stride=1)]))), stamp)
             if k != 1234:            # this output never arrives
                 out = JointState(name=['actuator'], position=[yk])
-                contract.set_stamp(out.header.stamp, stamp)
+                cdr.set_stamp(out.header.stamp, stamp)
                 rec.write('/output', serialize_message(out), stamp + 300_000)
     t, uu, yy = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
     keep = np.arange(len(u)) != 1234

@@ -1,8 +1,8 @@
 """
 What a killed recorder leaves, and what a restarted compensator remembers.
 
-``McapRecorder.flush`` writes the open chunk: an unclosed file reads back up to
-the flush with the project's reader (:mod:`preisach_ff.io.reader`), and the
+``McapWriter.flush`` writes the open chunk: an unclosed file reads back up to
+the flush with the project's reader (:mod:`preisach_ff.io.recording`), and the
 recorder node flushes every second, so a SIGKILL loses only the last second.
 The compensator's state file keeps the last answered stamp (``last_stamp_ns``):
 after a restart, references at or before it are refused.  Real processes on
@@ -18,9 +18,9 @@ import time
 
 from builtin_interfaces.msg import Time
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
-from preisach_ff.experiment import build, contract, params_file
-from preisach_ff.io import reader, state_file
-from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.experiment import build, params_file
+from preisach_ff.io import cdr, recording, state_file
+from preisach_ff.io.recording import McapWriter
 from preisach_ff.ros.state import MODEL_KEYS
 import pytest
 from rclpy.serialization import serialize_message
@@ -43,8 +43,8 @@ def reference(position, stamp_ns, names=('actuator',)):
 def readable(path, topic='/reference'):
     """Return the messages of ``topic`` the project's reader finds in ``path`` (also unclosed)."""
     try:
-        _, messages = reader.read_messages(path, [topic])
-    except reader.RecordingError:      # no complete chunk yet
+        _, messages = recording.read_messages(path, [topic])
+    except recording.RecordingError:      # no complete chunk yet
         return []
     return messages[topic]
 
@@ -58,7 +58,7 @@ def harness(ros_env):
 
 def test_a_flushed_unclosed_file_reads_back_up_to_the_flush(tmp_path):
     path, copy = tmp_path / 'open.mcap', tmp_path / 'killed.mcap'
-    recorder = McapRecorder(path)                    # 1 MB chunks: these all fit in one
+    recorder = McapWriter(path)                    # 1 MB chunks: these all fit in one
     recorder.add_channel('/reference', 'sensor_msgs/msg/JointState')
     sent = [serialize_message(reference(0.01 * k, T0_NS + k * MS)) for k in range(80)]
     for k, data in enumerate(sent[:50]):
@@ -73,7 +73,7 @@ def test_a_flushed_unclosed_file_reads_back_up_to_the_flush(tmp_path):
     back = readable(copy)
     assert [round(m.position[0] * 100) for _, m in back] == list(range(50))
     assert [log for log, _ in back] == [T0_NS + k * MS for k in range(50)]
-    assert reader.open_recording(copy).truncated     # said, not hidden
+    assert recording.open_recording(copy).truncated     # said, not hidden
     assert len(readable(path)) == 80                 # the closed file holds every one
 
 
@@ -95,7 +95,7 @@ def test_a_killed_recorder_leaves_every_message_of_before_its_last_flush(
     os.killpg(recorder.pid, signal.SIGKILL)
     recorder.wait(timeout=30)
     back = readable(output)
-    assert [contract.stamp_ns(m.header.stamp) for _, m in back] == \
+    assert [cdr.stamp_ns(m.header.stamp) for _, m in back] == \
         [T0_NS + k * MS for k in range(count)]
 
 
@@ -108,7 +108,7 @@ def restart_files(tmp_path, last):
     doc['compensator']['ros__parameters'].update(state_file=str(state), state_period=0.0)
     params = tmp_path / 'p.yaml'
     params.write_text(yaml.safe_dump(doc))
-    values = params_file.load_file(params)['compensator']
+    values = params_file.load_config(params)['compensator']
     state_file.write(state, 'compensator', {
         'model': {k: v for k, v in sorted(values.items()) if k in MODEL_KEYS},
         'bank': build.build_bank(values).snapshot(), 'written_ns': time.time_ns(),
@@ -130,7 +130,7 @@ def test_a_restarted_compensator_refuses_the_stamps_it_answered_before(
     for stamp in (last - MS, last, last + MS):      # answered before the restart, then new
         pub.publish(reference(0.1, stamp))
     assert harness.spin_until(lambda: len(commands) >= 1, 30)
-    assert [contract.command_stamp_ns(m) for m in commands] == [last + MS]
+    assert [cdr.command_stamp_ns(m) for m in commands] == [last + MS]
     diag = harness.fresh_diagnostics(check=lambda d: int(d['handled']) == 1)
     assert diag is not None, harness.diagnostics
     assert (diag['rejected'], diag['rejected.stamp_backwards']) == ('2', '2'), diag

@@ -16,7 +16,8 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
 import numpy as np
-from preisach_ff.experiment import build, contract, params_file
+from preisach_ff.experiment import build, params_file
+from preisach_ff.io import cdr
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
@@ -101,7 +102,7 @@ def send(harness, pub, msgs, commands, expected, timeout=20.0):
         pub.publish(msg)
         harness.spin_for(0.005)
     assert harness.spin_until(
-        lambda: commands and contract.command_stamp_ns(commands[-1]) == last, timeout), \
+        lambda: commands and cdr.command_stamp_ns(commands[-1]) == last, timeout), \
         f'{len(commands)} commands, none for stamp {last}'
     assert len(commands) == expected
 
@@ -119,7 +120,7 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     """
     params = write_params(tmp_path / 'p.yaml', reference_generator={
         'duration': 1.5, 'start_delay': 0.5})
-    values = params_file.load_file(params)
+    values = params_file.load_config(params)
     total = round(1.5 * 1000.0) + 1
     refs = harness.collect(JointState, 'reference')
     commands = harness.collect(Float64MultiArray, 'commands')
@@ -152,7 +153,7 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     # carries, and the output repeats, the stamp of its reference.
     grid = min(stamp_of(m) for m in refs + states + outputs) + MS * np.arange(total)
     seen = {'refs': [stamp_of(m) for m in refs], 'states': [stamp_of(m) for m in states],
-            'commands': [contract.command_stamp_ns(m) for m in commands],
+            'commands': [cdr.command_stamp_ns(m) for m in commands],
             'outputs': [stamp_of(m) for m in outputs]}
     for name, stamps in seen.items():
         assert set(stamps) <= set(grid.tolist()) and stamps == sorted(set(stamps)), name
@@ -280,7 +281,7 @@ def test_live_parameters(harness, ros_process, tmp_path):
     assert not bad.successful and 'read-only' in bad.reason
 
     # Explicit with a step beyond the stability limit K h A+ < 2: refused, says unstable.
-    comp = build.build_bank(params_file.load_file(params)['compensator']).channels['actuator']
+    comp = build.build_bank(params_file.load_config(params)['compensator']).channels['actuator']
     h_max = 2.0 / (3000.0 * comp.model.max_slope())
     result = harness.call(SetParametersAtomically, '/compensator/set_parameters_atomically',
                           SetParametersAtomically.Request(parameters=[
@@ -339,7 +340,7 @@ def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path
             harness.spin_for(0.01)
     # Names in another order are fine; this one is answered, and no rejected one was.
     send(harness, pub, [reference(['b', 'a'], [0.2, 0.1], T0_NS + 10 * ms)], commands, 2)
-    assert [contract.command_stamp_ns(m) for m in commands] == [T0_NS, T0_NS + 10 * ms]
+    assert [cdr.command_stamp_ns(m) for m in commands] == [T0_NS, T0_NS + 10 * ms]
     assert harness.spin_until(lambda: len(states) == 2)
     assert all(math.isfinite(v) for m in commands for v in m.data)
     assert harness.fresh_diagnostics(check=lambda d: d['handled'] == '2'), harness.diagnostics
@@ -518,7 +519,7 @@ def test_state_file_survives_sigkill(harness, ros_process, tmp_path):
     state = tmp_path / 'state' / 'compensator.json'
     params = write_params(tmp_path / 'p.yaml', compensator={
         'state_file': str(state), 'state_period': 0.05})
-    values = params_file.load_file(params)
+    values = params_file.load_config(params)
     n_before, n_after = 600, 400
     base = _offline_error(values, n_before, n_after, fresh=False)
     assert _offline_error(values, n_before, n_after, fresh=True) > 2 * base + 0.01

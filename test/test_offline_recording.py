@@ -5,9 +5,11 @@
 its ``run.mcap`` is then decoded with ``mcap_ros2`` (not the project's reader) and
 checked against the installed ``.msg`` files and the run contract as the nodes
 follow it (stamps, the ``stamp_ns=`` command label, the state layout).  The
-recorded values are compared with the simulation that produced them: a plumbing
-test, asserting equality.  Also: the open-loop run and its overrides, the
-``--figures`` choices, and :func:`~preisach_ff.experiment.contract.match_stamps`.
+metrics computed from the decoded messages (``helpers/independent.py``) equal
+those ``simulate`` computed from its arrays (its ``metrics.json``), and the
+project's reader gives back the decoded values.  Also: the open-loop run and
+its overrides (a discrete plant's output steps only where the input crosses a
+relay threshold of its mesh), and the ``--figures`` choices.
 """
 
 import json
@@ -16,14 +18,16 @@ import shutil
 import subprocess
 import sys
 
+from helpers import independent
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from preisach_ff.app import plots
-from preisach_ff.experiment import contract, params_file, simulation
-from preisach_ff.io import run_reader
+from preisach_ff.core import density
+from preisach_ff.experiment import contract
+from preisach_ff.io import recording
 from preisach_ff.io.cdr import JointStateCodec
-from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.io.recording import McapWriter
 import pytest
 import yaml
 
@@ -132,8 +136,7 @@ def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
                                        ('reference', 'commands', 'state', 'output'))
     count = 1001                                    # 1 s at 1 kHz, both ends
     assert len(refs) == len(commands) == len(states) == len(outputs) == count
-    run = simulation.simulate(params_file.load_file(config))     # what simulate recorded
-    assert not np.array_equal(run.y[:, 0], run.y[:, 2])
+    arrays = {name: np.empty((count, 3)) for name in ('r', 'u', 'y_model', 'y')}
     for k in range(count):
         ns = k * 1_000_000
         (lr, pr, ref), (lc, pc, cmd), (ls, ps, state), (lo, po, out_msg) = (
@@ -148,20 +151,30 @@ def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
         u, y_model, e = (np.array(state.position[j::3]) for j in range(3))
         assert np.array_equal(u, cmd.data) and np.array_equal(e, np.array(ref.position)
                                                               - y_model)
-        assert np.array_equal(ref.position, run.r[k]) and np.array_equal(u, run.u[k])
-        assert np.array_equal(y_model, run.y_model[k])
-        assert np.array_equal(out_msg.position, run.y[k])
+        for name, values in (('r', ref.position), ('u', u), ('y_model', y_model),
+                             ('y', out_msg.position)):
+            arrays[name][k] = values
+    # the recording holds what simulate computed its metrics from ...
+    written = json.loads((out / 'metrics.json').read_text())['channels']
+    assert [m['channel'] for m in written] == names
+    for m in written:
+        expected = independent.run_metrics(out / 'run.mcap', channel=m['channel'])
+        assert m['samples'] == expected['samples'] == count
+        for key in ('max_abs_error', 'rms_error', 'model_max_abs_error', 'model_rms_error'):
+            assert m[key] == pytest.approx(expected[key], rel=1e-12, abs=0), key
+    assert len({m['max_abs_error'] for m in written}) == 3   # three different channels
     # ... and the project's analysis reads the same run back, complete.
-    replay = run_reader.replay(out / 'run.mcap')
-    assert replay.complete and replay.pairing.references == count
-    for name in ('r', 'u', 'y_model', 'y'):
-        assert np.array_equal(getattr(replay.run, name), getattr(run, name))
+    recorded = recording.read_run(out / 'run.mcap')
+    assert recorded.complete and recorded.pairing.references == count
+    for name, values in arrays.items():
+        assert np.array_equal(getattr(recorded.run, name), values), name
 
 
 def test_open_loop_run_applies_mode_and_mesh_and_refuses_the_compensator_options(tmp_path):
     with open(os.path.join(REPO, 'config', 'identify_excitation.yaml')) as f:
         doc = yaml.safe_load(f)
     doc['reference_generator']['ros__parameters'].update(duration=1.0)
+    doc['plant_simulator']['ros__parameters'].update(noise_std=0.0)
     shutil.copy(os.path.join(REPO, 'config', 'identify_plant.npy'), tmp_path)  # beside it
     config = tmp_path / 'open.yaml'
     config.write_text(yaml.safe_dump(doc))
@@ -173,27 +186,43 @@ def test_open_loop_run_applies_mode_and_mesh_and_refuses_the_compensator_options
         assert option[0] in proc.stderr and 'publish_as: command' in proc.stderr
     assert not (tmp_path / 'refused').exists()
 
-    out = tmp_path / 'open'
-    proc = ros_free_cli('simulate', config, '--out', out, '--quiet', '--mesh', '20',
-                        '--mode', 'discrete')
-    assert proc.returncode == 0, proc.stderr
-    messages, metadata = decode(out / 'run.mcap')
+    runs = {}
+    for name, option in (('file', []), ('override', ['--mesh', '20', '--mode', 'discrete'])):
+        out = tmp_path / name
+        proc = ros_free_cli('simulate', config, '--out', out, '--quiet', *option)
+        assert proc.returncode == 0, proc.stderr
+        runs[name] = decode(out / 'run.mcap')
+    messages, metadata = runs['override']
     assert set(messages) == {'/commands', '/output'}
     info = json.loads(metadata['preisach_ff']['info'])
     assert (info['mesh'], info['mode']) == (20, 'discrete')
-    params = params_file.load_file(config)
-    names, t, u, y = simulation.open_loop(simulation.apply_overrides(
-        params, mode='discrete', mesh=20))
-    _, _, _, y_file = simulation.open_loop(params)
-    assert not np.array_equal(y, y_file)          # the overrides changed the plant
-    assert len(messages['/commands']) == len(messages['/output']) == len(t) == 1001
-    pairs = zip(messages['/commands'], messages['/output'])
-    for k, ((lc, _, cmd), (lo, _, out_msg)) in enumerate(pairs):
-        ns = k * 1_000_000
-        assert lc == lo == stamp(out_msg) == ns
-        assert cmd.layout.dim[0].label == f'stamp_ns={ns}'
-        assert np.array_equal(cmd.data, u[k]) and np.array_equal(out_msg.position, y[k])
-        assert list(out_msg.name) == names
+    assert len(messages['/commands']) == len(messages['/output']) == 1001
+    u, y = {}, {}
+    for name, (recorded, _) in runs.items():
+        pairs = list(zip(recorded['/commands'], recorded['/output']))
+        for k, ((lc, _, cmd), (lo, _, out_msg)) in enumerate(pairs):
+            ns = k * 1_000_000
+            assert lc == lo == stamp(out_msg) == ns
+            assert cmd.layout.dim[0].label == f'stamp_ns={ns}'
+            assert list(out_msg.name) == ['actuator']
+        u[name] = np.array([cmd.data[0] for _, _, cmd in recorded['/commands']])
+        y[name] = np.array([out_msg.position[0] for _, _, out_msg in recorded['/output']])
+    assert np.array_equal(u['file'], u['override'])       # the same signal drives both
+    assert not np.array_equal(y['file'], y['override'])   # the overrides changed the plant
+    # a discrete plant of mesh 20 on input_range [-1, 1]: its output steps only where the
+    # input crosses one of the 20 relay thresholds, the cell centres
+    edges = density.edges(20)
+    edges = (edges[:-1] + edges[1:]) / 2
+
+    def crossing(u, y):
+        """Whether each step of ``y`` has an edge between the inputs before and at it."""
+        steps = np.flatnonzero(np.diff(y) != 0) + 1
+        lo, hi = np.minimum(u[steps - 1], u[steps]), np.maximum(u[steps - 1], u[steps])
+        return [bool(np.any((edges >= a - 1e-12) & (edges <= b + 1e-12)))
+                for a, b in zip(lo, hi)]
+    assert crossing(u['override'], y['override']) and all(crossing(u['override'],
+                                                                   y['override']))
+    assert not all(crossing(u['file'], y['file']))       # the continuous plant of the file
 
 
 def pngs(directory):
@@ -225,7 +254,7 @@ def test_figures_default_to_a_summary_for_many_channels(tmp_path):
     result = json.load(open(tmp_path / 'figures_none' / 'metrics.json'))
     ranked = sorted(result['channels'], key=lambda m: -m['max_abs_error'])
     assert [m['channel'] for m in ranked[:3]] == ['c4', 'c2', 'c1']
-    run = run_reader.load(tmp_path / 'figures_none' / 'run.mcap')
+    run = recording.read_recording(tmp_path / 'figures_none' / 'run.mcap')
     _, worst = plots.plot_summary(str(tmp_path / 'summary.png'), run,
                                   result['channels'])
     assert worst == ['c4', 'c2', 'c1']
@@ -239,7 +268,7 @@ def test_messages_in_another_name_order_are_read_by_name(tmp_path):
     names = ['c0', 'c1', 'c2']
     same, turned = JointStateCodec(names), JointStateCodec(names[::-1])
     changed = tmp_path / 'turned.mcap'
-    with open(out / 'run.mcap', 'rb') as f, McapRecorder(changed) as recorder:
+    with open(out / 'run.mcap', 'rb') as f, McapWriter(changed) as recorder:
         reader = make_reader(f)
         for topic in reader.get_summary().channels.values():
             recorder.add_channel(topic.topic, reader.get_summary().schemas[
@@ -250,17 +279,12 @@ def test_messages_in_another_name_order_are_read_by_name(tmp_path):
                 stamp_ns, y = same.decode(data)
                 data = turned.encode(stamp_ns, y[::-1])       # c2, c1, c0
             recorder.write(channel.topic, data, message.log_time, message.publish_time)
-    want = simulation.simulate(params_file.load_file(config))   # what simulate recorded
-    got = run_reader.replay(changed).run
+    want = recording.read_recording(out / 'run.mcap')
+    got = recording.read_run(changed).run
     assert want.channels == got.channels == names
     for name in ('r', 'u', 'y_model', 'y'):
         assert np.array_equal(getattr(got, name), getattr(want, name))
-
-
-@pytest.mark.parametrize('stamps, outputs, expected', [
-    ([10, 20, None, 30], [20, 20, 10, None, 40], {0: 2, 1: 0}),   # the first of a stamp
-    ([10, 20], [None, 11, 21], None),                              # none matches: order
-    ([None, None], [None, None], None),
-])
-def test_match_stamps(stamps, outputs, expected):
-    assert contract.match_stamps(stamps, outputs) == expected
+    # the original decoded independently: the outputs, by name
+    messages, _ = decode(out / 'run.mcap')
+    y = np.array([list(msg.position) for _, _, msg in messages['/output']])
+    assert np.array_equal(got.y, y)

@@ -1,4 +1,4 @@
-"""Parameters files the package writes are read back by ROS 2 exactly as by ``load_file``."""
+"""Parameters files the package writes are read back by ROS 2 exactly as by ``load_config``."""
 
 import os
 import sys
@@ -36,7 +36,7 @@ def test_dumped_channel_names_survive_the_ros_parser(tmp_path, ros_env):
         params_file.dump_file({'compensator': {'ros__parameters': {
             'channels': CHANNELS, 'y': {'gain': 8000.0}}}}, f)
     assert _ros_channels(path, int(ros_env['ROS_DOMAIN_ID'])) == (CHANNELS, 8000.0)
-    values = params_file.load_file(path)['compensator']
+    values = params_file.load_config(path)['compensator']
     assert values['channels'] == CHANNELS and values['y.gain'] == 8000.0
 
 
@@ -44,5 +44,5 @@ def test_unquoted_ros_booleans_are_refused_as_ros_refuses_them(tmp_path):
     path = tmp_path / 'params.yaml'
     path.write_text('compensator:\n  ros__parameters:\n    channels: [x, y, z]\n')
     with pytest.raises(schema.ConfigError) as err:
-        params_file.load_file(path)
+        params_file.load_config(path)
     assert err.value.key == 'channels' and 'True' in str(err.value)

@@ -26,16 +26,17 @@ def test_import_loads_neither_ros_nor_numba():
 def test_exports_are_the_defining_modules_objects():
     from preisach_ff.core import compensator, density, identification, plant, preisach
     from preisach_ff.experiment import params_file, simulation
-    from preisach_ff.io import run_reader
+    from preisach_ff.io import recording
     assert preisach_ff.PreisachModel is preisach.PreisachModel
     assert preisach_ff.density is density
     assert preisach_ff.Compensator is compensator.Compensator
     assert preisach_ff.CompensatorBank is compensator.CompensatorBank
     assert preisach_ff.Plant is plant.Plant
     assert preisach_ff.identify is identification.identify
-    assert preisach_ff.load_config is params_file.load_file
+    assert preisach_ff.load_config is params_file.load_config
     assert preisach_ff.simulate is simulation.simulate
-    assert preisach_ff.read_recording is run_reader.load
+    assert preisach_ff.read_recording is recording.read_recording
+    assert preisach_ff.write_recording is recording.write_recording
     assert set(preisach_ff.__all__) <= set(dir(preisach_ff))
     with pytest.raises(AttributeError, match='no attribute'):
         preisach_ff.no_such_name

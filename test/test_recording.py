@@ -1,4 +1,4 @@
-"""Tests of preisach_ff.io.mcap_writer (no ROS process; rclpy only serializes messages)."""
+"""Tests of the MCAP writer of preisach_ff.io.recording (no ROS process; rclpy only serializes)."""
 
 import array
 import datetime
@@ -13,8 +13,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap_ros2.decoder import DecoderFactory
-from preisach_ff.io import mcap_writer
-from preisach_ff.io.mcap_writer import McapRecorder
+from preisach_ff.io import recording
+from preisach_ff.io.recording import McapWriter
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -91,7 +91,7 @@ def write_file(path, count=20, **kwargs):
     alignment padding uninitialized: serializing again may give other padding bytes.
     """
     written = []
-    with McapRecorder(path, **kwargs) as recorder:
+    with McapWriter(path, **kwargs) as recorder:
         for topic, type_name in TYPES.items():
             recorder.add_channel(topic, type_name)
         for i in range(count):
@@ -132,30 +132,30 @@ def installed_definition(type_name):
 
 def test_message_definition_like_rosbag2():
     for type_name in DEPENDENCIES:
-        text = mcap_writer.message_definition(type_name)
+        text = recording._message_definition(type_name)
         assert text == installed_definition(type_name), type_name
-    assert mcap_writer.message_definition('sensor_msgs/JointState') == \
+    assert recording._message_definition('sensor_msgs/JointState') == \
         installed_definition('sensor_msgs/msg/JointState')
 
 
 def test_message_definition_errors():
-    with pytest.raises(mcap_writer.DefinitionNotFoundError):
-        mcap_writer.message_definition('no_such_pkg/msg/Nothing')
+    with pytest.raises(recording.DefinitionNotFoundError):
+        recording._message_definition('no_such_pkg/msg/Nothing')
     with pytest.raises(ValueError):
-        mcap_writer.message_definition('std_msgs/srv/Empty')
-    assert mcap_writer.has_header('sensor_msgs/msg/JointState')
-    assert not mcap_writer.has_header('std_msgs/msg/Float64MultiArray')
+        recording._message_definition('std_msgs/srv/Empty')
+    assert recording._has_header('sensor_msgs/msg/JointState')
+    assert not recording._has_header('std_msgs/msg/Float64MultiArray')
 
 
 def test_qos_metadata_yaml():
-    text = mcap_writer.qos_metadata()
+    text = recording._qos_metadata()
     assert text == (
         '- history: keep_last\n  depth: 10\n  reliability: reliable\n'
         '  durability: volatile\n  deadline:\n    sec: 0\n    nsec: 0\n'
         '  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: system_default\n'
         '  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n'
         '  avoid_ros_namespace_conventions: false')
-    profiles = yaml.safe_load(mcap_writer.qos_metadata([
+    profiles = yaml.safe_load(recording._qos_metadata([
         {'reliability': 2, 'durability': 'TRANSIENT_LOCAL', 'depth': 1000,
          'deadline': 2**63 - 1, 'lifespan': {'sec': 1, 'nsec': 5}},
         QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT),
@@ -167,11 +167,11 @@ def test_qos_metadata_yaml():
     assert profiles[0]['lifespan'] == {'sec': 1, 'nsec': 5}
     assert profiles[1]['depth'] == 7 and profiles[1]['reliability'] == 'best_effort'
     assert profiles[1]['history'] == 'keep_last'
-    assert mcap_writer.qos_metadata([]) == '[]'
+    assert recording._qos_metadata([]) == '[]'
     with pytest.raises(ValueError):
-        mcap_writer.qos_metadata({'reliability': 'sometimes'})
+        recording._qos_metadata({'reliability': 'sometimes'})
     with pytest.raises(ValueError):
-        mcap_writer.qos_metadata({'colour': 'red'})
+        recording._qos_metadata({'colour': 'red'})
 
 
 @pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
@@ -216,7 +216,7 @@ def test_round_trip(tmp_path, compression):
 
 
 def test_explicit_publish_time_and_channel_errors(tmp_path):
-    with McapRecorder(tmp_path / 'x.mcap', compression='none') as recorder:
+    with McapWriter(tmp_path / 'x.mcap', compression='none') as recorder:
         first = recorder.add_channel('/reference', 'sensor_msgs/msg/JointState',
                                      qos={'depth': 3}, type_hash='RIHS01_00')
         assert recorder.add_channel('/reference', 'sensor_msgs/JointState') == first
@@ -238,18 +238,11 @@ def test_explicit_publish_time_and_channel_errors(tmp_path):
     assert times == [(10, 7), (11, 11)]
 
 
-def test_header_stamp_ns():
-    assert mcap_writer.header_stamp_ns(serialize_message(joint_state(3))) == T0 + 3 * 10**6
-    big_endian = b'\x00\x00\x00\x00' + (5).to_bytes(4, 'big') + (6).to_bytes(4, 'big')
-    assert mcap_writer.header_stamp_ns(big_endian) == 5 * 10**9 + 6
-    assert mcap_writer.header_stamp_ns(b'\x00\x01\x00\x00') is None
-
-
 def test_invalid_arguments(tmp_path):
     with pytest.raises(ValueError, match='compression'):
-        McapRecorder(tmp_path / 'x.mcap', compression='gzip')
+        McapWriter(tmp_path / 'x.mcap', compression='gzip')
     with pytest.raises(ValueError, match='chunk_size'):
-        McapRecorder(tmp_path / 'x.mcap', chunk_size=0)
+        McapWriter(tmp_path / 'x.mcap', chunk_size=0)
 
 
 @pytest.mark.parametrize('kind', ['proc', 'under_file'])
@@ -260,17 +253,17 @@ def test_unwritable_path(tmp_path, kind):
         (tmp_path / 'plain').write_text('not a directory')
         path = str(tmp_path / 'plain' / 'run.mcap')
     with pytest.raises(OSError) as info:
-        McapRecorder(path)
+        McapWriter(path)
     assert path in str(info.value)
 
 
 def test_directory_output(tmp_path):
     now = datetime.datetime(2024, 5, 6, 7, 8, 9, tzinfo=datetime.timezone.utc)
-    assert mcap_writer.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
-    assert mcap_writer.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
+    assert recording.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
+    assert recording.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
     paths = []
     for _ in range(2):
-        with McapRecorder(tmp_path) as recorder:
+        with McapWriter(tmp_path) as recorder:
             recorder.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
             recorder.write('/commands', serialize_message(command(1)), 1)
         paths.append(recorder.path)
@@ -278,7 +271,7 @@ def test_directory_output(tmp_path):
     assert re.fullmatch(r'run-\d{8}T\d{6}Z(-1)?\.mcap', os.path.basename(paths[0]))
     assert paths[0] != paths[1] and all(os.path.getsize(p) > 0 for p in paths)
     nested = tmp_path / 'new' / 'dir'
-    with McapRecorder(str(nested) + os.sep) as recorder:
+    with McapWriter(str(nested) + os.sep) as recorder:
         pass
     assert os.path.dirname(recorder.path) == str(nested)
 
@@ -337,7 +330,7 @@ def test_truncated_file_loses_one_chunk(tmp_path):
 
 def test_unclosed_file_loses_only_the_open_chunk(tmp_path):
     path = tmp_path / 'open.mcap'
-    recorder = McapRecorder(path, compression='lz4', chunk_size=2048)
+    recorder = McapWriter(path, compression='lz4', chunk_size=2048)
     written = []
     for topic, type_name in TYPES.items():
         recorder.add_channel(topic, type_name)
@@ -355,7 +348,7 @@ def test_unclosed_file_loses_only_the_open_chunk(tmp_path):
 
 
 def test_docstring_example_runs(tmp_path, monkeypatch):
-    example = mcap_writer.__doc__.split('::', 1)[1].split('``publish_time``')[0]
+    example = recording.__doc__.split('::', 1)[1].split('``publish_time``')[0]
     monkeypatch.chdir(tmp_path)
     exec(compile('\n'.join(line[4:] for line in example.splitlines()), 'example', 'exec'), {})
     with open(tmp_path / 'run.mcap', 'rb') as stream:

@@ -1,14 +1,11 @@
-"""State files (atomic JSON) and the stamp-grid loss accounting, without processes."""
+"""State files (atomic JSON), without processes."""
 
 import json
 import math
 
 from preisach_ff.experiment import build, schema
 from preisach_ff.io import state_file
-from preisach_ff.experiment.contract import StampGrid
 import pytest
-
-MS = 1_000_000
 
 
 def test_write_read_round_trip_leaves_no_temporary(tmp_path):
@@ -48,20 +45,3 @@ def test_write_refuses_non_finite_and_keeps_the_old_file(tmp_path):
         state_file.write(path, 'plant_simulator', {'x': math.nan})
     assert json.loads(path.read_text())['x'] == 1.0
     assert [p.name for p in tmp_path.iterdir()] == ['state.json']
-
-
-def test_stamp_grid_counts_missing_samples_exactly():
-    grid = StampGrid(timeout_ns=100 * MS)
-    dropped = {3, 10, 20, 21, 22, 40}
-    # Missing samples while the period is still being learned are counted once it is.
-    missing = [grid.observe(k * MS) for k in range(60) if k not in dropped]
-    assert (sum(missing), grid.lost, grid.longest, grid.period_ns) == (6, 6, 3, MS)
-    assert grid.observe(59 * MS) == 0 and grid.observe(58 * MS) == 0  # not after: ignored
-    assert grid.observe(600 * MS) == 0 and grid.gaps == 1             # a pause: a gap
-    assert grid.observe(1200 * MS, late_ns=200 * MS) == 599           # queued, then dropped
-    assert (grid.lost, grid.longest, grid.gaps) == (605, 599, 1)
-
-
-def test_stamp_grid_with_a_set_period():
-    grid = StampGrid(period_ns=2 * MS)
-    assert [grid.observe(t * MS) for t in (0, 2, 3, 5, 11)] == [0, 0, 0, 0, 2]

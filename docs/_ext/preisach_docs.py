@@ -2,12 +2,11 @@
 Sphinx directives that generate reference pages from the package itself.
 
 ``.. preisach-parameters:: NODE`` renders every parameter of a node (type, range or
-choices, default, read-only flag, description) from its single source: the
-schema :data:`preisach_ff.experiment.schema.SCHEMAS` for the nodes it holds, else
-the node's own ``declare_parameter`` calls (the recorder's), replayed on a real rclpy
-node.  ``.. preisach-topics::`` renders the run contract's topics
-(:data:`preisach_ff.experiment.contract.TOPICS`), ``.. preisach-channel-keys::`` the
-per-channel keys (:data:`preisach_ff.experiment.schema.CHANNEL_KEYS`),
+choices, default, read-only flag, description) from its single source, the schema
+:data:`preisach_ff.experiment.schema.SCHEMAS`.  ``.. preisach-topics::`` renders the run
+contract's topics (:data:`preisach_ff.experiment.contract.TOPICS`),
+``.. preisach-channel-keys::`` the per-channel keys
+(:data:`preisach_ff.experiment.schema.CHANNEL_KEYS`),
 ``.. preisach-exports::`` the names of :mod:`preisach_ff`.  ``.. preisach-api::`` emits an
 ``automodule`` for every module of the package, so a new module is documented
 without touching the docs.
@@ -62,54 +61,11 @@ def schema_rows(node):
     return rows
 
 
-def declared_rows(declare):
-    """
-    Return the rows of the parameters that ``declare(node)`` declares on a real node.
-
-    A private rclpy context in a domain of its own (no other participant sees it) and a
-    node without parameter services.
-    """
-    import rclpy
-    from rcl_interfaces.msg import ParameterType
-    from preisach_ff.app.processes import pick_domain_id
-    context = rclpy.Context()
-    rclpy.init(args=[], context=context, domain_id=pick_domain_id())
-    try:
-        node = rclpy.create_node('preisach_ff_docs', context=context,
-                                 start_parameter_services=False, enable_rosout=False)
-        before = set(node.get_parameters_by_prefix(''))
-        declare(node)
-        names = [n for n in node.get_parameters_by_prefix('') if n not in before]
-        kinds = {ParameterType.PARAMETER_DOUBLE: 'double',
-                 ParameterType.PARAMETER_INTEGER: 'integer',
-                 ParameterType.PARAMETER_STRING: 'string', ParameterType.PARAMETER_BOOL: 'bool',
-                 ParameterType.PARAMETER_DOUBLE_ARRAY: 'double[]',
-                 ParameterType.PARAMETER_STRING_ARRAY: 'string[]'}
-        rows = []
-        for name, desc in zip(names, node.describe_parameters(names)):
-            allowed = [f'[{_number(r.from_value)}, {_number(r.to_value)}]'
-                       for r in list(desc.floating_point_range) + list(desc.integer_range)]
-            if desc.additional_constraints:
-                allowed.append(desc.additional_constraints)
-            value = node.get_parameter(name).value
-            rows.append((name, kinds[desc.type], '; '.join(allowed) or 'any',
-                         _literal(list(value) if not isinstance(value, (str, int, float))
-                                  else value),
-                         desc.read_only, desc.description))
-        node.destroy_node()
-    finally:
-        rclpy.shutdown(context=context)
-    return rows
-
-
 def parameter_rows(node):
     """Return the parameter rows of ``node`` from its single source (see the module doc)."""
     from preisach_ff.experiment import schema
     if node in schema.SCHEMAS:
         return schema_rows(node)
-    if node == 'recorder':
-        from preisach_ff.ros.recorder_node import RecorderNode
-        return declared_rows(RecorderNode._declare_parameters)
     raise ValueError(f'no parameters known for node {node!r}')
 
 

@@ -25,7 +25,7 @@ import time
 
 from ..experiment import build, params_file
 from ..experiment.contract import TOPICS
-from ..io import run_reader
+from ..io.recording import read_run, RecordingError
 from . import launch_support, processes
 from .report import print_summary, write_results
 
@@ -200,31 +200,31 @@ def run(args):
 def report(loop, config_path):
     """Analyze the loop's recording strictly, write and print the results; return the status."""
     try:
-        replay = run_reader.replay(loop.recording)
-    except run_reader.RecordingError as err:
+        recorded = read_run(loop.recording)
+    except RecordingError as err:
         print(f'preisach-ff demo: {err}', file=sys.stderr)
         return 1
-    counts = replay.recording.counts
+    counts = recorded.recording.counts
     extra = {'wall_time_s': loop.wall_time_s, 'reference_samples': loop.expected,
              **{f'{role}_messages': counts.get(topic.recorded, 0)
                 for role, topic in TOPICS.items()},
              'domain_id': loop.domain,
              'exit_codes': loop.exit_codes, 'recording_path': loop.recording,
-             **replay.report()}
-    results = write_results(loop.out_dir, replay.run, config_path, extra=extra)
+             **recorded.report()}
+    results = write_results(loop.out_dir, recorded.run, config_path, extra=extra)
     print(f'{"topic":22s} {"recorded":>9s}')
     for topic in sorted(counts):
         print(f'{topic:22s} {counts[topic]:9d}')
     print_summary(results)
-    for line in replay.describe():
+    for line in recorded.describe():
         print(line)
-    print(f'run wall time {loop.wall_time_s:.2f} s for {replay.run.t[-1]:g} s of reference')
+    print(f'run wall time {loop.wall_time_s:.2f} s for {recorded.run.t[-1]:g} s of reference')
     print(f'recording {loop.recording}')
-    p = replay.pairing
+    p = recorded.pairing
     lost_references = loop.expected - p.references
     missing = lost_references + p.missing_commands + p.missing_outputs
-    if replay.recording.truncated:
-        print(f'preisach-ff demo: the recording is truncated: {replay.recording.truncated}',
+    if recorded.recording.truncated:
+        print(f'preisach-ff demo: the recording is truncated: {recorded.recording.truncated}',
               file=sys.stderr)
         return 1
     if missing:

@@ -43,7 +43,7 @@ def error_transfer_lag(w, gain, slope, w0, delta=2.5):
 
 
 def _scenario(density, signal, quick, **overrides):
-    params = params_file.load_file(params_file.packaged_config(f'paper_{density}_{signal}.yaml'))
+    params = params_file.load_config(params_file.packaged_config(f'paper_{density}_{signal}.yaml'))
     if quick:
         overrides.setdefault('mesh', 60)
         overrides.setdefault('method', 'implicit')
@@ -161,7 +161,7 @@ def error_at_10hz(mode, gain, mesh=400, density='uniform', periods=10):
 
     The first period is left out (the loop starts from ``u0 = 0``).
     """
-    params = params_file.load_file(params_file.packaged_config(f'paper_{density}_chirp.yaml'))
+    params = params_file.load_config(params_file.packaged_config(f'paper_{density}_chirp.yaml'))
     params['reference_generator'].update(signal='sine', frequency=10.0, amplitude=0.9,
                                          duration=periods / 10.0)
     params = simulation.apply_overrides(params, mode=mode, method='implicit', gain=gain,

@@ -1,15 +1,16 @@
 """
 ``preisach-ff identify``: a Preisach model of an actuator from any recording.
 
-RECORDING is an ``.mcap`` file, a rosbag2 bag directory (``metadata.yaml`` and
-split ``.mcap`` files) or a CSV file whose header names the columns ``u,y`` or
-``t,u,y``, read and paired by :mod:`preisach_ff.io.pairs`: without ``--delay``
-a command pairs with the output of its stamp; when no output carries a
-command's stamp, the k-th output answers the k-th command if their counts
-agree, else the output interpolated at the command's log time; with
-``--delay`` the output interpolated at log time ``t + delay``.  Rows with
-NaN/Inf are dropped and counted; more than
-:data:`preisach_ff.io.pairs.MAX_NONFINITE` of them refuse the recording.
+RECORDING is any rosbag2 bag directory (mcap or sqlite3 storage, split, with
+file or message compression), an ``.mcap`` or ``.db3`` file, or a CSV file
+whose header names the columns ``u,y`` or ``t,u,y``, read and paired by
+:func:`preisach_ff.io.recording.read_open_loop`: without ``--delay`` a command
+pairs with the output of its stamp, and when no output carries a command's
+stamp, the k-th output with the k-th command
+(:func:`preisach_ff.experiment.pairing.match`, the policy of ``analyze``);
+with ``--delay`` the output interpolated at log time ``t + delay``.  Rows with
+NaN/Inf are dropped and counted; more than :data:`MAX_NONFINITE` of them refuse
+the recording.
 
 The model is ``y = H[u] + R(u)``, a Preisach plane and a reversible part (see
 :mod:`preisach_ff.core.identification`: mesh and penalties chosen by fits scored
@@ -35,15 +36,18 @@ from ..core import identification
 from ..core.identification import IdentificationError
 from ..experiment import params_file
 from ..experiment.contract import TOPICS
-from ..io import pairs
+from ..io import recording
 
-__all__ = ['add_arguments', 'run', 'read_pairs']
+__all__ = ['add_arguments', 'run', 'read_pairs', 'drop_nonfinite', 'MAX_NONFINITE']
+
+#: Largest share of NaN/Inf rows that are dropped; more refuse the recording.
+MAX_NONFINITE = 0.01
 
 
 def add_arguments(p):
     """Add the options of ``preisach-ff identify`` to an argparse parser."""
-    p.add_argument('recording', help='.mcap file, rosbag2 bag directory, or CSV with a header '
-                   'u,y or t,u,y')
+    p.add_argument('recording', help='rosbag2 bag directory (mcap or sqlite3), .mcap or .db3 '
+                   'file, or CSV with a header u,y or t,u,y')
     p.add_argument('--out', required=True, help='output directory')
     commands, output = (TOPICS[role].recorded for role in ('commands', 'output'))
     p.add_argument('--command-topic', default=commands,
@@ -56,7 +60,7 @@ def add_arguments(p):
     p.add_argument('--delay', type=float, help='sensor delay (s): a command at log time t '
                    'pairs with the output interpolated at t + delay (default: with the output '
                    "of the command's stamp; when no output carries one, the k-th output with "
-                   'the k-th command if their counts agree, else the output at t)')
+                   'the k-th command)')
     p.add_argument('--mesh', type=int, help='identification mesh M (default: the best of '
                    f'{", ".join(map(str, identification.MESHES))} on held-out data)')
     p.add_argument('--mode', choices=('continuous', 'discrete'), default='continuous',
@@ -76,10 +80,35 @@ def add_arguments(p):
     p.add_argument('--no-figures', action='store_true', help='write no figures')
 
 
-def read_pairs(path, args):
-    """Return :func:`preisach_ff.io.pairs.read_pairs` of ``path`` with the options ``args``."""
-    return pairs.read_pairs(path, args.command_topic, args.output_topic, args.channel,
-                            args.delay)
+def read_pairs(path, args, notes=None):
+    """
+    Return ``{channel: (t, u, y)}`` of ``path`` with the options ``args``.
+
+    :func:`preisach_ff.io.recording.read_open_loop`; its notes (pairs made by
+    order, commands without an output, a truncated file) are appended to
+    ``notes`` if given.  Raises :class:`IdentificationError` for a recording it
+    cannot read.
+    """
+    try:
+        found, said = recording.read_open_loop(path, args.command_topic, args.output_topic,
+                                               args.channel, args.delay)
+    except recording.RecordingError as err:
+        raise IdentificationError(str(err)) from None
+    if notes is not None:
+        notes += said
+    return found
+
+
+def drop_nonfinite(name, t, u, y, notes):
+    """Drop NaN/Inf rows (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
+    ok = np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
+    bad = int(len(u) - ok.sum())
+    if bad > MAX_NONFINITE * len(u):
+        raise IdentificationError(f'{name}: {bad} of {len(u)} rows hold NaN/Inf (more than '
+                                  f'{MAX_NONFINITE:.0%}): refusing the recording')
+    if bad:
+        notes.append(f'dropped {bad} of {len(u)} rows with NaN/Inf')
+    return (None if t is None else t[ok]), u[ok], y[ok]
 
 
 # ---------------------------------------------------------------------------- writing
@@ -172,7 +201,7 @@ def _validate(path, args, name, fit):
     key = name if name in found else (next(iter(found)) if len(found) == 1 else None)
     if key is None:
         raise IdentificationError(f'{path}: no channel {name!r} to validate on')
-    t, u, y = pairs.drop_nonfinite(path, *found[key], [])
+    t, u, y = drop_nonfinite(path, *found[key], [])
     model = _model(fit)
     start = identification.memory_start(u)
     e = y[start:] - model.run(u)[start:]
@@ -193,14 +222,17 @@ def run(args, out=None):
 
 
 def _run(args, out):
-    found = read_pairs(args.recording, args)
+    read_notes = []
+    found = read_pairs(args.recording, args, read_notes)
+    for note in read_notes:
+        print(f'preisach-ff identify: {note}', file=sys.stderr)
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
     results, metrics = {}, {}
     for name, (t, u, y) in found.items():
         notes = []
         label = name if len(found) > 1 else os.path.basename(os.path.normpath(args.recording))
-        t, u, y = pairs.drop_nonfinite(label, t, u, y, notes)
+        t, u, y = drop_nonfinite(label, t, u, y, notes)
         try:
             fit = identification.identify(
                 u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
@@ -214,7 +246,7 @@ def _run(args, out):
         path = os.path.join(target, 'density.npy')
         np.save(path, fit.weights)
         m = dict(fit.metrics, channel=name, recording=os.path.abspath(args.recording),
-                 density=path, notes=notes + fit.notes)
+                 density=path, notes=read_notes + notes + fit.notes)
         if args.validate:
             m.update(_validate(args.validate, args, name, fit))
         with open(os.path.join(target, 'metrics.json'), 'w') as f:
@@ -222,7 +254,7 @@ def _run(args, out):
         if not args.no_figures:
             _figures(target, name, t, u, y, fit)
         results[name], metrics[name] = (fit, path), m
-        for note in m['notes']:
+        for note in notes + fit.notes:
             print(f'{name}: {note}', file=out)
         print(f'{name}: mesh {fit.mesh} {fit.mode}, reversible part {m["reversible"]} '
               f'({m["reversible_share"]:.1%} of the output range), {m["samples_fit"]} '

@@ -46,7 +46,7 @@ def check_config(path):
     Return the validated parameters of a launch's ``config:=`` file.
 
     The file must exist and parse; the schema must accept every section
-    (:func:`~preisach_ff.experiment.params_file.load_file`), and the builders every
+    (:func:`~preisach_ff.experiment.params_file.load_config`), and the builders every
     value only they can judge (a density file, the explicit method's stability
     ``K h A+ < 2``, a CSV reference); the channels of the three nodes must agree.
 
@@ -63,7 +63,7 @@ def check_config(path):
         raise LaunchError(f'{where}: no such file' if not os.path.exists(path)
                           else f'{where}: not a file')
     try:
-        params = params_file.load_file(path)
+        params = params_file.load_config(path)
         build.build_bank(params['compensator'])
         build.build_plants(params['plant_simulator'])
         build.build_signal(params['reference_generator'])
@@ -184,7 +184,7 @@ def identify_plan(config, plant='true', output='.'):
                 'topics': list(IDENTIFY_TOPICS)}
 
     def files(node):
-        # File paths as load_file resolved them (relative to the parameters file), in a
+        # File paths as load_config resolved them (relative to the parameters file), in a
         # second parameters file of the node's own section (a -p override or a launch
         # dict is a /** entry, which the node's section of the first file beats).
         found = {k: v for k, v in params[node].items() if k.rpartition('.')[2] in

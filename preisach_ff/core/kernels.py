@@ -64,8 +64,12 @@ def _cache_dir():
     Point numba's cache at a writable directory when the package's is read-only.
 
     A colcon install space may be read-only; then ``$ROS_HOME/numba_cache``
-    (or ``~/.cache/preisach_ff/numba``) holds the compiled kernels.  Returns the
-    directory set, or None when the package directory (``__pycache__``) is used.
+    (or ``~/.cache/preisach_ff/numba``) holds the compiled kernels.  Returns that
+    directory, or None when the package directory (``__pycache__``) is used (or
+    ``NUMBA_CACHE_DIR`` says where).  Only ``numba.config`` is set, before the
+    kernels are decorated (numba keeps a value set there until a ``NUMBA_``
+    variable changes): the process environment, which child processes inherit,
+    is left alone.
     """
     if os.environ.get('NUMBA_CACHE_DIR'):
         return None
@@ -75,10 +79,8 @@ def _cache_dir():
     if os.access(target, os.W_OK):
         return None
     ros_home = os.environ.get('ROS_HOME')
-    base = (os.path.join(ros_home, 'numba_cache') if ros_home
+    return (os.path.join(ros_home, 'numba_cache') if ros_home
             else os.path.join(os.path.expanduser('~'), '.cache', 'preisach_ff', 'numba'))
-    os.environ['NUMBA_CACHE_DIR'] = base
-    return base
 
 
 CACHE_DIR = _cache_dir()

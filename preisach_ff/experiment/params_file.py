@@ -2,7 +2,7 @@
 ROS 2 parameters files of an experiment: read, merged and written.
 
 One file (a section per node, ``/**`` for shared entries, each with
-``ros__parameters``) describes an experiment.  :func:`load_file` reads it into
+``ros__parameters``) describes an experiment.  :func:`load_config` reads it into
 ``{node: values}`` validated by :func:`.schema.validate`, as the nodes read the
 same file through rcl; :func:`merge_files` applies several files in order as
 several ``--params-file`` arguments would; :func:`dump_file` writes a document that
@@ -15,7 +15,7 @@ from typing import Any, Iterable, Mapping, TextIO
 from . import ros_yaml
 from .schema import ConfigError, NODES, param, validate
 
-__all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
+__all__ = ['load_config', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
 
 
 def dump_file(doc: Mapping[str, Any], stream: TextIO) -> None:
@@ -33,8 +33,8 @@ def packaged_config(name: str) -> str:
     return os.path.join(get_package_share_directory('preisach_ff'), 'config', name)
 
 
-def load_file(path: str | os.PathLike[str], base_dir: str | os.PathLike[str] | None = None
-              ) -> dict[str, Any]:
+def load_config(path: str | os.PathLike[str], base_dir: str | os.PathLike[str] | None = None
+                ) -> dict[str, Any]:
     """
     Read a ROS 2 parameters file into ``{node: values}`` for the three nodes.
 
@@ -51,7 +51,7 @@ def load_file(path: str | os.PathLike[str], base_dir: str | os.PathLike[str] | N
 
 def load_text(text: str, base_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     """
-    Read the text of a ROS 2 parameters file as :func:`load_file` reads a file.
+    Read the text of a ROS 2 parameters file as :func:`load_config` reads a file.
 
     E.g. the run's parameters file kept in a recording's metadata record;
     relative file paths are taken relative to ``base_dir`` (default: kept).
@@ -84,7 +84,7 @@ def merge_files(paths: Iterable[str | os.PathLike[str]]) -> dict[str, Any]:
 
     As with several ``--params-file`` arguments, a later file's entry wins over
     an earlier one's, key by key within a section; a node's own section beats
-    ``/**`` (see :func:`load_file`).  File paths in it are made absolute, so the
+    ``/**`` (see :func:`load_config`).  File paths in it are made absolute, so the
     document (written with :func:`dump_file`) loads from anywhere.
     """
     merged: dict[str, dict[str, Any]] = {}

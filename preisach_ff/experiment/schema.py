@@ -1,5 +1,5 @@
 """
-The parameter schema of the three nodes, shared by the ROS nodes and the offline simulator.
+The parameter schema of the nodes, shared by the ROS nodes and the offline simulator.
 
 Every parameter is declared once in :data:`SCHEMAS` (kind, default, range or choices,
 description); the nodes declare theirs from it (:mod:`preisach_ff.ros.params`) and
@@ -22,6 +22,7 @@ from typing import Any, Mapping
 
 from ..core import density, signals
 from ..core.options import INITIAL_STATES, METHODS, MODES
+from .contract import DIAGNOSTICS, TOPICS
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'validate', 'defaults',
            'param', 'channel_values']
@@ -217,7 +218,27 @@ SCHEMAS = {
               'before the first sample', 1, 1000, read_only=True),
     ),
 }
-NODES = tuple(SCHEMAS)
+SCHEMAS['recorder'] = (
+    Param('topics', 'string_array', [t.recorded.lstrip('/') for t in TOPICS.values()]
+          + [DIAGNOSTICS.lstrip('/')], 'topics to record (relative names resolve in the '
+          "node's namespace); each is subscribed once a publisher appears", read_only=True),
+    Param('output', 'string', '.', 'MCAP file, or directory for a new run-<UTC time>.mcap',
+          read_only=True),
+    Param('chunk_size', 'integer', 1024 * 1024, 'uncompressed MCAP chunk size in bytes (a '
+          'chunk is also written every second; lost on SIGKILL at most)', 1024, 2 ** 31 - 1,
+          read_only=True),
+    Param('experiment', 'string', '', 'parameters file of the recorded run, stored as the '
+          "MCAP metadata record 'preisach_ff' (for preisach-ff analyze); empty for none",
+          read_only=True),
+    Param('compression', 'string', 'zstd', 'chunk compression',
+          choices=('zstd', 'lz4', 'none'), read_only=True),
+    Param('queue_depth', 'integer', 1000, 'keep-last history depth of every subscription '
+          '(messages)', 1, 100000, read_only=True),
+    Param('stamp_timeout', 'double', 0.1, 'a longer stamp step of a run topic is a pause, '
+          'not a loss (s)', 1e-6, 3600.0, read_only=True),
+)
+#: The nodes of an experiment's parameters file (``simulate`` runs them offline).
+NODES = ('compensator', 'plant_simulator', 'reference_generator')
 
 _MODEL_KEYS = tuple(p.name for p in _model_params(''))
 #: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``).
@@ -226,6 +247,7 @@ CHANNEL_KEYS = {
                                   'initial_command'),
     'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant'),
     'reference_generator': (),
+    'recorder': (),
 }
 
 
@@ -284,7 +306,7 @@ def validate(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
         checked[key] = spec.check(node, value)
     out = defaults(node)
     out.update(checked)
-    channels = out['channels']
+    channels = out.get('channels', [])
     if len(set(channels)) != len(channels):
         raise ConfigError(node, 'channels', f'names must be unique (got {channels})')
     for key in out:

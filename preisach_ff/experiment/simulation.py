@@ -52,7 +52,7 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     Parameters
     ----------
     params : dict
-        Validated parameters ``{node: values}``, as from :func:`.params_file.load_file`.
+        Validated parameters ``{node: values}``, as from :func:`.params_file.load_config`.
     progress : callable, optional
         ``progress(iterable, total)`` wrapper for a progress bar (e.g. tqdm).
 

@@ -1,5 +1,5 @@
 """
-The run's messages as CDR bytes, without building ROS message objects.
+The run's messages as CDR bytes, and every stamp of the run, without building message objects.
 
 A node at 1 kHz spends most of its time turning Python message objects into
 bytes and back; the loop's messages have a fixed shape, so they are encoded
@@ -15,22 +15,29 @@ and decoded here directly (XCDR1 little endian, as rmw_fastrtps serializes;
     it is refused.
 ``std_msgs/Float64MultiArray`` (commands)
     :func:`encode_commands` writes the one-dimension layout whose label is the
-    reference stamp (:func:`~preisach_ff.experiment.contract.command_label`);
+    reference stamp (:func:`command_label`);
     :func:`decode_commands` reads any layout.
+
+Stamps (integer nanoseconds everywhere) are read and written here and nowhere
+else: :func:`stamp_ns` and :func:`set_stamp` for a ``builtin_interfaces/Time``,
+:func:`header_stamp_ns` for the ``std_msgs/Header`` at the start of CDR bytes,
+:func:`command_label` and :func:`command_stamp_ns` for the reference stamp a
+command carries in its layout label (of CDR bytes or of a message object).
 
 Nothing here imports ``rclpy``; ``test/test_cdr.py`` checks every byte
 against ``rclpy.serialization``.
 """
 
 import struct
-from typing import Iterable, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..experiment.contract import command_label, label_stamp_ns
+from ..experiment.contract import COMMAND_STAMP_PREFIX
 
 __all__ = ['CdrError', 'JointStateCodec', 'encode_commands', 'decode_commands',
+           'stamp_ns', 'set_stamp', 'header_stamp_ns', 'command_label', 'label_stamp_ns',
            'command_stamp_ns']
 
 #: Encapsulation header of little-endian plain CDR (``CDR_LE``).
@@ -187,7 +194,7 @@ def encode_commands(stamp_ns: int, values: Sequence[float]) -> bytes:
     """
     Return a ``std_msgs/Float64MultiArray`` command answering reference ``stamp_ns``.
 
-    One ``layout.dim``: label :func:`~preisach_ff.experiment.contract.command_label`,
+    One ``layout.dim``: label :func:`command_label`,
     size and stride the number of values; ``data_offset`` 0.
     """
     n = len(values)
@@ -203,7 +210,8 @@ def encode_commands(stamp_ns: int, values: Sequence[float]) -> bytes:
     return w.bytes() + struct.pack(f'<{n}d', *values)
 
 
-def decode_commands(data: bytes) -> tuple[int | None, NDArray[np.float64]]:
+def decode_commands(data: bytes | bytearray | memoryview) -> tuple[int | None,
+                                                                   NDArray[np.float64]]:
     """
     Return ``(stamp_ns, values)`` of a ``std_msgs/Float64MultiArray`` in CDR bytes.
 
@@ -223,9 +231,62 @@ def decode_commands(data: bytes) -> tuple[int | None, NDArray[np.float64]]:
     return stamp, r.float64s()
 
 
-def command_stamp_ns(data: bytes) -> int | None:
-    """Return the reference stamp a command in CDR bytes answers, or None (also if malformed)."""
-    try:
-        return decode_commands(data)[0]
-    except CdrError:
+def stamp_ns(stamp: Any) -> int:
+    """Return a ``builtin_interfaces/Time`` (``sec``, ``nanosec``) as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def set_stamp(stamp: Any, nanoseconds: int) -> Any:
+    """Fill a ``builtin_interfaces/Time`` from integer nanoseconds; return it."""
+    stamp.sec, stamp.nanosec = divmod(int(nanoseconds), 1_000_000_000)
+    return stamp
+
+
+def header_stamp_ns(data: bytes) -> int | None:
+    """
+    Return the ``std_msgs/Header`` stamp at the start of CDR bytes (ns), or None.
+
+    For a type whose first field is a header (4-byte encapsulation header, then
+    ``int32 sec``, ``uint32 nanosec``, either endianness); None if ``data`` is
+    too short or the stamp is not positive.
+    """
+    if len(data) < 12:
         return None
+    sec, nanosec = struct.unpack_from('<iI' if data[1] & 1 else '>iI', data, _HEAD)
+    stamp = sec * 1_000_000_000 + nanosec
+    return stamp if stamp > 0 else None
+
+
+def command_label(nanoseconds: int) -> str:
+    """Return the layout label of a command answering the reference stamped ``nanoseconds``."""
+    return f'{COMMAND_STAMP_PREFIX}{int(nanoseconds)}'
+
+
+def label_stamp_ns(label: str) -> int | None:
+    """Return the stamp (integer ns) in a :func:`command_label`, or None if it has none."""
+    if not label.startswith(COMMAND_STAMP_PREFIX):
+        return None
+    try:
+        return int(label[len(COMMAND_STAMP_PREFIX):])
+    except ValueError:
+        return None
+
+
+def command_stamp_ns(command: bytes | Any) -> int | None:
+    """
+    Return the reference stamp (integer ns) a ``Float64MultiArray`` command answers.
+
+    ``command`` is CDR bytes or a message object: the first ``layout.dim``
+    label made by :func:`command_label`; None for a command without one (e.g.
+    from another publisher) and for malformed bytes.
+    """
+    if isinstance(command, (bytes, bytearray, memoryview)):
+        try:
+            return decode_commands(command)[0]
+        except CdrError:
+            return None
+    for dim in command.layout.dim:
+        stamp = label_stamp_ns(dim.label)
+        if stamp is not None:
+            return stamp
+    return None

@@ -15,7 +15,7 @@ Topics
     One command ``u`` per channel, in the order of parameter ``channels``;
     exactly one message per accepted reference, never a non-finite value.
     ``layout.dim[0]`` is ``label`` ``stamp_ns=<reference stamp>``, ``size``
-    and ``stride`` the channel count (:func:`contract.command_label`).
+    and ``stride`` the channel count (:func:`cdr.command_label`).
     Reliable, keep-last 1000.
 ``~/state`` (out, ``sensor_msgs/JointState``, i.e. ``/compensator/state``)
     Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
@@ -103,6 +103,7 @@ from std_srvs.srv import Trigger
 from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
+from ..experiment.pairing import StampGrid
 from ..io import cdr
 from .health import Health
 from .runtime import wall_seconds
@@ -137,7 +138,7 @@ class CompensatorNode(Node):
         self._first_ns = None
         self._last_ns = None
 
-        self.health = Health(self, REASONS, self.channels, grid=contract.StampGrid(
+        self.health = Health(self, REASONS, self.channels, grid=StampGrid(
             self._values['reference_period'] * 1e9, self._timeout_ns))
         self._update_extra()
         zero = dict.fromkeys(self.channels, 0.0)
@@ -221,7 +222,7 @@ class CompensatorNode(Node):
         except RuntimeError as err:   # rclpy's RMWError: bytes that are no JointState
             health.reject('malformed', str(err))
             return None
-        stamp = contract.stamp_ns(msg.header.stamp)
+        stamp = cdr.stamp_ns(msg.header.stamp)
         health.stamped(stamp, time.time_ns())
         reason, refs = self._parse(msg)
         if reason is not None:

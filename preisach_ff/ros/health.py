@@ -7,7 +7,7 @@ node shares (ERROR after a stall of the executor thread, WARN for
 :class:`Health` keeps the per-message counters of the loop's nodes (handled,
 rejected by reason, lost by reason, gaps, saturation, compute time, lateness),
 the samples missing from the input found by
-:class:`~preisach_ff.experiment.contract.StampGrid`, and reports them through a
+:class:`~preisach_ff.experiment.pairing.StampGrid`, and reports them through a
 :class:`Diagnostics`; :class:`Histogram` keeps percentiles.
 """
 
@@ -19,7 +19,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import rclpy.logging
 
-from ..experiment.contract import DIAGNOSTICS, StampGrid
+from ..experiment.contract import DIAGNOSTICS
+from ..experiment.pairing import StampGrid
 from .runtime import LIVENESS, qos
 
 __all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']

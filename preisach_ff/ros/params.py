@@ -131,7 +131,7 @@ def read(node, schema_name):
     """Return ``{name: value}`` of the node's schema parameters as plain Python values."""
     out = {p.name: python_value(node.get_parameter(p.name).value)
            for p in schema.SCHEMAS[schema_name]}
-    for channel in out['channels']:
+    for channel in out.get('channels', ()):
         for key, parameter in node.get_parameters_by_prefix(channel).items():
             if key in schema.CHANNEL_KEYS[schema_name]:
                 out[f'{channel}.{key}'] = python_value(parameter.value)

@@ -48,6 +48,7 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract
+from ..experiment.pairing import StampGrid
 from ..io import cdr
 from .health import Health
 from .runtime import wall_seconds
@@ -72,7 +73,7 @@ class PlantSimulatorNode(Node):
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
         self._first_ns = None
-        self.health = Health(self, REASONS, grid=contract.StampGrid(
+        self.health = Health(self, REASONS, grid=StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
         self.state = StateKeeper(self, self._values, self.plants,

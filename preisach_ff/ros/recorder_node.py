@@ -13,21 +13,22 @@ What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
+them (:class:`~preisach_ff.experiment.pairing.StampGrid`, steps up to ``stamp_timeout``).
 ``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
 ``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
 thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
 subscription registers a QoS event callback (see there), and a stop that the stalled
 executor cannot reach still finalizes the file.
 
-Parameters (all read-only): ``topics`` (string array), ``output`` (file or directory,
+Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
+``topics`` (string array), ``output`` (file or directory,
 default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
 kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
 ``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages) and
 ``stamp_timeout`` (s).  SIGINT
 (also repeated) and SIGTERM stop it with status 0: the messages already received are
 recorded, the file is finalized; the open chunk is written every
-:data:`FLUSH_PERIOD` s (:meth:`~preisach_ff.io.mcap_writer.McapRecorder.flush`), so
+:data:`FLUSH_PERIOD` s (:meth:`~preisach_ff.io.recording.McapWriter.flush`), so
 after SIGKILL only the messages of the last period are lost.
 An output that cannot be written is reported on one error line and exits with status 1.
 """
@@ -37,31 +38,24 @@ import os
 import sys
 import time
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, StampGrid, TOPICS
+from ..experiment.contract import METADATA_NAME, TOPICS
+from ..experiment.pairing import StampGrid
 from ..experiment.schema import ConfigError
-from ..io.cdr import command_stamp_ns
-from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
-from ..io.runfile import experiment_metadata
-from . import runtime
+from ..io.cdr import command_stamp_ns, header_stamp_ns
+from ..io.recording import experiment_metadata, McapWriter
+from . import params, runtime
 from .health import Diagnostics
 from .runtime import LIVENESS, SPIN_TIMEOUT_S
-
-#: Topics recorded by default (relative names resolve in the node's namespace).
-DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
 POLL_PERIOD = 0.2
 
 #: Seconds between two writes of the open chunk (the most a SIGKILL loses).
 FLUSH_PERIOD = 1.0
-
-#: Default history depth of the subscriptions (1 s of messages at 1 kHz).
-QUEUE_DEPTH = 1000
 
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
 STAMPED = {TOPICS[role].recorded for role in ('reference', 'state', 'output')}
@@ -74,7 +68,7 @@ def import_message(type_name):
     return getattr(importlib.import_module(f'{package}.{namespace}'), name)
 
 
-def subscription_qos(offered, depth=QUEUE_DEPTH):
+def subscription_qos(offered, depth):
     """
     Return the subscription QoS for publishers offering ``offered`` profiles.
 
@@ -108,27 +102,23 @@ class RecorderNode(Node):
     EXIT_BAD_PARAMETER = 1
 
     def __init__(self, **kwargs):
-        super().__init__(self.NODE_NAME, **kwargs)
+        super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         self._warned = set()
         self.grids = {}
         try:
-            self._declare_parameters()
+            values = params.load(self, self.NODE_NAME)
+            self._depth = values['queue_depth']
             self._pending = {}
-            for topic in self.get_parameter('topics').value:
+            for topic in values['topics']:
                 try:
                     self._pending.setdefault(self.resolve_topic_name(topic), topic)
                 except Exception as err:  # rclpy's RCLError
                     raise ConfigError(self.NODE_NAME, 'topics',
                                       f"invalid topic name '{topic}': {err}") from None
-            compression = self.get_parameter('compression').value
-            if compression not in COMPRESSIONS:
-                raise ConfigError(self.NODE_NAME, 'compression', f'must be one of '
-                                  f"{sorted(COMPRESSIONS)}, not '{compression}'")
-            experiment = self.get_parameter('experiment').value
+            experiment = values['experiment']
             metadata = experiment_metadata(experiment) if experiment else None
-            self._recorder = McapRecorder(self.get_parameter('output').value,
-                                          chunk_size=self.get_parameter('chunk_size').value,
-                                          compression=compression)
+            self._recorder = McapWriter(values['output'], chunk_size=values['chunk_size'],
+                                        compression=values['compression'])
             if metadata:
                 self._recorder.add_metadata(METADATA_NAME, metadata)
         except BaseException:
@@ -136,38 +126,11 @@ class RecorderNode(Node):
             raise
         LIVENESS.finalizers.append(self.close)
         self.get_logger().info(f'recording to {os.path.abspath(self._recorder.path)}')
-        self._timeout_ns = self.get_parameter('stamp_timeout').value * 1e9
+        self._timeout_ns = values['stamp_timeout'] * 1e9
         self._diagnostics = Diagnostics(self, self._report)
         self.create_timer(FLUSH_PERIOD, self._flush)
         self._timer = self.create_timer(POLL_PERIOD, self._poll_graph)
         self._poll_graph()
-
-    def _declare_parameters(self):
-        self.declare_parameter('topics', list(DEFAULT_TOPICS), ParameterDescriptor(
-            description='Topics to record; each is subscribed once a publisher appears.',
-            read_only=True))
-        self.declare_parameter('output', '.', ParameterDescriptor(
-            description='MCAP file, or directory for a new run-<UTC time>.mcap.',
-            read_only=True))
-        self.declare_parameter('chunk_size', 1024 * 1024, ParameterDescriptor(
-            description='Uncompressed MCAP chunk size in bytes (a chunk is also written '
-            'every second; lost on SIGKILL at most).',
-            read_only=True,
-            integer_range=[IntegerRange(from_value=1024, to_value=2**31 - 1, step=1)]))
-        self.declare_parameter('experiment', '', ParameterDescriptor(
-            description='Parameters file of the recorded run, stored as the MCAP metadata '
-            "record 'preisach_ff' (for preisach-ff analyze); empty for none.",
-            read_only=True))
-        self.declare_parameter('compression', 'zstd', ParameterDescriptor(
-            description='Chunk compression.', read_only=True,
-            additional_constraints="one of 'zstd', 'lz4', 'none'"))
-        self.declare_parameter('queue_depth', QUEUE_DEPTH, ParameterDescriptor(
-            description='Keep-last history depth of every subscription (messages).',
-            read_only=True, integer_range=[IntegerRange(from_value=1, to_value=100000, step=1)]))
-        self.declare_parameter('stamp_timeout', 0.1, ParameterDescriptor(
-            description='A longer stamp step of a run topic is a pause, not a loss (s).',
-            read_only=True,
-            floating_point_range=[FloatingPointRange(from_value=1e-6, to_value=3600.0)]))
 
     @property
     def path(self):
@@ -220,7 +183,7 @@ class RecorderNode(Node):
             msg_type, offered = added
             self.create_subscription(
                 msg_type, topic, self._callback(topic),
-                subscription_qos(offered, self.get_parameter('queue_depth').value), raw=True)
+                subscription_qos(offered, self._depth), raw=True)
         if not self._pending:
             self._timer.cancel()
 
@@ -318,8 +281,7 @@ def drain(executor, node):
     At most ``queue_depth`` per subscription (what the queues can hold), so
     that publishers still running cannot keep it going.
     """
-    depth = node.get_parameter('queue_depth').value
-    for _ in range(depth * len(list(node.subscriptions)) + 1):
+    for _ in range(node.get_parameter('queue_depth').value * len(list(node.subscriptions)) + 1):
         before = sum(node.counts.values())
         executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
         LIVENESS.beat()

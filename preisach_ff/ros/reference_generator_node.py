@@ -17,7 +17,7 @@ publishes
     The signal as the actuator command itself (open-loop drive, e.g. an
     identification run of ``forc`` or ``excitation`` into ``plant_simulator`` or
     an actuator driver): one value per channel, the sample stamp in the layout
-    label (:func:`~preisach_ff.experiment.contract.command_label`).
+    label (:func:`~preisach_ff.io.cdr.command_label`).
 
 A steady wall timer ticks at the rate (at most every
 :data:`MIN_TIMER_PERIOD_S`); each tick publishes every sample due by then, by

@@ -242,29 +242,51 @@ def run_node(node_class, args=None, until_done=False, before_stop=None):
     """
     Run a node as its process ``main()``; return the process exit status.
 
-    Signals as :class:`StopSignals`; ``rclpy.init``; construct (a bad parameter
-    gives :func:`bad_parameter_status`); spin on an ``EventsExecutor`` until SIGINT,
-    SIGTERM or external shutdown -- or, with ``until_done``, until the node's
-    ``finished`` future completes; ``before_stop(executor, node)`` if given (the
-    recorder drains its queues); ``destroy_node`` (where a node finalizes);
-    try_shutdown.  Status 0, also when interrupted.  ``-h``/``--help`` prints the
-    node's docstring and parameters (its :data:`~preisach_ff.experiment.schema.SCHEMAS`
-    entry, if any) instead.
+    :func:`run_nodes` of the one node: spin until SIGINT, SIGTERM or external
+    shutdown -- or, with ``until_done``, until the node's ``finished`` future
+    completes; ``before_stop(executor, node)`` if given (the recorder drains its
+    queues).  ``-h``/``--help`` prints the node's docstring and parameters (its
+    :data:`~preisach_ff.experiment.schema.SCHEMAS` entry, if any) instead.
     """
     name = node_class.NODE_NAME
     if help_requested(args):
         print_help(name, sys.modules[node_class.__module__].__doc__,
                    schema.SCHEMAS.get(name, ()))
         return 0
+
+    def compose(nodes):
+        node, = nodes
+        return (nodes, node.finished.done if until_done else None,
+                None if before_stop is None else lambda executor: before_stop(executor, node))
+    return run_nodes([node_class], args, name, compose)
+
+
+def run_nodes(node_classes, args, name, compose):
+    """
+    Run nodes composed in one process (one node: its ``main()``); return the exit status.
+
+    Signals as :class:`StopSignals`; ``rclpy.init`` (unreadable parameters files:
+    :func:`bad_parameter_status`); construct each class in order (a bad parameter
+    destroys those made and gives the class's :func:`bad_parameter_status`);
+    ``compose(nodes)`` returns ``(nodes in the order to destroy them, done or None,
+    before_stop(executor) or None)`` for :func:`serve`.  Status 0, also when
+    interrupted.
+    """
     signals = StopSignals()
     if not init(args, name):
-        return bad_parameter_status(node_class)
-    node = create_node(node_class)
-    if node is None:
-        rclpy.try_shutdown()
-        return bad_parameter_status(node_class)
-    serve(node, signals, node.finished.done if until_done else None,
-          None if before_stop is None else lambda executor: before_stop(executor, node))
+        return (bad_parameter_status(node_classes[0]) if len(node_classes) == 1
+                else EXIT_BAD_PARAMETER)
+    nodes = []
+    for node_class in node_classes:
+        node = create_node(node_class)
+        if node is None:
+            for made in nodes:
+                made.destroy_node()
+            rclpy.try_shutdown()
+            return bad_parameter_status(node_class)
+        nodes.append(node)
+    order, done, before_stop = compose(nodes)
+    serve(order, signals, done, before_stop)
     return 0
 
 

@@ -35,7 +35,6 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-import rclpy
 from rclpy.utilities import remove_ros_args
 
 from . import runtime
@@ -162,25 +161,15 @@ def main(args=None):
     # the recorder first: it must not subscribe to what it is then handed over (taps)
     classes = ([] if options.no_recorder else [RecorderNode]) + [ReferenceGeneratorNode] \
         + ([] if options.no_plant else [PlantSimulatorNode])
-    signals = runtime.StopSignals()
-    if not runtime.init(argv, NAME):
-        return runtime.EXIT_BAD_PARAMETER
-    nodes = []
-    for node_class in classes:
-        node = runtime.create_node(node_class)
-        if node is None:
-            for made in nodes:
-                made.destroy_node()
-            rclpy.try_shutdown()
-            return runtime.bad_parameter_status(node_class)
-        nodes.append(node)
-    by_class = {type(node): node for node in nodes}
-    bench = Bench(by_class[ReferenceGeneratorNode], by_class.get(PlantSimulatorNode),
-                  by_class.get(RecorderNode))
-    # destroyed in this order: the recorder last, once nothing publishes into it
-    runtime.serve(nodes[1:] + nodes[:1] if RecorderNode in by_class else nodes, signals,
-                  bench.done, before_stop=bench.finish)
-    return 0
+
+    def compose(nodes):
+        by_class = {type(node): node for node in nodes}
+        bench = Bench(by_class[ReferenceGeneratorNode], by_class.get(PlantSimulatorNode),
+                      by_class.get(RecorderNode))
+        # destroyed in this order: the recorder last, once nothing publishes into it
+        order = nodes[1:] + nodes[:1] if RecorderNode in by_class else nodes
+        return order, bench.done, bench.finish
+    return runtime.run_nodes(classes, argv, NAME, compose)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,259 @@
+"""
+Pairing by stamp and loss accounting: the one policy of ``analyze``, ``identify`` and the soak.
+
+A sample's messages share its reference's stamp (:mod:`.contract`): the state
+and the command carry it, and the plant simulator stamps its output with the
+stamp of the command it answers.  So
+
+* a stream's samples missing from its stamp grid are counted by
+  :class:`StampGrid` (the nodes' and the recorder's live loss counts, and the
+  holes in a recorded reference);
+* an output answers the sample of its stamp (:func:`match`); only when no
+  output stamp equals any sample's (a plant that stamps its receive time) does
+  the k-th output answer the k-th sample, so a lost output shows as missing
+  at the end;
+* what is missing is counted, never hidden (:class:`Pairing`).
+
+Arrays and integers in, arrays and counts out: nothing here reads a file.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ['StampGrid', 'reference_period_ns', 'Match', 'match', 'Pairing', 'Sample', 'pair']
+
+
+class StampGrid:
+    """
+    Samples missing from a stream whose stamps lie on a regular grid.
+
+    Parameters
+    ----------
+    period_ns : int
+        Expected period (ns); 0 learns it as the median of the first
+        :data:`LEARN` steps of at most ``timeout_ns`` (the samples missing
+        meanwhile are counted once it is known).
+    timeout_ns : float
+        A longer step is a pause of the stream (a gap), not a loss -- unless
+        the sample after it arrives more than ``timeout_ns`` late: then it
+        waited in this node's queue, which dropped the samples between (a
+        keep-last queue overflowing while the node was stalled).
+
+    Notes
+    -----
+    A step ``d`` of more than 1.5 periods, and at most ``timeout_ns`` or late,
+    misses ``round(d / period) - 1`` samples.  Stamps not after the last one
+    are ignored.  ``lost`` is the total, ``longest`` the longest run of
+    consecutive missing samples, ``gaps`` the pauses.
+
+    """
+
+    LEARN = 16
+
+    def __init__(self, period_ns: int = 0, timeout_ns: float = math.inf) -> None:
+        self.period_ns: int | None = int(period_ns) or None
+        self.timeout_ns = timeout_ns
+        self.last_ns: int | None = None
+        self.lost = self.longest = self.gaps = 0
+        self._learning: list[int] = []
+
+    def observe(self, stamp_ns: int, late_ns: float = 0) -> int:
+        """
+        Take the next stamp (ns), received ``late_ns`` after it; return the samples missing.
+
+        A pause (see the class notes) counts in :attr:`gaps` and misses none.
+        """
+        last = self.last_ns
+        if last is not None and stamp_ns <= last:
+            return 0
+        self.last_ns = stamp_ns
+        if last is None:
+            return 0
+        step = stamp_ns - last
+        if step > self.timeout_ns and late_ns <= self.timeout_ns:
+            self.gaps += 1
+            return 0
+        if self.period_ns is not None:
+            return self._count(step)
+        self._learning.append(step)
+        short = [d for d in self._learning if d <= self.timeout_ns]
+        if len(short) < self.LEARN:
+            return 0
+        steps, self._learning = self._learning, []
+        self.period_ns = int(np.median(short))
+        return sum(self._count(d) for d in steps)
+
+    def _count(self, step):
+        if step <= 1.5 * self.period_ns:
+            return 0
+        missing = int(round(step / self.period_ns)) - 1
+        self.lost += missing
+        self.longest = max(self.longest, missing)
+        return missing
+
+
+def reference_period_ns(stamps: ArrayLike) -> int | None:
+    """Return the median step of increasing reference stamps (ns), or None below two."""
+    steps = np.diff(np.asarray(stamps, dtype=np.int64))
+    steps = steps[steps > 0]
+    return int(np.median(steps)) if steps.size else None
+
+
+@dataclass(frozen=True)
+class Match:
+    """
+    Which output answers which sample (:func:`match`).
+
+    ``samples[k]`` and ``outputs[k]`` are the indices of the k-th pair;
+    ``by`` is ``'stamp'`` or ``'order'``.
+    """
+
+    samples: NDArray[np.int64]
+    outputs: NDArray[np.int64]
+    by: str
+
+    @property
+    def order_paired(self) -> int:
+        """Return the number of pairs made by order (0 when paired by stamp)."""
+        return len(self.samples) if self.by == 'order' else 0
+
+
+def match(stamps: Sequence[int | None], output_stamps: Sequence[int | None]) -> Match:
+    """
+    Pair samples with the outputs that answer them: the one pairing policy.
+
+    ``stamps`` are the samples' stamps (integer ns) in order, ``output_stamps``
+    those of the outputs in receive order; None is no stamp and matches nothing.
+    A sample takes the first output of its stamp.  When no output stamp equals
+    any sample's (a plant that stamps its receive time), the k-th output
+    answers the k-th sample (as many pairs as the shorter of the two has).
+    """
+    first: dict[int, int] = {}
+    for j, stamp in enumerate(output_stamps):
+        if stamp is not None:
+            first.setdefault(stamp, j)
+    found = [(i, first[stamp]) for i, stamp in enumerate(stamps)
+             if stamp is not None and stamp in first]
+    if found:
+        i, j = (np.array(column, dtype=np.int64) for column in zip(*found))
+        return Match(i, j, 'stamp')
+    order = np.arange(min(len(stamps), len(output_stamps)), dtype=np.int64)
+    return Match(order, order, 'order')
+
+
+@dataclass
+class Pairing:
+    """
+    The samples of a closed-loop run paired by stamp, and what is missing (:func:`pair`).
+
+    ``stamps_ns`` and the ``(samples, channels)`` arrays ``r``, ``u``,
+    ``y_model``, ``y`` hold the complete samples.  ``missing_references``
+    counts the holes in the reference grid (a stamp step of more than 1.5
+    periods and at most ``gap_ns``: that many samples never arrived),
+    ``missing_commands`` the references without a state, ``missing_outputs``
+    the states without an output; ``longest_miss_run`` is the longest run of
+    consecutive grid samples lacking any of the three; ``order_paired`` counts
+    outputs paired by order because no output stamp matches a reference.
+    """
+
+    stamps_ns: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    y_model: np.ndarray
+    y: np.ndarray
+    references: int = 0
+    missing_references: int = 0
+    missing_commands: int = 0
+    missing_outputs: int = 0
+    longest_miss_run: int = 0
+    order_paired: int = 0
+
+    #: The loss counts, as metrics.json and the summaries report them.
+    COUNTS = ('missing_references', 'missing_commands', 'missing_outputs',
+              'longest_miss_run', 'order_paired')
+
+    @property
+    def missing(self) -> int:
+        """Return the number of samples lost anywhere (0 for a complete run)."""
+        return self.missing_references + self.missing_commands + self.missing_outputs
+
+    def counts(self) -> dict[str, int]:
+        """Return ``{name: count}`` of :attr:`COUNTS` with the reference count."""
+        return {'references': self.references,
+                **{name: getattr(self, name) for name in self.COUNTS}}
+
+    def describe(self) -> str:
+        """Return the loss accounting as one summary line (and the order pairs, if any)."""
+        line = (f'{self.references} references; missing: {self.missing_references} '
+                f'references, {self.missing_commands} commands, {self.missing_outputs} '
+                f'outputs; longest run of misses {self.longest_miss_run}')
+        if self.order_paired:
+            line += (f'\n{self.order_paired} outputs paired by order (their stamps match no '
+                     'reference)')
+        return line
+
+
+#: One message of a run as :func:`pair` takes it: ``(stamp_ns, names, positions)``.
+Sample = tuple[int, Sequence[str], Sequence[float]]
+
+
+def pair(refs: Iterable[Sample], states: Iterable[Sample], outputs: Iterable[Sample],
+         channels: Sequence[str], gap_ns: float | None = None) -> Pairing:
+    """
+    Pair the messages of a closed-loop run; return a :class:`Pairing`.
+
+    ``refs``, ``states`` and ``outputs`` are ``(stamp_ns, names, positions)`` of
+    the reference, the compensator state and the plant output in receive order
+    (the references are taken in stamp order).  A reference pairs with the state
+    of its stamp, that state with its output by :func:`match`.  A stamp step
+    longer than ``gap_ns`` (default: never) is a pause of the reference, not a
+    loss.  Raises ValueError when a message lacks a channel.
+    """
+    refs = sorted(refs, key=lambda ref: ref[0])      # the grid is in stamp order
+    states = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
+    outputs = [(stamp, dict(zip(names, pos))) for stamp, names, pos in outputs]
+    answered = [stamp for stamp, _, _ in refs if stamp in states]
+    found = match(answered, [stamp for stamp, _ in outputs])
+    output_of = {answered[i]: outputs[j][1] for i, j in zip(found.samples, found.outputs)}
+    grid = StampGrid(reference_period_ns([stamp for stamp, _, _ in refs]) or 0,
+                     math.inf if gap_ns is None else gap_ns)
+    empty = np.empty(0)          # the arrays are filled in below
+    rows, result = [], Pairing(empty, empty, empty, empty, empty, references=len(refs),
+                               order_paired=found.order_paired)
+    run = 0
+    for stamp, names, pos in refs:
+        lost = grid.observe(stamp)
+        if lost:
+            result.missing_references += lost
+            run += lost
+            result.longest_miss_run = max(result.longest_miss_run, run)
+        state, out = states.get(stamp), output_of.get(stamp)
+        if state is None:
+            result.missing_commands += 1
+        elif out is None:
+            result.missing_outputs += 1
+        else:
+            rows.append((stamp, dict(zip(names, pos)), state, out))
+            run = 0
+            continue
+        run += 1
+        result.longest_miss_run = max(result.longest_miss_run, run)
+    shape = (len(rows), len(channels))
+    result.r, result.u, result.y_model, result.y = (np.empty(shape) for _ in range(4))
+    for row, (stamp, ref, state, out) in enumerate(rows):
+        try:
+            for j, name in enumerate(channels):
+                result.r[row, j] = ref[name]
+                result.u[row, j] = state[f'{name}/command']
+                result.y_model[row, j] = state[f'{name}/model_output']
+                result.y[row, j] = out[name]
+        except KeyError as err:
+            raise ValueError(f'the sample stamped {stamp} ns has no value {err} (channels '
+                             f'{list(channels)}; state {list(state)}; output {list(out)})'
+                             ) from None
+    result.stamps_ns = np.array([row[0] for row in rows], dtype=np.int64)
+    return result

@@ -1,0 +1,62 @@
+"""
+The one pairing policy and the loss accounting (``experiment.pairing``), without processes.
+
+The expected pairs and counts are written out by hand for small streams.
+"""
+
+from preisach_ff.experiment import pairing
+from preisach_ff.experiment.pairing import StampGrid
+import pytest
+
+MS = 1_000_000
+
+
+def test_stamp_grid_counts_missing_samples_exactly():
+    grid = StampGrid(timeout_ns=100 * MS)
+    dropped = {3, 10, 20, 21, 22, 40}
+    # Missing samples while the period is still being learned are counted once it is.
+    missing = [grid.observe(k * MS) for k in range(60) if k not in dropped]
+    assert (sum(missing), grid.lost, grid.longest, grid.period_ns) == (6, 6, 3, MS)
+    assert grid.observe(59 * MS) == 0 and grid.observe(58 * MS) == 0  # not after: ignored
+    assert grid.observe(600 * MS) == 0 and grid.gaps == 1             # a pause: a gap
+    assert grid.observe(1200 * MS, late_ns=200 * MS) == 599           # queued, then dropped
+    assert (grid.lost, grid.longest, grid.gaps) == (605, 599, 1)
+
+
+def test_stamp_grid_with_a_set_period():
+    grid = StampGrid(period_ns=2 * MS)
+    assert [grid.observe(t * MS) for t in (0, 2, 3, 5, 11)] == [0, 0, 0, 0, 2]
+
+
+def test_outputs_without_the_reference_stamp_pair_by_order():
+    refs = [(1000 * k, ['a'], [0.1 * k]) for k in range(10)]
+    states = [(1000 * k, ['a/command', 'a/model_output', 'a/error'], [k, k, 0.0])
+              for k in range(10) if k != 4]
+    # a plant stamping the receive time: no output stamp matches a reference
+    outputs = [(1000 * k + 7, ['a'], [float(k)]) for k in range(10) if k not in (4, 6)]
+    paired = pairing.pair(refs, states, outputs, ['a'])
+    assert paired.missing_commands == 1 and paired.missing_outputs == 1
+    assert paired.order_paired == 8 and paired.longest_miss_run == 1
+    # the k-th answered reference takes the k-th output: the lost one shows at the end
+    assert paired.y[:, 0].tolist() == [0, 1, 2, 3, 5, 7, 8, 9]
+    assert paired.stamps_ns.tolist() == [0, 1000, 2000, 3000, 5000, 6000, 7000, 8000]
+    # a pause longer than gap_ns is not a loss; a shorter hole is
+    stamps = [0, 1000, 2000, 3000, 11000, 12000, 14000, 15000]
+    refs = [(k, ['a'], [0.0]) for k in stamps]
+    states = [(k, ['a/command', 'a/model_output', 'a/error'], [0.0] * 3) for k in stamps]
+    outputs = [(k, ['a'], [0.0]) for k in stamps]
+    paired = pairing.pair(refs, states, outputs, ['a'], gap_ns=5000)
+    assert paired.missing_references == 1 and paired.longest_miss_run == 1
+    assert paired.order_paired == 0 and paired.stamps_ns.tolist() == stamps
+    assert pairing.pair(refs, states, outputs, ['a']).missing_references == 8
+
+
+@pytest.mark.parametrize('stamps, outputs, samples, answers, by', [
+    ([10, 20, None, 30], [20, 20, 10, None, 40], [0, 1], [2, 0], 'stamp'),  # first of a stamp
+    ([10, 20], [None, 11, 21], [0, 1], [0, 1], 'order'),                   # none matches
+    ([None, None, None], [None, None], [0, 1], [0, 1], 'order'),           # the shorter
+])
+def test_match_by_stamp_else_by_order(stamps, outputs, samples, answers, by):
+    found = pairing.match(stamps, outputs)
+    assert (found.samples.tolist(), found.outputs.tolist(), found.by) == (samples, answers, by)
+    assert found.order_paired == (len(samples) if by == 'order' else 0)
