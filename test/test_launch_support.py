@@ -424,8 +424,8 @@ def test_model_gives_the_compensator_its_model_and_nothing_else(monkeypatch, tmp
     compensator, bench = [e for e in entities if isinstance(e, Node)]
     merged, = compensator.parameters
     assert bench.parameters[0] == merged
-    got = launch_support.params_file.load_file(merged)
-    demo = launch_support.params_file.load_file(DEMO)
+    got = launch_support.params_file.load_config(merged)
+    demo = launch_support.params_file.load_config(DEMO)
     expected = dict(demo['compensator'], density=str(tmp_path / 'density.npy'), mesh=40,
                     mode='discrete', reversible=[0.1], input_range=[-2.0, 2.0],
                     output_range=[-0.8, 1.2])     # command_limits is the loop's: config's

@@ -62,7 +62,7 @@ def test_a_relative_density_resolves_against_the_params_file(harness, ros_proces
     params = demo_params(str(tmp_path / 'sub' / 'p.yaml'), **{'/**': {'density': 'w.npy'}})
     assert not os.path.exists('w.npy')        # the tests' working directory: not there
     expected = str(tmp_path / 'sub' / 'w.npy')
-    assert params_file.load_file(params)['compensator']['density'] == expected
+    assert params_file.load_config(params)['compensator']['density'] == expected
     for module in ('compensator_node', 'plant_simulator_node'):
         ros_process(node_argv(module, params), name=module)
     assert harness.wait_for_nodes({'/compensator', '/plant_simulator'}, 60), \
@@ -77,7 +77,7 @@ def test_an_unknown_channel_is_refused_the_same_three_ways(ros_process, tmp_path
     """``compensator.q.gain``: simulate, the launch check and ``ros2 run`` say the same."""
     params = demo_params(str(tmp_path / 'p.yaml'), compensator={'q': {'gain': 1.0}})
     with pytest.raises(schema.ConfigError) as offline:
-        params_file.load_file(params)
+        params_file.load_config(params)
     reason = str(offline.value)
     assert reason.startswith("compensator.q.gain: no channel 'q'"), reason
     with pytest.raises(launch_support.LaunchError) as launch:

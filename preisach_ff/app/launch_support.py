@@ -96,7 +96,7 @@ def check_config(path, typed=None):
     Errors name the argument as the user typed it (``typed``, default ``path``).
 
     The file must exist and parse; the schema must accept every section
-    (:func:`~preisach_ff.experiment.params_file.load_file`), and the builders every
+    (:func:`~preisach_ff.experiment.params_file.load_config`), and the builders every
     value only they can judge (a density file, the explicit method's stability
     ``K h A+ < 2``, a CSV reference); the channels of the three nodes must agree.
 
@@ -113,7 +113,7 @@ def check_config(path, typed=None):
         raise LaunchError(f'{where}: no such file' if not os.path.exists(path)
                           else f'{where}: not a file')
     try:
-        params = params_file.load_file(path)
+        params = params_file.load_config(path)
         build.build_bank(params['compensator'])
         build.build_plants(params['plant_simulator'])
         build.build_signal(params['reference_generator'])
@@ -200,8 +200,8 @@ def check_model(model, config):
         raise LaunchError(f'{where}: no such file' if not os.path.exists(model)
                           else f'{where}: not a file')
     try:
-        found = params_file.load_file(model)['compensator']
-        channels = params_file.load_file(config)['compensator']['channels']
+        found = params_file.load_config(model)['compensator']
+        channels = params_file.load_config(config)['compensator']['channels']
         doc = params_file.merge_files([config])
     except schema.ConfigError as err:
         raise LaunchError(f'{where}: {" ".join(str(err).split())}') from None

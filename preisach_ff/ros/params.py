@@ -15,7 +15,7 @@ refused as ``simulate`` refuses it, at start-up and in a live set.
 The same file means the same thing for ``ros2 run``, the launch files and
 ``simulate``: a relative ``density`` or ``csv_path`` is taken relative to the
 parameters file that gives it, when it exists there (as
-:func:`preisach_ff.experiment.params_file.load_file` does).  rclpy 7.1.6 parses the
+:func:`preisach_ff.experiment.params_file.load_config` does).  rclpy 7.1.6 parses the
 ``--params-file`` arguments in rcl and keeps no Python view of them, so
 :func:`params_files` reads them from the arguments the process handed to
 ``rclpy.init`` (:func:`preisach_ff.ros.runtime.init` keeps them; ``sys.argv``
