@@ -196,9 +196,10 @@ def merge(schema_name, values, parameters, keys=None):
         if param is not None and (keys is None or parameter.name.rpartition('.')[2] in keys):
             out[parameter.name] = param.check(schema_name, python_value(parameter.value))
             channel = parameter.name.rpartition('.')[0]
-            if channel and channel not in out['channels']:
+            channels = out.get('channels', ())
+            if channel and channel not in channels:
                 raise schema.ConfigError(schema_name, parameter.name, f'no channel {channel!r} '
-                                         f'(channels are {out["channels"]})')
+                                         f'(channels are {channels})')
     return out
 
 
