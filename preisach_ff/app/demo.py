@@ -93,9 +93,14 @@ class ClosedLoop:
     def __init__(self, config_path, params, out_dir, overrides=None, name='demo',
                  domain_id=None):
         self.config_path, self.out_dir = config_path, out_dir
-        self.overrides = overrides or {}
+        self.overrides = dict(overrides or {})
         reference = dict(params['reference_generator'],
                          **self.overrides.get('reference_generator', {}))
+        # the generator waits for the whole loop, as closed_loop.launch.py sets it
+        self.overrides['reference_generator'] = dict(
+            launch_support.generator_waits({'reference_generator': reference},
+                                           launch_support.loop_topics(True)),
+            **self.overrides.get('reference_generator', {}))
         self.reference = reference
         self.expected = build.sample_count(reference)
         self.logs = os.path.join(out_dir, 'logs')

@@ -17,7 +17,8 @@ from ..experiment.contract import DIAGNOSTICS, TOPICS
 
 __all__ = ['LaunchError', 'Checked', 'check_config', 'check_output', 'check_flag',
            'check_closed_loop', 'bench_parameters', 'identify_plan', 'node_exit',
-           'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS']
+           'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS', 'loop_topics',
+           'generator_waits']
 
 #: The node whose exit with status 0 completes a closed-loop launch.
 GENERATOR = 'reference_generator'
@@ -25,6 +26,26 @@ GENERATOR = 'reference_generator'
 BENCH = 'test_bench'
 #: Topics an identification run records (relative names, as the nodes publish them).
 IDENTIFY_TOPICS = [TOPICS['commands'].name, TOPICS['output'].name, DIAGNOSTICS]
+
+
+def loop_topics(record, identify=False):
+    """
+    Return the topics the generator of a launch waits for (its ``wait_for``).
+
+    Closed loop: ``/reference`` and ``/commands``, with ``record`` also
+    ``/compensator/state`` and ``/output`` (the recorder's); an identification run:
+    ``/commands`` and ``/output``.  Every link the run's counts depend on, matched at
+    both ends before the first sample (:mod:`preisach_ff.ros.reference_generator_node`).
+    """
+    roles = (('commands', 'output') if identify else
+             ('reference', 'commands') + (('state', 'output') if record else ()))
+    return [TOPICS[role].recorded for role in roles]
+
+
+def generator_waits(params, topics):
+    """The generator's ``wait_for`` for a launch: ``topics``, unless the file sets some."""
+    given = [t for t in params[GENERATOR]['wait_for'] if t]
+    return {'wait_for': given or list(topics)}
 
 
 class LaunchError(RuntimeError):
@@ -146,18 +167,21 @@ def bench_parameters(checked):
     """
     Return the parameters files of the test bench of a closed-loop launch.
 
-    The config, and with ``record`` a file (in the system's temporary directory)
-    of the recorder's own section: its ``output`` and ``experiment``.  A node
-    section, not a launch dict: a dict is a ``/**`` entry, which every node of
-    the bench would get.
+    The config, and a file (in the system's temporary directory) of the
+    generator's ``wait_for`` (:func:`loop_topics`, unless the config sets it) and,
+    with ``record``, of the recorder's own section: its ``output`` and
+    ``experiment``.  Node sections, not a launch dict: a dict is a ``/**`` entry,
+    which every node of the bench would get.
     """
-    if not checked.record:
-        return [checked.config]
+    waits = generator_waits(checked.params, loop_topics(checked.record))
+    sections = {GENERATOR: {'ros__parameters': waits}}
+    if checked.record:
+        sections['recorder'] = {'ros__parameters': {
+            'output': checked.output, 'experiment': checked.config}}
     import tempfile
     with tempfile.NamedTemporaryFile('w', prefix='closed_loop_bench_', suffix='.yaml',
                                      delete=False) as f:
-        params_file.dump_file({'recorder': {'ros__parameters': {
-            'output': checked.output, 'experiment': checked.config}}}, f)
+        params_file.dump_file(sections, f)
     return [checked.config, f.name]
 
 
@@ -172,7 +196,8 @@ def identify_plan(config, plant='true', output='.'):
     have ``publish_as: command``; raises :class:`LaunchError` with the reason
     otherwise.  Density and CSV paths relative to the parameters file are passed
     as absolute paths in a second parameters file (in the system's temporary
-    directory).
+    directory), with the generator's ``wait_for`` (:func:`loop_topics`, unless the
+    file sets it).
     """
     path = os.path.abspath(config) if config else config
     params = check_config(path)
@@ -189,6 +214,8 @@ def identify_plan(config, plant='true', output='.'):
         # dict is a /** entry, which the node's section of the first file beats).
         found = {k: v for k, v in params[node].items() if k.rpartition('.')[2] in
                  ('density', 'csv_path') and isinstance(v, str) and os.path.isabs(v)}
+        if node == GENERATOR:
+            found.update(generator_waits(params, loop_topics(True, identify=True)))
         if not found:
             return [path]
         import tempfile

@@ -17,6 +17,7 @@ returns a channel's effective values (see ``config/README.md``).
 
 import math
 import os
+import re
 from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
@@ -135,6 +136,9 @@ def _state_params(node):
     )
 
 
+#: A ROS topic name (absolute, relative or private ``~/``), without substitutions.
+_TOPIC_NAME = re.compile(r'^(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$')
+
 _CHANNELS = Param('channels', 'string_array', ['actuator'], 'channel names, in the order of '
                   'the command array', read_only=True)
 
@@ -215,6 +219,13 @@ SCHEMAS = {
               'sample (lets subscribers connect)', 0.0, 3600.0, read_only=True),
         Param('min_subscribers', 'integer', 1, 'matched reference subscribers to wait for '
               'before the first sample', 1, 1000, read_only=True),
+        Param('wait_for', 'string_array', [''], "topics of the loop, e.g. ['/commands', "
+              "'/output'], that must each have a publisher and a subscriber matched to each "
+              "other (as their nodes report in /diagnostics) before the first sample; [''] "
+              'waits for none of them', read_only=True),
+        Param('wait_timeout', 'double', 30.0, 'seconds (after start_delay) to wait for the '
+              'wait_for topics; then the run does not start and the node exits with status 3',
+              0.1, 86400.0, read_only=True),
     ),
 }
 NODES = tuple(SCHEMAS)
@@ -312,3 +323,9 @@ def _check_rules(node, out, prefix):
     elif node == 'reference_generator' and out['signal'] == 'csv' and not os.path.isfile(
             out['csv_path']):
         raise ConfigError(node, 'csv_path', f'no such file {out["csv_path"]!r}')
+    if node == 'reference_generator':
+        bad = [t for t in out['wait_for'] if t and not _TOPIC_NAME.match(t)]
+        if bad:
+            raise ConfigError(node, 'wait_for', f'not a topic name: {bad[0]!r} (names such '
+                              f"as '/commands': letters, digits, _ between /) (got "
+                              f'{out["wait_for"]})')

@@ -27,8 +27,10 @@ Topics
     from the stamp grid), ``lost_longest_run``, ``stalls``,
     ``period_ms``, ``gaps``, ``resets``, ``saturated.<channel>``, lateness
     (receive time minus stamp) p50/p99/max and compute time mean/max/p50/p99
-    in ms, matched subscribers of ``commands`` and ``state`` (see
-    :class:`preisach_ff.ros.health.Health`); WARN for 10 s after a loss.
+    in ms, ``subscribers.<topic>`` (DDS-matched subscriptions of ``commands``
+    and ``state``) and ``publishers./reference`` (see
+    :class:`preisach_ff.ros.health.Health`); WARN for 10 s after a loss, and
+    ``commands have no subscriber`` (WARN) while ``commands`` has none.
 
 Services
 --------
@@ -153,11 +155,12 @@ class CompensatorNode(Node):
             runtime.qos('reliable', _QOS_OUT_DEPTH))
         self._state = self.create_publisher(
             JointState, contract.TOPICS['state'].name, runtime.qos('reliable', _QOS_OUT_DEPTH))
-        self.health.publishers += [self._commands, self._state]
+        self.health.watch_output(self._commands, 'commands have no subscriber')
         self._reference = self.create_subscription(
             JointState, contract.TOPICS['reference'].name, self._handle_reference,
             runtime.qos(self._values['reference_reliability'],
                         self._values['reference_depth']), raw=True)
+        self.health.endpoints += [self._state, self._reference]
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)

@@ -18,11 +18,13 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import rclpy.logging
+from rclpy.publisher import Publisher
 
 from ..experiment.contract import DIAGNOSTICS, StampGrid
 from .runtime import LIVENESS, qos
 
-__all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']
+__all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S',
+           'SUBSCRIBERS', 'PUBLISHERS', 'matched_counts']
 
 #: Reasons a sample is counted as lost: missing from the stamp grid of its input.
 #: (No rmw ``message_lost`` events: see :mod:`preisach_ff.ros.runtime`; a sample the
@@ -31,6 +33,33 @@ LOST_REASONS = ('stamp_step',)
 
 #: Seconds a loss keeps the diagnostics level at WARN.
 WARN_WINDOW_S = 10.0
+
+#: Key prefix of a publisher's matched subscriptions: ``subscribers.<topic>``.
+SUBSCRIBERS = 'subscribers.'
+#: Key prefix of a subscription's matched publishers: ``publishers.<topic>``.
+PUBLISHERS = 'publishers.'
+
+
+def matched_counts(endpoints):
+    """
+    Return ``{key: count}`` of the DDS-matched peers of publishers and subscriptions.
+
+    A publisher gives ``subscribers.<topic>`` (``get_subscription_count()``), a
+    subscription ``publishers.<topic>`` (``get_publisher_count()``).  With
+    ``rmw_fastrtps_cpp`` both count the peers the DataWriter (DataReader)
+    listener saw in ``on_publication_matched`` (``on_subscription_matched``),
+    i.e. endpoints that discovered each other with compatible QoS -- not the
+    graph's list of endpoints (``count_subscribers()``).  The reference
+    generator's ``wait_for`` reads these keys
+    (:mod:`preisach_ff.ros.reference_generator_node`).
+    """
+    out = {}
+    for endpoint in endpoints:
+        if isinstance(endpoint, Publisher):
+            out[SUBSCRIBERS + endpoint.topic_name] = endpoint.get_subscription_count()
+        else:
+            out[PUBLISHERS + endpoint.topic_name] = endpoint.get_publisher_count()
+    return out
 
 
 class Diagnostics:
@@ -141,12 +170,14 @@ class Health:
     ``late_ms_p50``/``_p99``/``_max`` (receive time minus the input's stamp);
     ``compute_ms_mean``/``_max``/``_p50``/``_p99`` (since start, see
     :class:`Histogram`), ``handle_ms_mean``/``_max`` (whole callback);
-    ``subscribers.<topic>`` (matched subscriptions of each publisher in
-    :attr:`publishers`), plus any ``extra`` values, then ``stalls`` and
-    ``stall_max_s`` (:class:`Diagnostics`).  The level follows
-    :class:`Diagnostics`: ERROR after a stall, WARN for :data:`WARN_WINDOW_S`
-    after a lost sample, or when messages were rejected, a gap occurred or a
-    channel saturated since the previous report; else OK.
+    ``subscribers.<topic>`` and ``publishers.<topic>`` (the matched peers of
+    each endpoint in :attr:`endpoints`, :func:`matched_counts`), plus any
+    ``extra`` values, then ``stalls`` and ``stall_max_s`` (:class:`Diagnostics`).
+    The level follows :class:`Diagnostics`: ERROR after a stall, WARN for
+    :data:`WARN_WINDOW_S` after a lost sample, or when messages were rejected, a
+    gap occurred or a channel saturated since the previous report, or while a
+    publisher of :attr:`outputs` has no subscriber (the message then ends with,
+    e.g., ``commands have no subscriber``); else OK.
 
     """
 
@@ -158,7 +189,12 @@ class Health:
         self.saturated = {name: 0 for name in channels}
         self.grid = StampGrid() if grid is None else grid
         self.extra = {}
-        self.publishers = []
+        #: Publishers and subscriptions whose matched peers are reported.
+        self.endpoints = []
+        #: ``{publisher: (phrase, local)}``: outputs that warrant WARN with ``phrase``
+        #: (e.g. ``'commands have no subscriber'``) while no subscriber is matched and
+        #: ``local()`` (subscribers in the process, e.g. a composed recorder's tap) is 0.
+        self.outputs = {}
         self.compute, self.late = Histogram(), Histogram()
         self._handle_sum = self._handle_max = 0.0
         self._last = self._snapshot()
@@ -237,17 +273,24 @@ class Health:
                    compute_ms_p99=1e3 * compute.percentile(99.0),
                    handle_ms_mean=1e3 * self._handle_sum / max(self.handled, 1),
                    handle_ms_max=1e3 * self._handle_max)
-        out.update((f'subscribers.{pub.topic_name}', pub.get_subscription_count())
-                   for pub in self.publishers)
+        out.update(matched_counts(self.endpoints))
         out.update(self.extra)
         return out
+
+    def watch_output(self, publisher, phrase, local=None):
+        """Report ``publisher``'s subscribers; WARN with ``phrase`` while it has none."""
+        self.endpoints.append(publisher)
+        self.outputs[publisher] = (phrase, local)
 
     def _report(self):
         """Return ``(message, values, warn)`` for :class:`Diagnostics`."""
         now, values = self._snapshot(), self.values()
         warn, self._last = any(a > b for a, b in zip(now, self._last)), now
+        alone = [phrase for pub, (phrase, local) in self.outputs.items()
+                 if values[SUBSCRIBERS + pub.topic_name] == 0 and not (local and local())]
         return (f'{values["handled"]} handled, {values["rejected"]} rejected, '
-                f'{values["lost"]} lost, {values["gaps"]} gaps'), values, warn
+                f'{values["lost"]} lost, {values["gaps"]} gaps'
+                + ''.join(f'; {phrase}' for phrase in alone)), values, warn or bool(alone)
 
     def publish(self):
         """Publish one ``DiagnosticArray`` with this node's status now."""

@@ -20,8 +20,10 @@ Topics
     no ``Float64MultiArray``), ``lost.stamp_step`` (commands
     missing from the grid of their stamps, period ``command_period`` or
     learned, steps up to ``command_timeout``), ``gaps``, ``stalls``, lateness,
-    compute time (see
-    :class:`preisach_ff.ros.health.Health`).
+    compute time, ``subscribers./output`` and ``publishers./commands`` (the
+    DDS-matched peers; see :class:`preisach_ff.ros.health.Health`);
+    ``output has no subscriber`` (WARN) while ``output`` has none (a composed
+    recorder's tap counts as one).
 
 Services
 --------
@@ -86,11 +88,13 @@ class PlantSimulatorNode(Node):
         self.commands_tap = self.output_tap = None
         self._output = self.create_publisher(JointState, contract.TOPICS['output'].name,
                                              runtime.qos('reliable', _DEPTH))
-        self.health.publishers.append(self._output)
+        self.health.watch_output(self._output, 'output has no subscriber',
+                                 local=lambda: self.output_tap is not None)
         self._commands = self.create_subscription(
             Float64MultiArray, contract.TOPICS['commands'].name, self._handle_commands,
             runtime.qos(self._values['command_reliability'], self._values['command_depth']),
             raw=True)
+        self.health.endpoints.append(self._commands)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.get_logger().info(
             f'simulating {self.channels}: mesh {self._values["mesh"]}, '

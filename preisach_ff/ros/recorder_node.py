@@ -14,11 +14,12 @@ What it could not keep up with is counted per topic: for the run's topics
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
 them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
-``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
-``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
-thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
-subscription registers a QoS event callback (see there), and a stop that the stalled
-executor cannot reach still finalizes the file.
+``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``,
+``publishers.<topic>`` (the publishers matched to its subscription; 0 for a topic
+not subscribed yet), ``stalls`` and ``stall_max_s`` (WARN for 10 s after a loss,
+ERROR after a stall of the executor thread, see :mod:`preisach_ff.ros.runtime`); the
+final log line repeats them.  No subscription registers a QoS event callback (see
+there), and a stop that the stalled executor cannot reach still finalizes the file.
 
 Parameters (all read-only): ``topics`` (string array), ``output`` (file or directory,
 default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
@@ -48,7 +49,7 @@ from ..io.cdr import command_stamp_ns
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
 from ..io.runfile import experiment_metadata
 from . import runtime
-from .health import Diagnostics
+from .health import Diagnostics, matched_counts, PUBLISHERS
 from .runtime import LIVENESS, SPIN_TIMEOUT_S
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
@@ -283,7 +284,8 @@ class RecorderNode(Node):
 
     def _report(self):
         """Return ``(message, values, warn)`` for :class:`~.health.Diagnostics`."""
-        values = self.report()
+        values = dict(self.report(), **matched_counts(self.subscriptions),
+                      **{PUBLISHERS + topic: 0 for topic in self._pending})
         lost = sum(v for k, v in values.items() if k.startswith('lost'))
         return f'{sum(self._recorder.counts.values())} recorded, {lost} lost', values, False
 

@@ -1,12 +1,12 @@
 """
 ROS 2 node ``reference_generator``: one finite reference run on a strict time grid.
 
-After ``start_delay`` seconds and once at least ``min_subscribers`` (default
-1) subscribers of ``reference`` and every one the graph shows are matched, with
-no change for :data:`STABLE_S` -- and, in the test bench
-(:mod:`preisach_ff.ros.test_bench`), every other node of the bench matched --
-(after :data:`SUBSCRIBER_TIMEOUT_S` it starts anyway, with a warning), the node
-publishes
+After ``start_delay`` seconds, once every ``wait_for`` topic is connected (below),
+and once at least ``min_subscribers`` (default 1) subscribers of ``reference``
+and every one the graph shows are matched, with no change for :data:`STABLE_S`
+-- and, in the test bench (:mod:`preisach_ff.ros.test_bench`), every other node
+of the bench matched -- (after :data:`SUBSCRIBER_TIMEOUT_S` without the
+``reference`` subscribers it starts anyway, with a warning), the node publishes
 ``N = round(duration * rate) + 1`` samples, ``k = 0 .. N - 1``:
 
 ``reference`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
@@ -18,6 +18,41 @@ publishes
     identification run of ``forc`` or ``excitation`` into ``plant_simulator`` or
     an actuator driver): one value per channel, the sample stamp in the layout
     label (:func:`~preisach_ff.experiment.contract.command_label`).
+``/diagnostics`` (in, while waiting for ``wait_for``)
+    The other nodes' reports of their matched peers.
+
+The loop connected (``wait_for``, e.g. ``['/commands', '/output']``): the
+generator is no endpoint of most of the loop's links, so it judges each named
+topic by what its endpoints' nodes report in ``/diagnostics``:
+``subscribers.<topic>`` (a publisher's matched subscriptions) and
+``publishers.<topic>`` (a subscription's matched publishers,
+:func:`~preisach_ff.ros.health.matched_counts`; the compensator, the plant
+simulator and the recorder report them; for its own topic the generator counts
+its own publisher).  With ``rmw_fastrtps_cpp`` those counts are the DDS matches
+of the DataWriter and DataReader (their listeners' ``on_*_matched``, the same
+source as rclpy's ``matched`` event callbacks, which are not used: polled counts
+need no QoS event handler on the ``EventsExecutor``, see
+:mod:`preisach_ff.ros.runtime`), not the graph's endpoint list
+(``count_subscribers``), which a node learns from the ``ros_discovery_info``
+topic independently of the endpoints' own discovery.  A topic is connected when
+the graph shows at least one publisher and one subscriber of it, every node that
+reports a count for it (or has an endpoint of it and publishes ``/diagnostics``:
+its first report is awaited) has matched at least as many peers as the graph
+shows on the other side (a recorder not subscribed yet reports 0), and at least
+one count was reported.  A report carried from another host proves both the
+link's matching on that host and the ``/diagnostics`` path to this one; both
+ends of a reliable link report, so neither a one-sided match nor a graph entry
+alone starts the run.  Limits: a node that reports no counts (an actuator
+driver, ``ros2 topic echo``) is judged by its peers' counts only; matched
+endpoints prove discovery and QoS compatibility, not that user data gets
+through (a firewall that passes discovery but blocks the data ports); reports
+come at 1 Hz, so the wait ends up to about a second after the link is up.  The
+log names the topic waited for and why (``waiting for /commands:
+/plant_simulator matched 0 of 1 publisher(s)``), when it changes and every
+:data:`WAIT_LOG_S` s.  Not connected after ``wait_timeout`` s (counted from
+``start_delay``), the node logs one error line (``not connected after 30 s
+(wait_timeout): ...; the run does not start``), publishes nothing and exits with
+status :data:`EXIT_NOT_CONNECTED`.
 
 A steady wall timer ticks at the rate (at most every
 :data:`MIN_TIMER_PERIOD_S`); each tick publishes every sample due by then, by
@@ -36,10 +71,11 @@ and defaults in ``--help``), all read-only: ``channels``, ``signal``, ``rate``,
 ``f0``, ``f1`` (chirp), ``frequency`` (sine), ``periods``, ``amplitude_start``,
 ``amplitude_end`` (zigzag), ``value`` (constant), ``csv_path`` (csv),
 ``forc_levels`` (forc), ``excitation_extrema``, ``seed`` (excitation),
-``ramp_rate`` (forc, excitation); ``publish_as``, ``start_delay`` and
-``min_subscribers`` (above).
+``ramp_rate`` (forc, excitation); ``publish_as``, ``start_delay``,
+``min_subscribers``, ``wait_for`` and ``wait_timeout`` (above).
 """
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -50,8 +86,10 @@ from std_msgs.msg import Float64MultiArray
 from . import params, runtime
 from ..experiment import build, contract
 from ..io import cdr
+from .health import matched_counts, PUBLISHERS, SUBSCRIBERS
 
-__all__ = ['ReferenceGeneratorNode', 'main', 'SUBSCRIBER_TIMEOUT_S']
+__all__ = ['ReferenceGeneratorNode', 'main', 'link_state', 'SUBSCRIBER_TIMEOUT_S',
+           'EXIT_NOT_CONNECTED', 'WAIT_LOG_S']
 
 #: Longest wait for a matched subscriber after ``start_delay`` (s).
 SUBSCRIBER_TIMEOUT_S = 30.0
@@ -63,7 +101,62 @@ MIN_TIMER_PERIOD_S = 0.0005
 ACK_TIMEOUT_S = 5.0
 #: Period of the look for those acknowledgements (s); the executor is never blocked.
 ACK_POLL_S = 0.01
+#: Exit status when the ``wait_for`` topics are not connected within ``wait_timeout``.
+EXIT_NOT_CONNECTED = 3
+#: Seconds between two log lines of an unchanged wait for ``wait_for``.
+WAIT_LOG_S = 5.0
 _DEPTH = 1000
+
+
+def link_state(topic, publishers, subscriptions, reports, reporters=()):
+    """
+    Return why ``topic`` is not connected yet (one phrase), or None when it is.
+
+    Parameters
+    ----------
+    topic : str
+        The resolved topic name.
+    publishers, subscriptions : sequence of str
+        The fully qualified node name of each publisher and subscription of
+        ``topic`` on the graph.
+    reports : mapping
+        ``{node: {key: value}}``: every node's latest ``/diagnostics`` values
+        (numbers or their text), with ``subscribers.<topic>`` and
+        ``publishers.<topic>`` keys (:func:`~preisach_ff.ros.health.matched_counts`).
+    reporters : collection of str
+        The nodes that publish ``/diagnostics``: their first report is awaited.
+
+    See the module docstring for the rule.
+    """
+    if not publishers:
+        return 'no publisher on the graph'
+    if not subscriptions:
+        return 'no subscriber on the graph'
+    counted = 0
+    for prefix, nodes, peers, what in ((SUBSCRIBERS, publishers, subscriptions, 'subscriber'),
+                                       (PUBLISHERS, subscriptions, publishers, 'publisher')):
+        key = prefix + topic
+        for node in sorted(set(nodes) | {n for n, values in reports.items() if key in values}):
+            values = reports.get(node)
+            if values is None:
+                if node in reporters:
+                    return f'no report from {node} yet'
+                continue   # reports nothing: judged by its peers' counts
+            if key not in values:
+                continue
+            count = int(float(values[key]))
+            if count < len(peers):
+                return f'{node} matched {count} of {len(peers)} {what}(s)'
+            counted += 1
+    if not counted:
+        return 'no endpoint reports its matched peers (' + ', '.join(
+            sorted(set(publishers) | set(subscriptions))) + ')'
+    return None
+
+
+def _node_names(infos):
+    """Return the fully qualified node name of each graph endpoint in ``infos``."""
+    return [info.node_namespace.rstrip('/') + '/' + info.node_name for info in infos]
 
 
 class ReferenceGeneratorNode(Node):
@@ -91,6 +184,16 @@ class ReferenceGeneratorNode(Node):
         self.ready = None
         #: Called with every published message's bytes (a composed recorder's tap), or None.
         self.tap = None
+        #: Exit status of the process: 0, or :data:`EXIT_NOT_CONNECTED`.
+        self.exit_status = 0
+        #: Resolved topics that must be connected before the run (``wait_for``).
+        self.wait_for = [self.resolve_topic_name(t) for t in values['wait_for'] if t]
+        #: Topics of ``wait_for`` connected inside this process (the test bench's taps).
+        self.inside = set()
+        #: ``{node: {key: value}}``: the latest ``/diagnostics`` values of every node.
+        self.reports = {}
+        self._report_listeners, self._reports_sub = [], None
+        self._link, self._link_logged_ns = None, None
         msg_type, role = ((Float64MultiArray, 'commands') if self._as_command
                           else (JointState, 'reference'))
         self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
@@ -101,6 +204,64 @@ class ReferenceGeneratorNode(Node):
             f'{values["signal"]} {values["publish_as"]} for {self.channels}: {self.total} '
             f'samples at '
             f'{self.rate:g} Hz over {values["duration"]:g} s, after {values["start_delay"]:g} s')
+
+    def watch_reports(self, listener=None):
+        """Keep every node's latest ``/diagnostics`` in :attr:`reports`; also call ``listener``."""
+        if listener is not None:
+            self._report_listeners.append(listener)
+        if self._reports_sub is None:
+            self._reports_sub = self.create_subscription(
+                DiagnosticArray, contract.DIAGNOSTICS, self._on_report,
+                runtime.qos('reliable', 10))
+
+    def _on_report(self, msg):
+        for status in msg.status:
+            self.reports[status.hardware_id] = {kv.key: kv.value for kv in status.values}
+        for listener in self._report_listeners:
+            listener(msg)
+
+    def unconnected(self):
+        """Return ``(topic, why)`` of the first ``wait_for`` topic not connected, or None."""
+        reports = dict(self.reports)
+        reports[self.get_fully_qualified_name()] = matched_counts([self._pub])
+        reporters = set(_node_names(self.get_publishers_info_by_topic(contract.DIAGNOSTICS)))
+        for topic in self.wait_for:
+            if topic in self.inside:
+                continue
+            why = link_state(topic, _node_names(self.get_publishers_info_by_topic(topic)),
+                             _node_names(self.get_subscriptions_info_by_topic(topic)),
+                             reports, reporters)
+            if why is not None:
+                return topic, why
+        return None
+
+    def _links_connected(self, now, waited):
+        """Whether every ``wait_for`` topic is connected; log the wait; end it on timeout."""
+        if not self.wait_for:
+            return True
+        self.watch_reports()
+        link = self.unconnected()
+        if link is None:
+            if self._link is not False:
+                self._link = False
+                inside = [t for t in self.wait_for if t in self.inside]
+                self.get_logger().info(
+                    f'loop connected: {", ".join(self.wait_for)}'
+                    + (f' ({", ".join(inside)} inside this process)' if inside else ''))
+            return True
+        self._link = None if self._link is False else self._link
+        timeout = self._values['wait_timeout']
+        if waited >= self._values['start_delay'] + timeout:
+            self.get_logger().error(
+                f'not connected after {timeout:g} s (wait_timeout): {link[0]}: {link[1]}; '
+                f'the run does not start (exit status {EXIT_NOT_CONNECTED})')
+            self.exit_status = EXIT_NOT_CONNECTED
+            self._wait_timer.cancel()
+            self.finished.set_result(0)
+        elif link != self._link or now - self._link_logged_ns >= WAIT_LOG_S * 1e9:
+            self._link, self._link_logged_ns = link, now
+            self.get_logger().info(f'waiting for {link[0]}: {link[1]}')
+        return False
 
     def _ready(self):
         """Whether ``min_subscribers`` and every graph subscriber are matched, for STABLE_S."""
@@ -119,6 +280,9 @@ class ReferenceGeneratorNode(Node):
         waited = (self._steady.now().nanoseconds - self._created_ns) * 1e-9
         delay = self._values['start_delay']
         if waited < delay:
+            return
+        if not self._links_connected(self._steady.now().nanoseconds, waited):
+            self._counts_since = self._steady.now().nanoseconds
             return
         if not self._ready():
             if waited < delay + SUBSCRIBER_TIMEOUT_S:

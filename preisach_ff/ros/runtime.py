@@ -247,7 +247,8 @@ def run_node(node_class, args=None, until_done=False, before_stop=None):
     SIGTERM or external shutdown -- or, with ``until_done``, until the node's
     ``finished`` future completes; ``before_stop(executor, node)`` if given (the
     recorder drains its queues); ``destroy_node`` (where a node finalizes);
-    try_shutdown.  Status 0, also when interrupted.  ``-h``/``--help`` prints the
+    try_shutdown.  Status 0, also when interrupted (or the node's ``exit_status``,
+    e.g. the reference generator's when its loop never connected).  ``-h``/``--help`` prints the
     node's docstring and parameters (its :data:`~preisach_ff.experiment.schema.SCHEMAS`
     entry, if any) instead.
     """
@@ -265,7 +266,7 @@ def run_node(node_class, args=None, until_done=False, before_stop=None):
         return bad_parameter_status(node_class)
     serve(node, signals, node.finished.done if until_done else None,
           None if before_stop is None else lambda executor: before_stop(executor, node))
-    return 0
+    return getattr(node, 'exit_status', 0)
 
 
 def serve(nodes, signals, done=None, before_stop=None):

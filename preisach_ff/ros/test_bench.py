@@ -19,7 +19,12 @@ commands), ``--no-recorder``.
 Start: besides its own conditions, the generator waits until the plant's
 ``commands`` subscription and every topic the recorder finds on the graph are
 matched to their publishers (so the compensator is past its start-up, its
-kernels compiled, before the first sample).  End: once the run is complete and
+kernels compiled, before the first sample); with the plant, ``/commands`` is
+one of its ``wait_for`` topics (both ends of the compensator's link matched, as
+they report), and with plant and recorder ``/output`` counts as connected inside
+the process (the recorder takes it from the plant as it passes).  Not connected
+within ``wait_timeout``, the bench publishes nothing and exits with the
+generator's status 3.  End: once the run is complete and
 its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- and, with
 the recorder, a ``/diagnostics`` report of every node outside the bench (the
 compensator) has come in after that (at most :data:`REPORT_WAIT_S`, so that the
@@ -27,14 +32,13 @@ recording holds the counts of the whole run), the plant publishes its final
 ``/diagnostics``, the recorder drains its queues and finalizes the file, and the
 process exits with status 0.
 SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2, an
-output the recorder cannot write with 1.
+output the recorder cannot write with 1, a loop not connected with 3.
 """
 
 import argparse
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.utilities import remove_ros_args
 
@@ -77,14 +81,19 @@ class Bench:
         self._complete_at = self._foreign_at = None
         self._own = {node.get_fully_qualified_name()
                      for node in (generator, plant, recorder) if node is not None}
+        if plant is not None:
+            commands = generator.resolve_topic_name(contract.TOPICS['commands'].name)
+            generator.wait_for += [] if commands in generator.wait_for else [commands]
+            if recorder is not None:
+                generator.inside.add(generator.resolve_topic_name(
+                    contract.TOPICS['output'].name))
         if recorder is not None:   # what passes through the bench is recorded as it passes
             generator.tap = recorder.tap(generator.topic_name)
             if plant is not None:
                 plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
                 plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
             # on the generator: the recorder's own subscriptions are its start condition
-            generator.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
-                                          self._on_diagnostics, runtime.qos('reliable', 10))
+            generator.watch_reports(self._on_diagnostics)
 
     def _on_diagnostics(self, msg):
         """Note when a report of a node outside the bench came in."""
@@ -113,7 +122,7 @@ class Bench:
         """
         if not self.generator.finished.done():
             return False
-        if self.plant is None and self.recorder is None:
+        if self.generator.exit_status or self.plant is None and self.recorder is None:
             return True
         now = time.monotonic()
         if self._complete_at is None:
@@ -180,7 +189,7 @@ def main(args=None):
     # destroyed in this order: the recorder last, once nothing publishes into it
     runtime.serve(nodes[1:] + nodes[:1] if RecorderNode in by_class else nodes, signals,
                   bench.done, before_stop=bench.finish)
-    return 0
+    return bench.generator.exit_status
 
 
 if __name__ == '__main__':
