@@ -42,3 +42,12 @@ def ros_process(ros_env, tmp_path):
     yield _start
     for proc in reversed(started):
         processes.stop(proc)
+
+
+@pytest.fixture
+def harness(ros_env):
+    """Return a :class:`helpers.ros_harness.Harness` in the test's domain; closed after."""
+    from helpers.ros_harness import Harness
+    h = Harness(ros_env['ROS_DOMAIN_ID'])
+    yield h
+    h.close()

@@ -17,7 +17,7 @@ import sys
 import time
 
 from builtin_interfaces.msg import Time
-from helpers.ros_harness import Harness, node_argv, REPO_ROOT
+from helpers.ros_harness import node_argv, REPO_ROOT
 from preisach_ff.experiment import build, contract, params_file
 from preisach_ff.io import reader, state_file
 from preisach_ff.io.mcap_writer import McapRecorder
@@ -47,13 +47,6 @@ def readable(path, topic='/reference'):
     except reader.RecordingError:      # no complete chunk yet
         return []
     return messages[topic]
-
-
-@pytest.fixture
-def harness(ros_env):
-    h = Harness(ros_env['ROS_DOMAIN_ID'])
-    yield h
-    h.close()
 
 
 def test_a_flushed_unclosed_file_reads_back_up_to_the_flush(tmp_path):

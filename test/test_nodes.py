@@ -14,7 +14,7 @@ import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
-from helpers.ros_harness import Harness, node_argv, REPO_ROOT
+from helpers.ros_harness import node_argv, REPO_ROOT
 import numpy as np
 from preisach_ff.experiment import build, contract, params_file
 import pytest
@@ -50,13 +50,6 @@ def write_params(path, shared=None, **sections):
     with open(path, 'w') as f:
         yaml.safe_dump(doc, f)
     return path
-
-
-@pytest.fixture
-def harness(ros_env):
-    h = Harness(ros_env['ROS_DOMAIN_ID'])
-    yield h
-    h.close()
 
 
 def reference(names, positions, stamp_ns):

@@ -103,7 +103,7 @@ class Harness:
         def on_msg(msg):
             for status in msg.status:
                 values = {kv.key: kv.value for kv in status.values}
-                values['_level'] = status.level
+                values['_level'], values['_message'] = status.level, status.message
                 self.diagnostics[status.hardware_id] = values
                 self.history.setdefault(status.hardware_id, []).append(values)
         self.subscriptions['/diagnostics'] = self.node.create_subscription(
