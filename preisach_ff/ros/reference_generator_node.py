@@ -297,10 +297,11 @@ class ReferenceGeneratorNode(Node):
                 f'{SUBSCRIBER_TIMEOUT_S:g} s; publishing anyway')
         self._wait_timer.cancel()
         self.destroy_timer(self._wait_timer)
-        self.get_logger().info(
-            f'publishing to {self._pub.get_subscription_count()} subscriber(s)')
         self._start_ns = self._steady.now().nanoseconds
         self._t0_ns = self.get_clock().now().nanoseconds
+        self.get_logger().info(
+            f'publishing to {self._pub.get_subscription_count()} subscriber(s); first stamp '
+            f'{self._t0_ns} ns')
         self._publish_due()
         if self.published < self.total:
             self._tick_timer = self.create_timer(
