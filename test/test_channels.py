@@ -15,7 +15,6 @@ from preisach_ff.core.preisach import gaussian, PreisachModel, uniform
 from preisach_ff.experiment import build, params_file, schema
 import pytest
 from rcl_interfaces.srv import GetParameters
-from test_nodes import harness  # noqa: F401  (the fixture)
 from test_nodes import NS, reference, send, set_params, start_compensator, T0_NS, write_params
 from test_preisach import brute_force
 import yaml

@@ -43,7 +43,7 @@ def loop_topics(record, identify=False):
 
 
 def generator_waits(params, topics):
-    """The generator's ``wait_for`` for a launch: ``topics``, unless the file sets some."""
+    """Return the generator's ``wait_for`` for a launch: ``topics``, unless the file sets some."""
     given = [t for t in params[GENERATOR]['wait_for'] if t]
     return {'wait_for': given or list(topics)}
 

@@ -5,7 +5,7 @@ After ``start_delay`` seconds, once every ``wait_for`` topic is connected (below
 and once at least ``min_subscribers`` (default 1) subscribers of ``reference``
 and every one the graph shows are matched, with no change for :data:`STABLE_S`
 -- and, in the test bench (:mod:`preisach_ff.ros.test_bench`), every other node
-of the bench matched -- (after :data:`SUBSCRIBER_TIMEOUT_S` without the
+of the bench matched -- (after :data:`SUBSCRIBER_TIMEOUT_S` more without the
 ``reference`` subscribers it starts anyway, with a warning), the node publishes
 ``N = round(duration * rate) + 1`` samples, ``k = 0 .. N - 1``:
 
@@ -126,7 +126,10 @@ def link_state(topic, publishers, subscriptions, reports, reporters=()):
     reporters : collection of str
         The nodes that publish ``/diagnostics``: their first report is awaited.
 
+    Notes
+    -----
     See the module docstring for the rule.
+
     """
     if not publishers:
         return 'no publisher on the graph'
@@ -193,7 +196,7 @@ class ReferenceGeneratorNode(Node):
         #: ``{node: {key: value}}``: the latest ``/diagnostics`` values of every node.
         self.reports = {}
         self._report_listeners, self._reports_sub = [], None
-        self._link, self._link_logged_ns = None, None
+        self._link, self._link_logged_ns, self._linked_s = None, None, 0.0
         msg_type, role = ((Float64MultiArray, 'commands') if self._as_command
                           else (JointState, 'reference'))
         self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
@@ -283,9 +286,10 @@ class ReferenceGeneratorNode(Node):
             return
         if not self._links_connected(self._steady.now().nanoseconds, waited):
             self._counts_since = self._steady.now().nanoseconds
+            self._linked_s = waited    # the subscriber timeout counts from the connection
             return
         if not self._ready():
-            if waited < delay + SUBSCRIBER_TIMEOUT_S:
+            if waited < max(delay, self._linked_s) + SUBSCRIBER_TIMEOUT_S:
                 if not self._waiting_logged:
                     self._waiting_logged = True
                     self.get_logger().info(
