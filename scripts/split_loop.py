@@ -172,7 +172,11 @@ def one_run(k, args, order, out, samples):
     codes = {node: processes.stop(procs[node]) for node in
              ('compensator', 'plant_simulator', 'recorder')}
     codes['reference_generator'], codes['watch'] = generator, watched
-    pairing = run_reader.replay(recording).pairing
+    try:
+        pairing = run_reader.replay(recording).pairing
+    except run_reader.RecordingError as err:     # e.g. not one output recorded
+        print(f'run {k + 1}: {err}')
+        return None, codes, samples
     return pairing, codes, _start_misses(pairing, os.path.join(
         out, f'reference_generator{k}.log'), args.rate)
 
@@ -210,12 +214,15 @@ def main(argv=None):
             pairing, codes, start = one_run(k, args, order, out, samples)
             link = '' if before is None else ('; link A->B {:.0f} kB, B->A {:.0f} kB'.format(
                 *((b - a) / 1e3 for a, b in zip(before, link_bytes()))))
-            bad = pairing.missing or any(codes.values()) or pairing.references != samples
+            bad = pairing is None or pairing.missing or any(codes.values()) \
+                or pairing.references != samples
             failed += bool(bad)
             late_start += bool(start)
-            print(f'run {k + 1}: {" ".join(order)}: {pairing.references} references; missing '
-                  f'{pairing.missing_references} references, {pairing.missing_commands} '
-                  f'commands, {pairing.missing_outputs} outputs; {start} before the first '
+            counts = 'nothing paired' if pairing is None else (
+                f'{pairing.references} references; missing {pairing.missing_references} '
+                f'references, {pairing.missing_commands} commands, '
+                f'{pairing.missing_outputs} outputs')
+            print(f'run {k + 1}: {" ".join(order)}: {counts}; {start} before the first '
                   f'complete sample; exit {codes}; '
                   f'{time.monotonic() - started:.1f} s{link}' + ('  FAILED' if bad else ''),
                   flush=True)

@@ -123,7 +123,7 @@ def link_state(topic, publishers, subscriptions, reports, reporters=()):
         ``{node: {key: value}}``: every node's latest ``/diagnostics`` values
         (numbers or their text), with ``subscribers.<topic>`` and
         ``publishers.<topic>`` keys (:func:`~preisach_ff.ros.health.matched_counts`).
-    reporters : collection of str
+    reporters : set of str
         The nodes that publish ``/diagnostics``: their first report is awaited.
 
     Notes
