@@ -73,6 +73,9 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
         assert metrics['longest_miss_run'] == 0
         assert 'missing: 0 references, 0 commands, 0 outputs' in proc.stdout
     assert metrics['exit_codes'] == {name: 0 for name in demo.STOP_ORDER}
+    # the bench started once the whole loop was matched at both ends (issue 26)
+    assert 'loop connected: /reference, /commands, /compensator/state, /output (/output ' \
+        'inside this process)' in (out / 'logs' / 'test_bench.log').read_text()
     assert metrics['config'] == os.path.join(REPO, 'config', 'demo.yaml')
     assert metrics['method'] == 'implicit' and metrics['mesh'] == 400
     assert metrics['model_max_abs_error'] < 0.02
