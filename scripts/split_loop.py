@@ -44,7 +44,7 @@ sys.path.insert(0, REPO)
 from preisach_ff.app import processes  # noqa: E402
 from preisach_ff.experiment import build, params_file  # noqa: E402
 from preisach_ff.experiment.contract import DIAGNOSTICS, TOPICS  # noqa: E402
-from preisach_ff.io import run_reader  # noqa: E402
+from preisach_ff.io import recording as recordings  # noqa: E402
 
 LOOP = [TOPICS[role].recorded for role in ('reference', 'commands', 'state', 'output')]
 #: Where each node runs with --netns: host A the compensator, host B the rest.
@@ -173,8 +173,8 @@ def one_run(k, args, order, out, samples):
              ('compensator', 'plant_simulator', 'recorder')}
     codes['reference_generator'], codes['watch'] = generator, watched
     try:
-        pairing = run_reader.replay(recording).pairing
-    except run_reader.RecordingError as err:     # e.g. not one output recorded
+        pairing = recordings.read_run(recording).pairing
+    except recordings.RecordingError as err:     # e.g. not one output recorded
         print(f'run {k + 1}: {err}')
         return None, codes, samples
     return pairing, codes, _start_misses(pairing, os.path.join(
@@ -195,7 +195,7 @@ def main(argv=None):
     args = parse_args(argv)
     if args.watch is not None:
         return watch(args.watch)
-    generator = params_file.load_file(args.config)['reference_generator']
+    generator = params_file.load_config(args.config)['reference_generator']
     samples, args.rate = build.sample_count(generator), generator['rate']
     out = args.out or tempfile.mkdtemp(prefix='split_loop_')
     os.makedirs(out, exist_ok=True)

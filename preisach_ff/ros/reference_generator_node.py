@@ -17,7 +17,7 @@ of the bench matched -- (after :data:`SUBSCRIBER_TIMEOUT_S` more without the
     The signal as the actuator command itself (open-loop drive, e.g. an
     identification run of ``forc`` or ``excitation`` into ``plant_simulator`` or
     an actuator driver): one value per channel, the sample stamp in the layout
-    label (:func:`~preisach_ff.experiment.contract.command_label`).
+    label (:func:`~preisach_ff.io.cdr.command_label`).
 ``/diagnostics`` (in, while waiting for ``wait_for``)
     The other nodes' reports of their matched peers.
 
