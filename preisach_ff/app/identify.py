@@ -37,7 +37,7 @@ from ..experiment import params_file
 from ..experiment.contract import TOPICS
 from ..io import pairs
 
-__all__ = ['add_arguments', 'run', 'read_pairs']
+__all__ = ['add_arguments', 'run', 'read_pairs', 'read_priors']
 
 
 def add_arguments(p):
@@ -59,9 +59,9 @@ def add_arguments(p):
                    'the k-th command if their counts agree, else the output at t)')
     p.add_argument('--mesh', type=int, help='identification mesh M (default: the best of '
                    f'{", ".join(map(str, identification.MESHES))} on held-out data)')
-    p.add_argument('--mode', choices=('continuous', 'discrete'), default='continuous',
-                   help='model to fit (default continuous: a discrete model on a coarse '
-                   'mesh is a staircase with steps of 2/M of the input range)')
+    p.add_argument('--mode', choices=('continuous', 'discrete'),
+                   help='model to fit (default continuous, or the prior\'s: a discrete model '
+                   'on a coarse mesh is a staircase with steps of 2/M of the input range)')
     p.add_argument('--holdout', type=float, default=0.2,
                    help='fraction at the end kept for validation (default 0.2)')
     p.add_argument('--validate', metavar='REC', help='a second recording to report the '
@@ -73,7 +73,40 @@ def add_arguments(p):
     p.add_argument('--keep-start', action='store_true',
                    help='keep the samples before the input first reaches both extremes '
                    '(default: left out, the initial memory is unknown there)')
+    p.add_argument('--prior', metavar='YAML', help='a parameters file that identify wrote '
+                   'earlier (identified.yaml): fit only the part of the plane the recording '
+                   'informs (e.g. of an ordinary compensated run) and keep the rest from its '
+                   'compensator model; its mesh, mode and input range are kept, and its model '
+                   'is written back if the fit predicts the held-out part no better')
     p.add_argument('--no-figures', action='store_true', help='write no figures')
+
+
+def read_priors(path, channels):
+    """
+    Return ``{channel: Prior}`` of the compensator model in a parameters file.
+
+    The file's ``compensator`` section (density paths relative to the file's
+    directory), per channel; a file of one channel serves a recording of one.
+    """
+    from ..experiment import build, schema
+    try:
+        values = params_file.load_file(path)['compensator']
+    except schema.ConfigError as err:
+        raise IdentificationError(f'--prior {path}: {err}') from None
+    own = list(values['channels'])
+    priors = {}
+    for name in channels:
+        key = name if name in own else (own[0] if len(own) == len(channels) == 1 else None)
+        if key is None:
+            raise IdentificationError(f'--prior {path}: no channel {name!r} (its channels are '
+                                      f'{", ".join(own)})')
+        keys = schema.channel_values(values, key)
+        try:
+            weights = build.build_weights(keys)
+        except schema.ConfigError as err:
+            raise IdentificationError(f'--prior {path}: {err}') from None
+        priors[name] = identification.Prior.from_model(dict(keys, density=weights))
+    return priors
 
 
 def read_pairs(path, args):
@@ -194,6 +227,7 @@ def run(args, out=None):
 
 def _run(args, out):
     found = read_pairs(args.recording, args)
+    priors = read_priors(args.prior, list(found)) if args.prior else {}
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
     results, metrics = {}, {}
@@ -205,7 +239,8 @@ def _run(args, out):
             fit = identification.identify(
                 u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
                 input_range=args.input_range, output_range=args.output_range,
-                leave_out_start=not args.keep_start, progress=_progress)
+                leave_out_start=not args.keep_start, progress=_progress,
+                prior=priors.get(name))
         except IdentificationError as err:
             raise IdentificationError(f'{label}: {err}' if len(found) > 1 else str(err)) \
                 from None
@@ -230,7 +265,11 @@ def _run(args, out):
               f'(rms {_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}; a '
               f'straight line: rms {_fmt(m["baseline_rms"])}), input range '
               f'{_fmt_range(fit.input_range)}, output range {_fmt_range(fit.output_range)}, '
-              f'{m["wall_time_s"]:.2f} s', file=out)
+              f'informed share {m["informed_share"]:.2f}, {m["wall_time_s"]:.2f} s', file=out)
+        if m['prior']:
+            verdict = 'kept the prior' if m['kept_prior'] else 'fitted toward the prior'
+            print(f'{name}: {verdict}: held-out rms {_fmt(m["candidate_validation_rms"])} '
+                  f'(fit) vs {_fmt(m["prior_validation_rms"])} (prior)', file=out)
         if 'validate_rms' in m:
             print(f'{name}: on {args.validate}: rms {m["validate_rms"]:.3e}, max '
                   f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples', file=out)

@@ -34,6 +34,8 @@ One concern a module:
 - :mod:`.problem`: one mesh's normal equations per block of samples, the
   penalties, the warm starts across penalties and meshes;
 - :mod:`.selection`: blocks and folds, scores, the search over penalties;
+- :mod:`.prior`: a prior model (:class:`Prior`), what a fit of a run that
+  switched only part of the plane keeps elsewhere;
 - :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and
   its result :class:`Fit`.
 
@@ -49,9 +51,10 @@ from .rows import (IdentificationError, cumulate, design, memory_start, reversib
                    unexcited_fraction)
 from .fit import Fit, identify, MAX_UNEXCITED, MIN_SAMPLES
 from .nnls import nnls_gram
+from .prior import Prior, PRIOR_GRID
 from .selection import CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MESHES, REVERSIBLE_GRID
 
-__all__ = ['IdentificationError', 'Fit', 'identify', 'design', 'cumulate', 'memory_start',
-           'nnls_gram', 'reversible_columns', 'unexcited_fraction', 'MIN_SAMPLES',
-           'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES', 'LAMBDA_GRID',
-           'REVERSIBLE_GRID']
+__all__ = ['IdentificationError', 'Fit', 'identify', 'Prior', 'PRIOR_GRID', 'design',
+           'cumulate', 'memory_start', 'nnls_gram', 'reversible_columns', 'unexcited_fraction',
+           'MIN_SAMPLES', 'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES',
+           'LAMBDA_GRID', 'REVERSIBLE_GRID']

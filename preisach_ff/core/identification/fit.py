@@ -3,7 +3,8 @@ The entry point of the identification: :func:`identify` and its result :class:`F
 
 :func:`identify` checks the samples (``_check``), chooses the mesh and the
 penalties (``_choose``, over :mod:`.selection`) and fits and reports the
-chosen candidate (``_report``); see :mod:`preisach_ff.core.identification`
+chosen candidate (``_report``), with a prior also against the prior
+(``_judge``); see :mod:`preisach_ff.core.identification`
 for the model and the method (ROS-free).
 """
 
@@ -18,8 +19,10 @@ from numpy.typing import ArrayLike, NDArray
 from ..options import MODES
 from .rows import (IdentificationError, _embed, design, memory_start, reversible_columns,
                    unexcited_fraction)
+from .prior import PRIOR_GRID, Prior
 from .problem import _Problem
-from .selection import BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _blocks, _rms, _search
+from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _blocks, _rms, _search,
+                        _search_prior)
 
 __all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED']
 
@@ -39,10 +42,12 @@ class Fit:
     ``weights`` follow :mod:`preisach_ff.core.density` (``n x n``, lower
     triangle, sum one); ``reversible`` the pieces of the reversible part
     (:func:`~preisach_ff.core.preisach.check_reversible`, None for none);
-    ``regularization`` the absolute smoothness weight; ``prediction`` is the
-    model output for the samples from ``start`` on (``split`` ends the training
-    part); ``metrics`` what ``metrics.json`` holds (``_report``), ``notes``
-    one line each of what the fit decided or warns of.
+    ``regularization`` the absolute weight of the penalty (smoothness, or
+    toward the prior); ``prediction`` is the model output for the samples from
+    ``start`` on (``split`` ends the training part); ``metrics`` what
+    ``metrics.json`` holds (:func:`identify`), ``notes`` one line each of what
+    the fit decided or warns of; ``free_set`` the unknowns the last solve left
+    free (for ``identify(..., warm_start=fit)``; also when the prior was kept).
     """
 
     weights: Floats
@@ -57,6 +62,7 @@ class Fit:
     prediction: Floats
     metrics: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    free_set: NDArray[np.bool_] | None = None
 
 
 @dataclass
@@ -66,6 +72,7 @@ class _Data:
     u: Floats
     y: Floats
     x: Floats
+    mode: str
     start: int
     split: int
     input_range: tuple[float, float]
@@ -73,6 +80,7 @@ class _Data:
     meshes: tuple[int, ...]
     unexcited: dict[int, float]
     notes: list[str]
+    prior: Prior | None
 
 
 @dataclass
@@ -84,6 +92,7 @@ class _Choice:
     rev: float | None
     problem: _Problem
     blocks: list[tuple[int, int]]
+    folds: list[tuple[list[int], list[int]]]
     how: str
     tried: list[dict[str, Any]]
 
@@ -109,10 +118,11 @@ def _baseline(u, y, start, split):
     return y[start:] - np.polyval(line, u[start:])
 
 
-def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'continuous',
+def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | None = None,
              holdout: float = 0.2, input_range: Sequence[float] | None = None,
              output_range: Sequence[float] | None = None, leave_out_start: bool = True,
-             progress: Callable[..., Iterable[Any]] | None = None) -> Fit:
+             progress: Callable[..., Iterable[Any]] | None = None,
+             prior: Prior | None = None, warm_start: Fit | None = None) -> Fit:
     """
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
@@ -127,7 +137,22 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'c
     candidate's own score (the end chose it: an optimistic error); with the
     k-fold blocks the held-out end, if any, took no part in the choice.
     ``metrics['search']`` lists every candidate, ``metrics['selection']`` says
-    which scoring chose.  The
+    which scoring chose.  ``metrics['informed_share']`` is the share of the
+    plane's area (``alpha >= beta`` of the input range; a diagonal cell counts
+    half) whose cell-centre relays the fitted samples toggled
+    (``1 - unexcited_fraction``).
+
+    With a ``prior`` (:class:`~.prior.Prior`: e.g. the running model, and a
+    recording of an ordinary compensated run) the mesh, mode and input range
+    are the prior's, the weights are penalized toward the prior's instead of
+    toward smoothness (the weight of that penalty chosen as above, over
+    :data:`~.prior.PRIOR_GRID`), and a run that leaves most of the plane
+    unswitched is fitted all the same: those cells keep the prior's weights.
+    The fit never returns a model that predicts worse than the prior on the
+    samples it is judged on (the held-out end; without one, the k-fold
+    scoring blocks): then ``metrics['kept_prior']`` is true, a note says so
+    and the prior's model is returned; ``metrics['prior_validation_rms']`` and
+    ``metrics['candidate_validation_rms']`` are the two RMS compared.  The
     solves run on one BLAS thread (many factorizations of a few hundred
     unknowns gain nothing from more, and lose much to threads waiting for a
     shared core).
@@ -140,8 +165,9 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'c
         Identification mesh ``M``; default the best of :data:`MESHES` on held-out
         data.  Above :data:`LARGE_MESH` the penalties are searched on half the mesh
         first (``_search``).
-    mode : {'continuous', 'discrete'}
-        Model to fit (see :mod:`.preisach`).
+    mode : {'continuous', 'discrete'}, optional
+        Model to fit (see :mod:`preisach_ff.core.preisach`); default
+        ``continuous``, or the prior's.
     holdout : float
         Fraction of the samples at the end kept for validation (``0 <= F < 1``);
         the validation continues the memory of the training part.
@@ -153,28 +179,59 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'c
         (the unknown initial memory is wiped there).
     progress : callable, optional
         ``progress(iterable, total)`` wraps the loop over the candidate meshes.
+    prior : Prior, optional
+        The model to keep where the data say nothing (above).
+    warm_start : Fit, optional
+        A previous fit with this prior's mesh (e.g. of the previous window of
+        an online identifier): the solves start from its free set and the
+        search walks from its penalty weight (two or three solves when little
+        changed).
 
     Raises
     ------
     IdentificationError
         Too few samples, an input that never reverses, an input range that
-        leaves more than :data:`MAX_UNEXCITED` of the plane unswitched, a
-        singular fit.
+        leaves more than :data:`MAX_UNEXCITED` of the plane unswitched (without
+        a prior), a singular fit, a ``mesh``, ``mode`` or ``input_range`` other
+        than the prior's.
 
     """
     from threadpoolctl import threadpool_limits
     with threadpool_limits(limits=1, user_api='blas'):
         started = time.perf_counter()
-        data = _check(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start)
-        return _report(data, _choose(data, mode, progress), mode, started)
+        data = _check(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start,
+                      prior)
+        choice = _choose(data, progress, warm_start)
+        fit = _report(data, choice)
+        if prior is not None:
+            fit = _judge(data, prior, fit, choice.problem)
+        fit.metrics['wall_time_s'] = time.perf_counter() - started
+        return fit
 
 
-def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: float,
+def _with_prior(prior, mesh, mode, input_range):
+    """Return the mesh, mode and input range of a fit toward ``prior`` (its own)."""
+    if mesh is not None and mesh != prior.mesh:
+        raise IdentificationError(f'mesh {mesh} is not the prior\'s mesh {prior.mesh}')
+    if mode is not None and mode != prior.mode:
+        raise IdentificationError(f'mode {mode!r} is not the prior\'s mode {prior.mode!r}')
+    if input_range is not None and tuple(float(v) for v in input_range) != prior.input_range:
+        raise IdentificationError(f'input range {list(input_range)} is not the prior\'s '
+                                  f'{list(prior.input_range)}')
+    return prior.mesh, prior.mode, prior.input_range
+
+
+def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdout: float,
            input_range: Sequence[float] | None, output_range: Sequence[float] | None,
-           leave_out_start: bool) -> _Data:
+           leave_out_start: bool, prior: Prior | None) -> _Data:
     """Return the checked samples of :func:`identify`; raise on what cannot be fitted."""
     u, y = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     notes = []
+    if prior is not None:
+        mesh, mode, input_range = _with_prior(prior, mesh, mode, input_range)
+        notes.append(f'toward the prior: mesh {mesh} {mode}, input range '
+                     f'[{input_range[0]:g}, {input_range[1]:g}] of the prior')
+    mode = 'continuous' if mode is None else mode
     if len(u) != len(y):
         raise IdentificationError(f'{len(u)} inputs but {len(y)} outputs')
     if len(u) < MIN_SAMPLES:
@@ -191,8 +248,9 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: flo
         raise IdentificationError(f'the input never reverses (it runs from {u[0]:g} to '
                                   f'{u[-1]:g}): the hysteresis is not excited')
     (u_lo, u_hi), why = _range(u, input_range, 'input range')
-    notes.append(why or f'input range [{u_lo:g}, {u_hi:g}]: the extremes of the input '
-                 '(the model saturates there)')
+    if prior is None:
+        notes.append(why or f'input range [{u_lo:g}, {u_hi:g}]: the extremes of the input '
+                     '(the model saturates there)')
     x = np.clip((2.0 * u - (u_lo + u_hi)) / (u_hi - u_lo), -1.0, 1.0)
     start = 0
     if leave_out_start:
@@ -213,29 +271,34 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: flo
         raise IdentificationError(f'mesh must be a positive integer, got {mesh}')
     meshes = MESHES if mesh is None else (int(mesh),)
     unexcited = {m: unexcited_fraction(x[start:split], m) for m in meshes}
-    usable = tuple(m for m in meshes if unexcited[m] <= MAX_UNEXCITED)
+    usable = tuple(m for m in meshes if prior is not None or unexcited[m] <= MAX_UNEXCITED)
     if not usable:
         m = meshes[0]
         raise IdentificationError(
             f'unexcited_fraction {unexcited[m]:.2f}: the input [{u[start:split].min():g}, '
             f'{u[start:split].max():g}] never switches most of the plane of input range '
-            f'[{u_lo:g}, {u_hi:g}] (at most {MAX_UNEXCITED:g}); narrow --input-range')
-    return _Data(u, y, x, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes)
+            f'[{u_lo:g}, {u_hi:g}] (at most {MAX_UNEXCITED:g}); narrow --input-range, or '
+            'give a prior model (--prior) to keep the rest from')
+    return _Data(u, y, x, mode, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes,
+                 prior)
 
 
-def _choose(data: _Data, mode: str, progress: Callable[..., Iterable[Any]] | None) -> _Choice:
-    """Return the candidate of the lowest score over the meshes and penalties (module doc)."""
+def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
+            warm_start: Fit | None) -> _Choice:
+    """Return the candidate of the lowest score over the meshes and penalties."""
     blocks, folds, how = _blocks(data.start, data.split, len(data.u))
     tried: list[dict[str, Any]] = []
+    if data.prior is not None:
+        return _choose_prior(data, blocks, folds, how, tried, warm_start)
     best: tuple[float, int, float, float | None, _Problem] | None = None
     previous = None
     meshes = data.meshes
     for m in (meshes if progress is None else progress(meshes, len(meshes))):
-        problem = _Problem(design(data.x, m, mode), reversible_columns(data.x, m), data.y,
+        problem = _Problem(design(data.x, m, data.mode), reversible_columns(data.x, m), data.y,
                            blocks, data.fixed)
         near = None
         if m > LARGE_MESH:
-            previous = _Problem(design(data.x, m // 2, mode),
+            previous = _Problem(design(data.x, m // 2, data.mode),
                                 reversible_columns(data.x, m // 2), data.y, blocks, data.fixed)
             near = _search(previous, blocks, folds, tried)[1:]
             data.notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
@@ -252,10 +315,29 @@ def _choose(data: _Data, mode: str, progress: Callable[..., Iterable[Any]] | Non
     if len(meshes) > 1:
         data.notes.append(f'mesh {mesh} of {", ".join(map(str, meshes))}: the lowest RMS on '
                           f'{how} (metrics search)')
-    return _Choice(mesh, rel, rev, problem, blocks, how, tried)
+    return _Choice(mesh, rel, rev, problem, blocks, folds, how, tried)
 
 
-def _report(data: _Data, choice: _Choice, mode: str, started: float) -> Fit:
+def _choose_prior(data, blocks, folds, how, tried, warm_start):
+    """Return the weight of the penalty toward the prior of the lowest score (its mesh)."""
+    prior = data.prior
+    v0, r0, _ = prior.unknowns()
+    anchor = np.r_[v0, r0]
+    initial, near = None, None
+    if warm_start is not None and warm_start.mesh == prior.mesh \
+            and warm_start.free_set is not None and len(warm_start.free_set) == len(anchor):
+        initial = warm_start.free_set
+        near = warm_start.metrics.get('regularization_relative')
+    problem = _Problem(design(data.x, prior.mesh, data.mode),
+                       reversible_columns(data.x, prior.mesh), data.y, blocks, data.fixed,
+                       anchor=anchor, initial=initial)
+    _, rel, rev = _search_prior(problem, blocks, folds, tried, PRIOR_GRID, near)
+    data.notes.append(f'penalty toward the prior {rel:g} (relative): the lowest RMS on {how} '
+                      '(metrics search)')
+    return _Choice(prior.mesh, rel, rev, problem, blocks, folds, how, tried)
+
+
+def _report(data: _Data, choice: _Choice) -> Fit:
     """Fit the chosen candidate to the whole fitted part; return it with its metrics."""
     u, y, start, split, notes = data.u, data.y, data.start, data.split, data.notes
     mesh, rel, rev, problem = choice.mesh, choice.rel, choice.rev, choice.problem
@@ -263,7 +345,7 @@ def _report(data: _Data, choice: _Choice, mode: str, started: float) -> Fit:
     unexcited = data.unexcited[mesh]
     if unexcited > 0.05:
         notes.append(f'warning: unexcited_fraction {unexcited:.2f}: those cells keep the '
-                     'smoothness prior')
+                     + ('prior\'s weights' if data.prior is not None else 'smoothness prior'))
     train = [i for i, (lo, hi) in enumerate(choice.blocks) if hi <= split]
     v, r, offset = problem.solve(train, rel, rev)
     hyst, rev_total = float(v.sum()), float(r.sum())
@@ -285,7 +367,7 @@ def _report(data: _Data, choice: _Choice, mode: str, started: float) -> Fit:
     out_range = data.fixed or (float(offset), float(offset + total))
     metrics = {
         'samples_fit': int(fit_count), 'samples_validation': int(len(u) - split),
-        'samples_left_out': int(start), 'mesh': mesh, 'mode': mode,
+        'samples_left_out': int(start), 'mesh': mesh, 'mode': data.mode,
         'regularization': float(problem.penalty),
         'regularization_relative': float(rel),
         'reversible': 'linear' if rev is None else 'piecewise',
@@ -296,12 +378,53 @@ def _report(data: _Data, choice: _Choice, mode: str, started: float) -> Fit:
         'baseline_rms': _rms(e_line), 'baseline_max_abs': _max(e_line),
         'selection': choice.how, 'search': choice.tried,
         'input_range': [u_lo, u_hi], 'output_range': list(out_range),
-        'unexcited_fraction': unexcited, 'wall_time_s': time.perf_counter() - started,
+        'unexcited_fraction': unexcited, 'informed_share': 1.0 - unexcited,
+        'prior': data.prior is not None, 'kept_prior': False,
+        'prior_validation_rms': None, 'candidate_validation_rms': None,
     }
     judged = metrics['validation_rms'] if len(e_val) else metrics['fit_rms']
     if not judged < metrics['baseline_rms']:
         notes.append(f'warning: the model does not beat a straight line (rms {judged:.3e}, '
                      f'the line {metrics["baseline_rms"]:.3e}): the data may not show '
                      'hysteresis, or need another --mesh or --mode')
-    return Fit(weights, reversible, mesh, mode, (u_lo, u_hi), out_range,
-               metrics['regularization'], start, split, prediction, metrics, notes)
+    free = problem.free_sets[tuple(train), rel, rev]
+    return Fit(weights, reversible, mesh, data.mode, (u_lo, u_hi), out_range,
+               metrics['regularization'], start, split, prediction, metrics, notes, free)
+
+
+def _judge(data: _Data, prior: Prior, fit: Fit, problem: _Problem) -> Fit:
+    """
+    Return ``fit``, or the prior's model if that predicts the judged samples better.
+
+    Judged on the held-out end; without one on the k-fold scoring blocks (the
+    candidate's score there against the prior's RMS on the same samples).
+    """
+    u, y, start, split = data.u, data.y, data.start, data.split
+    own = problem.predict(prior.unknowns(), start, len(u))
+    mesh = prior.mesh
+    m = fit.metrics
+    if split < len(u):
+        prior_rms, candidate = _rms(y[split:] - own[split - start:]), m['validation_rms']
+        where = f'the held-out {len(u) - split} samples'
+    else:
+        prior_rms = _rms(y[start:split] - own[:split - start])
+        candidate = min(c['validation_rms'] for c in m['search'])
+        where = f'the {m["selection"]}'
+    m['prior_validation_rms'], m['candidate_validation_rms'] = prior_rms, candidate
+    if candidate <= prior_rms:
+        fit.notes.append(f'the fit predicts {where} with rms {candidate:.3e}, the prior '
+                         f'{prior_rms:.3e}: the fit is returned')
+        return fit
+    fit.notes.append(f'kept the prior: the fit predicts {where} worse (rms {candidate:.3e}) '
+                     f'than the prior (rms {prior_rms:.3e})')
+    e_fit, e_val = y[start:split] - own[:split - start], y[split:] - own[split - start:]
+    m.update({'kept_prior': True, 'validation_rms': _rms(e_val),
+              'validation_max_abs': _max(e_val), 'fit_rms': _rms(e_fit),
+              'fit_max_abs': _max(e_fit), 'output_range': list(prior.output_range),
+              'reversible_share': 0.0 if prior.reversible is None
+              else float(prior.reversible.sum()),
+              'reversible': 'piecewise' if prior.reversible is not None
+              and len(prior.reversible) > 1 else 'linear'})
+    return Fit(prior.weights, prior.reversible, mesh, prior.mode, prior.input_range,
+               prior.output_range, fit.regularization, start, split, own, m, fit.notes,
+               fit.free_set)

@@ -70,13 +70,20 @@ class _Problem:
     ``solve(train, rel, rev)`` returns the parameters ``(v, r, offset)`` fitted
     to the blocks ``train`` with the smoothness weight ``rel`` (relative) and the
     reversible variant ``rev`` (None: linear, else the relative weight of its
-    smoothness penalty).
+    smoothness penalty).  With an ``anchor`` (a prior's unknowns ``[v0; r0]``,
+    :meth:`~.prior.Prior.unknowns`) the penalties pull toward it instead:
+    ``rel`` on the cells, ``rev`` on the pieces of ``R`` (never linear).
+    ``initial`` is a free set to start the first solve from (a previous fit's).
     """
 
-    def __init__(self, des, phi, y, blocks, fixed):
+    def __init__(self, des, phi, y, blocks, fixed, anchor=None, initial=None):
         self.des, self.phi, self.y, self.fixed = des, phi, y, fixed
         self.cells, self.pieces = des.n * (des.n + 1) // 2, phi.shape[1]
         self.ranges, self.blocks = blocks, {}
+        self.anchor, self.initial = anchor, initial
+        self.warm, self.coarse, self.fits, self.free_sets = {}, {}, {}, {}
+        if anchor is not None:
+            return
         L = smoothness(des.n)
         LtL = (L.T @ L).tocoo()      # sparse: added where it is nonzero
         LtL.sum_duplicates()
@@ -84,7 +91,6 @@ class _Problem:
                     float(LtL.diagonal().sum()))
         Lr = reversible_smoothness(self.pieces)
         self.LrtLr = Lr.T @ Lr
-        self.warm, self.coarse, self.fits = {}, {}, {}
 
     def _normal(self, train):
         """Return the summed normal equations of the blocks ``train`` (or all less the rest)."""
@@ -118,19 +124,31 @@ class _Problem:
         else:
             b -= eq.s * self.fixed[0]
         trace = np.trace(H[:c, :c])
-        if not trace > 0.0:
+        if self.anchor is not None:     # toward the prior, each part by its own scale
+            if rev is None:
+                raise ValueError('a fit toward a prior has a piecewise reversible part')
+            mus = []
+            for part, weight in ((slice(0, c), rel), (slice(c, None), rev)):
+                block = H[part, part]     # a view: its diagonal is H's
+                size = block.shape[0]
+                mus.append(weight * (np.trace(block) / size if np.trace(block) > 0.0 else 1.0))
+                block[np.diag_indices(size)] += mus[-1]
+                b[part] += mus[-1] * self.anchor[part]
+            penalty = mus[0]
+        elif not trace > 0.0:
             raise IdentificationError('singular fit: the output does not depend on the '
                                       'input (no cell is switched by the data)')
-        at, values, norm = self.LtL
-        penalty = rel * trace / max(norm, 1e-300)
-        H.ravel()[at] += penalty * values
+        else:
+            at, values, norm = self.LtL
+            penalty = rel * trace / max(norm, 1e-300)
+            H.ravel()[at] += penalty * values
         if rev is None:      # r = 1 z: one unknown
             Hz = np.empty((c + 1, c + 1))
             Hz[:c, :c] = H[:c, :c]
             Hz[:c, c] = Hz[c, :c] = H[:c, c:].sum(axis=1)
             Hz[c, c] = H[c:, c:].sum()
             H, b = Hz, np.r_[b[:c], b[c:].sum()]
-        else:
+        elif self.anchor is None:
             rr = H[c:, c:]
             scale = max(np.trace(rr), 1e-300) / max(np.trace(self.LrtLr), 1e-300)
             rr += (rev * scale) * self.LrtLr
@@ -150,7 +168,7 @@ class _Problem:
 
         That of the nearest penalty solved, on these blocks if any, of the same
         variant if any (else the other's cells with every piece of ``R`` free);
-        without one, that of the smaller mesh's (:meth:`refine`).
+        without one, that of the smaller mesh's (:meth:`refine`), else ``initial``.
         """
         def distance(other):
             return abs(math.log10(max(other, 1e-9)) - math.log10(max(rel, 1e-9)))
@@ -162,7 +180,7 @@ class _Problem:
                 if key[1] == linear:
                     return free
                 return np.r_[free[:self.cells], np.ones(1 if linear else self.pieces, bool)]
-        return None
+        return self.initial
 
     def solve(self, train, rel, rev):
         """Return ``(v, r, offset)`` of the NNLS fit (warm-started, each fit computed once)."""
@@ -171,6 +189,7 @@ class _Problem:
             A, b, eq, penalty = self.system(train, rel, rev)
             theta, free = nnls_gram(A, b, self._start(key[0], rev is None, rel))
             self.warm.setdefault((key[0], rev is None), {})[rel] = free
+            self.free_sets[key] = free
             v = theta[:self.cells]
             r = (np.full(self.pieces, theta[-1]) if rev is None else theta[self.cells:])
             offset = self.fixed[0] if self.fixed else \

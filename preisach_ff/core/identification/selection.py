@@ -65,6 +65,43 @@ def _score(problem, blocks, folds, rel, rev):
     return _rms(np.concatenate(err))
 
 
+class _Tried:
+    """The candidates of one search: each scored once, listed in ``tried``, the best kept."""
+
+    def __init__(self, problem, blocks, folds, tried, label=None, tied=False):
+        self.problem, self.blocks, self.folds, self.tried = problem, blocks, folds, tried
+        self.label, self.tied, self.best = label, tied, None
+
+    def __call__(self, rel, rev):
+        """Score ``(rel, rev)`` (``(rel, rel)`` if tied); return whether it is the best yet."""
+        if self.tied:
+            rev = rel
+        score = _score(self.problem, self.blocks, self.folds, rel, rev)
+        self.tried.append({'mesh': self.problem.des.n, 'regularization_relative': rel,
+                           'reversible': self.label or ('linear' if rev is None else rev),
+                           'validation_rms': score})
+        better = self.best is None or score < self.best[0]
+        if better:
+            self.best = (score, rel, rev)
+        return better
+
+    def descend(self, grid, rev):
+        """Try ``grid`` largest first until the score has risen twice in a row."""
+        rises = 0
+        for rel in sorted(grid, reverse=True):
+            rises = 0 if self(rel, rev) else rises + 1
+            if rises == 2:
+                break
+
+    def walk(self, grid, here, rev):
+        """Try ``grid[here]``, then each direction on while the score falls."""
+        self(grid[here], rev)
+        for step in (-1, 1):
+            k = here + step
+            while 0 <= k < len(grid) and self(grid[k], rev):
+                k += step
+
+
 def _search(problem, blocks, folds, tried, near=None):
     """
     Return ``(score, rel, rev)`` of the best penalty pair of one mesh.
@@ -78,40 +115,40 @@ def _search(problem, blocks, folds, tried, near=None):
     the direction that lowers the score until it does not; then the other
     reversible variants at the best of it.  Every candidate goes into ``tried``.
     """
-    best, rises = None, 0
-
-    def attempt(rel, rev):
-        nonlocal best
-        score = _score(problem, blocks, folds, rel, rev)
-        tried.append({'mesh': problem.des.n, 'regularization_relative': rel,
-                      'reversible': 'linear' if rev is None else rev,
-                      'validation_rms': score})
-        better = best is None or score < best[0]
-        if better:
-            best = (score, rel, rev)
-        return better
-
+    attempt = _Tried(problem, blocks, folds, tried)
     if near is not None:
         grid = sorted(LAMBDA_GRID, reverse=True)
-        here = int(np.argmin(np.abs(np.array(grid) - near[0])))
-        attempt(grid[here], near[1])
-        for step in (-1, 1):
-            k = here + step
-            while 0 <= k < len(grid) and attempt(grid[k], near[1]):
-                k += step
+        attempt.walk(grid, int(np.argmin(np.abs(np.array(grid) - near[0]))), near[1])
         for rev in REVERSIBLE_GRID:
             if rev != near[1]:
-                attempt(best[1], rev)
-        return best
-    for rel in sorted(LAMBDA_GRID, reverse=True):
-        rises = 0 if attempt(rel, None) else rises + 1
-        if rises == 2:
-            break
+                attempt(attempt.best[1], rev)
+        return attempt.best
+    attempt.descend(LAMBDA_GRID, None)
     for rev in REVERSIBLE_GRID[1:]:
-        attempt(best[1], rev)
-    if best[2] is not None:     # the hysteresis penalty's neighbours with that variant
-        rel, rev = best[1], best[2]
+        attempt(attempt.best[1], rev)
+    if attempt.best[2] is not None:     # the hysteresis penalty's neighbours with that variant
+        rel, rev = attempt.best[1], attempt.best[2]
         for near in (rel * 10.0, rel * 0.1):
             if 0.0 < near <= max(LAMBDA_GRID):
                 attempt(near, rev)
-    return best
+    return attempt.best
+
+
+def _search_prior(problem, blocks, folds, tried, grid, near=None):
+    """
+    Return ``(score, rel, rel)`` of the best weight of the penalty toward a prior.
+
+    Over ``grid`` largest first until the score has risen twice in a row; given
+    ``near`` (the weight of the previous fit, e.g. the running model's), a walk
+    from the grid's weight nearest to it (in decades) to both neighbours and on
+    while the score falls: two or three solves when nothing changed.  The cells
+    and the pieces of ``R`` take the same relative weight.
+    """
+    attempt = _Tried(problem, blocks, folds, tried, label='toward the prior', tied=True)
+    if near is None:
+        attempt.descend(grid, None)
+    else:
+        grid = sorted(grid, reverse=True)
+        decades = np.abs(np.log10(grid) - np.log10(max(near, 1e-300)))
+        attempt.walk(grid, int(np.argmin(decades)), None)
+    return attempt.best
