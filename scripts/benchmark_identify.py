@@ -20,6 +20,15 @@ one search step (mesh 30, continuous, the 20 s excitation of part 1, a penalty
 of the grid): :func:`~preisach_ff.core.identification.nnls_gram` cold and
 warm-started from the neighbouring penalty's free set, against
 ``scipy.optimize.nnls`` on the Cholesky factor of the same normal equations.
+(5) Identification with a prior from an ordinary compensated run (issue 21's
+target): a 10 s chirp (0.1-10 Hz, amplitude 0.9) tracked by the implicit
+compensator (K = 6000) with the prior's model (mesh 40, continuous) on a plant
+(continuous, noise 1e-3) of the true density (:func:`plant_density` resampled
+onto mesh 40, so that the true model is a model of the prior's mesh),
+offline; the held-out RMS of the prior and of the result, for the true model,
+another density and the uniform one as prior; then the refit time of a 20 s window at 1
+kHz (mesh 40, the running model as prior), cold and warm-started from the fit
+of the window 5 s earlier.
 """
 
 import argparse
@@ -245,6 +254,74 @@ def nnls_cost(args):
                       f'{np.max(np.abs(sol - ref)):.1e} |', flush=True)
 
 
+def _compensated(prior_weights, plant_weights, duration, seed=0):
+    """Return ``(u, y)`` of a chirp tracked with the prior's model on the plant (offline)."""
+    from preisach_ff.experiment import schema, simulation
+    model = {'mode': 'continuous', 'input_range': [-1.0, 1.0], 'output_range': [-1.0, 1.0],
+             'channels': ['actuator']}
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for name, w in (('prior', prior_weights), ('plant', plant_weights)):
+            paths.append(os.path.join(tmp, f'{name}.npy'))
+            np.save(paths[-1], w)
+        params = {
+            'compensator': schema.validate('compensator', dict(
+                model, density=paths[0], mesh=len(prior_weights), gain=6000.0,
+                method='implicit')),
+            'plant_simulator': schema.validate('plant_simulator', dict(
+                model, density=paths[1], mesh=len(plant_weights), noise_std=1e-3,
+                seed=seed)),
+            'reference_generator': schema.validate('reference_generator', {
+                'channels': ['actuator'], 'signal': 'chirp', 'amplitude': 0.9,
+                'duration': float(duration), 'rate': 1000.0, 'f1': 10.0}),
+        }
+        run = simulation.simulate(params)
+    return run.u[:, 0], run.y[:, 0]
+
+
+def prior_target(args):
+    """Print part (5): identification with --prior from a compensated chirp, refit time."""
+    mesh = 40
+    truth = density.resample(plant_density(80), mesh)
+    print('\n| prior (mesh 40) | held-out RMS of the prior | held-out RMS of the result | '
+          'kept the prior | informed share | penalty | wall time (s) | CPU time (s) |')
+    print('|---|---:|---:|---|---:|---:|---:|---:|')
+    for label, weights in (('the true model', truth),
+                           ('another density (plant variant 1)', plant_density(mesh, 1)),
+                           ('uniform', density.uniform(mesh))):
+        prior = identification.Prior(weights, None, mesh, 'continuous', (-1.0, 1.0),
+                                     (-1.0, 1.0))
+        u, y = _compensated(weights, truth, 10.0)
+        identification.identify(u, y, prior=prior)       # imports, compiled code
+        start, start_cpu = time.perf_counter(), time.process_time()
+        fit = identification.identify(u, y, prior=prior)
+        wall, cpu = time.perf_counter() - start, time.process_time() - start_cpu
+        m = fit.metrics
+        print(f'| {label} | {m["prior_validation_rms"]:.4e} | {m["validation_rms"]:.4e} | '
+              f'{"yes" if m["kept_prior"] else "no"} (fit {m["candidate_validation_rms"]:.4e})'
+              f' | {m["informed_share"]:.2f} | {m["regularization_relative"]:g} | '
+              f'{wall:.2f} | {cpu:.2f} |', flush=True)
+    prior = identification.Prior(plant_density(mesh, 1), None, mesh, 'continuous',
+                                 (-1.0, 1.0), (-1.0, 1.0))
+    u, y = _compensated(prior.weights, truth, 25.0)
+    window = 20000
+    print('\n| refit of a 20 s window at 1 kHz, mesh 40, toward the running model '
+          '| candidates | wall time (s), best of 3 | CPU time (s), best of 3 |')
+    print('|---|---:|---:|---:|')
+    previous = identification.identify(u[:window], y[:window], prior=prior)
+    for label, warm in (('cold', None), ('warm-started from the window 5 s earlier',
+                                         previous)):
+        times, cpu = [], []
+        for _ in range(3):
+            start, start_cpu = time.perf_counter(), time.process_time()
+            fit = identification.identify(u[5000:5000 + window], y[5000:5000 + window],
+                                          prior=prior, warm_start=warm)
+            times.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
+        print(f'| {label} | {len(fit.metrics["search"])} | {min(times):.2f} | '
+              f'{min(cpu):.2f} |', flush=True)
+
+
 def main(argv=None):
     """Run the benchmark and print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -255,9 +332,10 @@ def main(argv=None):
     parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
     parser.add_argument('--noise', type=float, default=1e-3)
     parser.add_argument('--gain', type=float, default=6000.0)
-    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3, 4))
+    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3, 4, 5))
     args = parser.parse_args(argv)
-    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost)):
+    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost),
+                      (5, prior_target)):
         if part in args.parts:
             run(args)
 

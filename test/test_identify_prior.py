@@ -104,7 +104,7 @@ def _cell_weights(yaml_path):
 
 @pytest.fixture(scope='module')
 def other_prior_run(tmp_path_factory):
-    """The compensated chirp (amplitude 0.9) with a prior of another density."""
+    """Return the compensated chirp (amplitude 0.9) with a prior of another density."""
     tmp = str(tmp_path_factory.mktemp('other'))
     return (tmp,) + _closed_loop(tmp, OTHER, TRUTH, 0.9)
 
@@ -222,6 +222,8 @@ def test_a_warm_start_walks_from_the_previous_fit(other_prior_run):
     prior = Prior.from_model(dict(values, density=np.load(values['density'])))
     cold = identification.identify(u, y, prior=prior)
     warm = identification.identify(u, y, prior=prior, warm_start=cold)
+    # the result is the next window's prior, as an online identifier would chain them
+    assert np.array_equal(Prior.of(warm).weights, warm.weights)
     assert len(warm.metrics['search']) < len(cold.metrics['search'])
     assert warm.metrics['regularization_relative'] == cold.metrics['regularization_relative']
     assert np.max(np.abs(warm.weights - cold.weights)) < 1e-9

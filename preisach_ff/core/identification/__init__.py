@@ -51,10 +51,10 @@ from .rows import (IdentificationError, cumulate, design, memory_start, reversib
                    unexcited_fraction)
 from .fit import Fit, identify, MAX_UNEXCITED, MIN_SAMPLES
 from .nnls import nnls_gram
-from .prior import Prior, PRIOR_GRID
+from .prior import Model, Prior, PRIOR_GRID
 from .selection import CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MESHES, REVERSIBLE_GRID
 
-__all__ = ['IdentificationError', 'Fit', 'identify', 'Prior', 'PRIOR_GRID', 'design',
+__all__ = ['IdentificationError', 'Fit', 'identify', 'Model', 'Prior', 'PRIOR_GRID', 'design',
            'cumulate', 'memory_start', 'nnls_gram', 'reversible_columns', 'unexcited_fraction',
            'MIN_SAMPLES', 'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES',
            'LAMBDA_GRID', 'REVERSIBLE_GRID']

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..options import MODES
 from .rows import (IdentificationError, _embed, design, memory_start, reversible_columns,
                    unexcited_fraction)
-from .prior import PRIOR_GRID, Prior
+from .prior import PRIOR_GRID, Model, Prior
 from .problem import _Problem
 from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _blocks, _rms, _search,
                         _search_prior)
@@ -35,13 +35,10 @@ Floats = NDArray[np.float64]
 
 
 @dataclass
-class Fit:
+class Fit(Model):
     """
-    An identified Preisach model and how well it fits.
+    An identified Preisach model (:class:`~.prior.Model`) and how well it fits.
 
-    ``weights`` follow :mod:`preisach_ff.core.density` (``n x n``, lower
-    triangle, sum one); ``reversible`` the pieces of the reversible part
-    (:func:`~preisach_ff.core.preisach.check_reversible`, None for none);
     ``regularization`` the absolute weight of the penalty (smoothness, or
     toward the prior); ``prediction`` is the model output for the samples from
     ``start`` on (``split`` ends the training part); ``metrics`` what
@@ -50,12 +47,6 @@ class Fit:
     free (for ``identify(..., warm_start=fit)``; also when the prior was kept).
     """
 
-    weights: Floats
-    reversible: Floats | None
-    mesh: int
-    mode: str
-    input_range: tuple[float, float]
-    output_range: tuple[float, float]
     regularization: float
     start: int
     split: int

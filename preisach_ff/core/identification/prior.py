@@ -24,7 +24,7 @@ from .. import density
 from ..options import MODES
 from .rows import IdentificationError
 
-__all__ = ['Prior', 'PRIOR_GRID']
+__all__ = ['Model', 'Prior', 'PRIOR_GRID']
 
 #: Weights of the penalty toward the prior tried, relative to trace(H) / unknowns of the
 #: normal equations (cells and pieces of ``R`` each by their own part).
@@ -33,15 +33,15 @@ PRIOR_GRID = tuple(10.0 ** k for k in range(-6, 3))
 Floats = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
-class Prior:
+@dataclass
+class Model:
     """
     A Preisach model with a reversible part, as the compensator's model keys give it.
 
     ``weights`` follow :mod:`preisach_ff.core.density` on mesh ``mesh`` (``n x n``,
-    sum one); ``reversible`` the pieces of ``R`` as shares of the output range
-    (:func:`~preisach_ff.core.preisach.check_reversible`; None for none);
-    ``mode``, ``input_range`` and ``output_range`` as the compensator's keys.
+    lower triangle, sum one); ``reversible`` the pieces of ``R`` as shares of the
+    output range (:func:`~preisach_ff.core.preisach.check_reversible`; None for
+    none); ``mode``, ``input_range`` and ``output_range`` as the compensator's keys.
     """
 
     weights: Floats
@@ -50,6 +50,11 @@ class Prior:
     mode: str
     input_range: tuple[float, float]
     output_range: tuple[float, float]
+
+
+@dataclass
+class Prior(Model):
+    """A model a fit keeps where the data say nothing (module docstring); checked."""
 
     def __post_init__(self) -> None:
         """Check the fields (IdentificationError with the reason)."""
@@ -97,6 +102,13 @@ class Prior:
             ranges.append((given[0], given[1]))
         return cls(np.array(w, dtype=float), None if rev is None else np.array(rev, float),
                    mesh, str(keys['mode']), ranges[0], ranges[1])
+
+    @classmethod
+    def of(cls, model: Model) -> 'Prior':
+        """Return the prior of a model, e.g. of a :class:`~.fit.Fit` (the running model)."""
+        (a, b), (c, d) = model.input_range, model.output_range
+        return cls(model.weights, model.reversible, model.mesh, model.mode,
+                   (float(a), float(b)), (float(c), float(d)))
 
     def unknowns(self) -> tuple[Floats, Floats, float]:
         """
