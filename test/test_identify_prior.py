@@ -16,6 +16,7 @@ import numpy as np
 from preisach_ff.app import cli
 from preisach_ff.core import density, identification
 from preisach_ff.core.identification import IdentificationError, Prior
+from preisach_ff.core.preisach import PreisachModel
 from preisach_ff.experiment import build, params_file
 import pytest
 
@@ -248,3 +249,34 @@ def test_a_prior_from_model_keys_is_resampled_and_checked():
     u = np.sin(np.linspace(0, 20, 2000))
     with pytest.raises(IdentificationError, match="not the prior's mesh"):
         identification.identify(u, u, mesh=10, prior=prior)
+
+
+def test_a_window_of_a_running_loop_takes_the_memory_it_continues():
+    # A history that leaves relays outside the window up (beta < 0.2, alpha in (0.5,
+    # 0.95], a fifth of the weight), then a window of small loops in [0.2, 0.5]: those
+    # relays are constant in the window, one unknown with the offset unless the memory
+    # says they are up.
+    truth = density.resample(TRUTH, MESH)
+    plant = PreisachModel(truth, 'continuous')
+    history = np.interp(np.linspace(0, 2, 2001), [0, 1, 2], [-1.0, 0.95, 0.2])
+    plant.run(history)
+    memory = [u for u, _ in plant.reversals] + [plant.input]
+    t = np.arange(12000) * 1e-3
+    u = 0.35 + 0.15 * np.cos(2 * np.pi * (0.5 + 0.2 * t) * t)
+    rng = np.random.default_rng(3)
+    y = plant.run(u) + rng.normal(0.0, 1e-3, len(u))
+    prior = Prior(truth, None, MESH, 'continuous', (-1.0, 1.0), (-1.0, 1.0))
+    errors = {}
+    for label, given in (('memory', memory), ('none', None)):
+        fit = identification.identify(u, y, prior=prior, memory=given)
+        # the model as the compensator runs it: the same history, then the window
+        model = PreisachModel(fit.weights, 'continuous', fit.input_range, fit.output_range,
+                              reversible=fit.reversible)
+        model.run(history)
+        e = model.run(u) - y
+        errors[label] = float(np.sqrt(np.mean(e[fit.start:] ** 2)))
+        if given is not None:
+            assert fit.start == 0 and fit.metrics['samples_left_out'] == 0
+            assert np.allclose(fit.output_range, (-1.0, 1.0), atol=2e-3)
+    assert errors['memory'] < 2e-3                 # the noise std is 1e-3
+    assert errors['none'] > 10 * errors['memory']  # the far relays counted twice

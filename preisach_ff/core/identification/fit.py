@@ -72,6 +72,7 @@ class _Data:
     unexcited: dict[int, float]
     notes: list[str]
     prior: Prior | None
+    lead: int = 0       # the samples of a given memory, before the first one
 
 
 @dataclass
@@ -113,7 +114,8 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
              holdout: float = 0.2, input_range: Sequence[float] | None = None,
              output_range: Sequence[float] | None = None, leave_out_start: bool = True,
              progress: Callable[..., Iterable[Any]] | None = None,
-             prior: Prior | None = None, warm_start: Fit | None = None) -> Fit:
+             prior: Prior | None = None, warm_start: Fit | None = None,
+             memory: Sequence[float] | None = None) -> Fit:
     """
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
@@ -167,7 +169,14 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
         outputs.
     leave_out_start : bool
         Leave out the samples before the input first reaches both its extremes
-        (the unknown initial memory is wiped there).
+        (the unknown initial memory is wiped there); not with a ``memory``.
+    memory : sequence of float, optional
+        The memory before the first sample, as inputs whose walk from negative
+        saturation leaves it (e.g. the inputs of the running model's
+        ``PreisachModel.reversals``, oldest first, then its ``input``); default
+        unknown (negative saturation, and ``leave_out_start``).  A window of a
+        running loop needs it: the relays that the window never switches but
+        its history left up are then the model's, not the offset's.
     progress : callable, optional
         ``progress(iterable, total)`` wraps the loop over the candidate meshes.
     prior : Prior, optional
@@ -191,7 +200,7 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
     with threadpool_limits(limits=1, user_api='blas'):
         started = time.perf_counter()
         data = _check(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start,
-                      prior)
+                      prior, memory)
         choice = _choose(data, progress, warm_start)
         fit = _report(data, choice)
         if prior is not None:
@@ -214,7 +223,8 @@ def _with_prior(prior, mesh, mode, input_range):
 
 def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdout: float,
            input_range: Sequence[float] | None, output_range: Sequence[float] | None,
-           leave_out_start: bool, prior: Prior | None) -> _Data:
+           leave_out_start: bool, prior: Prior | None,
+           memory: Sequence[float] | None = None) -> _Data:
     """Return the checked samples of :func:`identify`; raise on what cannot be fitted."""
     u, y = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     notes = []
@@ -244,7 +254,7 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
                      '(the model saturates there)')
     x = np.clip((2.0 * u - (u_lo + u_hi)) / (u_hi - u_lo), -1.0, 1.0)
     start = 0
-    if leave_out_start:
+    if leave_out_start and memory is None:
         start = memory_start(u)
         notes.append(f'left out the first {start} samples: before the input first reaches '
                      'both its extremes the initial memory is unknown (it is wiped there)')
@@ -270,8 +280,18 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
             f'{u[start:split].max():g}] never switches most of the plane of input range '
             f'[{u_lo:g}, {u_hi:g}] (at most {MAX_UNEXCITED:g}); narrow --input-range, or '
             'give a prior model (--prior) to keep the rest from')
+    lead = 0
+    if memory is not None:      # walked first, fitted never
+        path = np.asarray(memory, dtype=float).ravel()
+        if not np.all(np.isfinite(path)):
+            raise IdentificationError('memory must be finite inputs')
+        lead = len(path)
+        u, y = np.r_[path, u], np.r_[np.zeros(lead), y]
+        x = np.r_[np.clip((2.0 * path - (u_lo + u_hi)) / (u_hi - u_lo), -1.0, 1.0), x]
+        start, split = start + lead, split + lead
+        notes.append(f'the memory before the first sample: the walk of {lead} inputs')
     return _Data(u, y, x, mode, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes,
-                 prior)
+                 prior, lead)
 
 
 def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
@@ -358,7 +378,7 @@ def _report(data: _Data, choice: _Choice) -> Fit:
     out_range = data.fixed or (float(offset), float(offset + total))
     metrics = {
         'samples_fit': int(fit_count), 'samples_validation': int(len(u) - split),
-        'samples_left_out': int(start), 'mesh': mesh, 'mode': data.mode,
+        'samples_left_out': int(start - data.lead), 'mesh': mesh, 'mode': data.mode,
         'regularization': float(problem.penalty),
         'regularization_relative': float(rel),
         'reversible': 'linear' if rev is None else 'piecewise',
@@ -380,7 +400,8 @@ def _report(data: _Data, choice: _Choice) -> Fit:
                      'hysteresis, or need another --mesh or --mode')
     free = problem.free_sets[tuple(train), rel, rev]
     return Fit(weights, reversible, mesh, data.mode, (u_lo, u_hi), out_range,
-               metrics['regularization'], start, split, prediction, metrics, notes, free)
+               metrics['regularization'], start - data.lead, split - data.lead, prediction,
+               metrics, notes, free)
 
 
 def _judge(data: _Data, prior: Prior, fit: Fit, problem: _Problem) -> Fit:
@@ -417,5 +438,5 @@ def _judge(data: _Data, prior: Prior, fit: Fit, problem: _Problem) -> Fit:
               'reversible': 'piecewise' if prior.reversible is not None
               and len(prior.reversible) > 1 else 'linear'})
     return Fit(prior.weights, prior.reversible, mesh, prior.mode, prior.input_range,
-               prior.output_range, fit.regularization, start, split, own, m, fit.notes,
+               prior.output_range, fit.regularization, fit.start, fit.split, own, m, fit.notes,
                fit.free_set)
