@@ -120,6 +120,7 @@ def test_a_compensated_chirp_corrects_a_prior_of_another_density(other_prior_run
     out = capsys.readouterr().out
     assert 'fitted toward the prior' in out and 'informed share' in out
     assert m['prior'] and not m['kept_prior'] and m['mesh'] == MESH
+    assert m['prior_file'] == os.path.abspath(prior)
     u, y = _recorded(recording)
     assert m['samples_left_out'] + m['samples_fit'] + m['samples_validation'] == len(u)
     count = m['samples_validation']
@@ -280,3 +281,15 @@ def test_a_window_of_a_running_loop_takes_the_memory_it_continues():
             assert np.allclose(fit.output_range, (-1.0, 1.0), atol=2e-3)
     assert errors['memory'] < 2e-3                 # the noise std is 1e-3
     assert errors['none'] > 10 * errors['memory']  # the far relays counted twice
+
+
+def test_a_bad_prior_gets_one_line_and_status_2(other_prior_run, tmp_path, capsys):
+    _, recording, prior = other_prior_run
+    for extra, message in ((['--prior', str(tmp_path / 'none.yaml')], 'cannot read'),
+                           (['--prior', prior, '--mesh', '10'], "not the prior's mesh"),
+                           (['--prior', prior, '--channel', '0', '--input-range', '-2', '2'],
+                            "not the prior's")):
+        assert cli.main(['identify', recording, '--out', str(tmp_path / 'out'),
+                         '--no-figures', *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and message in err, err

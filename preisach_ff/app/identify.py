@@ -249,7 +249,8 @@ def _run(args, out):
         path = os.path.join(target, 'density.npy')
         np.save(path, fit.weights)
         m = dict(fit.metrics, channel=name, recording=os.path.abspath(args.recording),
-                 density=path, notes=notes + fit.notes)
+                 density=path, notes=notes + fit.notes,
+                 prior_file=os.path.abspath(args.prior) if args.prior else None)
         if args.validate:
             m.update(_validate(args.validate, args, name, fit))
         with open(os.path.join(target, 'metrics.json'), 'w') as f:
