@@ -293,3 +293,17 @@ def test_a_bad_prior_gets_one_line_and_status_2(other_prior_run, tmp_path, capsy
                          '--no-figures', *extra]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
+
+
+def test_without_a_held_out_end_the_prior_is_judged_on_the_folds(other_prior_run):
+    _, recording, prior_path = other_prior_run
+    u, y = _recorded(recording)
+    values = params_file.load_file(prior_path)['compensator']
+    prior = Prior.from_model(dict(values, density=np.load(values['density'])))
+    fit = identification.identify(u, y, prior=prior, holdout=0.0)
+    m = fit.metrics
+    assert m['selection'].startswith('5-fold') and m['samples_validation'] == 0
+    e = (y - build.build_model(values).run(u))[fit.start:]
+    assert m['prior_validation_rms'] == pytest.approx(np.sqrt(np.mean(e * e)), rel=1e-6)
+    assert m['candidate_validation_rms'] == min(c['validation_rms'] for c in m['search'])
+    assert not m['kept_prior'] and m['candidate_validation_rms'] < 0.05 * e.std()
