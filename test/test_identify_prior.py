@@ -90,14 +90,14 @@ def _identify(recording, prior, out, *extra):
 
 def _held_out_rms(yaml_path, u, y, count):
     """Return the RMS of a parameters file's compensator model on the last ``count`` samples."""
-    model = build.build_model(params_file.load_file(yaml_path)['compensator'])
+    model = build.build_model(params_file.load_config(yaml_path)['compensator'])
     e = (y - model.run(u))[len(u) - count:]
     return float(np.sqrt(np.mean(e * e)))
 
 
 def _cell_weights(yaml_path):
     """Return a file's cell weights in output units (``weights * (1 - rho) * span``)."""
-    values = params_file.load_file(yaml_path)['compensator']
+    values = params_file.load_config(yaml_path)['compensator']
     rho = float(np.sum(values['reversible']))
     span = values['output_range'][1] - values['output_range'][0]
     return build.build_weights(values) * (1.0 - rho) * span
@@ -188,7 +188,7 @@ def test_a_far_prior_is_corrected_where_the_run_informs(tmp_path):
     loop = np.interp(np.linspace(0.0, 4.0, 4001), [0, 1, 2, 3, 4], [0.0, hi, lo, hi, lo])
 
     def trace(path):
-        return build.build_model(params_file.load_file(path)['compensator']).run(loop)
+        return build.build_model(params_file.load_config(path)['compensator']).run(loop)
     truth = trace(_prior_file(str(tmp_path / 'truth'), TRUTH))
     found = trace(str(tmp_path / 'out' / 'identified.yaml'))
     far = trace(prior)
@@ -209,7 +209,7 @@ def test_a_fit_worse_than_the_prior_is_refused_and_the_prior_kept(tmp_path, caps
     out = capsys.readouterr().out
     assert m['kept_prior'] and 'kept the prior: the fit predicts' in out
     assert m['candidate_validation_rms'] > m['prior_validation_rms']
-    written = params_file.load_file(tmp_path / 'out' / 'identified.yaml')['compensator']
+    written = params_file.load_config(tmp_path / 'out' / 'identified.yaml')['compensator']
     assert np.allclose(np.load(written['density']), truth, atol=1e-15)
     assert written['output_range'] == [-1.0, 1.0] and written['reversible'] == [0.1]
     count = m['samples_validation']
@@ -220,7 +220,7 @@ def test_a_fit_worse_than_the_prior_is_refused_and_the_prior_kept(tmp_path, caps
 def test_a_warm_start_walks_from_the_previous_fit(other_prior_run):
     _, recording, prior_path = other_prior_run
     u, y = _recorded(recording)
-    values = params_file.load_file(prior_path)['compensator']
+    values = params_file.load_config(prior_path)['compensator']
     prior = Prior.from_model(dict(values, density=np.load(values['density'])))
     cold = identification.identify(u, y, prior=prior)
     warm = identification.identify(u, y, prior=prior, warm_start=cold)
@@ -298,7 +298,7 @@ def test_a_bad_prior_gets_one_line_and_status_2(other_prior_run, tmp_path, capsy
 def test_without_a_held_out_end_the_prior_is_judged_on_the_folds(other_prior_run):
     _, recording, prior_path = other_prior_run
     u, y = _recorded(recording)
-    values = params_file.load_file(prior_path)['compensator']
+    values = params_file.load_config(prior_path)['compensator']
     prior = Prior.from_model(dict(values, density=np.load(values['density'])))
     fit = identification.identify(u, y, prior=prior, holdout=0.0)
     m = fit.metrics
