@@ -270,7 +270,8 @@ def run_nodes(node_classes, args, name, compose):
     destroys those made and gives the class's :func:`bad_parameter_status`);
     ``compose(nodes)`` returns ``(nodes in the order to destroy them, done or None,
     before_stop(executor) or None)`` for :func:`serve`.  Status 0, also when
-    interrupted.
+    interrupted -- or the first non-zero ``exit_status`` of a node (the reference
+    generator's when its loop never connected).
     """
     signals = StopSignals()
     if not init(args, name):
@@ -287,7 +288,7 @@ def run_nodes(node_classes, args, name, compose):
         nodes.append(node)
     order, done, before_stop = compose(nodes)
     serve(order, signals, done, before_stop)
-    return 0
+    return next((node.exit_status for node in nodes if getattr(node, 'exit_status', 0)), 0)
 
 
 def serve(nodes, signals, done=None, before_stop=None):
