@@ -445,13 +445,16 @@ def test_identification_launch_plan(tmp_path):
     plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path), scratch)
     assert [name for name, _ in plan] == ['plant_simulator', 'recorder', 'reference_generator']
     # the nodes take the file itself: they resolve its relative density path as simulate does
-    assert plan[0][1] == plan[2][1] == [CONFIG]
+    assert plan[0][1] == [CONFIG] and plan[2][1][0] == CONFIG
     recorder, = plan[1][1]
-    assert scratch.paths == [recorder]
+    generator = plan[2][1][1]          # the generator's wait_for, no file path
+    assert scratch.paths == [recorder, generator]
     assert yaml.safe_load(open(recorder))['recorder']['ros__parameters'] == {
         'output': str(tmp_path), 'experiment': CONFIG, 'topics': launch_support.IDENTIFY_TOPICS}
+    assert list(yaml.safe_load(open(generator))['reference_generator']['ros__parameters']) \
+        == ['wait_for']
     scratch.remove()          # what the launch file does on OnShutdown
-    assert not os.path.exists(recorder) and scratch.paths == []
+    assert not any(os.path.exists(p) for p in (recorder, generator)) and scratch.paths == []
     assert [name for name, _ in launch_support.identify_plan(CONFIG, 'false', str(tmp_path))] == \
         ['recorder', 'reference_generator']
     closed = os.path.join(ROOT, 'config', 'demo.yaml')

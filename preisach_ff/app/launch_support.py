@@ -24,7 +24,8 @@ from ..experiment.contract import DIAGNOSTICS, TOPICS
 
 __all__ = ['LaunchError', 'Checked', 'Scratch', 'check_config', 'check_output', 'check_flag',
            'check_model', 'check_closed_loop', 'bench_parameters', 'identify_plan',
-           'node_exit', 'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS', 'MODEL_KEYS']
+           'node_exit', 'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS', 'MODEL_KEYS',
+           'loop_topics', 'generator_waits']
 
 #: The node whose exit with status 0 completes a closed-loop launch.
 GENERATOR = 'reference_generator'
@@ -36,6 +37,26 @@ IDENTIFY_TOPICS = [TOPICS['commands'].name, TOPICS['output'].name, DIAGNOSTICS]
 
 #: The compensator's model keys that ``model:=`` takes from its file (also per channel).
 MODEL_KEYS = ('density', 'mesh', 'mode', 'reversible', 'input_range', 'output_range')
+
+
+def loop_topics(record, identify=False):
+    """
+    Return the topics the generator of a launch waits for (its ``wait_for``).
+
+    Closed loop: ``/reference`` and ``/commands``, with ``record`` also
+    ``/compensator/state`` and ``/output`` (the recorder's); an identification run:
+    ``/commands`` and ``/output``.  Every link the run's counts depend on, matched at
+    both ends before the first sample (:mod:`preisach_ff.ros.reference_generator_node`).
+    """
+    roles = (('commands', 'output') if identify else
+             ('reference', 'commands') + (('state', 'output') if record else ()))
+    return [TOPICS[role].recorded for role in roles]
+
+
+def generator_waits(params, topics):
+    """Return the generator's ``wait_for`` for a launch: ``topics``, unless the file sets some."""
+    given = [t for t in params[GENERATOR]['wait_for'] if t]
+    return {'wait_for': given or list(topics)}
 
 
 class LaunchError(RuntimeError):
@@ -256,14 +277,17 @@ def bench_parameters(checked):
     """
     Return the parameters files of the test bench of a closed-loop launch.
 
-    The config, and with ``record`` a scratch file of the recorder's own section:
-    its ``output`` and ``experiment``.  A node section, not a launch dict: a dict
-    is a ``/**`` entry, which every node of the bench would get.
+    The config, and a scratch file of the generator's ``wait_for`` (:func:`loop_topics`,
+    unless the config sets it) and, with ``record``, of the recorder's own section: its
+    ``output`` and ``experiment``.  Node sections, not a launch dict: a dict is a ``/**``
+    entry, which every node of the bench would get.
     """
-    if not checked.record:
-        return [checked.config]
-    return [checked.config, checked.scratch.write('closed_loop_bench_', {'recorder': {
-        'ros__parameters': {'output': checked.output, 'experiment': checked.config}}})]
+    waits = generator_waits(checked.params, loop_topics(checked.record))
+    sections = {GENERATOR: {'ros__parameters': waits}}
+    if checked.record:
+        sections['recorder'] = {'ros__parameters': {
+            'output': checked.output, 'experiment': checked.config}}
+    return [checked.config, checked.scratch.write('closed_loop_bench_', sections)]
 
 
 def identify_plan(config, plant='true', output='.', scratch=None):
@@ -277,7 +301,8 @@ def identify_plan(config, plant='true', output='.', scratch=None):
     have ``publish_as: command``; raises :class:`LaunchError` with the reason
     otherwise.  The nodes take the file itself (relative density and CSV paths
     resolve against it in the nodes too, :mod:`preisach_ff.ros.params`); the
-    recorder's section is a file of ``scratch`` (a :class:`Scratch`, default a new one).
+    recorder's section and the generator's ``wait_for`` (:func:`loop_topics`, unless
+    the file sets it) are files of ``scratch`` (a :class:`Scratch`, default a new one).
     """
     path = os.path.abspath(config) if config else config
     params = check_config(path, config)
@@ -290,8 +315,10 @@ def identify_plan(config, plant='true', output='.', scratch=None):
     scratch = Scratch() if scratch is None else scratch
     recorder_file = scratch.write('identify_recorder_', {'recorder': {
         'ros__parameters': recorder}})
+    generator_file = scratch.write('identify_generator_', {GENERATOR: {
+        'ros__parameters': generator_waits(params, loop_topics(True, identify=True))}})
     return ([('plant_simulator', [path])] if with_plant else []) + [
-        ('recorder', [recorder_file]), (GENERATOR, [path])]
+        ('recorder', [recorder_file]), (GENERATOR, [path, generator_file])]
 
 
 def node_exit(name, returncode, shutting_down):

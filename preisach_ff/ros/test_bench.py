@@ -11,8 +11,8 @@ middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  The ROS
 graph does not show those taps (``ros2 topic info /output -v`` lists no
 subscription of the recorder, ``ros2 node info /recorder`` only ``/diagnostics``);
 ``/diagnostics`` does: the recorder's ``recorded_in_process`` names the topics it
-takes in the process, and the plant's ``subscribers./output`` counts the tap
-(``subscribers_in_process./output``).  Each
+takes in the process, and the plant reports the tap as
+``subscribers_in_process./output`` beside ``subscribers./output`` (the graph's).  Each
 node reads its own section of the parameters files (``reference_generator``,
 ``plant_simulator``, ``recorder``, and ``/**``) exactly as its separate
 executable does, and keeps its topics, services and ``/diagnostics``; the
@@ -24,7 +24,12 @@ commands), ``--no-recorder``.
 Start: besides its own conditions, the generator waits until the plant's
 ``commands`` subscription and every topic the recorder finds on the graph are
 matched to their publishers (so the compensator is past its start-up, its
-kernels compiled, before the first sample).  End: once the run is complete and
+kernels compiled, before the first sample); with the plant, ``/commands`` is
+one of its ``wait_for`` topics (both ends of the compensator's link matched, as
+they report), and with plant and recorder ``/output`` counts as connected inside
+the process (the recorder takes it from the plant as it passes).  Not connected
+within ``wait_timeout``, the bench publishes nothing and exits with the
+generator's status 3.  End: once the run is complete and
 its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- and, with
 the recorder, a ``/diagnostics`` report of every node outside the bench (the
 compensator) has come in after that (at most :data:`REPORT_WAIT_S`, so that the
@@ -33,14 +38,13 @@ recording holds the counts of the whole run), the plant publishes its final
 process exits with status 0.
 SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2 (and
 removes the recorder's file: no empty recording is left), an output the recorder
-cannot write with 1.
+cannot write with 1, a loop not connected with 3.
 """
 
 import argparse
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.utilities import remove_ros_args
 
 from . import runtime
@@ -82,6 +86,12 @@ class Bench:
         self._complete_at = self._foreign_at = None
         self._own = {node.get_fully_qualified_name()
                      for node in (generator, plant, recorder) if node is not None}
+        if plant is not None:
+            commands = generator.resolve_topic_name(contract.TOPICS['commands'].name)
+            generator.wait_for += [] if commands in generator.wait_for else [commands]
+            if recorder is not None:
+                generator.inside.add(generator.resolve_topic_name(
+                    contract.TOPICS['output'].name))
         if recorder is not None:   # what passes through the bench is recorded as it passes
             generator.tap = recorder.tap(generator.topic_name)
             if plant is not None:
@@ -91,8 +101,7 @@ class Bench:
                 if plant.output_tap is not None:   # what /diagnostics says, the graph cannot
                     plant.health.in_process[recorder.resolve_topic_name(output)] = 1
             # on the generator: the recorder's own subscriptions are its start condition
-            generator.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
-                                          self._on_diagnostics, runtime.qos('reliable', 10))
+            generator.watch_reports(self._on_diagnostics)
 
     def _on_diagnostics(self, msg):
         """Note when a report of a node outside the bench came in."""
@@ -121,7 +130,7 @@ class Bench:
         """
         if not self.generator.finished.done():
             return False
-        if self.plant is None and self.recorder is None:
+        if self.generator.exit_status or self.plant is None and self.recorder is None:
             return True
         now = time.monotonic()
         if self._complete_at is None:
