@@ -64,6 +64,23 @@ class Channel(ABC):
         """Restore a ``snapshot()``; ``ValueError`` (and no change) if it does not fit."""
         self.restore_checked(self.check_snapshot(state))
 
+    def check_swap(self, model: PreisachModel, **options: Any) -> Any:
+        """
+        Check a swap to ``model`` (a fresh one, not in a bank); return the plan.
+
+        ``model`` takes over this channel's memory
+        (:meth:`~.preisach.PreisachModel.take_memory`); raises ``ValueError`` with
+        the reason when the channel cannot run it.  A subclass adds its checks.
+        """
+        if not isinstance(model, PreisachModel):
+            raise TypeError('model must be a PreisachModel')
+        initial = model.snapshot()
+        return {'initial': initial, 'output': model.take_memory(self.model)}
+
+    @abstractmethod
+    def apply_swap(self, plan: Any) -> None:
+        """Take the new model (already ``self.model``, bound to the bank) with ``plan``."""
+
 
 #: The channel type of a bank.
 C = TypeVar('C', bound=Channel)
@@ -96,6 +113,35 @@ class Bank(Generic[C]):
     def kernel_arrays(self) -> tuple[np.ndarray, ...]:
         """Return the channel arrays ``(G, info, cur, stk, rev)`` and the stacked rows."""
         return self._arrays + self._rows
+
+    def swap(self, models: Mapping[str, PreisachModel],
+             settings: Mapping[str, Mapping[str, Any]] | None = None, **options: Any) -> None:
+        """
+        Swap channels' models while they run, the memory carried over; all or none.
+
+        ``models`` maps channel names to fresh models (another density, mesh,
+        mode, reversible part or ranges); each takes over its channel's memory
+        (the dominant input extrema).  Every swap is checked
+        (:meth:`Channel.check_swap`, ``options`` and the channel's ``settings``
+        passed on) before any is applied; ``ValueError`` names the channel and the reason, and then
+        nothing changed.
+        """
+        plans = {}
+        for name, model in models.items():
+            if name not in self.channels:
+                raise ValueError(f'no channel {name!r} (channels are {self._names})')
+            try:
+                own = dict(options, **(settings or {}).get(name, {}))
+                plans[name] = self.channels[name].check_swap(model, **own)
+            except ValueError as err:
+                raise ValueError(f'channel {name!r}: {err}') from None
+        if not plans:
+            return
+        for name in plans:
+            self.channels[name].model = models[name]
+        self._arrays = join(c.model for c in self.channels.values())
+        for name, plan in plans.items():
+            self.channels[name].apply_swap(plan)
 
     def reset(self) -> None:
         """Reset every channel."""

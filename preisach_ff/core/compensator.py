@@ -50,8 +50,8 @@ from numpy.typing import ArrayLike, NDArray
 from . import kernels
 from .bank import Bank, Channel
 from .kernels import (CFG_GAIN, CFG_METHOD, CFG_STEP, CFG_U_HALF, CFG_U_HI, CFG_U_LO, CFG_U_MID,
-                      CFG_X_HI, CFG_X_LO, CFG_Y_HALF, CFG_Y_MID, INTEG_R, INTEG_T, INTEG_U,
-                      INTEG_Y)
+                      CFG_X_HI, CFG_X_LO, CFG_Y_HALF, CFG_Y_MID, CFG_RAMP, INTEG_D, INTEG_R,
+                      INTEG_T, INTEG_U, INTEG_Y)
 from .options import METHODS
 from .preisach import PreisachModel
 
@@ -157,15 +157,18 @@ class Compensator(Channel):
         return self._limits
 
     def check(self, gain: float | None = None, method: str | None = None,
-              max_step: float | None = None, limits: Sequence[float] | None = None
+              max_step: float | None = None, limits: Sequence[float] | None = None,
+              model: PreisachModel | None = None
               ) -> tuple[float, str, float, tuple[float, ...]]:
         """
         Validate a configuration change without applying it.
 
         Returns the resulting ``(gain, method, max_step, limits)``; raises
         ``ValueError`` with the reason when it is out of range or, for the explicit
-        method, unstable (``K h A+ >= 2``).
+        method, unstable (``K h A+ >= 2``).  ``model``: check against that model
+        instead of the running one (a swap).
         """
+        model = self.model if model is None else model
         gain = self._gain if gain is None else _finite('gain', gain)
         method = self._method if method is None else method
         max_step = self._max_step if max_step is None else _finite('max_step', max_step)
@@ -180,11 +183,11 @@ class Compensator(Channel):
         if len(limits) != 2 or not limits[0] < limits[1]:
             raise InvalidSetting('command_limits', 'command_limits must be [min, max] '
                                  f'with min < max, got {list(limits)}')
-        lo, hi = self.model.u_range
+        lo, hi = model.u_range
         if limits[1] <= lo or limits[0] >= hi:
             raise InvalidSetting('command_limits', f'command_limits {list(limits)} do not '
                                  f'overlap the model input range {[lo, hi]}')
-        slope = self.model.max_slope()
+        slope = model.max_slope()
         if method == 'explicit' and gain * max_step * slope >= 2.0:
             raise InvalidSetting('max_step', (
                 f'explicit method unstable: K * h * max_slope = {gain:g} * {max_step:g} * '
@@ -246,6 +249,54 @@ class Compensator(Channel):
         u = min(max(self._u0, self._lo), self._hi)
         y = self.model.step(u)
         self._integ[self._k, _STATE] = u, y, y, math.nan
+        self._integ[self._k, INTEG_D] = 0.0
+
+    @property
+    def transfer_offset(self) -> float:
+        """Return the part ``d`` of the last swap's output step not yet taken over (0: none)."""
+        return float(self._integ[self._k, INTEG_D])
+
+    def check_swap(self, model: PreisachModel, transfer_time: float = 1.0,
+                   **settings: Any) -> dict[str, Any]:
+        """
+        Check a swap to ``model``; return the plan (see :meth:`CompensatorBank.swap`).
+
+        The model takes over the memory; the settings must hold with it
+        (:meth:`check`) and the present command must lie in its input range
+        (within the limits), or the command would jump.  ``transfer_time`` (s,
+        ``>= 0``) is how long the loop takes to move from the old model's output
+        to the new one's; ``settings`` (``gain``, ``method``, ``max_step``,
+        ``limits``) change with the model.
+        """
+        transfer_time = float(transfer_time)
+        if not transfer_time >= 0.0 or math.isinf(transfer_time):
+            raise InvalidSetting('swap_time', f'transfer time must be finite and >= 0, got '
+                                 f'{transfer_time!r}')
+        gain, method, max_step, limits = self.check(model=model, **settings)
+        lo, hi = model.u_range
+        lo, hi = max(limits[0], lo), min(limits[1], hi)
+        u = self.command
+        if not lo - 1e-12 * (hi - lo) <= u <= hi + 1e-12 * (hi - lo):
+            raise InvalidSetting('input_range', f'the present command {u:.6g} lies outside '
+                                 f'the new model\'s input range within the command limits '
+                                 f'{[lo, hi]}: the command would jump')
+        plan = super().check_swap(model)
+        plan.update(transfer_time=transfer_time, settings={
+            'gain': gain, 'method': method, 'max_step': max_step, 'limits': limits})
+        return plan
+
+    def apply_swap(self, plan: dict[str, Any]) -> None:
+        """Take the new model: output ``y*`` its value, the loop moving over to it."""
+        self._initial_memory = plan['initial']
+        self._scale = self.model.normalize()
+        self.configure(**plan['settings'])
+        integ = self._integ[self._k]
+        d = float(integ[INTEG_D] + integ[INTEG_Y] - plan['output'])
+        time_ = plan['transfer_time']
+        if time_ == 0.0 or d == 0.0:
+            d = 0.0
+        integ[INTEG_Y], integ[INTEG_D] = plan['output'], d
+        self._cfg[self._k, CFG_RAMP] = abs(d) / time_ if d else 0.0
 
     def resync(self) -> None:
         """Forget the last sample time: the next sample holds the command (a gap)."""
@@ -253,9 +304,12 @@ class Compensator(Channel):
 
     def snapshot(self) -> dict[str, Any]:
         """Integrator and model memory as a plain JSON-serializable dict."""
-        return {'u': self.command, 'y': self.model_output,
-                'r': float(self._integ[self._k, INTEG_R]), 't': self.time,
-                'model': self.model.snapshot()}
+        out = {'u': self.command, 'y': self.model_output,
+               'r': float(self._integ[self._k, INTEG_R]), 't': self.time,
+               'model': self.model.snapshot()}
+        if self.transfer_offset:
+            out['transfer'] = [self.transfer_offset, float(self._cfg[self._k, CFG_RAMP])]
+        return out
 
     def check_snapshot(self, state: Mapping[str, Any]) -> tuple[Any, tuple[float, ...]]:
         """Check a :meth:`snapshot` against this channel; return the parsed state."""
@@ -263,15 +317,18 @@ class Compensator(Channel):
             model = self.model.check_snapshot(state['model'])
             u, y, r = float(state['u']), float(state['y']), float(state['r'])
             t = math.nan if state['t'] is None else float(state['t'])
-        except (KeyError, TypeError) as err:
+            d, ramp = (float(v) for v in state.get('transfer', (0.0, 0.0)))
+        except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f'not a Compensator snapshot: {err!r}') from None
-        if not all(math.isfinite(v) for v in (u, y, r)) or math.isinf(t):
+        if not all(math.isfinite(v) for v in (u, y, r, d, ramp)) or math.isinf(t):
             raise ValueError('snapshot holds a non-finite command, output, reference or time')
-        return model, (u, y, r, t)
+        return model, (u, y, r, t), (d, abs(ramp))
 
-    def restore_checked(self, parsed: tuple[Any, tuple[float, ...]]) -> None:
+    def restore_checked(self, parsed: tuple[Any, tuple[float, ...], tuple[float, float]]
+                        ) -> None:
         """Restore the state that :meth:`check_snapshot` returned (no checks)."""
-        model, self._integ[self._k, _STATE] = parsed
+        model, self._integ[self._k, _STATE], transfer = parsed
+        self._integ[self._k, INTEG_D], self._cfg[self._k, CFG_RAMP] = transfer
         self.model.restore_checked(model)
 
     # ------------------------------------------------------------------ the loop

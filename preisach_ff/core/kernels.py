@@ -97,7 +97,8 @@ __all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'jit_options', 'tables', 'everett', 'step
            'INFO_PIECES', 'INFO_COLUMNS', 'CUR_X', 'CUR_Y', 'CUR_RISING', 'CUR_SLOPE',
            'CUR_COLUMNS', 'STK_X', 'STK_Y', 'CFG_METHOD', 'CFG_GAIN', 'CFG_STEP', 'CFG_U_LO',
            'CFG_U_HI', 'CFG_X_LO', 'CFG_X_HI', 'CFG_U_MID', 'CFG_U_HALF', 'CFG_Y_MID',
-           'CFG_Y_HALF', 'CFG_COLUMNS', 'INTEG_U', 'INTEG_Y', 'INTEG_R', 'INTEG_T',
+           'CFG_Y_HALF', 'CFG_RAMP', 'CFG_COLUMNS', 'INTEG_U', 'INTEG_Y', 'INTEG_R', 'INTEG_T',
+           'INTEG_D',
            'INTEG_COLUMNS', 'PCFG_TAU', 'PCFG_NOISE', 'PCFG_U_SUM', 'PCFG_U_DIFF',
            'PCFG_Y_MID', 'PCFG_Y_HALF', 'PCFG_COLUMNS', 'PSTATE_INPUT', 'PSTATE_T',
            'PSTATE_HELD', 'PSTATE_COLUMNS']
@@ -120,13 +121,15 @@ CUR_COLUMNS = 4
 #: Columns of a reversal point ``stk[k, i]``: its input x and hysteretic output Y.
 STK_X, STK_Y = 0, 1
 #: Columns of ``cfg``: method code, gain K, largest explicit step h, command limits
-#: (physical, then normalized; within the model's input range), the affine maps.
+#: (physical, then normalized; within the model's input range), the affine maps, the
+#: rate (output units/s) at which the transfer offset of a model swap decays.
 (CFG_METHOD, CFG_GAIN, CFG_STEP, CFG_U_LO, CFG_U_HI, CFG_X_LO, CFG_X_HI,
- CFG_U_MID, CFG_U_HALF, CFG_Y_MID, CFG_Y_HALF) = range(11)
-CFG_COLUMNS = 11
-#: Columns of ``integ``: command u, model output y*, reference r, time t (physical units).
-INTEG_U, INTEG_Y, INTEG_R, INTEG_T = 0, 1, 2, 3
-INTEG_COLUMNS = 4
+ CFG_U_MID, CFG_U_HALF, CFG_Y_MID, CFG_Y_HALF, CFG_RAMP) = range(12)
+CFG_COLUMNS = 12
+#: Columns of ``integ``: command u, model output y*, reference r, time t (physical units),
+#: and the transfer offset d of a model swap (the loop integrates ``r - y* - d``).
+INTEG_U, INTEG_Y, INTEG_R, INTEG_T, INTEG_D = 0, 1, 2, 3, 4
+INTEG_COLUMNS = 5
 #: Columns of ``pcfg``: lag tau, noise std, u_min + u_max, u_max - u_min, y_mid, y_half.
 PCFG_TAU, PCFG_NOISE, PCFG_U_SUM, PCFG_U_DIFF, PCFG_Y_MID, PCFG_Y_HALF = range(6)
 PCFG_COLUMNS = 6
@@ -160,7 +163,9 @@ def channel_arrays(count: int, n_max: int, m_max: int
 
 def compensator_arrays(count: int) -> tuple[Floats, Floats]:
     """Return ``(cfg, integ)`` for ``count`` compensators: zero settings, no state (NaN)."""
-    return np.zeros((count, CFG_COLUMNS)), np.full((count, INTEG_COLUMNS), math.nan)
+    integ = np.full((count, INTEG_COLUMNS), math.nan)
+    integ[:, INTEG_D] = 0.0
+    return np.zeros((count, CFG_COLUMNS)), integ
 
 
 def plant_arrays(count: int) -> tuple[Floats, Floats]:
@@ -578,16 +583,25 @@ def update(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cfg: Fl
     limits ``u_lo, u_hi`` and normalized ``x_lo, x_hi``, the maps ``u_mid,
     u_half, y_mid, y_half``), ``integ[k]`` the state (``INTEG_*``: u, y*, r, t in
     physical units; ``t`` NaN before the first sample or after a resync: the
-    sample then only sets the time base).
+    sample then only sets the time base; ``d`` the transfer offset).
     Eq. (7): explicit forward Euler in ``ceil(dt / h)`` steps, implicit backward
     Euler ``u + dt K H[u] = u_prev + dt K r`` solved exactly on the branch, or
     the inverse ``H[u] = r``; ``H`` here is the whole model output, reversible
-    part included (:func:`output`).  Inputs are checked by the caller.
+    part included (:func:`output`).  After a model swap the loop integrates
+    ``r - d - y*``, ``d`` (the old model's output minus the new one's at the
+    swap) moving linearly to 0 at ``CFG_RAMP`` per second, so the command does
+    not jump.  Inputs are checked by the caller.
     """
     for k in range(k0, k1):
         rk = r[k - k0]
         if not math.isnan(integ[k, INTEG_T]):
             dt = t - integ[k, INTEG_T]
+            d0 = integ[k, INTEG_D]
+            if d0 != 0.0:
+                fall = cfg[k, CFG_RAMP] * dt
+                integ[k, INTEG_D] = d0 - fall if d0 > fall else d0 + fall if d0 < -fall \
+                    else 0.0
+            rk -= integ[k, INTEG_D]
             method, gain, h = int(cfg[k, CFG_METHOD]), cfg[k, CFG_GAIN], cfg[k, CFG_STEP]
             x_lo, x_hi = cfg[k, CFG_X_LO], cfg[k, CFG_X_HI]
             u_mid, u_half = cfg[k, CFG_U_MID], cfg[k, CFG_U_HALF]
@@ -595,8 +609,8 @@ def update(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cfg: Fl
             if method == EXPLICIT:
                 m = max(1, int(math.ceil(dt / h - 1e-9)))
                 gn = dt / m * gain * y_half / u_half
-                r0 = (integ[k, INTEG_R] - y_mid) / y_half
-                dr = (rk - integ[k, INTEG_R]) / (m * y_half)
+                r0 = (integ[k, INTEG_R] - d0 - y_mid) / y_half
+                dr = (rk - integ[k, INTEG_R] + d0) / (m * y_half)
                 x = (integ[k, INTEG_U] - u_mid) / u_half
                 y = (integ[k, INTEG_Y] - y_mid) / y_half
                 for i in range(1, m + 1):
@@ -616,7 +630,7 @@ def update(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cfg: Fl
             integ[k, INTEG_U] = (cfg[k, CFG_U_LO] if x == x_lo else cfg[k, CFG_U_HI]
                                  if x == x_hi else u_mid + u_half * x)
             integ[k, INTEG_Y] = y_mid + y_half * y
-        integ[k, INTEG_R], integ[k, INTEG_T] = rk, t
+        integ[k, INTEG_R], integ[k, INTEG_T] = r[k - k0], t
 
 
 # ---------------------------------------------------------------------- plant

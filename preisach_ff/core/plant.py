@@ -68,6 +68,14 @@ class Plant(Channel):
         super()._bind(rows, k)
         self._pcfg, self._pstate = rows
 
+    def apply_swap(self, plan: dict[str, Any]) -> None:
+        """Take the new model (its output its own value for the memory: a step)."""
+        self._initial_memory = plan['initial']
+        u_mid, u_half, y_mid, y_half = self.model.normalize()
+        cfg = self._pcfg[self._k]
+        cfg[PCFG_U_SUM], cfg[PCFG_U_DIFF] = 2.0 * u_mid, 2.0 * u_half
+        cfg[PCFG_Y_MID], cfg[PCFG_Y_HALF] = y_mid, y_half
+
     @property
     def input(self) -> float:
         """Return the lagged input that drives the hysteresis."""

@@ -379,6 +379,25 @@ class PreisachModel:
                              f'memory bound {self.n + kernels.EXTRA_DEPTH}')
         return u, y, rising, stack
 
+    def take_memory(self, other: 'PreisachModel') -> float:
+        """
+        Take over the memory of ``other`` (another density, mesh, mode or range); return ``y``.
+
+        The memory is the sequence of dominant input extrema (the staircase ``L``
+        of eq. (3)), which does not depend on the density: this model is put in
+        the saturation ``other`` started from and driven through ``other``'s
+        reversal points and its present input, in input units (beyond this
+        model's ``u_range`` an extremum saturates it), so its memory is the same
+        staircase and its output ``y = H[u]`` its own value for it.
+        """
+        k = other._k
+        stack = other._stk[k, :other._info[k, INFO_DEPTH], 0]
+        path = [other._from_unit(x) for x in stack[1:].tolist()] + [other.input]
+        self._saturate(1.0 if stack[0] > 0.0 else -1.0)
+        xs = np.clip(self._to_unit(np.asarray(path, dtype=float)), -1.0, 1.0)
+        kernels.run(*self._args, xs, np.empty_like(xs))
+        return self.output
+
     def restore(self, state: Mapping[str, Any]) -> None:
         """Restore a memory taken by :meth:`snapshot` of a model with the same density."""
         self.restore_checked(self.check_snapshot(state))

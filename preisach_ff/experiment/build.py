@@ -22,6 +22,7 @@ from . import schema
 from .schema import ConfigError
 
 __all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'build_plants',
+           'model_values', 'swapped_models',
            'build_signal', 'SIGNAL_ARGUMENTS', 'sample_count']
 
 
@@ -61,6 +62,45 @@ def build_model(values: Mapping[str, Any], weights: ArrayLike | None = None,
                          mode=values['mode'], u_range=values['input_range'],
                          y_range=values['output_range'], initial=values['initial_state'],
                          reversible=build_reversible(values, node))
+
+
+def model_values(values: Mapping[str, Any], name: str) -> dict[str, Any]:
+    """Return the model keys (:data:`schema.LIVE_MODEL_KEYS`) of channel ``name``."""
+    own = schema.channel_values(values, name)
+    keys = [k for k in schema.LIVE_MODEL_KEYS
+            if own['density'] == 'gaussian' or k not in ('density_mean', 'density_cov')]
+    return {k: own[k] for k in keys}
+
+
+def swapped_models(running: Mapping[str, Any], proposed: Mapping[str, Any],
+                   node: str = 'compensator', cache: dict[str, Any] | None = None
+                   ) -> dict[str, PreisachModel]:
+    """
+    Return fresh models for the channels whose model keys differ between two configurations.
+
+    ``cache`` (a dict kept by the caller) holds the weights built so far, by
+    their parameters, so that checking one key after another and applying the
+    result builds each density once.  A density that does not load, a
+    decreasing reversible part, bad ranges raise :class:`ConfigError` naming the key.
+    """
+    out = {}
+    for name in proposed['channels']:
+        new = model_values(proposed, name)
+        if new == model_values(running, name):
+            continue
+        own = schema.channel_values(proposed, name)
+        key = repr(tuple(own[k] for k in ('mesh', 'density', 'density_mean', 'density_cov')))
+        weights = None if cache is None else cache.get(key)
+        try:
+            if weights is None:
+                weights = build_weights(own, node)
+            out[name] = build_model(own, weights, node)
+        except ConfigError as err:
+            prefix = '' if own[err.key] == proposed.get(err.key) else f'{name}.'
+            raise ConfigError(node, prefix + err.key, str(err).split(': ', 1)[1]) from None
+        if cache is not None:
+            cache[key] = out[name].weights
+    return out
 
 
 def _channels(values, node):

@@ -30,13 +30,14 @@ Nothing here imports ``rclpy``: messages are duck-typed.
 """
 
 from dataclasses import dataclass
+import json
 import math
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
+__all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'MODEL_TOPIC', 'model_event', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
            'command_label', 'label_stamp_ns', 'command_stamp_ns', 'StampGrid', 'Pairing',
            'reference_period_ns', 'match_stamps', 'pair']
@@ -62,6 +63,25 @@ TOPICS = {t.role: t for t in (
 
 #: Where every node publishes its ``diagnostic_msgs/DiagnosticArray``.
 DIAGNOSTICS = '/diagnostics'
+
+#: The compensator's model announcements (``std_msgs/String``, JSON, transient local):
+#: node-relative name, recorded name, type.  One at start and one per live swap (see
+#: :func:`model_event`), so a recording shows when which model took over.
+MODEL_TOPIC = Topic('model', '~/model', '/compensator/model', 'std_msgs/msg/String')
+
+
+def model_event(swaps: int, since_ns: int | None, models: Mapping[str, Mapping[str, Any]]
+                ) -> str:
+    """
+    Return the JSON text of a model announcement.
+
+    ``swaps`` counts the live swaps so far (0: the model of the start);
+    ``since_ns`` is the stamp of the last reference answered with the previous
+    model (None: before any), so the new model answers every reference stamped
+    after it; ``models`` gives per channel the ``digest`` and the model keys.
+    """
+    return json.dumps({'swaps': int(swaps), 'since_ns': since_ns,
+                       'channels': {k: dict(v) for k, v in models.items()}}, sort_keys=True)
 
 #: The per-channel fields of the state message, in order.
 STATE_FIELDS = ('command', 'model_output', 'error')

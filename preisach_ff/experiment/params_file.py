@@ -13,7 +13,7 @@ import os
 from typing import Any, Iterable, Mapping, TextIO
 
 from . import ros_yaml
-from .schema import ConfigError, NODES, param, validate
+from .schema import ConfigError, NODES, OPTIONAL_NODES, param, validate
 
 __all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
 
@@ -66,7 +66,8 @@ def load_text(text: str, base_dir: str | os.PathLike[str] | None = None) -> dict
 def _validated(sections):
     """Return ``{node: values}`` of flattened sections, the three nodes validated."""
     shared = sections.pop('**', {})
-    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
+    stray = sorted(k for k in shared if not any(param(node, k)
+                                                for node in NODES + OPTIONAL_NODES))
     if stray:
         raise ConfigError('/**', stray[0], 'is not a parameter of any node')
     result = {}
@@ -74,6 +75,9 @@ def _validated(sections):
         values = {k: v for k, v in shared.items() if param(node, k) is not None}
         values.update(sections.pop(node, {}))
         result[node] = validate(node, values)
+    for node in OPTIONAL_NODES:      # only with its own section
+        if node in sections:
+            result[node] = validate(node, sections.pop(node))
     result.update(sections)
     return result
 

@@ -23,7 +23,8 @@ from typing import Any, Mapping
 from ..core import density, signals
 from ..core.options import INITIAL_STATES, METHODS, MODES
 
-__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'validate', 'defaults',
+__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'OPTIONAL_NODES', 'LIVE_MODEL_KEYS',
+           'CHANNEL_KEYS', 'validate', 'defaults',
            'param', 'channel_values']
 
 
@@ -100,26 +101,26 @@ class Param:
 def _model_params(prefix_help):
     return (
         Param('mesh', 'integer', 400, f'{prefix_help} mesh size n of the (beta, alpha) plane '
-              '(n (n + 1) / 2 hysterons)', 1, 1000, read_only=True),
+              '(n (n + 1) / 2 hysterons)', 1, 1000, read_only=False),
         Param('mode', 'string', 'continuous', f'{prefix_help} evaluation: discrete relays '
               '(staircase) or continuous (C0, cell-uniform density)', choices=MODES,
-              read_only=True),
+              read_only=False),
         Param('density', 'string', 'uniform', f'{prefix_help} Preisach density: uniform, '
-              'gaussian, or a path to an n x n .npy/.csv weight array', read_only=True),
+              'gaussian, or a path to an n x n .npy/.csv weight array', read_only=False),
         Param('density_mean', 'double_array', [0.2, -0.2], 'gaussian density mean '
-              '(alpha, beta), normalized', -10.0, 10.0, length=2, read_only=True),
+              '(alpha, beta), normalized', -10.0, 10.0, length=2, read_only=False),
         Param('density_cov', 'double_array', [0.15, 0.05, 0.05, 0.15], 'gaussian density '
               'covariance [s_aa, s_ab, s_ba, s_bb], symmetric positive definite', -100.0, 100.0,
-              length=4, read_only=True),
+              length=4, read_only=False),
         Param('reversible', 'double_array', [0.0], f'{prefix_help} reversible part R(u) '
               'beside the hysteresis, y = H[u] + R(u): its increments over m equal pieces of '
               'input_range as shares of the output range (each >= 0, R non-decreasing; sum '
               '< 1, the hysteresis carries the rest); [0.0]: none, [0.9]: a linear term '
-              'carrying 90 %', -1e9, 1e9, read_only=True),
+              'carrying 90 %', -1e9, 1e9, read_only=False),
         Param('input_range', 'double_array', [-1.0, 1.0], f'{prefix_help} input domain '
-              '[u_min, u_max] mapped onto [-1, 1]', -1e9, 1e9, length=2, read_only=True),
+              '[u_min, u_max] mapped onto [-1, 1]', -1e9, 1e9, length=2, read_only=False),
         Param('output_range', 'double_array', [-1.0, 1.0], f'{prefix_help} output range '
-              '[y_min, y_max] at saturation', -1e9, 1e9, length=2, read_only=True),
+              '[y_min, y_max] at saturation', -1e9, 1e9, length=2, read_only=False),
         Param('initial_state', 'string', 'negative', f'{prefix_help} initial memory',
               choices=INITIAL_STATES, read_only=True),
     )
@@ -137,9 +138,21 @@ def _state_params(node):
 
 _CHANNELS = Param('channels', 'string_array', ['actuator'], 'channel names, in the order of '
                   'the command array', read_only=True)
+#: ``channels`` of the nodes whose model swaps live: settable, but only to its value (a
+#: ``ros2 param load`` of an identified.yaml sets it too).
+_LIVE_CHANNELS = replace(_CHANNELS, read_only=False, description=_CHANNELS.description
+                         + ' (fixed while the node runs: only its present value is accepted)')
+
+#: The model keys that swap a running compensator's or plant's model (see
+#: ``docs/keeping_current.md``); ``initial_state`` only matters at start.
+LIVE_MODEL_KEYS = ('mesh', 'mode', 'density', 'density_mean', 'density_cov', 'reversible',
+                   'input_range', 'output_range')
 
 SCHEMAS = {
-    'compensator': (_CHANNELS,) + _model_params('model') + (
+    'compensator': (_LIVE_CHANNELS,) + _model_params('model') + (
+        Param('swap_time', 'double', 1.0, 'after a live model swap the loop moves from the '
+              'old model\'s output to the new one\'s over this many seconds, so the command '
+              'does not jump (0: at once)', 0.0, 3600.0),
         Param('gain', 'double', 6000.0, 'integral gain K of u = K int(r - y*) dt (1/s)',
               1e-6, 1e9),
         Param('method', 'string', 'implicit', 'integration: explicit (forward Euler, '
@@ -163,7 +176,15 @@ SCHEMAS = {
               'reference_timeout) counts the missing references as lost', 0.0, 3600.0,
               read_only=True),
     ) + _state_params('compensator'),
-    'plant_simulator': (_CHANNELS,) + _model_params('plant') + (
+    'plant_simulator': (_LIVE_CHANNELS,) + _model_params('plant') + (
+        Param('density_after', 'string', '', 'drift: the plant density after change_at '
+              '(uniform, gaussian or an n x n .npy/.csv file, on the plant mesh); empty: no '
+              'drift', read_only=True),
+        Param('reversible_after', 'double_array', [0.0], 'drift: the plant reversible part '
+              'after change_at (as reversible)', -1e9, 1e9, read_only=True),
+        Param('change_at', 'double', 0.0, 'drift: seconds of reference time (from the first '
+              'command stamp) at which the plant takes density_after and reversible_after',
+              0.0, 1e9, read_only=True),
         Param('noise_std', 'double', 0.0, 'standard deviation of additive output noise',
               0.0, 1e9, read_only=True),
         Param('seed', 'integer', 0, 'noise random seed', 0, 2 ** 31 - 1, read_only=True),
@@ -216,16 +237,38 @@ SCHEMAS = {
         Param('min_subscribers', 'integer', 1, 'matched reference subscribers to wait for '
               'before the first sample', 1, 1000, read_only=True),
     ),
+    'online_identifier': (
+        Param('apply', 'bool', True, 'swap a better refit into the running compensator; false '
+              'only writes the candidate files and reports', read_only=True),
+        Param('period', 'double', 5.0, 'seconds of samples between two refits', 0.1, 86400.0,
+              read_only=True),
+        Param('window', 'double', 20.0, 'seconds of the newest commands and outputs a refit '
+              'sees (a bounded window)', 1.0, 86400.0, read_only=True),
+        Param('margin', 'double', 0.25, 'a refit is swapped in when its RMS error on the '
+              'newest period of data is below (1 - margin) times the running model\'s',
+              0.0, 0.99, read_only=True),
+        Param('out_dir', 'string', 'identifier', 'directory of the candidate files '
+              '(candidate-<n>.npy/.yaml, report.json); relative to the working directory',
+              read_only=True),
+        Param('compensator', 'string', '/compensator', 'node whose model is refitted and '
+              'swapped', read_only=True),
+        Param('channel', 'string', '', 'channel refitted (empty: the first)', read_only=True),
+    ),
 }
-NODES = tuple(SCHEMAS)
+#: The nodes of a loop (every parameters file has their sections, defaults filled in).
+NODES = ('compensator', 'plant_simulator', 'reference_generator')
+#: Nodes that run only when a parameters file has their section.
+OPTIONAL_NODES = ('online_identifier',)
 
 _MODEL_KEYS = tuple(p.name for p in _model_params(''))
 #: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``).
 CHANNEL_KEYS = {
     'compensator': _MODEL_KEYS + ('gain', 'method', 'max_step', 'command_limits',
                                   'initial_command'),
-    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant'),
+    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant', 'density_after',
+                                      'reversible_after'),
     'reference_generator': (),
+    'online_identifier': (),
 }
 
 
@@ -284,7 +327,7 @@ def validate(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
         checked[key] = spec.check(node, value)
     out = defaults(node)
     out.update(checked)
-    channels = out['channels']
+    channels = out.get('channels', [])
     if len(set(channels)) != len(channels):
         raise ConfigError(node, 'channels', f'names must be unique (got {channels})')
     for key in out:

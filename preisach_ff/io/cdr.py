@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from ..experiment.contract import command_label, label_stamp_ns
 
 __all__ = ['CdrError', 'JointStateCodec', 'encode_commands', 'decode_commands',
-           'command_stamp_ns']
+           'command_stamp_ns', 'encode_string', 'decode_string']
 
 #: Encapsulation header of little-endian plain CDR (``CDR_LE``).
 ENCAPSULATION = b'\x00\x01\x00\x00'
@@ -201,6 +201,18 @@ def encode_commands(stamp_ns: int, values: Sequence[float]) -> bytes:
     if n:
         w.align(8)
     return w.bytes() + struct.pack(f'<{n}d', *values)
+
+
+def encode_string(text: str) -> bytes:
+    """Return a ``std_msgs/String`` holding ``text``."""
+    w = _Writer()
+    w.string(text)
+    return w.bytes()
+
+
+def decode_string(data: bytes) -> str:
+    """Return the text of a ``std_msgs/String`` (:class:`CdrError` if malformed)."""
+    return _Reader(data).string()
 
 
 def decode_commands(data: bytes) -> tuple[int | None, NDArray[np.float64]]:

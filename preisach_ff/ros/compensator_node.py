@@ -95,9 +95,10 @@ import time
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from . import params, runtime
@@ -105,8 +106,9 @@ from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
 from ..io import cdr
 from .health import Health
+from .live_parameters import LiveParameters
 from .runtime import wall_seconds
-from .state import StateKeeper
+from .state import model_digests, state_model, StateKeeper
 
 __all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
 
@@ -114,8 +116,9 @@ __all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
 REASONS = ('non_finite', 'short_array', 'duplicate_channel', 'unknown_channel',
            'missing_channel', 'stamp_backwards', 'invalid', 'non_finite_command', 'malformed')
 
-#: Parameters that may change while the node runs.
-LIVE_PARAMETERS = ('gain', 'method', 'max_step', 'command_limits', 'reference_timeout')
+#: Parameters that may change while the node runs (the model keys swap the model).
+LIVE_PARAMETERS = ('gain', 'method', 'max_step', 'command_limits', 'reference_timeout',
+                   'swap_time', 'channels') + schema.LIVE_MODEL_KEYS
 
 _QOS_OUT_DEPTH = 1000
 
@@ -139,11 +142,13 @@ class CompensatorNode(Node):
 
         self.health = Health(self, REASONS, self.channels, grid=contract.StampGrid(
             self._values['reference_period'] * 1e9, self._timeout_ns))
+        self.model_swaps = 0
         self._update_extra()
         zero = dict.fromkeys(self.channels, 0.0)
         runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
         self.state = StateKeeper(self, self._values, self.bank,
-                                 extra=lambda: {'last_stamp_ns': self._last_ns})
+                                 extra=lambda: {'last_stamp_ns': self._last_ns},
+                                 model=state_model(self._values, self.bank))
         restored = self.state.load()
         if restored is not None:
             self.bank.resync()  # the first reference after a restart sets the time base
@@ -159,8 +164,15 @@ class CompensatorNode(Node):
             runtime.qos(self._values['reference_reliability'],
                         self._values['reference_depth']), raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
-        self.add_on_set_parameters_callback(self._check_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._model_pub = self.create_publisher(
+            String, contract.MODEL_TOPIC.name, QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=100,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self._announce()
+        self._weights = {}
+        self.live = LiveParameters(self, 'compensator', self._values, LIVE_PARAMETERS,
+                                   self._check_change, self._apply_change)
         self.get_logger().info(
             f'compensating {self.channels}: method {self._values["method"]}, '
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
@@ -279,49 +291,88 @@ class CompensatorNode(Node):
         return response
 
     # ------------------------------------------------------------------ parameters
-    def _proposed(self, parameters):
-        """Return the configuration after ``parameters``; raise ValueError with the reason."""
-        values = params.merge('compensator', self._values, parameters, LIVE_PARAMETERS)
-        for name, comp in self.bank.channels.items():
-            own = schema.channel_values(values, name)
-            try:
-                comp.check(gain=own['gain'], method=own['method'],
-                           max_step=own['max_step'], limits=own['command_limits'])
-            except InvalidSetting as err:
-                key = f'{name}.{err.setting}' if f'{name}.{err.setting}' in values \
-                    else err.setting
-                raise schema.ConfigError('compensator', key, f'{err} (channel {name})') \
-                    from None
-        return values
-
-    def _check_parameters(self, parameters):
+    def _settings(self, values, name, model=None):
+        """Return channel ``name``'s loop settings in ``values``, checked (ConfigError)."""
+        own = schema.channel_values(values, name)
+        settings = {'gain': own['gain'], 'method': own['method'], 'max_step': own['max_step'],
+                    'limits': own['command_limits']}
         try:
-            self._proposed(parameters)
-        except ValueError as err:  # ConfigError too
-            self.get_logger().warning(f'refused parameter change: {err}')
-            return params.refuse(err)
-        return params.accept()
+            self.bank.channels[name].check(model=model, **settings)
+        except InvalidSetting as err:
+            raise self._error(values, name, err) from None
+        return settings
 
-    def _apply_parameters(self, parameters):
-        changed = [p.name for p in parameters if p.name.rpartition('.')[2] in LIVE_PARAMETERS
-                   and schema.param('compensator', p.name) is not None]
-        if not changed:
-            return
-        values = self._proposed(parameters)
+    def _error(self, values, name, err):
+        key = err.setting if err.setting in values else 'command_limits'
+        key = f'{name}.{key}' if f'{name}.{key}' in values else key
+        return schema.ConfigError('compensator', key, f'{err} (channel {name})')
+
+    def _check_change(self, running, proposed, changed):
+        """Check a live change (:class:`LiveParameters`); raise ValueError with the reason."""
+        if proposed['channels'] != running['channels']:
+            raise schema.ConfigError('compensator', 'channels', 'the channels cannot change '
+                                     f'while the node runs (they are {running["channels"]})')
+        models = build.swapped_models(running, proposed, 'compensator', self._weights)
         for name, comp in self.bank.channels.items():
-            own = schema.channel_values(values, name)
-            comp.configure(gain=own['gain'], method=own['method'],
-                           max_step=own['max_step'], limits=own['command_limits'])
-        self._values = values
-        self._timeout_ns = self.health.grid.timeout_ns = values['reference_timeout'] * 1e9
+            settings = self._settings(proposed, name, models.get(name))
+            if name in models:
+                try:
+                    comp.check_swap(models[name], proposed['swap_time'], **settings)
+                except InvalidSetting as err:
+                    raise self._error(proposed, name, err) from None
+
+    def _apply_change(self, running, proposed, changed):
+        """Apply a request's live change: the model swap and the loop settings, at once."""
+        models = build.swapped_models(running, proposed, 'compensator', self._weights)
+        settings = {name: self._settings(proposed, name, models.get(name))
+                    for name in self.channels}
+        old = {name: c.model.digest for name, c in self.bank.channels.items()}
+        try:
+            self.bank.swap(models, settings, transfer_time=proposed['swap_time'])
+        except ValueError as err:     # the command moved out of a new range meanwhile
+            raise schema.ConfigError('compensator', 'input_range', str(err)) from None
+        for name, comp in self.bank.channels.items():
+            if name not in models:
+                comp.configure(**settings[name])
+        self._values = proposed
+        self._timeout_ns = self.health.grid.timeout_ns = proposed['reference_timeout'] * 1e9
         self._update_extra()
+        self._weights.clear()
         self.get_logger().info('parameters changed: ' + ', '.join(
-            f'{k} = {values[k]}' for k in changed))
+            f'{k} = {proposed[k]}' for k in changed))
+        if models:
+            self._swapped(models, old)
+
+    def _swapped(self, models, old):
+        """Count, log, announce and save a model swap."""
+        self.model_swaps += 1
+        self.state.model = state_model(self._values, self.bank)
+        self.state.write()
+        self._update_extra()
+        self._announce()
+        for name, model in models.items():
+            comp = self.bank.channels[name]
+            self.get_logger().info(
+                f'model swap {self.model_swaps} on {name}: {old[name][:12]} -> '
+                f'{model.digest[:12]} (mesh {model.n} {model.mode}) after the reference '
+                f'stamped {self._last_ns}; memory of {len(model.reversals)} reversal points '
+                f'carried over, y* = {comp.model_output:.6g}, the loop moves over '
+                f'{comp.transfer_offset:+.3g} in {self._values["swap_time"]:g} s')
+        self.health.publish()
+
+    def _announce(self):
+        """Publish the running model on ``~/model`` (:func:`contract.model_event`)."""
+        msg = String()
+        msg.data = contract.model_event(self.model_swaps, self._last_ns, {
+            name: dict(build.model_values(self._values, name), digest=c.model.digest)
+            for name, c in self.bank.channels.items()})
+        self._model_pub.publish(msg)
 
     def _update_extra(self):
         values = self._values
         self.health.extra = {'method': values['method'], 'gain': values['gain'],
-                             'max_step': values['max_step']}
+                             'max_step': values['max_step'], 'model_swaps': self.model_swaps,
+                             **model_digests(self.bank)}
 
     def destroy_node(self):
         """Write the state file (if any), then destroy the node."""
