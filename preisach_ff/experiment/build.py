@@ -9,6 +9,7 @@ method's stability ``K h A+ < 2``) is reported as a :class:`~.schema.ConfigError
 naming the parameter.
 """
 
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -22,7 +23,7 @@ from . import schema
 from .schema import ConfigError
 
 __all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'build_plants',
-           'model_values', 'swapped_models',
+           'model_values', 'swapped_models', 'Drift', 'plant_drift',
            'build_signal', 'SIGNAL_ARGUMENTS', 'sample_count']
 
 
@@ -152,6 +153,38 @@ def build_plants(values: Mapping[str, Any]) -> PlantBank:
         name: Plant(model, lag_time_constant=own['lag_time_constant'],
                     noise_std=own['noise_std'], seed=values['seed'] + index)
         for index, (name, own, model) in enumerate(_channels(values, 'plant_simulator'))})
+
+
+@dataclass
+class Drift:
+    """A plant's scheduled change: at ``at`` s of reference time, the channels take ``models``."""
+
+    at: float
+    models: dict
+
+
+def plant_drift(values: Mapping[str, Any]) -> Drift | None:
+    """
+    Return the drift of the plant simulator's parameters, None without one.
+
+    Every channel with a ``density_after`` gets a model with that density and
+    ``reversible_after`` (its mesh, mode and ranges as before); the swap
+    (:meth:`~preisach_ff.core.bank.Bank.swap`) carries the memory over, so the
+    output steps to the after-change model's value.
+    """
+    after = {}
+    for name in values['channels']:
+        own = schema.channel_values(values, name)
+        if not own['density_after']:
+            continue
+        changed = dict(own, density=own['density_after'], reversible=own['reversible_after'])
+        try:
+            after[name] = build_model(changed, None, 'plant_simulator')
+        except ConfigError as err:
+            key = {'density': 'density_after', 'reversible': 'reversible_after'}.get(
+                err.key, err.key)
+            raise ConfigError('plant_simulator', key, str(err).split(': ', 1)[1]) from None
+    return Drift(values['change_at'], after) if after else None
 
 
 def sample_count(values: Mapping[str, Any]) -> int:

@@ -8,6 +8,7 @@ and the readers import it without numba.
 """
 
 from dataclasses import dataclass, field
+import json
 from typing import Any, Mapping
 
 import numpy as np
@@ -36,7 +37,8 @@ class Run:
     (``y*``) and ``y`` have shape ``(samples, channels)``; ``frequency`` is the
     chirp's instantaneous frequency per sample or ``None``; ``info`` holds the
     experiment keys (:data:`~.contract.INFO_KEYS`, ``None`` where unknown) and
-    the reference ``amplitude``.
+    the reference ``amplitude``; ``models`` the model announcements of the run
+    (JSON texts, see :meth:`model_spans`), ``stamp0_ns`` the stamp of ``t = 0``.
     """
 
     channels: list
@@ -48,6 +50,24 @@ class Run:
     frequency: np.ndarray | None = None
     info: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
+    models: list = field(default_factory=list)
+    stamp0_ns: int = 0
+
+    def model_spans(self) -> list[tuple[int, int, dict]]:
+        """
+        Return ``(first, end, announcement)`` per model that ran: sample index ranges.
+
+        From :attr:`models`, the JSON texts of the model announcements
+        (:func:`~.contract.model_event`): a model answers the samples stamped
+        after its ``since_ns``.  One span over the run without announcements.
+        """
+        docs = [json.loads(m) for m in self.models] or [{'swaps': 0, 'since_ns': None,
+                                                         'channels': {}}]
+        stamps = np.round(self.t * 1e9).astype(np.int64) + self.stamp0_ns
+        firsts = [0 if d['since_ns'] is None else
+                  int(np.searchsorted(stamps, d['since_ns'], side='right')) for d in docs]
+        ends = firsts[1:] + [len(self.t)]
+        return [(a, b, d) for a, b, d in zip(firsts, ends, docs) if b > a]
 
     def metrics(self, name: str | None = None) -> dict[str, Any]:
         """Return the metrics dict of ``simulate``'s metrics.json for one channel."""

@@ -14,7 +14,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from . import build, schema
+from . import build, contract, schema
 from .run import Run, run_info
 
 __all__ = ['apply_overrides', 'simulate', 'open_loop']
@@ -49,6 +49,13 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     """
     Run the closed loop offline.
 
+    A plant drift (``density_after``, ``change_at``) swaps the plants' models
+    at the first sample at or after ``change_at``; an ``online_identifier``
+    section runs the identifier on the commands and outputs as the node does,
+    every swap it asks for going to the compensator bank as the parameter set
+    on the node would (:func:`.build.swapped_models`, ``Bank.swap``) at the end
+    of the chunk of samples in which its refit fell due.
+
     Parameters
     ----------
     params : dict
@@ -59,6 +66,7 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     Returns
     -------
     Run
+        With ``models``: the model announcements (:func:`.contract.model_event`).
 
     """
     comp, plant_cfg, ref = (params[n] for n in schema.NODES)
@@ -67,23 +75,53 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
                                  f'must equal the compensator channels {comp["channels"]}')
     bank = build.build_bank(comp)
     plants = build.build_plants(plant_cfg)
+    drift = build.plant_drift(plant_cfg)
     signal = build.build_signal(ref)
     count = build.sample_count(ref)
     t = np.arange(count) / ref['rate']
+    identifier = None
+    if params.get('online_identifier') is not None:
+        from .online_identifier import OnlineIdentifier
+        identifier = OnlineIdentifier(params['online_identifier'], comp, ref['rate'])
+        column = bank.names.index(identifier.channel)
     r_one = np.asarray(signal(t), dtype=float)
     names = bank.names
     r = np.repeat(r_one[:, None], len(names), axis=1)
     u, y_model, y = (np.empty_like(r) for _ in range(3))
-    chunks = range(0, count, _CHUNK)
+    edges = set(range(0, count, _CHUNK))
+    change = None if drift is None else int(np.searchsorted(t, drift.at - 1e-9))
+    if change is not None and change < count:
+        edges.add(change)
+    edges = sorted(edges)
+    chunks = list(zip(edges, edges[1:] + [count]))
     if progress is not None:
         chunks = progress(chunks, len(chunks))
+    models = [_announcement(comp, bank, 0, None)]
     start = time.perf_counter()
-    for k in chunks:
-        u[k:k + _CHUNK], y_model[k:k + _CHUNK], y[k:k + _CHUNK] = bank.run_loop(
-            plants, t[k:k + _CHUNK], r[k:k + _CHUNK])
+    for k, end in chunks:
+        if k == change:
+            plants.swap(drift.models)
+        u[k:end], y_model[k:end], y[k:end] = bank.run_loop(plants, t[k:end], r[k:end])
+        if identifier is not None and identifier.add(t[k:end], u[k:end, column],
+                                                     y[k:end, column]):
+            refit = identifier.refit(compensator=comp)
+            if refit.swap:
+                proposed = schema.validate('compensator', {**comp, **refit.keys})
+                bank.swap(build.swapped_models(comp, proposed),
+                          transfer_time=proposed['swap_time'])
+                comp = proposed
+                models.append(_announcement(comp, bank, len(models),
+                                            int(round(t[end - 1] * 1e9))))
     wall = time.perf_counter() - start
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
-    return Run(names, t, r, u, y_model, y, freq, run_info(params), wall)
+    return Run(names, t, r, u, y_model, y, freq, run_info(params), wall, models=models)
+
+
+def _announcement(values, bank, swaps, since_ns):
+    """Return the model announcement of the bank's running models."""
+    return contract.model_event(swaps, since_ns, {
+        name: dict(build.model_values(values, name), digest=c.model.digest)
+        for name, c in bank.channels.items()})
 
 
 def open_loop(params: Mapping[str, Mapping[str, Any]],

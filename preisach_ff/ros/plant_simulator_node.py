@@ -47,11 +47,12 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from . import params, runtime
-from ..experiment import build, contract
+from ..experiment import build, contract, schema
 from ..io import cdr
 from .health import Health
+from .live_parameters import LiveParameters
 from .runtime import wall_seconds
-from .state import StateKeeper
+from .state import state_model, StateKeeper
 
 __all__ = ['PlantSimulatorNode', 'REASONS', 'main']
 
@@ -59,6 +60,9 @@ __all__ = ['PlantSimulatorNode', 'REASONS', 'main']
 REASONS = ('wrong_length', 'non_finite', 'invalid', 'malformed')
 
 _DEPTH = 1000
+
+#: Seconds between two looks at the command stamps for a drift's ``change_at``.
+DRIFT_POLL_S = 0.01
 
 
 class PlantSimulatorNode(Node):
@@ -71,7 +75,7 @@ class PlantSimulatorNode(Node):
         self._values = params.load(self, 'plant_simulator')
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
-        self._first_ns = None
+        self._first_ns = self._first_stamp_ns = None
         self.health = Health(self, REASONS, grid=contract.StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
@@ -92,6 +96,13 @@ class PlantSimulatorNode(Node):
             runtime.qos(self._values['command_reliability'], self._values['command_depth']),
             raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)
+        self._weights = {}
+        self.live = LiveParameters(self, 'plant_simulator', self._values,
+                                   schema.LIVE_MODEL_KEYS + ('channels',),
+                                   self._check_change, self._apply_change)
+        self.drift = build.plant_drift(self._values)
+        if self.drift is not None:
+            self.create_timer(DRIFT_POLL_S, self._poll_drift)
         self.get_logger().info(
             f'simulating {self.channels}: mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} plant, '
@@ -132,6 +143,36 @@ class PlantSimulatorNode(Node):
         if self.output_tap is not None:
             self.output_tap(output)
         self.health.record(compute, wall_seconds() - start)
+
+    def _check_change(self, running, proposed, changed):
+        """Check a live model change (:class:`LiveParameters`); ValueError with the reason."""
+        if proposed['channels'] != running['channels']:
+            raise schema.ConfigError('plant_simulator', 'channels', 'the channels cannot '
+                                     f'change while the node runs ({running["channels"]})')
+        build.swapped_models(running, proposed, 'plant_simulator', self._weights)
+
+    def _apply_change(self, running, proposed, changed):
+        """Swap the plants' models (memory carried, the output its new value)."""
+        self.plants.swap(build.swapped_models(running, proposed, 'plant_simulator',
+                                              self._weights))
+        self._weights.clear()
+        self._values = proposed
+        self.state.model = state_model(proposed, self.plants)
+        self.state.write()
+        self.get_logger().info('plant model changed: ' + ', '.join(
+            f'{k} = {proposed[k]}' for k in changed))
+
+    def _poll_drift(self):
+        """Apply the drift once the command stamps pass ``change_at`` (reference time)."""
+        last, first = self.health.grid.last_ns, self._first_stamp_ns
+        if first is None and last is not None:
+            first = self._first_stamp_ns = last
+        if self.drift is None or last is None or (last - first) * 1e-9 < self.drift.at:
+            return
+        self.plants.swap(self.drift.models)
+        self.drift = None
+        self.get_logger().info(f'drift: the plant took its after-change model at '
+                               f'{(last - first) * 1e-9:.3f} s of reference time')
 
     def commands_matched(self):
         """Return the number of publishers matched to the ``commands`` subscription."""
