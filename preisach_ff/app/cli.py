@@ -14,7 +14,7 @@ import sys
 from .. import __version__
 from ..experiment import params_file, schema
 from ..experiment.contract import TOPICS
-from .report import FIGURES, PER_CHANNEL_FIGURES, print_summary, write_results
+from .report import FIGURES, PER_CHANNEL_FIGURES, print_models, print_summary, write_results
 
 __all__ = ['main', 'build_parser']
 
@@ -61,9 +61,13 @@ def _simulate(args):
                                        runfile.experiment_metadata(config, run_info(params)))
         print(f'open-loop run (publish_as: command), {len(t)} samples; recording {path}')
         return 0
+    if params.get('online_identifier') is not None:     # its files go with the results
+        ident = params['online_identifier']
+        ident['out_dir'] = os.path.join(out_dir, ident['out_dir'])
     run = simulation.simulate(params, progress=progress)
     results = write_results(out_dir, run, config, figures=args.figures)
     print_summary(results)
+    print_models(run)
     print(f'wall time {run.wall_time_s:.2f} s for {run.t[-1]:g} s simulated; '
           f'results in {out_dir}')
     path = runfile.write_run(recording, run, runfile.experiment_metadata(config, run.info))
@@ -92,6 +96,7 @@ def _analyze(args):
                             extra={'recording': os.path.abspath(args.recording),
                                    **replay.report()}, figures=args.figures)
     print_summary(results)
+    print_models(run)
     for line in replay.describe():
         print(line)
     print(f'results in {out_dir}')

@@ -4,7 +4,7 @@ import json
 import os
 import sys
 
-__all__ = ['print_summary', 'write_results', 'FIGURES', 'PER_CHANNEL_FIGURES']
+__all__ = ['print_summary', 'print_models', 'write_results', 'FIGURES', 'PER_CHANNEL_FIGURES']
 
 #: The choices of ``--figures``: per channel (and a summary), a summary, none.
 FIGURES = ('all', 'summary', 'none')
@@ -28,6 +28,20 @@ def print_summary(results, out=sys.stdout):
                 print(f'  {lo:4g}-{hi:<5g} {cells[0]:>10s} {cells[1]:>10s}', file=out)
 
 
+def print_models(run, out=sys.stdout):
+    """Print the errors per model of a run with live swaps (nothing without)."""
+    if len(run.models) < 2:
+        return
+    print(f'{"model":6s} {"from (s)":>9s} {"to (s)":>9s} {"channel":12s} {"max|r-y|":>10s} '
+          f'{"rms(r-y)":>10s} {"max|y-y*|":>10s}  digest', file=out)
+    for m in run.per_model():
+        for name, e in m['channels'].items():
+            print(f'{m["swaps"]:6d} {m["t_from"]:9.3f} {m["t_to"]:9.3f} {name:12s} '
+                  f'{e["max_abs_error"]:10.3e} {e["rms_error"]:10.3e} '
+                  f'{e["model_max_abs_error"]:10.3e}  {str(m["digests"].get(name))[:12]}',
+                  file=out)
+
+
 def write_results(out_dir, run, config_path, extra=None, figures=None):
     """
     Write metrics.json and the figures of a run; return the per-channel metrics.
@@ -45,6 +59,8 @@ def write_results(out_dir, run, config_path, extra=None, figures=None):
     result['config'] = os.fspath(config_path)
     if len(per_channel) > 1:
         result['channels'] = per_channel
+    if len(run.models) > 1:
+        result['per_model'] = run.per_model()
     result.update(extra or {})
     with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
         json.dump(result, f, indent=2)

@@ -53,6 +53,31 @@ class Run:
     models: list = field(default_factory=list)
     stamp0_ns: int = 0
 
+    def per_model(self) -> list[dict[str, Any]]:
+        """
+        Return the errors per model that ran (:meth:`model_spans`), one entry each.
+
+        ``swaps`` (0: the model of the start), ``t_from``/``t_to`` (s),
+        ``samples``, the digests per channel, and per channel the tracking error
+        ``max|r - y|``, ``rms(r - y)`` and the model error ``max|y - y*|``.
+        """
+        out = []
+        for first, end, doc in self.model_spans():
+            sl = slice(first, end)
+            entry = {'swaps': doc['swaps'], 't_from': float(self.t[first]),
+                     't_to': float(self.t[end - 1]), 'samples': end - first,
+                     'digests': {k: v.get('digest') for k, v in doc['channels'].items()},
+                     'channels': {}}
+            for k, name in enumerate(self.channels):
+                e = self.r[sl, k] - self.y[sl, k]
+                entry['channels'][name] = {
+                    'max_abs_error': float(np.max(np.abs(e))),
+                    'rms_error': float(np.sqrt(np.mean(e * e))),
+                    'model_max_abs_error': float(np.max(np.abs(self.y[sl, k]
+                                                               - self.y_model[sl, k])))}
+            out.append(entry)
+        return out
+
     def model_spans(self) -> list[tuple[int, int, dict]]:
         """
         Return ``(first, end, announcement)`` per model that ran: sample index ranges.

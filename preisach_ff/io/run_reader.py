@@ -23,10 +23,10 @@ import numpy as np
 
 from ..core.metrics import chirp_frequency
 from ..experiment import schema
-from ..experiment.contract import (DIAGNOSTICS, INFO_KEYS, METADATA_NAME, Pairing, TOPICS,
-                                   pair, stamp_ns)
+from ..experiment.contract import (DIAGNOSTICS, INFO_KEYS, METADATA_NAME, MODEL_TOPIC, Pairing,
+                                   TOPICS, pair, stamp_ns)
 from ..experiment.run import Run
-from .cdr import JointStateCodec
+from .cdr import decode_string, JointStateCodec
 from .reader import open_recording, read_messages, Recording, RecordingError
 
 __all__ = ['RecordingError', 'ROLES', 'Replay', 'resolve_topics', 'replay', 'load',
@@ -162,9 +162,16 @@ def replay(path: str | os.PathLike[str], topics: Mapping[str, str | None] | None
         complete message (``recording.truncated`` says so).
 
     """
-    names = resolve_topics(open_recording(path).topics, topics)
+    present = open_recording(path).topics
+    names = resolve_topics(present, topics)
     topics = list(dict.fromkeys(names.values()))
-    recording, messages = read_messages(path, topics, {topic: _Samples() for topic in topics})
+    decoders = {topic: _Samples() for topic in topics}
+    model_topic = next((t for t in sorted(present) if t.strip('/') == MODEL_TOPIC.recorded.strip(
+        '/') or t.endswith(MODEL_TOPIC.recorded)), None)
+    if model_topic is not None:
+        decoders[model_topic] = lambda data, general: decode_string(data)
+        topics.append(model_topic)
+    recording, messages = read_messages(path, topics, decoders)
     read = recording.describe()
     empty = [name for name in names.values() if not messages[name]]
     if empty:
@@ -196,8 +203,21 @@ def replay(path: str | os.PathLike[str], topics: Mapping[str, str | None] | None
         raise RecordingError(f'{path}: the reference is not a linear chirp')
     if freq is not None and info['amplitude'] is None:
         info['amplitude'] = float(np.max(np.abs(paired.r[:, 0])))
-    run = Run(channels, t, paired.r, paired.u, paired.y_model, paired.y, freq, info)
+    models = [text for _, text in sorted(messages.get(model_topic, []),
+                                         key=lambda item: item[0])] if model_topic else []
+    run = Run(channels, t, paired.r, paired.u, paired.y_model, paired.y, freq, info,
+              models=_distinct(models), stamp0_ns=int(stamps[0]))
     return Replay(run, paired, names, recording)
+
+
+def _distinct(texts):
+    """Return the model announcements once each (a late subscriber may get one twice)."""
+    seen, out = set(), []
+    for text in texts:
+        if text not in seen:
+            seen.add(text)
+            out.append(text)
+    return out
 
 
 def load(path: str | os.PathLike[str], chirp: bool | None = None,

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..experiment import contract, params_file
 from ..experiment.run import Run, run_info
-from .cdr import encode_commands, JointStateCodec
+from .cdr import encode_commands, encode_string, JointStateCodec
 from .mcap_writer import McapRecorder
 
 __all__ = ['experiment_metadata', 'write_run', 'write_open_loop']
@@ -59,8 +59,9 @@ def write_run(path: str | os.PathLike[str], run: Run, metadata: Mapping[str, Any
         return (joints.encode(stamp, r), encode_commands(stamp, u),
                 state.encode(stamp, contract.state_values(u, y_model, r - y_model)),
                 joints.encode(stamp, run.y[k]))
+    models = [(json.loads(text)['since_ns'], text) for text in run.models]
     return _write(path, ('reference', 'commands', 'state', 'output'), run.t, messages,
-                  metadata, compression)
+                  metadata, compression, models)
 
 
 def write_open_loop(path: str | os.PathLike[str], channels: Sequence[str], t: ArrayLike,
@@ -81,16 +82,33 @@ def write_open_loop(path: str | os.PathLike[str], channels: Sequence[str], t: Ar
     return _write(path, ('commands', 'output'), t, messages, metadata, compression)
 
 
-def _write(path, roles, t, messages, metadata, compression):
-    """Write ``messages(k, stamp_ns)`` (CDR bytes of the ``roles``) for every sample time."""
+def _write(path, roles, t, messages, metadata, compression, models=()):
+    """
+    Write ``messages(k, stamp_ns)`` (CDR bytes of the ``roles``) for every sample time.
+
+    ``models`` are ``(since_ns, text)`` model announcements
+    (:func:`~preisach_ff.experiment.contract.model_event`), each written on
+    :data:`~preisach_ff.experiment.contract.MODEL_TOPIC` right after the sample
+    stamped ``since_ns`` (the first before any sample), as the compensator
+    publishes them.
+    """
     topics = [contract.TOPICS[role] for role in roles]
+    pending = sorted(((-1 if since is None else since), text) for since, text in models)
+    model = contract.MODEL_TOPIC.recorded
     with McapRecorder(path, compression=compression) as recorder:
         for topic in topics:
             recorder.add_channel(topic.recorded, topic.type_name)
+        if pending:
+            recorder.add_channel(model, contract.MODEL_TOPIC.type_name)
         if metadata:
             recorder.add_metadata(contract.METADATA_NAME, metadata)
         for k, seconds in enumerate(t.tolist()):
             stamp = int(round(seconds * 1e9))
+            while pending and pending[0][0] < stamp:
+                recorder.write(model, encode_string(pending.pop(0)[1]), max(stamp - 1, 0),
+                               max(stamp - 1, 0))
             for topic, data in zip(topics, messages(k, stamp)):
                 recorder.write(topic.recorded, data, stamp, stamp)
+        for _, text in pending:
+            recorder.write(model, encode_string(text), stamp, stamp)
         return recorder.path
