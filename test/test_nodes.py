@@ -274,7 +274,7 @@ def test_live_parameters(harness, ros_process, tmp_path):
     assert not bad.successful and 'method' in bad.reason
     (bad,) = set_params(harness, ('command_limits', [1.0, -1.0]))
     assert not bad.successful and 'command_limits' in bad.reason
-    (bad,) = set_params(harness, ('mesh', 50))
+    (bad,) = set_params(harness, ('reference_depth', 50))
     assert not bad.successful and 'read-only' in bad.reason
     (bad,) = set_params(harness, ('initial_command', 0.5))
     assert not bad.successful and 'read-only' in bad.reason

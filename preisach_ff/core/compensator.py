@@ -318,7 +318,7 @@ class Compensator(Channel):
             u, y, r = float(state['u']), float(state['y']), float(state['r'])
             t = math.nan if state['t'] is None else float(state['t'])
             d, ramp = (float(v) for v in state.get('transfer', (0.0, 0.0)))
-        except (KeyError, TypeError, ValueError) as err:
+        except (KeyError, TypeError) as err:
             raise ValueError(f'not a Compensator snapshot: {err!r}') from None
         if not all(math.isfinite(v) for v in (u, y, r, d, ramp)) or math.isinf(t):
             raise ValueError('snapshot holds a non-finite command, output, reference or time')

@@ -1,0 +1,163 @@
+"""
+Live model swaps at the core level and the drift scenario offline (issue 21).
+
+The oracle of the memory carried over is an independent brute-force relay model
+(every relay of the mesh switched by the whole input path); the bumpless target
+compares the largest command step of a run with a swap to the same run without.
+"""
+
+import json
+import os
+
+from helpers.ros_harness import REPO_ROOT
+import numpy as np
+from preisach_ff.core import density
+from preisach_ff.core.compensator import Compensator, CompensatorBank
+from preisach_ff.core.plant import Plant, PlantBank
+from preisach_ff.core.preisach import PreisachModel
+from preisach_ff.experiment import params_file, simulation
+import pytest
+
+DRIFT = os.path.join(REPO_ROOT, 'config', 'drift.yaml')
+
+
+def relays(weights, path):
+    """Return the normalized output of the relays of ``weights`` after the input ``path``."""
+    c = density.centers(weights.shape[0])
+    alpha, beta = np.meshgrid(c, c, indexing='ij')        # weights[i, j]: alpha_i >= beta_j
+    state = -np.ones_like(weights)                        # negative saturation
+    for x in path:
+        state[x >= alpha] = 1.0
+        state[(x <= beta) & (x < alpha)] = -1.0
+    return float(np.sum(np.tril(weights) * state))
+
+
+def chirp(t):
+    return 0.85 * np.sin(2 * np.pi * (0.3 * t + 0.25 * t * t)) * (0.6 + 0.4 * np.cos(0.9 * t))
+
+
+def bank(weights, mode='continuous'):
+    model = PreisachModel(weights, mode=mode)
+    return CompensatorBank({'a': Compensator(model, 6000.0, method='implicit')})
+
+
+OLD = density.gaussian(40, [0.2, -0.2], [[0.15, 0.05], [0.05, 0.15]])
+NEW = density.gaussian(30, [0.35, -0.05], [[0.08, 0.02], [0.02, 0.12]])
+
+
+def test_memory_carried_and_output_of_the_new_model():
+    """After a swap y* is the new model's output for the same input history (brute force)."""
+    comp = bank(OLD)
+    t = np.arange(1, 3001) * 1e-3
+    path = [0.0]                                   # the initial command, from saturation
+    for tk in t:
+        path.append(comp.update(tk, {'a': chirp(tk)})[0])
+    new = PreisachModel(NEW, mode='discrete')
+    comp.swap({'a': new}, transfer_time=0.5)
+    expected = relays(NEW, path)
+    assert comp.model_outputs[0] == pytest.approx(expected, abs=1e-12)
+    assert comp.commands[0] == path[-1]                       # the integrator carried over
+    # the old model's memory was not the new one's output: the swap moved y*
+    assert abs(relays(NEW, path) - relays(density.resample(OLD, 30), path)) > 1e-3
+    # the memory goes on: later steps still match the relays over the whole path
+    for tk in t[-1] + np.arange(1, 1001) * 1e-3:
+        path.append(comp.update(tk, {'a': chirp(tk)})[0])
+    assert comp.model_outputs[0] == pytest.approx(relays(NEW, path), abs=1e-12)
+
+
+def _run(swap_at=None, transfer_time=1.0, weights=OLD):
+    comp = bank(weights)
+    plant = PlantBank({'a': Plant(PreisachModel(NEW, mode='continuous'))})
+    t = np.arange(1, 8001) * 1e-3
+    r = chirp(t)[:, None]
+    if swap_at is None:
+        return comp.run_loop(plant, t, r)[0][:, 0]
+    first = comp.run_loop(plant, t[:swap_at], r[:swap_at])[0][:, 0]
+    comp.swap({'a': PreisachModel(NEW, mode='continuous')}, transfer_time=transfer_time)
+    return np.r_[first, comp.run_loop(plant, t[swap_at:], r[swap_at:])[0][:, 0]]
+
+
+def test_swap_is_bumpless():
+    """
+    The largest command step with a swap is within 10 % of the same run without one.
+
+    Without the swap the run has the old model throughout, or the new one: the
+    loop's normal steps are those of either (a steeper model takes larger steps).
+    """
+    settle = 200                            # the start from saturation is no loop step
+    plain = max(np.abs(np.diff(_run(weights=w)[settle:])).max() for w in (OLD, NEW))
+    swapped = _run(4000)
+    assert np.abs(np.diff(swapped[settle:])).max() <= 1.1 * plain
+    # at once (no transfer) the same swap steps the command: the target can fail
+    jump = np.abs(np.diff(_run(4000, transfer_time=0.0)[settle:])).max()
+    assert jump > 1.1 * plain
+
+
+def test_refused_swap_keeps_the_running_model():
+    """A model whose range leaves the present command outside is refused; nothing changes."""
+    comp = bank(OLD)
+    for k in range(1, 500):
+        comp.update(k * 1e-3, {'a': 0.5})
+    before = comp.channels['a'].snapshot()
+    digest = comp.channels['a'].model.digest
+    narrow = PreisachModel(NEW, u_range=(-2.0, comp.commands[0] - 0.1))
+    with pytest.raises(ValueError, match='the command would jump'):
+        comp.swap({'a': narrow})
+    assert comp.channels['a'].model.digest == digest
+    assert comp.channels['a'].snapshot() == before
+
+
+def test_snapshot_after_swap_belongs_to_the_new_model():
+    """The state after a swap restores into the new model only (digest checked)."""
+    comp = bank(OLD)
+    for k in range(1, 300):
+        comp.update(k * 1e-3, {'a': chirp(k * 1e-3)})
+    comp.swap({'a': PreisachModel(NEW, mode='continuous')})
+    state = json.loads(json.dumps(comp.snapshot()))
+    with pytest.raises(ValueError, match='another mesh, mode or density'):
+        bank(OLD).restore(state)
+    again = bank(NEW)
+    again.restore(state)
+    assert again.commands[0] == comp.commands[0]
+    assert again.channels['a'].transfer_offset == comp.channels['a'].transfer_offset != 0.0
+
+
+@pytest.fixture(scope='module')
+def drift_runs(tmp_path_factory):
+    """The drift scenario three ways: identifier on, off, and the after model from the start."""
+    params = params_file.load_file(DRIFT)
+    params['online_identifier']['out_dir'] = str(tmp_path_factory.mktemp('ident'))
+    on = simulation.simulate(params)
+    off_params = {k: v for k, v in params.items() if k != 'online_identifier'}
+    off = simulation.simulate(off_params)
+    plant = params['plant_simulator']
+    true = dict(off_params, compensator=dict(
+        params['compensator'], density=plant['density_after'],
+        reversible=plant['reversible_after']))
+    return on, off, simulation.simulate(true), plant['change_at'], params
+
+
+def _worst(run, a, b):
+    sl = (run.t >= a) & (run.t < b)
+    return float(np.max(np.abs(run.r[sl, 0] - run.y[sl, 0])))
+
+
+def test_drift_scenario_targets(drift_runs):
+    """Issue 21's drift targets, offline (deterministic): the identifier catches up."""
+    on, off, true, change, params = drift_runs
+    # the drift makes the old model's error more than 10x the true model's
+    assert _worst(off, change + 80, change + 120) > 10 * _worst(true, change + 80, change + 120)
+    worst_on = _worst(on, change + 80, change + 120)
+    worst_true = _worst(true, change + 80, change + 120)
+    assert worst_on <= max(1.5 * worst_true, worst_true + 2e-3)
+    assert worst_on <= 0.5 * _worst(off, change + 80, change + 120)
+    # before the change the identifier makes nothing worse
+    assert _worst(on, 10.0, change) <= _worst(off, 10.0, change) + 1e-3
+    assert len(on.models) > 1 and len(off.models) == 1
+    report = json.load(open(os.path.join(params['online_identifier']['out_dir'],
+                                         'report.json')))
+    assert report['swaps'] == len(on.models) - 1
+    # the candidate files of a swap load as parameters
+    swapped = [r for r in report['refits'] if r['swap']]
+    doc = params_file.load_file(swapped[-1]['files']['yaml'])
+    assert doc['compensator']['mesh'] == params['compensator']['mesh']
