@@ -38,6 +38,7 @@ setup(
             'reference_generator = preisach_ff.ros.reference_generator_node:main',
             'recorder = preisach_ff.ros.recorder_node:main',
             'test_bench = preisach_ff.ros.test_bench:main',
+            'online_identifier = preisach_ff.ros.online_identifier_node:main',
         ],
     },
 )

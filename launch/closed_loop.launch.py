@@ -4,7 +4,7 @@ Launch the closed loop: the compensator and its test bench.
 Usage::
 
     ros2 launch preisach_ff closed_loop.launch.py [config:=<params.yaml>]
-        [record:=true|false] [output:=<directory or file.mcap>]
+        [record:=true|false] [output:=<directory or file.mcap>] [identifier:=false|true]
 
 Two processes: ``compensator`` and ``test_bench`` (reference generator, plant
 simulator and, with ``record:=true``, the recorder, composed in one process:
@@ -18,7 +18,9 @@ starts nothing (see :mod:`preisach_ff.app.launch_support`).  The reference
 generator publishes one run; once its outputs are recorded the bench exits with
 status 0, and that ends the launch (the compensator is stopped with SIGINT).  A
 process that exits with a non-zero status, or before the run is complete, makes
-the launch fail with the reason (exit status 1).
+the launch fail with the reason (exit status 1).  ``identifier:=true`` adds the
+online identifier to the bench's process (``test_bench --identifier``, its section
+``online_identifier:`` of the file; see :mod:`preisach_ff.ros.online_identifier_node`).
 """
 
 from launch import LaunchDescription
@@ -48,7 +50,10 @@ def _nodes(context):
              # no name=: it would rename every node of the bench's process
              Node(package='preisach_ff', executable=launch_support.BENCH, output='screen',
                   parameters=launch_support.bench_parameters(checked),
-                  arguments=[] if checked.record else ['--no-recorder'])]
+                  arguments=([] if checked.record else ['--no-recorder'])
+                  + (['--identifier'] if launch_support.check_flag(
+                      'identifier', LaunchConfiguration('identifier').perform(context))
+                     else []))]
     handlers = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
         for name, node in zip(names, nodes)]
@@ -66,5 +71,8 @@ def generate_launch_description():
         DeclareLaunchArgument('output', default_value='.',
                               description='recorder output: a directory (created; the file '
                               'is run-<UTC time>.mcap) or a path ending .mcap'),
+        DeclareLaunchArgument('identifier', default_value='false',
+                              description='run the online identifier in the test bench '
+                              '(true or false; its section online_identifier: of config)'),
         OpaqueFunction(function=_nodes),
     ])

@@ -14,7 +14,9 @@ executable does, and keeps its topics, services and ``/diagnostics``; the
 executables stay for those who want them apart.
 
 Options (before ``--ros-args``): ``--no-plant`` (a real actuator answers the
-commands), ``--no-recorder``.
+commands), ``--no-recorder``, ``--identifier`` (the online identifier as a fourth
+node: it takes the commands and outputs the plant handles as they pass, its
+refits in a worker process, see :mod:`preisach_ff.ros.online_identifier_node`).
 
 Start: besides its own conditions, the generator waits until the plant's
 ``commands`` subscription and every topic the recorder finds on the graph are
@@ -40,6 +42,7 @@ from rclpy.utilities import remove_ros_args
 
 from . import runtime
 from ..experiment import contract, schema
+from .online_identifier_node import OnlineIdentifierNode
 from .plant_simulator_node import PlantSimulatorNode
 from .recorder_node import drain, RecorderNode
 from .reference_generator_node import ReferenceGeneratorNode
@@ -70,7 +73,7 @@ class Bench:
 
     """
 
-    def __init__(self, generator, plant=None, recorder=None):
+    def __init__(self, generator, plant=None, recorder=None, identifier=None):
         self.generator, self.plant, self.recorder = generator, plant, recorder
         generator.ready = self.ready
         self._outputs, self._since = -1, None
@@ -82,6 +85,10 @@ class Bench:
             if plant is not None:
                 plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
                 plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
+        if identifier is not None and plant is not None:    # handed over too, as they pass
+            plant.commands_tap = _both(plant.commands_tap, identifier.take_commands)
+            plant.output_tap = _both(plant.output_tap, identifier.take_output)
+        if recorder is not None:
             # on the generator: the recorder's own subscriptions are its start condition
             generator.create_subscription(DiagnosticArray, contract.DIAGNOSTICS,
                                           self._on_diagnostics, runtime.qos('reliable', 10))
@@ -139,12 +146,25 @@ class Bench:
 def _parser():
     parser = argparse.ArgumentParser(
         prog='ros2 run preisach_ff test_bench',
-        usage='%(prog)s [--no-plant] [--no-recorder] [--ros-args --params-file FILE ...]',
+        usage='%(prog)s [--no-plant] [--no-recorder] [--identifier] [--ros-args --params-file FILE ...]',
         description=__doc__.strip().split('\n\n')[0])
     parser.add_argument('--no-plant', action='store_true',
                         help='no plant simulator (a real actuator answers the commands)')
     parser.add_argument('--no-recorder', action='store_true', help='no recorder')
+    parser.add_argument('--identifier', action='store_true',
+                        help='the online identifier too (refits the compensator\'s model)')
     return parser
+
+
+def _both(first, second):
+    """Return a tap calling ``first`` (if any), then ``second``."""
+    if first is None:
+        return second
+
+    def tap(data):
+        first(data)
+        second(data)
+    return tap
 
 
 def main(args=None):
@@ -161,13 +181,15 @@ def main(args=None):
     options = parser.parse_args(remove_ros_args(argv)[1:])
     # the recorder first: it must not subscribe to what it is then handed over (taps)
     classes = ([] if options.no_recorder else [RecorderNode]) + [ReferenceGeneratorNode] \
-        + ([] if options.no_plant else [PlantSimulatorNode])
+        + ([] if options.no_plant else [PlantSimulatorNode]) \
+        + ([OnlineIdentifierNode] if options.identifier else [])
     signals = runtime.StopSignals()
     if not runtime.init(argv, NAME):
         return runtime.EXIT_BAD_PARAMETER
     nodes = []
     for node_class in classes:
-        node = runtime.create_node(node_class)
+        tapped = node_class is OnlineIdentifierNode and PlantSimulatorNode in classes
+        node = runtime.create_node(node_class, **({'subscribe': False} if tapped else {}))
         if node is None:
             for made in nodes:
                 made.destroy_node()
@@ -176,7 +198,7 @@ def main(args=None):
         nodes.append(node)
     by_class = {type(node): node for node in nodes}
     bench = Bench(by_class[ReferenceGeneratorNode], by_class.get(PlantSimulatorNode),
-                  by_class.get(RecorderNode))
+                  by_class.get(RecorderNode), by_class.get(OnlineIdentifierNode))
     # destroyed in this order: the recorder last, once nothing publishes into it
     runtime.serve(nodes[1:] + nodes[:1] if RecorderNode in by_class else nodes, signals,
                   bench.done, before_stop=bench.finish)
