@@ -6,7 +6,8 @@ Two processes, each in the isolated environment of
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``; logs in ``<out>/logs``): the
 compensator under test, and the test bench (:mod:`preisach_ff.ros.test_bench`:
 reference generator, plant simulator and the MCAP recorder writing
-``<out>/demo.mcap``, composed in one process).  This process joins no domain and
+``<out>/demo.mcap``, composed in one process; with an ``online_identifier:``
+section in the file the online identifier too, its files in ``<out>/identifier``).  This process joins no domain and
 leaves its own environment alone.  Once every subscription is matched the bench
 publishes the ``N = round(duration * rate) + 1`` reference samples, waits for the
 ``N`` outputs to be recorded, finalizes the recording and exits; the compensator
@@ -27,7 +28,7 @@ from ..experiment import build, params_file
 from ..experiment.contract import TOPICS
 from ..io import run_reader
 from . import launch_support, processes
-from .report import print_summary, write_results
+from .report import print_models, print_summary, write_results
 
 __all__ = ['add_arguments', 'run', 'DemoError', 'ClosedLoop']
 
@@ -97,6 +98,7 @@ class ClosedLoop:
         reference = dict(params['reference_generator'],
                          **self.overrides.get('reference_generator', {}))
         self.reference = reference
+        self.identifier = params.get('online_identifier')
         self.expected = build.sample_count(reference)
         self.logs = os.path.join(out_dir, 'logs')
         os.makedirs(self.logs, exist_ok=True)
@@ -106,8 +108,8 @@ class ClosedLoop:
         self.procs, self.exit_codes = {}, {}
         self.wall_time_s = None
 
-    def _start(self, name, module, sections):
-        """Start ``python -m preisach_ff.ros.<module>`` with the config and ``sections``."""
+    def _start(self, name, module, sections, options=()):
+        """Start ``python -m preisach_ff.ros.<module> [options]`` with the config, ``sections``."""
         files = [self.config_path]
         if sections:
             # A later parameters file wins for the node (a global -p would not).
@@ -117,7 +119,7 @@ class ClosedLoop:
                                        for node, values in sections.items()}, f)
         log = os.path.join(self.logs, f'{name}.log')
         self.procs[name] = (processes.start(
-            [sys.executable, '-m', f'preisach_ff.ros.{module}', '--ros-args',
+            [sys.executable, '-m', f'preisach_ff.ros.{module}', *options, '--ros-args',
              *[arg for path in files for arg in ('--params-file', path)]],
             self.env, log), log)
         return self.procs[name][0]
@@ -135,7 +137,12 @@ class ClosedLoop:
         bench = {node: dict(self.overrides.get(node, {}))
                  for node in ('reference_generator', 'plant_simulator')}
         bench['recorder'] = {'output': self.recording, 'experiment': self.config_path}
-        self._start('test_bench', 'test_bench', bench)
+        options = []
+        if self.identifier is not None:      # its files in <out>/identifier
+            bench['online_identifier'] = {'out_dir': os.path.join(
+                self.out_dir, self.identifier['out_dir'])}
+            options.append('--identifier')
+        self._start('test_bench', 'test_bench', bench, options)
 
     def run(self, poll=None):
         """Wait until the bench ends the run; ``poll()`` is called about every 0.2 s."""
@@ -216,6 +223,7 @@ def report(loop, config_path):
     for topic in sorted(counts):
         print(f'{topic:22s} {counts[topic]:9d}')
     print_summary(results)
+    print_models(replay.run)
     for line in replay.describe():
         print(line)
     print(f'run wall time {loop.wall_time_s:.2f} s for {replay.run.t[-1]:g} s of reference')

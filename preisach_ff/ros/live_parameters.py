@@ -11,8 +11,8 @@ parameter); ``set_parameters_atomically`` of several reaches it as one list.
   one with the parameters already accepted in this request (so a file's mesh
   and density may come in any order: each intermediate configuration is checked,
   none is run);
-- the change is applied once, after the request (a guard condition the
-  executor serves when the service callback returned), by ``apply``;
+- the change is applied once, after the request (a one-shot timer that the
+  single-threaded executor serves once the service callback returned), by ``apply``;
 - if any live parameter of the request was refused (by the check, or by rclpy:
   a wrong type, out of range), the request changes nothing: the parameters it
   had set are set back to the running values, and the node logs why.
@@ -27,6 +27,10 @@ from . import params
 from ..experiment import schema
 
 __all__ = ['LiveParameters']
+
+#: Seconds after a parameter of a request at which its change is applied (the executor
+#: serves that timer only once the request's service callback has returned).
+_DEFER_S = 1e-4
 
 
 class LiveParameters:
@@ -60,7 +64,11 @@ class LiveParameters:
         self._requested, self._accepted = set(), []
         self._refusals = []
         self._quiet = False
-        self._guard = node.create_guard_condition(self._end_of_request)
+        # a one-shot timer, re-armed by each parameter: the executor serves it after the
+        # service callback of the request returned (the EventsExecutor has no guard
+        # conditions)
+        self._timer = node.create_timer(_DEFER_S, self._end_of_request)
+        self._timer.cancel()
         node.add_pre_set_parameters_callback(self._pre_set)
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
@@ -90,7 +98,7 @@ class LiveParameters:
                         p.name, value, params.descriptor(schema.param(self._schema, p.name)))
                 finally:
                     self._quiet = False
-        self._guard.trigger()
+        self._timer.reset()
         return parameters
 
     def _on_set(self, parameters):
@@ -115,10 +123,11 @@ class LiveParameters:
             return
         self._pending = params.merge(self._schema, self._base(), parameters)
         self._accepted += [n for n in changed if n not in self._accepted]
-        self._guard.trigger()
+        self._timer.reset()
 
     # ------------------------------------------------------------------ once per request
     def _end_of_request(self):
+        self._timer.cancel()
         pending, accepted = self._pending, self._accepted
         failed = sorted(self._requested - set(accepted))
         refusals = self._refusals
