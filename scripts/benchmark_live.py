@@ -16,7 +16,7 @@ and prints
   identifier (target: at most half);
 - ``before``: the worst ``|r - y|`` before the change, identifier minus none
   (target: at most +1e-3);
-- ``refit cpu``: the refits' wall time per second of reference (one core).
+- ``refit cpu``: the refits' CPU time per second of reference (in cores).
 
 ``--live`` also runs ``config/drift.yaml`` (60 s of it) as ROS processes twice,
 with and without the identifier (``preisach-ff demo``'s loop), and prints the CPU
@@ -114,7 +114,7 @@ def offline_case(name, changes, out_dir):
             'after_on': _worst(on, a, b), 'after_off': _worst(off, a, b),
             'after_true': _worst(true, a, b), 'before_on': _worst(on, 10.0, change),
             'before_off': _worst(off, 10.0, change),
-            'refit_cpu': sum(r['wall_s'] for r in report['refits']) / on.t[-1],
+            'refit_cpu': sum(r['cpu_s'] for r in report['refits']) / on.t[-1],
             'refits': len(report['refits'])}, (on, off, true, change)
 
 

@@ -53,13 +53,14 @@ class Refit:
     files: dict = field(default_factory=dict)
     note: str = ''
     wall_s: float = 0.0
+    cpu_s: float = 0.0
 
     def report(self) -> dict[str, Any]:
         """Return the refit as a JSON-serializable dict."""
         return {'number': self.number, 't': self.t, 'samples': self.samples,
                 'running_rms': self.running_rms, 'candidate_rms': self.candidate_rms,
                 'swap': self.swap, 'files': self.files, 'note': self.note,
-                'wall_s': self.wall_s}
+                'wall_s': self.wall_s, 'cpu_s': self.cpu_s}
 
 
 def model_keys_of(fit: Any, density_path: str) -> dict[str, Any]:
@@ -157,7 +158,7 @@ class OnlineIdentifier:
         ``keys`` are the parameters to set on the compensator.  Never raises
         for data that cannot be fitted (the refit says why in ``note``).
         """
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         if compensator is not None:
             self.compensator = dict(compensator)
         t, u, y = self.window() if window is None else window
@@ -169,6 +170,7 @@ class OnlineIdentifier:
         except (identification.IdentificationError, ValueError) as err:
             out.note = f'no refit: {err}'
         out.wall_s = time.perf_counter() - start
+        out.cpu_s = time.process_time() - cpu
         self.refits.append(out)
         self._report()
         return out

@@ -42,7 +42,7 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, StampGrid, TOPICS
+from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, MODEL_TOPIC, StampGrid, TOPICS
 from ..experiment.schema import ConfigError
 from ..io.cdr import command_stamp_ns
 from ..io.mcap_writer import COMPRESSIONS, header_stamp_ns, McapRecorder
@@ -52,7 +52,8 @@ from .health import Diagnostics
 from .runtime import LIVENESS, SPIN_TIMEOUT_S
 
 #: Topics recorded by default (relative names resolve in the node's namespace).
-DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [DIAGNOSTICS]
+DEFAULT_TOPICS = [t.recorded.lstrip('/') for t in TOPICS.values()] + [
+    MODEL_TOPIC.recorded.lstrip('/'), DIAGNOSTICS]
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
 POLL_PERIOD = 0.2
