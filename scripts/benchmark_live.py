@@ -197,11 +197,15 @@ def main(argv=None):
     p.add_argument('--live-seconds', type=float, default=60.0, help='live run length (s)')
     p.add_argument('--figure', metavar='DIR', help='write DIR/drift.png (the first case)')
     p.add_argument('--quick', action='store_true', help='the first case only')
+    p.add_argument('--case', type=int, action='append', help='run only case K (0-based; '
+                   'repeatable)')
     args = p.parse_args(argv)
     failed = []
     print(f'{"case":48s} {"swaps":>5s} {"step":>6s} {"after: on":>10s} {"true":>9s} '
           f'{"none":>9s} {"before: on":>10s} {"none":>9s} {"refit cpu":>9s}')
-    for k, (name, changes) in enumerate(CASES[:1] if args.quick else CASES):
+    for k, (name, changes) in enumerate(CASES):
+        if (args.quick and k) or (args.case and k not in args.case):
+            continue
         started = time.perf_counter()
         m, runs = offline_case(name, changes, tempfile.mkdtemp(prefix='benchmark_live_'))
         missed = check(m)
@@ -209,7 +213,8 @@ def main(argv=None):
         print(f'{name:48s} {m["swaps"]:5d} {m["swap_step_ratio"]:6.3f} {m["after_on"]:10.3e} '
               f'{m["after_true"]:9.3e} {m["after_off"]:9.3e} {m["before_on"]:10.3e} '
               f'{m["before_off"]:9.3e} {m["refit_cpu"]:9.3f}'
-              f'  ({time.perf_counter() - started:.0f} s{"; MISSED " + ", ".join(missed) if missed else ""})')
+              f'  ({time.perf_counter() - started:.0f} s'
+              f'{"; MISSED " + ", ".join(missed) if missed else ""})')
         if args.figure and k == 0:
             os.makedirs(args.figure, exist_ok=True)
             figure(os.path.join(args.figure, 'drift.png'), runs,

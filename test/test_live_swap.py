@@ -5,7 +5,8 @@ A live model swap on a running compensator process, the way ``ros2 param load`` 
 ``SetParameters`` request with every parameter of the file; the node's
 parameter service sets them one at a time.  The harness sends that request in
 the middle of a run, built from an ``identified.yaml`` by rclpy's own
-``parameter_dict_from_yaml_file`` as ``ros2 param load`` builds it: no command is missing, the commands equal an offline bank
+``parameter_dict_from_yaml_file`` as ``ros2 param load`` builds it: no command is
+missing, the commands equal an offline bank
 swapped at the same sample (the independent oracle of what the node did), the
 recorder records the swap, a refused request keeps the running model, and the
 state file belongs to the swapped-in model across a restart.
@@ -21,7 +22,7 @@ import time
 from helpers.ros_harness import node_argv
 import numpy as np
 from preisach_ff.core import density
-from preisach_ff.experiment import build, contract, params_file, schema
+from preisach_ff.experiment import build, params_file, schema
 import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import parameter_dict_from_yaml_file
@@ -40,7 +41,7 @@ def _references(first, count):
 
 
 def _offline(values, new_values, r):
-    """The commands of an offline bank swapped after the first BLOCK samples."""
+    """Return the commands of an offline bank swapped after the first BLOCK samples."""
     bank = build.build_bank(values)
     out = []
     for k, rk in enumerate(r):
@@ -63,8 +64,8 @@ def _wait_log(path, text, proc, timeout=60.0):
 @pytest.mark.ros
 def test_swap_mid_run_like_param_load(harness, ros_process, tmp_path):  # noqa: F811
     """A file's model swaps in once, bumplessly, recorded; the state file follows it."""
-    np.save(tmp_path / 'new.npy', density.gaussian(60, [0.35, -0.05], [[0.08, 0.02],
-                                                                        [0.02, 0.12]]))
+    np.save(tmp_path / 'new.npy',
+            density.gaussian(60, [0.35, -0.05], [[0.08, 0.02], [0.02, 0.12]]))
     np.save(tmp_path / 'bad.npy', np.ones((3, 4)))
     state = tmp_path / 'state.json'
     params = write_params(tmp_path / 'p.yaml', shared={'mesh': 40},

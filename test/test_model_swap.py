@@ -124,7 +124,7 @@ def test_snapshot_after_swap_belongs_to_the_new_model():
 
 @pytest.fixture(scope='module')
 def drift_runs(tmp_path_factory):
-    """The drift scenario three ways: identifier on, off, and the after model from the start."""
+    """Run the drift scenario three ways: identifier on, off, the after model from the start."""
     params = params_file.load_file(DRIFT)
     params['online_identifier']['out_dir'] = str(tmp_path_factory.mktemp('ident'))
     on = simulation.simulate(params)

@@ -7,7 +7,8 @@ Two processes, each in the isolated environment of
 compensator under test, and the test bench (:mod:`preisach_ff.ros.test_bench`:
 reference generator, plant simulator and the MCAP recorder writing
 ``<out>/demo.mcap``, composed in one process; with an ``online_identifier:``
-section in the file the online identifier too, its files in ``<out>/identifier``).  This process joins no domain and
+section in the file the online identifier too, its files in ``<out>/identifier``).
+This process joins no domain and
 leaves its own environment alone.  Once every subscription is matched the bench
 publishes the ``N = round(duration * rate) + 1`` reference samples, waits for the
 ``N`` outputs to be recorded, finalizes the recording and exits; the compensator

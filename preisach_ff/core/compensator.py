@@ -304,14 +304,15 @@ class Compensator(Channel):
 
     def snapshot(self) -> dict[str, Any]:
         """Integrator and model memory as a plain JSON-serializable dict."""
-        out = {'u': self.command, 'y': self.model_output,
-               'r': float(self._integ[self._k, INTEG_R]), 't': self.time,
-               'model': self.model.snapshot()}
+        out: dict[str, Any] = {'u': self.command, 'y': self.model_output,
+                               'r': float(self._integ[self._k, INTEG_R]), 't': self.time,
+                               'model': self.model.snapshot()}
         if self.transfer_offset:
             out['transfer'] = [self.transfer_offset, float(self._cfg[self._k, CFG_RAMP])]
         return out
 
-    def check_snapshot(self, state: Mapping[str, Any]) -> tuple[Any, tuple[float, ...]]:
+    def check_snapshot(self, state: Mapping[str, Any]
+                       ) -> tuple[Any, tuple[float, ...], tuple[float, float]]:
         """Check a :meth:`snapshot` against this channel; return the parsed state."""
         try:
             model = self.model.check_snapshot(state['model'])

@@ -37,7 +37,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'MODEL_TOPIC', 'model_event', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
+__all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'MODEL_TOPIC', 'model_event', 'STATE_FIELDS',
+           'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
            'command_label', 'label_stamp_ns', 'command_stamp_ns', 'StampGrid', 'Pairing',
            'reference_period_ns', 'match_stamps', 'pair']
@@ -82,6 +83,7 @@ def model_event(swaps: int, since_ns: int | None, models: Mapping[str, Mapping[s
     """
     return json.dumps({'swaps': int(swaps), 'since_ns': since_ns,
                        'channels': {k: dict(v) for k, v in models.items()}}, sort_keys=True)
+
 
 #: The per-channel fields of the state message, in order.
 STATE_FIELDS = ('command', 'model_output', 'error')

@@ -121,7 +121,8 @@ def _sections(doc, source, base_dir):
                               'ros__parameters mapping')
         values = _flatten(body['ros__parameters'])
         for key, value in values.items():
-            if base_dir is not None and key.rpartition('.')[2] in ('density', 'density_after', 'csv_path') \
+            if base_dir is not None and key.rpartition('.')[2] in (
+                    'density', 'density_after', 'csv_path') \
                     and value and isinstance(value, str) and not os.path.isabs(value) \
                     and os.path.exists(os.path.join(base_dir, value)):
                 values[key] = os.path.abspath(os.path.join(base_dir, value))

@@ -99,7 +99,7 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     models = [_announcement(comp, bank, 0, None)]
     start = time.perf_counter()
     for k, end in chunks:
-        if k == change:
+        if drift is not None and k == change:
             plants.swap(drift.models)
         u[k:end], y_model[k:end], y[k:end] = bank.run_loop(plants, t[k:end], r[k:end])
         if identifier is not None and identifier.add(t[k:end], u[k:end, column],

@@ -165,7 +165,7 @@ def replay(path: str | os.PathLike[str], topics: Mapping[str, str | None] | None
     present = open_recording(path).topics
     names = resolve_topics(present, topics)
     topics = list(dict.fromkeys(names.values()))
-    decoders = {topic: _Samples() for topic in topics}
+    decoders: dict[str, Any] = {topic: _Samples() for topic in topics}
     model_topic = next((t for t in sorted(present) if t.strip('/') == MODEL_TOPIC.recorded.strip(
         '/') or t.endswith(MODEL_TOPIC.recorded)), None)
     if model_topic is not None:

@@ -34,7 +34,6 @@ import concurrent.futures
 import json
 import multiprocessing
 
-import numpy as np
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.node import Node

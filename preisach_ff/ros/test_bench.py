@@ -146,7 +146,8 @@ class Bench:
 def _parser():
     parser = argparse.ArgumentParser(
         prog='ros2 run preisach_ff test_bench',
-        usage='%(prog)s [--no-plant] [--no-recorder] [--identifier] [--ros-args --params-file FILE ...]',
+        usage='%(prog)s [--no-plant] [--no-recorder] [--identifier] '
+        '[--ros-args --params-file FILE ...]',
         description=__doc__.strip().split('\n\n')[0])
     parser.add_argument('--no-plant', action='store_true',
                         help='no plant simulator (a real actuator answers the commands)')
