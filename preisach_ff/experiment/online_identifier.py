@@ -4,12 +4,17 @@ The online identifier: refits the running model from the loop's own commands and
 :class:`OnlineIdentifier` keeps a bounded window (parameter ``window`` s) of
 command/output pairs ``(u, y)`` of one channel and, every ``period`` s of sample
 time, refits the model (:func:`preisach_ff.core.identification.identify` on the
-running model's mesh, mode and ranges, the running model as prior where the
-package offers it, warm-started from the previous refit).  The refit is fitted
-on the window without its newest ``period`` s and scored on those: it is
-swapped in when its RMS error there is below ``(1 - margin)`` times the running
-model's (both run over the whole window from the same initial memory, so the
-dominant extrema of the window set both memories alike).  A candidate is
+running model's mesh, mode and ranges).  Two refits are made on the window
+without its newest ``period`` s -- with the running model as prior
+(:class:`~preisach_ff.core.identification.Prior`, warm-started from the previous
+refit), and of the window alone (when it informs enough of the plane) -- and
+scored on those newest samples by the worst ``|y - prediction|`` (the error
+tracking inherits); the better is swapped in when its error is below ``(1 -
+margin)`` times the running model's.  Every model is run from the memory that
+the commands before the window left: their dominant extrema, kept as samples
+leave the window, prepend it (so a cell the window does not switch keeps the
+state it really has; without that, a reference whose excursions shrink leaves
+the refits a wrong offset).  A candidate is
 written to ``out_dir`` (``candidate-<n>.npy``, ``candidate-<n>.yaml`` with the
 ``compensator`` model keys, as ``preisach-ff identify`` writes them: a user can
 ``ros2 param load`` it or restart with it), and every refit to
@@ -19,7 +24,7 @@ The same object runs offline (:func:`.simulation.simulate`, with an
 ``online_identifier`` section in the parameters file: the swap goes to the
 compensator bank as the parameter set would) and in the ROS node
 (:mod:`preisach_ff.ros.online_identifier_node`, which runs :meth:`refit` in a
-worker thread and sets the returned keys on the compensator).  ROS-free.
+worker process and sets the returned keys on the compensator).  ROS-free.
 """
 
 import json
@@ -46,20 +51,21 @@ class Refit:
     number: int
     t: float
     samples: int
-    running_rms: float | None = None
-    candidate_rms: float | None = None
+    running_error: float | None = None
+    candidate_error: float | None = None
     swap: bool = False
     keys: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
     note: str = ''
+    kind: str = ''
     wall_s: float = 0.0
     cpu_s: float = 0.0
 
     def report(self) -> dict[str, Any]:
         """Return the refit as a JSON-serializable dict."""
         return {'number': self.number, 't': self.t, 'samples': self.samples,
-                'running_rms': self.running_rms, 'candidate_rms': self.candidate_rms,
-                'swap': self.swap, 'files': self.files, 'note': self.note,
+                'running_error': self.running_error, 'candidate_error': self.candidate_error,
+                'swap': self.swap, 'kind': self.kind, 'files': self.files, 'note': self.note,
                 'wall_s': self.wall_s, 'cpu_s': self.cpu_s}
 
 
@@ -106,6 +112,18 @@ class OnlineIdentifier:
         self.refits: list[Refit] = []
         self.swaps = 0
         self._warm = None
+        own = schema.channel_values(compensator, self.channel)
+        # the memory of the commands that left the window: their dominant extrema (no
+        # density needed; continuous mode wipes out by value)
+        self._memory = PreisachModel(np.ones((1, 1)), mode='continuous',
+                                     u_range=own['input_range'],
+                                     initial=own['initial_state'])
+
+    def __getstate__(self):
+        """Pickle without the memory model (a worker process gets the window's prefix)."""
+        state = dict(self.__dict__)
+        state['_memory'] = None
+        return state
 
     # ------------------------------------------------------------------ samples
     def add(self, t: Any, u: Any, y: Any) -> bool:
@@ -116,12 +134,15 @@ class OnlineIdentifier:
         """
         t, u, y = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (t, u, y))
         keep = np.isfinite(t) & np.isfinite(u) & np.isfinite(y)
+        if np.count_nonzero(keep) > self._size:
+            self._memory.run(u[keep][:-self._size])
         t, u, y = t[keep][-self._size:], u[keep][-self._size:], y[keep][-self._size:]
         n = len(t)
         if not n:
             return False
         shift = max(0, self._count + n - self._size)
         if shift:
+            self._memory.run(self._u[:shift])
             for a in (self._t, self._u, self._y):
                 a[:self._count - shift] = a[shift:self._count]
             self._count -= shift
@@ -138,10 +159,20 @@ class OnlineIdentifier:
         return self._next is not None and self._count > 0 \
             and self._t[self._count - 1] >= self._next
 
-    def window(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return copies of the window's ``(t, u, y)``."""
+    def window(self) -> tuple[np.ndarray, ...]:
+        """
+        Return copies of the window's ``(t, u, y)`` and its ``prefix``.
+
+        ``prefix`` is the input path that puts a model from its initial memory
+        into the memory the commands before the window left: the reversal
+        points still in effect, then the last input (the staircase does not
+        depend on the density, see
+        :meth:`~preisach_ff.core.preisach.PreisachModel.take_memory`).
+        """
         k = self._count
-        return self._t[:k].copy(), self._u[:k].copy(), self._y[:k].copy()
+        memory = self._memory
+        prefix = np.array([u for u, _ in memory.reversals] + [memory.input])
+        return self._t[:k].copy(), self._u[:k].copy(), self._y[:k].copy(), prefix
 
     # ------------------------------------------------------------------ refits
     def _running_model(self, values):
@@ -161,12 +192,12 @@ class OnlineIdentifier:
         start, cpu = time.perf_counter(), time.process_time()
         if compensator is not None:
             self.compensator = dict(compensator)
-        t, u, y = self.window() if window is None else window
+        t, u, y, prefix = self.window() if window is None else window
         if len(t):
             self._next = t[-1] + self.values['period']
         out = Refit(len(self.refits) + 1, float(t[-1]) if len(t) else 0.0, len(t))
         try:
-            self._refit(t, u, y, out)
+            self._refit(t, u, y, prefix, out)
         except (identification.IdentificationError, ValueError) as err:
             out.note = f'no refit: {err}'
         out.wall_s = time.perf_counter() - start
@@ -175,7 +206,7 @@ class OnlineIdentifier:
         self._report()
         return out
 
-    def _refit(self, t, u, y, out):
+    def _refit(self, t, u, y, prefix, out):
         values = self.compensator
         own = schema.channel_values(values, self.channel)
         running = self._running_model(values)
@@ -183,23 +214,38 @@ class OnlineIdentifier:
         if span < 0.5 * self.values['window']:
             raise ValueError(f'{span:.3g} s of samples, a refit needs half the window '
                              f'({0.5 * self.values["window"]:g} s)')
+        # the memory before the window: its few prefix samples carry the running model's
+        # outputs (a handful among thousands of measured ones)
+        running.reset(own['initial_state'])
+        y = np.r_[running.run(prefix), y]
+        u = np.r_[prefix, u]
         holdout = min(0.5, self.values['period'] / span)
-        split = int(len(t) * (1.0 - holdout))
-        fit = self._fit(u, y, own, holdout, running)
-        candidate = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                                  y_range=fit.output_range, reversible=fit.reversible)
+        split = len(prefix) + int(len(t) * (1.0 - holdout))
+        holdout = (len(u) - split) / len(u)
         first = identification.memory_start(u)
         lo = max(split, first)
-        if len(t) - lo < 10:
+        if len(u) - lo < 10:
             raise ValueError('the newest samples never reach the input\'s extremes')
-        running.reset(own['initial_state'])
-        candidate.reset(own['initial_state'])
-        out.running_rms = _rms(y[lo:] - running.run(u)[lo:])
-        out.candidate_rms = _rms(y[lo:] - candidate.run(u)[lo:])
-        self._warm = fit
-        better = out.candidate_rms < (1.0 - self.values['margin']) * out.running_rms
-        out.note = (f'candidate rms {out.candidate_rms:.3e} vs running {out.running_rms:.3e}'
-                    f' on the newest {len(t) - lo} samples')
+
+        def score(model):
+            model.reset(own['initial_state'])
+            return _score(y[lo:] - model.run(u)[lo:])
+        out.running_error = score(running)
+        scored = []
+        for fit in self._fits(u, y, own, holdout, running):
+            scored.append((score(PreisachModel(
+                fit.weights, mode=fit.mode, u_range=fit.input_range,
+                y_range=fit.output_range, reversible=fit.reversible)), len(scored), fit))
+        if not scored:
+            raise ValueError('no fit of the window')
+        out.candidate_error, chosen, fit = min(scored)
+        out.kind = 'alone' if len(scored) == 2 and chosen == 1 or fit.metrics.get(
+            'informed_share') is None else 'prior'
+        self._warm = scored[0][2]        # the prior's fit warm-starts the next
+        better = out.candidate_error < (1.0 - self.values['margin']) * out.running_error
+        out.note = (f'{out.kind} refit: max |y - prediction| {out.candidate_error:.3e}, the '
+                    f'running model {out.running_error:.3e} on the newest {len(u) - lo} '
+                    'samples')
         if not better:
             return
         out.files = self._write(fit, out.number)
@@ -210,18 +256,29 @@ class OnlineIdentifier:
         if out.swap:
             self.swaps += 1
 
-    def _fit(self, u, y, own, holdout, running):
-        """Refit with the running model as prior (when the package offers one)."""
+    def _fits(self, u, y, own, holdout, running):
+        """
+        Yield the refits of the window: with the running model as prior, and alone.
+
+        The prior keeps the cells the window does not inform (warm-started from
+        the previous refit); the fit of the window alone (toward smoothness)
+        forgets what an old model got wrong where the window informs most of
+        the plane.  The better of the two on the newest samples is the
+        candidate.  A fit that cannot be made (e.g. alone on a window that
+        leaves most of the plane unswitched) is left out.
+        """
         kwargs = dict(mesh=own['mesh'], mode=own['mode'], holdout=holdout,
                       input_range=own['input_range'], output_range=own['output_range'])
-        prior_type = getattr(identification, 'Prior', None)
-        if prior_type is not None:      # the prior API (issue 21, point 2)
-            prior = prior_type(weights=running.weights, reversible=running.reversible,
-                               mesh=running.n, mode=running.mode,
-                               input_range=running.u_range, output_range=running.y_range)
-            return identification.identify(u, y, prior=prior, warm_start=self._warm,
-                                           **kwargs)
-        return identification.identify(u, y, **kwargs)
+        prior = identification.Prior(weights=running.weights, reversible=running.reversible,
+                                     mesh=running.n, mode=running.mode,
+                                     input_range=running.u_range,
+                                     output_range=running.y_range)
+        warm = self._warm if self._warm is not None and self._warm.mesh == running.n else None
+        for options in ({'prior': prior, 'warm_start': warm}, {}):
+            try:
+                yield identification.identify(u, y, **options, **kwargs)
+            except identification.IdentificationError:
+                continue
 
     # ------------------------------------------------------------------ files
     def _write(self, fit, number):
@@ -246,10 +303,6 @@ class OnlineIdentifier:
                 lambda f: json.dump(doc, f, indent=2))
 
 
-def _rms(e):
-    return float(np.sqrt(np.mean(np.square(e)))) if len(e) else math.nan
-
-
 def _atomic(path, write, binary=False):
     """Write ``path`` through a temporary file in its directory and a rename."""
     fd, tmp = tempfile.mkstemp(prefix='.' + os.path.basename(path) + '.',
@@ -264,3 +317,7 @@ def _atomic(path, write, binary=False):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def _score(e):
+    return float(np.max(np.abs(e))) if len(e) else math.nan

@@ -81,13 +81,28 @@ defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``, ``density``
 ``output_range``, ``initial_state``; the loop ``gain``, ``method``, ``max_step``,
 ``command_limits``, ``initial_command``; the references ``reference_timeout``,
 ``reference_reliability``, ``reference_depth``, ``reference_period``; the memory
-across restarts ``state_file``, ``state_period`` -- and the per-channel
-``<channel>.<key>`` ones the parameters file gives (``config/README.md``);
-``gain``, ``method``, ``max_step``, ``command_limits`` (also per channel, e.g.
-``x.gain``) and ``reference_timeout`` can be changed live (validated per
-channel, e.g. the explicit method's stability limit, and refused with the
-reason); the others are read-only.  A bad value at
-start-up logs one error line and exits with status 2.
+across restarts ``state_file``, ``state_period``; the model swap's
+``swap_time`` -- and the per-channel ``<channel>.<key>`` ones the parameters
+file gives (``config/README.md``).  ``gain``, ``method``, ``max_step``,
+``command_limits`` (also per channel, e.g. ``x.gain``), ``reference_timeout``,
+``swap_time`` and the model keys ``density``, ``density_mean``, ``density_cov``,
+``mesh``, ``mode``, ``reversible``, ``input_range``, ``output_range`` (also per
+channel) can be changed live, validated per channel (e.g. the explicit method's
+stability limit, a density file that loads, an input range holding the present
+command) and refused with the reason; the others are read-only (``channels``
+accepts its present value only).  A request (``ros2 param load``, a
+``SetParameters`` of several, one at a time) is checked key by key against the
+pending configuration and applied once, after it; a refused key sets the whole
+request back (:class:`~preisach_ff.ros.live_parameters.LiveParameters`).
+
+Live model swap: a new model takes over the memory (the reversal points), the
+integrator keeps the command, ``y*`` becomes the new model's value and the loop
+moves over to it in ``swap_time`` s (no command step); the swap is logged,
+counted in ``/diagnostics`` (``model_swaps``, ``model_digest``), written to the
+state file at once (which then belongs to the new model) and announced on
+``~/model`` (``std_msgs/String``, JSON, transient local: ``swaps``,
+``since_ns``, the model keys and digest per channel; one message at start).  A
+bad value at start-up logs one error line and exits with status 2.
 """
 
 import math

@@ -24,7 +24,7 @@ copy of the 1 kHz streams, which a separate process would pay); alone it
 subscribes to both.
 
 ``/diagnostics`` (1 Hz): ``samples``, ``refits``, ``swaps``, ``last_refit_s``,
-``running_rms``, ``candidate_rms``, ``refit_busy``.  Parameters are those of
+``running_error``, ``candidate_error``, ``refit_busy``.  Parameters are those of
 ``schema.SCHEMAS['online_identifier']``, all read-only: ``apply``, ``period``,
 ``window``, ``margin``, ``out_dir``, ``compensator``, ``channel``.
 """
@@ -203,10 +203,10 @@ class OnlineIdentifierNode(Node):
                   'swaps': 0 if self.identifier is None else self.identifier.swaps,
                   'refit_busy': self._future is not None,
                   'last_refit_s': 0.0 if last is None else last.wall_s,
-                  'running_rms': 0.0 if last is None or last.running_rms is None
-                  else last.running_rms,
-                  'candidate_rms': 0.0 if last is None or last.candidate_rms is None
-                  else last.candidate_rms}
+                  'running_error': 0.0 if last is None or last.running_error is None
+                  else last.running_error,
+                  'candidate_error': 0.0 if last is None or last.candidate_error is None
+                  else last.candidate_error}
         return f'{values["refits"]} refits, {values["swaps"]} swaps', values, False
 
     def destroy_node(self):

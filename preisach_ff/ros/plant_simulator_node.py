@@ -31,13 +31,20 @@ Services
 ``state_file``/``state_period`` keep every plant's memory, lag and noise state
 across restarts as the compensator's do (plant time continues through the
 downtime).  Parameters are those of ``schema.SCHEMAS['plant_simulator']`` (types,
-ranges and defaults in ``--help``), all read-only: ``channels``; the model ``mesh``,
-``mode``, ``density`` (``density_mean``, ``density_cov``), ``reversible``,
-``input_range``, ``output_range``, ``initial_state``; the actuator ``noise_std``,
-``seed``, ``lag_time_constant``; the commands ``command_period``,
-``command_timeout``, ``command_reliability``, ``command_depth``; and
-``state_file``, ``state_period``.  A bad value at start-up logs one error line and
-exits with status 2.
+ranges and defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``,
+``density`` (``density_mean``, ``density_cov``), ``reversible``, ``input_range``,
+``output_range``, ``initial_state``; the actuator ``noise_std``, ``seed``,
+``lag_time_constant``; the drift ``density_after``, ``reversible_after``,
+``change_at``; the commands ``command_period``, ``command_timeout``,
+``command_reliability``, ``command_depth``; and ``state_file``, ``state_period``.
+The model keys (not ``initial_state``) can be set live as on the compensator
+(:class:`~preisach_ff.ros.live_parameters.LiveParameters`): the memory carries
+over and the output steps to the new model's value for it; the others are
+read-only.  Drift: with ``density_after`` set, once the command stamps are
+``change_at`` s past the first one (checked every 10 ms, between messages) every
+such channel takes ``density_after`` and ``reversible_after`` (its mesh, mode and
+ranges kept), its memory carried over.  A bad value at start-up logs one error line
+and exits with status 2.
 """
 
 import numpy as np
@@ -48,7 +55,7 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract, schema
-from ..io import cdr
+from ..io import cdr, state_file
 from .health import Health
 from .live_parameters import LiveParameters
 from .runtime import wall_seconds
@@ -76,14 +83,20 @@ class PlantSimulatorNode(Node):
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
         self._first_ns = self._first_stamp_ns = None
+        self.drift = None
         self.health = Health(self, REASONS, grid=contract.StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
         self.state = StateKeeper(self, self._values, self.plants,
-                                 extra=lambda: {'time_base_ns': self._first_ns})
+                                 extra=lambda: {'time_base_ns': self._first_ns,
+                                                'drift_stamp_ns': self._first_stamp_ns,
+                                                'drifted': self.drift is None})
+        self.drift = build.plant_drift(self._values)
+        self._drifted_before()
         restored = self.state.load()
         if restored is not None:  # plant time continues through the downtime
             self._first_ns = restored.get('time_base_ns')
+            self._first_stamp_ns = restored.get('drift_stamp_ns')
         self._codec = cdr.JointStateCodec(self.channels)
         #: Called with the bytes of every command taken and output published (a composed
         #: recorder's taps), or None.
@@ -100,7 +113,6 @@ class PlantSimulatorNode(Node):
         self.live = LiveParameters(self, 'plant_simulator', self._values,
                                    schema.LIVE_MODEL_KEYS + ('channels',),
                                    self._check_change, self._apply_change)
-        self.drift = build.plant_drift(self._values)
         if self.drift is not None:
             self.create_timer(DRIFT_POLL_S, self._poll_drift)
         self.get_logger().info(
@@ -162,6 +174,20 @@ class PlantSimulatorNode(Node):
         self.get_logger().info('plant model changed: ' + ', '.join(
             f'{k} = {proposed[k]}' for k in changed))
 
+    def _drifted_before(self):
+        """Take the after-change models first if the state file was written after the drift."""
+        if self.drift is None or not self._values['state_file']:
+            return
+        try:
+            doc = state_file.read(self._values['state_file'], self.get_name())
+        except ValueError:
+            return          # StateKeeper.load refuses it with the reason
+        if doc is not None and doc.get('drifted'):
+            self.plants.swap(self.drift.models)
+            self.drift = None
+            self.get_logger().info('the state file was written after the drift: the plant '
+                                   'starts with its after-change model')
+
     def _poll_drift(self):
         """Apply the drift once the command stamps pass ``change_at`` (reference time)."""
         last, first = self.health.grid.last_ns, self._first_stamp_ns
@@ -171,6 +197,8 @@ class PlantSimulatorNode(Node):
             return
         self.plants.swap(self.drift.models)
         self.drift = None
+        self.state.model = state_model(self._values, self.plants)
+        self.state.write()
         self.get_logger().info(f'drift: the plant took its after-change model at '
                                f'{(last - first) * 1e-9:.3f} s of reference time')
 
