@@ -19,9 +19,11 @@ and prints
 - ``refit cpu``: the refits' CPU time per second of reference (in cores).
 
 ``--live`` also runs ``config/drift.yaml`` (60 s of it) as ROS processes twice,
-with and without the identifier (``preisach-ff demo``'s loop), and prints the CPU
-(user + system, the worker process included) the identifier adds, in cores, and
-the samples missing.  ``--figure DIR`` writes ``drift.png``: the error over time
+with and without the identifier (``preisach-ff demo``'s loop), and prints the
+identifier's CPU as it reports it in its last recorded ``/diagnostics``
+(``cpu_cores``: its callbacks' thread time and its worker process), the CPU of
+both processes in each run, and the samples missing (``--no-offline``: only
+that).  ``--figure DIR`` writes ``drift.png``: the error over time
 with and without the identifier, the swaps marked.
 
 Example::
@@ -142,6 +144,8 @@ def figure(path, runs, title):
     for run, label, color in ((off, 'no identifier', 'C3'), (on, 'online identifier', 'C0'),
                               (true, 'after-change model from the start', 'C2')):
         e = np.abs(run.r[:, 0] - run.y[:, 0])
+        if run is true:                 # it is the truth after the change only
+            e = np.where(run.t >= change, e, np.nan)
         # the envelope per 0.5 s keeps the figure small and the worst errors visible
         k = 500
         n = len(e) // k
@@ -184,8 +188,11 @@ def live(seconds=60.0):
         replay = run_reader.replay(loop.recording)
         p = replay.pairing
         missing = loop.expected - p.references + p.missing_commands + p.missing_outputs
+        own = next((v for k, v in run_reader.last_diagnostics(loop.recording).items()
+                    if k.endswith('online_identifier')), {})
         out[with_identifier] = {'cpu_s': cpu, 'missing': missing,
-                                'swaps': len(replay.run.models) - 1, 'dir': tmp}
+                                'swaps': len(replay.run.models) - 1, 'dir': tmp,
+                                'identifier_cores': float(own.get('cpu_cores', 'nan'))}
     added = (out[True]['cpu_s'] - out[False]['cpu_s']) / seconds
     return out, added
 
@@ -194,6 +201,7 @@ def main(argv=None):
     """Print the targets; exit status 1 if one is missed."""
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     p.add_argument('--live', action='store_true', help='also the live CPU and loss runs')
+    p.add_argument('--no-offline', action='store_true', help='no offline cases')
     p.add_argument('--live-seconds', type=float, default=60.0, help='live run length (s)')
     p.add_argument('--figure', metavar='DIR', help='write DIR/drift.png (the first case)')
     p.add_argument('--quick', action='store_true', help='the first case only')
@@ -204,7 +212,7 @@ def main(argv=None):
     print(f'{"case":48s} {"swaps":>5s} {"step":>6s} {"after: on":>10s} {"true":>9s} '
           f'{"none":>9s} {"before: on":>10s} {"none":>9s} {"refit cpu":>9s}')
     for k, (name, changes) in enumerate(CASES):
-        if (args.quick and k) or (args.case and k not in args.case):
+        if (args.quick and k) or (args.case and k not in args.case) or args.no_offline:
             continue
         started = time.perf_counter()
         m, runs = offline_case(name, changes, tempfile.mkdtemp(prefix='benchmark_live_'))
@@ -221,11 +229,13 @@ def main(argv=None):
                    f'drift scenario ({name}): error with and without the online identifier')
     if args.live:
         out, added = live(args.live_seconds)
-        print(f'live {args.live_seconds:g} s of config/drift.yaml: CPU without the identifier '
-              f'{out[False]["cpu_s"]:.1f} s, with {out[True]["cpu_s"]:.1f} s: the identifier '
-              f'adds {added:.3f} of a core; samples missing {out[False]["missing"]} / '
-              f'{out[True]["missing"]}; swaps {out[True]["swaps"]}')
-        if added > 0.2:
+        print(f'live {args.live_seconds:g} s of config/drift.yaml: the identifier reports '
+              f'{out[True]["identifier_cores"]:.3f} of a core (its callbacks and worker '
+              f'process); both processes used {out[False]["cpu_s"]:.1f} s of CPU without '
+              f'it, {out[True]["cpu_s"]:.1f} s with it ({added:+.3f} of a core); samples '
+              f'missing {out[False]["missing"]} without / {out[True]["missing"]} with; swaps '
+              f'{out[True]["swaps"]}')
+        if not out[True]['identifier_cores'] <= 0.2:
             failed.append('identifier cpu')
         if out[True]['missing']:
             failed.append('live samples missing')

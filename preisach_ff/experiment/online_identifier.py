@@ -30,7 +30,6 @@ worker process and sets the returned keys on the compensator).  ROS-free.
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -286,12 +285,12 @@ class OnlineIdentifier:
         os.makedirs(self.out_dir, exist_ok=True)
         stem = os.path.join(self.out_dir, f'candidate-{number:04d}')
         npy = stem + '.npy'
-        _atomic(npy, lambda f: np.save(f, fit.weights), binary=True)
+        params_file.write_atomic(npy, lambda f: np.save(f, fit.weights), binary=True)
         keys = model_keys_of(fit, npy)
         channels = self.compensator['channels']
         body = dict(keys) if len(channels) == 1 else {self.channel: keys}
         doc = {'compensator': {'ros__parameters': body}}
-        _atomic(stem + '.yaml', lambda f: params_file.dump_file(doc, f))
+        params_file.write_atomic(stem + '.yaml', lambda f: params_file.dump_file(doc, f))
         return {'density': npy, 'yaml': stem + '.yaml'}
 
     def _report(self):
@@ -299,24 +298,8 @@ class OnlineIdentifier:
         os.makedirs(self.out_dir, exist_ok=True)
         doc = {'channel': self.channel, 'swaps': self.swaps, 'apply': self.values['apply'],
                'refits': [r.report() for r in self.refits]}
-        _atomic(os.path.join(self.out_dir, 'report.json'),
-                lambda f: json.dump(doc, f, indent=2))
-
-
-def _atomic(path, write, binary=False):
-    """Write ``path`` through a temporary file in its directory and a rename."""
-    fd, tmp = tempfile.mkstemp(prefix='.' + os.path.basename(path) + '.',
-                               dir=os.path.dirname(path))
-    try:
-        with os.fdopen(fd, 'wb' if binary else 'w') as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        params_file.write_atomic(os.path.join(self.out_dir, 'report.json'),
+                                 lambda f: json.dump(doc, f, indent=2))
 
 
 def _score(e):

@@ -6,16 +6,19 @@ One file (a section per node, ``/**`` for shared entries, each with
 ``{node: values}`` validated by :func:`.schema.validate`, as the nodes read the
 same file through rcl; :func:`merge_files` applies several files in order as
 several ``--params-file`` arguments would; :func:`dump_file` writes a document that
-ROS 2 reads back the same (the dialect is :mod:`.ros_yaml`).
+ROS 2 reads back the same (the dialect is :mod:`.ros_yaml`); :func:`write_atomic` is
+the one atomic file write (parameters files, state files, candidate models).
 """
 
 import os
-from typing import Any, Iterable, Mapping, TextIO
+import tempfile
+from typing import Any, Callable, IO, Iterable, Mapping, TextIO
 
 from . import ros_yaml
 from .schema import ConfigError, NODES, OPTIONAL_NODES, param, validate
 
-__all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
+__all__ = ['load_file', 'load_text', 'merge_files', 'dump_file', 'packaged_config',
+           'write_atomic']
 
 
 def dump_file(doc: Mapping[str, Any], stream: TextIO) -> None:
@@ -139,3 +142,34 @@ def _flatten(mapping, prefix=''):
         else:
             out[f'{prefix}{key}'] = value
     return out
+
+
+def write_atomic(path: str | os.PathLike[str], write: Callable[[IO[Any]], Any],
+                 binary: bool = False) -> None:
+    """
+    Write ``path`` atomically: ``write(file)`` into a temporary file beside it, then rename.
+
+    The temporary file is flushed and ``fsync``-ed, renamed over ``path``
+    (``os.replace``) and the directory synced: a reader (or a process restarted
+    after SIGKILL) sees the old complete file or the new one, never a part;
+    nothing is left behind on an error.  The directory is created if missing.
+    """
+    path = os.path.abspath(os.fspath(path))
+    directory = os.path.dirname(path)
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix='.' + os.path.basename(path) + '.', dir=directory)
+    try:
+        with os.fdopen(fd, 'wb' if binary else 'w') as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)

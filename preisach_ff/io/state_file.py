@@ -3,14 +3,16 @@ State files: a node's memory as JSON, written atomically, read back with checks.
 
 A write goes to a temporary file in the same directory, is flushed and
 ``fsync``-ed, then renamed over the old file (``os.replace``) and the
-directory is synced: a reader (or a process restarted after SIGKILL) sees the
+directory is synced (:func:`preisach_ff.experiment.params_file.write_atomic`): a
+reader (or a process restarted after SIGKILL) sees the
 previous complete file or the new complete file, never a part of one.
 """
 
 import json
 import os
-import tempfile
 from typing import Any, Mapping
+
+from ..experiment import params_file
 
 __all__ = ['FORMAT', 'write', 'read']
 
@@ -32,25 +34,8 @@ def write(path: str | os.PathLike[str], node: str, state: Mapping[str, Any]) -> 
         JSON-serializable content (e.g. a bank's ``snapshot()``).
 
     """
-    path = os.path.abspath(os.fspath(path))
-    directory = os.path.dirname(path)
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix='.' + os.path.basename(path) + '.', dir=directory)
-    try:
-        with os.fdopen(fd, 'w') as f:
-            json.dump({'format': FORMAT, 'node': node, **state}, f, allow_nan=False)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    params_file.write_atomic(path, lambda f: json.dump({'format': FORMAT, 'node': node,
+                                                        **state}, f, allow_nan=False))
 
 
 def read(path: str | os.PathLike[str], node: str) -> dict[str, Any] | None:

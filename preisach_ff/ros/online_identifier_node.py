@@ -24,7 +24,10 @@ copy of the 1 kHz streams, which a separate process would pay); alone it
 subscribes to both.
 
 ``/diagnostics`` (1 Hz): ``samples``, ``refits``, ``swaps``, ``last_refit_s``,
-``running_error``, ``candidate_error``, ``refit_busy``.  Parameters are those of
+``running_error``, ``candidate_error``, ``refit_busy``, and its CPU: ``cpu_s``
+(this node's callbacks in its thread plus the worker process, its start-up
+included, up to the last refit) and ``cpu_cores`` (per second since the first
+sample).  Parameters are those of
 ``schema.SCHEMAS['online_identifier']``, all read-only: ``apply``, ``period``,
 ``window``, ``margin``, ``out_dir``, ``compensator``, ``channel``.
 """
@@ -33,6 +36,7 @@ import collections
 import concurrent.futures
 import json
 import multiprocessing
+import time
 
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParametersAtomically
@@ -57,8 +61,9 @@ _POLL_S = 0.2
 
 
 def _refit(identifier, window, compensator):
-    """Run one refit (in the worker process); return the identifier and the refit."""
-    return identifier, identifier.refit(window, compensator)
+    """Run one refit (in the worker process); return it, the identifier, the worker's CPU."""
+    refit = identifier.refit(window, compensator)
+    return identifier, refit, time.process_time()
 
 
 class OnlineIdentifierNode(Node):
@@ -80,6 +85,8 @@ class OnlineIdentifierNode(Node):
         self._first_ns = None
         self._samples = 0
         self._future = None
+        self._cpu_here = self._cpu_worker = 0.0
+        self._since = None
         self._pool = concurrent.futures.ProcessPoolExecutor(
             1, mp_context=multiprocessing.get_context('spawn'))
         target = self._values['compensator'].rstrip('/')
@@ -122,6 +129,7 @@ class OnlineIdentifierNode(Node):
     # ------------------------------------------------------------------ samples
     def take_commands(self, data):
         """Take a serialized command (also handed over in the test bench)."""
+        start = time.thread_time()
         try:
             stamp, values = cdr.decode_commands(data)
         except cdr.CdrError:
@@ -131,11 +139,13 @@ class OnlineIdentifierNode(Node):
         self._commands[stamp] = float(values[self._channel_index])
         if len(self._commands) > _PENDING:
             self._commands.popitem(last=False)
+        self._cpu_here += time.thread_time() - start
 
     def take_output(self, data):
         """Take a serialized output and pair it with its command by stamp."""
         if self.identifier is None:
             return
+        start = time.thread_time()
         codec = getattr(self, '_codec', None)
         if codec is None:
             codec = self._codec = cdr.JointStateCodec(self._compensator['channels'])
@@ -153,12 +163,20 @@ class OnlineIdentifierNode(Node):
         us.append(u)
         ys.append(float(y[self._channel_index]))
         self._samples += 1
+        self._cpu_here += time.thread_time() - start
 
     # ------------------------------------------------------------------ refits
     def _poll(self):
         """Hand the batch to the window; start a due refit; apply a finished one."""
         if self.identifier is None:
             return
+        start = time.thread_time()
+        if self._since is None and self._samples:
+            self._since = time.monotonic()
+        self._poll_once()
+        self._cpu_here += time.thread_time() - start
+
+    def _poll_once(self):
         t, us, ys = self._batch
         if t:
             self.identifier.add(t, us, ys)
@@ -173,7 +191,7 @@ class OnlineIdentifierNode(Node):
 
     def _finish(self, future):
         try:
-            worker, refit = future.result()
+            worker, refit, self._cpu_worker = future.result()
         except Exception as err:  # noqa: B902  (the worker's error, reported)
             self.get_logger().error(f'refit failed: {err}')
             return
@@ -198,7 +216,10 @@ class OnlineIdentifierNode(Node):
 
     def _report(self):
         last = self._last
-        values = {'samples': self._samples,
+        cpu = self._cpu_here + self._cpu_worker
+        running = 0.0 if self._since is None else time.monotonic() - self._since
+        values = {'samples': self._samples, 'cpu_s': cpu,
+                  'cpu_cores': cpu / running if running > 0.0 else 0.0,
                   'refits': 0 if self.identifier is None else len(self.identifier.refits),
                   'swaps': 0 if self.identifier is None else self.identifier.swaps,
                   'refit_busy': self._future is not None,
