@@ -169,3 +169,46 @@ def test_swap_mid_run_like_param_load(harness, ros_process, tmp_path):  # noqa: 
     assert _wait_log(tmp_path / 'restored.log', 'restored the memory', restored), \
         (tmp_path / 'restored.log').read_text()
     assert not math.isnan(doc['bank']['states']['actuator']['u'])
+
+
+DRIFT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                     'config', 'drift.yaml')
+
+
+@pytest.mark.ros
+def test_identifier_in_the_bench_swaps_the_drifted_model(ros_env, tmp_path):
+    """
+    ``preisach-ff demo`` of a short drift run with the identifier: its refits swap in.
+
+    The recording (read with mcap_ros2) holds the compensator's announcements of
+    the swaps the identifier asked for; the identifier's report names them and
+    its candidate files load.  Samples lost on a loaded machine are not asserted
+    here (the demo's own test counts them).
+    """
+    doc = params_file.merge_files([DRIFT])
+    doc['reference_generator']['ros__parameters'].update(duration=30.0)
+    doc['plant_simulator']['ros__parameters'].update(change_at=12.0)
+    config = tmp_path / 'drift.yaml'
+    with open(config, 'w') as f:
+        params_file.dump_file(doc, f)
+    env = dict(ros_env)
+    proc = __import__('subprocess').run(
+        [sys.executable, '-m', 'preisach_ff.app.cli', 'demo', '--config', str(config),
+         '--out', str(tmp_path / 'out'), '--domain-id', env['ROS_DOMAIN_ID']],
+        env=env, capture_output=True, text=True, timeout=600)
+    recording = tmp_path / 'out' / 'demo.mcap'
+    assert recording.exists(), proc.stdout + proc.stderr
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(recording, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        texts = [json.loads(msg.data) for _, _, _, msg in
+                 reader.iter_decoded_messages(topics=['/compensator/model'])]
+    report = json.loads((tmp_path / 'out' / 'identifier' / 'report.json').read_text())
+    swapped = [r for r in report['refits'] if r['swap']]
+    assert swapped, report
+    assert [t['swaps'] for t in texts] == list(range(len(texts))) and len(texts) >= 2
+    digests = {t['channels']['actuator']['digest'] for t in texts[1:]}
+    files = [params_file.load_file(r['files']['yaml'])['compensator'] for r in swapped]
+    built = {build.build_bank(values).channels['actuator'].model.digest for values in files}
+    assert digests <= built, (digests, built)

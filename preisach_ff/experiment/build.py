@@ -100,7 +100,10 @@ def swapped_models(running: Mapping[str, Any], proposed: Mapping[str, Any],
             prefix = '' if own[err.key] == proposed.get(err.key) else f'{name}.'
             raise ConfigError(node, prefix + err.key, str(err).split(': ', 1)[1]) from None
         if cache is not None:
-            cache[key] = out[name].weights
+            # the weights as loaded, not the model's: a model built from them again
+            # normalizes them as a fresh start does, so its digest is the one a restart
+            # with these parameters computes (normalizing twice may change the last bit)
+            cache[key] = weights
     return out
 
 
