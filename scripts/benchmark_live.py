@@ -165,7 +165,7 @@ def figure(path, runs, title):
 def live(seconds=60.0):
     """Run config/drift.yaml for ``seconds`` as ROS processes, with and without the identifier."""
     from preisach_ff.app import demo, launch_support
-    from preisach_ff.io import run_reader
+    from preisach_ff.io import recording
     out = {}
     for with_identifier in (False, True):
         tmp = tempfile.mkdtemp(prefix='benchmark_live_')
@@ -185,10 +185,10 @@ def live(seconds=60.0):
             loop.run()
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        replay = run_reader.replay(loop.recording)
+        replay = recording.read_run(loop.recording)
         p = replay.pairing
         missing = loop.expected - p.references + p.missing_commands + p.missing_outputs
-        own = next((v for k, v in run_reader.last_diagnostics(loop.recording).items()
+        own = next((v for k, v in recording.last_diagnostics(loop.recording).items()
                     if k.endswith('online_identifier')), {})
         out[with_identifier] = {'cpu_s': cpu, 'missing': missing,
                                 'swaps': len(replay.run.models) - 1, 'dir': tmp,

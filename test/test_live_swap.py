@@ -101,7 +101,7 @@ def test_swap_mid_run_like_param_load(harness, ros_process, tmp_path):  # noqa: 
     second, r2 = _references(BLOCK, BLOCK)
     send(harness, pub, second, commands, 2 * BLOCK)
 
-    values = params_file.load_file(params)['compensator']
+    values = params_file.load_config(params)['compensator']
     new_values = schema.validate('compensator', {**values, **keys})
     live = np.array([c.data[0] for c in commands])
     expected = _offline(values, new_values, np.r_[r1, r2])
@@ -209,6 +209,6 @@ def test_identifier_in_the_bench_swaps_the_drifted_model(ros_env, tmp_path):
     assert swapped, report
     assert [t['swaps'] for t in texts] == list(range(len(texts))) and len(texts) >= 2
     digests = {t['channels']['actuator']['digest'] for t in texts[1:]}
-    files = [params_file.load_file(r['files']['yaml'])['compensator'] for r in swapped]
+    files = [params_file.load_config(r['files']['yaml'])['compensator'] for r in swapped]
     built = {build.build_bank(values).channels['actuator'].model.digest for values in files}
     assert digests <= built, (digests, built)

@@ -125,7 +125,7 @@ def test_snapshot_after_swap_belongs_to_the_new_model():
 @pytest.fixture(scope='module')
 def drift_runs(tmp_path_factory):
     """Run the drift scenario three ways: identifier on, off, the after model from the start."""
-    params = params_file.load_file(DRIFT)
+    params = params_file.load_config(DRIFT)
     params['online_identifier']['out_dir'] = str(tmp_path_factory.mktemp('ident'))
     on = simulation.simulate(params)
     off_params = {k: v for k, v in params.items() if k != 'online_identifier'}
@@ -159,5 +159,5 @@ def test_drift_scenario_targets(drift_runs):
     assert report['swaps'] == len(on.models) - 1
     # the candidate files of a swap load as parameters
     swapped = [r for r in report['refits'] if r['swap']]
-    doc = params_file.load_file(swapped[-1]['files']['yaml'])
+    doc = params_file.load_config(swapped[-1]['files']['yaml'])
     assert doc['compensator']['mesh'] == params['compensator']['mesh']

@@ -55,6 +55,7 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract, schema
+from ..experiment.pairing import StampGrid
 from ..io import cdr, state_file
 from .health import Health
 from .live_parameters import LiveParameters
@@ -84,7 +85,7 @@ class PlantSimulatorNode(Node):
         self.channels = list(self._values['channels'])
         self._first_ns = self._first_stamp_ns = None
         self.drift = None
-        self.health = Health(self, REASONS, grid=contract.StampGrid(
+        self.health = Health(self, REASONS, grid=StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
         self.state = StateKeeper(self, self._values, self.plants,
