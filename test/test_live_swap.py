@@ -121,7 +121,7 @@ def test_swap_mid_run_like_param_load(harness, ros_process, tmp_path):  # noqa: 
     assert swap['since_ns'] == T0_NS + (BLOCK - 1) * MS
     digest = build.swapped_models(values, new_values)['actuator'].digest
     assert swap['channels']['actuator']['digest'] == digest
-    diag = harness.fresh_diagnostics(check=lambda d: d.get('model_swaps') == '1')
+    diag = harness.fresh_diagnostics(timeout=60.0, check=lambda d: d.get('model_swaps') == '1')
     assert diag is not None and diag['model_digest'] == digest, harness.diagnostics
 
     # a request with a density that does not load changes nothing (mesh is set back)

@@ -142,6 +142,20 @@ def _worst(run, a, b):
     return float(np.max(np.abs(run.r[sl, 0] - run.y[sl, 0])))
 
 
+def test_swaps_recorded_and_read_back_per_model(drift_runs, tmp_path):
+    """The offline recording of the identifier's run holds its swaps; analyze reads them."""
+    from preisach_ff.io import recording
+    on = drift_runs[0]
+    path = recording.write_recording(tmp_path / 'run.mcap', on)
+    back = recording.read_run(path).run
+    assert back.models == on.models and len(back.models) > 1
+    spans = back.per_model()
+    assert [s['swaps'] for s in spans] == list(range(len(on.models)))
+    assert sum(s['samples'] for s in spans) == len(on.t)
+    since = json.loads(on.models[1])['since_ns']
+    assert spans[1]['t_from'] == pytest.approx(since * 1e-9 + 1e-3)
+
+
 def test_drift_scenario_targets(drift_runs):
     """Issue 21's drift targets, offline (deterministic): the identifier catches up."""
     on, off, true, change, params = drift_runs

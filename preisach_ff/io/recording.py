@@ -1198,7 +1198,8 @@ def write_recording(path: str | os.PathLike[str], run: Run,
     Each reference sample ``t_k`` gives a ``/reference``, a ``/commands``, a
     ``/compensator/state`` and an ``/output`` message as the nodes publish them,
     all stamped (and logged) at ``t_k``; ``metadata`` goes into a ``preisach_ff``
-    metadata record.  Written to a temporary file renamed to ``path`` when
+    metadata record; a run with live model swaps (``run.models``) also gets the
+    model announcements on ``/compensator/model``.  Written to a temporary file renamed to ``path`` when
     complete.  Returns the path.
     """
     names = list(run.channels)
@@ -1210,7 +1211,9 @@ def write_recording(path: str | os.PathLike[str], run: Run,
         return (joints.encode(stamp, r), encode_commands(stamp, u),
                 state.encode(stamp, contract.state_values(u, y_model, r - y_model)),
                 joints.encode(stamp, run.y[k]))
-    models = [(json.loads(text)['since_ns'], text) for text in run.models]
+    # the announcements only with a swap: a run of one model records as it always did
+    models = [(json.loads(text)['since_ns'], text) for text in run.models] \
+        if len(run.models) > 1 else []
     return _write(path, ('reference', 'commands', 'state', 'output'), run.t, messages,
                   metadata, compression, models)
 
