@@ -1199,8 +1199,8 @@ def write_recording(path: str | os.PathLike[str], run: Run,
     ``/compensator/state`` and an ``/output`` message as the nodes publish them,
     all stamped (and logged) at ``t_k``; ``metadata`` goes into a ``preisach_ff``
     metadata record; a run with live model swaps (``run.models``) also gets the
-    model announcements on ``/compensator/model``.  Written to a temporary file renamed to ``path`` when
-    complete.  Returns the path.
+    model announcements on ``/compensator/model``.  Written to a temporary file
+    renamed to ``path`` when complete.  Returns the path.
     """
     names = list(run.channels)
     joints = JointStateCodec(names)
