@@ -9,6 +9,7 @@ method's stability ``K h A+ < 2``) is reported as a :class:`~.schema.ConfigError
 naming the parameter.
 """
 
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -22,6 +23,7 @@ from . import schema
 from .schema import ConfigError
 
 __all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'build_plants',
+           'model_values', 'swapped_models', 'Drift', 'plant_drift',
            'build_signal', 'SIGNAL_ARGUMENTS', 'sample_count']
 
 
@@ -61,6 +63,48 @@ def build_model(values: Mapping[str, Any], weights: ArrayLike | None = None,
                          mode=values['mode'], u_range=values['input_range'],
                          y_range=values['output_range'], initial=values['initial_state'],
                          reversible=build_reversible(values, node))
+
+
+def model_values(values: Mapping[str, Any], name: str) -> dict[str, Any]:
+    """Return the model keys (:data:`schema.LIVE_MODEL_KEYS`) of channel ``name``."""
+    own = schema.channel_values(values, name)
+    keys = [k for k in schema.LIVE_MODEL_KEYS
+            if own['density'] == 'gaussian' or k not in ('density_mean', 'density_cov')]
+    return {k: own[k] for k in keys}
+
+
+def swapped_models(running: Mapping[str, Any], proposed: Mapping[str, Any],
+                   node: str = 'compensator', cache: dict[str, Any] | None = None
+                   ) -> dict[str, PreisachModel]:
+    """
+    Return fresh models for the channels whose model keys differ between two configurations.
+
+    ``cache`` (a dict kept by the caller) holds the weights built so far, by
+    their parameters, so that checking one key after another and applying the
+    result builds each density once.  A density that does not load, a
+    decreasing reversible part, bad ranges raise :class:`ConfigError` naming the key.
+    """
+    out = {}
+    for name in proposed['channels']:
+        new = model_values(proposed, name)
+        if new == model_values(running, name):
+            continue
+        own = schema.channel_values(proposed, name)
+        key = repr(tuple(own[k] for k in ('mesh', 'density', 'density_mean', 'density_cov')))
+        weights = None if cache is None else cache.get(key)
+        try:
+            if weights is None:
+                weights = build_weights(own, node)
+            out[name] = build_model(own, weights, node)
+        except ConfigError as err:
+            prefix = '' if own[err.key] == proposed.get(err.key) else f'{name}.'
+            raise ConfigError(node, prefix + err.key, str(err).split(': ', 1)[1]) from None
+        if cache is not None:
+            # the weights as loaded, not the model's: a model built from them again
+            # normalizes them as a fresh start does, so its digest is the one a restart
+            # with these parameters computes (normalizing twice may change the last bit)
+            cache[key] = weights
+    return out
 
 
 def _channels(values, node):
@@ -112,6 +156,38 @@ def build_plants(values: Mapping[str, Any]) -> PlantBank:
         name: Plant(model, lag_time_constant=own['lag_time_constant'],
                     noise_std=own['noise_std'], seed=values['seed'] + index)
         for index, (name, own, model) in enumerate(_channels(values, 'plant_simulator'))})
+
+
+@dataclass
+class Drift:
+    """A plant's scheduled change: at ``at`` s of reference time, the channels take ``models``."""
+
+    at: float
+    models: dict
+
+
+def plant_drift(values: Mapping[str, Any]) -> Drift | None:
+    """
+    Return the drift of the plant simulator's parameters, None without one.
+
+    Every channel with a ``density_after`` gets a model with that density and
+    ``reversible_after`` (its mesh, mode and ranges as before); the swap
+    (:meth:`~preisach_ff.core.bank.Bank.swap`) carries the memory over, so the
+    output steps to the after-change model's value.
+    """
+    after = {}
+    for name in values['channels']:
+        own = schema.channel_values(values, name)
+        if not own['density_after']:
+            continue
+        changed = dict(own, density=own['density_after'], reversible=own['reversible_after'])
+        try:
+            after[name] = build_model(changed, None, 'plant_simulator')
+        except ConfigError as err:
+            key = {'density': 'density_after', 'reversible': 'reversible_after'}.get(
+                err.key, err.key)
+            raise ConfigError('plant_simulator', key, str(err).split(': ', 1)[1]) from None
+    return Drift(values['change_at'], after) if after else None
 
 
 def sample_count(values: Mapping[str, Any]) -> int:
