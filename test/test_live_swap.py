@@ -27,8 +27,7 @@ import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import parameter_dict_from_yaml_file
 from std_msgs.msg import String
-from test_nodes import _param, harness, reference, send, start_compensator, T0_NS, \
-    write_params  # noqa: F401  (harness is a fixture)
+from test_nodes import _param, reference, send, start_compensator, T0_NS, write_params
 
 MS = 1_000_000
 BLOCK = 300

@@ -106,7 +106,7 @@ def test_live_sets_as_ros2_param_set_types_them(harness, ros_process, tmp_path):
     result = ros2_param_set(harness, '/compensator', 'gain', '0')     # below the range
     assert not result.successful and 'gain' in result.reason, result.reason
     assert get(harness, '/compensator', 'gain') == [20000.0]
-    result = ros2_param_set(harness, '/compensator', 'mesh', '50')     # read-only stays so
+    result = ros2_param_set(harness, '/compensator', 'reference_depth', '50')  # read-only
     assert not result.successful and 'read-only' in result.reason, result.reason
     result = ros2_param_set(harness, '/compensator', 'q.gain', '1.0')  # no channel q
     assert not result.successful, result.reason

@@ -69,7 +69,7 @@ class LiveParameters:
         # conditions)
         self._timer = node.create_timer(_DEFER_S, self._end_of_request)
         self._timer.cancel()
-        node.add_pre_set_parameters_callback(self._pre_set)
+        params.add_pre_set(node, self._pre_set)
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
 

@@ -33,6 +33,7 @@ import array
 import math
 import os
 import sys
+import weakref
 
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -45,7 +46,7 @@ from . import runtime
 
 __all__ = ['NODE_OPTIONS', 'descriptor', 'python_value', 'given', 'declare', 'read', 'load',
            'merge', 'refuse', 'accept', 'params_files', 'resolve_paths', 'accept_integers',
-           'FILE_KEYS']
+           'add_pre_set', 'FILE_KEYS']
 
 #: Parameters whose value is a file path, taken relative to the parameters file.
 FILE_KEYS = ('density', 'csv_path')
@@ -140,7 +141,7 @@ def declare(node, schema_name):
     plain = {p.name for p in to_declare}
     to_declare += [schema.param(schema_name, name) for name in sorted(overrides)  # <ch>.<key>
                    if name not in plain and schema.param(schema_name, name) is not None]
-    node.add_pre_set_parameters_callback(accept_integers(schema_name))
+    add_pre_set(node, accept_integers(schema_name))
     for param in to_declare:
         try:
             if param.name in resolved:
@@ -262,6 +263,31 @@ def resolve_paths(node_name, values, files=None):
                 out[name] = os.path.abspath(os.path.join(base, pending[name]))
             del pending[name]
     return out
+
+
+#: The pre-set hooks of each node, applied in order by its one rclpy pre-set callback.
+_PRE_SET = weakref.WeakKeyDictionary()
+
+
+def add_pre_set(node, hook):
+    """
+    Add ``hook`` (parameters in, parameters out) to ``node``'s pre-set chain.
+
+    rclpy 7.1 hands every pre-set callback the request as it came and
+    concatenates what they return, so two callbacks would set each parameter
+    twice (the second time unconverted); the node registers one callback that
+    passes the request through its hooks in the order they were added.
+    """
+    hooks = _PRE_SET.get(node)
+    if hooks is None:
+        hooks = _PRE_SET[node] = []
+
+        def chain(parameters):
+            for each in hooks:
+                parameters = each(parameters)
+            return parameters
+        node.add_pre_set_parameters_callback(chain)
+    hooks.append(hook)
 
 
 def accept_integers(schema_name):
