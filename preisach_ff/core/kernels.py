@@ -87,6 +87,9 @@ import numba  # noqa: E402  (after the cache directory is chosen)
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from .options import (GRID_LAST, GRID_PERIOD, GRID_STARTED, HISTOGRAM_COUNT,  # noqa: E402
+                      HISTOGRAM_MAX, HISTOGRAM_TOTAL)
+
 if CACHE_DIR is not None:
     numba.config.CACHE_DIR = CACHE_DIR
 
@@ -100,7 +103,10 @@ __all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'jit_options', 'tables', 'everett', 'step
            'CFG_Y_HALF', 'CFG_COLUMNS', 'INTEG_U', 'INTEG_Y', 'INTEG_R', 'INTEG_T',
            'INTEG_COLUMNS', 'PCFG_TAU', 'PCFG_NOISE', 'PCFG_U_SUM', 'PCFG_U_DIFF',
            'PCFG_Y_MID', 'PCFG_Y_HALF', 'PCFG_COLUMNS', 'PSTATE_INPUT', 'PSTATE_T',
-           'PSTATE_HELD', 'PSTATE_COLUMNS']
+           'PSTATE_HELD', 'PSTATE_COLUMNS', 'histogram_add', 'grid_steady',
+           'compensator_message', 'plant_message', 'MSG_GENERAL', 'MSG_NON_FINITE_COMMAND',
+           'MSG_COMMAND', 'MSG_COMMAND_AND_STATE', 'CTL_FIRST', 'CTL_HAS_FIRST', 'CTL_LAST',
+           'CTL_HAS_LAST', 'CTL_COMMAND_SIZE', 'CTL_DECIMATION', 'CTL_ACCEPTED', 'CTL_COLUMNS']
 
 #: The kernels' array arguments: C-contiguous float64 and int64 arrays.
 Floats = NDArray[np.float64]
@@ -669,3 +675,256 @@ def closed_loop(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cf
                    y_out[i])
         for k in range(m):
             y_out[i, k] += noise[i, k]
+
+
+# ---------------------------------------------------------------------- messages
+# The loop nodes' per-message work on CDR bytes (preisach_ff.io.loop_step lays the
+# messages out): one call from the received bytes to the bytes to publish.  Here, in
+# this file, because numba's cache of a function is invalidated only by changes to
+# its own file, not to the kernels it calls.
+
+#: Status of a message kernel: handled by the caller's general path (nothing changed),
+#: a non-finite command (nothing to publish), published: the command, and the state too.
+MSG_GENERAL, MSG_NON_FINITE_COMMAND, MSG_COMMAND, MSG_COMMAND_AND_STATE = 0, -1, 1, 2
+#: Columns of a compensator's message state ``ctl`` (int64): first and last accepted
+#: reference stamp (ns) and whether they are set (0/1), the size of the command
+#: written, the state decimation and the references accepted.
+(CTL_FIRST, CTL_HAS_FIRST, CTL_LAST, CTL_HAS_LAST, CTL_COMMAND_SIZE, CTL_DECIMATION,
+ CTL_ACCEPTED) = range(7)
+CTL_COLUMNS = 7
+#: Largest stamp a fast path takes (ns): ``sec`` fits an int32.
+_MAX_STAMP = (2 ** 31 - 1) * 1_000_000_000
+
+
+@_jit
+def histogram_add(bins: Ints, sums: Floats, seconds: float, low: float,
+                  per_decade: float) -> None:
+    """Add ``seconds`` to a logarithmic histogram from ``low`` (``HISTOGRAM_*`` sums)."""
+    k = int(math.log10(max(seconds, low) / low) * per_decade)
+    bins[min(k, bins.shape[0] - 1)] += 1
+    sums[HISTOGRAM_COUNT] += 1.0
+    sums[HISTOGRAM_TOTAL] += seconds
+    if sums[HISTOGRAM_COUNT] > 1.0:
+        sums[HISTOGRAM_MAX] = max(sums[HISTOGRAM_MAX], seconds)
+    else:
+        sums[HISTOGRAM_MAX] = seconds
+
+
+@_jit
+def grid_steady(grid: Ints, stamp: int, timeout: float) -> bool:
+    """Whether ``stamp`` is a stamp grid's next sample, none missing, no pause, no learning."""
+    if grid[GRID_PERIOD] == 0 or grid[GRID_STARTED] == 0:
+        return False
+    step = stamp - grid[GRID_LAST]
+    return 0 < step and step <= 1.5 * grid[GRID_PERIOD] and step <= timeout
+
+
+@_jit
+def _uint32(data, at):
+    return (np.int64(data[at]) | np.int64(data[at + 1]) << 8 | np.int64(data[at + 2]) << 16
+            | np.int64(data[at + 3]) << 24)
+
+
+@_jit
+def _put_uint32(out, at, value):
+    for i in range(4):
+        out[at + i] = (value >> (8 * i)) & 0xFF
+
+
+@_jit
+def _stamp(data):
+    """Return the header stamp (ns) of CDR bytes, -1 when it is negative."""
+    sec = _uint32(data, 4)
+    if sec >= 2 ** 31:
+        return -1
+    return sec * 1_000_000_000 + _uint32(data, 8)
+
+
+@_jit
+def _put_stamp(out, stamp):
+    _put_uint32(out, 4, stamp // 1_000_000_000)
+    _put_uint32(out, 8, stamp % 1_000_000_000)
+
+
+@_jit
+def _matches(data, expect, mask):
+    """Whether ``data`` holds ``expect`` wherever ``mask`` is set (and is long enough)."""
+    if data.shape[0] < expect.shape[0]:
+        return False
+    for i in range(expect.shape[0]):
+        if mask[i] and data[i] != expect[i]:
+            return False
+    return True
+
+
+@_jit
+def _put_command(out, prefix, stamp, values, n):
+    """
+    Write a ``Float64MultiArray`` of ``values[:n]`` labelled ``prefix + str(stamp)``.
+
+    One dimension (size and stride ``n``), data offset 0, padding zero; returns its size.
+    """
+    digits = 1
+    while digits < 19 and stamp >= 10 ** digits:
+        digits += 1
+    label = prefix.shape[0] + digits
+    out[0], out[1], out[2], out[3] = 0, 1, 0, 0
+    _put_uint32(out, 4, 1)
+    _put_uint32(out, 8, label + 1)
+    at = 12
+    for i in range(prefix.shape[0]):
+        out[at + i] = prefix[i]
+    rest = stamp
+    for i in range(digits - 1, -1, -1):
+        out[at + prefix.shape[0] + i] = 48 + rest % 10
+        rest //= 10
+    at += label
+    out[at] = 0
+    at += 1
+    while (at - 4) % 4:
+        out[at] = 0
+        at += 1
+    _put_uint32(out, at, n)
+    _put_uint32(out, at + 4, n)
+    _put_uint32(out, at + 8, 0)
+    _put_uint32(out, at + 12, n)
+    at += 16
+    while n and (at - 4) % 8:
+        out[at] = 0
+        at += 1
+    view = out[at:at + 8 * n].view(np.float64)
+    for k in range(n):
+        view[k] = values[k]
+    return at + 8 * n
+
+
+@_jit
+def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np.uint8],
+                        mask: NDArray[np.uint8], ctl: Ints, timeout: float, grid: Ints,
+                        late_bins: Ints, late_sums: Floats, low: float, per_decade: float,
+                        G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats,
+                        cfg: Floats, integ: Floats, saturation: Ints, prefix: NDArray[np.uint8],
+                        command: NDArray[np.uint8], state: NDArray[np.uint8]) -> int:
+    """
+    A compensator's reference in CDR bytes to its command and state messages, or nothing.
+
+    Takes the common reference only: the layout ``expect`` where ``mask`` is set
+    (exactly the channels, in order; positions from ``expect``'s end), its stamp
+    the next on the stamp grid ``grid`` with none missing, after the last accepted
+    one (``ctl``) by at most ``timeout``, every reference finite and the time
+    ``(stamp - first) * 1e-9`` after every channel's.  Then: lateness into the
+    histogram, the stamp into the grid, :func:`update` of every channel, and,
+    with every command finite, the command into ``command`` (labelled ``prefix``
+    and the stamp; its size into ``ctl``), ``u, y*, e`` per channel into the
+    state message template ``state`` if due (every ``CTL_DECIMATION``-th
+    reference accepted), the saturated channels counted.  Returns a status
+    ``MSG_*``; :data:`MSG_GENERAL` changes nothing.
+    """
+    n = integ.shape[0]
+    at = expect.shape[0]
+    if not _matches(data, expect, mask) or data.shape[0] < at + 8 * n:
+        return MSG_GENERAL
+    stamp = _stamp(data)
+    if (stamp < 0 or stamp > _MAX_STAMP or not ctl[CTL_HAS_FIRST] or not ctl[CTL_HAS_LAST]
+            or not grid_steady(grid, stamp, timeout)):
+        return MSG_GENERAL
+    step = stamp - ctl[CTL_LAST]
+    if step <= 0 or step > timeout:
+        return MSG_GENERAL
+    r = data[at:at + 8 * n].view(np.float64)
+    t = (stamp - ctl[CTL_FIRST]) * 1e-9
+    for k in range(n):
+        if not math.isfinite(r[k]) or not (math.isnan(integ[k, INTEG_T]) or t > integ[k, INTEG_T]):
+            return MSG_GENERAL
+    histogram_add(late_bins, late_sums, (now_ns - stamp) * 1e-9, low, per_decade)
+    grid[GRID_LAST] = stamp
+    update(G, info, cur, stk, rev, cfg, integ, 0, n, t, r)
+    for k in range(n):
+        if not math.isfinite(integ[k, INTEG_U]):
+            return MSG_NON_FINITE_COMMAND
+    ctl[CTL_LAST] = stamp
+    ctl[CTL_COMMAND_SIZE] = _put_command(command, prefix, stamp, integ[:, INTEG_U], n)
+    for k in range(n):
+        u = integ[k, INTEG_U]
+        if u <= cfg[k, CFG_U_LO] or u >= cfg[k, CFG_U_HI]:
+            saturation[k] += 1
+    due = ctl[CTL_ACCEPTED] % ctl[CTL_DECIMATION] == 0
+    ctl[CTL_ACCEPTED] += 1
+    if not due:
+        return MSG_COMMAND
+    _put_stamp(state, stamp)
+    values = state[state.shape[0] - 8 - 24 * n:state.shape[0] - 8].view(np.float64)
+    for k in range(n):
+        values[3 * k] = integ[k, INTEG_U]
+        values[3 * k + 1] = integ[k, INTEG_Y]
+        values[3 * k + 2] = integ[k, INTEG_R] - integ[k, INTEG_Y]
+    return MSG_COMMAND_AND_STATE
+
+
+@_jit
+def _label_stamp(data, at, size, prefix):
+    """Return the stamp of a label ``prefix + digits`` of ``size`` bytes at ``at``, or -1."""
+    digits = size - prefix.shape[0]
+    if digits < 1 or digits > 19:
+        return -1
+    for i in range(prefix.shape[0]):
+        if data[at + i] != prefix[i]:
+            return -1
+    value = np.int64(0)
+    for i in range(at + prefix.shape[0], at + size):
+        d = np.int64(data[i]) - 48
+        if d < 0 or d > 9 or value > (9223372036854775807 - d) // 10:
+            return -1
+        value = value * 10 + d
+    return value
+
+
+@_jit
+def plant_message(data: NDArray[np.uint8], now_ns: int, prefix: NDArray[np.uint8], ctl: Ints,
+                  timeout: float, grid: Ints, late_bins: Ints, late_sums: Floats, low: float,
+                  per_decade: float, G: Floats, info: Ints, cur: Floats, stk: Floats,
+                  rev: Floats, pcfg: Floats, pstate: Floats, y: Floats,
+                  output: NDArray[np.uint8]) -> int:
+    """
+    A plant's command in CDR bytes to its output message, or nothing.
+
+    Takes the common command only: a ``Float64MultiArray`` of one dimension
+    labelled ``prefix`` and the stamp (decimal digits), one finite value per
+    channel, its stamp the next on the stamp grid ``grid`` with none missing
+    (steps up to ``timeout``), the time base set (``ctl[CTL_FIRST]``, applied at
+    ``(now_ns - first) * 1e-9``).  Then: lateness into the histogram, the stamp
+    into the grid, :func:`plant_step` of every channel (outputs into ``y``,
+    without noise), the stamp and outputs into the output message template
+    ``output``.  Returns :data:`MSG_COMMAND`, or :data:`MSG_GENERAL` having
+    changed nothing.
+    """
+    n = y.shape[0]
+    if (data.shape[0] < 16 or data[0] != 0 or data[1] != 1 or data[2] != 0 or data[3] != 0
+            or _uint32(data, 4) != 1 or not ctl[CTL_HAS_FIRST]):
+        return MSG_GENERAL
+    size = _uint32(data, 8)
+    at = 12 + size
+    if size < 1 or at > data.shape[0]:
+        return MSG_GENERAL
+    stamp = _label_stamp(data, 12, size - 1, prefix)
+    at += -(at - 4) % 4
+    if stamp < 0 or stamp > _MAX_STAMP or at + 16 > data.shape[0] or _uint32(data, at + 12) != n:
+        return MSG_GENERAL
+    at += 16
+    if n:
+        at += -(at - 4) % 8
+    if at + 8 * n > data.shape[0] or not grid_steady(grid, stamp, timeout):
+        return MSG_GENERAL
+    u = data[at:at + 8 * n].view(np.float64)
+    for k in range(n):
+        if not math.isfinite(u[k]):
+            return MSG_GENERAL
+    t = (now_ns - ctl[CTL_FIRST]) * 1e-9
+    histogram_add(late_bins, late_sums, (now_ns - stamp) * 1e-9, low, per_decade)
+    grid[GRID_LAST] = stamp
+    plant_step(G, info, cur, stk, rev, pcfg, pstate, 0, n, t, u, y)
+    _put_stamp(output, stamp)
+    values = output[output.shape[0] - 8 - 8 * n:output.shape[0] - 8].view(np.float64)
+    for k in range(n):
+        values[k] = y[k]
+    return MSG_COMMAND

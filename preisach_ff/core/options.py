@@ -4,9 +4,15 @@ The named options of the core: evaluation modes, initial memories, integration m
 Plain constants, importable without the compiled kernels (:mod:`.kernels`), so that
 the parameter schema (:mod:`preisach_ff.experiment.schema`) and what imports it (the
 recorder) load no numerical code; :mod:`.preisach` and :mod:`.compensator` use them.
+Also the columns of the two counter arrays that compiled kernels update in place and
+numba-free code reads: a stamp grid's (``GRID_*``,
+:class:`~preisach_ff.experiment.contract.StampGrid`) and a histogram's sums
+(``HISTOGRAM_*``, :class:`~preisach_ff.ros.health.Histogram`).
 """
 
-__all__ = ['MODES', 'INITIAL_STATES', 'METHODS']
+__all__ = ['MODES', 'INITIAL_STATES', 'METHODS', 'GRID_PERIOD', 'GRID_LAST', 'GRID_STARTED',
+           'GRID_LOST', 'GRID_LONGEST', 'GRID_GAPS', 'GRID_COLUMNS', 'HISTOGRAM_COUNT',
+           'HISTOGRAM_TOTAL', 'HISTOGRAM_MAX', 'HISTOGRAM_COLUMNS']
 
 #: Evaluation modes of a Preisach model (:class:`~.preisach.PreisachModel`).
 MODES = ('discrete', 'continuous')
@@ -16,3 +22,12 @@ INITIAL_STATES = ('negative', 'positive', 'demagnetized')
 
 #: Integration methods of the compensator (:class:`~.compensator.Compensator`).
 METHODS = ('explicit', 'implicit', 'inverse')
+
+#: Columns of a stamp grid's int64 state: period (ns, 0 while unknown), last stamp (ns),
+#: whether there was one (0/1), samples lost, longest run lost, gaps.
+GRID_PERIOD, GRID_LAST, GRID_STARTED, GRID_LOST, GRID_LONGEST, GRID_GAPS = range(6)
+GRID_COLUMNS = 6
+
+#: Columns of a histogram's float64 sums: count, total (s), max (s).
+HISTOGRAM_COUNT, HISTOGRAM_TOTAL, HISTOGRAM_MAX = range(3)
+HISTOGRAM_COLUMNS = 3

@@ -142,6 +142,11 @@ class PlantBank(Bank[Plant], Mapping[str, Plant]):
     def __len__(self) -> int:
         return len(self.channels)
 
+    @property
+    def noisy(self) -> bool:
+        """Whether any channel adds output noise."""
+        return bool(self._noisy)
+
     def step(self, t: float, commands: ArrayLike) -> list[float]:
         """Apply one command per channel (in order) at time ``t``; return the outputs."""
         t, u = float(t), np.asarray(commands, dtype=float)

@@ -36,6 +36,9 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..core.options import (GRID_COLUMNS, GRID_GAPS, GRID_LAST, GRID_LONGEST, GRID_LOST,
+                            GRID_PERIOD, GRID_STARTED)
+
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'STATE_FIELDS', 'METADATA_NAME', 'INFO_KEYS',
            'COMMAND_STAMP_PREFIX', 'state_names', 'state_values', 'stamp_ns', 'set_stamp',
            'command_label', 'label_stamp_ns', 'command_stamp_ns', 'StampGrid', 'Pairing',
@@ -196,11 +199,46 @@ class StampGrid:
     LEARN = 16
 
     def __init__(self, period_ns: int = 0, timeout_ns: float = math.inf) -> None:
-        self.period_ns: int | None = int(period_ns) or None
+        #: The counters as int64 columns ``GRID_*`` (:mod:`preisach_ff.core.options`),
+        #: which compiled message kernels update in place.
+        self.state = np.zeros(GRID_COLUMNS, dtype=np.int64)
+        self.state[GRID_PERIOD] = int(period_ns)
         self.timeout_ns = timeout_ns
-        self.last_ns: int | None = None
-        self.lost = self.longest = self.gaps = 0
         self._learning: list[int] = []
+
+    @property
+    def period_ns(self) -> int | None:
+        """The period (ns), None while it is learned."""
+        return int(self.state[GRID_PERIOD]) or None
+
+    @period_ns.setter
+    def period_ns(self, value: int | None) -> None:
+        self.state[GRID_PERIOD] = value or 0
+
+    @property
+    def last_ns(self) -> int | None:
+        """The last stamp taken (ns), None before the first."""
+        return int(self.state[GRID_LAST]) if self.state[GRID_STARTED] else None
+
+    @last_ns.setter
+    def last_ns(self, value: int | None) -> None:
+        self.state[GRID_STARTED] = value is not None
+        self.state[GRID_LAST] = value or 0
+
+    @property
+    def lost(self) -> int:
+        """The samples missing so far."""
+        return int(self.state[GRID_LOST])
+
+    @property
+    def longest(self) -> int:
+        """The longest run of consecutive missing samples."""
+        return int(self.state[GRID_LONGEST])
+
+    @property
+    def gaps(self) -> int:
+        """The pauses of the stream."""
+        return int(self.state[GRID_GAPS])
 
     def observe(self, stamp_ns: int, late_ns: float = 0) -> int:
         """
@@ -216,7 +254,7 @@ class StampGrid:
             return 0
         step = stamp_ns - last
         if step > self.timeout_ns and late_ns <= self.timeout_ns:
-            self.gaps += 1
+            self.state[GRID_GAPS] += 1
             return 0
         if self.period_ns is not None:
             return self._count(step)
@@ -232,8 +270,8 @@ class StampGrid:
         if step <= 1.5 * self.period_ns:
             return 0
         missing = int(round(step / self.period_ns)) - 1
-        self.lost += missing
-        self.longest = max(self.longest, missing)
+        self.state[GRID_LOST] += missing
+        self.state[GRID_LONGEST] = max(self.longest, missing)
         return missing
 
 

@@ -153,6 +153,21 @@ class JointStateCodec:
         return struct.pack(self._format, ENCAPSULATION, sec, nanosec, self._prefix,
                            *positions, 0, 0)
 
+    def template(self) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+        """
+        Return ``(expect, mask)``: the bytes before the positions and where they must match.
+
+        ``mask`` is 1 on the encapsulation header, names and counts, 0 on the
+        stamp and on padding (the bytes :meth:`decode` compares).
+        """
+        at = self._positions_at
+        expect, mask = np.zeros(at, dtype=np.uint8), np.zeros(at, dtype=np.uint8)
+        expect[:_HEAD], mask[:_HEAD] = np.frombuffer(ENCAPSULATION, np.uint8), 1
+        for start, run in self._runs:
+            expect[start:start + len(run)] = np.frombuffer(run, np.uint8)
+            mask[start:start + len(run)] = 1
+        return expect, mask
+
     def decode(self, data: bytes) -> tuple[int, NDArray[np.float64]] | None:
         """
         Return ``(stamp_ns, positions)`` of a message with exactly these names, else None.

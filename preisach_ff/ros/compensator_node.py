@@ -21,7 +21,8 @@ Topics
     Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
     ``<channel>/model_output`` and ``<channel>/error`` for each channel in
     order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
-    One message per command.  Reliable, keep-last 1000.
+    One message per command, or per ``state_decimation`` commands (the first,
+    then every that many-th).  Reliable, keep-last 1000.
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
     ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
     from the stamp grid), ``lost_longest_run``, ``stalls``,
@@ -71,16 +72,20 @@ refused the sample), ``non_finite_command`` (the model diverged: nothing is sent
 that the actuator should not receive), ``malformed`` (bytes that are no
 ``JointState``, e.g. from a raw publisher); no command is sent.
 
-Messages are taken and published as CDR bytes (:mod:`preisach_ff.io.cdr`): a
-reference with exactly the channels in order is read in place, any other is
-deserialized and checked.
+Messages are taken and published as CDR bytes: a reference with exactly the
+channels in order, its stamp the next on the grid, is answered in one compiled call
+from its bytes to the command's and state's bytes (:mod:`preisach_ff.io.loop_step`;
+``compute_ms`` is that call); any other goes the general way
+(:mod:`preisach_ff.io.cdr`, deserialized and checked, ``compute_ms`` the bank
+update), with the same checks and counters.
 
 Parameters are those of ``schema.SCHEMAS['compensator']`` (types, ranges and
 defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``, ``density``
 (``density_mean``, ``density_cov``), ``reversible``, ``input_range``,
 ``output_range``, ``initial_state``; the loop ``gain``, ``method``, ``max_step``,
 ``command_limits``, ``initial_command``; the references ``reference_timeout``,
-``reference_reliability``, ``reference_depth``, ``reference_period``; the memory
+``reference_reliability``, ``reference_depth``, ``reference_period``; the state
+topic's ``state_decimation``; the memory
 across restarts ``state_file``, ``state_period`` -- and the per-channel
 ``<channel>.<key>`` ones the parameters file gives (``config/README.md``);
 ``gain``, ``method``, ``max_step``, ``command_limits`` (also per channel, e.g.
@@ -103,8 +108,9 @@ from std_srvs.srv import Trigger
 from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
-from ..io import cdr
-from .health import Health
+from ..core import kernels
+from ..io import cdr, loop_step
+from .health import Health, Histogram
 from .runtime import wall_seconds
 from .state import StateKeeper
 
@@ -134,20 +140,21 @@ class CompensatorNode(Node):
         self._codec = cdr.JointStateCodec(self.channels)
         self._state_codec = cdr.JointStateCodec(contract.state_names(self.channels))
         self._timeout_ns = self._values['reference_timeout'] * 1e9
-        self._first_ns = None
-        self._last_ns = None
 
         self.health = Health(self, REASONS, self.channels, grid=contract.StampGrid(
             self._values['reference_period'] * 1e9, self._timeout_ns))
+        #: The compiled way of the common reference; holds the first and last stamps.
+        self.step = loop_step.CompensatorStep(
+            self.bank, self._codec, self._state_codec, self.health.grid, self.health.late,
+            self.health.saturation, self._values['state_decimation'])
         self._update_extra()
-        zero = dict.fromkeys(self.channels, 0.0)
-        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+        self._warm_up()
         self.state = StateKeeper(self, self._values, self.bank,
-                                 extra=lambda: {'last_stamp_ns': self._last_ns})
+                                 extra=lambda: {'last_stamp_ns': self.step.last_ns})
         restored = self.state.load()
         if restored is not None:
             self.bank.resync()  # the first reference after a restart sets the time base
-            self._last_ns = self._restored_stamp(restored)
+            self.step.last_ns = self._restored_stamp(restored)
         self._commands = self.create_publisher(
             Float64MultiArray, contract.TOPICS['commands'].name,
             runtime.qos('reliable', _QOS_OUT_DEPTH))
@@ -166,6 +173,17 @@ class CompensatorNode(Node):
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} model'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
+
+    def _warm_up(self):
+        """Compile or load both ways of a reference before the first (a rehearsal)."""
+        zero = dict.fromkeys(self.channels, 0.0)
+        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+        grid, late = contract.StampGrid(1, 1.0), Histogram()
+        rehearsal = loop_step.CompensatorStep(self.bank, self._codec, self._state_codec, grid,
+                                              late, np.zeros_like(self.health.saturation))
+        rehearsal.first_ns, rehearsal.last_ns, grid.last_ns = 0, 0, 0
+        data = self._codec.encode(1, [0.0] * len(self.channels))
+        runtime.warm_up(self.bank, lambda bank: rehearsal(data, 1))
 
     def _restored_stamp(self, doc):
         """Return the ``last_stamp_ns`` of a state file (None: no reference yet)."""
@@ -231,23 +249,38 @@ class CompensatorNode(Node):
 
     def _handle_reference(self, data):
         start = wall_seconds()
-        health = self.health
+        status = self.step(data, time.time_ns())
+        if status > 0:   # the common reference, answered in one compiled call
+            compute = wall_seconds() - start
+            self._commands.publish(self.step.command())
+            if status == kernels.MSG_COMMAND_AND_STATE:
+                self._state.publish(self.step.state())
+            self.health.record(compute, wall_seconds() - start)
+        elif status == kernels.MSG_NON_FINITE_COMMAND:
+            self.health.reject('non_finite_command', f'{self.bank.commands.tolist()}')
+        else:
+            self._handle_general(data, start)
+
+    def _handle_general(self, data, start):
+        """Take any reference the general way: decode, check, count, answer."""
+        health, step = self.health, self.step
         parsed = self._references(data, health)
         if parsed is None:
             return
         now_ns, r = parsed
-        if self._last_ns is not None and now_ns <= self._last_ns:
+        last_ns = step.last_ns
+        if last_ns is not None and now_ns <= last_ns:
             health.reject('stamp_backwards',
-                          f'stamp {now_ns * 1e-9:.9f} s not after {self._last_ns * 1e-9:.9f} s')
+                          f'stamp {now_ns * 1e-9:.9f} s not after {last_ns * 1e-9:.9f} s')
             return
-        if self._first_ns is None:
-            self._first_ns = now_ns
-        if self._last_ns is not None and now_ns - self._last_ns > self._timeout_ns:
+        if step.first_ns is None:
+            step.first_ns = now_ns
+        if last_ns is not None and now_ns - last_ns > self._timeout_ns:
             self.bank.resync()
             self.get_logger().info(
-                f'reference step of {(now_ns - self._last_ns) * 1e-9:.6g} s > '
+                f'reference step of {(now_ns - last_ns) * 1e-9:.6g} s > '
                 f'reference_timeout: holding the command and re-synchronizing')
-        t = (now_ns - self._first_ns) * 1e-9
+        t = (now_ns - step.first_ns) * 1e-9
         compute = wall_seconds()
         try:
             commands = self.bank.update_array(t, r)
@@ -258,19 +291,19 @@ class CompensatorNode(Node):
         if not all(math.isfinite(u) for u in commands):
             health.reject('non_finite_command', f'{commands}')
             return
-        self._last_ns = now_ns
+        step.last_ns = now_ns
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank
-        values = contract.state_values(bank.commands, bank.model_outputs, bank.errors)
-        for k in np.flatnonzero(bank.saturated).tolist():
-            health.saturated[self.channels[k]] += 1
-        self._state.publish(self._state_codec.encode(now_ns, values))
+        health.saturation += bank.saturated
+        if step.state_due():
+            values = contract.state_values(bank.commands, bank.model_outputs, bank.errors)
+            self._state.publish(self._state_codec.encode(now_ns, values))
         health.record(compute, wall_seconds() - start)
 
     # ------------------------------------------------------------------ services
     def _on_reset(self, request, response):
         self.bank.reset()
-        self._last_ns = None
+        self.step.last_ns = None
         self.health.resets += 1
         response.success = True
         response.message = (f'reset {len(self.channels)} channel(s) to initial_command '
@@ -313,7 +346,8 @@ class CompensatorNode(Node):
             comp.configure(gain=own['gain'], method=own['method'],
                            max_step=own['max_step'], limits=own['command_limits'])
         self._values = values
-        self._timeout_ns = self.health.grid.timeout_ns = values['reference_timeout'] * 1e9
+        self._timeout_ns = self.health.grid.timeout_ns = self.step.timeout_ns = \
+            values['reference_timeout'] * 1e9
         self._update_extra()
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{k} = {values[k]}' for k in changed))

@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
 import rclpy.logging
 
+from ..core.options import HISTOGRAM_COLUMNS, HISTOGRAM_COUNT, HISTOGRAM_MAX, HISTOGRAM_TOTAL
 from ..experiment.contract import DIAGNOSTICS, StampGrid
 from .runtime import LIVENESS, qos
 
@@ -84,21 +85,39 @@ class Histogram:
     """
 
     BINS_PER_DECADE = 40
-    _LOW_S = 1e-7
+    LOW_S = 1e-7
     _BINS = 9 * BINS_PER_DECADE
 
     def __init__(self):
-        self._bins = np.zeros(self._BINS + 1, dtype=np.int64)
-        self.count = 0
-        self.total = self.max = 0.0
+        #: Counts per bin (int64) and the sums, columns ``HISTOGRAM_*`` of
+        #: :mod:`preisach_ff.core.options` (float64): arrays a compiled kernel adds to.
+        self.bins = np.zeros(self._BINS + 1, dtype=np.int64)
+        self.sums = np.zeros(HISTOGRAM_COLUMNS)
+
+    @property
+    def count(self):
+        """Return the number of durations added."""
+        return int(self.sums[HISTOGRAM_COUNT])
+
+    @property
+    def total(self):
+        """Return the sum of the durations (s)."""
+        return float(self.sums[HISTOGRAM_TOTAL])
+
+    @property
+    def max(self):
+        """Return the longest duration (s), 0 when empty."""
+        return float(self.sums[HISTOGRAM_MAX])
 
     def add(self, seconds):
         """Add one duration (s); negative ones count in the lowest bin."""
-        k = int(math.log10(max(seconds, self._LOW_S) / self._LOW_S) * self.BINS_PER_DECADE)
-        self._bins[min(k, self._BINS)] += 1
-        self.count += 1
-        self.total += seconds
-        self.max = max(self.max, seconds) if self.count > 1 else seconds
+        k = int(math.log10(max(seconds, self.LOW_S) / self.LOW_S) * self.BINS_PER_DECADE)
+        self.bins[min(k, self._BINS)] += 1
+        sums = self.sums
+        sums[HISTOGRAM_COUNT] += 1
+        sums[HISTOGRAM_TOTAL] += seconds
+        sums[HISTOGRAM_MAX] = max(sums[HISTOGRAM_MAX], seconds) \
+            if sums[HISTOGRAM_COUNT] > 1 else seconds
 
     @property
     def mean(self):
@@ -109,8 +128,8 @@ class Histogram:
         """Return percentile ``q`` (%, in s): the centre of its bin, at most the max."""
         if not self.count:
             return 0.0
-        k = int(np.searchsorted(np.cumsum(self._bins), q / 100.0 * self.count))
-        return min(self._LOW_S * 10.0 ** ((k + 0.5) / self.BINS_PER_DECADE), self.max)
+        k = int(np.searchsorted(np.cumsum(self.bins), q / 100.0 * self.count))
+        return min(self.LOW_S * 10.0 ** ((k + 0.5) / self.BINS_PER_DECADE), self.max)
 
 
 class Health:
@@ -155,7 +174,9 @@ class Health:
         self.handled, self.resets = 0, 0
         self.rejected = {reason: 0 for reason in reasons}
         self.lost = {reason: 0 for reason in LOST_REASONS}
-        self.saturated = {name: 0 for name in channels}
+        self.channels = list(channels)
+        #: Messages with the command at a limit, per channel (int64, in order).
+        self.saturation = np.zeros(len(self.channels), dtype=np.int64)
         self.grid = StampGrid() if grid is None else grid
         self.extra = {}
         self.publishers = []
@@ -171,8 +192,13 @@ class Health:
         """Return the pauses of the input stream (steps beyond the grid's timeout)."""
         return self.grid.gaps
 
+    @property
+    def saturated(self):
+        """Return ``{channel: messages with its command at a limit}``."""
+        return dict(zip(self.channels, self.saturation.tolist()))
+
     def _snapshot(self):
-        return sum(self.rejected.values()), self.gaps, sum(self.saturated.values())
+        return sum(self.rejected.values()), self.gaps, int(self.saturation.sum())
 
     def reject(self, reason, detail=''):
         """Count a dropped message and log it, throttled to one line a second."""

@@ -23,6 +23,12 @@ Topics
     compute time (see
     :class:`preisach_ff.ros.health.Health`).
 
+A command as the compensator writes it (one value per channel, its stamp the next on
+the grid) is answered in one compiled call from its bytes to the output's bytes
+(:mod:`preisach_ff.io.loop_step`, noise-free plants; ``compute_ms`` is that call);
+any other, and every command to noisy plants, goes the general way with the same
+checks and counters.
+
 Services
 --------
 ``~/reset`` (``std_srvs/Trigger``)
@@ -48,8 +54,8 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract
-from ..io import cdr
-from .health import Health
+from ..io import cdr, loop_step
+from .health import Health, Histogram
 from .runtime import wall_seconds
 from .state import StateKeeper
 
@@ -71,16 +77,20 @@ class PlantSimulatorNode(Node):
         self._values = params.load(self, 'plant_simulator')
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
-        self._first_ns = None
+        self._codec = cdr.JointStateCodec(self.channels)
         self.health = Health(self, REASONS, grid=contract.StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
-        runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
+        #: The compiled way of the common command (noise-free plants; None with noise);
+        #: holds the time base either way.
+        self.step = loop_step.PlantStep(self.plants, self._codec, self.health.grid,
+                                        self.health.late)
+        self._fast = None if self.plants.noisy else self.step
+        self._warm_up()
         self.state = StateKeeper(self, self._values, self.plants,
-                                 extra=lambda: {'time_base_ns': self._first_ns})
+                                 extra=lambda: {'time_base_ns': self.step.first_ns})
         restored = self.state.load()
         if restored is not None:  # plant time continues through the downtime
-            self._first_ns = restored.get('time_base_ns')
-        self._codec = cdr.JointStateCodec(self.channels)
+            self.step.first_ns = restored.get('time_base_ns')
         #: Called with the bytes of every command taken and output published (a composed
         #: recorder's taps), or None.
         self.commands_tap = self.output_tap = None
@@ -98,11 +108,33 @@ class PlantSimulatorNode(Node):
             f'lag {self._values["lag_time_constant"]:g} s, noise {self._values["noise_std"]:g}'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
 
+    def _warm_up(self):
+        """Compile or load both ways of a command before the first (a rehearsal)."""
+        runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
+        grid, late = contract.StampGrid(1, 1.0), Histogram()
+        rehearsal = loop_step.PlantStep(self.plants, self._codec, grid, late)
+        rehearsal.first_ns, grid.last_ns = 0, 0
+        data = cdr.encode_commands(1, [0.0] * len(self.channels))
+        runtime.warm_up(self.plants, lambda plants: rehearsal(data, 1))
+
     def _handle_commands(self, data):
         start = wall_seconds()
         if self.commands_tap is not None:
             self.commands_tap(data)
         now_ns = self.get_clock().now().nanoseconds
+        if self._fast is not None and self._fast(data, now_ns) > 0:
+            compute = wall_seconds() - start
+            output = self._fast.output()
+            self._output.publish(output)
+            if self.output_tap is not None:
+                self.output_tap(output)
+            self.health.record(compute, wall_seconds() - start)
+            return
+        self._handle_general(data, now_ns, start)
+
+    def _handle_general(self, data, now_ns, start):
+        """Take any command the general way: decode, check, count, answer."""
+        step = self.step
         try:
             stamp_ns, values = cdr.decode_commands(data)
         except cdr.CdrError as err:
@@ -117,9 +149,9 @@ class PlantSimulatorNode(Node):
         if not np.isfinite(values).all():
             self.health.reject('non_finite', f'{values.tolist()}')
             return
-        if self._first_ns is None:
-            self._first_ns = now_ns
-        t = (now_ns - self._first_ns) * 1e-9
+        if step.first_ns is None:
+            step.first_ns = now_ns
+        t = (now_ns - step.first_ns) * 1e-9
         compute = wall_seconds()
         try:
             outputs = self.plants.step(t, values)
@@ -140,7 +172,7 @@ class PlantSimulatorNode(Node):
     def _on_reset(self, request, response):
         for plant in self.plants.values():
             plant.reset()
-        self._first_ns = None
+        self.step.first_ns = None
         self.health.resets += 1
         response.success = True
         response.message = f'reset {len(self.plants)} plant(s)'

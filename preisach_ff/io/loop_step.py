@@ -1,0 +1,159 @@
+"""
+The loop nodes' per-message work: received CDR bytes to the bytes they publish, one call.
+
+At 1 kHz a node's own Python per message costs as much as rclpy and the middleware
+spend on its traffic (``scripts/benchmark_rclpy_floor.py``).  For the common message
+-- the layout the loop's own nodes publish, its stamp the next on the grid -- one
+compiled call (:func:`preisach_ff.core.kernels.compensator_message`,
+:func:`~preisach_ff.core.kernels.plant_message`) checks it, counts its lateness,
+moves the stamp grid, advances every channel and writes the outgoing messages into
+buffers preallocated here; the node's callback then only publishes them.  Any other
+message (another layout, a stamp that misses samples or pauses, before the time
+base, the period still learned, non-finite values, a stamp not after the last one)
+changes nothing there and goes the node's general way, which counts and refuses as
+before; both ways share the counters (the grid's and histogram's arrays, the
+saturation counts, the first and last stamps in :attr:`CompensatorStep.ctl`).
+
+``test/test_loop_step.py`` checks every outgoing byte and counter against the general
+way (:mod:`preisach_ff.io.cdr` and the nodes' Python checks) for random messages,
+malformed, non-finite and out-of-order ones among them.
+"""
+
+import numpy as np
+
+from ..core import kernels
+from ..core.kernels import (CTL_ACCEPTED, CTL_COLUMNS, CTL_COMMAND_SIZE, CTL_DECIMATION,
+                            CTL_FIRST, CTL_HAS_FIRST, CTL_HAS_LAST, CTL_LAST)
+from ..experiment.contract import COMMAND_STAMP_PREFIX
+
+__all__ = ['CompensatorStep', 'PlantStep']
+
+_PREFIX = np.frombuffer(COMMAND_STAMP_PREFIX.encode(), dtype=np.uint8)
+
+
+def _buffer(data):
+    """Return a writable uint8 array holding ``data``."""
+    return np.frombuffer(bytearray(data), dtype=np.uint8)
+
+
+class _Stamps:
+    """The first and last stamp (ns, or None) in ``ctl``, shared with the kernels."""
+
+    def __init__(self):
+        #: int64 columns ``CTL_*`` of :mod:`preisach_ff.core.kernels`.
+        self.ctl = np.zeros(CTL_COLUMNS, dtype=np.int64)
+
+    def _get(self, value, flag):
+        return int(self.ctl[value]) if self.ctl[flag] else None
+
+    def _set(self, value, flag, stamp):
+        self.ctl[flag] = stamp is not None
+        self.ctl[value] = stamp or 0
+
+    @property
+    def first_ns(self):
+        """The time base: the first stamp accepted (ns), None before."""
+        return self._get(CTL_FIRST, CTL_HAS_FIRST)
+
+    @first_ns.setter
+    def first_ns(self, stamp):
+        self._set(CTL_FIRST, CTL_HAS_FIRST, stamp)
+
+
+class CompensatorStep(_Stamps):
+    """
+    A compensator bank's reference bytes to its command and state bytes.
+
+    Parameters
+    ----------
+    bank : CompensatorBank
+        The channels (their arrays are advanced in place).
+    codec, state_codec : JointStateCodec
+        The reference's and the state message's layouts.
+    grid : StampGrid
+        The references' stamp grid (its array is moved in place).
+    late : Histogram
+        Lateness of the references (its arrays are added to).
+    saturation : numpy.ndarray
+        int64 count per channel of commands at a limit.
+    state_decimation : int
+        The state goes with every this many-th accepted reference, from the first.
+
+    """
+
+    def __init__(self, bank, codec, state_codec, grid, late, saturation, state_decimation=1):
+        super().__init__()
+        self.ctl[CTL_DECIMATION] = state_decimation
+        n = len(codec.names)
+        expect, mask = codec.template()
+        digits = len(str(2 ** 63))
+        self._command = np.zeros(16 + len(_PREFIX) + digits + 24 + 8 * n, dtype=np.uint8)
+        self._state = _buffer(state_codec.encode(0, [0.0] * len(state_codec.names)))
+        G, info, cur, stk, rev, cfg, integ = bank.kernel_arrays()
+        self._head = (expect, mask, self.ctl)
+        self._tail = (grid.state, late.bins, late.sums, late.LOW_S, float(late.BINS_PER_DECADE),
+                      G, info, cur, stk, rev, cfg, integ, saturation, _PREFIX, self._command,
+                      self._state)
+        self.timeout_ns = grid.timeout_ns
+
+    @property
+    def last_ns(self):
+        """The last stamp accepted (ns), None before the first (and after a reset)."""
+        return self._get(CTL_LAST, CTL_HAS_LAST)
+
+    @last_ns.setter
+    def last_ns(self, stamp):
+        self._set(CTL_LAST, CTL_HAS_LAST, stamp)
+
+    def __call__(self, data, now_ns):
+        """
+        Take a reference's bytes received at ``now_ns``; return a ``kernels.MSG_*`` status.
+
+        :data:`~preisach_ff.core.kernels.MSG_GENERAL`: nothing changed, take it the
+        general way.
+        """
+        return kernels.compensator_message(np.frombuffer(data, dtype=np.uint8), now_ns,
+                                           *self._head, self.timeout_ns, *self._tail)
+
+    def state_due(self):
+        """Count an accepted reference taken the general way; return whether its state goes."""
+        ctl = self.ctl
+        due = ctl[CTL_ACCEPTED] % ctl[CTL_DECIMATION] == 0
+        ctl[CTL_ACCEPTED] += 1
+        return bool(due)
+
+    def command(self):
+        """Return the bytes of the command written by the last call."""
+        return self._command[:self.ctl[CTL_COMMAND_SIZE]].tobytes()
+
+    def state(self):
+        """Return the bytes of the state message written by the last call."""
+        return self._state.tobytes()
+
+
+class PlantStep(_Stamps):
+    """
+    A plant bank's command bytes to its output bytes (noise-free plants).
+
+    Parameters as :class:`CompensatorStep`'s: ``plants`` (a ``PlantBank``), ``codec``
+    (the output's layout), ``grid`` (the commands' stamp grid), ``late``.
+    """
+
+    def __init__(self, plants, codec, grid, late):
+        super().__init__()
+        G, info, cur, stk, rev, pcfg, pstate = plants.kernel_arrays()
+        n = len(codec.names)
+        self._output = _buffer(codec.encode(0, [0.0] * n))
+        self._head = (_PREFIX, self.ctl)
+        self._tail = (grid.state, late.bins, late.sums, late.LOW_S, float(late.BINS_PER_DECADE),
+                      G, info, cur, stk, rev, pcfg, pstate, np.zeros(n), self._output)
+        self.timeout_ns = grid.timeout_ns
+
+    def __call__(self, data, now_ns):
+        """Take a command's bytes received at ``now_ns``; return a ``kernels.MSG_*`` status."""
+        return kernels.plant_message(np.frombuffer(data, dtype=np.uint8), now_ns, *self._head,
+                                     self.timeout_ns, *self._tail)
+
+    def output(self):
+        """Return the bytes of the output written by the last call."""
+        return self._output.tobytes()
