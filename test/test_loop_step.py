@@ -1,0 +1,294 @@
+"""
+The compiled message path (``io.loop_step``) against the nodes' general path as oracle.
+
+Two nodes of the same parameters in this process take the same random stream of
+message bytes: one as it runs (the common message in one compiled call), one with
+the compiled call refused for every message (so each goes the general way: ``io.cdr``
+decoding, the node's Python checks, ``cdr.encode_commands`` and the state codec).
+Every published message must be byte-for-byte the same, and so must the counters,
+the stamp grid and the channels' state after every message.  The stream mixes the
+common message with malformed bytes, non-finite values, stamps going backwards or
+repeated, missing samples, pauses, other layouts, saturating references and resets.
+What is published is taken from the node's publisher call (the bytes handed to
+rclpy), in place of DDS traffic.
+"""
+
+import math
+import random
+
+import numpy as np
+from preisach_ff.core import kernels
+from preisach_ff.io import cdr
+from preisach_ff.ros.health import Histogram
+import pytest
+
+MS = 1_000_000
+T0 = 1_800_000_000 * 1_000_000_000
+
+
+class _Published(list):
+    """The bytes a node hands to a publisher, in order."""
+
+    def publish(self, data):
+        self.append(bytes(data))
+
+    def get_subscription_count(self):
+        return 0
+
+
+class _GeneralOnly:
+    """A node's compiled step that refuses every message: the general way takes them all."""
+
+    def __init__(self, step):
+        self.__dict__['_step'] = step
+
+    def __call__(self, data, now_ns):
+        return kernels.MSG_GENERAL
+
+    def __getattr__(self, name):
+        return getattr(self._step, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._step, name, value)
+
+
+class _Counting:
+    """A node's compiled step, counting its statuses."""
+
+    def __init__(self, step):
+        self.__dict__['_step'] = step
+        self.__dict__['statuses'] = []
+
+    def __call__(self, data, now_ns):
+        status = self._step(data, now_ns)
+        self.statuses.append(status)
+        return status
+
+    def __getattr__(self, name):
+        return getattr(self._step, name)
+
+    def __setattr__(self, name, value):
+        setattr(self._step, name, value)
+
+
+@pytest.fixture
+def context(ros_env):
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+               signal_handler_options=SignalHandlerOptions.NO)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def _pair(node_class, context, outputs, **values):
+    """Return (compiled, general) nodes of ``values``, their publishers replaced."""
+    from rclpy.parameter import Parameter
+    nodes = []
+    for wrap in (_Counting, _GeneralOnly):
+        node = node_class(context=context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in values.items()])
+        for name in outputs:
+            setattr(node, name, _Published())
+        node.step = wrap(node.step)
+        if hasattr(node, '_fast') and node._fast is not None:
+            node._fast = node.step
+        nodes.append(node)
+    return nodes
+
+
+def _counters(node):
+    """Everything a node counts, without the times it measured."""
+    values = dict(node.health.values())
+    for key in list(values):
+        if key.startswith(('compute_ms', 'handle_ms', 'late_ms')):
+            del values[key]
+    values['late_count'] = node.health.late.count
+    return values, node.health.grid.state.tolist()
+
+
+def _joint_state(names, positions, stamp, frame_id=''):
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    msg = JointState(name=list(names), position=[float(p) for p in positions])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+    msg.header.frame_id = frame_id
+    return serialize_message(msg)
+
+
+def _command(values, label):
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    msg = Float64MultiArray(data=[float(v) for v in values])
+    if label is not None:
+        msg.layout.dim = [MultiArrayDimension(label=label, size=len(values),
+                                              stride=len(values))]
+    return serialize_message(msg)
+
+
+def _stamps(rng, count):
+    """Yield (kind, stamp): mostly the next 1 ms sample, sometimes anything else."""
+    stamp = T0
+    for _ in range(count):
+        kind = rng.choices(['next', 'skip', 'pause', 'back', 'repeat', 'far_back'],
+                           [80, 5, 2, 4, 3, 1])[0]
+        stamp += {'next': MS, 'skip': rng.randint(2, 6) * MS, 'pause': 300 * MS,
+                  'back': -MS, 'repeat': 0, 'far_back': -50 * MS}[kind]
+        yield kind, stamp
+
+
+def _references(rng, channels, count):
+    codec = cdr.JointStateCodec(channels)
+    n = len(channels)
+    for kind, stamp in _stamps(rng, count):
+        r = [rng.uniform(-1.2, 1.2) for _ in range(n)]
+        case = rng.choices(['common', 'nan', 'inf', 'saturate', 'malformed', 'short',
+                            'order', 'unknown', 'frame', 'reset'],
+                           [80, 3, 2, 4, 3, 2, 2, 1, 2, 1])[0]
+        if case == 'nan':
+            r[rng.randrange(n)] = math.nan
+        elif case == 'inf':
+            r[rng.randrange(n)] = -math.inf
+        elif case == 'saturate':
+            r = [rng.choice([-5.0, 5.0]) for _ in range(n)]
+        if case == 'malformed':
+            data = codec.encode(stamp, r)
+            yield kind, (data[:rng.randrange(len(data))] if rng.random() < 0.7 else
+                         bytes(rng.randrange(256) for _ in range(rng.randrange(40))))
+        elif case == 'short':
+            yield kind, codec.encode(stamp, r)[:-8 - 8 * rng.randint(1, n)]
+        elif case == 'order':
+            yield kind, _joint_state(list(reversed(channels)), r, stamp)
+        elif case == 'unknown':
+            yield kind, _joint_state(channels[:-1] + ['w'], r, stamp)
+        elif case == 'frame':
+            yield kind, _joint_state(channels, r, stamp, frame_id='base')
+        elif case == 'reset':
+            yield 'reset', None
+        else:
+            yield kind, codec.encode(stamp, r)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('method, decimation, seed', [
+    ('implicit', 1, 1), ('explicit', 3, 2), ('inverse', 1, 3)])
+def test_compensator_compiled_path_is_the_general_path(context, method, decimation, seed):
+    from preisach_ff.ros.compensator_node import CompensatorNode
+    from std_srvs.srv import Trigger
+    channels = ['x', 'y', 'z']
+    values = dict(channels=channels, mesh=40, method=method, gain=2000.0,
+                  max_step=1e-4, reference_timeout=0.1, state_decimation=decimation,
+                  command_limits=[-0.9, 0.9])
+    fast, general = _pair(CompensatorNode, context, ('_commands', '_state'), **values)
+    rng = random.Random(seed)
+    for kind, data in _references(rng, channels, 3000):
+        for node in (fast, general):
+            if kind == 'reset':
+                node._on_reset(Trigger.Request(), Trigger.Response())
+            else:
+                node._handle_reference(data)
+        assert fast._commands == general._commands
+        assert fast._state == general._state
+        assert _counters(fast) == _counters(general)
+        np.testing.assert_array_equal(fast.bank.kernel_arrays()[-1],
+                                      general.bank.kernel_arrays()[-1])
+        assert (fast.step.first_ns, fast.step.last_ns) == \
+            (general.step.first_ns, general.step.last_ns)
+    statuses = fast.step.statuses
+    # the stream exercised both ways, and every case the counters have
+    assert statuses.count(kernels.MSG_GENERAL) > 100
+    assert statuses.count(kernels.MSG_COMMAND_AND_STATE) \
+        + statuses.count(kernels.MSG_COMMAND) > 1000
+    assert (decimation > 1) == (kernels.MSG_COMMAND in statuses)
+    counted, _ = _counters(fast)
+    for key in ('rejected.non_finite', 'rejected.malformed', 'rejected.stamp_backwards',
+                'rejected.unknown_channel', 'lost', 'gaps', 'resets'):
+        assert counted[key] > 0, key
+    assert sum(v for k, v in counted.items() if k.startswith('saturated.')) > 0
+    assert len(fast._state) < len(fast._commands) or decimation == 1
+    for node in (fast, general):
+        node.destroy_node()
+
+
+def _commands(rng, n, count):
+    prefix = 'stamp_ns='
+    for kind, stamp in _stamps(rng, count):
+        u = [rng.uniform(-1.0, 1.0) for _ in range(n)]
+        case = rng.choices(['common', 'nan', 'malformed', 'length', 'unlabelled', 'zeros',
+                            'plus', 'other'], [85, 3, 3, 2, 2, 2, 1, 2])[0]
+        if case == 'nan':
+            u[rng.randrange(n)] = math.nan
+        if case == 'malformed':
+            data = cdr.encode_commands(stamp, u)
+            yield data[:rng.randrange(len(data))]
+        elif case == 'length':
+            yield cdr.encode_commands(stamp, u[:-1])
+        elif case == 'unlabelled':
+            yield _command(u, None)
+        elif case == 'zeros':
+            yield _command(u, f'{prefix}000{stamp}')
+        elif case == 'plus':
+            yield _command(u, f'{prefix}+{stamp}')
+        elif case == 'other':
+            yield _command(u, f'width{stamp}')
+        else:
+            yield cdr.encode_commands(stamp, u)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('lag, seed', [(0.0, 4), (0.002, 5)])
+def test_plant_compiled_path_is_the_general_path(context, lag, seed):
+    from preisach_ff.ros.plant_simulator_node import PlantSimulatorNode
+    channels = ['x', 'y']
+    fast, general = _pair(PlantSimulatorNode, context, ('_output',), channels=channels,
+                          mesh=40, lag_time_constant=lag, command_timeout=0.1)
+    clock = iter(range(T0, T0 + 10 ** 15, MS))   # both nodes see the same receive times
+    now = {}
+    for node in (fast, general):
+        node.get_clock = lambda node=node: _Clock(now[node])
+    rng = random.Random(seed)
+    for data in _commands(rng, len(channels), 3000):
+        t = next(clock)
+        for node in (fast, general):
+            now[node] = t
+            node._handle_commands(data)
+        assert fast._output == general._output
+        assert _counters(fast) == _counters(general)
+        np.testing.assert_array_equal(fast.plants.kernel_arrays()[-1],
+                                      general.plants.kernel_arrays()[-1])
+    statuses = fast.step.statuses
+    assert statuses.count(kernels.MSG_GENERAL) > 100
+    assert statuses.count(kernels.MSG_COMMAND) > 1000
+    counted, _ = _counters(fast)
+    for key in ('rejected.non_finite', 'rejected.malformed', 'rejected.wrong_length', 'lost',
+                'gaps'):
+        assert counted[key] > 0, key
+    for node in (fast, general):
+        node.destroy_node()
+
+
+class _Clock:
+    """A clock reading ``ns``: the receive time both nodes of a pair are given."""
+
+    def __init__(self, ns):
+        self.ns = ns
+
+    def now(self):
+        return self
+
+    @property
+    def nanoseconds(self):
+        return self.ns
+
+
+def test_the_compiled_histogram_adds_as_the_python_one():
+    rng = np.random.default_rng(6)
+    python, compiled = Histogram(), Histogram()
+    for seconds in np.concatenate([10.0 ** rng.uniform(-9, 3, 2000), [-1.0, 0.0, 1e-7]]):
+        python.add(float(seconds))
+        kernels.histogram_add(compiled.bins, compiled.sums, float(seconds), compiled.LOW_S,
+                              float(compiled.BINS_PER_DECADE))
+    np.testing.assert_array_equal(python.bins, compiled.bins)
+    assert python.sums.tolist() == pytest.approx(compiled.sums.tolist(), rel=1e-12)
+    assert (python.count, python.max) == (compiled.count, compiled.max)
