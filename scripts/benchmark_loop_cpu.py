@@ -14,13 +14,27 @@ plain subscribers of ``/reference``, ``/commands``, ``/compensator/state`` and
 ``/output`` (what ``ros2 topic echo`` does) run beside the loop, to show what a
 listener costs.  Prints a markdown table with ``nproc`` and the CPU model.
 
+With ``--floor``: in one run, alternating, ``--repeat`` times (default 3) the floor
+relay of ``scripts/benchmark_rclpy_floor.py`` with ``N = 2`` and ``N = 1``
+publishers and the demo loop; each process's steady CPU is printed beside the floor
+it is held against, as a ratio: the compensator (takes one stream, publishes two)
+against ``N = 2``; the test bench against the sum of its nodes' floors, ``2 x N=1``
+(the plant takes one stream and publishes one: ``N = 1``; the generator publishes
+one stream, the recorder takes one, ``/compensator/state``, the rest it is handed in
+the process: together one relay ``N = 1`` again); the whole loop against
+``N=2 + 2 x N=1``.  Each ratio is taken per round (floor and loop measured minutes
+apart at most) and the median and range of the rounds is printed.
+
 Example::
 
     .venv/bin/python scripts/benchmark_loop_cpu.py --duration 10
+    .venv/bin/python scripts/benchmark_loop_cpu.py --duration 10 --floor
 """
 
 import argparse
+import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,6 +45,7 @@ import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))   # benchmark_rclpy_floor
 
 from preisach_ff.app import processes  # noqa: E402
 
@@ -50,6 +65,11 @@ def parse_args(argv=None):
                    help='interpreter whose preisach_ff runs the demo (default this one)')
     p.add_argument('--extra', type=int, default=0, help='extra plain subscriber processes')
     p.add_argument('--out', default=None, help='demo output directory (default a temp dir)')
+    p.add_argument('--floor', action='store_true',
+                   help='alternate with the rclpy floor relay (N = 2, N = 1); print ratios')
+    p.add_argument('--repeat', type=int, default=3, help='rounds of --floor (default 3)')
+    p.add_argument('--window', type=float, default=6.0,
+                   help='measured seconds of each floor relay run (default 6)')
     return p.parse_args(argv)
 
 
@@ -137,10 +157,8 @@ def reference_window(path):
     return times[0], times[-1], len(times)
 
 
-def main(argv=None):
-    """Run the benchmark; return the exit status."""
-    args = parse_args(argv)
-    out = args.out or tempfile.mkdtemp(prefix='loop_cpu_')
+def run_loop(args, out):
+    """Run the demo once; return ``(rows, header, last line, exit status, channels)``, or None."""
     with open(args.config) as f:
         config = yaml.safe_load(f)
     config.setdefault('reference_generator', {}).setdefault('ros__parameters', {})
@@ -169,31 +187,99 @@ def main(argv=None):
         first, last, count = reference_window(os.path.join(out, 'demo.mcap'))
     except Exception as err:  # noqa: B902  (no file, a damaged one, no reference)
         print(output + f'\nno recording to measure: {err}', file=sys.stderr)
-        return 1
-    start, end = first + args.settle, last
+        return None
+    rows = steady_rows(sampler, first + args.settle, last, first)
+    header = (f'{cpu_model()}; {count} references in {last - first:.2f} s, steady part '
+              f'{last - first - args.settle:.2f} s; {len(channels)} channel(s); '
+              f'demo exit status {demo.returncode}')
+    missing = [line for line in output.splitlines() if 'missing' in line]
+    return rows, header, missing[-1] if missing else output.strip().splitlines()[-1], \
+        demo.returncode, len(channels)
+
+
+def steady_rows(sampler, start, end, first):
+    """Return ``[(name, steady share of one core, start-up CPU s)]``, largest share first."""
     rows = []
-    for pid, points in sampler.samples.items():
+    for pid in sampler.samples:
         name = sampler.names[pid]
         if name == 'cli':
             name = 'demo (preisach-ff)'
         share = (sampler.at(pid, end) - sampler.at(pid, start)) / (end - start)
         rows.append((name, share, sampler.at(pid, first)))
     rows.sort(key=lambda row: -row[1])
+    return rows
+
+
+def cpu_model():
+    """Return ``'<n> cores (<CPU model>)'`` of this machine."""
     with open('/proc/cpuinfo') as f:
         model = next((line.split(':', 1)[1].strip() for line in f
                       if line.startswith('model name')), 'unknown CPU')
-    print(f'{os.cpu_count()} cores ({model}); {count} references in {last - first:.2f} s, '
-          f'steady part {end - start:.2f} s; {len(channels)} channel(s); '
-          f'demo exit status {demo.returncode}')
+    return f'{os.cpu_count()} cores ({model})'
+
+
+def load_average():
+    """Return the 1-minute load average as text."""
+    return f'{os.getloadavg()[0]:.2f}'
+
+
+def floor_rounds(args, out):
+    """Run ``--repeat`` rounds of floor N=2, N=1 and the loop; print the ratios."""
+    import benchmark_rclpy_floor as floor
+    rounds = []
+    for k in range(args.repeat):
+        load = load_average()
+        n2 = floor.measure(2, args.window, out)
+        n1 = floor.measure(1, args.window, out)
+        result = run_loop(args, os.path.join(out, f'loop{k}'))
+        if result is None:
+            return 1
+        rows, header, last, status, _ = result
+        shares = {name: share for name, share, _ in rows}
+        rounds.append(dict(n2=n2, n1=n1, load=load, status=status, last=last,
+                           compensator=shares.get('compensator', math.nan),
+                           bench=shares.get('test_bench', math.nan),
+                           total=sum(shares.values())))
+        print(f'round {k + 1}: load {load}; floor N=2 {n2:.3f}, N=1 {n1:.3f}; '
+              + ', '.join(f'{name} {share:.3f}' for name, share in shares.items())
+              + f'; {last}', flush=True)
+    print(f'\n{header}; {args.repeat} rounds, load average at the rounds\' starts '
+          + ', '.join(r['load'] for r in rounds) + '\n')
+    print('| process | floor held against | steady CPU (median, range) | floor (median) '
+          '| ratio to the floor (median, range) |\n|---|---|---|---|---|')
+    for key, against, floor_of in (
+            ('compensator', 'N=2', lambda r: r['n2']),
+            ('bench', '2 x N=1', lambda r: 2 * r['n1']),
+            ('total', 'N=2 + 2 x N=1', lambda r: r['n2'] + 2 * r['n1'])):
+        values = [r[key] for r in rounds]
+        floors = [floor_of(r) for r in rounds]
+        ratios = [v / f for v, f in zip(values, floors)]
+        name = {'bench': 'test_bench', 'total': '**whole loop**'}.get(key, key)
+        print(f'| {name} | {against} | {statistics.median(values):.3f} '
+              f'({min(values):.3f} .. {max(values):.3f}) | {statistics.median(floors):.3f} | '
+              f'**{statistics.median(ratios):.2f}** ({min(ratios):.2f} .. {max(ratios):.2f}) |')
+    return max(r['status'] for r in rounds)
+
+
+def main(argv=None):
+    """Run the benchmark; return the exit status."""
+    args = parse_args(argv)
+    out = args.out or tempfile.mkdtemp(prefix='loop_cpu_')
+    if args.floor:
+        return floor_rounds(args, out)
+    result = run_loop(args, out)
+    if result is None:
+        return 1
+    rows, header, last, status, channels = result
+    print(header)
     print('\n| process | steady CPU (share of one core) | start-up CPU (s) |\n|---|---|---|')
     for name, share, startup in rows:
         print(f'| {name} | {share:.3f} | {startup:.2f} |')
     total = sum(row[1] for row in rows)
-    print(f'| **total** | **{total:.3f}** ({total / len(channels):.3f} per channel) | '
+    print(f'| **total** | **{total:.3f}** ({total / channels:.3f} per channel) | '
           f'**{sum(row[2] for row in rows):.2f}** |')
-    missing = [line for line in output.splitlines() if 'missing' in line]
-    print('\n' + (missing[-1] if missing else output.strip().splitlines()[-1]))
-    return demo.returncode
+    print('\n' + last)
+    return status
 
 
 if __name__ == '__main__':
