@@ -231,16 +231,22 @@ class RecorderNode(Node):
         if topic not in STAMPED and topic != COMMANDS:
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
-        stamp = command_stamp_ns if topic == COMMANDS else header_stamp_ns
-        lost = self._diagnostics.lost
+        observe, lost = grid.observe, self._diagnostics.lost
+        if topic == COMMANDS:
+            def on_message(data):
+                write(topic, data, now())
+                stamp_ns = command_stamp_ns(data)
+                if stamp_ns is not None and observe(stamp_ns):
+                    lost()
+            return on_message
 
-        def on_message(data):
-            write(topic, data, now())
-            stamp_ns = stamp(data)
-            if stamp_ns is not None and grid.observe(stamp_ns):
+        def on_stamped(data):   # the header stamp read once: the publish time and the grid's
+            stamp_ns = header_stamp_ns(data)
+            received = now()
+            write(topic, data, received, stamp_ns or received)
+            if stamp_ns is not None and observe(stamp_ns):
                 lost()
-
-        return on_message
+        return on_stamped
 
     def tap(self, topic):
         """
