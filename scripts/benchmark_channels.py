@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""
+r"""
 The whole loop at N channels: samples lost and CPU, end to end (real processes, real DDS).
 
 For each channel count of ``--channels``: the loop of ``preisach-ff demo`` (the

@@ -812,7 +812,7 @@ def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np
                         cfg: Floats, integ: Floats, saturation: Ints, prefix: NDArray[np.uint8],
                         command: NDArray[np.uint8], state: NDArray[np.uint8]) -> int:
     """
-    A compensator's reference in CDR bytes to its command and state messages, or nothing.
+    Answer a compensator's reference in CDR bytes with its command and state, or not.
 
     Takes the common reference only: the layout ``expect`` where ``mask`` is set
     (exactly the channels, in order; positions from ``expect``'s end), its stamp
@@ -892,7 +892,7 @@ def plant_message(data: NDArray[np.uint8], now_ns: int, prefix: NDArray[np.uint8
                   rev: Floats, pcfg: Floats, pstate: Floats, y: Floats,
                   output: NDArray[np.uint8]) -> int:
     """
-    A plant's command in CDR bytes to its output message, or nothing.
+    Answer a plant's command in CDR bytes with its output message, or not.
 
     Takes the common command only: a ``Float64MultiArray`` of one dimension
     labelled ``prefix`` and the stamp (decimal digits), one finite value per

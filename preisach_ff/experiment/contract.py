@@ -208,7 +208,7 @@ class StampGrid:
 
     @property
     def period_ns(self) -> int | None:
-        """The period (ns), None while it is learned."""
+        """Return the period (ns), None while it is learned."""
         return int(self.state[GRID_PERIOD]) or None
 
     @period_ns.setter
@@ -217,7 +217,7 @@ class StampGrid:
 
     @property
     def last_ns(self) -> int | None:
-        """The last stamp taken (ns), None before the first."""
+        """Return the last stamp taken (ns), None before the first."""
         return int(self.state[GRID_LAST]) if self.state[GRID_STARTED] else None
 
     @last_ns.setter
@@ -227,17 +227,17 @@ class StampGrid:
 
     @property
     def lost(self) -> int:
-        """The samples missing so far."""
+        """Return the samples missing so far."""
         return int(self.state[GRID_LOST])
 
     @property
     def longest(self) -> int:
-        """The longest run of consecutive missing samples."""
+        """Return the longest run of consecutive missing samples."""
         return int(self.state[GRID_LONGEST])
 
     @property
     def gaps(self) -> int:
-        """The pauses of the stream."""
+        """Return the number of pauses of the stream."""
         return int(self.state[GRID_GAPS])
 
     def observe(self, stamp_ns: int, late_ns: float = 0) -> int:

@@ -19,7 +19,10 @@ way (:mod:`preisach_ff.io.cdr` and the nodes' Python checks) for random messages
 malformed, non-finite and out-of-order ones among them.
 """
 
+from typing import Any
+
 import numpy as np
+from numpy.typing import NDArray
 
 from ..core import kernels
 from ..core.kernels import (CTL_ACCEPTED, CTL_COLUMNS, CTL_COMMAND_SIZE, CTL_DECIMATION,
@@ -31,7 +34,7 @@ __all__ = ['CompensatorStep', 'PlantStep']
 _PREFIX = np.frombuffer(COMMAND_STAMP_PREFIX.encode(), dtype=np.uint8)
 
 
-def _buffer(data):
+def _buffer(data: bytes) -> NDArray[np.uint8]:
     """Return a writable uint8 array holding ``data``."""
     return np.frombuffer(bytearray(data), dtype=np.uint8)
 
@@ -39,24 +42,24 @@ def _buffer(data):
 class _Stamps:
     """The first and last stamp (ns, or None) in ``ctl``, shared with the kernels."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         #: int64 columns ``CTL_*`` of :mod:`preisach_ff.core.kernels`.
         self.ctl = np.zeros(CTL_COLUMNS, dtype=np.int64)
 
-    def _get(self, value, flag):
+    def _get(self, value: int, flag: int) -> int | None:
         return int(self.ctl[value]) if self.ctl[flag] else None
 
-    def _set(self, value, flag, stamp):
+    def _set(self, value: int, flag: int, stamp: int | None) -> None:
         self.ctl[flag] = stamp is not None
         self.ctl[value] = stamp or 0
 
     @property
-    def first_ns(self):
-        """The time base: the first stamp accepted (ns), None before."""
+    def first_ns(self) -> int | None:
+        """Return the time base: the first stamp accepted (ns), None before."""
         return self._get(CTL_FIRST, CTL_HAS_FIRST)
 
     @first_ns.setter
-    def first_ns(self, stamp):
+    def first_ns(self, stamp: int | None) -> None:
         self._set(CTL_FIRST, CTL_HAS_FIRST, stamp)
 
 
@@ -81,7 +84,8 @@ class CompensatorStep(_Stamps):
 
     """
 
-    def __init__(self, bank, codec, state_codec, grid, late, saturation, state_decimation=1):
+    def __init__(self, bank: Any, codec: Any, state_codec: Any, grid: Any, late: Any,
+                 saturation: NDArray[np.int64], state_decimation: int = 1) -> None:
         super().__init__()
         self.ctl[CTL_DECIMATION] = state_decimation
         n = len(codec.names)
@@ -97,15 +101,15 @@ class CompensatorStep(_Stamps):
         self.timeout_ns = grid.timeout_ns
 
     @property
-    def last_ns(self):
-        """The last stamp accepted (ns), None before the first (and after a reset)."""
+    def last_ns(self) -> int | None:
+        """Return the last stamp accepted (ns), None before the first (and after a reset)."""
         return self._get(CTL_LAST, CTL_HAS_LAST)
 
     @last_ns.setter
-    def last_ns(self, stamp):
+    def last_ns(self, stamp: int | None) -> None:
         self._set(CTL_LAST, CTL_HAS_LAST, stamp)
 
-    def __call__(self, data, now_ns):
+    def __call__(self, data: bytes, now_ns: int) -> int:
         """
         Take a reference's bytes received at ``now_ns``; return a ``kernels.MSG_*`` status.
 
@@ -115,18 +119,18 @@ class CompensatorStep(_Stamps):
         return kernels.compensator_message(np.frombuffer(data, dtype=np.uint8), now_ns,
                                            *self._head, self.timeout_ns, *self._tail)
 
-    def state_due(self):
+    def state_due(self) -> bool:
         """Count an accepted reference taken the general way; return whether its state goes."""
         ctl = self.ctl
         due = ctl[CTL_ACCEPTED] % ctl[CTL_DECIMATION] == 0
         ctl[CTL_ACCEPTED] += 1
         return bool(due)
 
-    def command(self):
+    def command(self) -> bytes:
         """Return the bytes of the command written by the last call."""
         return self._command[:self.ctl[CTL_COMMAND_SIZE]].tobytes()
 
-    def state(self):
+    def state(self) -> bytes:
         """Return the bytes of the state message written by the last call."""
         return self._state.tobytes()
 
@@ -139,7 +143,7 @@ class PlantStep(_Stamps):
     (the output's layout), ``grid`` (the commands' stamp grid), ``late``.
     """
 
-    def __init__(self, plants, codec, grid, late):
+    def __init__(self, plants: Any, codec: Any, grid: Any, late: Any) -> None:
         super().__init__()
         G, info, cur, stk, rev, pcfg, pstate = plants.kernel_arrays()
         n = len(codec.names)
@@ -149,11 +153,11 @@ class PlantStep(_Stamps):
                       G, info, cur, stk, rev, pcfg, pstate, np.zeros(n), self._output)
         self.timeout_ns = grid.timeout_ns
 
-    def __call__(self, data, now_ns):
+    def __call__(self, data: bytes, now_ns: int) -> int:
         """Take a command's bytes received at ``now_ns``; return a ``kernels.MSG_*`` status."""
         return kernels.plant_message(np.frombuffer(data, dtype=np.uint8), now_ns, *self._head,
                                      self.timeout_ns, *self._tail)
 
-    def output(self):
+    def output(self) -> bytes:
         """Return the bytes of the output written by the last call."""
         return self._output.tobytes()
