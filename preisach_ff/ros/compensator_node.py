@@ -176,8 +176,11 @@ class CompensatorNode(Node):
 
     def _warm_up(self):
         """Compile or load both ways of a reference before the first (a rehearsal)."""
-        zero = dict.fromkeys(self.channels, 0.0)
-        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+        # the general way takes references read in place: read-only arrays (their own
+        # compiled specialization), as rehearsed here
+        zero = np.frombuffer(bytes(8 * len(self.channels)))
+        runtime.warm_up(self.bank, lambda bank: (bank.update_array(0.0, zero),
+                                                 bank.update_array(1e-3, zero)))
         grid, late = contract.StampGrid(1, 1.0), Histogram()
         rehearsal = loop_step.CompensatorStep(self.bank, self._codec, self._state_codec, grid,
                                               late, np.zeros_like(self.health.saturation))
