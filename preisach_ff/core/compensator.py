@@ -327,7 +327,7 @@ class CompensatorBank(Bank[Compensator]):
         Returns the commands as a list; checks as :meth:`update`.
         """
         t = float(t)
-        r = np.asarray(r, dtype=float)
+        r = np.array(r, dtype=float)   # a copy: writable, one compiled specialization
         if r.shape != (len(self._names),):
             raise ValueError(f'{r.size} references for {len(self._names)} channels')
         if not (math.isfinite(t) and np.isfinite(r).all()):

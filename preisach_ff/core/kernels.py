@@ -106,7 +106,7 @@ __all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'jit_options', 'tables', 'everett', 'step
            'PSTATE_HELD', 'PSTATE_COLUMNS', 'histogram_add', 'grid_steady',
            'compensator_message', 'plant_message', 'MSG_GENERAL', 'MSG_NON_FINITE_COMMAND',
            'MSG_COMMAND', 'MSG_COMMAND_AND_STATE', 'CTL_FIRST', 'CTL_HAS_FIRST', 'CTL_LAST',
-           'CTL_HAS_LAST', 'CTL_COMMAND_SIZE', 'CTL_DECIMATION', 'CTL_ACCEPTED', 'CTL_COLUMNS']
+           'CTL_HAS_LAST', 'CTL_COMMAND_SIZE', 'CTL_DECIMATION', 'CTL_COLUMNS', 'state_due']
 
 #: The kernels' array arguments: C-contiguous float64 and int64 arrays.
 Floats = NDArray[np.float64]
@@ -694,10 +694,9 @@ def closed_loop(G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats, cf
 MSG_GENERAL, MSG_NON_FINITE_COMMAND, MSG_COMMAND, MSG_COMMAND_AND_STATE = 0, -1, 1, 2
 #: Columns of a compensator's message state ``ctl`` (int64): first and last accepted
 #: reference stamp (ns) and whether they are set (0/1), the size of the command
-#: written, the state decimation and the references accepted.
-(CTL_FIRST, CTL_HAS_FIRST, CTL_LAST, CTL_HAS_LAST, CTL_COMMAND_SIZE, CTL_DECIMATION,
- CTL_ACCEPTED) = range(7)
-CTL_COLUMNS = 7
+#: written and the state decimation.
+CTL_FIRST, CTL_HAS_FIRST, CTL_LAST, CTL_HAS_LAST, CTL_COMMAND_SIZE, CTL_DECIMATION = range(6)
+CTL_COLUMNS = 6
 #: Largest stamp a fast path takes (ns): ``sec`` fits an int32.
 _MAX_STAMP = (2 ** 31 - 1) * 1_000_000_000
 
@@ -723,6 +722,23 @@ def grid_steady(grid: Ints, stamp: int, timeout: float) -> bool:
         return False
     step = stamp - grid[GRID_LAST]
     return 0 < step and step <= 1.5 * grid[GRID_PERIOD] and step <= timeout
+
+
+@_jit
+def state_due(decimation: int, stamp: int, first: int, period: int) -> bool:
+    """
+    Whether the state of the reference stamped ``stamp`` goes with its command.
+
+    Every ``decimation``-th sample of the stamp grid (period ``period``, 0 while
+    unknown: none) from the time base ``first``: the sample index
+    ``round((stamp - first) / period)`` a multiple of ``decimation``, so that a
+    reference lost takes its state with it and the state's stamps stay on a grid.
+    """
+    if decimation == 1:
+        return True
+    if period <= 0:
+        return False
+    return (stamp - first + period // 2) // period % decimation == 0
 
 
 @_jit
@@ -809,8 +825,9 @@ def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np
                         mask: NDArray[np.uint8], ctl: Ints, timeout: float, grid: Ints,
                         late_bins: Ints, late_sums: Floats, low: float, per_decade: float,
                         G: Floats, info: Ints, cur: Floats, stk: Floats, rev: Floats,
-                        cfg: Floats, integ: Floats, saturation: Ints, prefix: NDArray[np.uint8],
-                        command: NDArray[np.uint8], state: NDArray[np.uint8]) -> int:
+                        cfg: Floats, integ: Floats, r: Floats, saturation: Ints,
+                        prefix: NDArray[np.uint8], command: NDArray[np.uint8],
+                        state: NDArray[np.uint8]) -> int:
     """
     Answer a compensator's reference in CDR bytes with its command and state, or not.
 
@@ -818,12 +835,13 @@ def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np
     (exactly the channels, in order; positions from ``expect``'s end), its stamp
     the next on the stamp grid ``grid`` with none missing, after the last accepted
     one (``ctl``) by at most ``timeout``, every reference finite and the time
-    ``(stamp - first) * 1e-9`` after every channel's.  Then: lateness into the
+    ``(stamp - first) * 1e-9`` after every channel's.  Then: the references into
+    ``r`` (one per channel), lateness into the
     histogram, the stamp into the grid, :func:`update` of every channel, and,
     with every command finite, the command into ``command`` (labelled ``prefix``
     and the stamp; its size into ``ctl``), ``u, y*, e`` per channel into the
     state message template ``state`` if due (every ``CTL_DECIMATION``-th
-    reference accepted), the saturated channels counted.  Returns a status
+    sample of the grid, :func:`state_due`), the saturated channels counted.  Returns a status
     ``MSG_*``; :data:`MSG_GENERAL` changes nothing.
     """
     n = integ.shape[0]
@@ -837,11 +855,14 @@ def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np
     step = stamp - ctl[CTL_LAST]
     if step <= 0 or step > timeout:
         return MSG_GENERAL
-    r = data[at:at + 8 * n].view(np.float64)
+    received = data[at:at + 8 * n].view(np.float64)
     t = (stamp - ctl[CTL_FIRST]) * 1e-9
     for k in range(n):
-        if not math.isfinite(r[k]) or not (math.isnan(integ[k, INTEG_T]) or t > integ[k, INTEG_T]):
+        if not math.isfinite(received[k]) or not (math.isnan(integ[k, INTEG_T])
+                                                  or t > integ[k, INTEG_T]):
             return MSG_GENERAL
+    for k in range(n):   # into a writable array: update's one compiled specialization
+        r[k] = received[k]
     histogram_add(late_bins, late_sums, (now_ns - stamp) * 1e-9, low, per_decade)
     grid[GRID_LAST] = stamp
     update(G, info, cur, stk, rev, cfg, integ, 0, n, t, r)
@@ -854,9 +875,7 @@ def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np
         u = integ[k, INTEG_U]
         if u <= cfg[k, CFG_U_LO] or u >= cfg[k, CFG_U_HI]:
             saturation[k] += 1
-    due = ctl[CTL_ACCEPTED] % ctl[CTL_DECIMATION] == 0
-    ctl[CTL_ACCEPTED] += 1
-    if not due:
+    if not state_due(ctl[CTL_DECIMATION], stamp, ctl[CTL_FIRST], grid[GRID_PERIOD]):
         return MSG_COMMAND
     _put_stamp(state, stamp)
     values = state[state.shape[0] - 8 - 24 * n:state.shape[0] - 8].view(np.float64)
@@ -889,7 +908,7 @@ def _label_stamp(data, at, size, prefix):
 def plant_message(data: NDArray[np.uint8], now_ns: int, prefix: NDArray[np.uint8], ctl: Ints,
                   timeout: float, grid: Ints, late_bins: Ints, late_sums: Floats, low: float,
                   per_decade: float, G: Floats, info: Ints, cur: Floats, stk: Floats,
-                  rev: Floats, pcfg: Floats, pstate: Floats, y: Floats,
+                  rev: Floats, pcfg: Floats, pstate: Floats, u: Floats, y: Floats,
                   output: NDArray[np.uint8]) -> int:
     """
     Answer a plant's command in CDR bytes with its output message, or not.
@@ -899,8 +918,8 @@ def plant_message(data: NDArray[np.uint8], now_ns: int, prefix: NDArray[np.uint8
     channel, its stamp the next on the stamp grid ``grid`` with none missing
     (steps up to ``timeout``), the time base set (``ctl[CTL_FIRST]``, applied at
     ``(now_ns - first) * 1e-9``).  Then: lateness into the histogram, the stamp
-    into the grid, :func:`plant_step` of every channel (outputs into ``y``,
-    without noise), the stamp and outputs into the output message template
+    into the grid, the commands into ``u``, :func:`plant_step` of every channel
+    (outputs into ``y``, without noise), the stamp and outputs into the output message template
     ``output``.  Returns :data:`MSG_COMMAND`, or :data:`MSG_GENERAL` having
     changed nothing.
     """
@@ -921,10 +940,12 @@ def plant_message(data: NDArray[np.uint8], now_ns: int, prefix: NDArray[np.uint8
         at += -(at - 4) % 8
     if at + 8 * n > data.shape[0] or not grid_steady(grid, stamp, timeout):
         return MSG_GENERAL
-    u = data[at:at + 8 * n].view(np.float64)
+    received = data[at:at + 8 * n].view(np.float64)
     for k in range(n):
-        if not math.isfinite(u[k]):
+        if not math.isfinite(received[k]):
             return MSG_GENERAL
+    for k in range(n):   # into a writable array: plant_step's one compiled specialization
+        u[k] = received[k]
     t = (now_ns - ctl[CTL_FIRST]) * 1e-9
     histogram_add(late_bins, late_sums, (now_ns - stamp) * 1e-9, low, per_decade)
     grid[GRID_LAST] = stamp

@@ -149,7 +149,7 @@ class PlantBank(Bank[Plant], Mapping[str, Plant]):
 
     def step(self, t: float, commands: ArrayLike) -> list[float]:
         """Apply one command per channel (in order) at time ``t``; return the outputs."""
-        t, u = float(t), np.asarray(commands, dtype=float)
+        t, u = float(t), np.array(commands, dtype=float)   # writable: one specialization
         if u.shape != (len(self.channels),):
             raise ValueError(f'{u.size} commands for {len(self.channels)} channels')
         if not (math.isfinite(t) and np.isfinite(u).all()):

@@ -163,8 +163,9 @@ SCHEMAS = {
               'reference_timeout) counts the missing references as lost', 0.0, 3600.0,
               read_only=True),
         Param('state_decimation', 'integer', 1, 'publish ~/state with every this many-th '
-              'command only, from the first (10 at 1000 channels: the state is 3 values per '
-              'channel; commands are never decimated)', 1, 1000000, read_only=True),
+              'sample of the reference stamp grid only, from the first (10 at 1000 '
+              'channels: the state is 3 values per channel; commands are never decimated)',
+              1, 1000000, read_only=True),
     ) + _state_params('compensator'),
     'plant_simulator': (_CHANNELS,) + _model_params('plant') + (
         Param('noise_std', 'double', 0.0, 'standard deviation of additive output noise',

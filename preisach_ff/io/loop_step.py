@@ -25,8 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core import kernels
-from ..core.kernels import (CTL_ACCEPTED, CTL_COLUMNS, CTL_COMMAND_SIZE, CTL_DECIMATION,
-                            CTL_FIRST, CTL_HAS_FIRST, CTL_HAS_LAST, CTL_LAST)
+from ..core.kernels import (CTL_COLUMNS, CTL_COMMAND_SIZE, CTL_DECIMATION, CTL_FIRST,
+                            CTL_HAS_FIRST, CTL_HAS_LAST, CTL_LAST)
 from ..experiment.contract import COMMAND_STAMP_PREFIX
 
 __all__ = ['CompensatorStep', 'PlantStep']
@@ -80,7 +80,8 @@ class CompensatorStep(_Stamps):
     saturation : numpy.ndarray
         int64 count per channel of commands at a limit.
     state_decimation : int
-        The state goes with every this many-th accepted reference, from the first.
+        The state goes with every this many-th sample of the stamp grid, from the
+        first (:func:`~preisach_ff.core.kernels.state_due`).
 
     """
 
@@ -96,9 +97,11 @@ class CompensatorStep(_Stamps):
         G, info, cur, stk, rev, cfg, integ = bank.kernel_arrays()
         self._head = (expect, mask, self.ctl)
         self._tail = (grid.state, late.bins, late.sums, late.LOW_S, float(late.BINS_PER_DECADE),
-                      G, info, cur, stk, rev, cfg, integ, saturation, _PREFIX, self._command,
+                      G, info, cur, stk, rev, cfg, integ, np.zeros(n), saturation, _PREFIX,
+                      self._command,
                       self._state)
         self.timeout_ns = grid.timeout_ns
+        self._grid = grid
 
     @property
     def last_ns(self) -> int | None:
@@ -119,12 +122,10 @@ class CompensatorStep(_Stamps):
         return kernels.compensator_message(np.frombuffer(data, dtype=np.uint8), now_ns,
                                            *self._head, self.timeout_ns, *self._tail)
 
-    def state_due(self) -> bool:
-        """Count an accepted reference taken the general way; return whether its state goes."""
-        ctl = self.ctl
-        due = ctl[CTL_ACCEPTED] % ctl[CTL_DECIMATION] == 0
-        ctl[CTL_ACCEPTED] += 1
-        return bool(due)
+    def state_due(self, stamp_ns: int) -> bool:
+        """Return whether the state of a reference answered the general way goes too."""
+        return bool(kernels.state_due(int(self.ctl[CTL_DECIMATION]), stamp_ns,
+                                      self.first_ns, self._grid.period_ns or 0))
 
     def command(self) -> bytes:
         """Return the bytes of the command written by the last call."""
@@ -150,7 +151,8 @@ class PlantStep(_Stamps):
         self._output = _buffer(codec.encode(0, [0.0] * n))
         self._head = (_PREFIX, self.ctl)
         self._tail = (grid.state, late.bins, late.sums, late.LOW_S, float(late.BINS_PER_DECADE),
-                      G, info, cur, stk, rev, pcfg, pstate, np.zeros(n), self._output)
+                      G, info, cur, stk, rev, pcfg, pstate, np.zeros(n), np.zeros(n),
+                      self._output)
         self.timeout_ns = grid.timeout_ns
 
     def __call__(self, data: bytes, now_ns: int) -> int:

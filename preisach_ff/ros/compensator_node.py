@@ -21,8 +21,9 @@ Topics
     Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
     ``<channel>/model_output`` and ``<channel>/error`` for each channel in
     order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
-    One message per command, or per ``state_decimation`` commands (the first,
-    then every that many-th).  Reliable, keep-last 1000.
+    One message per command, or with every ``state_decimation``-th sample of the
+    reference's stamp grid only (from the first; a lost reference takes its state
+    with it, so the state's stamps stay on a grid).  Reliable, keep-last 1000.
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
     ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
     from the stamp grid), ``lost_longest_run``, ``stalls``,
@@ -176,11 +177,8 @@ class CompensatorNode(Node):
 
     def _warm_up(self):
         """Compile or load both ways of a reference before the first (a rehearsal)."""
-        # the general way takes references read in place: read-only arrays (their own
-        # compiled specialization), as rehearsed here
-        zero = np.frombuffer(bytes(8 * len(self.channels)))
-        runtime.warm_up(self.bank, lambda bank: (bank.update_array(0.0, zero),
-                                                 bank.update_array(1e-3, zero)))
+        zero = dict.fromkeys(self.channels, 0.0)
+        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
         grid, late = contract.StampGrid(1, 1.0), Histogram()
         rehearsal = loop_step.CompensatorStep(self.bank, self._codec, self._state_codec, grid,
                                               late, np.zeros_like(self.health.saturation))
@@ -298,7 +296,7 @@ class CompensatorNode(Node):
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank
         health.saturation += bank.saturated
-        if step.state_due():
+        if step.state_due(now_ns):
             values = contract.state_values(bank.commands, bank.model_outputs, bank.errors)
             self._state.publish(self._state_codec.encode(now_ns, values))
         health.record(compute, wall_seconds() - start)

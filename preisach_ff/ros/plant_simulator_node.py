@@ -110,9 +110,7 @@ class PlantSimulatorNode(Node):
 
     def _warm_up(self):
         """Compile or load both ways of a command before the first (a rehearsal)."""
-        # the general way takes commands read in place: read-only arrays, as rehearsed here
-        zero = np.frombuffer(bytes(8 * len(self.channels)))
-        runtime.warm_up(self.plants, lambda plants: plants.step(0.0, zero))
+        runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
         grid, late = contract.StampGrid(1, 1.0), Histogram()
         rehearsal = loop_step.PlantStep(self.plants, self._codec, grid, late)
         rehearsal.first_ns, grid.last_ns = 0, 0
