@@ -13,7 +13,8 @@ What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``).
+them (:class:`~preisach_ff.experiment.contract.StampGrid`, steps up to ``stamp_timeout``,
+or longer when the sample after them arrives later than that: it waited in the queue).
 ``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
 ``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
 thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
@@ -232,11 +233,14 @@ class RecorderNode(Node):
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
         observe, lost = grid.observe, self._diagnostics.lost
+        # late: a step beyond stamp_timeout whose sample came that late waited in the queue,
+        # which dropped the ones before it (lost, not a pause; StampGrid)
         if topic == COMMANDS:
             def on_message(data):
-                write(topic, data, now())
+                received = now()
+                write(topic, data, received)
                 stamp_ns = command_stamp_ns(data)
-                if stamp_ns is not None and observe(stamp_ns):
+                if stamp_ns is not None and observe(stamp_ns, received - stamp_ns):
                     lost()
             return on_message
 
@@ -244,7 +248,7 @@ class RecorderNode(Node):
             stamp_ns = header_stamp_ns(data)
             received = now()
             write(topic, data, received, stamp_ns or received)
-            if stamp_ns is not None and observe(stamp_ns):
+            if stamp_ns is not None and observe(stamp_ns, received - stamp_ns):
                 lost()
         return on_stamped
 
