@@ -12,7 +12,7 @@ message (another layout, a stamp that misses samples or pauses, before the time
 base, the period still learned, non-finite values, a stamp not after the last one)
 changes nothing there and goes the node's general way, which counts and refuses as
 before; both ways share the counters (the grid's and histogram's arrays, the
-saturation counts, the first and last stamps in :attr:`CompensatorStep.ctl`).
+saturation counts, the first and last stamps in each step's ``ctl`` array).
 
 ``test/test_loop_step.py`` checks every outgoing byte and counter against the general
 way (:mod:`preisach_ff.io.cdr` and the nodes' Python checks) for random messages,
