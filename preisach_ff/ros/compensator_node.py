@@ -15,7 +15,7 @@ Topics
     One command ``u`` per channel, in the order of parameter ``channels``;
     exactly one message per accepted reference, never a non-finite value.
     ``layout.dim[0]`` is ``label`` ``stamp_ns=<reference stamp>``, ``size``
-    and ``stride`` the channel count (:func:`contract.command_label`).
+    and ``stride`` the channel count (:func:`cdr.command_label`).
     Reliable, keep-last 1000.
 ``~/state`` (out, ``sensor_msgs/JointState``, i.e. ``/compensator/state``)
     Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
@@ -110,6 +110,7 @@ from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
 from ..core import kernels
+from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step
 from .health import Health, Histogram
 from .runtime import wall_seconds
@@ -142,7 +143,7 @@ class CompensatorNode(Node):
         self._state_codec = cdr.JointStateCodec(contract.state_names(self.channels))
         self._timeout_ns = self._values['reference_timeout'] * 1e9
 
-        self.health = Health(self, REASONS, self.channels, grid=contract.StampGrid(
+        self.health = Health(self, REASONS, self.channels, grid=StampGrid(
             self._values['reference_period'] * 1e9, self._timeout_ns))
         #: The compiled way of the common reference; holds the first and last stamps.
         self.step = loop_step.CompensatorStep(
@@ -179,7 +180,7 @@ class CompensatorNode(Node):
         """Compile or load both ways of a reference before the first (a rehearsal)."""
         zero = dict.fromkeys(self.channels, 0.0)
         runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
-        grid, late = contract.StampGrid(1, 1.0), Histogram()
+        grid, late = StampGrid(1, 1.0), Histogram()
         rehearsal = loop_step.CompensatorStep(self.bank, self._codec, self._state_codec, grid,
                                               late, np.zeros_like(self.health.saturation))
         rehearsal.first_ns, rehearsal.last_ns, grid.last_ns = 0, 0, 0
@@ -240,7 +241,7 @@ class CompensatorNode(Node):
         except RuntimeError as err:   # rclpy's RMWError: bytes that are no JointState
             health.reject('malformed', str(err))
             return None
-        stamp = contract.stamp_ns(msg.header.stamp)
+        stamp = cdr.stamp_ns(msg.header.stamp)
         health.stamped(stamp, time.time_ns())
         reason, refs = self._parse(msg)
         if reason is not None:

@@ -7,7 +7,7 @@ node shares (ERROR after a stall of the executor thread, WARN for
 :class:`Health` keeps the per-message counters of the loop's nodes (handled,
 rejected by reason, lost by reason, gaps, saturation, compute time, lateness),
 the samples missing from the input found by
-:class:`~preisach_ff.experiment.contract.StampGrid`, and reports them through a
+:class:`~preisach_ff.experiment.pairing.StampGrid`, and reports them through a
 :class:`Diagnostics`; :class:`Histogram` keeps percentiles.
 """
 
@@ -20,7 +20,8 @@ import numpy as np
 import rclpy.logging
 
 from ..core.options import HISTOGRAM_COLUMNS, HISTOGRAM_COUNT, HISTOGRAM_MAX, HISTOGRAM_TOTAL
-from ..experiment.contract import DIAGNOSTICS, StampGrid
+from ..experiment.contract import DIAGNOSTICS
+from ..experiment.pairing import StampGrid
 from .runtime import LIVENESS, qos
 
 __all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S']

@@ -54,6 +54,7 @@ from std_srvs.srv import Trigger
 
 from . import params, runtime
 from ..experiment import build, contract
+from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step
 from .health import Health, Histogram
 from .runtime import wall_seconds
@@ -78,7 +79,7 @@ class PlantSimulatorNode(Node):
         self.plants = build.build_plants(self._values)
         self.channels = list(self._values['channels'])
         self._codec = cdr.JointStateCodec(self.channels)
-        self.health = Health(self, REASONS, grid=contract.StampGrid(
+        self.health = Health(self, REASONS, grid=StampGrid(
             self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         #: The compiled way of the common command (noise-free plants; None with noise);
         #: holds the time base either way.
@@ -111,7 +112,7 @@ class PlantSimulatorNode(Node):
     def _warm_up(self):
         """Compile or load both ways of a command before the first (a rehearsal)."""
         runtime.warm_up(self.plants, lambda plants: plants.step(0.0, [0.0] * len(plants)))
-        grid, late = contract.StampGrid(1, 1.0), Histogram()
+        grid, late = StampGrid(1, 1.0), Histogram()
         rehearsal = loop_step.PlantStep(self.plants, self._codec, grid, late)
         rehearsal.first_ns, grid.last_ns = 0, 0
         data = cdr.encode_commands(1, [0.0] * len(self.channels))
