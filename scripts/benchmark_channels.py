@@ -43,7 +43,7 @@ from benchmark_loop_cpu import cpu_model, reference_window, Sampler, steady_rows
 from preisach_ff.app import demo, launch_support  # noqa: E402
 from preisach_ff.experiment import build  # noqa: E402
 from preisach_ff.experiment.contract import DIAGNOSTICS, TOPICS  # noqa: E402
-from preisach_ff.io import run_reader  # noqa: E402
+from preisach_ff.io import recording  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -113,7 +113,7 @@ def run(args, channels, out):
            'state': math.ceil(expected / decimation)}
     counts = recorded_counts(loop.recording)
     missing = {role: due[role] - counts.get(TOPICS[role].recorded, 0) for role in due}
-    reports = run_reader.last_diagnostics(loop.recording)
+    reports = recording.last_diagnostics(loop.recording)
     counters = {}
     for node, values in reports.items():
         name = node.rsplit('/', 1)[-1]

@@ -6,7 +6,7 @@ the parameter schema (:mod:`preisach_ff.experiment.schema`) and what imports it 
 recorder) load no numerical code; :mod:`.preisach` and :mod:`.compensator` use them.
 Also the columns of the two counter arrays that compiled kernels update in place and
 numba-free code reads: a stamp grid's (``GRID_*``,
-:class:`~preisach_ff.experiment.contract.StampGrid`) and a histogram's sums
+:class:`~preisach_ff.experiment.pairing.StampGrid`) and a histogram's sums
 (``HISTOGRAM_*``, :class:`~preisach_ff.ros.health.Histogram`).
 """
 
