@@ -15,11 +15,12 @@ missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
 them (:class:`~preisach_ff.experiment.pairing.StampGrid`, steps up to ``stamp_timeout``,
 or longer when the sample after them arrives later than that: it waited in the queue).
-``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
-``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
-thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
-subscription registers a QoS event callback (see there), and a stop that the stalled
-executor cannot reach still finalizes the file.
+``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``,
+``publishers.<topic>`` (the publishers matched to its subscription; 0 for a topic
+not subscribed yet), ``stalls`` and ``stall_max_s`` (WARN for 10 s after a loss,
+ERROR after a stall of the executor thread, see :mod:`preisach_ff.ros.runtime`); the
+final log line repeats them.  No subscription registers a QoS event callback (see
+there), and a stop that the stalled executor cannot reach still finalizes the file.
 
 Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
 ``topics`` (string array), ``output`` (file or directory,
@@ -49,7 +50,7 @@ from ..experiment.schema import ConfigError
 from ..io.cdr import command_stamp_ns, header_stamp_ns
 from ..io.recording import experiment_metadata, McapWriter
 from . import params, runtime
-from .health import Diagnostics
+from .health import Diagnostics, matched_counts, PUBLISHERS
 from .runtime import LIVENESS, SPIN_TIMEOUT_S
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
@@ -256,7 +257,8 @@ class RecorderNode(Node):
 
     def _report(self):
         """Return ``(message, values, warn)`` for :class:`~.health.Diagnostics`."""
-        values = self.report()
+        values = dict(self.report(), **matched_counts(self.subscriptions),
+                      **{PUBLISHERS + topic: 0 for topic in self._pending})
         lost = sum(v for k, v in values.items() if k.startswith('lost'))
         return f'{sum(self._recorder.counts.values())} recorded, {lost} lost', values, False
 
