@@ -24,6 +24,9 @@ from typing import Iterable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..core.options import (GRID_COLUMNS, GRID_GAPS, GRID_LAST, GRID_LONGEST, GRID_LOST,
+                            GRID_PERIOD, GRID_STARTED)
+
 __all__ = ['StampGrid', 'reference_period_ns', 'Match', 'match', 'Pairing', 'Sample', 'pair']
 
 
@@ -58,11 +61,46 @@ class StampGrid:
     LEARN = 16
 
     def __init__(self, period_ns: int = 0, timeout_ns: float = math.inf) -> None:
-        self.period_ns: int | None = int(period_ns) or None
+        #: The counters as int64 columns ``GRID_*`` (:mod:`preisach_ff.core.options`),
+        #: which compiled message kernels update in place.
+        self.state = np.zeros(GRID_COLUMNS, dtype=np.int64)
+        self.state[GRID_PERIOD] = int(period_ns)
         self.timeout_ns = timeout_ns
-        self.last_ns: int | None = None
-        self.lost = self.longest = self.gaps = 0
         self._learning: list[tuple[int, int]] = []
+
+    @property
+    def period_ns(self) -> int | None:
+        """Return the period (ns), None while it is learned."""
+        return int(self.state[GRID_PERIOD]) or None
+
+    @period_ns.setter
+    def period_ns(self, value: int | None) -> None:
+        self.state[GRID_PERIOD] = value or 0
+
+    @property
+    def last_ns(self) -> int | None:
+        """Return the last stamp taken (ns), None before the first."""
+        return int(self.state[GRID_LAST]) if self.state[GRID_STARTED] else None
+
+    @last_ns.setter
+    def last_ns(self, value: int | None) -> None:
+        self.state[GRID_STARTED] = value is not None
+        self.state[GRID_LAST] = value or 0
+
+    @property
+    def lost(self) -> int:
+        """Return the samples missing so far."""
+        return int(self.state[GRID_LOST])
+
+    @property
+    def longest(self) -> int:
+        """Return the longest run of consecutive missing samples."""
+        return int(self.state[GRID_LONGEST])
+
+    @property
+    def gaps(self) -> int:
+        """Return the number of pauses of the stream."""
+        return int(self.state[GRID_GAPS])
 
     def observe(self, stamp_ns: int, late_ns: float = 0, between: int = 0) -> int:
         """
@@ -80,7 +118,7 @@ class StampGrid:
             return 0
         step = stamp_ns - last
         if step > self.timeout_ns and late_ns <= self.timeout_ns:
-            self.gaps += 1
+            self.state[GRID_GAPS] += 1
             return 0
         if self.period_ns is not None:
             return self._count(step, between)
@@ -98,8 +136,8 @@ class StampGrid:
         missing = max(int(round(step / self.period_ns)) - 1 - between, 0)
         if not missing:
             return 0
-        self.lost += missing
-        self.longest = max(self.longest, missing)
+        self.state[GRID_LOST] += missing
+        self.state[GRID_LONGEST] = max(self.longest, missing)
         return missing
 
 

@@ -21,7 +21,9 @@ Topics
     Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
     ``<channel>/model_output`` and ``<channel>/error`` for each channel in
     order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
-    One message per command.  Reliable, keep-last 1000.
+    One message per command, or with every ``state_decimation``-th sample of the
+    reference's stamp grid only (from the first; a lost reference takes its state
+    with it, so the state's stamps stay on a grid).  Reliable, keep-last 1000.
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
     ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
     from the stamp grid), ``lost_longest_run``, ``stalls``,
@@ -74,26 +76,30 @@ that the actuator should not receive), ``malformed`` (bytes that are no
 ``JointState``, e.g. from a raw publisher); no command is sent.  A rejected
 reference counts there only: not in the lateness, not as a gap, not as lost.
 
-Messages are taken and published as CDR bytes (:mod:`preisach_ff.io.cdr`): a
-reference with exactly the channels in order is read in place, any other is
-deserialized and checked.
+Messages are taken and published as CDR bytes: a reference with exactly the
+channels in order, its stamp the next on the grid, is answered in one compiled call
+from its bytes to the command's and state's bytes (:mod:`preisach_ff.io.loop_step`;
+``compute_ms`` is that call); any other goes the general way
+(:mod:`preisach_ff.io.cdr`, deserialized and checked, ``compute_ms`` the bank
+update), with the same checks and counters.
 
 Parameters are those of ``schema.SCHEMAS['compensator']`` (types, ranges and
 defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``, ``density``
 (``density_mean``, ``density_cov``), ``reversible``, ``input_range``,
 ``output_range``, ``initial_state``; the loop ``gain``, ``method``, ``max_step``,
 ``command_limits``, ``initial_command``; the references ``reference_timeout``,
-``reference_reliability``, ``reference_depth``, ``reference_period``; the memory
-across restarts ``state_file``, ``state_period``; the model swap's
-``swap_time`` -- and the per-channel ``<channel>.<key>`` ones the parameters
-file gives (``config/README.md``).  ``gain``, ``method``, ``max_step``,
-``command_limits`` (also per channel, e.g. ``x.gain``), ``reference_timeout``,
-``swap_time`` and the model keys ``density``, ``density_mean``, ``density_cov``,
-``mesh``, ``mode``, ``reversible``, ``input_range``, ``output_range`` (also per
-channel) can be changed live, validated per channel (e.g. the explicit method's
-stability limit, a density file that loads, an input range holding the present
-command) and refused with the reason; the others are read-only (``channels``
-accepts its present value only).  A request (``ros2 param load``, a
+``reference_reliability``, ``reference_depth``, ``reference_period``; the state
+topic's ``state_decimation``; the memory across restarts ``state_file``,
+``state_period``; the model swap's ``swap_time`` -- and the per-channel
+``<channel>.<key>`` ones the parameters file gives (``config/README.md``).
+``gain``, ``method``, ``max_step``, ``command_limits`` (also per channel, e.g.
+``x.gain``), ``reference_timeout``, ``swap_time`` and the model keys ``density``,
+``density_mean``, ``density_cov``, ``mesh``, ``mode``, ``reversible``,
+``input_range``, ``output_range`` (also per channel) can be changed live,
+validated per channel (e.g. the explicit method's stability limit, a density
+file that loads, an input range holding the present command) and refused with
+the reason; the others are read-only (``channels`` accepts its present value
+only).  A request (``ros2 param load``, a
 ``SetParameters`` of several, one at a time) is checked key by key against the
 pending configuration and applied once, after it; a refused key sets the whole
 request back (:class:`~preisach_ff.ros.live_parameters.LiveParameters`).
@@ -104,8 +110,11 @@ moves over to it in ``swap_time`` s (no command step); the swap is logged,
 counted in ``/diagnostics`` (``model_swaps``, ``model_digest``), written to the
 state file at once (which then belongs to the new model) and announced on
 ``~/model`` (``std_msgs/String``, JSON, transient local: ``swaps``,
-``since_ns``, the model keys and digest per channel; one message at start).  A
-bad value at start-up logs one error line and exits with status 2.
+``since_ns``, the model keys and digest per channel; one message at start).  The
+compiled way of the common reference reads the bank's arrays anew after a swap
+(``CompensatorStep.rebind``) and advances the transfer offset as the general way
+does, so a swapped run is the same either way.  A bad value at start-up logs one
+error line and exits with status 2.
 """
 
 import math
@@ -122,9 +131,10 @@ from std_srvs.srv import Trigger
 from . import params, runtime
 from ..core.compensator import InvalidSetting
 from ..experiment import build, contract, schema
+from ..core import kernels
 from ..experiment.pairing import StampGrid
-from ..io import cdr
-from .health import Health
+from ..io import cdr, loop_step
+from .health import Health, Histogram
 from .live_parameters import LiveParameters
 from .runtime import wall_seconds
 from .state import model_digests, state_model, StateKeeper
@@ -156,22 +166,23 @@ class CompensatorNode(Node):
         self._codec = cdr.JointStateCodec(self.channels)
         self._state_codec = cdr.JointStateCodec(contract.state_names(self.channels))
         self._timeout_ns = self._values['reference_timeout'] * 1e9
-        self._first_ns = None
-        self._last_ns = None
 
         self.health = Health(self, REASONS, self.channels, grid=StampGrid(
             self._values['reference_period'] * 1e9, self._timeout_ns))
         self.model_swaps = 0
+        #: The compiled way of the common reference; holds the first and last stamps.
+        self.step = loop_step.CompensatorStep(
+            self.bank, self._codec, self._state_codec, self.health.grid, self.health.late,
+            self.health.saturation, self._values['state_decimation'])
         self._update_extra()
-        zero = dict.fromkeys(self.channels, 0.0)
-        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+        self._warm_up()
         self.state = StateKeeper(self, self._values, self.bank,
-                                 extra=lambda: {'last_stamp_ns': self._last_ns},
+                                 extra=lambda: {'last_stamp_ns': self.step.last_ns},
                                  model=state_model(self._values, self.bank))
         restored = self.state.load()
         if restored is not None:
             self.bank.resync()  # the first reference after a restart sets the time base
-            self._last_ns = self._restored_stamp(restored)
+            self.step.last_ns = self._restored_stamp(restored)
         self._commands = self.create_publisher(
             Float64MultiArray, contract.TOPICS['commands'].name,
             runtime.qos('reliable', _QOS_OUT_DEPTH))
@@ -198,6 +209,17 @@ class CompensatorNode(Node):
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} model'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
+
+    def _warm_up(self):
+        """Compile or load both ways of a reference before the first (a rehearsal)."""
+        zero = dict.fromkeys(self.channels, 0.0)
+        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+        grid, late = StampGrid(1, 1.0), Histogram()
+        rehearsal = loop_step.CompensatorStep(self.bank, self._codec, self._state_codec, grid,
+                                              late, np.zeros_like(self.health.saturation))
+        rehearsal.first_ns, rehearsal.last_ns, grid.last_ns = 0, 0, 0
+        data = self._codec.encode(1, [0.0] * len(self.channels))
+        runtime.warm_up(self.bank, lambda bank: rehearsal(data, 1))
 
     def _restored_stamp(self, doc):
         """Return the ``last_stamp_ns`` of a state file (None: no reference yet)."""
@@ -263,22 +285,42 @@ class CompensatorNode(Node):
         start = wall_seconds()
         received_ns = time.time_ns()
         health = self.health
+        # after a rejected sample the next accepted one goes the general way: it
+        # counts the rejected ones between (Health.stamped)
+        status = kernels.MSG_GENERAL if health.rejected_stamps else \
+            self.step(data, received_ns)
+        if status > 0:   # the common reference, answered in one compiled call
+            compute = wall_seconds() - start
+            self._commands.publish(self.step.command())
+            if status == kernels.MSG_COMMAND_AND_STATE:
+                self._state.publish(self.step.state())
+            health.record(compute, wall_seconds() - start)
+        elif status == kernels.MSG_NON_FINITE_COMMAND:
+            health.reject('non_finite_command', f'{self.bank.commands.tolist()}',
+                          self._codec.decode(data)[0])
+        else:
+            self._handle_general(data, start, received_ns)
+
+    def _handle_general(self, data, start, received_ns):
+        """Take any reference the general way: decode, check, count, answer."""
+        health, step = self.health, self.step
         parsed = self._references(data, health)
         if parsed is None:
             return
         now_ns, r = parsed
-        if self._last_ns is not None and now_ns <= self._last_ns:
+        last_ns = step.last_ns
+        if last_ns is not None and now_ns <= last_ns:
             health.reject('stamp_backwards',
-                          f'stamp {now_ns * 1e-9:.9f} s not after {self._last_ns * 1e-9:.9f} s')
+                          f'stamp {now_ns * 1e-9:.9f} s not after {last_ns * 1e-9:.9f} s')
             return
-        if self._first_ns is None:
-            self._first_ns = now_ns
-        if self._last_ns is not None and now_ns - self._last_ns > self._timeout_ns:
+        if step.first_ns is None:
+            step.first_ns = now_ns
+        if last_ns is not None and now_ns - last_ns > self._timeout_ns:
             self.bank.resync()
             self.get_logger().info(
-                f'reference step of {(now_ns - self._last_ns) * 1e-9:.6g} s > '
+                f'reference step of {(now_ns - last_ns) * 1e-9:.6g} s > '
                 f'reference_timeout: holding the command and re-synchronizing')
-        t = (now_ns - self._first_ns) * 1e-9
+        t = (now_ns - step.first_ns) * 1e-9
         compute = wall_seconds()
         try:
             commands = self.bank.update_array(t, r)
@@ -290,19 +332,19 @@ class CompensatorNode(Node):
             health.reject('non_finite_command', f'{commands}', now_ns)
             return
         health.stamped(now_ns, received_ns)
-        self._last_ns = now_ns
+        step.last_ns = now_ns
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank
-        values = contract.state_values(bank.commands, bank.model_outputs, bank.errors)
-        for k in np.flatnonzero(bank.saturated).tolist():
-            health.saturated[self.channels[k]] += 1
-        self._state.publish(self._state_codec.encode(now_ns, values))
+        health.saturation += bank.saturated
+        if step.state_due(now_ns):
+            values = contract.state_values(bank.commands, bank.model_outputs, bank.errors)
+            self._state.publish(self._state_codec.encode(now_ns, values))
         health.record(compute, wall_seconds() - start)
 
     # ------------------------------------------------------------------ services
     def _on_reset(self, request, response):
         self.bank.reset()
-        self._last_ns = None
+        self.step.last_ns = None
         self.health.resets += 1
         response.success = True
         response.message = (f'reset {len(self.channels)} channel(s) to initial_command '
@@ -355,7 +397,9 @@ class CompensatorNode(Node):
             if name not in models:
                 comp.configure(**settings[name])
         self._values = proposed
-        self._timeout_ns = self.health.grid.timeout_ns = proposed['reference_timeout'] * 1e9
+        self.step.rebind(self.bank)   # a swap rejoins the bank's arrays
+        self._timeout_ns = self.health.grid.timeout_ns = self.step.timeout_ns = \
+            proposed['reference_timeout'] * 1e9
         self._update_extra()
         self._weights.clear()
         self.get_logger().info('parameters changed: ' + ', '.join(
@@ -375,7 +419,7 @@ class CompensatorNode(Node):
             self.get_logger().info(
                 f'model swap {self.model_swaps} on {name}: {old[name][:12]} -> '
                 f'{model.digest[:12]} (mesh {model.n} {model.mode}) after the reference '
-                f'stamped {self._last_ns}; memory of {len(model.reversals)} reversal points '
+                f'stamped {self.step.last_ns}; memory of {len(model.reversals)} reversal points '
                 f'carried over, y* = {comp.model_output:.6g}, the loop moves over '
                 f'{comp.transfer_offset:+.3g} in {self._values["swap_time"]:g} s')
         self.health.publish()
@@ -383,7 +427,7 @@ class CompensatorNode(Node):
     def _announce(self):
         """Publish the running model on ``~/model`` (:func:`contract.model_event`)."""
         msg = String()
-        msg.data = contract.model_event(self.model_swaps, self._last_ns, {
+        msg.data = contract.model_event(self.model_swaps, self.step.last_ns, {
             name: dict(build.model_values(self._values, name), digest=c.model.digest)
             for name, c in self.bank.channels.items()})
         self._model_pub.publish(msg)

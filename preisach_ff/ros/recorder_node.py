@@ -13,7 +13,8 @@ What it could not keep up with is counted per topic: for the run's topics
 (``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.experiment.pairing.StampGrid`, steps up to ``stamp_timeout``).
+them (:class:`~preisach_ff.experiment.pairing.StampGrid`, steps up to ``stamp_timeout``,
+or longer when the sample after them arrives later than that: it waited in the queue).
 ``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``,
 ``publishers.<topic>`` (the publishers matched to its subscription; 0 for a topic
 not subscribed yet), ``recorded_in_process`` (in the test bench: the topics it takes
@@ -199,16 +200,25 @@ class RecorderNode(Node):
         if topic not in STAMPED and topic != COMMANDS:
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
-        stamp = command_stamp_ns if topic == COMMANDS else header_stamp_ns
-        lost = self._diagnostics.lost
+        observe, lost = grid.observe, self._diagnostics.lost
+        # late: a step beyond stamp_timeout whose sample came that late waited in the queue,
+        # which dropped the ones before it (lost, not a pause; StampGrid)
+        if topic == COMMANDS:
+            def on_message(data):
+                received = now()
+                write(topic, data, received)
+                stamp_ns = command_stamp_ns(data)
+                if stamp_ns is not None and observe(stamp_ns, received - stamp_ns):
+                    lost()
+            return on_message
 
-        def on_message(data):
-            write(topic, data, now())
-            stamp_ns = stamp(data)
-            if stamp_ns is not None and grid.observe(stamp_ns):
+        def on_stamped(data):   # the header stamp read once: the publish time and the grid's
+            stamp_ns = header_stamp_ns(data)
+            received = now()
+            write(topic, data, received, stamp_ns or received)
+            if stamp_ns is not None and observe(stamp_ns, received - stamp_ns):
                 lost()
-
-        return on_message
+        return on_stamped
 
     def tap(self, topic):
         """
