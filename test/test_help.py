@@ -50,6 +50,11 @@ def test_the_cli_lists_exactly_these_subcommands():
 
 @pytest.mark.parametrize('name, module', _entry_points())
 def test_every_executable_has_help(name, module):
+    """A node's help names every parameter of its schema, with its description."""
+    from preisach_ff.experiment import schema
     out = _help(['-m', module])
     usage = 'preisach-ff' if name == 'preisach-ff' else f'ros2 run preisach_ff {name}'
     assert out.startswith(f'usage: {usage}'), out
+    for param in schema.SCHEMAS.get(name, ()):
+        assert f'  {param.name} ({param.kind}' in out, (name, param.name)
+        assert param.description.split()[0] in out, (name, param.name)

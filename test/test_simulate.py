@@ -37,11 +37,33 @@ def short_config(tmp_path, **changes):
     return path
 
 
-def test_simulate_writes_metrics_and_figures(tmp_path):
+@pytest.fixture
+def drawn(monkeypatch):
+    """Return ``{file name: matplotlib Figure}`` of every figure the package saves (as PNG)."""
+    from preisach_ff.app import plots
+    figures, save = {}, plots.save
+
+    def keep(fig, path):
+        figures[os.path.basename(path)] = fig
+        return save(fig, path)
+    monkeypatch.setattr(plots, 'save', keep)
+    return figures
+
+
+def assert_png(path, figure):
+    """The file decodes as an image of the figure's size with drawn (not blank) content."""
+    from matplotlib.image import imread
+    pixels = imread(path)
+    assert pixels.ndim == 3 and pixels.shape[0] > 200 and pixels.shape[1] > 300, path
+    assert len(np.unique(pixels.reshape(-1, pixels.shape[2]), axis=0)) > 20, path
+    assert figure.axes, path
+
+
+def test_simulate_writes_metrics_and_figures(tmp_path, drawn):
+    from preisach_ff.app import cli as ff_cli
     out = tmp_path / 'out'
-    proc = cli('simulate', str(short_config(tmp_path)), '--out', str(out), '--quiet',
-               '--mode', 'continuous', '--method', 'implicit')
-    assert proc.returncode == 0, proc.stderr
+    assert ff_cli.main(['simulate', str(short_config(tmp_path)), '--out', str(out), '--quiet',
+                        '--mode', 'continuous', '--method', 'implicit']) == 0
     metrics = json.loads((out / 'metrics.json').read_text())
     assert METRIC_KEYS <= set(metrics)
     assert metrics['mode'] == 'continuous' and metrics['method'] == 'implicit'
@@ -51,9 +73,26 @@ def test_simulate_writes_metrics_and_figures(tmp_path):
     assert metrics['band_max_abs_error'][5] is None
     assert all(v > 0 for v in metrics['band_max_abs_error'][:5])
     assert 0 < metrics['max_abs_error'] < 0.05
-    for name in ('loops.png', 'time_series.png', 'error_vs_frequency.png'):
-        assert (out / name).stat().st_size > 10000
-    assert 'max|r-y|' in proc.stdout
+    assert sorted(drawn) == ['error_vs_frequency.png', 'loops.png', 'time_series.png']
+    for name, figure in drawn.items():
+        assert_png(out / name, figure)
+    # the figures draw the recorded run (decoded here), and section IV's bound
+    run = independent.decode_run(out / 'run.mcap')
+    stamps = sorted(run['/reference'])
+    r = np.array([run['/reference'][s] for s in stamps])
+    u = np.array([run['/compensator/state'][s][0] for s in stamps])
+    y = np.array([run['/output'][s] for s in stamps])
+    (ru,), (ry, _) = (ax.lines for ax in drawn['loops.png'].axes)
+    assert np.array_equal(ru.get_xdata(), r) and np.array_equal(ru.get_ydata(), u)
+    assert np.array_equal(ry.get_xdata(), r) and np.array_equal(ry.get_ydata(), y)
+    errors = drawn['time_series.png'].axes[2].lines[0]
+    assert np.allclose(errors.get_ydata(), r - y, rtol=0, atol=1e-15)
+    ax = drawn['error_vs_frequency.png'].axes[0]
+    bound = next(line for line in ax.lines if line.get_label().startswith('bound'))
+    nu = np.asarray(bound.get_xdata())
+    w = 2 * np.pi * nu
+    assert np.allclose(bound.get_ydata(), 0.9 * w / np.hypot(w, metrics['gain']), rtol=1e-12)
+    assert (ax.get_xscale(), ax.get_yscale()) == ('log', 'log')
 
 
 def test_simulate_metrics_are_those_of_its_recording(tmp_path):
@@ -118,24 +157,40 @@ def test_unstable_explicit_names_the_largest_stable_step(tmp_path):
     assert 'unstable' in proc.stderr and 'largest stable step' in proc.stderr
 
 
-def test_figures_quick(tmp_path):
-    proc = cli('figures', '--out', str(tmp_path), '--quick')
-    assert proc.returncode == 0, proc.stderr
+def test_figures_quick(tmp_path, drawn):
+    from preisach_ff.app import figures
+    paths = figures.generate(str(tmp_path), quick=True)
     names = sorted(os.listdir(tmp_path))
-    assert names == sorted(['fig2_hysteresis_examples.png', 'fig4_error_linear.png',
-                            'fig5_error_hysteresis.png', 'fig6_densities.png',
-                            'fig7_zigzag.png', 'fig8_chirp.png',
-                            'beyond_discrete_vs_continuous.png', 'beyond_error_vs_gain.png'])
-    for name in names:
-        assert (tmp_path / name).stat().st_size > 10000
-
-
-@pytest.mark.parametrize('module, param', [('compensator_node', 'gain'),
-                                           ('plant_simulator_node', 'lag_time_constant'),
-                                           ('reference_generator_node', 'signal'),
-                                           ('recorder_node', 'compression')])
-def test_node_help(module, param):
-    proc = subprocess.run([sys.executable, '-m', f'preisach_ff.ros.{module}', '--help'],
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.startswith('usage: ros2 run preisach_ff') and param in proc.stdout
+    assert names == sorted(os.path.basename(p) for p in paths) == sorted(drawn) == sorted([
+        'fig2_hysteresis_examples.png', 'fig4_error_linear.png', 'fig5_error_hysteresis.png',
+        'fig6_densities.png', 'fig7_zigzag.png', 'fig8_chirp.png',
+        'beyond_discrete_vs_continuous.png', 'beyond_error_vs_gain.png'])
+    for name, figure in drawn.items():
+        assert_png(tmp_path / name, figure)
+        assert any(ax.lines or ax.images or ax.collections for ax in figure.axes), name
+    # Fig. 4: |E_l(j w)| of eq. (8), K = 1000, A = 0.1, 1, 10, computed here
+    lines = drawn['fig4_error_linear.png'].axes[0].lines
+    assert len(lines) == 3
+    for line, slope in zip(lines, (0.1, 1.0, 10.0)):
+        w = np.asarray(line.get_xdata())
+        want = 20 * np.log10(w / np.hypot(w, 1000.0 * slope))
+        assert np.allclose(line.get_ydata(), want, rtol=0, atol=1e-9)
+    # Fig. 5: |E_h| = |j w / (j w + K A F)| with the lag F of eq. (9), delta = 2.5
+    top, bottom = drawn['fig5_error_hysteresis.png'].axes
+    magnitudes = [line for line in top.lines if len(line.get_xdata()) > 2]
+    assert len(magnitudes) == len(bottom.lines) == 3
+    for line, phase, w0 in zip(magnitudes, bottom.lines, (0.1, 1.0, 10.0)):
+        w = np.asarray(line.get_xdata())
+        lag = (1j * w / (2.5 * w0) + 1) / (1j * w * 2.5 / w0 + 1)
+        want = 20 * np.log10(np.abs(1j * w / (1j * w + 1000.0 * lag)))
+        assert np.allclose(line.get_ydata(), want, rtol=0, atol=1e-9)
+        assert np.allclose(phase.get_ydata(), np.degrees(np.angle(lag)), rtol=0, atol=1e-9)
+    # Fig. 6: the two densities, weights summing to one on alpha >= beta, none above
+    images = [ax.images[0].get_array() for ax in drawn['fig6_densities.png'].axes
+              if ax.images]
+    assert len(images) == 2
+    for image in images:
+        values = np.ma.filled(np.ma.masked_invalid(image), np.nan)
+        upper, lower = np.triu_indices(len(values), 1), np.tril_indices(len(values))
+        assert np.all(np.isnan(values[upper])) and np.all(values[lower] >= 0)
+        assert np.sum(values[lower]) == pytest.approx(1.0, abs=1e-9)

@@ -1,8 +1,9 @@
 """
-Every figure of the paper (Figs. 2, 4-8) and two beyond it, from the package's code.
+``preisach-ff figures``: every figure of the paper (Figs. 2, 4-8) and two beyond it.
 
-Figs. 4 and 5 are the error transfer functions of section IV; Figs. 2 and 6 show
-the two densities and their loops; Figs. 7 and 8 rerun the paper scenarios of
+Drawn with :mod:`preisach_ff.app.plots` from the package's code: Figs. 4 and 5
+are the error transfer functions of section IV (:mod:`preisach_ff.core.metrics`);
+Figs. 2 and 6 show the two densities and their loops; Figs. 7 and 8 rerun the paper scenarios of
 section V.  Beyond the paper: ``eps(nu)`` for the discrete (staircase) model
 against the C0-continuous one, and the 10 Hz error against the gain K, which
 shows the bandwidth growing with K only when the model output is continuous.
@@ -17,29 +18,12 @@ from ..core import metrics
 from ..core.preisach import PreisachModel
 from ..experiment import build, params_file, schema, simulation
 from . import plots
-from .plots import plt
 
-__all__ = ['generate', 'error_transfer_linear', 'error_transfer_lag', 'lag']
+plt = plots.pyplot()
+
+__all__ = ['generate', 'error_at_10hz']
 
 _DENSITIES = ('uniform', 'gaussian')
-
-
-def error_transfer_linear(w, gain, slope):
-    """Return ``E_l(j w) = j w / (j w + K A)``, eq. (8)."""
-    jw = 1j * np.asarray(w, dtype=float)
-    return jw / (jw + gain * slope)
-
-
-def lag(w, w0, delta=2.5):
-    """Return the lag ``F(j w) = (j w / (delta w0) + 1) / (j w delta / w0 + 1)``, eq. (9)."""
-    jw = 1j * np.asarray(w, dtype=float)
-    return (jw / (delta * w0) + 1.0) / (jw * delta / w0 + 1.0)
-
-
-def error_transfer_lag(w, gain, slope, w0, delta=2.5):
-    """Return ``E_h(j w) = 1 / (1 + K A F(j w) / (j w))``, from eq. (10)."""
-    jw = 1j * np.asarray(w, dtype=float)
-    return 1.0 / (1.0 + gain * slope * lag(w, w0, delta) / jw)
 
 
 def _scenario(density, signal, quick, **overrides):
@@ -82,8 +66,8 @@ def _fig4(out):
     w = np.logspace(-1, 6, 400)
     fig, ax = plt.subplots(figsize=(7, 4))
     for slope in (0.1, 1.0, 10.0):
-        ax.semilogx(w, 20 * np.log10(np.abs(error_transfer_linear(w, 1000.0, slope))),
-                    label=f'A = {slope:g}')
+        gain_db = 20 * np.log10(np.abs(metrics.error_transfer_linear(w, 1000.0, slope)))
+        ax.semilogx(w, gain_db, label=f'A = {slope:g}')
     ax.set(xlabel='$\\omega$ (rad/s)', ylabel='$|E_l(j\\omega)|$ (dB)',
            title='Fig. 4: linear loop error, K = 1000')
     ax.grid(True, which='both', alpha=0.3)
@@ -95,10 +79,10 @@ def _fig5(out):
     w = np.logspace(-3, 5, 600)
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for w0 in (0.1, 1.0, 10.0):
-        line, = ax1.semilogx(w, 20 * np.log10(np.abs(error_transfer_lag(w, 1000.0, 1.0, w0))),
-                             label=f'$\\omega_0$ = {w0:g} rad/s')
+        gain_db = 20 * np.log10(np.abs(metrics.error_transfer_lag(w, 1000.0, 1.0, w0)))
+        line, = ax1.semilogx(w, gain_db, label=f'$\\omega_0$ = {w0:g} rad/s')
         ax1.axvline(w0, color=line.get_color(), lw=2, alpha=0.4)
-        ax2.semilogx(w, np.degrees(np.angle(lag(w, w0))), color=line.get_color())
+        ax2.semilogx(w, np.degrees(np.angle(metrics.lag(w, w0))), color=line.get_color())
     ax1.set(ylabel='$|E_h(j\\omega)|$ (dB)', title='Fig. 5: loop error with hysteresis lag '
             '$F$, K = 1000, A = 1, $\\delta$ = 2.5')
     ax2.set(xlabel='$\\omega$ (rad/s)', ylabel='$\\angle F(j\\omega)$ (deg)')

@@ -139,55 +139,6 @@ def _sections(results):
     return doc
 
 
-def _figures(out_dir, name, t, u, y, fit):
-    from . import plots
-    import matplotlib.pyplot as plt
-    from ..core import density
-    edges = density.edges(fit.mesh)
-    lo, hi = fit.input_range
-    scale = 0.5 * (hi - lo)
-    e = lo + (edges + 1.0) * scale
-    w = np.ma.masked_where(np.triu(np.ones_like(fit.weights), 1) > 0, fit.weights)
-    fig, (ax, side) = plt.subplots(1, 2, figsize=(11, 4.5), layout='constrained',
-                                   gridspec_kw={'width_ratios': [1.25, 1.0]})
-    mesh = ax.pcolormesh(e, e, w, shading='flat', cmap='viridis')
-    fig.colorbar(mesh, ax=ax, label='weight')
-    share = fit.metrics['reversible_share']
-    ax.set(xlabel='beta (input units)', ylabel='alpha (input units)', aspect='equal',
-           title=f'{name}: density, M = {fit.mesh}, {fit.mode}, {1 - share:.1%} of the range')
-    grid = np.linspace(lo, hi, 401)
-    side.plot(grid, _model(fit).reversible_output(grid), color='C1')
-    side.set(xlabel='input u', ylabel='R(u) (output units, about mid-range)',
-             title=f'reversible part R ({share:.1%} of the output range)')
-    side.grid(True, alpha=0.3)
-    plots.save(fig, os.path.join(out_dir, 'density.png'))
-
-    k = np.arange(len(u)) if t is None else t
-    kept = slice(fit.start, None)
-    val = slice(fit.split, None)
-    pred = fit.prediction
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    vk = k[val]
-    pv = pred[fit.split - fit.start:]
-    axes[0].plot(vk, y[val], lw=0.8, label='measured y')
-    axes[0].plot(vk, pv, lw=0.8, ls='--', label='predicted y')
-    axes[1].plot(vk, y[val] - pv, lw=0.6, color='C3', label='measured - predicted')
-    axes[1].set_xlabel('sample' if t is None else 'time (s)')
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-    axes[0].set_title(f'{name}: validation part ({len(vk)} samples)')
-    plots.save(fig, os.path.join(out_dir, 'validation.png'))
-
-    fig, ax = plt.subplots(figsize=(6, 5))
-    ax.plot(u[kept], y[kept], lw=0.6, label='measured')
-    ax.plot(u[kept], pred, lw=0.6, ls='--', label='predicted')
-    ax.set(xlabel='command u', ylabel='output y', title=f'{name}: (u, y) loops')
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
-    plots.save(fig, os.path.join(out_dir, 'loops.png'))
-
-
 def _model(fit):
     """Return the :class:`~preisach_ff.core.preisach.PreisachModel` of a fit."""
     from ..core.preisach import PreisachModel
@@ -252,7 +203,8 @@ def _run(args, out):
         with open(os.path.join(target, 'metrics.json'), 'w') as f:
             json.dump(m, f, indent=2)
         if not args.no_figures:
-            _figures(target, name, t, u, y, fit)
+            from . import plots
+            plots.plot_identification(target, name, t, u, y, fit, _model(fit))
         results[name], metrics[name] = (fit, path), m
         for note in notes + fit.notes:
             print(f'{name}: {note}', file=out)

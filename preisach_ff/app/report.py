@@ -1,15 +1,10 @@
-"""Reports of a run: the metrics table on the terminal, metrics.json and the figures."""
+"""Reports of a run: the metrics table, metrics.json and the figures (:mod:`.plots`)."""
 
 import json
 import os
 import sys
 
-__all__ = ['print_summary', 'write_results', 'FIGURES', 'PER_CHANNEL_FIGURES']
-
-#: The choices of ``--figures``: per channel (and a summary), a summary, none.
-FIGURES = ('all', 'summary', 'none')
-#: Most channels that get their own figures by default; more get the summary only.
-PER_CHANNEL_FIGURES = 4
+__all__ = ['print_summary', 'write_results']
 
 
 def print_summary(results, out=sys.stdout):
@@ -32,11 +27,8 @@ def write_results(out_dir, run, config_path, extra=None, figures=None):
     """
     Write metrics.json and the figures of a run; return the per-channel metrics.
 
-    ``figures`` (:data:`FIGURES`): ``all`` writes each channel's figures (the
-    first channel's into ``out_dir``, the others' into ``out_dir/<channel>``)
-    and, for several channels, ``summary.png``; ``summary`` only
-    ``summary.png``; ``none`` none.  Default ``all`` up to
-    :data:`PER_CHANNEL_FIGURES` channels, else ``summary``.
+    ``figures`` is one of :data:`~preisach_ff.app.plots.FIGURES`, drawn by
+    :func:`~preisach_ff.app.plots.plot_results`.
     """
     from . import plots
     os.makedirs(out_dir, exist_ok=True)
@@ -48,21 +40,5 @@ def write_results(out_dir, run, config_path, extra=None, figures=None):
     result.update(extra or {})
     with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
         json.dump(result, f, indent=2)
-    if figures is None:
-        figures = 'all' if len(run.channels) <= PER_CHANNEL_FIGURES else 'summary'
-    if figures not in FIGURES:
-        raise ValueError(f'figures must be one of {FIGURES}, not {figures!r}')
-    info = run.info
-    known = {k: '?' if info.get(k) is None else f'{info[k]:g}' if k == 'gain'
-             else info[k] for k in ('density', 'mode', 'method', 'gain', 'mesh')}
-    title = '{density} density, {mode} model, {method}, K={gain}, n={mesh}'.format(**known)
-    if figures == 'summary' or (figures == 'all' and len(run.channels) > 1):
-        plots.plot_summary(os.path.join(out_dir, 'summary.png'), run, per_channel,
-                           f'{len(run.channels)} channels: {title}')
-    if figures == 'all':
-        for k, name in enumerate(run.channels):
-            target = out_dir if k == 0 else os.path.join(out_dir, name)
-            plots.plot_run(target, run.t, run.r[:, k], run.u[:, k], run.y_model[:, k],
-                           run.y[:, k], run.frequency, info.get('gain'),
-                           info.get('amplitude'), f'{name}: {title}')
+    plots.plot_results(out_dir, run, per_channel, figures)
     return per_channel

@@ -19,7 +19,8 @@ import os
 import sys
 
 from ..experiment import params_file
-from .report import FIGURES, PER_CHANNEL_FIGURES, print_summary, write_results
+from .plots import FIGURES, PER_CHANNEL_FIGURES
+from .report import print_summary, write_results
 
 __all__ = ['add_arguments', 'add_figures_argument', 'run']
 
@@ -29,7 +30,7 @@ _CLOSED_LOOP_OPTIONS = ('method', 'gain', 'max_step', 'figures')
 
 
 def add_figures_argument(p):
-    """Add ``--figures`` (:data:`~preisach_ff.app.report.FIGURES`) to an argparse parser."""
+    """Add ``--figures`` (:data:`~preisach_ff.app.plots.FIGURES`) to an argparse parser."""
     p.add_argument('--figures', choices=FIGURES,
                    help='all: the figures of every channel (and summary.png for several); '
                    'summary: summary.png only (the error distribution over the channels and '

@@ -1,5 +1,10 @@
 """
-Tracking-error metrics of a compensation run (paper section V, Fig. 8).
+Tracking-error metrics of a compensation run (section V, Fig. 8) and the loop error of section IV.
+
+Section IV: the error transfer functions of the linear loop, eq. (8)
+(:func:`error_transfer_linear`), and with the hysteresis lag ``F`` of eq. (9),
+eq. (10) (:func:`lag`, :func:`error_transfer_lag`); :func:`error_bound` is the
+bound they give a harmonic reference.
 
 The compensation error is ``eps = r - y`` (plant) and the loop error
 ``e = r - y*`` (model, eq. (7)); both are taken at the reference sample times,
@@ -13,7 +18,8 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound', 'settled', 'chirp_frequency']
+__all__ = ['BAND_EDGES_HZ', 'SETTLE_S', 'compute', 'error_bound', 'settled', 'chirp_frequency',
+           'error_transfer_linear', 'lag', 'error_transfer_lag']
 
 BAND_EDGES_HZ = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 SETTLE_S = 0.01
@@ -25,6 +31,25 @@ def settled(t: ArrayLike, settle: float = SETTLE_S) -> NDArray[np.bool_]:
     return t - t[0] >= settle - 1e-9 if t.size else np.zeros(0, bool)
 
 
+def error_transfer_linear(w: ArrayLike, gain: float, slope: float) -> NDArray[np.complexfloating]:
+    """Return ``E_l(j w) = j w / (j w + K A)``, eq. (8)."""
+    jw = 1j * np.asarray(w, dtype=float)
+    return jw / (jw + gain * slope)
+
+
+def lag(w: ArrayLike, w0: float, delta: float = 2.5) -> NDArray[np.complexfloating]:
+    """Return the lag ``F(j w) = (j w / (delta w0) + 1) / (j w delta / w0 + 1)``, eq. (9)."""
+    jw = 1j * np.asarray(w, dtype=float)
+    return (jw / (delta * w0) + 1.0) / (jw * delta / w0 + 1.0)
+
+
+def error_transfer_lag(w: ArrayLike, gain: float, slope: float, w0: float,
+                       delta: float = 2.5) -> NDArray[np.complexfloating]:
+    """Return ``E_h(j w) = 1 / (1 + K A F(j w) / (j w))``, from eq. (10)."""
+    jw = 1j * np.asarray(w, dtype=float)
+    return 1.0 / (1.0 + gain * slope * lag(w, w0, delta) / jw)
+
+
 def error_bound(frequency_hz: ArrayLike, gain: float, amplitude: float,
                 slope: float = 1.0) -> NDArray[np.floating]:
     """
@@ -34,7 +59,7 @@ def error_bound(frequency_hz: ArrayLike, gain: float, amplitude: float,
     ``w = 2 pi nu``; ``A = 1`` is the unity mapping of the normalized plane.
     """
     w = 2.0 * math.pi * np.asarray(frequency_hz, dtype=float)
-    return amplitude * w / np.sqrt(w * w + (gain * slope) ** 2)
+    return amplitude * np.abs(error_transfer_linear(w, gain, slope))
 
 
 def _band_max(err, freq, edges):

@@ -345,6 +345,7 @@ def warm_up(bank, step):
     bank.restore(state)
 
 
-def wall_seconds():
-    """Return a monotonic time in seconds for measuring compute times."""
-    return time.perf_counter()
+#: Elapsed wall-clock seconds for compute and handling times: ``time.perf_counter``
+#: itself (monotonic, the finest clock; not the time of day), no call in between on the
+#: 1 kHz path.
+wall_seconds = time.perf_counter

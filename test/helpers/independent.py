@@ -39,11 +39,21 @@ def decode_run(path, channel='actuator'):
 
 
 def _band_max(err, freq):
-    bands = []
-    for k, (lo, hi) in enumerate(zip(BAND_EDGES_HZ[:-1], BAND_EDGES_HZ[1:])):
-        sel = (freq >= lo) & ((freq <= hi) if k == len(BAND_EDGES_HZ) - 2 else (freq < hi))
-        bands.append(float(np.max(err[sel])) if sel.any() else None)
-    return bands
+    """
+    Return the maximum error per band: each sample put in its band by ``np.digitize``.
+
+    Bands are ``[lo, hi)``, the last one closed; a sample outside every band is
+    dropped; an empty band is None.
+    """
+    edges = np.asarray(BAND_EDGES_HZ, dtype=float)
+    last = len(edges) - 2
+    band = np.digitize(freq, edges) - 1
+    band[freq == edges[-1]] = last
+    best = [None] * (last + 1)
+    for b, e in zip(band.tolist(), np.asarray(err, dtype=float).tolist()):
+        if 0 <= b <= last and (best[b] is None or e > best[b]):
+            best[b] = e
+    return best
 
 
 def run_metrics(path, chirp=None, channel='actuator'):
