@@ -62,7 +62,9 @@ def assert_png(path, figure):
 def test_simulate_writes_metrics_and_figures(tmp_path, drawn):
     from preisach_ff.app import cli as ff_cli
     out = tmp_path / 'out'
-    assert ff_cli.main(['simulate', str(short_config(tmp_path)), '--out', str(out), '--quiet',
+    # plant noise: the plant's output y differs from the model's y*
+    config = short_config(tmp_path, plant_simulator={'noise_std': 1e-4})
+    assert ff_cli.main(['simulate', str(config), '--out', str(out), '--quiet',
                         '--mode', 'continuous', '--method', 'implicit']) == 0
     metrics = json.loads((out / 'metrics.json').read_text())
     assert METRIC_KEYS <= set(metrics)
@@ -85,6 +87,7 @@ def test_simulate_writes_metrics_and_figures(tmp_path, drawn):
     (ru,), (ry, _) = (ax.lines for ax in drawn['loops.png'].axes)
     assert np.array_equal(ru.get_xdata(), r) and np.array_equal(ru.get_ydata(), u)
     assert np.array_equal(ry.get_xdata(), r) and np.array_equal(ry.get_ydata(), y)
+    assert not np.array_equal(y, [run['/compensator/state'][s][1] for s in stamps])
     errors = drawn['time_series.png'].axes[2].lines[0]
     assert np.allclose(errors.get_ydata(), r - y, rtol=0, atol=1e-15)
     ax = drawn['error_vs_frequency.png'].axes[0]
