@@ -51,7 +51,7 @@ def drawn(monkeypatch):
 
 
 def assert_png(path, figure):
-    """The file decodes as an image of the figure's size with drawn (not blank) content."""
+    """Assert that the file decodes as an image with drawn (not blank) content."""
     from matplotlib.image import imread
     pixels = imread(path)
     assert pixels.ndim == 3 and pixels.shape[0] > 200 and pixels.shape[1] > 300, path
