@@ -1,5 +1,7 @@
 """Tests of the identification: the fit, the input forms, the CLI, the identification run."""
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -386,7 +388,12 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     run = tmp_path / 'run'
     assert cli.main(['simulate', CONFIG, '--out', str(run), '--quiet']) == 0
     out = tmp_path / 'identified'
-    assert cli.main(['identify', str(run / 'run.mcap'), '--out', str(out)]) == 0
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(['identify', str(run / 'run.mcap'), '--out', str(out)]) == 0
+    # it says which file to hand where: live, the compensator's model by model:=
+    assert 'ros2 launch preisach_ff closed_loop.launch.py model:=' \
+        f'{out / "identified.yaml"} config:=' in printed.getvalue(), printed.getvalue()
     for name in ('density.npy', 'identified.yaml', 'metrics.json', 'density.png',
                  'validation.png', 'loops.png'):
         assert (out / name).is_file(), name
@@ -434,13 +441,20 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
 
 
 def test_identification_launch_plan(tmp_path):
-    plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path))
+    scratch = launch_support.Scratch()
+    plan = launch_support.identify_plan(CONFIG, 'true', str(tmp_path), scratch)
     assert [name for name, _ in plan] == ['plant_simulator', 'recorder', 'reference_generator']
-    assert plan[0][1][0] == CONFIG and len(plan[0][1]) == 2
-    assert yaml.safe_load(open(plan[0][1][1])) == {'plant_simulator': {'ros__parameters': {
-        'density': os.path.join(ROOT, 'config', 'identify_plant.npy')}}}
-    os.unlink(plan[0][1][1])
-    assert plan[1][1][0]['topics'] == launch_support.IDENTIFY_TOPICS
+    # the nodes take the file itself: they resolve its relative density path as simulate does
+    assert plan[0][1] == [CONFIG] and plan[2][1][0] == CONFIG
+    recorder, = plan[1][1]
+    generator = plan[2][1][1]          # the generator's wait_for, no file path
+    assert scratch.paths == [recorder, generator]
+    assert yaml.safe_load(open(recorder))['recorder']['ros__parameters'] == {
+        'output': str(tmp_path), 'experiment': CONFIG, 'topics': launch_support.IDENTIFY_TOPICS}
+    assert list(yaml.safe_load(open(generator))['reference_generator']['ros__parameters']) \
+        == ['wait_for']
+    scratch.remove()          # what the launch file does on OnShutdown
+    assert not any(os.path.exists(p) for p in (recorder, generator)) and scratch.paths == []
     assert [name for name, _ in launch_support.identify_plan(CONFIG, 'false', str(tmp_path))] == \
         ['recorder', 'reference_generator']
     closed = os.path.join(ROOT, 'config', 'demo.yaml')
@@ -468,9 +482,7 @@ def test_ros_identification_run_is_identified(ros_env, ros_process, tmp_path):
     assert doc['reference_generator']['ros__parameters']['min_subscribers'] == 2
     config.write_text(yaml.safe_dump(doc))
     plan = launch_support.identify_plan(str(config), 'true', str(tmp_path / 'run.mcap'))
-    assert len(plan[0][1]) == 2           # the density beside the file, made absolute
-    shutil.move(plan[0][1][1], tmp_path / 'plant_override.yaml')
-    plan[0][1][1] = str(tmp_path / 'plant_override.yaml')
+    assert plan[0][1] == [str(config)]    # the nodes resolve the density beside the file
     from helpers.ros_harness import Harness
     samples = 1501                       # 3 s at 500 Hz
 

@@ -23,7 +23,8 @@ tried, ``search``, and the straight line's held-out error, ``baseline_rms``) and
 the figures ``density.png`` (the plane and ``R``), ``validation.png`` and
 ``loops.png``.  Several channels get one identification each, in
 ``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
-Bad input: one line on stderr and exit status 2.
+It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one
+line on stderr and exit status 2.
 """
 
 import json
@@ -39,7 +40,8 @@ from ..experiment.contract import TOPICS
 from ..io import recording
 
 __all__ = ['add_arguments', 'run', 'read_pairs', 'read_priors', 'drop_nonfinite',
-           'MAX_NONFINITE']
+           'MAX_NONFINITE',
+           'next_steps']
 
 #: Largest share of NaN/Inf rows that are dropped; more refuse the recording.
 MAX_NONFINITE = 0.01
@@ -269,7 +271,38 @@ def _run(args, out):
         with open(os.path.join(out_dir, 'metrics.json'), 'w') as f:
             json.dump({'channels': metrics}, f, indent=2)
     print(f'wrote {yaml_path}', file=out)
+    for line in next_steps(yaml_path):
+        print(line, file=out)
     return 0
+
+
+def _command(argv0):
+    """Return how the user runs ``preisach-ff`` here (``ros2 run`` in a colcon workspace)."""
+    if os.sep + os.path.join('lib', 'preisach_ff') + os.sep in os.path.abspath(argv0):
+        return 'ros2 run preisach_ff preisach-ff'   # ament_python: not on PATH
+    return argv0 if os.path.basename(argv0) == 'preisach-ff' else 'preisach-ff'
+
+
+def next_steps(yaml_path, argv0=None):
+    """
+    Return the lines that say which file to hand where after ``identify``.
+
+    The compensator's model is in ``identified.yaml``: offline with ``simulate``
+    (the identified file first, then the experiment's file with the actuator as
+    plant and the reference), live with ``closed_loop.launch.py model:=``
+    (the compensator's model keys from it, the rest from ``config:=``), or the
+    compensator alone on the actuator with ``--params-file``.  ``argv0``
+    (default ``sys.argv[0]``) says how ``preisach-ff`` was run, and so how to run it again.
+    """
+    command = _command(sys.argv[0] if argv0 is None else argv0)
+    return [
+        'next, the compensator with this model (the plant and reference from your experiment '
+        'file):',
+        f'  check offline: {command} simulate {yaml_path} <experiment.yaml>',
+        '  run live:      ros2 launch preisach_ff closed_loop.launch.py '
+        f'model:={yaml_path} config:=<experiment.yaml>',
+        '  on hardware:   ros2 run preisach_ff compensator --ros-args --params-file '
+        f'{yaml_path}']
 
 
 def _progress(iterable, total):

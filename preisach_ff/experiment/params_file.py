@@ -6,16 +6,19 @@ One file (a section per node, ``/**`` for shared entries, each with
 ``{node: values}`` validated by :func:`.schema.validate`, as the nodes read the
 same file through rcl; :func:`merge_files` applies several files in order as
 several ``--params-file`` arguments would; :func:`dump_file` writes a document that
-ROS 2 reads back the same (the dialect is :mod:`.ros_yaml`).
+ROS 2 reads back the same (the dialect is :mod:`.ros_yaml`); :func:`write_atomic` is
+the one atomic file write (parameters files, state files, candidate models).
 """
 
 import os
-from typing import Any, Iterable, Mapping, TextIO
+import tempfile
+from typing import Any, Callable, IO, Iterable, Mapping, TextIO
 
 from . import ros_yaml
-from .schema import ConfigError, NODES, param, validate
+from .schema import ConfigError, NODES, OPTIONAL_NODES, param, validate
 
-__all__ = ['load_config', 'load_text', 'merge_files', 'dump_file', 'packaged_config']
+__all__ = ['load_config', 'load_text', 'merge_files', 'dump_file', 'packaged_config',
+           'read_sections', 'write_atomic']
 
 
 def dump_file(doc: Mapping[str, Any], stream: TextIO) -> None:
@@ -66,7 +69,8 @@ def load_text(text: str, base_dir: str | os.PathLike[str] | None = None) -> dict
 def _validated(sections):
     """Return ``{node: values}`` of flattened sections, the three nodes validated."""
     shared = sections.pop('**', {})
-    stray = sorted(k for k in shared if not any(param(node, k) for node in NODES))
+    stray = sorted(k for k in shared if not any(param(node, k)
+                                                for node in NODES + OPTIONAL_NODES))
     if stray:
         raise ConfigError('/**', stray[0], 'is not a parameter of any node')
     result = {}
@@ -74,6 +78,9 @@ def _validated(sections):
         values = {k: v for k, v in shared.items() if param(node, k) is not None}
         values.update(sections.pop(node, {}))
         result[node] = validate(node, values)
+    for node in OPTIONAL_NODES:      # only with its own section
+        if node in sections:
+            result[node] = validate(node, sections.pop(node))
     result.update(sections)
     return result
 
@@ -95,6 +102,17 @@ def merge_files(paths: Iterable[str | os.PathLike[str]]) -> dict[str, Any]:
             for name, values in merged.items()}
 
 
+def read_sections(path: str | os.PathLike[str], resolve: bool = True
+                  ) -> dict[str, dict[str, Any]]:
+    """
+    Return ``{section: flattened values}`` of one parameters file, unvalidated.
+
+    Section names as :func:`load_config` matches them (``'**'`` for ``/**``); with
+    ``resolve``, relative file paths that exist next to the file made absolute.
+    """
+    return _read(path) if resolve else _read(path, base_dir=False)
+
+
 def _read(path, base_dir=None):
     """Return ``{section: flattened values}`` of a parameters file, file paths resolved."""
     try:
@@ -103,7 +121,7 @@ def _read(path, base_dir=None):
     except (OSError, ros_yaml.YAMLError) as err:
         raise ConfigError('file', os.fspath(path), f'cannot read parameters: {err}') from None
     return _sections(doc, os.fspath(path), os.path.dirname(os.path.abspath(path))
-                     if base_dir is None else base_dir)
+                     if base_dir is None else base_dir or None)
 
 
 def _sections(doc, source, base_dir):
@@ -117,7 +135,8 @@ def _sections(doc, source, base_dir):
                               'ros__parameters mapping')
         values = _flatten(body['ros__parameters'])
         for key, value in values.items():
-            if base_dir is not None and key.rpartition('.')[2] in ('density', 'csv_path') \
+            if base_dir is not None and key.rpartition('.')[2] in (
+                    'density', 'density_after', 'csv_path') \
                     and value and isinstance(value, str) and not os.path.isabs(value) \
                     and os.path.exists(os.path.join(base_dir, value)):
                 values[key] = os.path.abspath(os.path.join(base_dir, value))
@@ -134,3 +153,34 @@ def _flatten(mapping, prefix=''):
         else:
             out[f'{prefix}{key}'] = value
     return out
+
+
+def write_atomic(path: str | os.PathLike[str], write: Callable[[IO[Any]], Any],
+                 binary: bool = False) -> None:
+    """
+    Write ``path`` atomically: ``write(file)`` into a temporary file beside it, then rename.
+
+    The temporary file is flushed and ``fsync``-ed, renamed over ``path``
+    (``os.replace``) and the directory synced: a reader (or a process restarted
+    after SIGKILL) sees the old complete file or the new one, never a part;
+    nothing is left behind on an error.  The directory is created if missing.
+    """
+    path = os.path.abspath(os.fspath(path))
+    directory = os.path.dirname(path)
+    os.makedirs(directory, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix='.' + os.path.basename(path) + '.', dir=directory)
+    try:
+        with os.fdopen(fd, 'wb' if binary else 'w') as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)

@@ -7,14 +7,21 @@ around the compensator under test -- run as their three nodes on one
 fraction of three processes: one interpreter, one DDS participant, and the
 recorder takes what the bench itself publishes (the reference, the outputs) and
 the commands the plant takes as they pass, without a second delivery by the
-middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  Each
+middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  The ROS
+graph does not show those taps (``ros2 topic info /output -v`` lists no
+subscription of the recorder, ``ros2 node info /recorder`` only ``/diagnostics``);
+``/diagnostics`` does: the recorder's ``recorded_in_process`` names the topics it
+takes in the process, and the plant reports the tap as
+``subscribers_in_process./output`` beside ``subscribers./output`` (the graph's).  Each
 node reads its own section of the parameters files (``reference_generator``,
 ``plant_simulator``, ``recorder``, and ``/**``) exactly as its separate
 executable does, and keeps its topics, services and ``/diagnostics``; the
 executables stay for those who want them apart.
 
 Options (before ``--ros-args``): ``--no-plant`` (a real actuator answers the
-commands), ``--no-recorder``.
+commands), ``--no-recorder``, ``--identifier`` (the online identifier as a fourth
+node: it takes the commands and outputs the plant handles as they pass, its
+refits in a worker process, see :mod:`preisach_ff.ros.online_identifier_node`).
 
 Start: besides its own conditions, the generator waits until the plant's
 ``commands`` subscription and every topic the recorder finds on the graph are
@@ -31,8 +38,9 @@ compensator) has come in after that (at most :data:`REPORT_WAIT_S`, so that the
 recording holds the counts of the whole run), the plant publishes its final
 ``/diagnostics``, the recorder drains its queues and finalizes the file, and the
 process exits with status 0.
-SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2, an
-output the recorder cannot write with 1, a loop not connected with 3.
+SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2 (and
+removes the recorder's file: no empty recording is left), an output the recorder
+cannot write with 1, a loop not connected with 3.
 """
 
 import argparse
@@ -43,6 +51,7 @@ from rclpy.utilities import remove_ros_args
 
 from . import runtime
 from ..experiment import contract, schema
+from .online_identifier_node import OnlineIdentifierNode
 from .plant_simulator_node import PlantSimulatorNode
 from .recorder_node import drain, RecorderNode
 from .reference_generator_node import ReferenceGeneratorNode
@@ -73,13 +82,13 @@ class Bench:
 
     """
 
-    def __init__(self, generator, plant=None, recorder=None):
+    def __init__(self, generator, plant=None, recorder=None, identifier=None):
         self.generator, self.plant, self.recorder = generator, plant, recorder
         generator.ready = self.ready
         self._outputs, self._since = -1, None
         self._complete_at = self._foreign_at = None
         self._own = {node.get_fully_qualified_name()
-                     for node in (generator, plant, recorder) if node is not None}
+                     for node in (generator, plant, recorder, identifier) if node is not None}
         if plant is not None:
             commands = generator.resolve_topic_name(contract.TOPICS['commands'].name)
             generator.wait_for += [] if commands in generator.wait_for else [commands]
@@ -90,7 +99,14 @@ class Bench:
             generator.tap = recorder.tap(generator.topic_name)
             if plant is not None:
                 plant.commands_tap = recorder.tap(contract.TOPICS['commands'].name)
-                plant.output_tap = recorder.tap(contract.TOPICS['output'].name)
+                output = contract.TOPICS['output'].name
+                plant.output_tap = recorder.tap(output)
+                if plant.output_tap is not None:   # what /diagnostics says, the graph cannot
+                    plant.health.in_process[recorder.resolve_topic_name(output)] = 1
+        if identifier is not None and plant is not None:    # handed over too, as they pass
+            plant.commands_tap = _both(plant.commands_tap, identifier.take_commands)
+            plant.output_tap = _both(plant.output_tap, identifier.take_output)
+        if recorder is not None:
             # on the generator: the recorder's own subscriptions are its start condition
             generator.watch_reports(self._on_diagnostics)
 
@@ -147,12 +163,33 @@ class Bench:
 def _parser():
     parser = argparse.ArgumentParser(
         prog='ros2 run preisach_ff test_bench',
-        usage='%(prog)s [--no-plant] [--no-recorder] [--ros-args --params-file FILE ...]',
+        usage='%(prog)s [--no-plant] [--no-recorder] [--identifier] '
+        '[--ros-args --params-file FILE ...]',
         description=__doc__.strip().split('\n\n')[0])
     parser.add_argument('--no-plant', action='store_true',
                         help='no plant simulator (a real actuator answers the commands)')
     parser.add_argument('--no-recorder', action='store_true', help='no recorder')
+    parser.add_argument('--identifier', action='store_true',
+                        help='the online identifier too (refits the compensator\'s model)')
     return parser
+
+
+class _TappedIdentifier(OnlineIdentifierNode):
+    """The online identifier fed by the plant's taps (no subscriptions of its own)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(subscribe=False, **kwargs)
+
+
+def _both(first, second):
+    """Return a tap calling ``first`` (if any), then ``second``."""
+    if first is None:
+        return second
+
+    def tap(data):
+        first(data)
+        second(data)
+    return tap
 
 
 def main(args=None):
@@ -169,12 +206,15 @@ def main(args=None):
     options = parser.parse_args(remove_ros_args(argv)[1:])
     # the recorder first: it must not subscribe to what it is then handed over (taps)
     classes = ([] if options.no_recorder else [RecorderNode]) + [ReferenceGeneratorNode] \
-        + ([] if options.no_plant else [PlantSimulatorNode])
+        + ([] if options.no_plant else [PlantSimulatorNode]) \
+        + ([] if not options.identifier else [OnlineIdentifierNode] if options.no_plant
+           else [_TappedIdentifier])
 
     def compose(nodes):
         by_class = {type(node): node for node in nodes}
+        identifier = next((n for n in nodes if isinstance(n, OnlineIdentifierNode)), None)
         bench = Bench(by_class[ReferenceGeneratorNode], by_class.get(PlantSimulatorNode),
-                      by_class.get(RecorderNode))
+                      by_class.get(RecorderNode), identifier)
         # destroyed in this order: the recorder last, once nothing publishes into it
         order = nodes[1:] + nodes[:1] if RecorderNode in by_class else nodes
         return order, bench.done, bench.finish
