@@ -76,6 +76,56 @@ def magnet(seed=0):
     return model, u, y
 
 
+#: The campaign's input range (A), output range (T) and noise std (T): a unipolar magnet.
+CAMPAIGN_INPUT, CAMPAIGN_RANGE, CAMPAIGN_NOISE = (0.0, 300.0), (0.02, 1.22), 4e-4
+
+
+def campaign(seed=0, runs=6):
+    """
+    Return ``(plant, u, y, firsts)``: a magnet-like plant and a quasi-static campaign.
+
+    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous,
+    output noise of std :data:`CAMPAIGN_NOISE`): 75 % of the output range
+    reversible (steeper at mid-current, the iron saturating at the ends), the
+    rest a narrow loop spread along the diagonal (a low coercive field).  Each
+    of ``runs`` runs starts at the lowest current and cycles the major loop in
+    8 to 12 setpoints a ramp, with a minor loop of 3 to 5 steps of 1-3 % of the
+    range at a random level, on the falling branch (even runs) or the rising one
+    (odd runs); one settled reading a setpoint.  ``firsts`` are the first
+    samples of the runs.
+    """
+    rng = np.random.default_rng(seed)
+    n = 80
+    w = density.gaussian(n, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)))
+    c = density.centers(n)
+    shape = 1.0 + 0.6 * np.cos(0.5 * np.pi * c)
+    model = PreisachModel(w, 'continuous', CAMPAIGN_INPUT, CAMPAIGN_RANGE,
+                          reversible=0.9 * shape / shape.sum())
+    lo, hi = CAMPAIGN_INPUT
+    span = hi - lo
+    u, firsts = [], []
+    for k in range(runs):
+        steps = int(rng.integers(8, 13))
+        level = lo + span * rng.uniform(0.25, 0.8)
+        step = span * rng.uniform(0.01, 0.03)
+        count = int(rng.integers(3, 6))
+        minor = level + step * np.r_[np.arange(1, count + 1), np.arange(count - 1, -count - 1, -1),
+                                     np.arange(1 - count, 1)]
+
+        def ramp(a, b):
+            return np.linspace(a, b, max(2, int(round(abs(b - a) / span * steps)) + 1))[1:]
+        if k % 2 == 0:
+            path = [np.linspace(lo, hi, steps + 1), ramp(hi, level), minor, ramp(level, lo)]
+        else:
+            path = [np.r_[lo, ramp(lo, level)], minor, ramp(level, hi), ramp(hi, lo)]
+        firsts.append(len(u))
+        u += np.concatenate(path).tolist()
+    u = np.array(u)
+    plant = Plant(model, noise_std=CAMPAIGN_NOISE, seed=seed)
+    y = np.array([plant.step(float(k), uk) for k, uk in enumerate(u.tolist())])
+    return plant, u, y, firsts
+
+
 def closed_loop(model, plant_weights, chirp, t, gain):
     """Return ``(r, y)`` of the implicit compensator with ``model`` on the true plant."""
     comp = Compensator(model, gain, method='implicit')

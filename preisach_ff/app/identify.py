@@ -11,6 +11,13 @@ agree, else the output interpolated at the command's log time; with
 NaN/Inf are dropped and counted; more than
 :data:`preisach_ff.io.pairs.MAX_NONFINITE` of them refuse the recording.
 
+Several recordings are one record of runs, in order (each file a run, a CSV
+file's ``run``/``segment`` column splitting it further); ``--memory carried``
+(the default) carries the memory from each run to the next, one history;
+``--memory wiped`` takes each run for an experiment of its own, starting from
+saturation.  The runs are the folds of the validation (see
+:mod:`preisach_ff.core.identification.selection`).
+
 The model is ``y = H[u] + R(u)``, a Preisach plane and a reversible part (see
 :mod:`preisach_ff.core.identification`: mesh and penalties chosen by fits scored
 on samples they did not see, the held-out end or k-fold blocks).  Writes to
@@ -42,8 +49,9 @@ __all__ = ['add_arguments', 'run', 'read_pairs']
 
 def add_arguments(p):
     """Add the options of ``preisach-ff identify`` to an argparse parser."""
-    p.add_argument('recording', help='.mcap file, rosbag2 bag directory, or CSV with a header '
-                   'u,y or t,u,y')
+    p.add_argument('recording', nargs='+', help='.mcap file, rosbag2 bag directory, or CSV '
+                   'with a header u,y or t,u,y (and optionally a run or segment column); '
+                   'several: one record of runs, in order (--memory)')
     p.add_argument('--out', required=True, help='output directory')
     commands, output = (TOPICS[role].recorded for role in ('commands', 'output'))
     p.add_argument('--command-topic', default=commands,
@@ -70,6 +78,11 @@ def add_arguments(p):
                    help='input range mapped onto the plane (default: the input extremes)')
     p.add_argument('--output-range', type=float, nargs=2, metavar=('MIN', 'MAX'),
                    help='output range at saturation (default: fitted)')
+    p.add_argument('--memory', choices=identification.MEMORY, default='carried',
+                   help='between runs (files, or the run column of a CSV): carried (default: '
+                   'one history in order; exact also when each run starts at saturation) '
+                   'or wiped (each run an experiment of its own that starts from saturation, '
+                   'the one nearer its first input; nothing is left out at the start)')
     p.add_argument('--keep-start', action='store_true',
                    help='keep the samples before the input first reaches both extremes '
                    '(default: left out, the initial memory is unknown there)')
@@ -192,20 +205,60 @@ def run(args, out=None):
         return 2
 
 
+def _runs(paths, args):
+    """
+    Return ``{channel: (t, u, y, runs, notes)}`` of the recordings, one record in order.
+
+    Each file's NaN/Inf rows are dropped (:func:`~preisach_ff.io.pairs.drop_nonfinite`);
+    ``runs`` numbers the runs (a file each, a CSV's run column splits it), None
+    for one file without; ``t`` is None for several files.
+    """
+    parts: dict[str, list] = {}
+    notes: dict[str, list[str]] = {}
+    for path in paths:
+        found = read_pairs(path, args)
+        if parts and set(found) != set(parts):
+            raise IdentificationError(f'{path}: channels {", ".join(found)}, but {paths[0]} '
+                                      f'has {", ".join(parts)}')
+        column = None
+        for name, (t, u, y) in found.items():
+            if column is None:
+                column = pairs.read_runs(path, t)
+            labels = np.zeros(len(u)) if column is None else column
+            labels = labels[pairs.finite_rows(t, u, y)]
+            label = name if len(found) > 1 else os.path.basename(os.path.normpath(path))
+            t, u, y = pairs.drop_nonfinite(label, t, u, y, notes.setdefault(name, []))
+            parts.setdefault(name, []).append((t, u, y, labels))
+        given = column is not None
+    out = {}
+    for name, items in parts.items():
+        runs, total = [], 0
+        for _, _, _, labels in items:
+            change = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
+            runs.append(total + change)
+            total += int(change[-1]) + 1
+        out[name] = (items[0][0] if len(items) == 1 else None,
+                     np.concatenate([p[1] for p in items]),
+                     np.concatenate([p[2] for p in items]),
+                     np.concatenate(runs) if len(items) > 1 or given else None, notes[name])
+    return out
+
+
 def _run(args, out):
-    found = read_pairs(args.recording, args)
+    paths = list(args.recording)
+    found = _runs(paths, args)
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
     results, metrics = {}, {}
-    for name, (t, u, y) in found.items():
-        notes = []
-        label = name if len(found) > 1 else os.path.basename(os.path.normpath(args.recording))
-        t, u, y = pairs.drop_nonfinite(label, t, u, y, notes)
+    recording = os.path.abspath(paths[0]) if len(paths) == 1 else \
+        [os.path.abspath(p) for p in paths]
+    for name, (t, u, y, runs, notes) in found.items():
         try:
             fit = identification.identify(
                 u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
                 input_range=args.input_range, output_range=args.output_range,
-                leave_out_start=not args.keep_start, progress=_progress)
+                leave_out_start=not args.keep_start, progress=_progress, runs=runs,
+                memory=args.memory)
         except IdentificationError as err:
             raise IdentificationError(f'{label}: {err}' if len(found) > 1 else str(err)) \
                 from None
@@ -213,8 +266,8 @@ def _run(args, out):
         os.makedirs(target, exist_ok=True)
         path = os.path.join(target, 'density.npy')
         np.save(path, fit.weights)
-        m = dict(fit.metrics, channel=name, recording=os.path.abspath(args.recording),
-                 density=path, notes=notes + fit.notes)
+        m = dict(fit.metrics, channel=name, recording=recording, density=path,
+                 notes=notes + fit.notes)
         if args.validate:
             m.update(_validate(args.validate, args, name, fit))
         with open(os.path.join(target, 'metrics.json'), 'w') as f:
@@ -236,7 +289,7 @@ def _run(args, out):
                   f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples', file=out)
     yaml_path = os.path.join(out_dir, 'identified.yaml')
     with open(yaml_path, 'w') as f:
-        f.write(f'# preisach-ff identify {os.path.abspath(args.recording)}\n'
+        f.write(f'# preisach-ff identify {" ".join(os.path.abspath(p) for p in paths)}\n'
                 '# The densities are on the identification mesh (mesh: M); a model with '
                 'another mesh\n# resamples them, each region keeping its weight.\n')
         params_file.dump_file(_sections(results), f)

@@ -13,7 +13,8 @@ a command's stamp, the k-th output answers the k-th command if their counts
 agree, else each command at log time ``t`` takes the output interpolated at
 ``t``.  With ``delay`` every command at log time ``t`` takes the output
 interpolated at ``t + delay``.  A CSV file's header names the columns ``u,y``
-or ``t,u,y`` (rows in time order).
+or ``t,u,y`` (rows in time order), and may name a ``run`` (or ``segment``)
+column: a label per row, each change of label starting a run (:func:`read_runs`).
 """
 
 import os
@@ -26,11 +27,14 @@ from ..core.identification import IdentificationError
 from ..experiment import contract, params_file, schema
 from .reader import open_recording, read_messages, RecordingError
 
-__all__ = ['read_pairs', 'drop_nonfinite', 'MAX_NONFINITE', 'COMMAND_TYPES']
+__all__ = ['read_pairs', 'read_runs', 'drop_nonfinite', 'finite_rows', 'MAX_NONFINITE',
+           'COMMAND_TYPES', 'RUN_COLUMNS']
 
 #: Largest share of NaN/Inf rows that are dropped; more refuse the recording.
 MAX_NONFINITE = 0.01
 
+#: Names of a CSV file's run column, in order of preference.
+RUN_COLUMNS = ('run', 'segment')
 #: Message types read as commands (and, in the other order of preference, as outputs).
 COMMAND_TYPES = ('std_msgs/msg/Float64MultiArray', 'sensor_msgs/msg/JointState')
 #: One channel's samples: the times (None without), the commands, the outputs.
@@ -58,10 +62,38 @@ def read_pairs(path: str | os.PathLike[str],
     return _recording(path, command_topic, output_topic, channel, delay)
 
 
+def read_runs(path: str | os.PathLike[str], t: Samples | None = None) -> Samples | None:
+    """
+    Return the run labels of a CSV file's pairs (its ``run``/``segment`` column), or None.
+
+    None for a recording or a CSV file without such a column; ``t`` are the
+    times of the pairs (:func:`read_pairs`: with ``delay`` fewer rows, found by
+    their time).
+    """
+    path = os.fspath(path)
+    if not (os.path.isfile(path) and path.lower().endswith('.csv')):
+        return None
+    header, data = _csv_table(path)
+    name = next((c for c in RUN_COLUMNS if c in header), None)
+    if name is None:
+        return None
+    runs = data[:, header.index(name)]
+    if not np.all(np.isfinite(runs)):
+        raise IdentificationError(f'{path}: the {name} column must hold a number in every row')
+    if t is not None and len(t) != len(runs):
+        runs = runs[np.searchsorted(data[:, header.index('t')], t)]
+    return runs
+
+
+def finite_rows(t: Samples | None, u: Samples, y: Samples) -> NDArray[np.bool_]:
+    """Return the mask of the rows whose ``t`` (if any), ``u`` and ``y`` are finite."""
+    return np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
+
+
 def drop_nonfinite(name: str, t: Samples | None, u: Samples, y: Samples,
                    notes: list[str]) -> Pairs:
     """Drop NaN/Inf rows (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
-    ok = np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
+    ok = finite_rows(t, u, y)
     bad = int(len(u) - ok.sum())
     if bad > MAX_NONFINITE * len(u):
         raise IdentificationError(f'{name}: {bad} of {len(u)} rows hold NaN/Inf (more than '
@@ -71,7 +103,8 @@ def drop_nonfinite(name: str, t: Samples | None, u: Samples, y: Samples,
     return (None if t is None else t[ok]), u[ok], y[ok]
 
 
-def _csv(path, delay, channel):
+def _csv_table(path):
+    """Return ``(header, rows)`` of a CSV file with the columns u and y."""
     with open(path) as f:
         header = [h.strip().lower() for h in f.readline().split(',')]
     if 'u' not in header or 'y' not in header:
@@ -83,6 +116,11 @@ def _csv(path, delay, channel):
     if data.shape[1] != len(header):
         raise IdentificationError(f'{path}: {data.shape[1]} columns in the rows but '
                                   f'{len(header)} in the header')
+    return header, data
+
+
+def _csv(path, delay, channel):
+    header, data = _csv_table(path)
     u, y = data[:, header.index('u')], data[:, header.index('y')]
     if 't' not in header:
         if delay:

@@ -17,10 +17,13 @@ the measured output, with the output offset ``y_min`` free, a smoothness penalty
 off-diagonal neighbours, the diagonal cells along the diagonal) and one of its own
 on neighbouring pieces of ``R`` (or ``R`` linear, all ``r_j`` equal).  The mesh,
 both penalty weights and the linear or piecewise ``R`` are chosen by the RMS
-of constrained (non-negative) fits on samples those fits did not see: the
-held-out end of the record, fitted on the part before it, when that end has at
-least :data:`CV_SAMPLES` samples; else (a shorter end, or ``holdout=0``) k-fold
-blocks of the fitted part, each scored by the fit to the other blocks
+of constrained (non-negative) fits on samples those fits did not see
+(:mod:`.selection`): on a long stream the held-out end of the record, fitted on
+the part before it, when that end has at least :data:`CV_SAMPLES` samples, else
+(a shorter end, or ``holdout=0``) k-fold blocks of the fitted part, each scored
+by the fit to the other blocks; on a sparse record (fewer than
+:data:`STREAM_SAMPLES` fitted samples) or one of runs, the runs (or the input's
+cycles) left out one at a time, with the rule of one standard error
 (:func:`identify`).  No candidate is scored on the samples it was fitted to.
 
 One concern a module:
@@ -33,7 +36,8 @@ One concern a module:
   (:func:`nnls_gram`, Cholesky up/downdates, warm starts; why not scipy's);
 - :mod:`.problem`: one mesh's normal equations per block of samples, the
   penalties, the warm starts across penalties and meshes;
-- :mod:`.selection`: blocks and folds, scores, the search over penalties;
+- :mod:`.selection`: blocks, runs and cycles as folds, scores, the search over
+  penalties, the rule of one standard error;
 - :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and
   its result :class:`Fit`.
 
@@ -47,11 +51,12 @@ saturation).
 
 from .rows import (IdentificationError, cumulate, design, memory_start, reversible_columns,
                    unexcited_fraction)
-from .fit import Fit, identify, MAX_UNEXCITED, MIN_SAMPLES
+from .fit import Fit, identify, MAX_UNEXCITED, MEMORY, MIN_SAMPLES
 from .nnls import nnls_gram
-from .selection import CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MESHES, REVERSIBLE_GRID
+from .selection import (CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MAX_LEAVE_ONE_OUT, MESHES,
+                        REVERSIBLE_GRID, STREAM_SAMPLES)
 
 __all__ = ['IdentificationError', 'Fit', 'identify', 'design', 'cumulate', 'memory_start',
            'nnls_gram', 'reversible_columns', 'unexcited_fraction', 'MIN_SAMPLES',
            'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES', 'LAMBDA_GRID',
-           'REVERSIBLE_GRID']
+           'REVERSIBLE_GRID', 'MEMORY', 'STREAM_SAMPLES', 'MAX_LEAVE_ONE_OUT']

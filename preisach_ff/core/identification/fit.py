@@ -19,9 +19,13 @@ from ..options import MODES
 from .rows import (IdentificationError, _embed, design, memory_start, reversible_columns,
                    unexcited_fraction)
 from .problem import _Problem
-from .selection import BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _blocks, _rms, _search
+from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _choose_simplest, _folds,
+                        _rms, _search)
 
-__all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED']
+__all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED', 'MEMORY']
+
+#: How the memory passes from one run to the next (``identify(memory=...)``).
+MEMORY = ('carried', 'wiped')
 
 #: Fewest samples a fit takes (training part, after the left-out start).
 MIN_SAMPLES = 20
@@ -73,6 +77,8 @@ class _Data:
     meshes: tuple[int, ...]
     unexcited: dict[int, float]
     notes: list[str]
+    runs: list[int] | None = None
+    wipes: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -86,6 +92,7 @@ class _Choice:
     blocks: list[tuple[int, int]]
     how: str
     tried: list[dict[str, Any]]
+    folds: dict[str, Any]
 
 
 def _range(values, given, what):
@@ -112,22 +119,26 @@ def _baseline(u, y, start, split):
 def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'continuous',
              holdout: float = 0.2, input_range: Sequence[float] | None = None,
              output_range: Sequence[float] | None = None, leave_out_start: bool = True,
-             progress: Callable[..., Iterable[Any]] | None = None) -> Fit:
+             progress: Callable[..., Iterable[Any]] | None = None,
+             runs: ArrayLike | None = None, memory: str = 'carried') -> Fit:
     """
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
     The mesh, the smoothness weight and the reversible variant (linear, or
-    piecewise on the mesh with its own smoothness weight) are those whose
-    non-negative fit has the lowest RMS on samples it was not fitted to: the
-    held-out end (fit: the part before it) when it has at least
-    :data:`CV_SAMPLES` samples, else :data:`FOLDS` folds of interleaved blocks
-    of the fitted part (fit: the other blocks; so also with ``holdout=0``).
-    The model returned is then fitted to the whole fitted part.  With the
-    held-out end scoring, ``metrics['validation_rms']`` is the chosen
-    candidate's own score (the end chose it: an optimistic error); with the
-    k-fold blocks the held-out end, if any, took no part in the choice.
+    piecewise on the mesh with its own smoothness weight) are chosen by the RMS
+    of non-negative fits on samples they were not fitted to
+    (:mod:`.selection`): on a long stream (at least :data:`STREAM_SAMPLES`
+    fitted samples) the lowest on the held-out end (fit: the part before it)
+    when it has at least :data:`CV_SAMPLES` samples, else on :data:`FOLDS` folds
+    of interleaved blocks of the fitted part (fit: the other blocks; so also
+    with ``holdout=0``); on a sparse record, or with ``runs``, the simplest
+    within one standard error of the lowest, leaving out one run (or cycle of
+    the input) at a time.  The model returned is then fitted to the whole
+    fitted part.  With the held-out end scoring, ``metrics['validation_rms']``
+    is the chosen candidate's own score (the end chose it: an optimistic
+    error); with folds the held-out end, if any, took no part in the choice.
     ``metrics['search']`` lists every candidate, ``metrics['selection']`` says
-    which scoring chose.  The
+    which scoring chose, ``metrics['folds']`` which folds and why.  The
     solves run on one BLAS thread (many factorizations of a few hundred
     unknowns gain nothing from more, and lose much to threads waiting for a
     shared core).
@@ -153,6 +164,15 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'c
         (the unknown initial memory is wiped there).
     progress : callable, optional
         ``progress(iterable, total)`` wraps the loop over the candidate meshes.
+    runs : array_like, optional
+        A label per sample: each change of label starts a run (a ``run`` or
+        ``segment`` column, one file per run).  The runs are the folds of the
+        validation; default the input's cycles on a sparse record.
+    memory : {'carried', 'wiped'}
+        ``carried``: the runs are one history, the memory passes on;
+        ``wiped``: each run is an experiment of its own that starts from
+        saturation (the one nearer its first input): the memory is wiped before
+        its first sample and nothing is left out at the start.
 
     Raises
     ------
@@ -165,13 +185,15 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str = 'c
     from threadpoolctl import threadpool_limits
     with threadpool_limits(limits=1, user_api='blas'):
         started = time.perf_counter()
-        data = _check(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start)
+        data = _check(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start,
+                      runs, memory)
         return _report(data, _choose(data, mode, progress), mode, started)
 
 
 def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: float,
            input_range: Sequence[float] | None, output_range: Sequence[float] | None,
-           leave_out_start: bool) -> _Data:
+           leave_out_start: bool, runs: ArrayLike | None = None,
+           memory: str = 'carried') -> _Data:
     """Return the checked samples of :func:`identify`; raise on what cannot be fitted."""
     u, y = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     notes = []
@@ -185,6 +207,15 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: flo
         raise IdentificationError(f'mode must be one of {MODES}, got {mode!r}')
     if not 0.0 <= holdout < 1.0:
         raise IdentificationError(f'holdout must be in [0, 1), got {holdout!r}')
+    if memory not in MEMORY:
+        raise IdentificationError(f'memory must be one of {MEMORY}, got {memory!r}')
+    firsts = None
+    if runs is not None:
+        labels = np.asarray(runs).ravel()
+        if len(labels) != len(u):
+            raise IdentificationError(f'{len(labels)} run labels but {len(u)} samples')
+        firsts = [0] + (np.flatnonzero(labels[1:] != labels[:-1]) + 1).tolist()
+    wipes = (firsts or [0]) if memory == 'wiped' else []
     d = np.diff(u)
     d = d[d != 0.0]
     if len(d) == 0 or np.all(d > 0) or np.all(d < 0):
@@ -195,7 +226,10 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: flo
                  '(the model saturates there)')
     x = np.clip((2.0 * u - (u_lo + u_hi)) / (u_hi - u_lo), -1.0, 1.0)
     start = 0
-    if leave_out_start:
+    if memory == 'wiped':
+        notes.append(f'memory wiped at the start of each of the {len(firsts or [0])} runs '
+                     '(each starts from saturation): nothing left out at the start')
+    elif leave_out_start:
         start = memory_start(u)
         notes.append(f'left out the first {start} samples: before the input first reaches '
                      'both its extremes the initial memory is unknown (it is wiped there)')
@@ -220,23 +254,27 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str, holdout: flo
             f'unexcited_fraction {unexcited[m]:.2f}: the input [{u[start:split].min():g}, '
             f'{u[start:split].max():g}] never switches most of the plane of input range '
             f'[{u_lo:g}, {u_hi:g}] (at most {MAX_UNEXCITED:g}); narrow --input-range')
-    return _Data(u, y, x, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes)
+    return _Data(u, y, x, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes,
+                 firsts, wipes)
 
 
 def _choose(data: _Data, mode: str, progress: Callable[..., Iterable[Any]] | None) -> _Choice:
-    """Return the candidate of the lowest score over the meshes and penalties (module doc)."""
-    blocks, folds, how = _blocks(data.start, data.split, len(data.u))
+    """Return the chosen candidate over the meshes and penalties (:mod:`.selection`)."""
+    blocks, folds, how, info = _folds(data.x, data.start, data.split, len(data.u), data.runs)
     tried: list[dict[str, Any]] = []
     best: tuple[float, int, float, float | None, _Problem] | None = None
     previous = None
     meshes = data.meshes
+
+    def problem_of(m):
+        return _Problem(design(data.x, m, mode, data.wipes), reversible_columns(data.x, m),
+                        data.y, blocks, data.fixed)
+
     for m in (meshes if progress is None else progress(meshes, len(meshes))):
-        problem = _Problem(design(data.x, m, mode), reversible_columns(data.x, m), data.y,
-                           blocks, data.fixed)
+        problem = problem_of(m)
         near = None
         if m > LARGE_MESH:
-            previous = _Problem(design(data.x, m // 2, mode),
-                                reversible_columns(data.x, m // 2), data.y, blocks, data.fixed)
+            previous = problem_of(m // 2)
             near = _search(previous, blocks, folds, tried)[1:]
             data.notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
                               f'neighbours on mesh {m} (metrics search)')
@@ -249,10 +287,18 @@ def _choose(data: _Data, mode: str, progress: Callable[..., Iterable[Any]] | Non
         previous = problem
     assert best is not None     # meshes is not empty (_check)
     _, mesh, rel, rev, problem = best
+    rule = 'the lowest RMS'
+    if info['rule'] != 'lowest':
+        chosen = _choose_simplest([c for c in tried if c['mesh'] in meshes])
+        rule = 'the simplest within one standard error of the lowest RMS'
+        if chosen['mesh'] != mesh:
+            problem = problem_of(chosen['mesh'])
+        mesh, rel = chosen['mesh'], chosen['regularization_relative']
+        rev = None if chosen['reversible'] == 'linear' else chosen['reversible']
     if len(meshes) > 1:
-        data.notes.append(f'mesh {mesh} of {", ".join(map(str, meshes))}: the lowest RMS on '
-                          f'{how} (metrics search)')
-    return _Choice(mesh, rel, rev, problem, blocks, how, tried)
+        data.notes.append(f'mesh {mesh} of {", ".join(map(str, meshes))}: {rule} on '
+                          f'{how} (metrics search, folds)')
+    return _Choice(mesh, rel, rev, problem, blocks, how, tried, info)
 
 
 def _report(data: _Data, choice: _Choice, mode: str, started: float) -> Fit:
@@ -294,7 +340,7 @@ def _report(data: _Data, choice: _Choice, mode: str, started: float) -> Fit:
         'fit_rms': _rms(e_fit), 'fit_max_abs': _max(e_fit),
         'validation_rms': _rms(e_val), 'validation_max_abs': _max(e_val),
         'baseline_rms': _rms(e_line), 'baseline_max_abs': _max(e_line),
-        'selection': choice.how, 'search': choice.tried,
+        'selection': choice.how, 'search': choice.tried, 'folds': choice.folds,
         'input_range': [u_lo, u_hi], 'output_range': list(out_range),
         'unexcited_fraction': unexcited, 'wall_time_s': time.perf_counter() - started,
     }

@@ -43,11 +43,13 @@ def _tri(i, j):
     return i * (i + 1) // 2 + j
 
 
-def _walk(x):
+def _walk(x, wipes=()):
     """
     Walk the reversal-point memory of a normalized input path (wiping-out property).
 
-    The memory starts at negative saturation.  Returns ``(segments, owner, hi, lo,
+    The memory starts at negative saturation; before each sample of ``wipes`` it
+    is wiped, to the saturation nearer that sample (as if the input reached it
+    first: a run that starts from saturation).  Returns ``(segments, owner, hi, lo,
     sign)``: the distinct stacks (tuples of reversal inputs, oldest first), the
     stack index of each sample, and each sample's running branch term
     ``sign * E(hi, lo)`` (``+E(u, origin)`` rising, ``-E(origin, u)`` falling).
@@ -57,7 +59,11 @@ def _walk(x):
     hi, lo, sign = np.empty(count), np.empty(count), np.empty(count)
     segments = []
     stack, u, rising, changed = [-1.0], -1.0, True, True
+    wiped = set(int(k) for k in wipes)
     for k, xk in enumerate(x.tolist()):
+        if k in wiped:
+            u = 1.0 if xk >= 0.0 else -1.0
+            stack, rising, changed = [u], u < 0.0, True
         if xk != u:
             if xk >= 1.0 or xk <= -1.0:
                 s = 1.0 if xk > 0.0 else -1.0
@@ -175,19 +181,19 @@ class Design:
         return S @ (self.P @ g) + Q @ g
 
 
-def design(x: ArrayLike, n: int, mode: str = 'continuous') -> Design:
+def design(x: ArrayLike, n: int, mode: str = 'continuous', wipes: Any = ()) -> Design:
     """
     Build the sparse design of a normalized input path ``x`` on mesh ``n``.
 
     Row ``k`` times the node values ``g = C v`` (:func:`cumulate`) is the weight
     of ``P+`` at sample ``k``, ``sum_c v_c f_c``, with the memory starting at
-    negative saturation.
+    negative saturation and wiped before the samples ``wipes`` (``_walk``).
     """
     from scipy import sparse
     if mode not in MODES:
         raise ValueError(f'mode must be one of {MODES}, got {mode!r}')
     x = np.clip(np.asarray(x, dtype=float), -1.0, 1.0)
-    segments, owner, hi, lo, sign = _walk(x)
+    segments, owner, hi, lo, sign = _walk(x, wipes)
     Q = _sparse_rows(np.arange(len(x)), hi, lo, sign, len(x), n, mode)
     seg_owner, seg_hi, seg_lo, seg_sign = [], [], [], []
     base = np.zeros(len(segments))

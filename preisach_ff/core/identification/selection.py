@@ -1,17 +1,32 @@
 """
-Choosing the mesh and the penalties: blocks and folds, scores, the search (ROS-free).
+Choosing the mesh and the penalties: blocks and folds, scores, the rule (ROS-free).
 
 Every candidate (mesh, smoothness weight, reversible variant) is scored by the
-RMS of its non-negative fit on samples that fit did not see: the held-out end
-of the record, fitted on the part before it, when that end has at least
-:data:`CV_SAMPLES` samples; else :data:`FOLDS` folds of interleaved blocks of
-the fitted part, each scored by the fit to the other blocks (``_blocks``).
+RMS of its non-negative fit on samples that fit did not see (``_folds``):
+
+- a long stream (at least :data:`STREAM_SAMPLES` fitted samples, no runs
+  given): the held-out end of the record, fitted on the part before it, when
+  that end has at least :data:`CV_SAMPLES` samples; else :data:`FOLDS` folds
+  of interleaved blocks of the fitted part, each scored by the fit to the others.
+  Thousands of samples a score: the lowest wins.
+- a sparse record (fewer fitted samples, e.g. quasi-static setpoints) or one
+  with runs given (a ``run``/``segment`` column, one file per run): the
+  record's own runs, else its cycles (:func:`cycles`: the input's returns to
+  its lower extreme), as the folds: leave one out when there are at most
+  :data:`MAX_LEAVE_ONE_OUT`, else :data:`FOLDS` interleaved groups of them (too
+  few, fewer than :data:`MIN_FOLDS`: the interleaved blocks).  A few hundred
+  samples score noisily, so the rule is that of one standard error
+  (``_choose_simplest``): the simplest candidate whose score is within one
+  standard error (over the folds) of the lowest, simplest meaning, in this
+  order, a smaller mesh, a linear reversible part, a larger hysteresis
+  penalty, a larger reversible penalty (:func:`simplicity`).
 """
 
 import numpy as np
 
 __all__ = ['MESHES', 'LARGE_MESH', 'REVERSIBLE_GRID', 'FOLDS', 'BLOCKS_PER_FOLD',
-           'CV_SAMPLES', 'LAMBDA_GRID']
+           'CV_SAMPLES', 'LAMBDA_GRID', 'STREAM_SAMPLES', 'MAX_LEAVE_ONE_OUT', 'MIN_FOLDS',
+           'EXTREME_ZONE', 'cycles', 'simplicity']
 
 #: Meshes tried by default (those the data excite), scored on held-out data.
 MESHES = (5, 10, 20, 30, 40)
@@ -28,6 +43,14 @@ BLOCKS_PER_FOLD = 2
 CV_SAMPLES = 200
 #: Penalty weights tried, relative to trace(H) / trace(L^T L) of the normal equations.
 LAMBDA_GRID = (0.0,) + tuple(10.0 ** k for k in range(-6, 1))
+#: Fewest fitted samples of a long stream (interleaved blocks or the held-out end score).
+STREAM_SAMPLES = 2000
+#: Most runs or cycles left out one at a time; more form FOLDS interleaved groups.
+MAX_LEAVE_ONE_OUT = 12
+#: Fewest runs or cycles that make folds of their own.
+MIN_FOLDS = 3
+#: Share of the input range at each end that counts as its extreme (:func:`cycles`).
+EXTREME_ZONE = 1.0 / 3.0
 
 
 def _rms(e):
@@ -35,34 +58,148 @@ def _rms(e):
     return float(np.sqrt(np.mean(e * e))) if len(e) else None
 
 
-def _blocks(start, split, end):
+def cycles(x, start, stop):
     """
-    Return ``(blocks, folds, how)``: the sample blocks and the (train, score) pairs.
+    Return the first samples of the cycles of the normalized input ``x[start:stop]``.
 
-    A held-out end of at least :data:`CV_SAMPLES` samples scores alone.  Else the
-    fitted part is cut into ``FOLDS * BLOCKS_PER_FOLD`` contiguous blocks and
-    fold i scores blocks ``i, i + FOLDS, ...`` with the fit to the others (the
-    memory path is known everywhere, so a block continues it).
+    A cycle starts where the input turns at its lower extreme: the lowest
+    sample of each visit to the lowest :data:`EXTREME_ZONE` of the range
+    (``x <= -1 + 2 EXTREME_ZONE``) that follows a visit to the highest; the
+    samples before the first such turn belong to the first cycle.
     """
-    if end - split >= CV_SAMPLES:
-        return [(start, split), (split, end)], [([0], [1])], 'holdout'
+    low, high = -1.0 + 2.0 * EXTREME_ZONE, 1.0 - 2.0 * EXTREME_ZONE
+    firsts, been_high, turn = [start], False, None
+    for k in range(start, stop):
+        xk = x[k]
+        if xk >= high:
+            if turn is not None and turn > start:
+                firsts.append(turn)
+            been_high, turn = True, None
+        elif xk <= low and been_high and (turn is None or xk < x[turn]):
+            turn = k
+    if turn is not None and turn > firsts[-1]:
+        firsts.append(turn)
+    return firsts
+
+
+def _segments(firsts, stop, least):
+    """Return ``(lo, hi)`` ranges from first samples, each of at least ``least`` samples."""
+    edges = [f for f in firsts if f < stop] + [stop]
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        if out and (hi - lo < least or out[-1][1] - out[-1][0] < least):
+            out[-1] = (out[-1][0], hi)
+        else:
+            out.append((lo, hi))
+    return out
+
+
+def _interleaved(start, split):
+    """Return the interleaved blocks of ``start:split`` and their FOLDS folds."""
     count = FOLDS * BLOCKS_PER_FOLD
     edges = np.linspace(start, split, count + 1).round().astype(int)
     blocks = list(zip(edges[:-1].tolist(), edges[1:].tolist()))
     folds = [([j for j in range(count) if j % FOLDS != i], list(range(i, count, FOLDS)))
              for i in range(FOLDS)]
-    return blocks, folds, f'{FOLDS}-fold, {count} interleaved blocks of the fitted part'
+    return blocks, folds
+
+
+def _folds(x, start, split, end, runs=None):
+    """
+    Return ``(blocks, folds, how, info)``: sample blocks, (train, score) pairs, why.
+
+    ``blocks`` are ``(lo, hi)`` sample ranges (the held-out end, if any, last);
+    ``folds`` pairs of block index lists; ``how`` one line of the scoring,
+    ``info`` what ``metrics['folds']`` holds (kind, why, the blocks scored
+    alone, the rule).  ``runs`` are the first samples of the given runs.  The
+    memory path is known everywhere, so a block continues it.
+    """
+    fitted = split - start
+    tail = [(split, end)] if end > split else []
+    if runs is None and fitted >= STREAM_SAMPLES:
+        if end - split >= CV_SAMPLES:
+            return [(start, split), (split, end)], [([0], [1])], 'holdout', {
+                'kind': 'holdout', 'rule': 'lowest',
+                'why': f'a long stream ({fitted} fitted samples, at least {STREAM_SAMPLES}) '
+                       f'with a held-out end of {end - split} samples (at least '
+                       f'{CV_SAMPLES}): the end scores, fitted on the part before it',
+                'blocks': [[split, end]]}
+        blocks, folds = _interleaved(start, split)
+        return blocks + tail, folds,             f'{FOLDS}-fold, {len(blocks)} interleaved blocks of the fitted part', {
+                'kind': 'interleaved', 'rule': 'lowest',
+                'why': f'a long stream ({fitted} fitted samples, at least {STREAM_SAMPLES}) '
+                       f'with a held-out end of {end - split} samples (fewer than '
+                       f'{CV_SAMPLES})', 'blocks': [list(b) for b in blocks]}
+    least = max(2, min(10, fitted // (4 * MAX_LEAVE_ONE_OUT)))
+    if runs is not None:
+        kind = 'runs'
+        segments = _segments([max(start, r) for r in runs if r < split], split, least)
+        why = f'{len(segments)} runs in the fitted part (as given)'
+    if runs is None or len(segments) < MIN_FOLDS:
+        kind = 'cycles'
+        segments = _segments(cycles(x, start, split), split, least)
+        why = (f'a sparse record ({fitted} fitted samples, fewer than {STREAM_SAMPLES})'
+               if runs is None else f'{why}, too few (fewer than {MIN_FOLDS})') + \
+            f': {len(segments)} cycles of the input (its returns to the lower extreme)'
+    if len(segments) < MIN_FOLDS:
+        blocks, folds = _interleaved(start, split)
+        return blocks + tail, folds, \
+            f'{FOLDS}-fold, {len(blocks)} interleaved blocks of the fitted part', {
+                'kind': 'interleaved', 'rule': 'one standard error',
+                'why': f'{why}, too few (fewer than {MIN_FOLDS})',
+                'blocks': [list(b) for b in blocks]}
+    count = len(segments)
+    if count <= MAX_LEAVE_ONE_OUT:
+        folds = [([j for j in range(count) if j != i], [i]) for i in range(count)]
+        how = f'leave one of {count} {kind} out'
+    else:
+        folds = [([j for j in range(count) if j % FOLDS != i], list(range(i, count, FOLDS)))
+                 for i in range(FOLDS)]
+        how = f'{FOLDS}-fold, {count} {kind} in interleaved groups'
+    return segments + tail, folds, how, {
+        'kind': kind, 'rule': 'one standard error', 'why': f'{why}: {how}',
+        'blocks': [list(b) for b in segments]}
+
+
+def simplicity(candidate):
+    """
+    Return the sort key of a candidate of ``metrics['search']``, simplest first.
+
+    A smaller mesh, then a linear reversible part, then a larger hysteresis
+    penalty, then a larger reversible penalty.
+    """
+    rev = candidate['reversible']
+    return (candidate['mesh'], rev != 'linear', -candidate['regularization_relative'],
+            0.0 if rev == 'linear' else -rev)
+
+
+def _choose_simplest(candidates):
+    """
+    Return the simplest of ``candidates`` within one standard error of the lowest score.
+
+    The standard error is that of the lowest-scoring candidate's fold RMS
+    values (their standard deviation over the square root of their count).
+    """
+    best = min(candidates, key=lambda c: c['validation_rms'])
+    limit = best['validation_rms'] + (best['validation_se'] or 0.0)
+    return min((c for c in candidates if c['validation_rms'] <= limit), key=simplicity)
 
 
 def _score(problem, blocks, folds, rel, rev):
-    """Return the RMS over the scoring blocks of the fits to the training blocks."""
-    err = []
+    """
+    Return ``(rms, se)``: the RMS over the scoring blocks of the fits to the training blocks.
+
+    ``se`` is the standard error of the folds' own RMS values (None for one fold).
+    """
+    err, per_fold = [], []
     for train, test in folds:
         params = problem.solve(train, rel, rev)
-        for i in test:
-            lo, hi = blocks[i]
-            err.append(problem.y[lo:hi] - problem.predict(params, lo, hi))
-    return _rms(np.concatenate(err))
+        e = np.concatenate([problem.y[lo:hi] - problem.predict(params, lo, hi)
+                            for lo, hi in (blocks[i] for i in test)])
+        err.append(e)
+        per_fold.append(_rms(e))
+    se = float(np.std(per_fold, ddof=1) / np.sqrt(len(per_fold))) if len(folds) > 1 else None
+    return _rms(np.concatenate(err)), se
 
 
 def _search(problem, blocks, folds, tried, near=None):
@@ -82,10 +219,10 @@ def _search(problem, blocks, folds, tried, near=None):
 
     def attempt(rel, rev):
         nonlocal best
-        score = _score(problem, blocks, folds, rel, rev)
+        score, se = _score(problem, blocks, folds, rel, rev)
         tried.append({'mesh': problem.des.n, 'regularization_relative': rel,
                       'reversible': 'linear' if rev is None else rev,
-                      'validation_rms': score})
+                      'validation_rms': score, 'validation_se': se})
         better = best is None or score < best[0]
         if better:
             best = (score, rel, rev)

@@ -1,0 +1,222 @@
+"""
+Identification on a sparse, quasi-static campaign (issue 25): runs as folds, one standard error.
+
+The campaign (``scripts/benchmark_identify.py``'s :func:`campaign`): a
+magnet-like plant (90 % of the output range reversible, a narrow loop) read at
+a few hundred settled setpoints in six runs of major and minor loops (steps of
+1-3 % of the range), with noise.  The oracle: every candidate of the search,
+fitted to the fitted runs and scored on the two held-out runs, independently of
+the folds that chose; the chosen model is run as the nodes build it.
+"""
+
+import json
+import os
+
+import numpy as np
+from preisach_ff.app import cli
+from preisach_ff.core import identification
+from preisach_ff.core.identification import design, reversible_columns, selection
+from preisach_ff.core.identification.problem import _Problem
+from preisach_ff.core.preisach import PreisachModel
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _benchmark():
+    """Return the benchmark script as a module (for its synthetic campaign)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        'benchmark_identify', os.path.join(ROOT, 'scripts', 'benchmark_identify.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope='module')
+def campaign():
+    plant, u, y, firsts = _benchmark().campaign(seed=0)
+    start = identification.memory_start(u)
+    holdout = (len(u) - firsts[-2]) / (len(u) - start)      # the last two runs
+    return plant, u, y, firsts, holdout
+
+
+def _oracle(u, y, fit):
+    """Return the held-out RMS of every candidate of the search (meshes of the choice)."""
+    lo, hi = fit.input_range
+    x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
+    scores, problems = {}, {}
+    for c in fit.metrics['search']:
+        m = c['mesh']
+        if m not in identification.MESHES:
+            continue
+        if m not in problems:
+            problems[m] = _Problem(design(x, m), reversible_columns(x, m), y,
+                                   [(fit.start, fit.split), (fit.split, len(u))], None)
+        rev = None if c['reversible'] == 'linear' else c['reversible']
+        e = y[fit.split:] - problems[m].predict(
+            problems[m].solve([0], c['regularization_relative'], rev), fit.split, len(u))
+        scores[m, c['regularization_relative'], c['reversible']] = float(np.sqrt(np.mean(e * e)))
+    return scores
+
+
+@pytest.mark.parametrize('given', [True, False], ids=['runs-given', 'cycles-found'])
+def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, given):
+    _, u, y, firsts, holdout = campaign
+    runs = np.searchsorted(firsts, np.arange(len(u)), side='right') if given else None
+    fit = identification.identify(u, y, holdout=holdout, runs=runs)
+    m = fit.metrics
+    assert fit.split == firsts[-2]
+    folds = m['folds']
+    assert folds['kind'] == ('runs' if given else 'cycles')
+    assert folds['rule'] == 'one standard error' and folds['why']
+    # the folds are the four fitted runs, found from the input alike (within a sample:
+    # a run ends where the next starts, at the lowest current)
+    assert len(folds['blocks']) == 4 and m['selection'] == f'leave one of 4 {folds["kind"]} out'
+    for (lo, _), first in zip(folds['blocks'][1:], firsts[1:4]):
+        assert abs(lo - first) <= 1
+    # the chosen model, as the nodes build it, on the held-out runs
+    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
+                          y_range=fit.output_range, reversible=fit.reversible)
+    e = y[fit.split:] - model.run(u)[fit.split:]
+    chosen = float(np.sqrt(np.mean(e * e)))
+    oracle = _oracle(u, y, fit)
+    assert len(oracle) > 10
+    assert chosen <= 1.2 * min(oracle.values())
+    line = np.polyfit(u[fit.start:fit.split], y[fit.start:fit.split], 1)
+    e_line = y[fit.split:] - np.polyval(line, u[fit.split:])
+    assert float(np.sqrt(np.mean(e_line * e_line))) >= 5.0 * chosen
+
+
+def test_the_simplest_within_one_standard_error_is_chosen():
+    def c(mesh, rel, rev, rms, se=0.1):
+        return {'mesh': mesh, 'regularization_relative': rel, 'reversible': rev,
+                'validation_rms': rms, 'validation_se': se}
+    best = c(40, 1e-4, 1e-2, 1.0)
+    near = [c(20, 1e-2, 'linear', 1.09), c(20, 1e-3, 'linear', 1.05), c(20, 1e-2, 1.0, 1.02)]
+    far = [c(10, 1.0, 'linear', 1.2), c(5, 1.0, 'linear', 3.0)]
+    # within 1.0 + 0.1: mesh 20; of those linear; of those the larger penalty
+    assert selection._choose_simplest([best] + near + far) is near[0]
+    assert selection._choose_simplest([best, near[2]]) is near[2]
+    assert selection._choose_simplest([c(40, 1e-4, 1e-2, 1.0, 0.0), near[0]])['mesh'] == 40
+
+
+def test_cycles_are_the_returns_to_the_lower_extreme():
+    x = np.array([-1, 0, 1, 0, -0.9, -1, -0.5, 0.5, 1, -0.2, -0.8, -0.7, -0.9, 0.0, 0.9, -1.0])
+    assert selection.cycles(x, 0, len(x)) == [0, 5, 12, 15]
+    assert selection.cycles(x, 2, 10) == [2, 5]
+    # a stream that never leaves the middle third has one cycle
+    assert selection.cycles(np.array([-0.2, 0.2, -0.2, 0.2]), 0, 4) == [0]
+
+
+def test_few_runs_fall_back_to_interleaved_blocks_and_say_why():
+    x = np.linspace(-1, 1, 300)
+    x = np.r_[x, x[::-1]]
+    blocks, folds, how, info = selection._folds(x, 0, len(x), len(x), runs=[0, 300])
+    assert info['kind'] == 'interleaved' and 'too few' in info['why']
+    assert len(folds) == selection.FOLDS and 'interleaved' in how
+    blocks, folds, how, info = selection._folds(x, 0, 500, len(x), runs=[0, 150, 300, 450])
+    assert info['kind'] == 'runs' and len(folds) == 4 and blocks[-1] == (500, len(x))
+    assert [b for b in info['blocks']] == [[0, 150], [150, 300], [300, 450], [450, 500]]
+
+
+def _write_runs(tmp_path, u, y, firsts):
+    """Write one CSV per run and one CSV with a run column; return their paths."""
+    edges = list(firsts) + [len(u)]
+    files = []
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        files.append(str(tmp_path / f'run{k}.csv'))
+        np.savetxt(files[-1], np.c_[u[lo:hi], y[lo:hi]], delimiter=',', header='u,y',
+                   comments='')
+    labels = np.searchsorted(firsts, np.arange(len(u)), side='right') * 10 + 3
+    column = str(tmp_path / 'all.csv')
+    np.savetxt(column, np.c_[labels, u, y], delimiter=',', header='run,u,y', comments='')
+    return files, column
+
+
+def test_one_file_per_run_is_the_run_column(tmp_path, campaign):
+    _, u, y, firsts, holdout = campaign
+    files, column = _write_runs(tmp_path, u, y, firsts)
+    fits = []
+    for k, recording in enumerate((files, [column])):
+        out = str(tmp_path / f'out{k}')
+        assert cli.main(['identify', *recording, '--out', out, '--no-figures', '--holdout',
+                         str(holdout)]) == 0
+        m = json.load(open(os.path.join(out, 'metrics.json')))
+        assert m['folds']['kind'] == 'runs' and m['samples_validation'] == len(u) - firsts[-2]
+        assert m['recording'] == ([os.path.abspath(f) for f in files] if k == 0
+                                  else os.path.abspath(column))
+        fits.append(np.load(os.path.join(out, 'density.npy')))
+    assert np.max(np.abs(fits[0] - fits[1])) < 1e-12
+    # the identify call on the same samples with the same runs fits the same
+    runs = np.searchsorted(firsts, np.arange(len(u)), side='right')
+    fit = identification.identify(u, y, holdout=holdout, runs=runs)
+    assert np.max(np.abs(fit.weights - fits[0])) < 1e-12
+
+
+def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
+    """
+    Each run starts at 60 % of the range after a saturation at the top that is not recorded.
+
+    It falls from there to the bottom, rises to the top and falls back, and
+    ends rising to 60 %: carried on, the memory would be that of a rise to 60 %.
+    """
+    bench = _benchmark()
+    model = bench.campaign(seed=1)[0].model
+    lo, hi = bench.CAMPAIGN_INPUT
+    level = lo + 0.6 * (hi - lo)
+    rng = np.random.default_rng(3)
+    u, y, starts = [], [], []
+    for k in range(6):
+        run = np.r_[np.linspace(level, lo, 8), np.linspace(lo, hi, 11)[1:],
+                    np.linspace(hi, lo, 11)[1:], np.linspace(lo, level, 8 + k)[1:]]
+        model.run(np.array([hi]))                   # not recorded: the nearer saturation
+        starts.append(len(u))
+        u += run.tolist()
+        y += (model.run(run) + rng.normal(0.0, bench.CAMPAIGN_NOISE, len(run))).tolist()
+    u, y = np.array(u), np.array(y)
+    runs = np.searchsorted(starts, np.arange(len(u)), side='right')
+    holdout = (len(u) - starts[-2]) / len(u)
+    wiped = identification.identify(u, y, holdout=holdout, runs=runs, memory='wiped')
+    start = identification.memory_start(u)
+    carried = identification.identify(u, y, holdout=(len(u) - starts[-2]) / (len(u) - start),
+                                      runs=runs)
+    assert wiped.start == 0 and any('memory wiped' in n for n in wiped.notes)
+    assert wiped.split == starts[-2] == carried.split
+
+    def first_samples(fit):     # of each held-out run, before it reaches an extreme
+        at = np.array([k for s in starts if s >= fit.split for k in range(s + 1, s + 7)])
+        e = y[at] - fit.prediction[at - fit.start]
+        return float(np.sqrt(np.mean(e * e)))
+    assert first_samples(wiped) < 2.5 * bench.CAMPAIGN_NOISE
+    assert first_samples(carried) > 3.0 * first_samples(wiped)
+    assert wiped.metrics['validation_rms'] < 2.5 * bench.CAMPAIGN_NOISE
+
+
+def test_design_wipes_are_a_saturation_sample_before(campaign):
+    rng = np.random.default_rng(0)
+    x = np.clip(rng.normal(0.0, 0.5, 200).cumsum() * 0.1, -1.0, 1.0)
+    wipes = [0, 40, 41, 120]
+    full, kept = [], []
+    for k, xk in enumerate(x):
+        if k in wipes:
+            full.append(1.0 if xk >= 0.0 else -1.0)
+        kept.append(len(full))
+        full.append(xk)
+    g = identification.cumulate(rng.random(10 * 11 // 2), 10)
+    for mode in ('continuous', 'discrete'):
+        with_wipes = design(x, 10, mode, wipes).predict(g, 0, len(x))
+        inserted = design(np.array(full), 10, mode).predict(g, 0, len(full))[kept]
+        assert np.max(np.abs(with_wipes - inserted)) < 1e-12
+
+
+def test_bad_run_columns_and_channels_get_one_line(tmp_path, capsys):
+    bad = tmp_path / 'bad.csv'
+    bad.write_text('run,u,y\n' + ''.join(f'{"x" if k == 5 else k // 20},{np.sin(k / 5)},'
+                                         f'{np.sin(k / 5)}\n' for k in range(60)))
+    assert cli.main(['identify', str(bad), '--out', str(tmp_path / 'o')]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count('\n') == 0 and 'run column must hold a number' in err
+    with pytest.raises(SystemExit) as exit:
+        cli.main(['identify', str(bad), '--out', str(tmp_path / 'o'), '--memory', 'sometimes'])
+    assert exit.value.code == 2
