@@ -20,6 +20,10 @@ one search step (mesh 30, continuous, the 20 s excitation of part 1, a penalty
 of the grid): :func:`~preisach_ff.core.identification.nnls_gram` cold and
 warm-started from the neighbouring penalty's free set, against
 ``scipy.optimize.nnls`` on the Cholesky factor of the same normal equations.
+(5) The sparse campaign (:func:`campaign`), its last two runs held out, default
+options: the chosen candidate's held-out RMS against the oracle's (every
+candidate of the search fitted to the fitted runs and scored on the held-out
+ones) and the straight line's.
 """
 
 import argparse
@@ -206,6 +210,42 @@ def nearly_linear(args):
               f'{MAGNET_NOISE:.0e} | {wall:.2f} |', flush=True)
 
 
+def sparse_campaign(args):
+    """Print part (5): the campaign, its last two runs held out, against the oracle."""
+    from preisach_ff.core.identification import design, reversible_columns
+    from preisach_ff.core.identification.problem import _Problem
+    print('\n| campaign seed | samples | folds | chosen (mesh, penalty, R) | held-out RMS | '
+          'oracle best | chosen / oracle | line / chosen | fit wall time (s) |')
+    print('|---:|---:|---|---|---:|---:|---:|---:|---:|')
+    for seed in range(args.campaigns):
+        _, u, y, firsts = campaign(seed)
+        start = identification.memory_start(u)
+        t0 = time.perf_counter()
+        fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+        wall = time.perf_counter() - t0
+        m = fit.metrics
+        lo, hi = fit.input_range
+        x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
+        oracle, problems = [], {}
+        for c in m['search']:       # each candidate fitted to the fitted runs, scored on the end
+            mesh = c['mesh']
+            if mesh not in problems:
+                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh), y,
+                                          [(fit.start, fit.split), (fit.split, len(u))], None)
+            rev = None if c['reversible'] == 'linear' else c['reversible']
+            p = problems[mesh]
+            e = y[fit.split:] - p.predict(p.solve([0], c['regularization_relative'], rev),
+                                          fit.split, len(u))
+            oracle.append(float(np.sqrt(np.mean(e * e))))
+        best = min(oracle)
+        rev = m['reversible'] if m['reversible'] == 'linear' else \
+            f'piecewise {m["reversible_regularization_relative"]:g}'
+        print(f'| {seed} | {len(u)} | {m["selection"]} | {fit.mesh}, '
+              f'{m["regularization_relative"]:g}, {rev} | {m["validation_rms"]:.2e} | '
+              f'{best:.2e} | {m["validation_rms"] / best:.2f} | '
+              f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.2f} |', flush=True)
+
+
 def _command(csv, out, extra=()):
     """
     Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout).
@@ -302,12 +342,16 @@ def main(argv=None):
                         help='meshes of part (1): default (searched) or M')
     parser.add_argument('--plants', type=int, default=1, help='plant variants (default 1)')
     parser.add_argument('--magnets', type=int, default=3, help='magnet noise seeds (default 3)')
+    parser.add_argument('--campaigns', type=int, default=8,
+                        help='campaign seeds of part 5 (default 8)')
     parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
     parser.add_argument('--noise', type=float, default=1e-3)
     parser.add_argument('--gain', type=float, default=6000.0)
-    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3, 4))
+    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3],
+                        choices=(1, 2, 3, 4, 5))
     args = parser.parse_args(argv)
-    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost)):
+    for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost),
+                      (5, sparse_campaign)):
         if part in args.parts:
             run(args)
 

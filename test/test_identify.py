@@ -189,15 +189,14 @@ def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
     fit = identification.identify(u, y, holdout=0.107)
     m = fit.metrics
     noise = bench.MAGNET_NOISE
-    assert m['selection'].startswith('5-fold') and m['samples_fit'] < 2000
+    assert m['selection'] == 'leave one of 6 cycles out' and m['samples_fit'] < 2000
     assert m['validation_rms'] <= 2.0 * noise           # the mark
     assert m['validation_max_abs'] <= 2.5e-3
     assert m['baseline_rms'] >= 5.0 * m['validation_rms']
     assert abs(m['reversible_share'] - truth.reversible_share) < 0.05
-    scores = [c['validation_rms'] for c in m['search']]
-    chosen = min(m['search'], key=lambda c: c['validation_rms'])
-    assert len(scores) > 5 and chosen['mesh'] == fit.mesh
-    assert chosen['regularization_relative'] == m['regularization_relative']
+    assert len(m['search']) > 5 and m['folds']['rule'] == 'one standard error'
+    assert any(c['mesh'] == fit.mesh and c['regularization_relative'] ==
+               m['regularization_relative'] for c in m['search'])
     # the identified model, built as the nodes build it, predicts what the fit reported
     model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
                           y_range=fit.output_range, reversible=fit.reversible)

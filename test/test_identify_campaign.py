@@ -35,7 +35,7 @@ def _benchmark():
 
 @pytest.fixture(scope='module')
 def campaign():
-    plant, u, y, firsts = _benchmark().campaign(seed=0)
+    plant, u, y, firsts = _benchmark().campaign(seed=3)    # the lowest score: 1.7x
     start = identification.memory_start(u)
     holdout = (len(u) - firsts[-2]) / (len(u) - start)      # the last two runs
     return plant, u, y, firsts, holdout
@@ -89,16 +89,20 @@ def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, given):
 
 
 def test_the_simplest_within_one_standard_error_is_chosen():
-    def c(mesh, rel, rev, rms, se=0.1):
+    def c(mesh, rel, rev, rms, folds):
         return {'mesh': mesh, 'regularization_relative': rel, 'reversible': rev,
-                'validation_rms': rms, 'validation_se': se}
-    best = c(40, 1e-4, 1e-2, 1.0)
-    near = [c(20, 1e-2, 'linear', 1.09), c(20, 1e-3, 'linear', 1.05), c(20, 1e-2, 1.0, 1.02)]
-    far = [c(10, 1.0, 'linear', 1.2), c(5, 1.0, 'linear', 3.0)]
-    # within 1.0 + 0.1: mesh 20; of those linear; of those the larger penalty
+                'validation_rms': rms, 'fold_rms': folds}
+    best = c(40, 1e-4, 1e-2, 1.0, [1.0, 1.2, 0.8, 1.0])
+    # fold by fold 0.2 worse or better: the standard error of the differences is 0.12
+    near = [c(20, 1e-2, 'linear', 1.09, [1.2, 1.0, 1.0, 1.2]),
+            c(20, 1e-3, 'linear', 1.05, [1.2, 1.0, 1.0, 1.0]),
+            c(20, 1e-2, 1.0, 1.02, [1.2, 1.0, 0.8, 1.0])]
+    # 0.1 worse on every fold: no spread of the differences, so not within
+    far = [c(10, 1.0, 'linear', 1.1, [1.1, 1.3, 0.9, 1.1]), c(5, 1.0, 'linear', 3.0, [3.0] * 4)]
+    # within: mesh 20; of those linear; of those the larger penalty
     assert selection._choose_simplest([best] + near + far) is near[0]
     assert selection._choose_simplest([best, near[2]]) is near[2]
-    assert selection._choose_simplest([c(40, 1e-4, 1e-2, 1.0, 0.0), near[0]])['mesh'] == 40
+    assert selection._choose_simplest([best] + far) is best
 
 
 def test_cycles_are_the_returns_to_the_lower_extreme():
@@ -158,8 +162,9 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
     """
     Each run starts at 60 % of the range after a saturation at the top that is not recorded.
 
-    It falls from there to the bottom, rises to the top and falls back, and
-    ends rising to 60 %: carried on, the memory would be that of a rise to 60 %.
+    A minor loop there (steps of 2 % of the range), then down to the bottom, up
+    to the top and down again, and up to 60 %: carried on, the memory at the
+    next run's start would be that of the rise.
     """
     bench = _benchmark()
     model = bench.campaign(seed=1)[0].model
@@ -168,7 +173,8 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
     rng = np.random.default_rng(3)
     u, y, starts = [], [], []
     for k in range(6):
-        run = np.r_[np.linspace(level, lo, 8), np.linspace(lo, hi, 11)[1:],
+        run = np.r_[level - 0.02 * (hi - lo) * np.array([0, 1, 2, 1]),
+                    np.linspace(level, lo, 8), np.linspace(lo, hi, 11)[1:],
                     np.linspace(hi, lo, 11)[1:], np.linspace(lo, level, 8 + k)[1:]]
         model.run(np.array([hi]))                   # not recorded: the nearer saturation
         starts.append(len(u))
@@ -185,7 +191,7 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
     assert wiped.split == starts[-2] == carried.split
 
     def first_samples(fit):     # of each held-out run, before it reaches an extreme
-        at = np.array([k for s in starts if s >= fit.split for k in range(s + 1, s + 7)])
+        at = np.array([k for s in starts if s >= fit.split for k in range(s, s + 5)])
         e = y[at] - fit.prediction[at - fit.start]
         return float(np.sqrt(np.mean(e * e)))
     assert first_samples(wiped) < 2.5 * bench.CAMPAIGN_NOISE

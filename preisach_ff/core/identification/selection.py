@@ -177,19 +177,27 @@ def _choose_simplest(candidates):
     """
     Return the simplest of ``candidates`` within one standard error of the lowest score.
 
-    The standard error is that of the lowest-scoring candidate's fold RMS
-    values (their standard deviation over the square root of their count).
+    A candidate is within it when its score exceeds the lowest by at most the
+    standard error of the difference (its fold RMS values less the lowest's,
+    fold by fold: their standard deviation over the square root of their
+    count).  Paired by fold, the differences leave out what the folds share
+    (a run harder than the others for every candidate).
     """
     best = min(candidates, key=lambda c: c['validation_rms'])
-    limit = best['validation_rms'] + (best['validation_se'] or 0.0)
-    return min((c for c in candidates if c['validation_rms'] <= limit), key=simplicity)
+    ref = np.asarray(best['fold_rms'])
+
+    def within(c):
+        d = np.asarray(c['fold_rms']) - ref
+        return c['validation_rms'] <= best['validation_rms'] + \
+            float(np.std(d, ddof=1)) / np.sqrt(len(d))
+    return min((c for c in candidates if c is best or within(c)), key=simplicity)
 
 
 def _score(problem, blocks, folds, rel, rev):
     """
-    Return ``(rms, se)``: the RMS over the scoring blocks of the fits to the training blocks.
+    Return ``(rms, per_fold)``: the RMS over the scoring blocks of the fits to the others.
 
-    ``se`` is the standard error of the folds' own RMS values (None for one fold).
+    ``per_fold`` are the folds' own RMS values.
     """
     err, per_fold = [], []
     for train, test in folds:
@@ -198,8 +206,7 @@ def _score(problem, blocks, folds, rel, rev):
                             for lo, hi in (blocks[i] for i in test)])
         err.append(e)
         per_fold.append(_rms(e))
-    se = float(np.std(per_fold, ddof=1) / np.sqrt(len(per_fold))) if len(folds) > 1 else None
-    return _rms(np.concatenate(err)), se
+    return _rms(np.concatenate(err)), per_fold
 
 
 def _search(problem, blocks, folds, tried, near=None):
@@ -219,10 +226,10 @@ def _search(problem, blocks, folds, tried, near=None):
 
     def attempt(rel, rev):
         nonlocal best
-        score, se = _score(problem, blocks, folds, rel, rev)
+        score, per_fold = _score(problem, blocks, folds, rel, rev)
         tried.append({'mesh': problem.des.n, 'regularization_relative': rel,
                       'reversible': 'linear' if rev is None else rev,
-                      'validation_rms': score, 'validation_se': se})
+                      'validation_rms': score, 'fold_rms': per_fold})
         better = best is None or score < best[0]
         if better:
             best = (score, rel, rev)
