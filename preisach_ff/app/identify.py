@@ -306,7 +306,7 @@ def _run(args, out):
                 leave_out_start=not args.keep_start, progress=_progress, runs=runs,
                 memory=args.memory)
         except IdentificationError as err:
-            raise IdentificationError(f'{label}: {err}' if len(found) > 1 else str(err)) \
+            raise IdentificationError(f'{name}: {err}' if len(found) > 1 else str(err)) \
                 from None
         target = out_dir if len(found) == 1 else os.path.join(out_dir, name)
         os.makedirs(target, exist_ok=True)

@@ -125,7 +125,8 @@ def _folds(x, start, split, end, runs=None):
                        f'{CV_SAMPLES}): the end scores, fitted on the part before it',
                 'blocks': [[split, end]]}
         blocks, folds = _interleaved(start, split)
-        return blocks + tail, folds,             f'{FOLDS}-fold, {len(blocks)} interleaved blocks of the fitted part', {
+        return blocks + tail, folds, \
+            f'{FOLDS}-fold, {len(blocks)} interleaved blocks of the fitted part', {
                 'kind': 'interleaved', 'rule': 'lowest',
                 'why': f'a long stream ({fitted} fitted samples, at least {STREAM_SAMPLES}) '
                        f'with a held-out end of {end - split} samples (fewer than '
