@@ -215,14 +215,14 @@ def sparse_campaign(args):
     from preisach_ff.core.identification import design, reversible_columns
     from preisach_ff.core.identification.problem import _Problem
     print('\n| campaign seed | samples | folds | chosen (mesh, penalty, R) | held-out RMS | '
-          'oracle best | chosen / oracle | line / chosen | fit wall time (s) |')
+          'oracle best | chosen / oracle | line / chosen | fit wall / CPU time (s) |')
     print('|---:|---:|---|---|---:|---:|---:|---:|---:|')
     for seed in range(args.campaigns):
         _, u, y, firsts = campaign(seed)
         start = identification.memory_start(u)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         m = fit.metrics
         lo, hi = fit.input_range
         x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
@@ -243,30 +243,34 @@ def sparse_campaign(args):
         print(f'| {seed} | {len(u)} | {m["selection"]} | {fit.mesh}, '
               f'{m["regularization_relative"]:g}, {rev} | {m["validation_rms"]:.2e} | '
               f'{best:.2e} | {m["validation_rms"] / best:.2f} | '
-              f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.2f} |', flush=True)
+              f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.1f} / {cpu:.1f} |',
+              flush=True)
 
 
 def _command(csv, out, extra=()):
     """
-    Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout).
+    Run ``preisach-ff identify`` on ``csv``; return (wall s, CPU s, peak RSS MB, stdout).
 
     Through ``/usr/bin/time``: a child's peak memory is counted from its own fork,
     not from this large process (Linux keeps ``ru_maxrss`` across ``exec``).
     """
     with tempfile.NamedTemporaryFile('r') as peak:
         start = time.perf_counter()
-        done = subprocess.run(['/usr/bin/time', '-f', '%M', '-o', peak.name, sys.executable,
+        done = subprocess.run(['/usr/bin/time', '-f', '%U %S %M', '-o', peak.name,
+                               sys.executable,
                                '-m', 'preisach_ff.app.cli', 'identify', csv, '--out', out,
                                '--no-figures', *extra], capture_output=True, text=True,
                               check=True)
         wall = time.perf_counter() - start
-        return wall, int(peak.read().split()[-1]) / 1024.0, done.stdout
+        user, system, rss = peak.read().split()[-3:]
+        return wall, float(user) + float(system), int(rss) / 1024.0, done.stdout
 
 
 def search_cost(args):
     """Print part (3): the default search through the command, wall time and memory."""
-    print('\n| record | samples | chosen mesh | held-out RMS | wall time (s) | peak memory (MB) |')
-    print('|---|---:|---:|---:|---:|---:|')
+    print('\n| record | samples | chosen mesh | held-out RMS | wall time (s) | CPU time (s) | '
+          'peak memory (MB) |')
+    print('|---|---:|---:|---:|---:|---:|---:|')
     with tempfile.TemporaryDirectory() as tmp:
         rate, duration = 1000.0, 60.0
         t = np.arange(int(duration * rate) + 1) / rate
@@ -282,10 +286,10 @@ def search_cost(args):
             csv = os.path.join(tmp, 'rec.csv')
             np.savetxt(csv, np.column_stack([uu, yy]), delimiter=',', header='u,y',
                        comments='')
-            wall, peak, out = _command(csv, os.path.join(tmp, 'out'), extra)
+            wall, cpu, peak, out = _command(csv, os.path.join(tmp, 'out'), extra)
             m = json.load(open(os.path.join(tmp, 'out', 'metrics.json')))
             print(f'| {label} | {len(uu)} | {m["mesh"]} | {m["validation_rms"]:.2e} | '
-                  f'{wall:.1f} | {peak:.0f} |', flush=True)
+                  f'{wall:.1f} | {cpu:.1f} | {peak:.0f} |', flush=True)
 
 
 def nnls_cost(args):
@@ -335,6 +339,23 @@ def nnls_cost(args):
                       f'{np.max(np.abs(sol - ref)):.1e} |', flush=True)
 
 
+def write_campaign(directory, seed=0):
+    """Write the campaign as ``run<k>.csv`` (u,y) and ``campaign.csv`` (run,u,y); print it."""
+    _, u, y, firsts = campaign(seed)
+    os.makedirs(directory, exist_ok=True)
+    edges = list(firsts) + [len(u)]
+    runs = np.zeros(len(u), dtype=int)
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        runs[lo:hi] = k
+        np.savetxt(os.path.join(directory, f'run{k}.csv'), np.c_[u[lo:hi], y[lo:hi]],
+                   delimiter=',', header='u,y', comments='')
+    np.savetxt(os.path.join(directory, 'campaign.csv'), np.c_[runs, u, y], delimiter=',',
+               header='run,u,y', comments='', fmt=('%d', '%.17g', '%.17g'))
+    start = identification.memory_start(u)
+    print(f'{directory}: {len(firsts)} runs, {len(u)} setpoints; the last two runs are '
+          f'--holdout {(len(u) - firsts[-2]) / (len(u) - start):.4f}')
+
+
 def main(argv=None):
     """Run the benchmark and print the tables."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -349,7 +370,11 @@ def main(argv=None):
     parser.add_argument('--gain', type=float, default=6000.0)
     parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3],
                         choices=(1, 2, 3, 4, 5))
+    parser.add_argument('--write-campaign', metavar='DIR',
+                        help='write the campaign (seed 0) as CSV files to DIR and stop')
     args = parser.parse_args(argv)
+    if args.write_campaign:
+        return write_campaign(args.write_campaign)
     for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost),
                       (5, sparse_campaign)):
         if part in args.parts:

@@ -83,10 +83,17 @@ def cycles(x, start, stop):
 
 
 def _segments(firsts, stop, least):
-    """Return ``(lo, hi)`` ranges from first samples, each of at least ``least`` samples."""
-    edges = [f for f in firsts if f < stop] + [stop]
+    """
+    Return ``(lo, hi)`` ranges from first samples, merged with a neighbour when short.
+
+    Short: fewer than ``least`` samples or half the median length (the cut end
+    of a run, a stray turn).
+    """
+    edges = sorted(set(f for f in firsts if f < stop)) + [stop]
+    spans = list(zip(edges[:-1], edges[1:]))
+    least = max(least, int(np.median([hi - lo for lo, hi in spans])) // 2)
     out = []
-    for lo, hi in zip(edges[:-1], edges[1:]):
+    for lo, hi in spans:
         if out and (hi - lo < least or out[-1][1] - out[-1][0] < least):
             out[-1] = (out[-1][0], hi)
         else:
@@ -131,7 +138,7 @@ def _folds(x, start, split, end, runs=None):
                 'why': f'a long stream ({fitted} fitted samples, at least {STREAM_SAMPLES}) '
                        f'with a held-out end of {end - split} samples (fewer than '
                        f'{CV_SAMPLES})', 'blocks': [list(b) for b in blocks]}
-    least = max(2, min(10, fitted // (4 * MAX_LEAVE_ONE_OUT)))
+    least = 2
     if runs is not None:
         kind = 'runs'
         segments = _segments([max(start, r) for r in runs if r < split], split, least)
