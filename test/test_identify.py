@@ -191,7 +191,7 @@ def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
     fit = identification.identify(u, y, holdout=0.107)
     m = fit.metrics
     noise = bench.MAGNET_NOISE
-    assert m['selection'] == 'leave one of 6 cycles out' and m['samples_fit'] < 2000
+    assert m['selection'] == 'leave one of 5 cycles out' and m['samples_fit'] < 2000
     assert m['validation_rms'] <= 2.0 * noise           # the mark
     assert m['validation_max_abs'] <= 2.5e-3
     assert m['baseline_rms'] >= 5.0 * m['validation_rms']

@@ -120,8 +120,9 @@ def test_few_runs_fall_back_to_interleaved_blocks_and_say_why():
     assert info['kind'] == 'interleaved' and 'too few' in info['why']
     assert len(folds) == selection.FOLDS and 'interleaved' in how
     blocks, folds, how, info = selection._folds(x, 0, 500, len(x), runs=[0, 150, 300, 450])
-    assert info['kind'] == 'runs' and len(folds) == 4 and blocks[-1] == (500, len(x))
-    assert [b for b in info['blocks']] == [[0, 150], [150, 300], [300, 450], [450, 500]]
+    assert info['kind'] == 'runs' and len(folds) == 3 and blocks[-1] == (500, len(x))
+    # the run the held-out end cuts (50 samples, less than half the median) joins its neighbour
+    assert info['blocks'] == [[0, 150], [150, 300], [300, 500]]
 
 
 def _write_runs(tmp_path, u, y, firsts):
