@@ -184,7 +184,7 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
     u, y = np.array(u), np.array(y)
     runs = np.searchsorted(starts, np.arange(len(u)), side='right')
     holdout = (len(u) - starts[-2]) / len(u)
-    wiped = identification.identify(u, y, holdout=holdout, runs=runs, memory='wiped')
+    wiped = identification.identify(u, y, holdout=holdout, runs=runs, between_runs='wiped')
     start = identification.memory_start(u)
     carried = identification.identify(u, y, holdout=(len(u) - starts[-2]) / (len(u) - start),
                                       runs=runs)
@@ -225,5 +225,6 @@ def test_bad_run_columns_and_channels_get_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.count('\n') == 0 and 'run column must hold a number' in err
     with pytest.raises(SystemExit) as exit:
-        cli.main(['identify', str(bad), '--out', str(tmp_path / 'o'), '--memory', 'sometimes'])
+        cli.main(['identify', str(bad), '--out', str(tmp_path / 'o'), '--between-runs',
+                  'sometimes'])
     assert exit.value.code == 2

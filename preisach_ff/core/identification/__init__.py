@@ -38,6 +38,8 @@ One concern a module:
   penalties, the warm starts across penalties and meshes;
 - :mod:`.selection`: blocks, runs and cycles as folds, scores, the search over
   penalties, the rule of one standard error;
+- :mod:`.prior`: a prior model (:class:`Prior`), what a fit of a run that
+  switched only part of the plane keeps elsewhere;
 - :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and
   its result :class:`Fit`.
 
@@ -51,12 +53,14 @@ saturation).
 
 from .rows import (IdentificationError, cumulate, design, memory_start, reversible_columns,
                    unexcited_fraction)
-from .fit import Fit, identify, MAX_UNEXCITED, MEMORY, MIN_SAMPLES
+from .fit import BETWEEN_RUNS, Fit, identify, MAX_UNEXCITED, MIN_SAMPLES
 from .nnls import nnls_gram
+from .prior import Model, Prior, PRIOR_GRID
 from .selection import (CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MAX_LEAVE_ONE_OUT, MESHES,
                         REVERSIBLE_GRID, STREAM_SAMPLES)
 
-__all__ = ['IdentificationError', 'Fit', 'identify', 'design', 'cumulate', 'memory_start',
-           'nnls_gram', 'reversible_columns', 'unexcited_fraction', 'MIN_SAMPLES',
-           'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES', 'LAMBDA_GRID',
-           'REVERSIBLE_GRID', 'MEMORY', 'STREAM_SAMPLES', 'MAX_LEAVE_ONE_OUT']
+__all__ = ['IdentificationError', 'Fit', 'identify', 'Model', 'Prior', 'PRIOR_GRID', 'design',
+           'cumulate', 'memory_start', 'nnls_gram', 'reversible_columns', 'unexcited_fraction',
+           'MIN_SAMPLES', 'MAX_UNEXCITED', 'MESHES', 'LARGE_MESH', 'FOLDS', 'CV_SAMPLES',
+           'LAMBDA_GRID', 'REVERSIBLE_GRID', 'BETWEEN_RUNS', 'STREAM_SAMPLES',
+           'MAX_LEAVE_ONE_OUT']
