@@ -7,7 +7,7 @@ import subprocess
 import sys
 import time
 
-from helpers import bags
+from helpers import bags, scripts
 import numpy as np
 from preisach_ff.app import cli, identify, launch_support
 from preisach_ff.app.launch_support import LaunchError
@@ -107,12 +107,7 @@ def test_resampled_density_keeps_each_region_weight():
 
 def _benchmark():
     """Return the benchmark script as a module (for its synthetic magnet)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        'benchmark_identify', os.path.join(ROOT, 'scripts', 'benchmark_identify.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return scripts.load('benchmark_identify')
 
 
 def test_factor_without_some_variables_is_the_factor_of_the_rest():

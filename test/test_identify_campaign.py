@@ -12,6 +12,7 @@ the folds that chose; the chosen model is run as the nodes build it.
 import json
 import os
 
+from helpers import scripts
 import numpy as np
 from preisach_ff.app import cli
 from preisach_ff.core import identification
@@ -20,17 +21,10 @@ from preisach_ff.core.identification.problem import _Problem
 from preisach_ff.core.preisach import PreisachModel
 import pytest
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 
 def _benchmark():
     """Return the benchmark script as a module (for its synthetic campaign)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        'benchmark_identify', os.path.join(ROOT, 'scripts', 'benchmark_identify.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return scripts.load('benchmark_identify')
 
 
 @pytest.fixture(scope='module')
