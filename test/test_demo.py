@@ -73,6 +73,9 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
         assert metrics['longest_miss_run'] == 0
         assert 'missing: 0 references, 0 commands, 0 outputs' in proc.stdout
     assert metrics['exit_codes'] == {name: 0 for name in demo.STOP_ORDER}
+    # the bench started once the whole loop was matched at both ends (issue 26)
+    assert 'loop connected: /reference, /commands, /compensator/state, /output (/output ' \
+        'inside this process)' in (out / 'logs' / 'test_bench.log').read_text()
     assert metrics['config'] == os.path.join(REPO, 'config', 'demo.yaml')
     assert metrics['method'] == 'implicit' and metrics['mesh'] == 400
     assert metrics['model_max_abs_error'] < 0.02
@@ -95,6 +98,11 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
     comp, plant = ({k: int(float(last[node][k])) for k in ('handled', 'rejected', 'lost')}
                    for node in ('/compensator', '/plant_simulator'))
     assert comp['rejected'] == plant['rejected'] == 0, (comp, plant)
+    # what the graph cannot show, /diagnostics says: the bench's recorder takes the run's
+    # topics in the process (no subscription of it on the graph), and the plant says so
+    assert last['/recorder']['recorded_in_process'] == '/reference, /commands, /output', last
+    assert (last['/plant_simulator']['subscribers./output'],
+            last['/plant_simulator']['subscribers_in_process./output']) == ('0', '1'), last
     # published >= recorded; equal when nothing was missing
     assert comp['handled'] >= metrics['commands_messages'], (comp, metrics)
     assert plant['handled'] >= metrics['output_messages'], (plant, metrics)

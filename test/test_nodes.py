@@ -14,7 +14,7 @@ import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
-from helpers.ros_harness import Harness, node_argv, REPO_ROOT
+from helpers.ros_harness import node_argv, REPO_ROOT
 import numpy as np
 from preisach_ff.experiment import build, params_file
 from preisach_ff.io import cdr
@@ -51,13 +51,6 @@ def write_params(path, shared=None, **sections):
     with open(path, 'w') as f:
         yaml.safe_dump(doc, f)
     return path
-
-
-@pytest.fixture
-def harness(ros_env):
-    h = Harness(ros_env['ROS_DOMAIN_ID'])
-    yield h
-    h.close()
 
 
 def reference(names, positions, stamp_ns):
@@ -275,7 +268,7 @@ def test_live_parameters(harness, ros_process, tmp_path):
     assert not bad.successful and 'method' in bad.reason
     (bad,) = set_params(harness, ('command_limits', [1.0, -1.0]))
     assert not bad.successful and 'command_limits' in bad.reason
-    (bad,) = set_params(harness, ('mesh', 50))
+    (bad,) = set_params(harness, ('reference_depth', 50))
     assert not bad.successful and 'read-only' in bad.reason
     (bad,) = set_params(harness, ('initial_command', 0.5))
     assert not bad.successful and 'read-only' in bad.reason

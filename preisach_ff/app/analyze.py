@@ -16,7 +16,7 @@ import os
 import sys
 
 from ..experiment.contract import TOPICS
-from .report import print_summary, write_results
+from .report import print_models, print_summary, write_results
 from .simulate import add_figures_argument
 
 __all__ = ['add_arguments', 'run']
@@ -54,6 +54,7 @@ def run(args):
                             extra={'recording': os.path.abspath(args.recording),
                                    **recorded.report()}, figures=args.figures)
     print_summary(results)
+    print_models(run_)
     for line in recorded.describe():
         print(line)
     print(f'results in {out_dir}')

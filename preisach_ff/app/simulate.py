@@ -19,7 +19,7 @@ import os
 import sys
 
 from ..experiment import params_file
-from .report import FIGURES, PER_CHANNEL_FIGURES, print_summary, write_results
+from .report import FIGURES, PER_CHANNEL_FIGURES, print_models, print_summary, write_results
 
 __all__ = ['add_arguments', 'add_figures_argument', 'run']
 
@@ -93,9 +93,13 @@ def run(args):
                                   recording.experiment_metadata(config, run_info(params)))
         print(f'open-loop run (publish_as: command), {len(t)} samples; recording {path}')
         return 0
+    if params.get('online_identifier') is not None:     # its files go with the results
+        ident = params['online_identifier']
+        ident['out_dir'] = os.path.join(out_dir, ident['out_dir'])
     run_ = simulation.simulate(params, progress=progress)
     results = write_results(out_dir, run_, config, figures=args.figures)
     print_summary(results)
+    print_models(run_)
     print(f'wall time {run_.wall_time_s:.2f} s for {run_.t[-1]:g} s simulated; '
           f'results in {out_dir}')
     recording.write_recording(path, run_, recording.experiment_metadata(config, run_.info))

@@ -17,14 +17,16 @@ returns a channel's effective values (see ``config/README.md``).
 
 import math
 import os
+import re
 from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 from ..core import density, signals
 from ..core.options import INITIAL_STATES, METHODS, MODES
-from .contract import DIAGNOSTICS, TOPICS
+from .contract import DIAGNOSTICS, MODEL_TOPIC, TOPICS
 
-__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'CHANNEL_KEYS', 'validate', 'defaults',
+__all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'OPTIONAL_NODES', 'LIVE_MODEL_KEYS',
+           'CHANNEL_KEYS', 'validate', 'defaults',
            'param', 'channel_values']
 
 
@@ -101,26 +103,26 @@ class Param:
 def _model_params(prefix_help):
     return (
         Param('mesh', 'integer', 400, f'{prefix_help} mesh size n of the (beta, alpha) plane '
-              '(n (n + 1) / 2 hysterons)', 1, 1000, read_only=True),
+              '(n (n + 1) / 2 hysterons)', 1, 1000, read_only=False),
         Param('mode', 'string', 'continuous', f'{prefix_help} evaluation: discrete relays '
               '(staircase) or continuous (C0, cell-uniform density)', choices=MODES,
-              read_only=True),
+              read_only=False),
         Param('density', 'string', 'uniform', f'{prefix_help} Preisach density: uniform, '
-              'gaussian, or a path to an n x n .npy/.csv weight array', read_only=True),
+              'gaussian, or a path to an n x n .npy/.csv weight array', read_only=False),
         Param('density_mean', 'double_array', [0.2, -0.2], 'gaussian density mean '
-              '(alpha, beta), normalized', -10.0, 10.0, length=2, read_only=True),
+              '(alpha, beta), normalized', -10.0, 10.0, length=2, read_only=False),
         Param('density_cov', 'double_array', [0.15, 0.05, 0.05, 0.15], 'gaussian density '
               'covariance [s_aa, s_ab, s_ba, s_bb], symmetric positive definite', -100.0, 100.0,
-              length=4, read_only=True),
+              length=4, read_only=False),
         Param('reversible', 'double_array', [0.0], f'{prefix_help} reversible part R(u) '
               'beside the hysteresis, y = H[u] + R(u): its increments over m equal pieces of '
               'input_range as shares of the output range (each >= 0, R non-decreasing; sum '
               '< 1, the hysteresis carries the rest); [0.0]: none, [0.9]: a linear term '
-              'carrying 90 %', -1e9, 1e9, read_only=True),
+              'carrying 90 %', -1e9, 1e9, read_only=False),
         Param('input_range', 'double_array', [-1.0, 1.0], f'{prefix_help} input domain '
-              '[u_min, u_max] mapped onto [-1, 1]', -1e9, 1e9, length=2, read_only=True),
+              '[u_min, u_max] mapped onto [-1, 1]', -1e9, 1e9, length=2, read_only=False),
         Param('output_range', 'double_array', [-1.0, 1.0], f'{prefix_help} output range '
-              '[y_min, y_max] at saturation', -1e9, 1e9, length=2, read_only=True),
+              '[y_min, y_max] at saturation', -1e9, 1e9, length=2, read_only=False),
         Param('initial_state', 'string', 'negative', f'{prefix_help} initial memory',
               choices=INITIAL_STATES, read_only=True),
     )
@@ -136,11 +138,26 @@ def _state_params(node):
     )
 
 
+#: A ROS topic name (absolute, relative or private ``~/``), without substitutions.
+_TOPIC_NAME = re.compile(r'^(~/|/)?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$')
+
 _CHANNELS = Param('channels', 'string_array', ['actuator'], 'channel names, in the order of '
                   'the command array', read_only=True)
+#: ``channels`` of the nodes whose model swaps live: settable, but only to its value (a
+#: ``ros2 param load`` of an identified.yaml sets it too).
+_LIVE_CHANNELS = replace(_CHANNELS, read_only=False, description=_CHANNELS.description
+                         + ' (fixed while the node runs: only its present value is accepted)')
+
+#: The model keys that swap a running compensator's or plant's model (see
+#: ``docs/keeping_current.md``); ``initial_state`` only matters at start.
+LIVE_MODEL_KEYS = ('mesh', 'mode', 'density', 'density_mean', 'density_cov', 'reversible',
+                   'input_range', 'output_range')
 
 SCHEMAS = {
-    'compensator': (_CHANNELS,) + _model_params('model') + (
+    'compensator': (_LIVE_CHANNELS,) + _model_params('model') + (
+        Param('swap_time', 'double', 1.0, 'after a live model swap the loop moves from the '
+              'old model\'s output to the new one\'s over this many seconds, so the command '
+              'does not jump (0: at once)', 0.0, 3600.0),
         Param('gain', 'double', 6000.0, 'integral gain K of u = K int(r - y*) dt (1/s)',
               1e-6, 1e9),
         Param('method', 'string', 'implicit', 'integration: explicit (forward Euler, '
@@ -164,7 +181,15 @@ SCHEMAS = {
               'reference_timeout) counts the missing references as lost', 0.0, 3600.0,
               read_only=True),
     ) + _state_params('compensator'),
-    'plant_simulator': (_CHANNELS,) + _model_params('plant') + (
+    'plant_simulator': (_LIVE_CHANNELS,) + _model_params('plant') + (
+        Param('density_after', 'string', '', 'drift: the plant density after change_at '
+              '(uniform, gaussian or an n x n .npy/.csv file, on the plant mesh); empty: no '
+              'drift', read_only=True),
+        Param('reversible_after', 'double_array', [0.0], 'drift: the plant reversible part '
+              'after change_at (as reversible)', -1e9, 1e9, read_only=True),
+        Param('change_at', 'double', 0.0, 'drift: seconds of reference time (from the first '
+              'command stamp) at which the plant takes density_after and reversible_after',
+              0.0, 1e9, read_only=True),
         Param('noise_std', 'double', 0.0, 'standard deviation of additive output noise',
               0.0, 1e9, read_only=True),
         Param('seed', 'integer', 0, 'noise random seed', 0, 2 ** 31 - 1, read_only=True),
@@ -216,12 +241,37 @@ SCHEMAS = {
               'sample (lets subscribers connect)', 0.0, 3600.0, read_only=True),
         Param('min_subscribers', 'integer', 1, 'matched reference subscribers to wait for '
               'before the first sample', 1, 1000, read_only=True),
+        Param('wait_for', 'string_array', [''], "topics of the loop, e.g. ['/commands', "
+              "'/output'], that must each have a publisher and a subscriber matched to each "
+              "other (as their nodes report in /diagnostics) before the first sample; [''] "
+              'waits for none of them', read_only=True),
+        Param('wait_timeout', 'double', 30.0, 'seconds (after start_delay) to wait for the '
+              'wait_for topics; then the run does not start and the node exits with status 3',
+              0.1, 86400.0, read_only=True),
+    ),
+    'online_identifier': (
+        Param('apply', 'bool', True, 'swap a better refit into the running compensator; false '
+              'only writes the candidate files and reports', read_only=True),
+        Param('period', 'double', 5.0, 'seconds of samples between two refits', 0.1, 86400.0,
+              read_only=True),
+        Param('window', 'double', 20.0, 'seconds of the newest commands and outputs a refit '
+              'sees (a bounded window)', 1.0, 86400.0, read_only=True),
+        Param('margin', 'double', 0.25, 'a refit is swapped in when its RMS error on the '
+              'newest period of data is below (1 - margin) times the running model\'s',
+              0.0, 0.99, read_only=True),
+        Param('out_dir', 'string', 'identifier', 'directory of the candidate files '
+              '(candidate-<n>.npy/.yaml, report.json); relative to the working directory',
+              read_only=True),
+        Param('compensator', 'string', '/compensator', 'node whose model is refitted and '
+              'swapped', read_only=True),
+        Param('channel', 'string', '', 'channel refitted (empty: the first)', read_only=True),
     ),
 }
 SCHEMAS['recorder'] = (
     Param('topics', 'string_array', [t.recorded.lstrip('/') for t in TOPICS.values()]
-          + [DIAGNOSTICS.lstrip('/')], 'topics to record (relative names resolve in the '
-          "node's namespace); each is subscribed once a publisher appears", read_only=True),
+          + [MODEL_TOPIC.recorded.lstrip('/'), DIAGNOSTICS.lstrip('/')], 'topics to record '
+          "(relative names resolve in the node's namespace); each is subscribed once a "
+          'publisher appears', read_only=True),
     Param('output', 'string', '.', 'MCAP file, or directory for a new run-<UTC time>.mcap',
           read_only=True),
     Param('chunk_size', 'integer', 1024 * 1024, 'uncompressed MCAP chunk size in bytes (a '
@@ -239,14 +289,18 @@ SCHEMAS['recorder'] = (
 )
 #: The nodes of an experiment's parameters file (``simulate`` runs them offline).
 NODES = ('compensator', 'plant_simulator', 'reference_generator')
+#: Nodes that run only when a parameters file has their section.
+OPTIONAL_NODES = ('online_identifier',)
 
 _MODEL_KEYS = tuple(p.name for p in _model_params(''))
 #: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``).
 CHANNEL_KEYS = {
     'compensator': _MODEL_KEYS + ('gain', 'method', 'max_step', 'command_limits',
                                   'initial_command'),
-    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant'),
+    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant', 'density_after',
+                                      'reversible_after'),
     'reference_generator': (),
+    'online_identifier': (),
     'recorder': (),
 }
 
@@ -334,3 +388,9 @@ def _check_rules(node, out, prefix):
     elif node == 'reference_generator' and out['signal'] == 'csv' and not os.path.isfile(
             out['csv_path']):
         raise ConfigError(node, 'csv_path', f'no such file {out["csv_path"]!r}')
+    if node == 'reference_generator':
+        bad = [t for t in out['wait_for'] if t and not _TOPIC_NAME.match(t)]
+        if bad:
+            raise ConfigError(node, 'wait_for', f'not a topic name: {bad[0]!r} (names such '
+                              f"as '/commands': letters, digits, _ between /) (got "
+                              f'{out["wait_for"]})')

@@ -80,8 +80,8 @@ from ..core.metrics import chirp_frequency
 from ..experiment import contract, params_file, schema
 from ..experiment.pairing import match, pair, Pairing
 from ..experiment.run import Run, run_info
-from .cdr import (CdrError, decode_commands, encode_commands, header_stamp_ns,
-                  JointStateCodec, stamp_ns)
+from .cdr import (CdrError, decode_commands, decode_string, encode_commands, encode_string,
+                  header_stamp_ns, JointStateCodec, stamp_ns)
 
 __all__ = ['RecordingError', 'Recording', 'open_recording', 'read_messages', 'ROLES',
            'RecordedRun', 'resolve_topics', 'read_run', 'read_recording', 'read_open_loop',
@@ -534,9 +534,11 @@ def read_run(path: str | os.PathLike[str], topics: Mapping[str, str | None] | No
         complete message (``recording.truncated`` says so).
 
     """
-    names = resolve_topics(open_recording(path).topics, topics)
+    present = open_recording(path).topics
+    names = resolve_topics(present, topics)
     wanted = list(dict.fromkeys(names.values()))
     recording, messages = _read_samples(path, wanted, ('sensor_msgs/msg/JointState',))
+    models = _model_announcements(path, present)
     refs, states, outputs = (_in_order(messages[names[role]]) for role in ROLES)
     if reference_timeout is None:
         reference_timeout = schema.defaults('compensator')['reference_timeout']
@@ -563,8 +565,31 @@ def read_run(path: str | os.PathLike[str], topics: Mapping[str, str | None] | No
         raise RecordingError(f'{path}: the reference is not a linear chirp')
     if freq is not None and info['amplitude'] is None:
         info['amplitude'] = float(np.max(np.abs(paired.r[:, 0])))
-    run = Run(channels, t, paired.r, paired.u, paired.y_model, paired.y, freq, info)
+    run = Run(channels, t, paired.r, paired.u, paired.y_model, paired.y, freq, info,
+              models=models, stamp0_ns=int(stamps[0]))
     return RecordedRun(run, paired, names, recording)
+
+
+def _model_announcements(path, present):
+    """
+    Return the compensator's model announcements in a recording, in order, each once.
+
+    :data:`~preisach_ff.experiment.contract.MODEL_TOPIC` (also under a
+    namespace); none when it was not recorded.  A late subscriber of the
+    transient-local topic may have recorded one twice.
+    """
+    suffix = contract.MODEL_TOPIC.recorded.strip('/')
+    topic = next((t for t in sorted(present) if t.strip('/') == suffix
+                  or t.strip('/').endswith('/' + suffix)), None)
+    if topic is None:
+        return []
+    _, messages = read_messages(path, [topic], {topic: lambda data, general: decode_string(
+        data)})
+    out: list[str] = []
+    for _, text in sorted(messages[topic], key=lambda item: item[0]):
+        if text not in out:
+            out.append(text)
+    return out
 
 
 def read_recording(path: str | os.PathLike[str], chirp: bool | None = None,
@@ -1209,8 +1234,9 @@ def write_recording(path: str | os.PathLike[str], run: Run,
     Each reference sample ``t_k`` gives a ``/reference``, a ``/commands``, a
     ``/compensator/state`` and an ``/output`` message as the nodes publish them,
     all stamped (and logged) at ``t_k``; ``metadata`` goes into a ``preisach_ff``
-    metadata record.  Written to a temporary file renamed to ``path`` when
-    complete.  Returns the path.
+    metadata record; a run with live model swaps (``run.models``) also gets the
+    model announcements on ``/compensator/model``.  Written to a temporary file
+    renamed to ``path`` when complete.  Returns the path.
     """
     names = list(run.channels)
     joints = JointStateCodec(names)
@@ -1221,8 +1247,11 @@ def write_recording(path: str | os.PathLike[str], run: Run,
         return (joints.encode(stamp, r), encode_commands(stamp, u),
                 state.encode(stamp, contract.state_values(u, y_model, r - y_model)),
                 joints.encode(stamp, run.y[k]))
+    # the announcements only with a swap: a run of one model records as it always did
+    models = [(json.loads(text)['since_ns'], text) for text in run.models] \
+        if len(run.models) > 1 else []
     return _write(path, ('reference', 'commands', 'state', 'output'), run.t, messages,
-                  metadata, compression)
+                  metadata, compression, models)
 
 
 def write_open_loop(path: str | os.PathLike[str], channels: Sequence[str], t: ArrayLike,
@@ -1244,9 +1273,19 @@ def write_open_loop(path: str | os.PathLike[str], channels: Sequence[str], t: Ar
     return _write(path, ('commands', 'output'), np.asarray(t), messages, metadata, compression)
 
 
-def _write(path, roles, t, messages, metadata, compression):
-    """Write ``messages(k, stamp_ns)`` (CDR bytes of the ``roles``) for every sample time."""
+def _write(path, roles, t, messages, metadata, compression, models=()):
+    """
+    Write ``messages(k, stamp_ns)`` (CDR bytes of the ``roles``) for every sample time.
+
+    ``models`` are ``(since_ns, text)`` model announcements
+    (:func:`~preisach_ff.experiment.contract.model_event`), each written on
+    :data:`~preisach_ff.experiment.contract.MODEL_TOPIC` right after the sample
+    stamped ``since_ns`` (the first before any sample), as the compensator
+    publishes them.
+    """
     path = os.fspath(path)
+    pending = sorted(((-1 if since is None else since), text) for since, text in models)
+    model = contract.MODEL_TOPIC.recorded
     topics = [contract.TOPICS[role] for role in roles]
     directory = os.path.dirname(os.path.abspath(path))
     os.makedirs(directory, exist_ok=True)
@@ -1257,12 +1296,20 @@ def _write(path, roles, t, messages, metadata, compression):
         with McapWriter(partial, compression=compression) as writer:
             for topic in topics:
                 writer.add_channel(topic.recorded, topic.type_name)
+            if pending:
+                writer.add_channel(model, contract.MODEL_TOPIC.type_name)
             if metadata:
                 writer.add_metadata(contract.METADATA_NAME, metadata)
+            stamp = 0
             for k, seconds in enumerate(t.tolist()):
                 stamp = int(round(seconds * 1e9))
+                while pending and pending[0][0] < stamp:
+                    at = max(stamp - 1, 0)
+                    writer.write(model, encode_string(pending.pop(0)[1]), at, at)
                 for topic, data in zip(topics, messages(k, stamp)):
                     writer.write(topic.recorded, data, stamp, stamp)
+            for _, text in pending:
+                writer.write(model, encode_string(text), stamp, stamp)
         os.replace(partial, path)
     except BaseException:
         with contextlib.suppress(OSError):

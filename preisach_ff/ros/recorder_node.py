@@ -14,11 +14,14 @@ What it could not keep up with is counted per topic: for the run's topics
 missing from their stamp grid (header stamps; the commands' layout stamp, see
 :func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
 them (:class:`~preisach_ff.experiment.pairing.StampGrid`, steps up to ``stamp_timeout``).
-``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``, ``stalls`` and
-``stall_max_s`` (WARN for 10 s after a loss, ERROR after a stall of the executor
-thread, see :mod:`preisach_ff.ros.runtime`); the final log line repeats them.  No
-subscription registers a QoS event callback (see there), and a stop that the stalled
-executor cannot reach still finalizes the file.
+``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``,
+``publishers.<topic>`` (the publishers matched to its subscription; 0 for a topic
+not subscribed yet), ``recorded_in_process`` (in the test bench: the topics it takes
+in the process, for which ``ros2 topic info -v`` and ``ros2 node info`` show no
+subscription of it), ``stalls`` and ``stall_max_s`` (WARN for 10 s after a loss,
+ERROR after a stall of the executor thread, see :mod:`preisach_ff.ros.runtime`); the
+final log line repeats them.  No subscription registers a QoS event callback (see
+there), and a stop that the stalled executor cannot reach still finalizes the file.
 
 Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
 ``topics`` (string array), ``output`` (file or directory,
@@ -48,7 +51,7 @@ from ..experiment.schema import ConfigError
 from ..io.cdr import command_stamp_ns, header_stamp_ns
 from ..io.recording import experiment_metadata, McapWriter
 from . import params, runtime
-from .health import Diagnostics
+from .health import Diagnostics, matched_counts, PUBLISHERS
 from .runtime import LIVENESS, SPIN_TIMEOUT_S
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
@@ -105,6 +108,8 @@ class RecorderNode(Node):
         super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         self._warned = set()
         self.grids = {}
+        #: Topics recorded through :meth:`tap` (no subscription on the graph).
+        self.in_process = []
         try:
             values = params.load(self, self.NODE_NAME)
             self._depth = values['queue_depth']
@@ -218,6 +223,7 @@ class RecorderNode(Node):
         topic = self.resolve_topic_name(topic)
         if self._pending.pop(topic, None) is None:
             return None
+        self.in_process.append(topic)
         on_message, added = self._callback(topic), False
 
         def record(data):
@@ -239,14 +245,22 @@ class RecorderNode(Node):
                    for sub in self.subscriptions)
 
     def report(self):
-        """Return ``{key: count}``: ``recorded.<topic>`` and ``lost.<topic>``."""
+        """
+        Return ``{key: count}``: ``recorded.<topic>`` and ``lost.<topic>``.
+
+        With taps (:meth:`tap`), also ``recorded_in_process``: the topics taken
+        in the process, which the graph shows without this node's subscription.
+        """
         out = {f'recorded.{t}': n for t, n in self._recorder.counts.items()}
         out.update((f'lost.{t}', g.lost) for t, g in self.grids.items())
+        if self.in_process:
+            out['recorded_in_process'] = ', '.join(self.in_process)
         return out
 
     def _report(self):
         """Return ``(message, values, warn)`` for :class:`~.health.Diagnostics`."""
-        values = self.report()
+        values = dict(self.report(), **matched_counts(self.subscriptions),
+                      **{PUBLISHERS + topic: 0 for topic in self._pending})
         lost = sum(v for k, v in values.items() if k.startswith('lost'))
         return f'{sum(self._recorder.counts.values())} recorded, {lost} lost', values, False
 
@@ -267,6 +281,22 @@ class RecorderNode(Node):
         # After a shutdown the node's logger cannot publish to /rosout any more.
         logger = self.get_logger() if self.context.ok() else get_logger('preisach_ff.recorder')
         logger.info(f'wrote {recorder.path} ({counts})')
+
+    def discard(self):
+        """
+        Close and remove the file: the process could not start (nothing recorded).
+
+        E.g. the test bench, when another of its nodes has a bad parameter: no
+        empty ``run-<time>.mcap`` is left behind.
+        """
+        recorder = getattr(self, '_recorder', None)
+        if recorder is None or recorder.closed:
+            return
+        recorder.close()
+        try:
+            os.remove(recorder.path)
+        except OSError:
+            pass
 
     def destroy_node(self):
         """Finalize the file, then destroy the node."""
