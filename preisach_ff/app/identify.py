@@ -12,6 +12,13 @@ with ``--delay`` the output interpolated at log time ``t + delay``.  Rows with
 NaN/Inf are dropped and counted; more than :data:`MAX_NONFINITE` of them refuse
 the recording.
 
+Several recordings are one record of runs, in order (each file a run, a CSV
+file's ``run``/``segment`` column splitting it further); ``--between-runs
+carried`` (the default) carries the memory from each run to the next, one
+history; ``--between-runs wiped`` takes each run for an experiment of its own,
+starting from saturation.  The runs are the folds of the validation (see
+:mod:`preisach_ff.core.identification.selection`).
+
 The model is ``y = H[u] + R(u)``, a Preisach plane and a reversible part (see
 :mod:`preisach_ff.core.identification`: mesh and penalties chosen by fits scored
 on samples they did not see, the held-out end or k-fold blocks).  Writes to
@@ -49,8 +56,10 @@ MAX_NONFINITE = 0.01
 
 def add_arguments(p):
     """Add the options of ``preisach-ff identify`` to an argparse parser."""
-    p.add_argument('recording', help='rosbag2 bag directory (mcap or sqlite3), .mcap or .db3 '
-                   'file, or CSV with a header u,y or t,u,y')
+    p.add_argument('recording', nargs='+', help='rosbag2 bag directory (mcap or sqlite3), '
+                   '.mcap or .db3 file, or CSV with a header u,y or t,u,y (and optionally a '
+                   'run or segment column); several: one record of runs, in order '
+                   '(--between-runs)')
     p.add_argument('--out', required=True, help='output directory')
     commands, output = (TOPICS[role].recorded for role in ('commands', 'output'))
     p.add_argument('--command-topic', default=commands,
@@ -77,6 +86,11 @@ def add_arguments(p):
                    help='input range mapped onto the plane (default: the input extremes)')
     p.add_argument('--output-range', type=float, nargs=2, metavar=('MIN', 'MAX'),
                    help='output range at saturation (default: fitted)')
+    p.add_argument('--between-runs', choices=identification.BETWEEN_RUNS, default='carried',
+                   help='between runs (files, or the run column of a CSV): carried (default: '
+                   'one history in order; exact also when each run starts at saturation) '
+                   'or wiped (each run an experiment of its own that starts from saturation, '
+                   'the one nearer its first input; nothing is left out at the start)')
     p.add_argument('--keep-start', action='store_true',
                    help='keep the samples before the input first reaches both extremes '
                    '(default: left out, the initial memory is unknown there)')
@@ -135,9 +149,22 @@ def read_pairs(path, args, notes=None):
     return found
 
 
+def _read_runs(path, t):
+    """Return :func:`preisach_ff.io.recording.read_runs` of ``path`` (its errors as ours)."""
+    try:
+        return recording.read_runs(path, t)
+    except recording.RecordingError as err:
+        raise IdentificationError(str(err)) from None
+
+
+def _finite_rows(t, u, y):
+    """Return the mask of the rows whose ``t`` (if any), ``u`` and ``y`` are finite."""
+    return np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
+
+
 def drop_nonfinite(name, t, u, y, notes):
     """Drop NaN/Inf rows (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
-    ok = np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
+    ok = _finite_rows(t, u, y)
     bad = int(len(u) - ok.sum())
     if bad > MAX_NONFINITE * len(u):
         raise IdentificationError(f'{name}: {bad} of {len(u)} rows hold NaN/Inf (more than '
@@ -208,34 +235,74 @@ def run(args, out=None):
         return 2
 
 
+def _runs(paths, args, read_notes):
+    """
+    Return ``{channel: (t, u, y, runs, notes)}`` of the recordings, one record in order.
+
+    Each file's NaN/Inf rows are dropped (:func:`drop_nonfinite`); ``runs``
+    numbers the runs (a file each, a CSV's run column splits it,
+    :func:`preisach_ff.io.recording.read_runs`), None for one file without;
+    ``t`` is None for several files; the reader's notes go to ``read_notes``.
+    """
+    parts: dict[str, list] = {}
+    notes: dict[str, list[str]] = {}
+    for path in paths:
+        found = read_pairs(path, args, read_notes)
+        if parts and set(found) != set(parts):
+            raise IdentificationError(f'{path}: channels {", ".join(found)}, but {paths[0]} '
+                                      f'has {", ".join(parts)}')
+        column = None
+        for name, (t, u, y) in found.items():
+            if column is None:
+                column = _read_runs(path, t)
+            labels = np.zeros(len(u)) if column is None else column
+            labels = labels[_finite_rows(t, u, y)]
+            label = name if len(found) > 1 else os.path.basename(os.path.normpath(path))
+            t, u, y = drop_nonfinite(label, t, u, y, notes.setdefault(name, []))
+            parts.setdefault(name, []).append((t, u, y, labels))
+        given = column is not None
+    out = {}
+    for name, items in parts.items():
+        runs, total = [], 0
+        for _, _, _, labels in items:
+            change = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
+            runs.append(total + change)
+            total += int(change[-1]) + 1
+        out[name] = (items[0][0] if len(items) == 1 else None,
+                     np.concatenate([p[1] for p in items]),
+                     np.concatenate([p[2] for p in items]),
+                     np.concatenate(runs) if len(items) > 1 or given else None, notes[name])
+    return out
+
+
 def _run(args, out):
-    read_notes = []
-    found = read_pairs(args.recording, args, read_notes)
+    paths = list(args.recording)
+    read_notes: list[str] = []
+    found = _runs(paths, args, read_notes)
     for note in read_notes:
         print(f'preisach-ff identify: {note}', file=sys.stderr)
     priors = read_priors(args.prior, list(found)) if args.prior else {}
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
     results, metrics = {}, {}
-    for name, (t, u, y) in found.items():
-        notes = []
-        label = name if len(found) > 1 else os.path.basename(os.path.normpath(args.recording))
-        t, u, y = drop_nonfinite(label, t, u, y, notes)
+    source = os.path.abspath(paths[0]) if len(paths) == 1 else \
+        [os.path.abspath(p) for p in paths]
+    for name, (t, u, y, runs, notes) in found.items():
         try:
             fit = identification.identify(
                 u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
                 input_range=args.input_range, output_range=args.output_range,
                 leave_out_start=not args.keep_start, progress=_progress,
-                prior=priors.get(name))
+                prior=priors.get(name), runs=runs, between_runs=args.between_runs)
         except IdentificationError as err:
-            raise IdentificationError(f'{label}: {err}' if len(found) > 1 else str(err)) \
+            raise IdentificationError(f'{name}: {err}' if len(found) > 1 else str(err)) \
                 from None
         target = out_dir if len(found) == 1 else os.path.join(out_dir, name)
         os.makedirs(target, exist_ok=True)
         path = os.path.join(target, 'density.npy')
         np.save(path, fit.weights)
-        m = dict(fit.metrics, channel=name, recording=os.path.abspath(args.recording),
-                 density=path, notes=read_notes + notes + fit.notes,
+        m = dict(fit.metrics, channel=name, recording=source, density=path,
+                 notes=read_notes + notes + fit.notes,
                  prior_file=os.path.abspath(args.prior) if args.prior else None)
         if args.validate:
             m.update(_validate(args.validate, args, name, fit))
@@ -263,7 +330,7 @@ def _run(args, out):
                   f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples', file=out)
     yaml_path = os.path.join(out_dir, 'identified.yaml')
     with open(yaml_path, 'w') as f:
-        f.write(f'# preisach-ff identify {os.path.abspath(args.recording)}\n'
+        f.write(f'# preisach-ff identify {" ".join(os.path.abspath(p) for p in paths)}\n'
                 '# The densities are on the identification mesh (mesh: M); a model with '
                 'another mesh\n# resamples them, each region keeping its weight.\n')
         params_file.dump_file(_sections(results), f)

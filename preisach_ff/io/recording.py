@@ -85,7 +85,8 @@ from .cdr import (CdrError, decode_commands, decode_string, encode_commands, enc
 
 __all__ = ['RecordingError', 'Recording', 'open_recording', 'read_messages', 'ROLES',
            'RecordedRun', 'resolve_topics', 'read_run', 'read_recording', 'read_open_loop',
-           'COMMAND_TYPES', 'last_diagnostics', 'experiment_metadata', 'COMPRESSIONS',
+           'read_runs', 'RUN_COLUMNS', 'COMMAND_TYPES', 'last_diagnostics',
+           'experiment_metadata', 'COMPRESSIONS',
            'DefinitionNotFoundError', 'resolve_output', 'McapWriter', 'write_recording',
            'write_open_loop']
 
@@ -616,7 +617,8 @@ def read_open_loop(path: str | os.PathLike[str],
     ``std_msgs/Float64MultiArray``, one value per channel in the ``channels``
     order of the recording's ``preisach_ff`` metadata, or ``sensor_msgs/JointState``;
     outputs ``JointState`` or ``Float64MultiArray``) or a CSV file whose header
-    names the columns ``u,y`` or ``t,u,y`` (rows in time order).  Without
+    names the columns ``u,y`` or ``t,u,y`` (rows in time order; a ``run`` or
+    ``segment`` column is read by :func:`read_runs`).  Without
     ``delay`` a command pairs with its output by
     :func:`~preisach_ff.experiment.pairing.match` (the output of its stamp, else
     the k-th output with the k-th command); with ``delay`` every command at log
@@ -633,7 +635,8 @@ def read_open_loop(path: str | os.PathLike[str],
     return _open_loop(path, command_topic, output_topic, channel, delay)
 
 
-def _csv(path, delay, channel):
+def _csv_table(path):
+    """Return ``(header, rows)`` of a CSV file with the columns u and y."""
     try:
         with open(path) as f:
             header = [h.strip().lower() for h in f.readline().split(',')]
@@ -648,6 +651,39 @@ def _csv(path, delay, channel):
     if data.shape[1] != len(header):
         raise RecordingError(f'{path}: {data.shape[1]} columns in the rows but '
                              f'{len(header)} in the header')
+    return header, data
+
+
+#: Names of a CSV file's run column (a label per row, each change starting a run).
+RUN_COLUMNS = ('run', 'segment')
+
+
+def read_runs(path: str | os.PathLike[str],
+              t: NDArray[np.floating] | None = None) -> NDArray[np.floating] | None:
+    """
+    Return the run labels of a CSV file's pairs (its ``run``/``segment`` column), or None.
+
+    None for a recording or a CSV file without such a column; ``t`` are the
+    times of the pairs (:func:`read_open_loop`: with ``delay`` fewer rows,
+    found by their time).  A label that is not a number is refused.
+    """
+    path = os.fspath(path)
+    if not (os.path.isfile(path) and path.lower().endswith('.csv')):
+        return None
+    header, data = _csv_table(path)
+    name = next((c for c in RUN_COLUMNS if c in header), None)
+    if name is None:
+        return None
+    runs = data[:, header.index(name)]
+    if not np.all(np.isfinite(runs)):
+        raise RecordingError(f'{path}: the {name} column must hold a number in every row')
+    if t is not None and len(t) != len(runs):
+        runs = runs[np.searchsorted(data[:, header.index('t')], t)]
+    return runs
+
+
+def _csv(path, delay, channel):
+    header, data = _csv_table(path)
     u, y = data[:, header.index('u')], data[:, header.index('y')]
     if 't' not in header:
         if delay:
