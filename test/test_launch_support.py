@@ -387,8 +387,8 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
     # the parameters files the launch wrote for its nodes go at its shutdown
     on_shutdown, = [h for h in handlers if isinstance(h, OnShutdown)]
     handlers.remove(on_shutdown)
-    written = [p for n in nodes for p in n.parameters
-               if isinstance(p, str) and p.startswith(tempfile.gettempdir())]
+    written = [p for n in nodes for p in n.parameters   # (a checkout may lie in /tmp too)
+               if isinstance(p, str) and os.path.dirname(p) == tempfile.gettempdir()]
     assert written and all(os.path.exists(p) for p in written)
     assert [h.target_action for h in handlers] == nodes
     # the recorder dying makes the launch fail; the generator's exit 0 shuts it down

@@ -16,7 +16,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers.ros_harness import node_argv, REPO_ROOT
 import numpy as np
-from preisach_ff.experiment import build, params_file
+from preisach_ff.experiment import build, params_file, schema
 from preisach_ff.io import cdr
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
@@ -470,9 +470,12 @@ def test_signals_stop_every_node_cleanly(harness, ros_process, tmp_path, signals
     assert 'reference interrupted: ' in (tmp_path / 'reference_generator.log').read_text()
     with open(output, 'rb') as f:
         reader = make_reader(f, validate_crcs=True)
-        counts = reader.get_summary().statistics.channel_message_counts
+        summary = reader.get_summary()
+        counts = summary.statistics.channel_message_counts
         read = sum(1 for _ in reader.iter_messages())
-    assert read == sum(counts.values()) and len(counts) == 5, counts
+    recorded = {summary.channels[k].topic for k, n in counts.items() if n}
+    defaults, = [p.default for p in schema.SCHEMAS['recorder'] if p.name == 'topics']
+    assert read == sum(counts.values()) and recorded == {'/' + t for t in defaults}, counts
 
 
 # ---------------------------------------------------------------------------------- state file
