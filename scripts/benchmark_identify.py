@@ -1,7 +1,7 @@
 """
 Benchmark of ``preisach-ff identify``: fit time and accuracy on plants off the built-ins.
 
-Three parts.  (1) Plants whose density is neither uniform nor a single Gaussian
+Six parts.  (1) Plants whose density is neither uniform nor a single Gaussian
 (a mixture of two Gaussians and a reversible part on the diagonal), on mesh 80,
 continuous, with output noise of std 1e-3: a 20 s excitation at 1 kHz
 (``--signal``) identified with the default options (``default``: mesh and
@@ -29,6 +29,10 @@ offline; the held-out RMS of the prior and of the result, for the true model,
 another density and the uniform one as prior; then the refit time of a 20 s window at 1
 kHz (mesh 40, the running model as prior), cold and warm-started from the fit
 of the window 5 s earlier.
+(6) The sparse campaign (:func:`campaign`), its last two runs held out, default
+options: the chosen candidate's held-out RMS against the oracle's (every
+candidate of the search fitted to the fitted runs and scored on the held-out
+ones) and the straight line's.
 """
 
 import argparse
@@ -83,6 +87,56 @@ def magnet(seed=0):
     u = np.array(u[:190])
     y = model.run(u) + np.random.default_rng(seed).normal(0.0, MAGNET_NOISE, len(u))
     return model, u, y
+
+
+#: The campaign's input range (A), output range (T) and noise std (T): a unipolar magnet.
+CAMPAIGN_INPUT, CAMPAIGN_RANGE, CAMPAIGN_NOISE = (0.0, 300.0), (0.02, 1.22), 4e-4
+
+
+def campaign(seed=0, runs=6):
+    """
+    Return ``(plant, u, y, firsts)``: a magnet-like plant and a quasi-static campaign.
+
+    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous,
+    output noise of std :data:`CAMPAIGN_NOISE`): 75 % of the output range
+    reversible (steeper at mid-current, the iron saturating at the ends), the
+    rest a narrow loop spread along the diagonal (a low coercive field).  Each
+    of ``runs`` runs starts at the lowest current and cycles the major loop in
+    8 to 12 setpoints a ramp, with a minor loop of 3 to 5 steps of 1-3 % of the
+    range at a random level, on the falling branch (even runs) or the rising one
+    (odd runs); one settled reading a setpoint.  ``firsts`` are the first
+    samples of the runs.
+    """
+    rng = np.random.default_rng(seed)
+    n = 80
+    w = density.gaussian(n, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)))
+    c = density.centers(n)
+    shape = 1.0 + 0.6 * np.cos(0.5 * np.pi * c)
+    model = PreisachModel(w, 'continuous', CAMPAIGN_INPUT, CAMPAIGN_RANGE,
+                          reversible=0.9 * shape / shape.sum())
+    lo, hi = CAMPAIGN_INPUT
+    span = hi - lo
+    u, firsts = [], []
+    for k in range(runs):
+        steps = int(rng.integers(8, 13))
+        level = lo + span * rng.uniform(0.25, 0.8)
+        step = span * rng.uniform(0.01, 0.03)
+        count = int(rng.integers(3, 6))
+        minor = level + step * np.r_[np.arange(1, count + 1), np.arange(count - 1, -count - 1, -1),
+                                     np.arange(1 - count, 1)]
+
+        def ramp(a, b):
+            return np.linspace(a, b, max(2, int(round(abs(b - a) / span * steps)) + 1))[1:]
+        if k % 2 == 0:
+            path = [np.linspace(lo, hi, steps + 1), ramp(hi, level), minor, ramp(level, lo)]
+        else:
+            path = [np.r_[lo, ramp(lo, level)], minor, ramp(level, hi), ramp(hi, lo)]
+        firsts.append(len(u))
+        u += np.concatenate(path).tolist()
+    u = np.array(u)
+    plant = Plant(model, noise_std=CAMPAIGN_NOISE, seed=seed)
+    y = np.array([plant.step(float(k), uk) for k, uk in enumerate(u.tolist())])
+    return plant, u, y, firsts
 
 
 def closed_loop(model, plant_weights, chirp, t, gain):
@@ -165,27 +219,67 @@ def nearly_linear(args):
               f'{MAGNET_NOISE:.0e} | {wall:.2f} |', flush=True)
 
 
+def sparse_campaign(args):
+    """Print part (6): the campaign, its last two runs held out, against the oracle."""
+    from preisach_ff.core.identification import design, reversible_columns
+    from preisach_ff.core.identification.problem import _Problem
+    print('\n| campaign seed | samples | folds | chosen (mesh, penalty, R) | held-out RMS | '
+          'oracle best | chosen / oracle | line / chosen | fit wall / CPU time (s) |')
+    print('|---:|---:|---|---|---:|---:|---:|---:|---:|')
+    for seed in range(args.campaigns):
+        _, u, y, firsts = campaign(seed)
+        start = identification.memory_start(u)
+        t0, c0 = time.perf_counter(), time.process_time()
+        fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        m = fit.metrics
+        lo, hi = fit.input_range
+        x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
+        oracle, problems = [], {}
+        for c in m['search']:       # each candidate fitted to the fitted runs, scored on the end
+            mesh = c['mesh']
+            if mesh not in problems:
+                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh), y,
+                                          [(fit.start, fit.split), (fit.split, len(u))], None)
+            rev = None if c['reversible'] == 'linear' else c['reversible']
+            p = problems[mesh]
+            e = y[fit.split:] - p.predict(p.solve([0], c['regularization_relative'], rev),
+                                          fit.split, len(u))
+            oracle.append(float(np.sqrt(np.mean(e * e))))
+        best = min(oracle)
+        rev = m['reversible'] if m['reversible'] == 'linear' else \
+            f'piecewise {m["reversible_regularization_relative"]:g}'
+        print(f'| {seed} | {len(u)} | {m["selection"]} | {fit.mesh}, '
+              f'{m["regularization_relative"]:g}, {rev} | {m["validation_rms"]:.2e} | '
+              f'{best:.2e} | {m["validation_rms"] / best:.2f} | '
+              f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.1f} / {cpu:.1f} |',
+              flush=True)
+
+
 def _command(csv, out, extra=()):
     """
-    Run ``preisach-ff identify`` on ``csv``; return (wall s, peak RSS MB, stdout).
+    Run ``preisach-ff identify`` on ``csv``; return (wall s, CPU s, peak RSS MB, stdout).
 
     Through ``/usr/bin/time``: a child's peak memory is counted from its own fork,
     not from this large process (Linux keeps ``ru_maxrss`` across ``exec``).
     """
     with tempfile.NamedTemporaryFile('r') as peak:
         start = time.perf_counter()
-        done = subprocess.run(['/usr/bin/time', '-f', '%M', '-o', peak.name, sys.executable,
+        done = subprocess.run(['/usr/bin/time', '-f', '%U %S %M', '-o', peak.name,
+                               sys.executable,
                                '-m', 'preisach_ff.app.cli', 'identify', csv, '--out', out,
                                '--no-figures', *extra], capture_output=True, text=True,
                               check=True)
         wall = time.perf_counter() - start
-        return wall, int(peak.read().split()[-1]) / 1024.0, done.stdout
+        user, system, rss = peak.read().split()[-3:]
+        return wall, float(user) + float(system), int(rss) / 1024.0, done.stdout
 
 
 def search_cost(args):
     """Print part (3): the default search through the command, wall time and memory."""
-    print('\n| record | samples | chosen mesh | held-out RMS | wall time (s) | peak memory (MB) |')
-    print('|---|---:|---:|---:|---:|---:|')
+    print('\n| record | samples | chosen mesh | held-out RMS | wall time (s) | CPU time (s) | '
+          'peak memory (MB) |')
+    print('|---|---:|---:|---:|---:|---:|---:|')
     with tempfile.TemporaryDirectory() as tmp:
         rate, duration = 1000.0, 60.0
         t = np.arange(int(duration * rate) + 1) / rate
@@ -201,10 +295,10 @@ def search_cost(args):
             csv = os.path.join(tmp, 'rec.csv')
             np.savetxt(csv, np.column_stack([uu, yy]), delimiter=',', header='u,y',
                        comments='')
-            wall, peak, out = _command(csv, os.path.join(tmp, 'out'), extra)
+            wall, cpu, peak, out = _command(csv, os.path.join(tmp, 'out'), extra)
             m = json.load(open(os.path.join(tmp, 'out', 'metrics.json')))
             print(f'| {label} | {len(uu)} | {m["mesh"]} | {m["validation_rms"]:.2e} | '
-                  f'{wall:.1f} | {peak:.0f} |', flush=True)
+                  f'{wall:.1f} | {cpu:.1f} | {peak:.0f} |', flush=True)
 
 
 def nnls_cost(args):
@@ -252,6 +346,23 @@ def nnls_cost(args):
                                       ref)):
                 print(f'| {label} | {len(b)} | {1e3 * wall:.1f} | '
                       f'{np.max(np.abs(sol - ref)):.1e} |', flush=True)
+
+
+def write_campaign(directory, seed=0):
+    """Write the campaign as ``run<k>.csv`` (u,y) and ``campaign.csv`` (run,u,y); print it."""
+    _, u, y, firsts = campaign(seed)
+    os.makedirs(directory, exist_ok=True)
+    edges = list(firsts) + [len(u)]
+    runs = np.zeros(len(u), dtype=int)
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        runs[lo:hi] = k
+        np.savetxt(os.path.join(directory, f'run{k}.csv'), np.c_[u[lo:hi], y[lo:hi]],
+                   delimiter=',', header='u,y', comments='')
+    np.savetxt(os.path.join(directory, 'campaign.csv'), np.c_[runs, u, y], delimiter=',',
+               header='run,u,y', comments='', fmt=('%d', '%.17g', '%.17g'))
+    start = identification.memory_start(u)
+    print(f'{directory}: {len(firsts)} runs, {len(u)} setpoints; the last two runs are '
+          f'--holdout {(len(u) - firsts[-2]) / (len(u) - start):.4f}')
 
 
 def _compensated(prior_weights, plant_weights, duration, seed=0):
@@ -329,13 +440,20 @@ def main(argv=None):
                         help='meshes of part (1): default (searched) or M')
     parser.add_argument('--plants', type=int, default=1, help='plant variants (default 1)')
     parser.add_argument('--magnets', type=int, default=3, help='magnet noise seeds (default 3)')
+    parser.add_argument('--campaigns', type=int, default=8,
+                        help='campaign seeds of part 6 (default 8)')
     parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
     parser.add_argument('--noise', type=float, default=1e-3)
     parser.add_argument('--gain', type=float, default=6000.0)
-    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3], choices=(1, 2, 3, 4, 5))
+    parser.add_argument('--parts', type=int, nargs='+', default=[1, 2, 3],
+                        choices=(1, 2, 3, 4, 5, 6))
+    parser.add_argument('--write-campaign', metavar='DIR',
+                        help='write the campaign (seed 0) as CSV files to DIR and stop')
     args = parser.parse_args(argv)
+    if args.write_campaign:
+        return write_campaign(args.write_campaign)
     for part, run in ((1, synthetic), (2, nearly_linear), (3, search_cost), (4, nnls_cost),
-                      (5, prior_target)):
+                      (5, prior_target), (6, sparse_campaign)):
         if part in args.parts:
             run(args)
 

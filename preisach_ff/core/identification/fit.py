@@ -21,10 +21,13 @@ from .rows import (IdentificationError, _embed, design, memory_start, reversible
                    unexcited_fraction)
 from .prior import PRIOR_GRID, Model, Prior
 from .problem import _Problem
-from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _blocks, _rms, _search,
-                        _search_prior)
+from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _choose_simplest, _folds,
+                        _rms, _search, _search_prior)
 
-__all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED']
+__all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED', 'BETWEEN_RUNS']
+
+#: How the memory passes from one run to the next (``identify(between_runs=...)``).
+BETWEEN_RUNS = ('carried', 'wiped')
 
 #: Fewest samples a fit takes (training part, after the left-out start).
 MIN_SAMPLES = 20
@@ -73,6 +76,8 @@ class _Data:
     notes: list[str]
     prior: Prior | None
     lead: int = 0       # the samples of a given memory, before the first one
+    runs: list[int] | None = None       # the first samples of the runs given
+    wipes: list[int] = field(default_factory=list)  # memory wiped before these samples
 
 
 @dataclass
@@ -87,6 +92,7 @@ class _Choice:
     folds: list[tuple[list[int], list[int]]]
     how: str
     tried: list[dict[str, Any]]
+    folds_info: dict[str, Any] = field(default_factory=dict)
 
 
 def _range(values, given, what):
@@ -115,25 +121,30 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
              output_range: Sequence[float] | None = None, leave_out_start: bool = True,
              progress: Callable[..., Iterable[Any]] | None = None,
              prior: Prior | None = None, warm_start: Fit | None = None,
-             memory: Sequence[float] | None = None) -> Fit:
+             memory: Sequence[float] | None = None, runs: ArrayLike | None = None,
+             between_runs: str = 'carried') -> Fit:
     """
     Fit a Preisach model with a reversible part, ``y = H[u] + R(u)``, to samples in order.
 
     The mesh, the smoothness weight and the reversible variant (linear, or
-    piecewise on the mesh with its own smoothness weight) are those whose
-    non-negative fit has the lowest RMS on samples it was not fitted to: the
+    piecewise on the mesh with its own smoothness weight) are chosen by the RMS
+    of non-negative fits on samples they were not fitted to
+    (:mod:`.selection`): on a long stream (at least
+    :data:`~.selection.STREAM_SAMPLES` fitted samples) the lowest on the
     held-out end (fit: the part before it) when it has at least
-    :data:`CV_SAMPLES` samples, else :data:`FOLDS` folds of interleaved blocks
-    of the fitted part (fit: the other blocks; so also with ``holdout=0``).
-    The model returned is then fitted to the whole fitted part.  With the
-    held-out end scoring, ``metrics['validation_rms']`` is the chosen
-    candidate's own score (the end chose it: an optimistic error); with the
-    k-fold blocks the held-out end, if any, took no part in the choice.
+    :data:`CV_SAMPLES` samples, else on :data:`FOLDS` folds of interleaved
+    blocks of the fitted part (fit: the other blocks; so also with
+    ``holdout=0``); on a sparse record, or with ``runs``, the simplest within
+    one standard error of the lowest, leaving out one run (or cycle of the
+    input) at a time.  The model returned is then fitted to the whole fitted
+    part.  With the held-out end scoring, ``metrics['validation_rms']`` is the
+    chosen candidate's own score (the end chose it: an optimistic error); with
+    folds the held-out end, if any, took no part in the choice.
     ``metrics['search']`` lists every candidate, ``metrics['selection']`` says
-    which scoring chose.  ``metrics['informed_share']`` is the share of the
-    plane's area (``alpha >= beta`` of the input range; a diagonal cell counts
-    half) whose cell-centre relays the fitted samples toggled
-    (``1 - unexcited_fraction``).
+    which scoring chose, ``metrics['folds']`` which folds and why.
+    ``metrics['informed_share']`` is the share of the plane's area (``alpha >=
+    beta`` of the input range; a diagonal cell counts half) whose cell-centre
+    relays the fitted samples toggled (``1 - unexcited_fraction``).
 
     With a ``prior`` (:class:`~.prior.Prior`: e.g. the running model, and a
     recording of an ordinary compensated run) the mesh, mode and input range
@@ -179,6 +190,16 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
         its history left up are then the model's, not the offset's.
     progress : callable, optional
         ``progress(iterable, total)`` wraps the loop over the candidate meshes.
+    runs : array_like, optional
+        A label per sample: each change of label starts a run (a ``run`` or
+        ``segment`` column, one file per run).  The runs are the folds of the
+        validation (:mod:`.selection`); default the input's cycles on a sparse
+        record (fewer than :data:`~.selection.STREAM_SAMPLES` fitted samples).
+    between_runs : {'carried', 'wiped'}
+        ``carried``: the runs are one history, the memory passes on;
+        ``wiped``: each run is an experiment of its own that starts from
+        saturation (the one nearer its first input): the memory is wiped before
+        its first sample and nothing is left out at the start.
     prior : Prior, optional
         The model to keep where the data say nothing (above).
     warm_start : Fit, optional
@@ -200,7 +221,7 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
     with threadpool_limits(limits=1, user_api='blas'):
         started = time.perf_counter()
         data = _check(u, y, mesh, mode, holdout, input_range, output_range, leave_out_start,
-                      prior, memory)
+                      prior, memory, runs, between_runs)
         choice = _choose(data, progress, warm_start)
         fit = _report(data, choice)
         if prior is not None:
@@ -224,7 +245,8 @@ def _with_prior(prior, mesh, mode, input_range):
 def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdout: float,
            input_range: Sequence[float] | None, output_range: Sequence[float] | None,
            leave_out_start: bool, prior: Prior | None,
-           memory: Sequence[float] | None = None) -> _Data:
+           memory: Sequence[float] | None = None, runs: ArrayLike | None = None,
+           between_runs: str = 'carried') -> _Data:
     """Return the checked samples of :func:`identify`; raise on what cannot be fitted."""
     u, y = np.asarray(u, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     notes = []
@@ -243,6 +265,16 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
         raise IdentificationError(f'mode must be one of {MODES}, got {mode!r}')
     if not 0.0 <= holdout < 1.0:
         raise IdentificationError(f'holdout must be in [0, 1), got {holdout!r}')
+    if between_runs not in BETWEEN_RUNS:
+        raise IdentificationError(f'between_runs must be one of {BETWEEN_RUNS}, got '
+                                  f'{between_runs!r}')
+    firsts = None
+    if runs is not None:
+        labels = np.asarray(runs).ravel()
+        if len(labels) != len(u):
+            raise IdentificationError(f'{len(labels)} run labels but {len(u)} samples')
+        firsts = [0] + (np.flatnonzero(labels[1:] != labels[:-1]) + 1).tolist()
+    wipes = (firsts or [0]) if between_runs == 'wiped' else []
     d = np.diff(u)
     d = d[d != 0.0]
     if len(d) == 0 or np.all(d > 0) or np.all(d < 0):
@@ -254,7 +286,10 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
                      '(the model saturates there)')
     x = np.clip((2.0 * u - (u_lo + u_hi)) / (u_hi - u_lo), -1.0, 1.0)
     start = 0
-    if leave_out_start and memory is None:
+    if between_runs == 'wiped':
+        notes.append(f'memory wiped at the start of each of the {len(firsts or [0])} runs '
+                     '(each starts from saturation): nothing left out at the start')
+    elif leave_out_start and memory is None:
         start = memory_start(u)
         notes.append(f'left out the first {start} samples: before the input first reaches '
                      'both its extremes the initial memory is unknown (it is wiped there)')
@@ -290,27 +325,34 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
         x = np.r_[np.clip((2.0 * path - (u_lo + u_hi)) / (u_hi - u_lo), -1.0, 1.0), x]
         start, split = start + lead, split + lead
         notes.append(f'the memory before the first sample: the walk of {lead} inputs')
+        firsts = None if firsts is None else [f + lead for f in firsts]
+        wipes = [f + lead for f in wipes]
     return _Data(u, y, x, mode, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes,
-                 prior, lead)
+                 prior, lead, firsts, wipes)
 
 
 def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
             warm_start: Fit | None) -> _Choice:
-    """Return the candidate of the lowest score over the meshes and penalties."""
-    blocks, folds, how = _blocks(data.start, data.split, len(data.u))
+    """Return the chosen candidate over the meshes and penalties (:mod:`.selection`)."""
+    blocks, folds, how, info = _folds(data.x, data.start, data.split, len(data.u), data.runs)
     tried: list[dict[str, Any]] = []
-    if data.prior is not None:
-        return _choose_prior(data, blocks, folds, how, tried, warm_start)
+    if data.prior is not None:      # the prior's own rule: the lowest score
+        choice = _choose_prior(data, blocks, folds, how, tried, warm_start)
+        choice.folds_info = dict(info, rule='lowest')
+        return choice
     best: tuple[float, int, float, float | None, _Problem] | None = None
     previous = None
     meshes = data.meshes
+
+    def problem_of(m):
+        return _Problem(design(data.x, m, data.mode, data.wipes),
+                        reversible_columns(data.x, m), data.y, blocks, data.fixed)
+
     for m in (meshes if progress is None else progress(meshes, len(meshes))):
-        problem = _Problem(design(data.x, m, data.mode), reversible_columns(data.x, m), data.y,
-                           blocks, data.fixed)
+        problem = problem_of(m)
         near = None
         if m > LARGE_MESH:
-            previous = _Problem(design(data.x, m // 2, data.mode),
-                                reversible_columns(data.x, m // 2), data.y, blocks, data.fixed)
+            previous = problem_of(m // 2)
             near = _search(previous, blocks, folds, tried)[1:]
             data.notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
                               f'neighbours on mesh {m} (metrics search)')
@@ -323,10 +365,18 @@ def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
         previous = problem
     assert best is not None     # meshes is not empty (_check)
     _, mesh, rel, rev, problem = best
+    rule = 'the lowest RMS'
+    if info['rule'] != 'lowest':
+        chosen = _choose_simplest([c for c in tried if c['mesh'] in meshes])
+        rule = 'the simplest within one standard error of the lowest RMS'
+        if chosen['mesh'] != mesh:
+            problem = problem_of(chosen['mesh'])
+        mesh, rel = chosen['mesh'], chosen['regularization_relative']
+        rev = None if chosen['reversible'] == 'linear' else chosen['reversible']
     if len(meshes) > 1:
-        data.notes.append(f'mesh {mesh} of {", ".join(map(str, meshes))}: the lowest RMS on '
-                          f'{how} (metrics search)')
-    return _Choice(mesh, rel, rev, problem, blocks, folds, how, tried)
+        data.notes.append(f'mesh {mesh} of {", ".join(map(str, meshes))}: {rule} on '
+                          f'{how} (metrics search, folds)')
+    return _Choice(mesh, rel, rev, problem, blocks, folds, how, tried, info)
 
 
 def _choose_prior(data, blocks, folds, how, tried, warm_start):
@@ -387,7 +437,7 @@ def _report(data: _Data, choice: _Choice) -> Fit:
         'fit_rms': _rms(e_fit), 'fit_max_abs': _max(e_fit),
         'validation_rms': _rms(e_val), 'validation_max_abs': _max(e_val),
         'baseline_rms': _rms(e_line), 'baseline_max_abs': _max(e_line),
-        'selection': choice.how, 'search': choice.tried,
+        'selection': choice.how, 'search': choice.tried, 'folds': choice.folds_info,
         'input_range': [u_lo, u_hi], 'output_range': list(out_range),
         'unexcited_fraction': unexcited, 'informed_share': 1.0 - unexcited,
         'prior': data.prior is not None, 'kept_prior': False,
