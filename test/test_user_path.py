@@ -56,10 +56,14 @@ def ros2_param_set(harness, node, name, text):
 
 @pytest.mark.ros
 def test_a_relative_density_resolves_against_the_params_file(harness, ros_process, tmp_path):
-    """``ros2 run <node> --ros-args --params-file sub/p.yaml`` reads sub/w.npy, as simulate."""
+    """``ros2 run <node> --ros-args --params-file sub/p.yaml`` reads sub/w.npy, as simulate.
+
+    Every file key (``params_file.FILE_KEYS``): the drift's ``density_after`` too.
+    """
     (tmp_path / 'sub').mkdir()
     shutil.copy(PLANT, tmp_path / 'sub' / 'w.npy')
-    params = demo_params(str(tmp_path / 'sub' / 'p.yaml'), **{'/**': {'density': 'w.npy'}})
+    params = demo_params(str(tmp_path / 'sub' / 'p.yaml'), **{'/**': {'density': 'w.npy'}},
+                         plant_simulator={'density_after': 'w.npy', 'change_at': 100.0})
     assert not os.path.exists('w.npy')        # the tests' working directory: not there
     expected = str(tmp_path / 'sub' / 'w.npy')
     assert params_file.load_config(params)['compensator']['density'] == expected
@@ -70,6 +74,7 @@ def test_a_relative_density_resolves_against_the_params_file(harness, ros_proces
          for m in ('compensator_node', 'plant_simulator_node')]
     assert get(harness, '/compensator', 'density') == [expected]
     assert get(harness, '/plant_simulator', 'density') == [expected]
+    assert get(harness, '/plant_simulator', 'density_after') == [expected]
 
 
 @pytest.mark.ros

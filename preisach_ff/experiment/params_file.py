@@ -18,7 +18,11 @@ from . import ros_yaml
 from .schema import ConfigError, NODES, OPTIONAL_NODES, param, validate
 
 __all__ = ['load_config', 'load_text', 'merge_files', 'dump_file', 'packaged_config',
-           'read_sections', 'write_atomic']
+           'read_sections', 'write_atomic', 'FILE_KEYS']
+
+#: Parameters whose value is a file path, taken relative to the parameters file that
+#: gives it (by ``simulate``, the launch files and the nodes' ``--params-file`` alike).
+FILE_KEYS = ('density', 'density_after', 'csv_path')
 
 
 def dump_file(doc: Mapping[str, Any], stream: TextIO) -> None:
@@ -135,8 +139,7 @@ def _sections(doc, source, base_dir):
                               'ros__parameters mapping')
         values = _flatten(body['ros__parameters'])
         for key, value in values.items():
-            if base_dir is not None and key.rpartition('.')[2] in (
-                    'density', 'density_after', 'csv_path') \
+            if base_dir is not None and key.rpartition('.')[2] in FILE_KEYS \
                     and value and isinstance(value, str) and not os.path.isabs(value) \
                     and os.path.exists(os.path.join(base_dir, value)):
                 values[key] = os.path.abspath(os.path.join(base_dir, value))

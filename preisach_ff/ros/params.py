@@ -49,7 +49,7 @@ __all__ = ['NODE_OPTIONS', 'descriptor', 'python_value', 'given', 'declare', 're
            'add_pre_set', 'FILE_KEYS']
 
 #: Parameters whose value is a file path, taken relative to the parameters file.
-FILE_KEYS = ('density', 'csv_path')
+FILE_KEYS = params_file.FILE_KEYS
 
 
 _KIND_NAMES = {'double': 'a double', 'integer': 'an integer', 'string': 'a string',
