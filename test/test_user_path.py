@@ -56,7 +56,8 @@ def ros2_param_set(harness, node, name, text):
 
 @pytest.mark.ros
 def test_a_relative_density_resolves_against_the_params_file(harness, ros_process, tmp_path):
-    """``ros2 run <node> --ros-args --params-file sub/p.yaml`` reads sub/w.npy, as simulate.
+    """
+    ``ros2 run <node> --ros-args --params-file sub/p.yaml`` reads sub/w.npy, as simulate.
 
     Every file key (``params_file.FILE_KEYS``): the drift's ``density_after`` too.
     """
