@@ -60,17 +60,27 @@ docs-rosdoc2: venv
 	cd $(ROSDOC2_OUT) && PATH="$(CURDIR)/$(VENV)/bin:$$PATH" \
 	  $(CURDIR)/$(VENV)/bin/rosdoc2 build --package-path $(CURDIR)
 
+# Two runs: the CPU-bound tests (all but marker ``ros``) on $(TEST_WORKERS) pytest-xdist
+# workers, then the real-time ROS tests (marker ``ros``) serially, never beside another
+# test; both run and the target fails if either fails.  ``--dist loadgroup`` keeps a
+# module marked ``xdist_group`` on one worker, so its module-scoped run is made once.
+TEST_WORKERS ?= 2
+PYTEST := $(VENV)/bin/pytest -p no:cacheprovider
 test: venv
 	@mkdir -p $(ROS_LOG_DIR)
-	$(VENV)/bin/pytest -p no:cacheprovider test
+	@status=0; \
+	echo '$(PYTEST) -m "not ros" -n $(TEST_WORKERS) --dist loadgroup test'; \
+	$(PYTEST) -m 'not ros' -n $(TEST_WORKERS) --dist loadgroup test || status=$$?; \
+	echo '$(PYTEST) -m ros test'; \
+	$(PYTEST) -m ros test || status=$$?; \
+	exit $$status
 
-# Everything but the tests that start ROS processes (marker ``ros``) and those that run
-# the manual's commands (``slow``), on two workers (pytest-xdist): these are CPU-bound;
-# the real-time ROS tests of `make test` run serially.
+# Everything but the tests that start ROS processes (marker ``ros``) and the slow ones
+# (``slow``: the manual's commands), on two workers as in `make test`.
 TEST_FAST_WORKERS ?= 2
 test-fast: venv
 	@mkdir -p $(ROS_LOG_DIR)
-	$(VENV)/bin/pytest -p no:cacheprovider -m 'not ros and not slow' -n $(TEST_FAST_WORKERS) test
+	$(PYTEST) -m 'not ros and not slow' -n $(TEST_FAST_WORKERS) --dist loadgroup test
 
 demo: venv
 	@mkdir -p $(ROS_LOG_DIR) build/demo

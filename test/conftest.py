@@ -6,10 +6,14 @@ Shared pytest fixtures: an isolated ROS 2 environment per test.
 pytest-xdist worker, a per-process counter offset by the pid), DDS discovery
 limited to localhost, and ``ROS_HOME``/``ROS_LOG_DIR`` under ``tmp_path``.
 Start and stop processes with ``preisach_ff.app.processes.start``/``stop``.
+``demo_run`` is one ``preisach-ff demo`` of ``config/demo.yaml`` that several test
+files check (its accounting, its recording's layouts): made once per session.
 """
 
 import os
+import subprocess
 import sys
+import types
 
 import pytest
 
@@ -51,3 +55,32 @@ def harness(ros_env):
     h = Harness(ros_env['ROS_DOMAIN_ID'])
     yield h
     h.close()
+
+
+# The demo in a child interpreter: its environment must come out unchanged, and it
+# must not join a ROS domain itself (every participant is a child with the loop's env).
+DEMO = '''
+import os, sys
+before = dict(os.environ)
+from preisach_ff.app import cli
+status = cli.main(sys.argv[1:])
+assert dict(os.environ) == before, 'the demo changed its environment'
+assert 'rclpy' not in sys.modules, 'the demo process imported rclpy'
+sys.exit(status)
+'''
+
+
+@pytest.fixture(scope='session')
+def demo_run(tmp_path_factory):
+    """
+    Run ``preisach-ff demo --out <tmp>/demo`` (config/demo.yaml) once, in :data:`DEMO`.
+
+    Returns ``proc`` (the finished ``subprocess.CompletedProcess``), ``out`` (the
+    demo's ``--out``) and ``cwd`` (a directory of its own); read-only for the tests.
+    """
+    cwd = tmp_path_factory.mktemp('demo_run')
+    env = processes.ros_environment(processes.pick_domain_id(), cwd / 'ros_home')
+    out = cwd / 'demo'
+    proc = subprocess.run([sys.executable, '-c', DEMO, 'demo', '--out', str(out)],
+                          env=env, cwd=cwd, capture_output=True, text=True, timeout=300)
+    return types.SimpleNamespace(proc=proc, out=out, cwd=cwd)

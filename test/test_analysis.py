@@ -33,6 +33,11 @@ def cli(*args):
                           capture_output=True, text=True, timeout=600)
 
 
+#: One xdist worker takes the whole module (make test: --dist loadgroup): the simulated recording,
+#: module-scoped, is made once.
+pytestmark = pytest.mark.xdist_group('analysis')
+
+
 @pytest.fixture(scope='module')
 def simulated(tmp_path_factory):
     """Simulate config/demo.yaml (a 3 s chirp) once, with its recording."""

@@ -21,18 +21,6 @@ KEYS = ('config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step',
         'max_abs_error', 'rms_error', 'model_max_abs_error', 'model_rms_error',
         'band_edges_hz', 'band_max_abs_error')
 
-# The demo in a child interpreter: its environment must come out unchanged, and it
-# must not join a ROS domain itself (every participant is a child with the loop's env).
-DEMO = '''
-import os, sys
-before = dict(os.environ)
-from preisach_ff.app import cli
-status = cli.main(sys.argv[1:])
-assert dict(os.environ) == before, 'the demo changed its environment'
-assert 'rclpy' not in sys.modules, 'the demo process imported rclpy'
-sys.exit(status)
-'''
-
 
 def cli(*args, env=None, cwd=None):
     return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', *args], env=env,
@@ -40,7 +28,7 @@ def cli(*args, env=None, cwd=None):
 
 
 @pytest.mark.ros
-def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
+def test_demo_counts_every_sample_and_analyze_agrees(demo_run, tmp_path):
     """
     The demo accounts for every sample; a loss fails it with the counts.
 
@@ -48,10 +36,7 @@ def test_demo_counts_every_sample_and_analyze_agrees(ros_env, tmp_path):
     measured by scripts/repeat_demo.py, not here): what must hold in every run is
     the accounting, samples = expected - missing, and the exit status it implies.
     """
-    out = tmp_path / 'demo'
-    proc = subprocess.run([sys.executable, '-c', DEMO, 'demo', '--out', str(out)],
-                          env=ros_env, cwd=tmp_path, capture_output=True, text=True,
-                          timeout=300)
+    out, proc = demo_run.out, demo_run.proc        # conftest: the run test_layouts reads
     assert proc.returncode in (0, 1), proc.stdout + proc.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
     assert not [k for k in KEYS if k not in metrics], metrics

@@ -18,6 +18,11 @@ def make_docs(src, out):
                           capture_output=True, text=True, timeout=600)
 
 
+#: One xdist worker takes the whole module (make test: --dist loadgroup): the built manual,
+#: module-scoped, is made once.
+pytestmark = pytest.mark.xdist_group('docs')
+
+
 @pytest.fixture(scope='module')
 def manual(tmp_path_factory):
     out = tmp_path_factory.mktemp('html')

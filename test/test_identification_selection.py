@@ -13,6 +13,11 @@ from preisach_ff.core.preisach import PreisachModel
 import pytest
 
 
+#: One xdist worker takes the whole module (make test: --dist loadgroup): the noisy run,
+#: module-scoped, is made once.
+pytestmark = pytest.mark.xdist_group('identification_selection')
+
+
 @pytest.fixture(scope='module')
 def noisy():
     w = density.gaussian(24, (0.2, -0.3), ((0.08, 0.02), (0.02, 0.08)))

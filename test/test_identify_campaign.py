@@ -27,6 +27,11 @@ def _benchmark():
     return scripts.load('benchmark_identify')
 
 
+#: One xdist worker takes the whole module (make test: --dist loadgroup): the campaign,
+#: module-scoped, is made once.
+pytestmark = pytest.mark.xdist_group('identify_campaign')
+
+
 @pytest.fixture(scope='module')
 def campaign():
     plant, u, y, firsts = _benchmark().campaign(seed=3)    # the lowest score: 1.7x

@@ -103,6 +103,11 @@ def _cell_weights(yaml_path):
     return build.build_weights(values) * (1.0 - rho) * span
 
 
+#: One xdist worker takes the whole module (make test: --dist loadgroup): the prior run,
+#: module-scoped, is made once.
+pytestmark = pytest.mark.xdist_group('identify_prior')
+
+
 @pytest.fixture(scope='module')
 def other_prior_run(tmp_path_factory):
     """Return the compensated chirp (amplitude 0.9) with a prior of another density."""

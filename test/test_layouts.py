@@ -191,15 +191,13 @@ def test_layouts_match_an_offline_recording(tmp_path):
 
 
 @pytest.mark.ros
-def test_layouts_match_a_demo_recording(ros_env, tmp_path):
-    proc = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'demo', '--out',
-                           str(tmp_path / 'demo')], env=ros_env, cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+def test_layouts_match_a_demo_recording(demo_run):
+    proc = demo_run.proc              # conftest: the demo run test_demo.py accounts for
     # a loaded machine may lose samples (exit 1, counted: test_demo.py); the
     # recording is whole all the same
     assert proc.returncode == 0 or (proc.returncode == 1 and 'samples missing (' in
                                     proc.stderr), proc.stdout + proc.stderr
-    messages = read_recording(tmp_path / 'demo' / 'demo.mcap')
+    messages = read_recording(demo_run.out / 'demo.mcap')
     assert LIVE_ONLY in messages
     check_all(messages)
 

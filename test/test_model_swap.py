@@ -122,6 +122,11 @@ def test_snapshot_after_swap_belongs_to_the_new_model():
     assert again.channels['a'].transfer_offset == comp.channels['a'].transfer_offset != 0.0
 
 
+#: One xdist worker takes the whole module (make test: --dist loadgroup): the drift runs,
+#: module-scoped, is made once.
+pytestmark = pytest.mark.xdist_group('model_swap')
+
+
 @pytest.fixture(scope='module')
 def drift_runs(tmp_path_factory):
     """Run the drift scenario three ways: identifier on, off, the after model from the start."""

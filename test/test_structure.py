@@ -35,9 +35,15 @@ def _imported(modules, env=None):
 
 
 def test_parameter_side_imports_nothing_numerical():
-    """The schema, the files and the nodes' shared helpers load neither numba nor plots."""
+    """
+    The schema, the files, the nodes' shared helpers, the CLI load neither numba nor plots.
+
+    The CLI's parser imports every command's module (``--help``, ``analyze``: no kernels).
+    """
     light = ['preisach_ff.experiment.schema', 'preisach_ff.experiment.params_file',
-             'preisach_ff.ros.runtime', 'preisach_ff.ros.health', 'preisach_ff.ros.params']
+             'preisach_ff.ros.runtime', 'preisach_ff.ros.health', 'preisach_ff.ros.params',
+             'preisach_ff.app.cli', 'preisach_ff.app.simulate', 'preisach_ff.app.analyze',
+             'preisach_ff.app.identify', 'preisach_ff.app.demo']
     assert _imported(light) == []
     # the probe itself sees a numerical import
     assert 'numba' in _imported(['preisach_ff.core.compensator'])

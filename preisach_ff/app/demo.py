@@ -25,7 +25,7 @@ import os
 import sys
 import time
 
-from ..experiment import build, params_file
+from ..experiment import params_file
 from ..experiment.contract import TOPICS
 from ..io.recording import read_run, RecordingError
 from . import launch_support, processes
@@ -105,6 +105,7 @@ class ClosedLoop:
             **self.overrides.get('reference_generator', {}))
         self.reference = reference
         self.identifier = params.get('online_identifier')
+        from ..experiment import build     # here: the CLI's parser loads no numba
         self.expected = build.sample_count(reference)
         self.logs = os.path.join(out_dir, 'logs')
         os.makedirs(self.logs, exist_ok=True)

@@ -19,7 +19,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 
-from ..experiment import build, params_file, schema
+from ..experiment import params_file, schema
 from ..experiment.contract import DIAGNOSTICS, TOPICS
 
 __all__ = ['LaunchError', 'Checked', 'Scratch', 'check_config', 'check_output', 'check_flag',
@@ -133,6 +133,7 @@ def check_config(path, typed=None):
     if not os.path.isfile(path):
         raise LaunchError(f'{where}: no such file' if not os.path.exists(path)
                           else f'{where}: not a file')
+    from ..experiment import build     # here: the CLI's parser loads no numba
     try:
         params = params_file.load_config(path)
         build.build_bank(params['compensator'])
