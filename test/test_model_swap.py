@@ -6,6 +6,7 @@ The oracle of the memory carried over is an independent brute-force relay model
 compares the largest command step of a run with a swap to the same run without.
 """
 
+import dataclasses
 import json
 import os
 
@@ -147,10 +148,29 @@ def _worst(run, a, b):
     return float(np.max(np.abs(run.r[sl, 0] - run.y[sl, 0])))
 
 
+def _until_swap(run, swaps, after=3.0):
+    """Return the first samples of ``run``, to ``after`` s past its ``swaps``-th swap."""
+    since = [json.loads(m)['since_ns'] for m in run.models]
+    end = (since[swaps] - run.stamp0_ns) * 1e-9 + after
+    n = int(np.searchsorted(run.t, end, side='right'))
+    assert n < len(run.t), 'the run ends before that'
+    kept = [m for m, ns in zip(run.models, since) if ns is None or ns - run.stamp0_ns
+            < run.t[n - 1] * 1e9]
+    return dataclasses.replace(
+        run, t=run.t[:n], r=run.r[:n], u=run.u[:n], y_model=run.y_model[:n], y=run.y[:n],
+        frequency=None if run.frequency is None else run.frequency[:n], models=kept)
+
+
 def test_swaps_recorded_and_read_back_per_model(drift_runs, tmp_path):
-    """The offline recording of the identifier's run holds its swaps; analyze reads them."""
+    """
+    The offline recording of the identifier's run holds its swaps; analyze reads them.
+
+    The run up to just after its second swap (three models): writing and reading
+    are the same for every sample, the swaps are what is checked here.
+    """
     from preisach_ff.io import recording
-    on = drift_runs[0]
+    on = _until_swap(drift_runs[0], 2)
+    assert len(on.models) == 3 and len(on.t) < len(drift_runs[0].t)
     path = recording.write_recording(tmp_path / 'run.mcap', on)
     back = recording.read_run(path).run
     assert back.models == on.models and len(back.models) > 1
