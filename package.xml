@@ -22,7 +22,6 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
@@ -30,7 +29,8 @@
   <!-- rosbags (reading every rosbag2 bag) from PyPI through rosdep's pip key; the version is
        pinned in requirements.txt. -->
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <!-- mcap has no rosdep key: installed from requirements.txt (PyPI); so is the tests'
+  <!-- mcap and threadpoolctl have no rosdep key (ros/rosdistro rosdep/python.yaml, checked
+       2026-12-22): installed from requirements.txt (PyPI); so is the tests'
        mcap-ros2-support (requirements-dev.txt). -->
 
   <test_depend>ament_flake8</test_depend>
