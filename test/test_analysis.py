@@ -256,8 +256,9 @@ def test_topic_names_are_settable_and_a_missing_one_lists_the_topics(simulated, 
     names = {'/reference': '/ref_in', '/compensator/state': '/comp', '/output': '/plant_y'}
     path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'renamed.mcap'),
                           rename=names)
+    # (the figures of these samples: test_analyze_reproduces_simulate_metrics)
     proc = cli('analyze', path, '--out', str(tmp_path / 'a'), '--reference', 'ref_in',
-               '--state', '/comp', '--output', '/plant_y')
+               '--state', '/comp', '--output', '/plant_y', '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
     got = json.loads((tmp_path / 'a' / 'metrics.json').read_text())
     assert got['topics'] == {'reference': '/ref_in', 'state': '/comp', 'output': '/plant_y'}

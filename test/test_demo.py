@@ -108,7 +108,7 @@ def test_demo_counts_every_sample_and_analyze_agrees(demo_run, tmp_path):
 def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
     params = params_file.load_config(os.path.join(REPO, 'config', 'demo.yaml'))
     proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out',
-               str(tmp_path / 'sim'), '--quiet', '--mesh', '50')
+               str(tmp_path / 'sim'), '--quiet', '--mesh', '50', '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
     drop = {'/reference': {3000}, '/compensator/state': {10, 11}, '/output': {20}}
     lossy = tmp_path / 'lossy.mcap'

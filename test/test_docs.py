@@ -1,4 +1,9 @@
-"""The manual: `make docs` builds it nitpicky with warnings as errors, from the package."""
+"""
+The manual: `make docs` builds it nitpicky with warnings as errors, from the package.
+
+The whole manual's builds (sphinx, rosdoc2: half a minute of CPU) are marker ``slow``
+(in ``make test``, not ``make test-fast``); the probes of one small page are not.
+"""
 
 import os
 import re
@@ -39,6 +44,7 @@ def section_text(page, label):
     return re.sub(r'\s+', ' ', re.sub(r'<[^>]+>', ' ', html))
 
 
+@pytest.mark.slow
 def test_every_parameter_of_every_node_is_in_the_reference(manual):
     page = manual / 'configuration.html'
     for node, params in schema.SCHEMAS.items():
@@ -50,6 +56,7 @@ def test_every_parameter_of_every_node_is_in_the_reference(manual):
     assert '[1024, 2147483647]' in section_text(page, 'config-recorder')  # chunk_size
 
 
+@pytest.mark.slow
 def test_api_reference_documents_every_module(manual):
     html = (manual / 'api.html').read_text()
     for root, _, files in os.walk(os.path.join(REPO, 'preisach_ff')):
@@ -84,6 +91,7 @@ def test_a_broken_reference_fails_the_build(tmp_path, target, fails):
         assert f'reference target not found: {target}' in proc.stdout + proc.stderr
 
 
+@pytest.mark.slow
 def test_rosdoc2_builds_the_same_pages(tmp_path):
     proc = subprocess.run(['make', '-C', REPO, 'docs-rosdoc2', f'ROSDOC2_OUT={tmp_path}'],
                           capture_output=True, text=True, timeout=600)

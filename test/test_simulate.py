@@ -108,7 +108,9 @@ def test_simulate_metrics_are_those_of_its_recording(tmp_path):
     """
     path = short_config(tmp_path)
     out = tmp_path / 'out'
-    assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
+    # (this file's figures: test_simulate_writes_metrics_and_figures checks them)
+    assert cli('simulate', str(path), '--out', str(out), '--quiet',
+               '--figures', 'none').returncode == 0
     got = json.loads((out / 'metrics.json').read_text())
     run = independent.decode_run(out / 'run.mcap')
     stamps = sorted(run['/reference'])
