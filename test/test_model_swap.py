@@ -4,6 +4,8 @@ Live model swaps at the core level and the drift scenario offline (issue 21).
 The oracle of the memory carried over is an independent brute-force relay model
 (every relay of the mesh switched by the whole input path); the bumpless target
 compares the largest command step of a run with a swap to the same run without.
+The drift scenario (three 180 s runs, one with the online identifier's refits:
+half a minute of CPU) is marker ``slow``: in ``make test``, not ``make test-fast``.
 """
 
 import dataclasses
@@ -161,6 +163,7 @@ def _until_swap(run, swaps, after=3.0):
         frequency=None if run.frequency is None else run.frequency[:n], models=kept)
 
 
+@pytest.mark.slow
 def test_swaps_recorded_and_read_back_per_model(drift_runs, tmp_path):
     """
     The offline recording of the identifier's run holds its swaps; analyze reads them.
@@ -181,6 +184,7 @@ def test_swaps_recorded_and_read_back_per_model(drift_runs, tmp_path):
     assert spans[1]['t_from'] == pytest.approx(since * 1e-9 + 1e-3)
 
 
+@pytest.mark.slow
 def test_drift_scenario_targets(drift_runs):
     """Issue 21's drift targets, offline (deterministic): the identifier catches up."""
     on, off, true, change, params = drift_runs
