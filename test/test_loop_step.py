@@ -276,6 +276,56 @@ def test_compensator_compiled_path_is_the_general_path(context, method, decimati
         node.destroy_node()
 
 
+#: References of a finite size whose explicit step is not finite: from the lowest double
+#: to the highest, with an output range of half-width 0.5 the normalized reference
+#: ``(r_prev - y_mid) / y_half`` overflows to -inf and its increment to +inf, and
+#: ``-inf + inf`` is NaN, which no command limit clamps.
+_OVERFLOW = (-1.7e308, 1.7e308)
+
+
+@pytest.mark.ros
+def test_the_compiled_step_rejects_a_non_finite_command(context):
+    """Finite references the explicit step turns into NaN: refused, counted, not published."""
+    from preisach_ff.ros.compensator_node import CompensatorNode
+    from std_srvs.srv import Trigger
+    channels = [f'c{k}' for k in range(8)]
+    fast, general = _pair(CompensatorNode, context, ('_commands', '_state'), channels=channels,
+                          mesh=40, method='explicit', gain=2000.0, max_step=1e-4,
+                          output_range=[-0.5, 0.5], reference_period=0.001)
+    codec = cdr.JointStateCodec(channels)
+    r = [0.1] * len(channels)
+    stream = [codec.encode(T0, r), codec.encode(T0 + MS, r),
+              codec.encode(T0 + 2 * MS, [_OVERFLOW[0]] * len(channels)),
+              codec.encode(T0 + 3 * MS, [_OVERFLOW[1]] + [_OVERFLOW[0]] * (len(r) - 1)),
+              None,   # ~/reset
+              codec.encode(T0 + 4 * MS, r), codec.encode(T0 + 5 * MS, r)]
+    for i, data in enumerate(stream):
+        if i == 4:   # what was refused: c0's command alone (the others kept their -1e308)
+            commands = fast.bank.commands
+            assert math.isnan(commands[0]) and np.isfinite(commands[1:]).all(), commands
+        for node in (fast, general):
+            if data is None:
+                node._on_reset(Trigger.Request(), Trigger.Response())
+            else:
+                node._handle_reference(data)
+        assert fast._commands == general._commands and fast._state == general._state
+        assert _counters(fast) == _counters(general)
+    # the first sets the time base (the general way); the compiled way answered the
+    # next two and refused the overflowing one
+    assert fast.step.statuses[:4] == [kernels.MSG_GENERAL] + [
+        kernels.MSG_COMMAND_AND_STATE] * 2 + [kernels.MSG_NON_FINITE_COMMAND]
+    answered = [cdr.command_stamp_ns(data) for data in fast._commands]
+    assert answered == [T0, T0 + MS, T0 + 2 * MS, T0 + 4 * MS, T0 + 5 * MS]
+    assert [cdr.header_stamp_ns(data) for data in fast._state] == answered
+    assert all(np.isfinite(cdr.decode_commands(data)[1]).all() for data in fast._commands)
+    assert cdr.decode_commands(fast._commands[2])[1].tolist() == [-1.0] * len(channels)
+    counted, _ = _counters(fast)
+    assert (counted['rejected'], counted['rejected.non_finite_command']) == (1, 1)
+    assert (counted['handled'], counted['lost'], counted['late_count']) == (5, 0, 5)
+    for node in (fast, general):
+        node.destroy_node()
+
+
 def _commands(rng, n, count):
     prefix = 'stamp_ns='
     for kind, stamp in _stamps(rng, count):

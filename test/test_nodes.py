@@ -352,6 +352,56 @@ def test_malformed_references_dropped_and_counted(harness, ros_process, tmp_path
     assert 'dropped message (unknown_channel)' in log
 
 
+@pytest.mark.ros
+def test_many_channels_non_finite_command_refused_and_log_lines_bounded(
+        harness, ros_process, tmp_path):
+    """
+    300 channels: a command the explicit step makes NaN from finite references is not sent.
+
+    From the lowest double to the highest with an output range of half-width 0.5,
+    the explicit step's normalized reference is -inf + inf (NaN, see
+    ``test_loop_step``); the compiled way refuses it as ``non_finite_command``.  Each
+    rejected message's log line names a few channels and how many more: the counts
+    are exact, the lines short.
+    """
+    names = [f'c{k:03d}' for k in range(300)]
+    params = write_params(tmp_path / 'p.yaml', shared={'channels': names, 'mesh': 20},
+                          compensator={'method': 'explicit', 'gain': 2000.0, 'max_step': 1e-4,
+                                       'output_range': [-0.5, 0.5], 'reference_period': 0.001})
+    _, pub, commands, states = start_compensator(harness, ros_process, params, tmp_path)
+    low, high = -1.7e308, 1.7e308
+    send(harness, pub, [reference(names, [0.1] * 300, T0_NS + k * MS) for k in range(2)]
+         + [reference(names, [low] * 300, T0_NS + 2 * MS)], commands, 3)
+    assert list(commands[-1].data) == [-1.0] * 300   # finite: at the lower limit
+    rejected = [reference(names, [high] + [low] * 299, T0_NS + 3 * MS),
+                reference(names, [math.nan] * 300, T0_NS + 4 * MS),
+                reference(names + ['w'], [0.1] * 301, T0_NS + 5 * MS)]
+    pub.publish(rejected[0])
+    assert harness.spin_until(lambda: 'non_finite_command' in (
+        tmp_path / 'compensator.log').read_text(), 20)
+    assert harness.call(Trigger, '/compensator/reset').success
+    for msg in rejected[1:]:
+        pub.publish(msg)
+        harness.spin_for(0.01)
+    send(harness, pub, [reference(names, [0.1] * 300, T0_NS + 6 * MS)], commands, 4)
+    assert [cdr.command_stamp_ns(m) for m in commands] == [T0_NS + k * MS for k in (0, 1, 2, 6)]
+    assert harness.spin_until(lambda: len(states) == 4)
+    assert all(math.isfinite(v) for m in commands for v in m.data)
+    diag = harness.fresh_diagnostics(check=lambda d: d['handled'] == '4')
+    assert diag is not None, harness.diagnostics
+    assert (diag['rejected'], diag['rejected.non_finite_command'], diag['rejected.non_finite'],
+            diag['rejected.unknown_channel'], diag['lost']) == ('3', '1', '1', '1', '0'), diag
+    log = (tmp_path / 'compensator.log').read_text().splitlines()
+    lines = {reason: [line for line in log if f'dropped message ({reason})' in line]
+             for reason in ('non_finite_command', 'non_finite', 'unknown_channel')}
+    assert all(len(found) == 1 for found in lines.values()), lines
+    assert "{'c000': nan} (1 of 300 channels)" in lines['non_finite_command'][0]
+    assert "'c004': nan, ... and 295 more} (300 of 300 channels)" in lines['non_finite'][0]
+    assert "['w'] (channels are ['c000', 'c001', 'c002', 'c003', 'c004', ... and 295 more])" \
+        in lines['unknown_channel'][0]
+    assert max(len(line) for line in log) < 400, max(log, key=len)
+
+
 # ---------------------------------------------------------------------------------- gap
 @pytest.mark.ros
 def test_gap_holds_command_and_resumes(harness, ros_process, tmp_path):

@@ -134,7 +134,7 @@ from ..experiment import build, contract, schema
 from ..core import kernels
 from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step
-from .health import Health, Histogram
+from .health import Health, Histogram, listing, non_finite
 from .live_parameters import LiveParameters
 from .runtime import wall_seconds
 from .state import model_digests, state_model, StateKeeper
@@ -205,7 +205,7 @@ class CompensatorNode(Node):
         self.live = LiveParameters(self, 'compensator', self._values, LIVE_PARAMETERS,
                                    self._check_change, self._apply_change)
         self.get_logger().info(
-            f'compensating {self.channels}: method {self._values["method"]}, '
+            f'compensating {listing(self.channels)}: method {self._values["method"]}, '
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} model'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
@@ -241,17 +241,20 @@ class CompensatorNode(Node):
         if len(positions) < len(names):
             return 'short_array', f'{len(positions)} positions for {len(names)} names'
         if len(set(names)) != len(names):
-            return 'duplicate_channel', f'names {list(names)}'
+            seen = set()
+            twice = [n for n in names if n in seen or seen.add(n)]
+            return 'duplicate_channel', \
+                f'{listing(twice)} named more than once ({len(names)} names)'
         unknown = [n for n in names if n not in self._index]
         if unknown:
-            return 'unknown_channel', f'{unknown} (channels are {self.channels})'
+            return 'unknown_channel', f'{listing(unknown)} (channels are ' \
+                f'{listing(self.channels)})'
         if len(names) < len(self.channels):
-            missing = [n for n in self.channels if n not in names]
-            return 'missing_channel', f'{missing}'
+            present = set(names)
+            return 'missing_channel', listing([n for n in self.channels if n not in present])
         refs = dict(zip(names, positions))
-        bad = {n: r for n, r in refs.items() if not math.isfinite(r)}
-        if bad:
-            return 'non_finite', f'{bad}'
+        if not all(math.isfinite(r) for r in refs.values()):
+            return 'non_finite', non_finite(refs, refs.values())
         return None, refs
 
     def _references(self, data, health):
@@ -266,7 +269,7 @@ class CompensatorNode(Node):
         if fast is not None:
             stamp, r = fast
             if not np.isfinite(r).all():
-                health.reject('non_finite', dict(zip(self.channels, r.tolist())), stamp)
+                health.reject('non_finite', non_finite(self.channels, r), stamp)
                 return None
             return stamp, r
         try:
@@ -296,7 +299,7 @@ class CompensatorNode(Node):
                 self._state.publish(self.step.state())
             health.record(compute, wall_seconds() - start)
         elif status == kernels.MSG_NON_FINITE_COMMAND:
-            health.reject('non_finite_command', f'{self.bank.commands.tolist()}',
+            health.reject('non_finite_command', non_finite(self.channels, self.bank.commands),
                           self._codec.decode(data)[0])
         else:
             self._handle_general(data, start, received_ns)
@@ -329,7 +332,7 @@ class CompensatorNode(Node):
             return
         compute = wall_seconds() - compute
         if not all(math.isfinite(u) for u in commands):
-            health.reject('non_finite_command', f'{commands}', now_ns)
+            health.reject('non_finite_command', non_finite(self.channels, commands), now_ns)
             return
         health.stamped(now_ns, received_ns)
         step.last_ns = now_ns

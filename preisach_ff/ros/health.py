@@ -26,7 +26,7 @@ from ..experiment.pairing import StampGrid
 from .runtime import LIVENESS, qos
 
 __all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S',
-           'SUBSCRIBERS', 'PUBLISHERS', 'matched_counts']
+           'SUBSCRIBERS', 'PUBLISHERS', 'LOG_ITEMS', 'listing', 'non_finite', 'matched_counts']
 
 #: Reasons a sample is counted as lost: missing from the stamp grid of its input.
 #: (No rmw ``message_lost`` events: see :mod:`preisach_ff.ros.runtime`; a sample the
@@ -40,6 +40,34 @@ WARN_WINDOW_S = 10.0
 SUBSCRIBERS = 'subscribers.'
 #: Key prefix of a subscription's matched publishers: ``publishers.<topic>``.
 PUBLISHERS = 'publishers.'
+
+#: Items (channels, values) a log line names before ``... and N more``.
+LOG_ITEMS = 5
+
+
+def listing(items, first=LOG_ITEMS):
+    """
+    Return ``items`` (a mapping or a sequence) as log text naming the first ``first`` only.
+
+    ``{'a': nan, 'b': inf, ... and 998 more}``; as ``repr`` when there are at most
+    ``first``.  A line of a rejected message at 1000 channels stays a line: what it
+    names is an example, the counters are exact.
+    """
+    items = dict(items) if hasattr(items, 'keys') else list(items)
+    rest = len(items) - first
+    if rest <= 0:
+        return repr(items)
+    if isinstance(items, dict):
+        shown = ', '.join(f'{k!r}: {v!r}' for k, v in list(items.items())[:first])
+        return f'{{{shown}, ... and {rest} more}}'
+    return f'[{", ".join(repr(v) for v in items[:first])}, ... and {rest} more]'
+
+
+def non_finite(channels, values):
+    """Return log text of the channels whose value is not finite, as :func:`listing`."""
+    values = values.tolist() if hasattr(values, 'tolist') else list(values)
+    bad = {n: v for n, v in zip(channels, values) if not math.isfinite(v)}
+    return f'{listing(bad)} ({len(bad)} of {len(values)} channels)'
 
 
 def matched_counts(endpoints):

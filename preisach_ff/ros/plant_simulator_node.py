@@ -65,7 +65,7 @@ from . import params, runtime
 from ..experiment import build, contract, schema
 from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step, state_file
-from .health import Health, Histogram
+from .health import Health, Histogram, listing, non_finite
 from .live_parameters import LiveParameters
 from .runtime import wall_seconds
 from .state import state_model, StateKeeper
@@ -132,7 +132,7 @@ class PlantSimulatorNode(Node):
         if self.drift is not None:
             self.create_timer(DRIFT_POLL_S, self._poll_drift)
         self.get_logger().info(
-            f'simulating {self.channels}: mesh {self._values["mesh"]}, '
+            f'simulating {listing(self.channels)}: mesh {self._values["mesh"]}, '
             f'{self._values["mode"]} {self._values["density"]} plant, '
             f'lag {self._values["lag_time_constant"]:g} s, noise {self._values["noise_std"]:g}'
             + ''.join(f', {k} = {v}' for k, v in self._values.items() if '.' in k))
@@ -177,7 +177,7 @@ class PlantSimulatorNode(Node):
                                f'{len(self.channels)} channels', stamp_ns)
             return
         if not np.isfinite(values).all():
-            self.health.reject('non_finite', f'{values.tolist()}', stamp_ns)
+            self.health.reject('non_finite', non_finite(self.channels, values), stamp_ns)
             return
         if step.first_ns is None:
             step.first_ns = now_ns

@@ -86,7 +86,7 @@ from std_msgs.msg import Float64MultiArray
 from . import params, runtime
 from ..experiment import build, contract
 from ..io import cdr
-from .health import matched_counts, PUBLISHERS, SUBSCRIBERS
+from .health import listing, matched_counts, PUBLISHERS, SUBSCRIBERS
 
 __all__ = ['ReferenceGeneratorNode', 'main', 'link_state', 'SUBSCRIBER_TIMEOUT_S',
            'EXIT_NOT_CONNECTED', 'WAIT_LOG_S']
@@ -204,8 +204,8 @@ class ReferenceGeneratorNode(Node):
         self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
         self._tick_timer = self._ack_timer = None
         self.get_logger().info(
-            f'{values["signal"]} {values["publish_as"]} for {self.channels}: {self.total} '
-            f'samples at '
+            f'{values["signal"]} {values["publish_as"]} for {listing(self.channels)}: '
+            f'{self.total} samples at '
             f'{self.rate:g} Hz over {values["duration"]:g} s, after {values["start_delay"]:g} s')
 
     def watch_reports(self, listener=None):
