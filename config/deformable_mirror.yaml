@@ -2,8 +2,8 @@
 # compensator channel each, one shared hysteresis model (piezo stacks of one batch).
 # What keeps hundreds of channels at 1 kHz (docs/benchmarks.md, scripts/benchmark_channels.py):
 # the state topic at a tenth of the rate (state_decimation: 3 values per channel per
-# message), lz4 chunks in the recorder (zstd does not keep up with some 30 MB/s of
-# names and values), a smaller mesh (n = 100: the mirror's hysteresis, 1 % of the stroke
+# message), the recorder with the names in each topic's first message only (names: first)
+# and lz4 chunks (zstd does not keep up with some 30 MB/s of names and values), a smaller mesh (n = 100: the mirror's hysteresis, 1 % of the stroke
 # resolution) and queues of 1 s.
 /**:
   ros__parameters:
@@ -86,6 +86,7 @@ recorder:
     compression: lz4
     chunk_size: 4194304          # 4 MiB chunks: fewer, larger writes at ~30 MB/s
     queue_depth: 1000
+    names: first                 # channel names in each topic's first message only
 
 reference_generator:
   ros__parameters:

@@ -81,3 +81,36 @@ def test_header_stamp_ns():
     big_endian = b'\x00\x00\x00\x00' + (5).to_bytes(4, 'big') + (6).to_bytes(4, 'big')
     assert cdr.header_stamp_ns(big_endian) == 5 * 10**9 + 6
     assert cdr.header_stamp_ns(b'\x00\x01\x00\x00') is None
+
+
+@pytest.mark.parametrize('codec_bytes', [True, False])
+def test_names_once_drops_the_names_after_the_first(codec_bytes):
+    """The bytes without names are what rclpy reads: stamp and positions kept, name[] empty."""
+    names = [f'act{k:03d}' for k in range(7)]
+    once, unnamed = cdr.NamesOnce(), cdr.JointStateCodec(names, named=False)
+
+    def message(k, which=names, frame_id='', **fields):
+        msg = JointState(name=which, position=[k + 0.25 * i for i in range(len(which))],
+                         **fields)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000 + k, 1000 * k
+        msg.header.frame_id = frame_id
+        return (cdr.JointStateCodec(which).encode(cdr.stamp_ns(msg.header.stamp),
+                                                  msg.position)
+                if codec_bytes and which == names and not fields and not frame_id
+                else serialize_message(msg))
+    first = message(0)
+    assert once(first) == first
+    for k in range(1, 4):
+        data = once(message(k))
+        msg = deserialize_message(data, JointState)
+        assert (list(msg.name), list(msg.position)) == ([], [k + 0.25 * i for i in range(7)])
+        assert cdr.stamp_ns(msg.header.stamp) == (1_700_000_000 + k) * 10 ** 9 + 1000 * k
+        assert unnamed.decode(data)[0] == cdr.stamp_ns(msg.header.stamp)
+        assert unnamed.encode(cdr.stamp_ns(msg.header.stamp), msg.position) == data
+    # any other message as it is: other names or order, a frame_id, velocities
+    for other in (message(5, names[::-1]), message(6, names[:3]),
+                  message(7, velocity=[1.0] * 7), message(8, frame_id='base')):
+        assert once(other) == other
+    unnamed_first = cdr.NamesOnce()   # a first message without names: nothing dropped
+    empty = serialize_message(JointState(position=[1.0]))
+    assert unnamed_first(empty) == empty and once(b'\x00\x01') == b'\x00\x01'

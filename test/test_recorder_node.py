@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
+import numpy as np
 from preisach_ff.app import processes
 import pytest
 from rclpy.serialization import serialize_message
@@ -210,3 +211,102 @@ def test_bad_output_or_parameter_exits_1(ros_process, tmp_path, param):
     errors = [line for line in log_text(tmp_path, 'recorder').splitlines() if 'ERROR' in line]
     assert len(errors) == 1, errors
     assert param.split(':=')[1] in errors[0]
+
+
+def test_names_first_records_the_arrays_and_reads_back_with_the_names(
+        ros_env, ros_process, tmp_path):
+    """
+    ``names: first``: each run topic's names in its first message only; read back whole.
+
+    20 channels, 30 samples of /reference, /compensator/state and /output published as
+    message objects (rclpy's bytes, padding not zero); one reference of other names in
+    the middle is recorded as received.  Oracles: what was published, read back by
+    ``read_run`` (the package), by ``mcap_ros2`` (the names in the first message, the
+    later ones of an empty ``name[]``) and by ``rosbags`` (``read_messages``).
+    """
+    from preisach_ff.experiment import contract
+    from preisach_ff.io import recording
+    from sensor_msgs.msg import JointState
+    channels = [f'act{k:02d}' for k in range(20)]
+    names = {'/reference': channels, '/output': channels,
+             '/compensator/state': contract.state_names(channels)}
+    t0 = time.time_ns() + 3600 * 10 ** 9
+
+    def sample(topic, k, which=None):
+        width = len(names[topic])
+        msg = JointState(name=which or names[topic],
+                         position=[0.001 * k + 0.01 * i + len(topic) for i in range(width)])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t0 + k * 10 ** 6, 10 ** 9)
+        return msg
+
+    output = tmp_path / 'names.mcap'
+    recorder = ros_process(recorder_argv(
+        output, 'names:=first', 'topics:=[reference, compensator/state, output]'),
+        name='recorder')
+    harness = Harness(ros_env['ROS_DOMAIN_ID'])
+    try:
+        pubs = {topic: harness.node.create_publisher(JointState, topic, 1000)
+                for topic in names}
+        harness.watch_diagnostics()
+        assert harness.spin_until(lambda: all(p.get_subscription_count() for p in
+                                              pubs.values()), TIMEOUT), log_text(tmp_path,
+                                                                                 'recorder')
+        published = {topic: [] for topic in names}
+        for k in range(30):
+            for topic, pub in pubs.items():
+                msg = sample(topic, k)
+                if topic == '/reference' and k == 15:   # other names: recorded as they are
+                    msg = sample(topic, k, list(reversed(channels)))
+                pub.publish(msg)
+                published[topic].append(msg)
+            harness.spin_for(0.002)
+        report = harness.fresh_diagnostics('/recorder', timeout=TIMEOUT, check=lambda d: all(
+            d.get(f'recorded.{t}') == '30' for t in names))
+        assert report is not None, harness.diagnostics
+        assert all(report[f'lost.{t}'] == '0' for t in names), report
+    finally:
+        harness.close()
+    assert processes.stop(recorder, timeout=TIMEOUT) == 0
+
+    # an independent reader: valid JointStates, the names in each topic's first only
+    with open(output, 'rb') as stream:
+        reader = make_reader(stream, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert metadata[contract.NAMES_METADATA] == dict.fromkeys(names, 'first')
+        seen = collections.Counter()
+        sizes = collections.defaultdict(list)
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            topic, i = channel.topic, seen[channel.topic]
+            seen[topic] += 1
+            want = published[topic][i]
+            named = i == 0 or (topic == '/reference' and i == 15)
+            assert list(decoded.name) == (list(want.name) if named else []), (topic, i)
+            assert list(decoded.position) == list(want.position), (topic, i)
+            assert (decoded.header.stamp.sec, decoded.header.stamp.nanosec) == \
+                (want.header.stamp.sec, want.header.stamp.nanosec)
+            assert message.publish_time == t0 + i * 10 ** 6
+            sizes[topic].append(len(message.data))
+    assert dict(seen) == dict.fromkeys(names, 30)
+    for topic, size in sizes.items():   # CDR header, stamp, frame_id, counts,
+        # positions, no velocity, no effort
+        assert size[1] == 4 + 8 + 8 + 4 + 4 + 8 * len(names[topic]) + 8, (topic, size[:2])
+    # the package's readers give every message its names
+    run = recording.read_run(output).run
+    assert run.channels == channels
+    by_stamp = {m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec: m
+                for m in published['/reference']}
+    for k, stamp in enumerate(run.stamp0_ns + np.round(run.t * 1e9).astype(np.int64)):
+        ref = by_stamp[int(stamp)]
+        assert run.r[k].tolist() == [dict(zip(ref.name, ref.position))[c] for c in channels]
+    assert len(run.t) == 30
+    np.testing.assert_array_equal(run.y, [m.position for m in published['/output']])
+    np.testing.assert_array_equal(run.u, [m.position[0::3] for m in
+                                          published['/compensator/state']])
+    _, messages = recording.read_messages(output, ['/output'])   # rosbags, no decoder
+    assert [list(m.name) for _, m in messages['/output']] == [channels] + [[]] * 29
+    # identify's reader: the reference as the commands, by name (k = 15's names reversed)
+    pairs, _ = recording.read_open_loop(output, '/reference', '/output', channel='act03')
+    _, u, y = pairs['act03']
+    assert u.tolist() == [dict(zip(m.name, m.position))['act03']
+                          for m in published['/reference']]
+    assert y.tolist() == [m.position[3] for m in published['/output']]

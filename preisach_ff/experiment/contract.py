@@ -38,7 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ['Topic', 'TOPICS', 'DIAGNOSTICS', 'MODEL_TOPIC', 'model_event', 'STATE_FIELDS',
-           'METADATA_NAME', 'INFO_KEYS', 'COMMAND_STAMP_PREFIX', 'state_names', 'state_values']
+           'METADATA_NAME', 'NAMES_METADATA', 'INFO_KEYS', 'COMMAND_STAMP_PREFIX',
+           'state_names', 'state_values']
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,11 @@ STATE_FIELDS = ('command', 'model_output', 'error')
 
 #: Name of the MCAP metadata record that holds a run's parameters file and keys.
 METADATA_NAME = 'preisach_ff'
+
+#: Name of the MCAP metadata record of a recorder with ``names: first``: ``{topic:
+#: 'first'}`` for each JointState topic whose messages after its first have an empty
+#: ``name[]`` and the first's names (``io.cdr.NamesOnce``).
+NAMES_METADATA = 'preisach_ff_names'
 
 #: Prefix of the command layout label that carries the answered reference's stamp.
 COMMAND_STAMP_PREFIX = 'stamp_ns='

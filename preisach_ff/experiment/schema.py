@@ -288,6 +288,11 @@ SCHEMAS['recorder'] = (
           choices=('zstd', 'lz4', 'none'), read_only=True),
     Param('queue_depth', 'integer', 1000, 'keep-last history depth of every subscription '
           '(messages)', 1, 100000, read_only=True),
+    Param('names', 'string', 'every', "the name[] of the run's JointState topics "
+          '(/reference, /compensator/state, /output): in every message as received, or in '
+          "each topic's first only (the others recorded with an empty name[], read back "
+          'with the first\'s names; many channels: their arrays without per-sample names)',
+          choices=('every', 'first'), read_only=True),
     Param('stamp_timeout', 'double', 0.1, 'a longer stamp step of a run topic is a pause, '
           'not a loss (s)', 1e-6, 3600.0, read_only=True),
 )

@@ -12,7 +12,9 @@ and decoded here directly (XCDR1 little endian, as rmw_fastrtps serializes;
     of a message with exactly these names (in this order, empty ``frame_id``
     or not) is a comparison and a ``numpy.frombuffer``.  Any other message
     decodes to None: the caller deserializes it the general way and says why
-    it is refused.
+    it is refused.  :class:`NamesOnce` drops the names of a topic's messages
+    after its first (the recorder's ``names: first``), ``named=False`` reads
+    those.
 ``std_msgs/Float64MultiArray`` (commands)
     :func:`encode_commands` writes the one-dimension layout whose label is the
     reference stamp (:func:`command_label`);
@@ -36,7 +38,8 @@ from numpy.typing import NDArray
 
 from ..experiment.contract import COMMAND_STAMP_PREFIX
 
-__all__ = ['CdrError', 'JointStateCodec', 'encode_commands', 'decode_commands',
+__all__ = ['CdrError', 'JointStateCodec', 'NamesOnce', 'joint_state_names',
+           'encode_commands', 'decode_commands',
            'stamp_ns', 'set_stamp', 'header_stamp_ns', 'command_label', 'label_stamp_ns',
            'command_stamp_ns', 'encode_string', 'decode_string']
 
@@ -131,18 +134,22 @@ class JointStateCodec:
     ----------
     names : sequence of str
         The ``name[]`` of every message (e.g. the channels).
+    named : bool
+        False: the messages' ``name[]`` is empty, their positions those of
+        ``names`` in order (as the recorder's ``names: first`` records all but a
+        topic's first message, :class:`NamesOnce`).
 
     """
 
-    def __init__(self, names: Iterable[str]) -> None:
-        self.names = list(names)
+    def __init__(self, names: Iterable[str], named: bool = True) -> None:
+        self.names, self.named = list(names), named
         n = len(self.names)
         w = _Writer()
         w.uint32(0)                    # stamp.sec, stamp.nanosec: patched per message
         w.uint32(0)
         w.string('')
-        w.uint32(n)
-        for name in self.names:
+        w.uint32(n if named else 0)
+        for name in self.names if named else ():
             w.string(name)
         w.uint32(n)                    # position count
         if n:
@@ -191,6 +198,72 @@ class JointStateCodec:
                 return None
         sec, nanosec = struct.unpack_from('<iI', data, _HEAD)
         return sec * 1_000_000_000 + nanosec, np.frombuffer(data, '<f8', n, at)
+
+
+#: Empty velocity and effort sequences: the end of a JointState of positions only.
+_NO_VELOCITY_EFFORT = bytes(8)
+
+
+def joint_state_names(data: bytes) -> list[str]:
+    """Return the ``name[]`` of a JointState's CDR bytes (:class:`CdrError`: none such)."""
+    r = _Reader(data)
+    r.uint32(), r.uint32(), r.string()      # stamp, frame_id
+    count = r.uint32()
+    if count > len(data):
+        raise CdrError('bad name count')
+    return [r.string() for _ in range(count)]
+
+
+class NamesOnce:
+    """
+    A topic's JointState bytes, the names dropped after its first message.
+
+    Called with every message of one topic in order: the first is returned as it
+    is, and its names (if any) are the topic's; a later message with exactly those
+    names in order, an empty ``frame_id``, velocity and effort comes back with an
+    empty ``name[]`` (stamp and positions byte for byte, padding zero, bytes after
+    the message dropped), any other as it is.  Read
+    back, an unnamed message takes the names of the topic's first
+    (:class:`JointStateCodec` ``named=False``).  What 1000 channels save: their
+    names in every message (some 12 bytes a name).
+    """
+
+    def __init__(self) -> None:
+        self._first = True
+        self._named = self._unnamed = b''
+        self._at = self._size = 0      # 0: nothing to drop
+
+    def __call__(self, data: bytes) -> bytes:
+        """Return ``data``, without its names when they are the first message's."""
+        if self._size == 0:
+            if self._first:
+                self._first = False
+                self._start(data)
+            return data
+        at, end = self._at, self._size
+        if len(data) < end or data[end - 8:end] != _NO_VELOCITY_EFFORT:
+            return data
+        # one comparison of everything between the stamp and the positions, padding
+        # too (the loop's nodes pad with zeros); else the names and counts alone
+        if data[_HEAD + 8:at] != self._named:
+            body = np.frombuffer(data, np.uint8, at - _HEAD - 8, _HEAD + 8)
+            if not np.array_equal(body & self._mask, self._expect):
+                return data
+        return b''.join((data[:_HEAD + 8], self._unnamed, data[at:end]))
+
+    def _start(self, data):
+        try:
+            names = joint_state_names(data)
+        except CdrError:
+            return
+        if names:
+            named = JointStateCodec(names)
+            self._named, self._at = named._prefix, named._positions_at
+            expect, mask = (array[_HEAD + 8:] for array in named.template())
+            self._mask = mask * np.uint8(0xFF)
+            self._expect = expect & self._mask
+            self._unnamed = JointStateCodec(names, named=False)._prefix
+            self._size = self._at + 8 * len(names) + 8
 
 
 def _runs(body, mask, offset):

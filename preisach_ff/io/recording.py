@@ -386,22 +386,30 @@ class _JointStates:
     """
     Decode one topic's JointState bytes to ``(stamp_ns, names, positions)``.
 
-    In place (:class:`~preisach_ff.io.cdr.JointStateCodec`) while the names are
-    those of the message before, which a run's messages are; any other message
-    the general way, whose names the next ones are then read against.
+    In place (:class:`~preisach_ff.io.cdr.JointStateCodec`) while the layout is
+    that of the message before, which a run's messages are; any other message
+    the general way, whose layout the next ones are then read against.  With
+    ``once`` (the topic in the metadata record ``preisach_ff_names``, a recorder
+    with ``names: first``): a message with an empty ``name[]`` and as many
+    positions as the topic's first message has names has those names.
     """
 
-    def __init__(self):
+    def __init__(self, once=False):
         self._codec = None
+        self._first = None if once else []
 
     def __call__(self, data, general):
         fast = self._codec.decode(data) if self._codec is not None else None
         if fast is not None:
             return fast[0], self._codec.names, fast[1].tolist()
         msg = general(data)
-        names = list(msg.name)
-        if self._codec is None or names != self._codec.names:
-            self._codec = JointStateCodec(names)
+        names, named = list(msg.name), True
+        if self._first is None:
+            self._first = names
+        elif not names and self._first and len(msg.position) == len(self._first):
+            names, named = self._first, False
+        if self._codec is None or names != self._codec.names or named != self._codec.named:
+            self._codec = JointStateCodec(names, named)
         return stamp_ns(msg.header.stamp), names, list(msg.position)
 
 
@@ -411,9 +419,10 @@ def _commands(data, general):
     return stamp, None, values.tolist()
 
 
-#: Message types read as samples ``(stamp_ns, names or None, values)``, and their decoders.
+#: Message types read as samples ``(stamp_ns, names or None, values)``, and their decoders
+#: (of ``once``: whether the topic's names are in its first message only).
 _SAMPLE_DECODERS = {'sensor_msgs/msg/JointState': _JointStates,
-                    'std_msgs/msg/Float64MultiArray': lambda: _commands}
+                    'std_msgs/msg/Float64MultiArray': lambda once: _commands}
 
 
 def _read_samples(path, topics, kinds):
@@ -424,8 +433,9 @@ def _read_samples(path, topics, kinds):
         if kind is not None and kind not in kinds:
             raise RecordingError(f'{path}: {topic} is {kind}, not {" or ".join(kinds)}; '
                                  f'it has {recording.describe()}')
-    decoders = {t: _SAMPLE_DECODERS[recording.topics[t]]() for t in topics
-                if t in recording.topics}
+    once = recording.metadata.get(contract.NAMES_METADATA, {})
+    decoders = {t: _SAMPLE_DECODERS[recording.topics[t]](once.get(t) == 'first')
+                for t in topics if t in recording.topics}
     recording, messages = read_messages(path, topics, decoders)
     empty = [t for t in topics if not messages[t]]
     if empty:

@@ -28,8 +28,14 @@ Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
 ``topics`` (string array), ``output`` (file or directory,
 default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
 kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
-``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages) and
-``stamp_timeout`` (s).  SIGINT
+``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages),
+``stamp_timeout`` (s) and ``names``: ``every`` (default) records every message as
+received; ``first`` records the ``name[]`` of ``/reference``, ``/compensator/state``
+and ``/output`` in each topic's first message only, the later ones of those names
+with an empty ``name[]`` (:class:`~preisach_ff.io.cdr.NamesOnce`; any other message
+as received), and says so in the metadata record ``preisach_ff_names``: at 1000
+channels the names are most of every message.  ``analyze`` and ``identify`` read
+such a file as any other (:mod:`preisach_ff.io.recording`).  SIGINT
 (also repeated) and SIGTERM stop it with status 0: the messages already received are
 recorded, the file is finalized; the open chunk is written every
 :data:`FLUSH_PERIOD` s (:meth:`~preisach_ff.io.recording.McapWriter.flush`), so
@@ -46,10 +52,10 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..experiment.contract import METADATA_NAME, TOPICS
+from ..experiment.contract import METADATA_NAME, NAMES_METADATA, TOPICS
 from ..experiment.pairing import StampGrid
 from ..experiment.schema import ConfigError
-from ..io.cdr import command_stamp_ns, header_stamp_ns
+from ..io.cdr import command_stamp_ns, header_stamp_ns, NamesOnce
 from ..io.recording import experiment_metadata, McapWriter
 from . import params, runtime
 from .health import Diagnostics, matched_counts, PUBLISHERS
@@ -127,6 +133,10 @@ class RecorderNode(Node):
                                         compression=values['compression'])
             if metadata:
                 self._recorder.add_metadata(METADATA_NAME, metadata)
+            self._names_once = values['names'] == 'first'
+            if self._names_once:
+                self._recorder.add_metadata(NAMES_METADATA, {
+                    topic: 'first' for topic in sorted(STAMPED & set(self._pending))})
         except BaseException:
             self.destroy_node()
             raise
@@ -212,10 +222,12 @@ class RecorderNode(Node):
                     lost()
             return on_message
 
+        once = NamesOnce() if self._names_once else None
+
         def on_stamped(data):   # the header stamp read once: the publish time and the grid's
             stamp_ns = header_stamp_ns(data)
             received = now()
-            write(topic, data, received, stamp_ns or received)
+            write(topic, data if once is None else once(data), received, stamp_ns or received)
             if stamp_ns is not None and observe(stamp_ns, received - stamp_ns):
                 lost()
         return on_stamped
