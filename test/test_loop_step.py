@@ -414,3 +414,18 @@ def test_the_compiled_histogram_adds_as_the_python_one():
     np.testing.assert_array_equal(python.bins, compiled.bins)
     assert python.sums.tolist() == pytest.approx(compiled.sums.tolist(), rel=1e-12)
     assert (python.count, python.max) == (compiled.count, compiled.max)
+
+
+def test_histogram_add_all_bins_as_add_one_at_a_time():
+    """``Health.record``'s binning at the report: the same bins, count, max and sum."""
+    rng = np.random.default_rng(7)
+    seconds = np.concatenate([10.0 ** rng.uniform(-9, 3, 5000), [-1.0, 0.0, 1e-7, 1e-5]])
+    one, all_at_once = Histogram(), Histogram()
+    for value in seconds:
+        one.add(float(value))
+    for part in np.array_split(seconds, 7):
+        all_at_once.add_all(part)
+    np.testing.assert_array_equal(one.bins, all_at_once.bins)
+    assert (one.count, one.max) == (all_at_once.count, all_at_once.max)
+    assert one.total == pytest.approx(all_at_once.total, rel=1e-12)
+    assert one.percentile(99.0) == all_at_once.percentile(99.0)

@@ -33,6 +33,9 @@ __all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S'
 #: middleware drops is missing from the grid all the same.)
 LOST_REASONS = ('stamp_step',)
 
+#: Messages whose times :meth:`Health.record` holds at most before binning them.
+_BIN_EVERY = 4096
+
 #: Seconds a loss keeps the diagnostics level at WARN.
 WARN_WINDOW_S = 10.0
 
@@ -167,6 +170,20 @@ class Histogram:
         """Return the longest duration (s), 0 when empty."""
         return float(self.sums[HISTOGRAM_MAX])
 
+    def add_all(self, seconds):
+        """Add an array of durations (s) at once, as :meth:`add` each in turn."""
+        seconds = np.asarray(seconds, dtype=float)
+        if not seconds.size:
+            return
+        k = (np.log10(np.maximum(seconds, self.LOW_S) / self.LOW_S)
+             * self.BINS_PER_DECADE).astype(np.int64)
+        np.add.at(self.bins, np.minimum(k, self._BINS), 1)
+        sums, longest = self.sums, float(seconds.max())
+        sums[HISTOGRAM_MAX] = max(sums[HISTOGRAM_MAX], longest) if sums[HISTOGRAM_COUNT] \
+            else longest
+        sums[HISTOGRAM_COUNT] += seconds.size
+        sums[HISTOGRAM_TOTAL] += float(seconds.sum())
+
     def add(self, seconds):
         """Add one duration (s); negative ones count in the lowest bin."""
         k = int(math.log10(max(seconds, self.LOW_S) / self.LOW_S) * self.BINS_PER_DECADE)
@@ -257,6 +274,8 @@ class Health:
         self.in_process = {}
         self.compute, self.late = Histogram(), Histogram()
         self._handle_sum = self._handle_max = 0.0
+        #: Compute and callback times of the handled messages not binned yet (:meth:`record`).
+        self._times = []
         self._last = self._snapshot()
         self._loggers = {}
         self._logger_name = node.get_logger().name
@@ -327,14 +346,32 @@ class Health:
             throttle_duration_sec=1.0)
 
     def record(self, compute_s, handle_s):
-        """Record a handled message's compute and whole-callback times (s)."""
+        """
+        Record a handled message's compute and whole-callback times (s).
+
+        Counted at once; the times are binned in one vectorized step at the next
+        report (:meth:`values`) or every :data:`_BIN_EVERY` messages: at 1 kHz a
+        histogram's Python per sample was a tenth of the loop node's callback.
+        """
         self.handled += 1
-        self.compute.add(compute_s)
-        self._handle_sum += handle_s
-        self._handle_max = max(self._handle_max, handle_s)
+        times = self._times
+        times.append((compute_s, handle_s))
+        if len(times) >= _BIN_EVERY:
+            self._bin()
+
+    def _bin(self):
+        """Add the times :meth:`record` holds to the histogram and the callback sums."""
+        if not self._times:
+            return
+        times = np.array(self._times)
+        self._times.clear()
+        self.compute.add_all(times[:, 0])
+        self._handle_sum += float(times[:, 1].sum())
+        self._handle_max = max(self._handle_max, float(times[:, 1].max()))
 
     def values(self):
         """Return the reported values as an ordered dict of name -> number."""
+        self._bin()
         out = collections.OrderedDict(
             handled=self.handled, rejected=sum(self.rejected.values()))
         out.update((f'rejected.{k}', v) for k, v in self.rejected.items())
