@@ -71,8 +71,8 @@ def main(argv=None):
              for k in range(2)]
     step = node.step
     rows = [
-        ('the callback (`_handle_reference`)', per_message(node._handle_reference,
-                                                            refs[2:n + 2])),
+        ('the callback (`_handle_reference`)',
+         per_message(node._handle_reference, refs[2:n + 2])),
         ('floor relay: two publishes of the bytes', per_message(
             lambda data: [pub.publish(data) for pub in floor], refs[2:n + 2])),
         ('compiled step (`CompensatorStep.__call__`)', per_message(
