@@ -106,6 +106,13 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / TICKS
 
 
+def cpu_model():
+    """Return the CPU's model name (``/proc/cpuinfo``)."""
+    with open('/proc/cpuinfo') as f:
+        return next((line.split(':', 1)[1].strip() for line in f
+                     if line.startswith('model name')), 'unknown CPU')
+
+
 def measure(count, window, out):
     """Return the relay's CPU share of one core with ``count`` publishers."""
     env = processes.ros_environment(processes.pick_domain_id(), os.path.join(out, 'ros_home'))
@@ -137,10 +144,7 @@ def main(argv=None):
     for _ in range(args.repeat):
         for n in args.publishers:
             shares[n].append(measure(n, args.window, out))
-    with open('/proc/cpuinfo') as f:
-        model = next((line.split(':', 1)[1].strip() for line in f
-                      if line.startswith('model name')), 'unknown CPU')
-    print(f'{os.cpu_count()} cores ({model}); relay of a 1 kHz stream, {args.repeat} runs '
+    print(f'{os.cpu_count()} cores ({cpu_model()}); relay of a 1 kHz stream, {args.repeat} runs '
           f'of {args.window:g} s each\n')
     print('| publishers | CPU share of one core, median | range |')
     print('|---|---|---|')

@@ -25,7 +25,9 @@ import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))   # benchmark_rclpy_floor
 
+from benchmark_rclpy_floor import cpu_model  # noqa: E402
 from preisach_ff.app import processes  # noqa: E402
 
 
@@ -83,10 +85,7 @@ def main(argv=None):
                                         refs[:n])),
     ]
     handled = node.health.handled
-    with open('/proc/cpuinfo') as f:
-        model = next((line.split(':', 1)[1].strip() for line in f
-                      if line.startswith('model name')), 'unknown CPU')
-    print(f'{os.cpu_count()} cores ({model}), load average {os.getloadavg()[0]:.1f}; '
+    print(f'{os.cpu_count()} cores ({cpu_model()}), load average {os.getloadavg()[0]:.1f}; '
           f'{n} messages each, {handled} handled\n')
     print('| work per message | CPU (us) |\n|---|---:|')
     for name, value in rows:
