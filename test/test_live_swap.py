@@ -211,3 +211,26 @@ def test_identifier_in_the_bench_swaps_the_drifted_model(ros_env, tmp_path):
     files = [params_file.load_config(r['files']['yaml'])['compensator'] for r in swapped]
     built = {build.build_bank(values).channels['actuator'].model.digest for values in files}
     assert digests <= built, (digests, built)
+
+
+@pytest.mark.parametrize('niceness', [19, 0])
+def test_identifier_worker_runs_nice(ros_env, tmp_path, niceness):
+    """The refit worker process runs at least ``niceness`` nice (the loop's CPU first)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+    from preisach_ff.ros.online_identifier_node import OnlineIdentifierNode
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = OnlineIdentifierNode(context=context, parameter_overrides=[
+            Parameter('niceness', value=niceness),
+            Parameter('out_dir', value=str(tmp_path / 'identifier'))])
+        try:
+            worker = node._pool.submit(os.nice, 0).result(timeout=120)
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    assert worker == max(niceness, os.nice(0))

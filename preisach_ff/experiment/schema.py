@@ -269,6 +269,9 @@ SCHEMAS = {
         Param('compensator', 'string', '/compensator', 'node whose model is refitted and '
               'swapped', read_only=True),
         Param('channel', 'string', '', 'channel refitted (empty: the first)', read_only=True),
+        Param('niceness', 'integer', 19, 'nice value (at least) of the refit worker process: '
+              'refits take the CPU the loop leaves; 0 runs them as the loop', 0, 19,
+              read_only=True),
     ),
 }
 SCHEMAS['recorder'] = (

@@ -17,7 +17,11 @@ load``) is the prior of the next refit.
 Real time: the refit (about 0.3 s of a core at mesh 40 on a 20 s window) runs
 in a worker *process* (``concurrent.futures.ProcessPoolExecutor``, spawned), so
 neither its time nor the interpreter lock delays this node's executor -- nor,
-in the test bench, the plant and the recorder that share it.  In the test bench
+in the test bench, the plant and the recorder that share it.  The worker runs at
+``niceness`` (default 19): on a busy machine its start-up (imports, kernel
+compilation: about 2 s of a core) and its refits take only the CPU the loop's
+processes leave (at nice 0, under a load of 7 on 2 cores, the loop stalled for
+1.4 s and lost 440 samples during the first refit).  In the test bench
 (``test_bench --identifier``, ``closed_loop.launch.py identifier:=true``) the node
 takes the commands and outputs the plant handles as they pass (no second DDS
 copy of the 1 kHz streams, which a separate process would pay); alone it
@@ -29,13 +33,14 @@ subscribes to both.
 included, up to the last refit) and ``cpu_cores`` (per second since the first
 sample).  Parameters are those of
 ``schema.SCHEMAS['online_identifier']``, all read-only: ``apply``, ``period``,
-``window``, ``margin``, ``out_dir``, ``compensator``, ``channel``.
+``window``, ``margin``, ``out_dir``, ``compensator``, ``channel``, ``niceness``.
 """
 
 import collections
 import concurrent.futures
 import json
 import multiprocessing
+import os
 import time
 
 from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -58,6 +63,11 @@ __all__ = ['OnlineIdentifierNode', 'main']
 _PENDING = 10000
 #: Seconds between two looks whether a refit is due or done.
 _POLL_S = 0.2
+
+
+def _lower_priority(niceness):
+    """Make this (worker) process at least ``niceness`` nice (the loop's CPU comes first)."""
+    os.nice(max(0, niceness - os.nice(0)))
 
 
 def _refit(identifier, window, compensator):
@@ -88,7 +98,8 @@ class OnlineIdentifierNode(Node):
         self._cpu_here = self._cpu_worker = 0.0
         self._since = None
         self._pool = concurrent.futures.ProcessPoolExecutor(
-            1, mp_context=multiprocessing.get_context('spawn'))
+            1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority,
+            initargs=(self._values['niceness'],))
         target = self._values['compensator'].rstrip('/')
         self._client = self.create_client(SetParametersAtomically,
                                           f'{target}/set_parameters_atomically')
