@@ -93,27 +93,37 @@ def magnet(seed=0):
 CAMPAIGN_INPUT, CAMPAIGN_RANGE, CAMPAIGN_NOISE = (0.0, 300.0), (0.02, 1.22), 4e-4
 
 
-def campaign(seed=0, runs=6):
+#: The campaign's plant families: reversible share, loop centre and covariance, noise std.
+FAMILIES = {
+    'magnet': (0.9, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)), CAMPAIGN_NOISE),
+    'actuator': (0.5, (0.25, -0.2), ((0.08, 0.05), (0.05, 0.08)), 2.5 * CAMPAIGN_NOISE),
+}
+
+
+def campaign(seed=0, runs=6, family='magnet'):
     """
     Return ``(plant, u, y, firsts)``: a magnet-like plant and a quasi-static campaign.
 
-    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous,
-    output noise of std :data:`CAMPAIGN_NOISE`): 75 % of the output range
+    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous) of
+    ``family`` (:data:`FAMILIES`): ``magnet``, 90 % of the output range
     reversible (steeper at mid-current, the iron saturating at the ends), the
-    rest a narrow loop spread along the diagonal (a low coercive field).  Each
+    rest a narrow loop spread along the diagonal (a low coercive field), output
+    noise of std :data:`CAMPAIGN_NOISE`; ``actuator``, 50 % reversible, a wide
+    loop off the diagonal, 2.5 times the noise.  Each
     of ``runs`` runs starts at the lowest current and cycles the major loop in
     8 to 12 setpoints a ramp, with a minor loop of 3 to 5 steps of 1-3 % of the
     range at a random level, on the falling branch (even runs) or the rising one
     (odd runs); one settled reading a setpoint.  ``firsts`` are the first
     samples of the runs.
     """
+    share, centre, spread, noise = FAMILIES[family]
     rng = np.random.default_rng(seed)
     n = 80
-    w = density.gaussian(n, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)))
+    w = density.gaussian(n, centre, spread)
     c = density.centers(n)
     shape = 1.0 + 0.6 * np.cos(0.5 * np.pi * c)
     model = PreisachModel(w, 'continuous', CAMPAIGN_INPUT, CAMPAIGN_RANGE,
-                          reversible=0.9 * shape / shape.sum())
+                          reversible=share * shape / shape.sum())
     lo, hi = CAMPAIGN_INPUT
     span = hi - lo
     u, firsts = [], []
@@ -134,7 +144,7 @@ def campaign(seed=0, runs=6):
         firsts.append(len(u))
         u += np.concatenate(path).tolist()
     u = np.array(u)
-    plant = Plant(model, noise_std=CAMPAIGN_NOISE, seed=seed)
+    plant = Plant(model, noise_std=noise, seed=seed)
     y = np.array([plant.step(float(k), uk) for k, uk in enumerate(u.tolist())])
     return plant, u, y, firsts
 
@@ -220,14 +230,25 @@ def nearly_linear(args):
 
 
 def sparse_campaign(args):
-    """Print part (6): the campaign, its last two runs held out, against the oracle."""
+    """
+    Print part (6): the campaigns, their last two runs held out, against the oracle.
+
+    Per seed the chosen candidate's held-out RMS and the oracle's (every
+    candidate of the search fitted to the fitted runs and scored on the held-out
+    ones); ``one run chooses`` is what a choice by the true error on one of the
+    two held-out runs scores on the other, over the oracle of that run (the
+    larger of the two ways): how far the best candidate on unseen runs depends
+    on which runs they are.  Then the distribution of chosen / oracle.
+    """
     from preisach_ff.core.identification import design, reversible_columns
     from preisach_ff.core.identification.problem import _Problem
-    print('\n| campaign seed | samples | folds | chosen (mesh, penalty, R) | held-out RMS | '
-          'oracle best | chosen / oracle | line / chosen | fit wall / CPU time (s) |')
-    print('|---:|---:|---|---|---:|---:|---:|---:|---:|')
-    for seed in range(args.campaigns):
-        _, u, y, firsts = campaign(seed)
+    print(f'\n| {args.family} campaign seed | samples | folds | chosen (mesh, penalty, R) | '
+          'held-out RMS | oracle best | chosen / oracle | one run chooses | line / chosen | '
+          'fit wall / CPU time (s) |')
+    print('|---:|---:|---|---|---:|---:|---:|---:|---:|---:|')
+    ratios, crossed = [], []
+    for seed in range(args.first_campaign, args.first_campaign + args.campaigns):
+        _, u, y, firsts = campaign(seed, family=args.family)
         start = identification.memory_start(u)
         t0, c0 = time.perf_counter(), time.process_time()
         fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
@@ -243,17 +264,27 @@ def sparse_campaign(args):
                                           [(fit.start, fit.split), (fit.split, len(u))], None)
             rev = None if c['reversible'] == 'linear' else c['reversible']
             p = problems[mesh]
-            e = y[fit.split:] - p.predict(p.solve([0], c['regularization_relative'], rev),
-                                          fit.split, len(u))
-            oracle.append(float(np.sqrt(np.mean(e * e))))
-        best = min(oracle)
+            oracle.append(y[fit.split:] - p.predict(
+                p.solve([0], c['regularization_relative'], rev), fit.split, len(u)))
+        runs = [slice(0, firsts[-1] - fit.split), slice(firsts[-1] - fit.split, None)]
+        per_run = np.array([[np.sqrt(np.mean(e[r] ** 2)) for r in runs] for e in oracle])
+        cross = max(per_run[np.argmin(per_run[:, a]), b] / per_run[:, b].min()
+                    for a, b in ((0, 1), (1, 0)))
+        best = min(float(np.sqrt(np.mean(e * e))) for e in oracle)
+        ratios.append(m['validation_rms'] / best)
+        crossed.append(cross)
         rev = m['reversible'] if m['reversible'] == 'linear' else \
             f'piecewise {m["reversible_regularization_relative"]:g}'
         print(f'| {seed} | {len(u)} | {m["selection"]} | {fit.mesh}, '
               f'{m["regularization_relative"]:g}, {rev} | {m["validation_rms"]:.2e} | '
-              f'{best:.2e} | {m["validation_rms"] / best:.2f} | '
+              f'{best:.2e} | {ratios[-1]:.2f} | {cross:.2f} | '
               f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.1f} / {cpu:.1f} |',
               flush=True)
+    for label, r in (('chosen / oracle', np.array(ratios)),
+                     ('one run chooses', np.array(crossed))):
+        print(f'\n{label} over {len(r)} seeds: median {np.median(r):.2f}, 90th percentile '
+              f'{np.percentile(r, 90):.2f}, max {r.max():.2f}; at most 1.2 on '
+              f'{int(np.sum(r <= 1.2))} of {len(r)}')
 
 
 def _command(csv, out, extra=()):
@@ -442,6 +473,10 @@ def main(argv=None):
     parser.add_argument('--magnets', type=int, default=3, help='magnet noise seeds (default 3)')
     parser.add_argument('--campaigns', type=int, default=8,
                         help='campaign seeds of part 6 (default 8)')
+    parser.add_argument('--first-campaign', type=int, default=0,
+                        help='first campaign seed of part 6 (default 0)')
+    parser.add_argument('--family', choices=sorted(FAMILIES), default='magnet',
+                        help='plant family of part 6\'s campaigns (default magnet)')
     parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
     parser.add_argument('--noise', type=float, default=1e-3)
     parser.add_argument('--gain', type=float, default=6000.0)

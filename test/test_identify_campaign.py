@@ -222,3 +222,35 @@ def test_bad_run_columns_and_channels_get_one_line(tmp_path, capsys):
         cli.main(['identify', str(bad), '--out', str(tmp_path / 'o'), '--between-runs',
                   'sometimes'])
     assert exit.value.code == 2
+
+
+def test_holdout_on_runs_starts_at_the_nearest_run(tmp_path, capsys, campaign):
+    """``--holdout`` on a six-run record holds out whole runs: the nearest run start."""
+    _, u, y, firsts, _ = campaign
+    files, _ = _write_runs(tmp_path, u, y, firsts)
+    start = identification.memory_start(u)
+    # a fraction whose sample lies a third of the way into run 4 (of 0-5)
+    asked = firsts[4] + (firsts[5] - firsts[4]) // 3
+    holdout = (len(u) - asked) / (len(u) - start)
+    requested = start + int(round((len(u) - start) * (1.0 - holdout)))
+    assert requested != firsts[4] and abs(requested - firsts[4]) < abs(requested - firsts[5])
+    out = str(tmp_path / 'out')
+    assert cli.main(['identify', *files, '--out', out, '--no-figures', '--holdout',
+                     str(holdout)]) == 0
+    m = json.load(open(os.path.join(out, 'metrics.json')))
+    assert m['samples_validation'] == len(u) - firsts[4]
+    assert m['holdout']['run_boundary'] and m['holdout']['split'] == firsts[4]
+    assert m['holdout']['requested_split'] == requested and m['holdout']['requested'] == holdout
+    assert f'held out from sample {firsts[4]}, the start of run 5 of 6' in capsys.readouterr().out
+    # the held-out error is that of the model on the last two runs, run as the nodes do
+    weights = np.load(os.path.join(out, 'density.npy'))
+    runs = np.searchsorted(firsts, np.arange(len(u)), side='right')
+    fit = identification.identify(u, y, holdout=holdout, runs=runs)
+    assert fit.split == firsts[4] and np.max(np.abs(fit.weights - weights)) < 1e-12
+    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
+                          y_range=fit.output_range, reversible=fit.reversible)
+    e = y[firsts[4]:] - model.run(u)[firsts[4]:]
+    assert abs(float(np.sqrt(np.mean(e * e))) - m['validation_rms']) < 1e-9
+    # without runs the fraction is taken as asked
+    fit = identification.identify(u, y, holdout=holdout)
+    assert fit.split == requested and not fit.metrics['holdout']['run_boundary']

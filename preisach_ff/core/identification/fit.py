@@ -78,6 +78,7 @@ class _Data:
     lead: int = 0       # the samples of a given memory, before the first one
     runs: list[int] | None = None       # the first samples of the runs given
     wipes: list[int] = field(default_factory=list)  # memory wiped before these samples
+    held_out: dict[str, Any] = field(default_factory=dict)  # metrics['holdout']
 
 
 @dataclass
@@ -294,6 +295,7 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
         notes.append(f'left out the first {start} samples: before the input first reaches '
                      'both its extremes the initial memory is unknown (it is wiped there)')
     split = start + int(round((len(u) - start) * (1.0 - holdout)))
+    split, held_out = _snap(split, start, len(u), holdout, firsts, notes)
     fit_count = split - start
     if fit_count < max(MIN_SAMPLES, 2 * FOLDS * BLOCKS_PER_FOLD):
         raise IdentificationError(f'too few samples: {fit_count} to fit after leaving out '
@@ -328,7 +330,39 @@ def _check(u: ArrayLike, y: ArrayLike, mesh: int | None, mode: str | None, holdo
         firsts = None if firsts is None else [f + lead for f in firsts]
         wipes = [f + lead for f in wipes]
     return _Data(u, y, x, mode, start, split, (u_lo, u_hi), fixed, usable, unexcited, notes,
-                 prior, lead, firsts, wipes)
+                 prior, lead, firsts, wipes, held_out)
+
+
+def _snap(split, start, count, holdout, firsts, notes):
+    """
+    Return ``(split, held_out)``: the held-out end moved to the nearest run start, and why.
+
+    With runs given, a held-out end holds out whole runs: it starts at the
+    run start nearest the requested one that leaves at least
+    :data:`MIN_SAMPLES` fitted (none such: as requested).  ``held_out`` is
+    ``metrics['holdout']``.
+    """
+    requested = split
+    held_out = {'requested': float(holdout), 'requested_split': int(split),
+                'split': int(split), 'run_boundary': False, 'why': 'as requested'}
+    if firsts is None or holdout == 0.0:
+        if firsts is None and holdout > 0.0:
+            held_out['why'] = 'as requested (no runs given)'
+        return split, held_out
+    starts = [f for f in firsts if start + MIN_SAMPLES <= f < count]
+    if not starts:
+        held_out['why'] = 'as requested: no run start leaves enough samples to fit'
+        return split, held_out
+    split = min(starts, key=lambda f: (abs(f - requested), f))
+    run = firsts.index(split)
+    held_out.update(split=int(split), run_boundary=True,
+                    why=f'the start of run {run + 1} of {len(firsts)}, the nearest to the '
+                        f'requested sample {requested}: whole runs held out')
+    if split != requested:
+        notes.append(f'held out from sample {split}, the start of run {run + 1} of '
+                     f'{len(firsts)} (--holdout {holdout:g} asked for sample {requested}): '
+                     f'the last {len(firsts) - run} runs held out whole')
+    return split, held_out
 
 
 def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
@@ -438,6 +472,7 @@ def _report(data: _Data, choice: _Choice) -> Fit:
         'validation_rms': _rms(e_val), 'validation_max_abs': _max(e_val),
         'baseline_rms': _rms(e_line), 'baseline_max_abs': _max(e_line),
         'selection': choice.how, 'search': choice.tried, 'folds': choice.folds_info,
+        'holdout': data.held_out,
         'input_range': [u_lo, u_hi], 'output_range': list(out_range),
         'unexcited_fraction': unexcited, 'informed_share': 1.0 - unexcited,
         'prior': data.prior is not None, 'kept_prior': False,

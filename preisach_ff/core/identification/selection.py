@@ -254,6 +254,21 @@ class _Tried:
                 k += step
 
 
+def _determined(problem, blocks, folds):
+    """
+    Return the penalties of :data:`LAMBDA_GRID` whose fits the data determine.
+
+    Without a penalty a mesh whose unknowns (cells and pieces of ``R``)
+    outnumber the samples of a fold's fit is not determined by them: its
+    solution, and so its score, depends on the solver's path (its warm start),
+    not on the data.  Then the penalty 0 is not tried.
+    """
+    least = min(sum(blocks[i][1] - blocks[i][0] for i in train) for train, _ in folds)
+    if least > problem.cells + problem.pieces:
+        return LAMBDA_GRID
+    return tuple(rel for rel in LAMBDA_GRID if rel > 0.0)
+
+
 def _search(problem, blocks, folds, tried, near=None):
     """
     Return ``(score, rel, rev)`` of the best penalty pair of one mesh.
@@ -268,19 +283,20 @@ def _search(problem, blocks, folds, tried, near=None):
     reversible variants at the best of it.  Every candidate goes into ``tried``.
     """
     attempt = _Tried(problem, blocks, folds, tried)
+    grid = _determined(problem, blocks, folds)
     if near is not None:
-        grid = sorted(LAMBDA_GRID, reverse=True)
+        grid = sorted(grid, reverse=True)
         attempt.walk(grid, int(np.argmin(np.abs(np.array(grid) - near[0]))), near[1])
         for rev in REVERSIBLE_GRID:
             if rev != near[1]:
                 attempt(attempt.best[1], rev)
         return attempt.best
-    attempt.descend(LAMBDA_GRID, None)
+    attempt.descend(grid, None)
     for rev in REVERSIBLE_GRID[1:]:
         attempt(attempt.best[1], rev)
     if attempt.best[2] is not None:     # the hysteresis penalty's neighbours with that variant
         rel, rev = attempt.best[1], attempt.best[2]
-        for near in (rel * 10.0, rel * 0.1):
+        for near in (float(f'{rel * 10.0:.12g}'), float(f'{rel * 0.1:.12g}')):
             if 0.0 < near <= max(LAMBDA_GRID):
                 attempt(near, rev)
     return attempt.best
