@@ -591,3 +591,33 @@ def test_a_truncated_recording_is_fitted_up_to_its_damage_and_said(tmp_path, cap
     m = json.load(open(os.path.join(out, 'metrics.json')))
     used = m['samples_fit'] + m['samples_validation'] + m['samples_left_out']
     assert len(u) // 2 < used < len(u)
+
+
+def test_the_solves_run_on_one_blas_thread_in_a_fresh_process():
+    """
+    Every BLAS the solves use is limited to one thread, also one first loaded by the fit.
+
+    In a fresh process (as ``preisach-ff identify`` is) scipy's LAPACK is not yet
+    loaded when the fit starts; a limit set before it loaded would not hold for
+    it, and its threads waiting for a shared core made each factorization 100
+    times slower.  Read by ``threadpoolctl`` between the meshes of the search.
+    """
+    code = '''
+import json, threadpoolctl, numpy as np
+from preisach_ff.core import identification
+seen = []
+def progress(meshes, total):
+    for m in meshes:
+        seen.append([(i['filepath'], i['num_threads'])
+                     for i in threadpoolctl.threadpool_info() if i['user_api'] == 'blas'])
+        yield m
+u = np.sin(np.linspace(0.0, 12.0 * np.pi, 240)) * np.linspace(1.0, 0.3, 240)
+identification.identify(u, np.tanh(2.0 * u) + 0.01 * np.cos(7.0 * u), progress=progress)
+print(json.dumps(seen))
+'''
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          check=True)
+    seen = json.loads(done.stdout.strip().splitlines()[-1])
+    libraries = {path for found in seen[1:] for path, _ in found}
+    assert len(seen) == len(identification.MESHES) and libraries
+    assert all(threads == 1 for found in seen[1:] for _, threads in found), seen

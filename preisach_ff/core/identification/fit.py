@@ -218,6 +218,7 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
         than the prior's.
 
     """
+    from scipy import linalg, sparse  # noqa: F401  (loaded before the limit, so it holds)
     from threadpoolctl import threadpool_limits
     with threadpool_limits(limits=1, user_api='blas'):
         started = time.perf_counter()
