@@ -29,10 +29,12 @@ offline; the held-out RMS of the prior and of the result, for the true model,
 another density and the uniform one as prior; then the refit time of a 20 s window at 1
 kHz (mesh 40, the running model as prior), cold and warm-started from the fit
 of the window 5 s earlier.
-(6) The sparse campaign (:func:`campaign`), its last two runs held out, default
-options: the chosen candidate's held-out RMS against the oracle's (every
-candidate of the search fitted to the fitted runs and scored on the held-out
-ones) and the straight line's.
+(6) The sparse campaign (:func:`campaign`, ``--family`` of :data:`FAMILIES`,
+seeds ``--first-campaign`` on, ``--campaigns`` of them), its last two runs held
+out, default options: the chosen candidate's held-out RMS against the oracle's
+(every candidate of the search fitted to the fitted runs and scored on the
+held-out ones), against the best candidate's error on fresh runs of the
+noise-free plant, and the straight line's.
 """
 
 import argparse
@@ -238,34 +240,45 @@ def sparse_campaign(args):
     ones); ``one run chooses`` is what a choice by the true error on one of the
     two held-out runs scores on the other, over the oracle of that run (the
     larger of the two ways): how far the best candidate on unseen runs depends
-    on which runs they are.  Then the distribution of chosen / oracle.
+    on which runs they are; ``true error`` the chosen candidate's RMS against
+    the noise-free plant on 20 fresh runs of the same kind (another seed's), over
+    the best candidate's there.  Then the distributions of the ratios.
     """
     from preisach_ff.core.identification import design, reversible_columns
     from preisach_ff.core.identification.problem import _Problem
     print(f'\n| {args.family} campaign seed | samples | folds | chosen (mesh, penalty, R) | '
-          'held-out RMS | oracle best | chosen / oracle | one run chooses | line / chosen | '
-          'fit wall / CPU time (s) |')
-    print('|---:|---:|---|---|---:|---:|---:|---:|---:|---:|')
-    ratios, crossed = [], []
+          'held-out RMS | oracle best | chosen / oracle | one run chooses | true error: '
+          'chosen / best | line / chosen | fit wall / CPU time (s) |')
+    print('|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|')
+    ratios, crossed, truths = [], [], []
     for seed in range(args.first_campaign, args.first_campaign + args.campaigns):
-        _, u, y, firsts = campaign(seed, family=args.family)
+        plant, u, y, firsts = campaign(seed, family=args.family)
+        fresh = campaign(seed + 1000, runs=20, family=args.family)[1]
+        plant.model.reset()
+        truth = plant.model.run(fresh)
         start = identification.memory_start(u)
         t0, c0 = time.perf_counter(), time.process_time()
         fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         m = fit.metrics
         lo, hi = fit.input_range
-        x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
-        oracle, problems = [], {}
+        x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
+        oracle, problems, true_error, chosen_true = [], {}, [], None
         for c in m['search']:       # each candidate fitted to the fitted runs, scored on the end
             mesh = c['mesh']
             if mesh not in problems:
-                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh), y,
-                                          [(fit.start, fit.split), (fit.split, len(u))], None)
+                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh),
+                                          np.r_[y, truth], [(fit.start, fit.split)], None)
             rev = None if c['reversible'] == 'linear' else c['reversible']
             p = problems[mesh]
-            oracle.append(y[fit.split:] - p.predict(
-                p.solve([0], c['regularization_relative'], rev), fit.split, len(u)))
+            params = p.solve([0], c['regularization_relative'], rev)
+            oracle.append(y[fit.split:] - p.predict(params, fit.split, len(u)))
+            e = truth - p.predict(params, len(u), len(x))
+            true_error.append(float(np.sqrt(np.mean(e * e))))
+            if (mesh, c['regularization_relative'], rev) == (
+                    fit.mesh, m['regularization_relative'],
+                    m['reversible_regularization_relative']):
+                chosen_true = true_error[-1]
         runs = [slice(0, firsts[-1] - fit.split), slice(firsts[-1] - fit.split, None)]
         per_run = np.array([[np.sqrt(np.mean(e[r] ** 2)) for r in runs] for e in oracle])
         cross = max(per_run[np.argmin(per_run[:, a]), b] / per_run[:, b].min()
@@ -273,15 +286,17 @@ def sparse_campaign(args):
         best = min(float(np.sqrt(np.mean(e * e))) for e in oracle)
         ratios.append(m['validation_rms'] / best)
         crossed.append(cross)
+        truths.append(chosen_true / min(true_error))
         rev = m['reversible'] if m['reversible'] == 'linear' else \
             f'piecewise {m["reversible_regularization_relative"]:g}'
         print(f'| {seed} | {len(u)} | {m["selection"]} | {fit.mesh}, '
               f'{m["regularization_relative"]:g}, {rev} | {m["validation_rms"]:.2e} | '
-              f'{best:.2e} | {ratios[-1]:.2f} | {cross:.2f} | '
+              f'{best:.2e} | {ratios[-1]:.2f} | {cross:.2f} | {truths[-1]:.2f} | '
               f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.1f} / {cpu:.1f} |',
               flush=True)
     for label, r in (('chosen / oracle', np.array(ratios)),
-                     ('one run chooses', np.array(crossed))):
+                     ('one run chooses', np.array(crossed)),
+                     ('true error, chosen / best', np.array(truths))):
         print(f'\n{label} over {len(r)} seeds: median {np.median(r):.2f}, 90th percentile '
               f'{np.percentile(r, 90):.2f}, max {r.max():.2f}; at most 1.2 on '
               f'{int(np.sum(r <= 1.2))} of {len(r)}')

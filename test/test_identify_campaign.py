@@ -254,3 +254,60 @@ def test_holdout_on_runs_starts_at_the_nearest_run(tmp_path, capsys, campaign):
     # without runs the fraction is taken as asked
     fit = identification.identify(u, y, holdout=holdout)
     assert fit.split == requested and not fit.metrics['holdout']['run_boundary']
+
+
+def test_penalty_zero_only_where_the_folds_determine_the_fit(campaign):
+    """Without a penalty a mesh with more unknowns than a fold's samples is not tried."""
+    _, u, y, firsts, holdout = campaign
+    fit = identification.identify(u, y, holdout=holdout)
+    blocks = fit.metrics['folds']['blocks']
+    fitted = sum(hi - lo for lo, hi in blocks)
+    least = fitted - max(hi - lo for lo, hi in blocks)       # leave one out: the smallest fit
+    tried = {}
+    for c in fit.metrics['search']:
+        tried.setdefault(c['mesh'], set()).add(c['regularization_relative'])
+    undetermined = [m for m in tried if m * (m + 1) // 2 + m >= least]
+    assert undetermined and all(0.0 not in tried[m] for m in undetermined)
+    assert all(m * (m + 1) // 2 + m < least for m in tried if 0.0 in tried[m])
+
+
+def test_a_second_plant_family_chooses_near_the_best_on_fresh_runs():
+    """
+    An actuator-like plant (half reversible, a wide loop, 2.5 times the noise), seed 0.
+
+    The independent reference: each candidate of the search fitted to the fitted
+    runs and run on 20 fresh runs of the same kind (another seed's path) against
+    the noise-free plant; the chosen one within 1.2x of the best of them there,
+    and within 1.5x of the best on the two held-out runs (whose best depends on
+    which two runs they are: see docs/identification.md, whose seeds 0-19 miss the
+    first on 4 and the second on 3).
+    """
+    bench = _benchmark()
+    plant, u, y, firsts = bench.campaign(0, family='actuator')
+    fresh = bench.campaign(1000, runs=20, family='actuator')[1]
+    model = plant.model
+    model.reset()
+    truth = model.run(fresh)
+    start = identification.memory_start(u)
+    fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+    assert fit.split == firsts[-2] and fit.metrics['folds']['kind'] == 'cycles'
+    lo, hi = fit.input_range
+    x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
+    true_error, held_out, problems = [], [], {}
+    for c in fit.metrics['search']:
+        m = c['mesh']
+        if m not in problems:
+            problems[m] = _Problem(design(x, m), reversible_columns(x, m), np.r_[y, truth],
+                                   [(fit.start, fit.split)], None)
+        rev = None if c['reversible'] == 'linear' else c['reversible']
+        params = problems[m].solve([0], c['regularization_relative'], rev)
+        for errors, (a, b), ref in ((true_error, (len(u), len(x)), truth),
+                                    (held_out, (fit.split, len(u)), y[fit.split:])):
+            e = ref - problems[m].predict(params, a, b)
+            errors.append(float(np.sqrt(np.mean(e * e))))
+    chosen = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
+                           y_range=fit.output_range, reversible=fit.reversible)
+    e = truth - chosen.run(fresh)
+    assert float(np.sqrt(np.mean(e * e))) <= 1.2 * min(true_error)
+    assert fit.metrics['validation_rms'] <= 1.5 * min(held_out)
+    assert fit.metrics['baseline_rms'] >= 5.0 * fit.metrics['validation_rms']

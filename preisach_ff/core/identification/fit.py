@@ -361,7 +361,7 @@ def _snap(split, start, count, holdout, firsts, notes):
                         f'requested sample {requested}: whole runs held out')
     if split != requested:
         notes.append(f'held out from sample {split}, the start of run {run + 1} of '
-                     f'{len(firsts)} (--holdout {holdout:g} asked for sample {requested}): '
+                     f'{len(firsts)} (holdout {holdout:g} asked for sample {requested}): '
                      f'the last {len(firsts) - run} runs held out whole')
     return split, held_out
 
