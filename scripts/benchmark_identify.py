@@ -29,10 +29,12 @@ offline; the held-out RMS of the prior and of the result, for the true model,
 another density and the uniform one as prior; then the refit time of a 20 s window at 1
 kHz (mesh 40, the running model as prior), cold and warm-started from the fit
 of the window 5 s earlier.
-(6) The sparse campaign (:func:`campaign`), its last two runs held out, default
-options: the chosen candidate's held-out RMS against the oracle's (every
-candidate of the search fitted to the fitted runs and scored on the held-out
-ones) and the straight line's.
+(6) The sparse campaign (:func:`campaign`, ``--family`` of :data:`FAMILIES`,
+seeds ``--first-campaign`` on, ``--campaigns`` of them), its last two runs held
+out, default options: the chosen candidate's held-out RMS against the oracle's
+(every candidate of the search fitted to the fitted runs and scored on the
+held-out ones), against the best candidate's error on fresh runs of the
+noise-free plant, and the straight line's.
 """
 
 import argparse
@@ -93,27 +95,37 @@ def magnet(seed=0):
 CAMPAIGN_INPUT, CAMPAIGN_RANGE, CAMPAIGN_NOISE = (0.0, 300.0), (0.02, 1.22), 4e-4
 
 
-def campaign(seed=0, runs=6):
+#: The campaign's plant families: reversible share, loop centre and covariance, noise std.
+FAMILIES = {
+    'magnet': (0.9, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)), CAMPAIGN_NOISE),
+    'actuator': (0.5, (0.25, -0.2), ((0.08, 0.05), (0.05, 0.08)), 2.5 * CAMPAIGN_NOISE),
+}
+
+
+def campaign(seed=0, runs=6, family='magnet'):
     """
     Return ``(plant, u, y, firsts)``: a magnet-like plant and a quasi-static campaign.
 
-    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous,
-    output noise of std :data:`CAMPAIGN_NOISE`): 75 % of the output range
+    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous) of
+    ``family`` (:data:`FAMILIES`): ``magnet``, 90 % of the output range
     reversible (steeper at mid-current, the iron saturating at the ends), the
-    rest a narrow loop spread along the diagonal (a low coercive field).  Each
+    rest a narrow loop spread along the diagonal (a low coercive field), output
+    noise of std :data:`CAMPAIGN_NOISE`; ``actuator``, 50 % reversible, a wide
+    loop off the diagonal, 2.5 times the noise.  Each
     of ``runs`` runs starts at the lowest current and cycles the major loop in
     8 to 12 setpoints a ramp, with a minor loop of 3 to 5 steps of 1-3 % of the
     range at a random level, on the falling branch (even runs) or the rising one
     (odd runs); one settled reading a setpoint.  ``firsts`` are the first
     samples of the runs.
     """
+    share, centre, spread, noise = FAMILIES[family]
     rng = np.random.default_rng(seed)
     n = 80
-    w = density.gaussian(n, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)))
+    w = density.gaussian(n, centre, spread)
     c = density.centers(n)
     shape = 1.0 + 0.6 * np.cos(0.5 * np.pi * c)
     model = PreisachModel(w, 'continuous', CAMPAIGN_INPUT, CAMPAIGN_RANGE,
-                          reversible=0.9 * shape / shape.sum())
+                          reversible=share * shape / shape.sum())
     lo, hi = CAMPAIGN_INPUT
     span = hi - lo
     u, firsts = [], []
@@ -134,7 +146,7 @@ def campaign(seed=0, runs=6):
         firsts.append(len(u))
         u += np.concatenate(path).tolist()
     u = np.array(u)
-    plant = Plant(model, noise_std=CAMPAIGN_NOISE, seed=seed)
+    plant = Plant(model, noise_std=noise, seed=seed)
     y = np.array([plant.step(float(k), uk) for k, uk in enumerate(u.tolist())])
     return plant, u, y, firsts
 
@@ -220,40 +232,74 @@ def nearly_linear(args):
 
 
 def sparse_campaign(args):
-    """Print part (6): the campaign, its last two runs held out, against the oracle."""
+    """
+    Print part (6): the campaigns, their last two runs held out, against the oracle.
+
+    Per seed the chosen candidate's held-out RMS and the oracle's (every
+    candidate of the search fitted to the fitted runs and scored on the held-out
+    ones); ``one run chooses`` is what a choice by the true error on one of the
+    two held-out runs scores on the other, over the oracle of that run (the
+    larger of the two ways): how far the best candidate on unseen runs depends
+    on which runs they are; ``true error`` the chosen candidate's RMS against
+    the noise-free plant on 20 fresh runs of the same kind (another seed's), over
+    the best candidate's there.  Then the distributions of the ratios.
+    """
     from preisach_ff.core.identification import design, reversible_columns
     from preisach_ff.core.identification.problem import _Problem
-    print('\n| campaign seed | samples | folds | chosen (mesh, penalty, R) | held-out RMS | '
-          'oracle best | chosen / oracle | line / chosen | fit wall / CPU time (s) |')
-    print('|---:|---:|---|---|---:|---:|---:|---:|---:|')
-    for seed in range(args.campaigns):
-        _, u, y, firsts = campaign(seed)
+    print(f'\n| {args.family} campaign seed | samples | folds | chosen (mesh, penalty, R) | '
+          'held-out RMS | oracle best | chosen / oracle | one run chooses | true error: '
+          'chosen / best | line / chosen | fit wall / CPU time (s) |')
+    print('|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|')
+    ratios, crossed, truths = [], [], []
+    for seed in range(args.first_campaign, args.first_campaign + args.campaigns):
+        plant, u, y, firsts = campaign(seed, family=args.family)
+        fresh = campaign(seed + 1000, runs=20, family=args.family)[1]
+        plant.model.reset()
+        truth = plant.model.run(fresh)
         start = identification.memory_start(u)
         t0, c0 = time.perf_counter(), time.process_time()
         fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         m = fit.metrics
         lo, hi = fit.input_range
-        x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
-        oracle, problems = [], {}
+        x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
+        oracle, problems, true_error, chosen_true = [], {}, [], None
         for c in m['search']:       # each candidate fitted to the fitted runs, scored on the end
             mesh = c['mesh']
             if mesh not in problems:
-                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh), y,
-                                          [(fit.start, fit.split), (fit.split, len(u))], None)
+                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh),
+                                          np.r_[y, truth], [(fit.start, fit.split)], None)
             rev = None if c['reversible'] == 'linear' else c['reversible']
             p = problems[mesh]
-            e = y[fit.split:] - p.predict(p.solve([0], c['regularization_relative'], rev),
-                                          fit.split, len(u))
-            oracle.append(float(np.sqrt(np.mean(e * e))))
-        best = min(oracle)
+            params = p.solve([0], c['regularization_relative'], rev)
+            oracle.append(y[fit.split:] - p.predict(params, fit.split, len(u)))
+            e = truth - p.predict(params, len(u), len(x))
+            true_error.append(float(np.sqrt(np.mean(e * e))))
+            if (mesh, c['regularization_relative'], rev) == (
+                    fit.mesh, m['regularization_relative'],
+                    m['reversible_regularization_relative']):
+                chosen_true = true_error[-1]
+        runs = [slice(0, firsts[-1] - fit.split), slice(firsts[-1] - fit.split, None)]
+        per_run = np.array([[np.sqrt(np.mean(e[r] ** 2)) for r in runs] for e in oracle])
+        cross = max(per_run[np.argmin(per_run[:, a]), b] / per_run[:, b].min()
+                    for a, b in ((0, 1), (1, 0)))
+        best = min(float(np.sqrt(np.mean(e * e))) for e in oracle)
+        ratios.append(m['validation_rms'] / best)
+        crossed.append(cross)
+        truths.append(chosen_true / min(true_error))
         rev = m['reversible'] if m['reversible'] == 'linear' else \
             f'piecewise {m["reversible_regularization_relative"]:g}'
         print(f'| {seed} | {len(u)} | {m["selection"]} | {fit.mesh}, '
               f'{m["regularization_relative"]:g}, {rev} | {m["validation_rms"]:.2e} | '
-              f'{best:.2e} | {m["validation_rms"] / best:.2f} | '
+              f'{best:.2e} | {ratios[-1]:.2f} | {cross:.2f} | {truths[-1]:.2f} | '
               f'{m["baseline_rms"] / m["validation_rms"]:.0f}x | {wall:.1f} / {cpu:.1f} |',
               flush=True)
+    for label, r in (('chosen / oracle', np.array(ratios)),
+                     ('one run chooses', np.array(crossed)),
+                     ('true error, chosen / best', np.array(truths))):
+        print(f'\n{label} over {len(r)} seeds: median {np.median(r):.2f}, 90th percentile '
+              f'{np.percentile(r, 90):.2f}, max {r.max():.2f}; at most 1.2 on '
+              f'{int(np.sum(r <= 1.2))} of {len(r)}')
 
 
 def _command(csv, out, extra=()):
@@ -442,6 +488,10 @@ def main(argv=None):
     parser.add_argument('--magnets', type=int, default=3, help='magnet noise seeds (default 3)')
     parser.add_argument('--campaigns', type=int, default=8,
                         help='campaign seeds of part 6 (default 8)')
+    parser.add_argument('--first-campaign', type=int, default=0,
+                        help='first campaign seed of part 6 (default 0)')
+    parser.add_argument('--family', choices=sorted(FAMILIES), default='magnet',
+                        help='plant family of part 6\'s campaigns (default magnet)')
     parser.add_argument('--signal', choices=('excitation', 'forc'), default='excitation')
     parser.add_argument('--noise', type=float, default=1e-3)
     parser.add_argument('--gain', type=float, default=6000.0)
