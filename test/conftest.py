@@ -22,6 +22,26 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from preisach_ff.app import processes  # noqa: E402
 
 
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(config, items):
+    """
+    Give a test marked ``xdist_group(name)`` the node id ``<id>@<name>`` (``--dist loadgroup``).
+
+    pytest-xdist 3.8 does this by setting ``item._nodeid``, which pytest 9 no longer reads
+    (a node's id is ``item._id``): without this every test went to any worker and a
+    module-scoped run (test_analysis, test_identify_campaign, ...) was made on both.
+    """
+    if not getattr(config.option, 'loadgroup', False):
+        return
+    from _pytest.nodeid import NodeId
+    for item in items:
+        names = sorted({str(mark.args[0] if mark.args else mark.kwargs.get('name', 'default'))
+                        for mark in item.iter_markers('xdist_group')})
+        suffix = '@' + '_'.join(names)
+        if names and not item.nodeid.endswith(suffix):
+            item._id = NodeId.parse(item.nodeid + suffix)
+
+
 @pytest.fixture
 def ros_env(tmp_path):
     """Return an environment dict for ROS 2 child processes of one test."""
