@@ -55,7 +55,11 @@ def assert_png(path, figure):
     from matplotlib.image import imread
     pixels = imread(path)
     assert pixels.ndim == 3 and pixels.shape[0] > 200 and pixels.shape[1] > 300, path
-    assert len(np.unique(pixels.reshape(-1, pixels.shape[2]), axis=0)) > 20, path
+    # the distinct colours: a PNG's 8-bit channels packed into one integer per pixel
+    # (np.unique(axis=0) over the rows of channels sorted them as records: 1-2 s a figure)
+    channels = np.round(pixels * 255).astype(np.uint32)
+    packed = sum(channels[..., k] << (8 * k) for k in range(pixels.shape[2]))
+    assert len(np.unique(packed)) > 20, path
     assert figure.axes, path
 
 
