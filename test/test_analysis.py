@@ -11,7 +11,7 @@ import os
 import subprocess
 import sys
 
-from helpers import bags, independent
+from helpers import bags, commands, independent
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
@@ -29,6 +29,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def cli(*args):
+    """Run ``preisach-ff`` in a child (simulate's recording, analyze's reproduction of it)."""
     return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', *args],
                           capture_output=True, text=True, timeout=600)
 
@@ -107,7 +108,7 @@ def test_missing_topic_is_named(tmp_path, simulated):
                 continue
             rec.add_channel(channel.topic, msg_schema.name)
             rec.write(channel.topic, message.data, message.log_time, message.publish_time)
-    proc = cli('analyze', str(tmp_path / 'no_output.mcap'))
+    proc = commands.in_process('analyze', str(tmp_path / 'no_output.mcap'))
     assert proc.returncode == 1
     assert 'lacks /output' in proc.stderr
     assert '/reference (sensor_msgs/msg/JointState): 3001' in proc.stderr
@@ -131,18 +132,20 @@ def test_truncated_recording_is_read_to_its_damage_and_reported(tmp_path, simula
         except Exception:   # noqa: B902  (the cut)
             pass
     assert 0 < references < 3001
-    proc = cli('analyze', str(path), '--out', str(tmp_path / 'a'))
+    # (figures of a recording: test_analyze_reproduces_simulate_metrics)
+    proc = commands.in_process('analyze', str(path), '--out', str(tmp_path / 'a'),
+                               '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
     assert f'TRUNCATED recording: {path} read up to its last complete message' in proc.stdout
     metrics = json.loads((tmp_path / 'a' / 'metrics.json').read_text())
     assert metrics['truncated'] == [str(path)] and metrics['references'] == references
-    proc = cli('analyze', str(path), '--out', str(tmp_path / 'b'), '--strict')
+    proc = commands.in_process('analyze', str(path), '--out', str(tmp_path / 'b'), '--strict')
     assert proc.returncode == 1
     assert 'recording truncated (--strict)' in proc.stderr
 
 
 def test_unreadable_recording(tmp_path):
-    proc = cli('analyze', str(tmp_path / 'none.mcap'))
+    proc = commands.in_process('analyze', str(tmp_path / 'none.mcap'))
     assert proc.returncode == 1 and 'cannot read recording' in proc.stderr
 
 
@@ -257,21 +260,22 @@ def test_topic_names_are_settable_and_a_missing_one_lists_the_topics(simulated, 
     path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'renamed.mcap'),
                           rename=names)
     # (the figures of these samples: test_analyze_reproduces_simulate_metrics)
-    proc = cli('analyze', path, '--out', str(tmp_path / 'a'), '--reference', 'ref_in',
-               '--state', '/comp', '--output', '/plant_y', '--figures', 'none')
+    proc = commands.in_process('analyze', path, '--out', str(tmp_path / 'a'), '--reference',
+                               'ref_in', '--state', '/comp', '--output', '/plant_y',
+                               '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
     got = json.loads((tmp_path / 'a' / 'metrics.json').read_text())
     assert got['topics'] == {'reference': '/ref_in', 'state': '/comp', 'output': '/plant_y'}
     want = json.loads((simulated / 'metrics.json').read_text())
     assert got['samples'] == 3001
     assert got['max_abs_error'] == pytest.approx(want['max_abs_error'], rel=1e-12)
-    proc = cli('analyze', path, '--reference', 'ref_in', '--state', '/comp')
+    proc = commands.in_process('analyze', path, '--reference', 'ref_in', '--state', '/comp')
     assert proc.returncode == 1
     assert 'lacks /output; it has /commands (std_msgs/msg/Float64MultiArray): 3001, ' \
         '/comp (sensor_msgs/msg/JointState): 3001' in proc.stderr
     # a topic of the wrong layout is named, not a traceback
-    proc = cli('analyze', path, '--reference', 'ref_in', '--state', '/comp',
-               '--output', '/comp')
+    proc = commands.in_process('analyze', path, '--reference', 'ref_in', '--state', '/comp',
+                               '--output', '/comp')
     assert proc.returncode == 1 and "has no value 'actuator'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
@@ -285,7 +289,8 @@ DROPPED = {'/reference': {100, 101, 102, 2000},        # holes in the reference 
 def test_dropped_samples_are_counted_exactly(simulated, tmp_path):
     path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'lossy.mcap'),
                           keep=lambda topic, k: k not in DROPPED.get(topic, ()))
-    proc = cli('analyze', path, '--out', str(tmp_path / 'lossy'))
+    proc = commands.in_process('analyze', path, '--out', str(tmp_path / 'lossy'),
+                               '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
     got = json.loads((tmp_path / 'lossy' / 'metrics.json').read_text())
     assert got['references'] == 3001 - 4
@@ -297,7 +302,7 @@ def test_dropped_samples_are_counted_exactly(simulated, tmp_path):
     assert got['samples'] == 3001 - 4 - 2 - 5
     assert ('missing: 4 references, 2 commands, 5 outputs; longest run of misses 4'
             in proc.stdout)
-    strict = cli('analyze', path, '--out', str(tmp_path / 'strict'), '--strict')
+    strict = commands.in_process('analyze', path, '--out', str(tmp_path / 'strict'), '--strict')
     assert strict.returncode == 1
     assert '11 samples missing (--strict)' in strict.stderr
     # the complete samples are exactly the original ones
@@ -321,7 +326,7 @@ def test_bag_directory_errors(simulated, tmp_path):
     with pytest.raises(recording.RecordingError, match=r"lists missing files \[.*good_1.db3'\]"):
         recording.open_recording(bag)
     (tmp_path / 'broken.db3').write_text('not a database')
-    proc = cli('analyze', str(tmp_path / 'broken.db3'))
+    proc = commands.in_process('analyze', str(tmp_path / 'broken.db3'))
     assert proc.returncode == 1 and 'broken.db3: recording is corrupt' in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     (tmp_path / 'notes.txt').write_text('no recording')

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+from helpers import commands
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -37,14 +38,21 @@ def test_every_script_has_help(script):
     assert out.startswith('usage: ') and script in out.split('\n', 1)[0], out
 
 
+def _cli_help(*args):
+    """Return ``preisach-ff <args> --help`` of ``cli.main`` here (a process: the executables)."""
+    proc = commands.in_process(*args, '--help')
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
 @pytest.mark.parametrize('command', ['simulate', 'figures', 'analyze', 'identify', 'demo'])
 def test_every_cli_subcommand_has_help(command):
-    out = _help(['-m', 'preisach_ff.app.cli', command])
+    out = _cli_help(command)
     assert out.startswith(f'usage: preisach-ff {command}'), out
 
 
 def test_the_cli_lists_exactly_these_subcommands():
-    out = _help(['-m', 'preisach_ff.app.cli'])
+    out = _cli_help()
     assert '{simulate,figures,analyze,identify,demo}' in out, out
 
 

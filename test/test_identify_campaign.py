@@ -40,6 +40,15 @@ def campaign():
     return plant, u, y, firsts, holdout
 
 
+@pytest.fixture(scope='module')
+def fits(campaign):
+    """Return ``{given: identify of the campaign}``: its runs given (True) or found (False)."""
+    _, u, y, firsts, holdout = campaign
+    runs = np.searchsorted(firsts, np.arange(len(u)), side='right')
+    return {given: identification.identify(u, y, holdout=holdout, runs=runs if given else None)
+            for given in (True, False)}
+
+
 def _oracle(u, y, fit):
     """Return the held-out RMS of every candidate of the search (meshes of the choice)."""
     lo, hi = fit.input_range
@@ -60,10 +69,9 @@ def _oracle(u, y, fit):
 
 
 @pytest.mark.parametrize('given', [True, False], ids=['runs-given', 'cycles-found'])
-def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, given):
+def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, fits, given):
     _, u, y, firsts, holdout = campaign
-    runs = np.searchsorted(firsts, np.arange(len(u)), side='right') if given else None
-    fit = identification.identify(u, y, holdout=holdout, runs=runs)
+    fit = fits[given]
     m = fit.metrics
     assert fit.split == firsts[-2]
     folds = m['folds']
@@ -138,10 +146,10 @@ def _write_runs(tmp_path, u, y, firsts):
     return files, column
 
 
-def test_one_file_per_run_is_the_run_column(tmp_path, campaign):
+def test_one_file_per_run_is_the_run_column(tmp_path, campaign, fits):
     _, u, y, firsts, holdout = campaign
     files, column = _write_runs(tmp_path, u, y, firsts)
-    fits = []
+    written = []
     for k, recording in enumerate((files, [column])):
         out = str(tmp_path / f'out{k}')
         assert cli.main(['identify', *recording, '--out', out, '--no-figures', '--holdout',
@@ -150,12 +158,10 @@ def test_one_file_per_run_is_the_run_column(tmp_path, campaign):
         assert m['folds']['kind'] == 'runs' and m['samples_validation'] == len(u) - firsts[-2]
         assert m['recording'] == ([os.path.abspath(f) for f in files] if k == 0
                                   else os.path.abspath(column))
-        fits.append(np.load(os.path.join(out, 'density.npy')))
-    assert np.max(np.abs(fits[0] - fits[1])) < 1e-12
+        written.append(np.load(os.path.join(out, 'density.npy')))
+    assert np.max(np.abs(written[0] - written[1])) < 1e-12
     # the identify call on the same samples with the same runs fits the same
-    runs = np.searchsorted(firsts, np.arange(len(u)), side='right')
-    fit = identification.identify(u, y, holdout=holdout, runs=runs)
-    assert np.max(np.abs(fit.weights - fits[0])) < 1e-12
+    assert np.max(np.abs(fits[True].weights - written[0])) < 1e-12
 
 
 def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
@@ -261,10 +267,9 @@ def test_holdout_on_runs_starts_at_the_nearest_run(tmp_path, capsys, campaign):
     assert fit.split == requested and not fit.metrics['holdout']['run_boundary']
 
 
-def test_penalty_zero_only_where_the_folds_determine_the_fit(campaign):
+def test_penalty_zero_only_where_the_folds_determine_the_fit(fits):
     """Without a penalty a mesh with more unknowns than a fold's samples is not tried."""
-    _, u, y, firsts, holdout = campaign
-    fit = identification.identify(u, y, holdout=holdout)
+    fit = fits[False]          # identify(u, y, holdout=holdout): the folds found as cycles
     blocks = fit.metrics['folds']['blocks']
     fitted = sum(hi - lo for lo, hi in blocks)
     least = fitted - max(hi - lo for lo, hi in blocks)       # leave one out: the smallest fit

@@ -15,10 +15,9 @@ relay threshold of its mesh), and the ``--figures`` choices.
 import json
 import os
 import shutil
-import subprocess
 import sys
 
-from helpers import independent
+from helpers import commands, independent
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
@@ -34,26 +33,10 @@ import yaml
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SEPARATOR = '\n' + '=' * 80 + '\n'
 
-#: simulate, with rclpy and every message package unimportable.
-ROS_FREE_CLI = '''
-import sys
-class Block:
-    def find_spec(self, name, path=None, target=None):
-        top = name.split(".")[0]
-        if top in ("rclpy", "rosidl_runtime_py") or top.endswith("_msgs") \\
-                or top == "builtin_interfaces":
-            raise ImportError("ROS blocked: " + name)
-sys.meta_path.insert(0, Block())
-from preisach_ff.app import cli
-status = cli.main(sys.argv[1:])
-assert "rclpy" not in sys.modules
-sys.exit(status)
-'''
-
 
 def ros_free_cli(*args):
-    return subprocess.run([sys.executable, '-c', ROS_FREE_CLI, *map(str, args)], cwd=REPO,
-                          capture_output=True, text=True, timeout=600)
+    """Run one ``preisach-ff`` command in a child where ROS cannot be imported."""
+    return commands.ros_free(args, cwd=REPO)[0]
 
 
 def installed_msg(type_name):
@@ -178,20 +161,24 @@ def test_open_loop_run_applies_mode_and_mesh_and_refuses_the_compensator_options
     shutil.copy(os.path.join(REPO, 'config', 'identify_plant.npy'), tmp_path)  # beside it
     config = tmp_path / 'open.yaml'
     config.write_text(yaml.safe_dump(doc))
-    for option in (['--gain', '5'], ['--method', 'inverse'], ['--max-step', '1e-5'],
-                   ['--figures', 'all']):
-        proc = ros_free_cli('simulate', config, '--out', tmp_path / 'refused', *option)
+    refused = (['--gain', '5'], ['--method', 'inverse'], ['--max-step', '1e-5'],
+               ['--figures', 'all'])
+    made = (('file', []), ('override', ['--mesh', '20', '--mode', 'discrete']))
+    # one ROS-free child runs the six commands, one after another
+    procs = commands.ros_free(
+        *[('simulate', config, '--out', tmp_path / 'refused', *option) for option in refused],
+        *[('simulate', config, '--out', tmp_path / name, '--quiet', *option)
+          for name, option in made], cwd=REPO)
+    for option, proc in zip(refused, procs):
         assert proc.returncode == 2, (option, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert option[0] in proc.stderr and 'publish_as: command' in proc.stderr
     assert not (tmp_path / 'refused').exists()
 
     runs = {}
-    for name, option in (('file', []), ('override', ['--mesh', '20', '--mode', 'discrete'])):
-        out = tmp_path / name
-        proc = ros_free_cli('simulate', config, '--out', out, '--quiet', *option)
+    for (name, _), proc in zip(made, procs[len(refused):]):
         assert proc.returncode == 0, proc.stderr
-        runs[name] = decode(out / 'run.mcap')
+        runs[name] = decode(tmp_path / name / 'run.mcap')
     messages, metadata = runs['override']
     assert set(messages) == {'/commands', '/output'}
     info = json.loads(metadata['preisach_ff']['info'])
@@ -234,21 +221,21 @@ def pngs(directory):
 def test_figures_default_to_a_summary_for_many_channels(tmp_path):
     gains = [6000, 3000, 800, 5000, 300]              # c4, then c2, then c1 track worst
     config = multi_config(tmp_path, channels=5, gains=gains)
-    runs = {}
-    for choice in (None, 'all', 'none'):
-        out = tmp_path / f'figures_{choice}'
-        args = ['simulate', config, '--out', out, '--quiet']
-        proc = ros_free_cli(*args, *(['--figures', choice] if choice else []))
+    choices = (None, 'all', 'none')
+    # one ROS-free child: the three simulate runs, then analyze of the last one's recording
+    procs = commands.ros_free(
+        *[('simulate', config, '--out', tmp_path / f'figures_{choice}', '--quiet',
+           *(['--figures', choice] if choice else [])) for choice in choices],
+        ('analyze', tmp_path / 'figures_none' / 'run.mcap', '--out', tmp_path / 'analysis'),
+        cwd=REPO)
+    for proc in procs:
         assert proc.returncode == 0, proc.stderr
-        runs[choice] = pngs(out)
+    runs = {choice: pngs(tmp_path / f'figures_{choice}') for choice in choices}
     per_channel = ['error_vs_frequency.png', 'loops.png', 'time_series.png']
     assert runs[None] == ['summary.png']
     assert runs['none'] == []
     assert runs['all'] == sorted(per_channel + ['summary.png'] + [
         os.path.join(f'c{k}', name) for k in range(1, 5) for name in per_channel])
-    proc = ros_free_cli('analyze', tmp_path / 'figures_none' / 'run.mcap', '--out',
-                        tmp_path / 'analysis')
-    assert proc.returncode == 0, proc.stderr
     assert pngs(tmp_path / 'analysis') == ['summary.png']
     # The summary's worst channels are those of the largest max |r - y| in metrics.json.
     result = json.load(open(tmp_path / 'figures_none' / 'metrics.json'))

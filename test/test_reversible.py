@@ -3,9 +3,8 @@
 import collections
 import json
 import os
-import subprocess
-import sys
 
+from helpers import commands
 import numpy as np
 from preisach_ff.core import density
 from preisach_ff.core.compensator import Compensator, CompensatorBank, InvalidSetting
@@ -206,10 +205,9 @@ def _simulate(tmp_path, extra):
     cfg = tmp_path / 'extra.yaml'
     cfg.write_text(extra)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'simulate',
-                           os.path.join(root, 'config', 'paper_uniform_chirp.yaml'), str(cfg),
-                           '--out', str(tmp_path / 'out'), '--quiet'],
-                          capture_output=True, text=True)
+    return commands.in_process('simulate',
+                               os.path.join(root, 'config', 'paper_uniform_chirp.yaml'), cfg,
+                               '--out', tmp_path / 'out', '--quiet')
 
 
 def test_hand_written_decreasing_r_or_negative_density_is_refused(tmp_path):

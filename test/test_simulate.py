@@ -5,7 +5,7 @@ import os
 import subprocess
 import sys
 
-from helpers import independent
+from helpers import commands, independent
 import numpy as np
 from preisach_ff.core.density import uniform
 import pytest
@@ -20,6 +20,7 @@ METRIC_KEYS = {'config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step'
 
 
 def cli(*args, cwd=None):
+    """Run ``preisach-ff`` in a child process: its real exit status and output."""
     return subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', *args], cwd=cwd,
                           capture_output=True, text=True, timeout=600)
 
@@ -113,8 +114,8 @@ def test_simulate_metrics_are_those_of_its_recording(tmp_path):
     path = short_config(tmp_path)
     out = tmp_path / 'out'
     # (this file's figures: test_simulate_writes_metrics_and_figures checks them)
-    assert cli('simulate', str(path), '--out', str(out), '--quiet',
-               '--figures', 'none').returncode == 0
+    assert commands.in_process('simulate', path, '--out', out, '--quiet',
+                               '--figures', 'none').returncode == 0
     got = json.loads((out / 'metrics.json').read_text())
     run = independent.decode_run(out / 'run.mcap')
     stamps = sorted(run['/reference'])
@@ -133,7 +134,7 @@ def test_simulate_metrics_are_those_of_its_recording(tmp_path):
 def test_zigzag_has_no_band_entries(tmp_path):
     path = short_config(tmp_path, reference_generator={'signal': 'zigzag'})
     out = tmp_path / 'out'
-    assert cli('simulate', str(path), '--out', str(out), '--quiet').returncode == 0
+    assert commands.in_process('simulate', path, '--out', out, '--quiet').returncode == 0
     metrics = json.loads((out / 'metrics.json').read_text())
     assert 'band_max_abs_error' not in metrics
     assert not (out / 'error_vs_frequency.png').exists()
@@ -152,8 +153,9 @@ def test_zigzag_has_no_band_entries(tmp_path):
     ('reference_generator', {'signal': 'square'}, 'reference_generator.signal'),
 ])
 def test_bad_config_gives_one_clear_line_and_status_2(tmp_path, section, values, key):
-    proc = cli('simulate', str(short_config(tmp_path, **{section: values})), '--out',
-               str(tmp_path / 'out'), '--quiet')
+    # in this process (test_unstable_explicit_names_the_largest_stable_step: a real one)
+    proc = commands.in_process('simulate', short_config(tmp_path, **{section: values}),
+                               '--out', tmp_path / 'out', '--quiet')
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and key in lines[0], proc.stderr
