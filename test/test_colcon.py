@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 from helpers.ros_harness import Harness, REPO_ROOT
+from preisach_ff.app import processes
 import pytest
 
 EXECUTABLES = ('compensator', 'plant_simulator', 'reference_generator', 'recorder',
@@ -95,3 +96,6 @@ def test_installed_compensator_joins_graph(install, ros_env, ros_process, tmp_pa
     log = (tmp_path / 'compensator.log').read_text() if proc.poll() is not None else ''
     assert up, log
     assert proc.poll() is None, log
+    # Joined: stop it now, its exit is not this test's subject (its model is still being
+    # built, the installed copy's kernels compiling cold: SIGINT waited out the 10 s).
+    processes.stop(proc, timeout=1.0)
