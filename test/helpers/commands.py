@@ -12,13 +12,15 @@ Both return ``subprocess.CompletedProcess`` objects: exit status, stdout, stderr
 import contextlib
 import io
 import json
+import os
 import subprocess
 import sys
 
-#: The commands of argv[1] (a JSON list of argument lists), rclpy and message packages
-#: unimportable; prints a JSON list of [status, stdout, stderr], one per command.
+#: The commands of argv[2] (a JSON list of argument lists) with :func:`in_process`, rclpy
+#: and message packages unimportable (argv[1]: the test directory); prints a JSON list of
+#: [status, stdout, stderr], one per command.
 ROS_FREE = '''
-import contextlib, io, json, sys
+import json, sys
 class Block:
     def find_spec(self, name, path=None, target=None):
         top = name.split(".")[0]
@@ -26,19 +28,13 @@ class Block:
                 or top == "builtin_interfaces":
             raise ImportError("ROS blocked: " + name)
 sys.meta_path.insert(0, Block())
-from preisach_ff.app import cli
-results = []
-for argv in json.loads(sys.argv[1]):
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            status = cli.main(argv)
-        except SystemExit as exit:
-            status = exit.code
-    results.append([status, out.getvalue(), err.getvalue()])
+sys.path.insert(0, sys.argv[1])
+from helpers.commands import in_process
+done = [in_process(*argv) for argv in json.loads(sys.argv[2])]
 assert "rclpy" not in sys.modules
-json.dump(results, sys.__stdout__)
+json.dump([[d.returncode, d.stdout, d.stderr] for d in done], sys.stdout)
 '''
+TESTS = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def in_process(*args):
@@ -57,7 +53,7 @@ def in_process(*args):
 def ros_free(*commands, cwd=None):
     """Run each ``preisach-ff`` command (a sequence of arguments) in one ROS-free child."""
     argvs = [[str(a) for a in command] for command in commands]
-    proc = subprocess.run([sys.executable, '-c', ROS_FREE, json.dumps(argvs)], cwd=cwd,
+    proc = subprocess.run([sys.executable, '-c', ROS_FREE, TESTS, json.dumps(argvs)], cwd=cwd,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     return [subprocess.CompletedProcess(argv, status, out, err)
