@@ -316,3 +316,32 @@ def test_a_second_plant_family_chooses_near_the_best_on_fresh_runs():
     assert float(np.sqrt(np.mean(e * e))) <= 1.2 * min(true_error)
     assert fit.metrics['validation_rms'] <= 1.5 * min(held_out)
     assert fit.metrics['baseline_rms'] >= 5.0 * fit.metrics['validation_rms']
+
+
+def test_a_fold_fits_its_training_blocks_only():
+    """
+    A fold's fit sees its training blocks, not the left-out run nor the held-out end.
+
+    The oracle: the same fit on a problem that holds only the training blocks
+    (its normal equations the sum of theirs, no other block to subtract).
+    With more training blocks than others the fold's equations are the whole
+    record's less the others: each of those must be taken out, not added.
+    """
+    rng = np.random.default_rng(5)
+    k = np.arange(300)
+    x = np.r_[-1.0, np.sin(0.3 * k[1:]) * (0.6 + 0.4 * np.cos(0.05 * k[1:]))]
+    y = np.tanh(2.0 * x) + rng.normal(0.0, 1e-2, len(x))
+    ranges = [(0, 60), (60, 120), (120, 180), (180, 240), (240, 300)]
+    everything = _Problem(design(x, 5), reversible_columns(x, 5), y, ranges, None)
+    for train in ([1, 2, 3], [0, 1, 2, 3], [0, 2, 4], [1, 2]):
+        alone = _Problem(design(x, 5), reversible_columns(x, 5), y,
+                         [ranges[i] for i in train], None)
+        assert everything._normal(train).count == sum(ranges[i][1] - ranges[i][0]
+                                                      for i in train)
+        np.testing.assert_allclose(everything._normal(train).H,
+                                   alone._normal(range(len(train))).H, atol=1e-8)
+        for rev in (None, 1e-2):
+            mine = everything.solve(train, 1e-3, rev)
+            theirs = alone.solve(list(range(len(train))), 1e-3, rev)
+            for a, b in zip(mine, theirs):
+                np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)

@@ -108,9 +108,9 @@ class _Problem:
                 if every not in self.blocks:
                     self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
                                              self.blocks[(0,)])
-                self.blocks[train] = sum((self.blocks[(i,)] for i in rest[1:]),
-                                         self.blocks[every] - self.blocks[(rest[0],)]) \
-                    if rest else self.blocks[every]
+                left = sum((self.blocks[(i,)] for i in rest[1:]), self.blocks[(rest[0],)]) \
+                    if rest else None
+                self.blocks[train] = self.blocks[every] - left if rest else self.blocks[every]
         return self.blocks[train]
 
     def system(self, train, rel, rev):
