@@ -193,7 +193,7 @@ def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
     assert m['validation_max_abs'] <= 2.5e-3
     assert m['baseline_rms'] >= 5.0 * m['validation_rms']
     assert abs(m['reversible_share'] - truth.reversible_share) < 0.05
-    assert len(m['search']) > 5 and m['folds']['rule'] == 'one standard error'
+    assert len(m['search']) > 5 and m['folds']['rule'] == identification.selection.RULE
     assert any(c['mesh'] == fit.mesh and c['regularization_relative'] ==
                m['regularization_relative'] for c in m['search'])
     # the identified model, built as the nodes build it, predicts what the fit reported

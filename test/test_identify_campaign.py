@@ -1,5 +1,5 @@
 """
-Identification on a sparse, quasi-static campaign (issue 25): runs as folds, one standard error.
+Identification on a sparse, quasi-static campaign (issue 25): runs as folds, standard errors.
 
 The campaign (``scripts/benchmark_identify.py``'s :func:`campaign`): a
 magnet-like plant (90 % of the output range reversible, a narrow loop) read at
@@ -68,7 +68,8 @@ def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, given):
     assert fit.split == firsts[-2]
     folds = m['folds']
     assert folds['kind'] == ('runs' if given else 'cycles')
-    assert folds['rule'] == 'one standard error' and folds['why']
+    assert folds['rule'] == selection.RULE and folds['why']
+    assert folds['standard_errors'] == selection.STANDARD_ERRORS
     # the folds are the four fitted runs, found from the input alike (within a sample:
     # a run ends where the next starts, at the lowest current)
     assert len(folds['blocks']) == 4 and m['selection'] == f'leave one of 4 {folds["kind"]} out'
@@ -87,7 +88,7 @@ def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, given):
     assert float(np.sqrt(np.mean(e_line * e_line))) >= 5.0 * chosen
 
 
-def test_the_simplest_within_one_standard_error_is_chosen():
+def test_the_simplest_within_the_standard_errors_is_chosen():
     def c(mesh, rel, rev, rms, folds):
         return {'mesh': mesh, 'regularization_relative': rel, 'reversible': rev,
                 'validation_rms': rms, 'fold_rms': folds}
@@ -98,10 +99,15 @@ def test_the_simplest_within_one_standard_error_is_chosen():
             c(20, 1e-2, 1.0, 1.02, [1.2, 1.0, 0.8, 1.0])]
     # 0.1 worse on every fold: no spread of the differences, so not within
     far = [c(10, 1.0, 'linear', 1.1, [1.1, 1.3, 0.9, 1.1]), c(5, 1.0, 'linear', 3.0, [3.0] * 4)]
-    # within: mesh 20; of those linear; of those the larger penalty
-    assert selection._choose_simplest([best] + near + far) is near[0]
-    assert selection._choose_simplest([best, near[2]]) is near[2]
-    assert selection._choose_simplest([best] + far) is best
+    # within one: mesh 20; of those linear; of those the larger penalty
+    assert selection._choose_simplest([best] + near + far, 1.0) is near[0]
+    assert selection._choose_simplest([best, near[2]], 1.0) is near[2]
+    assert selection._choose_simplest([best] + far, 1.0) is best
+    # within a quarter (the default): 0.02 worse, a quarter of its 0.082 is 0.0204; the
+    # linear ones 0.09 (of 0.12 / 4) and 0.05 (of 0.096 / 4) worse are not within it
+    assert selection.STANDARD_ERRORS == 0.25
+    assert selection._choose_simplest([best] + near + far) is near[2]
+    assert selection._choose_simplest([best] + near[:2] + far) is best
 
 
 def test_cycles_are_the_returns_to_the_lower_extreme():

@@ -23,7 +23,7 @@ the part before it, when that end has at least :data:`CV_SAMPLES` samples, else
 (a shorter end, or ``holdout=0``) k-fold blocks of the fitted part, each scored
 by the fit to the other blocks; on a sparse record (fewer than
 :data:`STREAM_SAMPLES` fitted samples) or one of runs, the runs (or the input's
-cycles) left out one at a time, with the rule of one standard error
+cycles) left out one at a time, the simplest within a quarter standard error
 (:func:`identify`).  No candidate is scored on the samples it was fitted to.
 
 One concern a module:
@@ -37,7 +37,7 @@ One concern a module:
 - :mod:`.problem`: one mesh's normal equations per block of samples, the
   penalties, the warm starts across penalties and meshes;
 - :mod:`.selection`: blocks, runs and cycles as folds, scores, the search over
-  penalties, the rule of one standard error;
+  penalties, the rule of a quarter standard error;
 - :mod:`.prior`: a prior model (:class:`Prior`), what a fit of a run that
   switched only part of the plane keeps elsewhere;
 - :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and

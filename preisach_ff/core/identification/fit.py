@@ -21,8 +21,8 @@ from .rows import (IdentificationError, _embed, design, memory_start, reversible
                    unexcited_fraction)
 from .prior import PRIOR_GRID, Model, Prior
 from .problem import _Problem
-from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, _choose_simplest, _folds,
-                        _rms, _search, _search_prior)
+from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, STANDARD_ERRORS,
+                        _choose_simplest, _folds, _rms, _search, _search_prior)
 
 __all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED', 'BETWEEN_RUNS']
 
@@ -136,10 +136,11 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
     :data:`CV_SAMPLES` samples, else on :data:`FOLDS` folds of interleaved
     blocks of the fitted part (fit: the other blocks; so also with
     ``holdout=0``); on a sparse record, or with ``runs``, the simplest within
-    one standard error of the lowest, leaving out one run (or cycle of the
-    input) at a time.  The model returned is then fitted to the whole fitted
-    part.  With the held-out end scoring, ``metrics['validation_rms']`` is the
-    chosen candidate's own score (the end chose it: an optimistic error); with
+    :data:`~.selection.STANDARD_ERRORS` standard errors of the lowest, leaving
+    out one run (or cycle of the input) at a time.  The model returned is
+    then fitted to the whole fitted part.  With the held-out end scoring,
+    ``metrics['validation_rms']`` is the chosen candidate's own score (the
+    end chose it: an optimistic error); with
     folds the held-out end, if any, took no part in the choice.
     ``metrics['search']`` lists every candidate, ``metrics['selection']`` says
     which scoring chose, ``metrics['folds']`` which folds and why.
@@ -374,6 +375,7 @@ def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
     if data.prior is not None:      # the prior's own rule: the lowest score
         choice = _choose_prior(data, blocks, folds, how, tried, warm_start)
         choice.folds_info = dict(info, rule='lowest')
+        choice.folds_info.pop('standard_errors', None)
         return choice
     best: tuple[float, int, float, float | None, _Problem] | None = None
     previous = None
@@ -403,7 +405,7 @@ def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
     rule = 'the lowest RMS'
     if info['rule'] != 'lowest':
         chosen = _choose_simplest([c for c in tried if c['mesh'] in meshes])
-        rule = 'the simplest within one standard error of the lowest RMS'
+        rule = f'the simplest within {STANDARD_ERRORS:g} standard error of the lowest RMS'
         if chosen['mesh'] != mesh:
             problem = problem_of(chosen['mesh'])
         mesh, rel = chosen['mesh'], chosen['regularization_relative']

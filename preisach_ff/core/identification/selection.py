@@ -15,18 +15,20 @@ RMS of its non-negative fit on samples that fit did not see (``_folds``):
   its lower extreme), as the folds: leave one out when there are at most
   :data:`MAX_LEAVE_ONE_OUT`, else :data:`FOLDS` interleaved groups of them (too
   few, fewer than :data:`MIN_FOLDS`: the interleaved blocks).  A few hundred
-  samples score noisily, so the rule is that of one standard error
-  (``_choose_simplest``): the simplest candidate whose score is within one
-  standard error (over the folds) of the lowest, simplest meaning, in this
-  order, a smaller mesh, a linear reversible part, a larger hysteresis
-  penalty, a larger reversible penalty (:func:`simplicity`).
+  samples score noisily, so the rule (``_choose_simplest``) is the simplest
+  candidate whose score is within :data:`STANDARD_ERRORS` standard errors
+  (over the folds) of the lowest, simplest meaning, in this order, a smaller
+  mesh, a linear reversible part, a larger hysteresis penalty, a larger
+  reversible penalty (:func:`simplicity`).  A quarter, not one: a fold's fit
+  sees all runs but one, so the larger meshes score worse there than they
+  generalize fitted to all of them (docs/identification.md).
 """
 
 import numpy as np
 
 __all__ = ['MESHES', 'LARGE_MESH', 'REVERSIBLE_GRID', 'FOLDS', 'BLOCKS_PER_FOLD',
            'CV_SAMPLES', 'LAMBDA_GRID', 'STREAM_SAMPLES', 'MAX_LEAVE_ONE_OUT', 'MIN_FOLDS',
-           'EXTREME_ZONE', 'cycles', 'simplicity']
+           'EXTREME_ZONE', 'STANDARD_ERRORS', 'RULE', 'cycles', 'simplicity']
 
 #: Meshes tried by default (those the data excite), scored on held-out data.
 MESHES = (5, 10, 20, 30, 40)
@@ -51,6 +53,10 @@ MAX_LEAVE_ONE_OUT = 12
 MIN_FOLDS = 3
 #: Share of the input range at each end that counts as its extreme (:func:`cycles`).
 EXTREME_ZONE = 1.0 / 3.0
+#: Standard errors of the paired score difference within which the simplest is chosen.
+STANDARD_ERRORS = 0.25
+#: ``metrics['folds']['rule']`` of the folds of runs or cycles.
+RULE = f'simplest within {STANDARD_ERRORS:g} standard error'
 
 
 def _rms(e):
@@ -153,7 +159,8 @@ def _folds(x, start, split, end, runs=None):
         blocks, folds = _interleaved(start, split)
         return blocks + tail, folds, \
             f'{FOLDS}-fold, {len(blocks)} interleaved blocks of the fitted part', {
-                'kind': 'interleaved', 'rule': 'one standard error',
+                'kind': 'interleaved', 'rule': RULE,
+                'standard_errors': STANDARD_ERRORS,
                 'why': f'{why}, too few (fewer than {MIN_FOLDS})',
                 'blocks': [list(b) for b in blocks]}
     count = len(segments)
@@ -165,7 +172,7 @@ def _folds(x, start, split, end, runs=None):
                  for i in range(FOLDS)]
         how = f'{FOLDS}-fold, {count} {kind} in interleaved groups'
     return segments + tail, folds, how, {
-        'kind': kind, 'rule': 'one standard error', 'why': f'{why}: {how}',
+        'kind': kind, 'rule': RULE, 'standard_errors': STANDARD_ERRORS, 'why': f'{why}: {how}',
         'blocks': [list(b) for b in segments]}
 
 
@@ -181,14 +188,14 @@ def simplicity(candidate):
             0.0 if rev == 'linear' else -rev)
 
 
-def _choose_simplest(candidates):
+def _choose_simplest(candidates, errors=STANDARD_ERRORS):
     """
-    Return the simplest of ``candidates`` within one standard error of the lowest score.
+    Return the simplest of ``candidates`` within ``errors`` standard errors of the lowest.
 
-    A candidate is within it when its score exceeds the lowest by at most the
-    standard error of the difference (its fold RMS values less the lowest's,
-    fold by fold: their standard deviation over the square root of their
-    count).  Paired by fold, the differences leave out what the folds share
+    A candidate is within them when its score exceeds the lowest by at most
+    ``errors`` times the standard error of the difference (its fold RMS values
+    less the lowest's, fold by fold: their standard deviation over the square
+    root of their count).  Paired by fold, the differences leave out what the folds share
     (a run harder than the others for every candidate).
     """
     best = min(candidates, key=lambda c: c['validation_rms'])
@@ -197,7 +204,7 @@ def _choose_simplest(candidates):
     def within(c):
         d = np.asarray(c['fold_rms']) - ref
         return c['validation_rms'] <= best['validation_rms'] + \
-            float(np.std(d, ddof=1)) / np.sqrt(len(d))
+            errors * float(np.std(d, ddof=1)) / np.sqrt(len(d))
     return min((c for c in candidates if c is best or within(c)), key=simplicity)
 
 
