@@ -297,7 +297,8 @@ def sparse_campaign(args):
     for label, r in (('chosen / oracle', np.array(ratios)),
                      ('one run chooses', np.array(crossed)),
                      ('true error, chosen / best', np.array(truths))):
-        print(f'\n{label} over {len(r)} seeds: median {np.median(r):.2f}, 90th percentile '
+        print(f'\n{label} over {len(r)} seeds: mean {r.mean():.2f}, median {np.median(r):.2f}, '
+              f'90th percentile '
               f'{np.percentile(r, 90):.2f}, max {r.max():.2f}; at most 1.2 on '
               f'{int(np.sum(r <= 1.2))} of {len(r)}')
 
