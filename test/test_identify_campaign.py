@@ -291,7 +291,7 @@ def test_a_second_plant_family_chooses_near_the_best_on_fresh_runs():
     the noise-free plant; the chosen one within 1.2x of the best of them there,
     and within 1.5x of the best on the two held-out runs (whose best depends on
     which two runs they are: see docs/identification.md, whose seeds 0-19 miss the
-    first on 7 and the second on 3).
+    first on 6 and the second on 2).
     """
     bench = _benchmark()
     plant, u, y, firsts = bench.campaign(0, family='actuator')
