@@ -1,0 +1,159 @@
+"""
+Selection rules of the sparse campaigns compared offline (issue 25): fold scores cached once.
+
+Per family (``benchmark_identify.FAMILIES``) and seed, the campaign of
+``benchmark_identify.campaign`` is identified once with default options, its
+last two runs held out (as ``benchmark_identify.py --parts 6``); every
+candidate of the search keeps its fold RMS values and its pooled score, and is
+fitted to the fitted runs and scored twice: the RMS on the two held-out runs
+(the **oracle** is the lowest of them) and the **true error**, the RMS against
+the noise-free plant on 20 fresh runs (another seed's path).  These go to
+``build/selection_rules/<family>-<seed>.json`` (computed once; ``--refresh``
+recomputes).  Then every rule of :data:`RULES` chooses from the same candidates
+and the table prints, per family: how many seeds within 1.2x the oracle, within
+1.2x the best true error, and the means of both ratios.  The candidates are
+those the search of today's score tried (the search walks by the pooled score).
+"""
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from preisach_ff.core import identification
+from preisach_ff.core.identification import design, reversible_columns, selection
+from preisach_ff.core.identification.problem import _Problem
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CACHE = os.path.join(HERE, '..', 'build', 'selection_rules')
+
+
+def _benchmark():
+    """Return ``benchmark_identify.py`` as a module (its campaigns)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        'benchmark_identify', os.path.join(HERE, 'benchmark_identify.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _rms(e):
+    return float(np.sqrt(np.mean(e * e)))
+
+
+def evaluate(family, seed):
+    """Return the candidates of one campaign: fold scores, held-out and true RMS."""
+    bench = _benchmark()
+    plant, u, y, firsts = bench.campaign(seed, family=family)
+    fresh = bench.campaign(seed + 1000, runs=20, family=family)[1]
+    plant.model.reset()
+    truth = plant.model.run(fresh)
+    start = identification.memory_start(u)
+    fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+    m = fit.metrics
+    lo, hi = fit.input_range
+    x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
+    problems, out = {}, []
+    for c in m['search']:
+        mesh = c['mesh']
+        if mesh not in identification.MESHES:
+            continue
+        if mesh not in problems:
+            problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh),
+                                      np.r_[y, truth], [(fit.start, fit.split)], None)
+        p = problems[mesh]
+        rev = None if c['reversible'] == 'linear' else c['reversible']
+        params = p.solve([0], c['regularization_relative'], rev)
+        out.append(dict(c, holdout_rms=_rms(y[fit.split:] - p.predict(params, fit.split,
+                                                                          len(u))),
+                        true_rms=_rms(truth - p.predict(params, len(u), len(x)))))
+    chosen = [i for i, c in enumerate(out) if (c['mesh'], c['regularization_relative'],
+                                                c['reversible']) == (
+        fit.mesh, m['regularization_relative'],
+        'linear' if m['reversible'] == 'linear' else m['reversible_regularization_relative'])]
+    return {'family': family, 'seed': seed, 'candidates': out, 'chosen': chosen[:1],
+            'rule': m['folds']['rule'], 'selection': m['selection']}
+
+
+def cached(family, seed, refresh=False):
+    """Return :func:`evaluate` of one campaign, from the cache when there (written whole)."""
+    path = os.path.join(CACHE, f'{family}-{seed}.json')
+    if not refresh and os.path.exists(path):
+        with open(path) as f:
+            return json.load(f)
+    result = evaluate(family, seed)
+    os.makedirs(CACHE, exist_ok=True)
+    with open(path + '.tmp', 'w') as f:
+        json.dump(result, f)
+    os.replace(path + '.tmp', path)
+    return result
+
+
+def _logged(candidates):
+    """Return the candidates scored by the mean over folds of the log fold RMS."""
+    return [dict(c, validation_rms=float(np.mean(np.log(c['fold_rms']))),
+                 fold_rms=list(np.log(c['fold_rms']))) for c in candidates]
+
+
+def _on(candidates, scored, errors):
+    """Return the index of the simplest within ``errors`` standard errors of ``scored``."""
+    if errors is None:
+        return int(np.argmin([c['validation_rms'] for c in scored]))
+    return scored.index(selection._choose_simplest(scored, errors))
+
+
+def _mean_rank(candidates):
+    """Return the index of the lowest mean rank over the folds (each fold ranks all)."""
+    folds = np.array([c['fold_rms'] for c in candidates])
+    ranks = folds.argsort(axis=0).argsort(axis=0).mean(axis=1)
+    return int(np.argmin(ranks))
+
+
+#: Rule name: index of the chosen candidate of a seed's list.
+RULES = {
+    'a quarter standard error, pooled RMS (today)': lambda c: _on(c, c, 0.25),
+    'the lowest pooled RMS': lambda c: _on(c, c, None),
+    'one standard error, pooled RMS': lambda c: _on(c, c, 1.0),
+    'the lowest mean log fold RMS': lambda c: _on(c, _logged(c), None),
+    'a quarter standard error, mean log fold RMS': lambda c: _on(c, _logged(c), 0.25),
+    'one standard error, mean log fold RMS': lambda c: _on(c, _logged(c), 1.0),
+    'the lowest mean rank over the folds': _mean_rank,
+}
+
+
+def table(results):
+    """Print per rule and family: within 1.2x oracle / fresh, mean ratios."""
+    families = sorted({r['family'] for r in results}, reverse=True)
+    print('| rule | ' + ' | '.join(f'{f}: oracle / fresh within 1.2x, mean ratios'
+                                   for f in families) + ' |')
+    print('|---|' + '---|' * len(families))
+    for name, rule in RULES.items():
+        cells = []
+        for family in families:
+            held, true = [], []
+            for r in (r for r in results if r['family'] == family):
+                c = r['candidates']
+                k = rule(c)
+                held.append(c[k]['holdout_rms'] / min(d['holdout_rms'] for d in c))
+                true.append(c[k]['true_rms'] / min(d['true_rms'] for d in c))
+            held, true = np.array(held), np.array(true)
+            cells.append(f'{np.sum(held <= 1.2)} / {np.sum(true <= 1.2)} of {len(held)}, '
+                         f'{held.mean():.2f} / {true.mean():.2f}')
+        print(f'| {name} | ' + ' | '.join(cells) + ' |')
+
+
+def main(argv=None):
+    """Compute (or read) the candidates of the seeds, print the rules' table."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--families', nargs='+', default=['magnet', 'actuator'])
+    parser.add_argument('--seeds', type=int, nargs=2, default=(0, 40), metavar=('FIRST', 'END'))
+    parser.add_argument('--refresh', action='store_true', help='recompute the cached seeds')
+    args = parser.parse_args(argv)
+    results = [cached(f, s, args.refresh) for f in args.families for s in range(*args.seeds)]
+    table(results)
+
+
+if __name__ == '__main__':
+    main()
