@@ -69,10 +69,10 @@ def evaluate(family, seed):
         out.append(dict(c, holdout_rms=_rms(y[fit.split:] - p.predict(params, fit.split,
                                                                           len(u))),
                         true_rms=_rms(truth - p.predict(params, len(u), len(x)))))
-    chosen = [i for i, c in enumerate(out) if (c['mesh'], c['regularization_relative'],
-                                                c['reversible']) == (
-        fit.mesh, m['regularization_relative'],
-        'linear' if m['reversible'] == 'linear' else m['reversible_regularization_relative'])]
+    key = (fit.mesh, m['regularization_relative'], 'linear' if m['reversible'] == 'linear'
+           else m['reversible_regularization_relative'])
+    chosen = [i for i, c in enumerate(out)
+              if (c['mesh'], c['regularization_relative'], c['reversible']) == key]
     return {'family': family, 'seed': seed, 'candidates': out, 'chosen': chosen[:1],
             'rule': m['folds']['rule'], 'selection': m['selection']}
 
@@ -124,23 +124,31 @@ RULES = {
 
 
 def table(results):
-    """Print per rule and family: within 1.2x oracle / fresh, mean ratios."""
+    """
+    Print per rule and family: within 1.2x the oracle / the best true error, mean ratios.
+
+    Then how many seeds the rule's true error is more than 5 % below / above today's
+    (the first of :data:`RULES`), seed by seed.
+    """
     families = sorted({r['family'] for r in results}, reverse=True)
-    print('| rule | ' + ' | '.join(f'{f}: oracle / fresh within 1.2x, mean ratios'
-                                   for f in families) + ' |')
+    today = next(iter(RULES.values()))
+    print('| rule | ' + ' | '.join(f'{f}: within 1.2x oracle / fresh, mean ratios, '
+                                   f'fresh better / worse than today' for f in families) + ' |')
     print('|---|' + '---|' * len(families))
     for name, rule in RULES.items():
         cells = []
         for family in families:
-            held, true = [], []
+            held, true, paired = [], [], []
             for r in (r for r in results if r['family'] == family):
                 c = r['candidates']
                 k = rule(c)
                 held.append(c[k]['holdout_rms'] / min(d['holdout_rms'] for d in c))
                 true.append(c[k]['true_rms'] / min(d['true_rms'] for d in c))
-            held, true = np.array(held), np.array(true)
+                paired.append(c[k]['true_rms'] / c[today(c)]['true_rms'])
+            held, true, paired = np.array(held), np.array(true), np.array(paired)
             cells.append(f'{np.sum(held <= 1.2)} / {np.sum(true <= 1.2)} of {len(held)}, '
-                         f'{held.mean():.2f} / {true.mean():.2f}')
+                         f'{held.mean():.2f} / {true.mean():.2f}, '
+                         f'{np.sum(paired < 1 / 1.05)} / {np.sum(paired > 1.05)}')
         print(f'| {name} | ' + ' | '.join(cells) + ' |')
 
 
@@ -152,6 +160,11 @@ def main(argv=None):
     parser.add_argument('--refresh', action='store_true', help='recompute the cached seeds')
     args = parser.parse_args(argv)
     results = [cached(f, s, args.refresh) for f in args.families for s in range(*args.seeds)]
+    today = next(iter(RULES.values()))
+    off = [f'{r["family"]} {r["seed"]}' for r in results
+           if r['rule'] == selection.RULE and r['chosen'] != [today(r['candidates'])]]
+    if off:     # the cache is of another rule, or the search changed
+        print(f'warning: today\'s rule offline is not what identify chose on {", ".join(off)}')
     table(results)
 
 
