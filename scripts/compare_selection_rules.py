@@ -66,8 +66,8 @@ def evaluate(family, seed):
         p = problems[mesh]
         rev = None if c['reversible'] == 'linear' else c['reversible']
         params = p.solve([0], c['regularization_relative'], rev)
-        out.append(dict(c, holdout_rms=_rms(y[fit.split:] - p.predict(params, fit.split,
-                                                                          len(u))),
+        held = y[fit.split:] - p.predict(params, fit.split, len(u))
+        out.append(dict(c, holdout_rms=_rms(held),
                         true_rms=_rms(truth - p.predict(params, len(u), len(x)))))
     key = (fit.mesh, m['regularization_relative'], 'linear' if m['reversible'] == 'linear'
            else m['reversible_regularization_relative'])
