@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """
-CPU per message of the compensator's reference callback, in process, against the floor's.
+CPU per message of a loop node's callbacks, in process, against the floor's.
+
+``--node compensator`` (default):
 
 Builds a :class:`~preisach_ff.ros.compensator_node.CompensatorNode` of
 ``config/demo.yaml``'s loop (one channel, mesh 400, continuous, implicit, K = 6000,
@@ -12,9 +14,21 @@ N = 2) and the callback's parts alone.  CPU is this process's ``user + sys``
 load, but without DDS delivery (the publishers have no subscriber) and without the
 executor's wake-ups, which the floor relay pays alike.
 
+``--node bench``: the test bench's three nodes of ``config/demo.yaml`` composed as
+:mod:`preisach_ff.ros.test_bench` composes them (the recorder's taps wired by its
+``Bench``), its callbacks handed ``--messages`` samples directly: the generator's
+tick publishing one sample (its reference tap into the recorder included, and
+without it), a tick with nothing due, the plant's command callback (its two taps
+included, and without them), the recorder's ``/compensator/state`` callback, the
+parts alone (``McapWriter.write``, ``StampGrid.observe``, the stamp reads, one
+publish) and the wake-up of a 1 kHz timer doing nothing on the ``EventsExecutor``
+against none (and against a thread sleeping to the same absolute deadlines),
+spun for ``--seconds`` s each: CPU per wake-up.
+
 Example::
 
     .venv/bin/python scripts/profile_callback.py --messages 20000
+    .venv/bin/python scripts/profile_callback.py --node bench --messages 20000
 """
 
 import argparse
@@ -48,10 +62,25 @@ def per_message(work, items):
 def main(argv=None):
     """Run the profile; print a markdown table; return 0."""
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    p.add_argument('--node', choices=('compensator', 'bench'), default='compensator',
+                   help='whose callbacks (default compensator)')
     p.add_argument('--messages', type=int, default=20000, help='messages per measurement')
+    p.add_argument('--seconds', type=float, default=5.0,
+                   help='seconds of each timer wake-up measurement (--node bench)')
     args = p.parse_args(argv)
     os.environ.update(processes.ros_environment(processes.pick_domain_id(),
                                                 os.path.join(REPO, 'build', 'ros_home')))
+    rows, note = (bench_rows if args.node == 'bench' else compensator_rows)(args)
+    print(f'{os.cpu_count()} cores ({cpu_model()}), load average {os.getloadavg()[0]:.1f}; '
+          f'{args.messages} messages each, {note}\n')
+    print('| work per message | CPU (us) |\n|---|---:|')
+    for name, value in rows:
+        print(f'| {name} | {value:.2f} |')
+    return 0
+
+
+def compensator_rows(args):
+    """Return the compensator's ``[(work, us per message)]`` and a note."""
     import rclpy
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
@@ -85,14 +114,174 @@ def main(argv=None):
                                         refs[:n])),
     ]
     handled = node.health.handled
-    print(f'{os.cpu_count()} cores ({cpu_model()}), load average {os.getloadavg()[0]:.1f}; '
-          f'{n} messages each, {handled} handled\n')
-    print('| work per message | CPU (us) |\n|---|---:|')
-    for name, value in rows:
-        print(f'| {name} | {value:.2f} |')
     node.destroy_node()
     rclpy.try_shutdown()
-    return 0
+    return rows, f'{handled} handled'
+
+
+def wake_ups(seconds):
+    """
+    Return the CPU (us) per wake-up of a 1 kHz timer doing nothing, and of a thread.
+
+    Each spun on its own ``EventsExecutor`` as :func:`preisach_ff.ros.runtime.spin` spins,
+    against the same spin without it, ``seconds`` each: ``(timer, thread)``.
+    """
+    import threading
+
+    import rclpy
+    from rclpy.clock import Clock, ClockType
+    from rclpy.experimental import EventsExecutor
+
+    from preisach_ff.ros import runtime
+
+    def spun(with_timer=False, with_thread=False):
+        node = rclpy.create_node('wake_up')
+        executor = EventsExecutor()
+        executor.add_node(node)
+        ticks, stop = [0], threading.Event()
+
+        def tick():
+            ticks[0] += 1
+        if with_timer:
+            node.create_timer(0.001, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        thread = None
+        if with_thread:
+            def sleeper():
+                start = time.monotonic_ns()
+                while not stop.is_set():
+                    ticks[0] += 1
+                    pause = start + ticks[0] * 1_000_000 - time.monotonic_ns()
+                    if pause > 0:
+                        time.sleep(pause * 1e-9)
+            thread = threading.Thread(target=sleeper, daemon=True)
+        deadline = time.monotonic() + seconds
+        begin = cpu_s()
+        if thread is not None:
+            thread.start()
+        runtime.spin(executor, stop, done=lambda: time.monotonic() > deadline)
+        stop.set()
+        if thread is not None:
+            thread.join()
+        used = cpu_s() - begin
+        executor.remove_node(node)
+        node.destroy_node()
+        executor.shutdown()
+        return used, max(ticks[0], 1)
+
+    idle, _ = spun()
+    timer, timer_ticks = spun(with_timer=True)
+    thread, thread_ticks = spun(with_thread=True)
+    return ((timer - idle) / timer_ticks * 1e6, (thread - idle) / thread_ticks * 1e6,
+            idle / seconds)
+
+
+def bench_rows(args):
+    """Return the test bench's ``[(work, us per message)]`` and a note."""
+    import tempfile
+
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from preisach_ff.experiment import contract
+    from preisach_ff.experiment.pairing import StampGrid
+    from preisach_ff.io import cdr
+    from preisach_ff.io.recording import McapWriter
+    from preisach_ff.ros import runtime
+    from preisach_ff.ros.plant_simulator_node import PlantSimulatorNode
+    from preisach_ff.ros.recorder_node import RecorderNode
+    from preisach_ff.ros.reference_generator_node import ReferenceGeneratorNode
+    from preisach_ff.ros.test_bench import Bench
+
+    out, n = tempfile.mkdtemp(prefix='profile_bench_'), args.messages
+    rclpy.init(domain_id=int(os.environ['ROS_DOMAIN_ID']), args=[
+        'profile', '--ros-args', '--params-file', os.path.join(REPO, 'config', 'demo.yaml'),
+        '-p', f'recorder:output:={os.path.join(out, "bench.mcap")}',
+        '-p', 'reference_generator:duration:=100000.0'])
+    recorder = RecorderNode()
+    generator, plant = ReferenceGeneratorNode(), PlantSimulatorNode()
+    Bench(generator, plant, recorder)
+    peer = rclpy.create_node('compensator')     # the compensator's publishers, no traffic
+    qos = runtime.qos('reliable', 1000)
+    peer.create_publisher(Float64MultiArray, contract.TOPICS['commands'].name, qos)
+    peer.create_publisher(JointState, contract.TOPICS['state'].name, qos)
+    state_topic = contract.TOPICS['state'].recorded
+    deadline = time.monotonic() + 10.0
+    while state_topic in recorder._pending and time.monotonic() < deadline:
+        recorder._poll_graph()
+        time.sleep(0.05)
+    on_state = next(s.callback for s in recorder.subscriptions if s.topic_name == state_topic)
+
+    t0 = time.time_ns()
+    generator._t0_ns = t0
+    steady_ns = generator._steady.now().nanoseconds
+
+    def catch_up(tap):
+        """Publish ``n`` samples due at once: the generator's cost per sample."""
+        generator.tap = tap
+        generator._start_ns = generator._steady.now().nanoseconds - (
+            generator.published + n - 1) * 1_000_000
+        start = cpu_s()
+        generator._publish_due()
+        return (cpu_s() - start) / n * 1e6
+
+    reference_tap = generator.tap
+    per_sample_tapped = catch_up(reference_tap)
+    per_sample = catch_up(None)
+    generator.tap = reference_tap
+    generator._start_ns = steady_ns + 10 ** 15          # nothing due
+    idle_tick = per_message(lambda _: generator._publish_due(), range(n))
+
+    commands = [cdr.encode_commands(t0 + k * 1_000_000, [0.5 * ((k % 400) / 200 - 1)])
+                for k in range(2 * n)]
+    taps = plant.commands_tap, plant.output_tap
+    plant_tapped = per_message(plant._handle_commands, commands[:n])
+    plant.commands_tap = plant.output_tap = None
+    plant_alone = per_message(plant._handle_commands, commands[n:2 * n])
+    plant.commands_tap, plant.output_tap = taps
+    state_codec = cdr.JointStateCodec(contract.state_names(plant.channels))
+    states = [state_codec.encode(t0 + k * 1_000_000, [0.1, 0.2, 0.3]) for k in range(n)]
+    record_state = per_message(on_state, states)
+
+    references = [generator._codec.encode(t0 + k * 1_000_000, [0.3]) for k in range(n)]
+    outputs = [plant._codec.encode(t0 + k * 1_000_000, [0.3]) for k in range(n)]
+    writer = McapWriter(os.path.join(out, 'alone.mcap'))
+    writer.add_channel('/reference', 'sensor_msgs/msg/JointState')
+    mcap_write = per_message(lambda data: writer.write('/reference', data, t0, t0), references)
+    writer.close()
+    grid = StampGrid(1_000_000, 1e8)
+    grid_observe = per_message(lambda k: grid.observe(t0 + k * 1_000_000, 1000), range(n))
+    header_stamp = per_message(cdr.header_stamp_ns, outputs)
+    command_stamp = per_message(cdr.command_stamp_ns, commands[:n])
+    publish = per_message(generator._pub.publish, references)
+    encode = per_message(lambda k: generator._codec.encode(t0 + k, [0.3]), range(n))
+    signal = per_message(lambda k: generator.signal(k / 1000.0), range(n))
+    clock = per_message(lambda k: generator._steady.now().nanoseconds, range(n))
+    timer, thread, idle = wake_ups(args.seconds)
+    handled, counts = plant.health.handled, recorder.counts
+    for node in (peer, plant, generator, recorder):
+        node.destroy_node()
+    rclpy.try_shutdown()
+    rows = [
+        ('generator: per sample published, with its reference tap', per_sample_tapped),
+        ('generator: per sample published, without the tap', per_sample),
+        ('generator: a tick with nothing due', idle_tick),
+        ('plant: the command callback, with its two taps', plant_tapped),
+        ('plant: the command callback, without taps', plant_alone),
+        ('recorder: the `/compensator/state` callback', record_state),
+        ('`McapWriter.write` (zstd, 1 MiB chunks)', mcap_write),
+        ('`StampGrid.observe`', grid_observe),
+        ('`header_stamp_ns`', header_stamp),
+        ('`command_stamp_ns`', command_stamp),
+        ('one publish of the bytes (no subscriber)', publish),
+        ('`JointStateCodec.encode`', encode),
+        ('`signal(t)` (the chirp)', signal),
+        ('`Clock.now().nanoseconds` (steady)', clock),
+        ('wake-up of a 1 kHz timer doing nothing (EventsExecutor)', timer),
+        ('wake-up of a thread sleeping to absolute deadlines', thread),
+    ]
+    return rows, (f'{handled} commands handled, recorded {counts}; the idle spin alone '
+                  f'{idle:.3f} of a core')
 
 
 if __name__ == '__main__':
