@@ -73,6 +73,38 @@ def test_malformed_bytes_are_refused():
     assert cdr.command_stamp_ns(data[:10]) is None
 
 
+def test_command_stamp_of_damaged_bytes_is_the_full_decoders():
+    """The one-dim shortcut of ``command_stamp_ns`` answers as ``decode_commands`` does."""
+    rng = random.Random(24)
+    good = [cdr.encode_commands(rng.randrange(10**18), [rng.random()] * n)
+            for n in (0, 1, 3, 10)]
+    good.append(serialize_message(Float64MultiArray(data=[1.0], layout=MultiArrayLayout(
+        dim=[MultiArrayDimension(label='stamp_ns=5', size=1, stride=1)]))))
+
+    def decoded(data):
+        try:
+            return cdr.decode_commands(data)[0]
+        except cdr.CdrError:
+            return None
+    stamps = set()
+    for _ in range(20000):
+        data = bytearray(rng.choice(good))
+        change = rng.randrange(4)
+        if change == 0:
+            data = data[:rng.randrange(len(data))]
+        elif change == 1:
+            for _ in range(rng.randrange(1, 4)):
+                data[rng.randrange(len(data))] = rng.randrange(256)
+        elif change == 2:
+            data += bytes(rng.randrange(9))
+        else:
+            data[8:12] = rng.randrange(60).to_bytes(4, 'little')   # the label's length
+        stamp = cdr.command_stamp_ns(bytes(data))
+        assert stamp == decoded(bytes(data)), bytes(data)
+        stamps.add(stamp)
+    assert None in stamps and len(stamps) > 20    # refused ones and read ones both seen
+
+
 def test_header_stamp_ns():
     stamped = JointState(name=['a'], position=[1.0])
     cdr.set_stamp(stamped.header.stamp, 12 * 10**9 + 34)

@@ -357,6 +357,33 @@ def header_stamp_ns(data: bytes) -> int | None:
     return stamp if stamp > 0 else None
 
 
+#: The first bytes of a little-endian command with one ``layout.dim`` (as the nodes write).
+_ONE_DIM = ENCAPSULATION + struct.pack('<I', 1)
+
+
+def _one_label(data):
+    """
+    Return the label of a well-formed command of one ``layout.dim`` (``_ONE_DIM``), else None.
+
+    The checks of :func:`decode_commands` on that layout, without its reader: the
+    string, then the dim's size and stride, ``data_offset`` and the values fit.
+    """
+    size = int.from_bytes(data[8:12], 'little')
+    at = 12 + size                     # after the label's NUL, a body offset of at - 4
+    if size < 1 or at > len(data):
+        return None
+    at += _pad(at - _HEAD, 4) + 12     # size, stride, data_offset
+    if at + 4 > len(data):
+        return None
+    count = int.from_bytes(data[at:at + 4], 'little')
+    at += 4
+    if count:
+        at += _pad(at - _HEAD, 8)
+    if at + 8 * count > len(data):
+        return None
+    return bytes(data[12:12 + size - 1]).decode(errors='replace')
+
+
 def command_label(nanoseconds: int) -> str:
     """Return the layout label of a command answering the reference stamped ``nanoseconds``."""
     return f'{COMMAND_STAMP_PREFIX}{int(nanoseconds)}'
@@ -381,6 +408,10 @@ def command_stamp_ns(command: bytes | Any) -> int | None:
     from another publisher) and for malformed bytes.
     """
     if isinstance(command, (bytes, bytearray, memoryview)):
+        if len(command) >= 12 and command[:8] == _ONE_DIM:
+            label = _one_label(command)
+            if label is not None:
+                return label_stamp_ns(label)
         try:
             return decode_commands(command)[0]
         except CdrError:
