@@ -214,23 +214,22 @@ def bench_rows(args):
 
     t0 = time.time_ns()
     generator._t0_ns = t0
-    steady_ns = generator._steady.now().nanoseconds
 
     def catch_up(tap):
         """Publish ``n`` samples due at once: the generator's cost per sample."""
         generator.tap = tap
-        generator._start_ns = generator._steady.now().nanoseconds - (
-            generator.published + n - 1) * 1_000_000
+        now_ns = time.monotonic_ns()
+        generator._start_ns = now_ns - (generator.published + n - 1) * 1_000_000
         start = cpu_s()
-        generator._publish_due()
+        generator._publish_due(now_ns)
         return (cpu_s() - start) / n * 1e6
 
     reference_tap = generator.tap
     per_sample_tapped = catch_up(reference_tap)
     per_sample = catch_up(None)
     generator.tap = reference_tap
-    generator._start_ns = steady_ns + 10 ** 15          # nothing due
-    idle_tick = per_message(lambda _: generator._publish_due(), range(n))
+    generator._start_ns = time.monotonic_ns() + 10 ** 15          # nothing due
+    idle_tick = per_message(lambda _: generator._publish_due(time.monotonic_ns()), range(n))
 
     commands = [cdr.encode_commands(t0 + k * 1_000_000, [0.5 * ((k % 400) / 200 - 1)])
                 for k in range(2 * n)]
@@ -256,7 +255,9 @@ def bench_rows(args):
     publish = per_message(generator._pub.publish, references)
     encode = per_message(lambda k: generator._codec.encode(t0 + k, [0.3]), range(n))
     signal = per_message(lambda k: generator.signal(k / 1000.0), range(n))
+    value = per_message(generator.value, range(n))
     clock = per_message(lambda k: generator._steady.now().nanoseconds, range(n))
+    monotonic = per_message(lambda k: time.monotonic_ns(), range(n))
     timer, thread, idle = wake_ups(args.seconds)
     handled, counts = plant.health.handled, recorder.counts
     for node in (peer, plant, generator, recorder):
@@ -265,7 +266,7 @@ def bench_rows(args):
     rows = [
         ('generator: per sample published, with its reference tap', per_sample_tapped),
         ('generator: per sample published, without the tap', per_sample),
-        ('generator: a tick with nothing due', idle_tick),
+        ('generator: a wake-up with nothing due', idle_tick),
         ('plant: the command callback, with its two taps', plant_tapped),
         ('plant: the command callback, without taps', plant_alone),
         ('recorder: the `/compensator/state` callback', record_state),
@@ -275,8 +276,10 @@ def bench_rows(args):
         ('`command_stamp_ns`', command_stamp),
         ('one publish of the bytes (no subscriber)', publish),
         ('`JointStateCodec.encode`', encode),
-        ('`signal(t)` (the chirp)', signal),
+        ('`signal(t)` (the chirp), one call per sample', signal),
+        ('`ReferenceGeneratorNode.value(k)` (blocks of the signal)', value),
         ('`Clock.now().nanoseconds` (steady)', clock),
+        ('`time.monotonic_ns()`', monotonic),
         ('wake-up of a 1 kHz timer doing nothing (EventsExecutor)', timer),
         ('wake-up of a thread sleeping to absolute deadlines', thread),
     ]

@@ -46,6 +46,7 @@ An output that cannot be written is reported on one error line and exits with st
 import importlib
 import os
 import sys
+import threading
 import time
 
 from rclpy.logging import get_logger
@@ -113,6 +114,9 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
+        #: Held around every use of the MCAP writer: a tap may be called from a thread of
+        #: another node (the reference generator publishes from its own).
+        self._lock = threading.Lock()
         self._warned = set()
         self.grids = {}
         #: Topics recorded through :meth:`tap` (no subscription on the graph).
@@ -181,9 +185,10 @@ class RecorderNode(Node):
             return None
         try:
             msg_type = import_message(types[0])
-            self._recorder.add_channel(
-                topic, types[0], qos=[p.qos_profile for p in publishers],
-                type_hash=str(publishers[0].topic_type_hash))
+            with self._lock:
+                self._recorder.add_channel(
+                    topic, types[0], qos=[p.qos_profile for p in publishers],
+                    type_hash=str(publishers[0].topic_type_hash))
         except (ImportError, AttributeError, LookupError, ValueError) as err:
             self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
             return None
@@ -205,8 +210,12 @@ class RecorderNode(Node):
 
     def _callback(self, topic):
         """Return the subscription callback for ``topic``: write, count missing stamps."""
-        write = self._recorder.write
-        now = time.time_ns
+        lock, now = self._lock, time.time_ns
+        writer = self._recorder
+
+        def write(*args):
+            with lock:
+                writer.write(*args)
         if topic not in STAMPED and topic != COMMANDS:
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
@@ -287,15 +296,23 @@ class RecorderNode(Node):
         return f'{sum(self._recorder.counts.values())} recorded, {lost} lost', values, False
 
     def _flush(self):
-        if not self._recorder.closed:
-            self._recorder.flush()
+        with self._lock:
+            if not self._recorder.closed:
+                self._recorder.flush()
 
     def close(self):
         """Finalize the MCAP file; idempotent."""
         recorder = getattr(self, '_recorder', None)
         if recorder is None or recorder.closed:
             return
-        recorder.close()
+        # a writer stuck with the lock (the liveness watch finalizes a stuck process) waits
+        # no longer than a second
+        locked = self._lock.acquire(timeout=1.0)
+        try:
+            recorder.close()
+        finally:
+            if locked:
+                self._lock.release()
         counts = ', '.join(f'{t}: {n}' for t, n in recorder.counts.items()) or 'no topics'
         lost = ', '.join(f'{k} {v}' for k, v in self.report().items()
                          if k.startswith('lost'))

@@ -54,9 +54,14 @@ log names the topic waited for and why (``waiting for /commands:
 (wait_timeout): ...; the run does not start``), publishes nothing and exits with
 status :data:`EXIT_NOT_CONNECTED`.
 
-A steady wall timer ticks at the rate (at most every
-:data:`MIN_TIMER_PERIOD_S`); each tick publishes every sample due by then, by
-index, so late ticks catch up and no sample is skipped or repeated.
+The run is published from a thread of its own that sleeps to the absolute
+deadlines of the samples on the monotonic clock (at most every
+:data:`MIN_TIMER_PERIOD_S` at higher rates): an executor timer's wake-up costs
+about five times a sleeping thread's (``scripts/profile_callback.py --node bench``),
+and rclpy's publish is thread-safe.  Each wake-up publishes every sample due by
+then, by index, so a late one catches up and no sample is skipped or repeated; the
+signal is evaluated :data:`BLOCK` samples at a time (one vectorized call).  The
+executor's own thread looks every :data:`DONE_POLL_S` s whether the run is out.
 
 Completion signal: when the last sample is published (and acknowledged by the
 reliable subscribers, up to :data:`ACK_TIMEOUT_S`), the node logs
@@ -75,7 +80,12 @@ and defaults in ``--help``), all read-only: ``channels``, ``signal``, ``rate``,
 ``min_subscribers``, ``wait_for`` and ``wait_timeout`` (above).
 """
 
+import math
+import threading
+import time
+
 from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -89,14 +99,21 @@ from ..io import cdr
 from .health import listing, matched_counts, PUBLISHERS, SUBSCRIBERS
 
 __all__ = ['ReferenceGeneratorNode', 'main', 'link_state', 'SUBSCRIBER_TIMEOUT_S',
-           'EXIT_NOT_CONNECTED', 'WAIT_LOG_S']
+           'EXIT_NOT_CONNECTED', 'WAIT_LOG_S', 'BLOCK', 'DONE_POLL_S']
 
 #: Longest wait for a matched subscriber after ``start_delay`` (s).
 SUBSCRIBER_TIMEOUT_S = 30.0
 #: Time the matched subscriber count must stay unchanged before the run starts (s).
 STABLE_S = 0.5
-#: Shortest timer period (s); higher rates publish several samples per tick.
+#: Shortest time between two wake-ups of the publishing thread (s); higher rates publish
+#: several samples per wake-up.
 MIN_TIMER_PERIOD_S = 0.0005
+#: Longest sleep of the publishing thread (s): how soon it sees a stop at low rates.
+MAX_SLEEP_S = 0.05
+#: Samples of the signal evaluated at once, ahead of their publishing.
+BLOCK = 1000
+#: Period of the executor thread's look whether the publishing thread is done (s).
+DONE_POLL_S = 0.02
 #: Longest wait for the subscribers' acknowledgements of the last samples (s).
 ACK_TIMEOUT_S = 5.0
 #: Period of the look for those acknowledgements (s); the executor is never blocked.
@@ -202,7 +219,11 @@ class ReferenceGeneratorNode(Node):
         self._pub = self.create_publisher(msg_type, contract.TOPICS[role].name,
                                           runtime.qos('reliable', _DEPTH))
         self._wait_timer = self.create_timer(0.02, self._wait, clock=self._steady)
-        self._tick_timer = self._ack_timer = None
+        self._ack_timer = self._done_timer = self._thread = None
+        self._halt = threading.Event()
+        self._block, self._block_start = np.empty(0), 0
+        #: What ended the publishing thread early (an exception), or None.
+        self.thread_error = None
         self.get_logger().info(
             f'{values["signal"]} {values["publish_as"]} for {listing(self.channels)}: '
             f'{self.total} samples at '
@@ -301,15 +322,14 @@ class ReferenceGeneratorNode(Node):
                 f'{SUBSCRIBER_TIMEOUT_S:g} s; publishing anyway')
         self._wait_timer.cancel()
         self.destroy_timer(self._wait_timer)
-        self._start_ns = self._steady.now().nanoseconds
+        self._start_ns = time.monotonic_ns()    # the steady clock, as the node's STEADY_TIME
         self._t0_ns = self.get_clock().now().nanoseconds
         self.get_logger().info(
             f'publishing to {self._pub.get_subscription_count()} subscriber(s); first stamp '
             f'{self._t0_ns} ns')
-        self._publish_due()
-        if self.published < self.total:
-            self._tick_timer = self.create_timer(
-                max(1.0 / self.rate, MIN_TIMER_PERIOD_S), self._publish_due, clock=self._steady)
+        self._done_timer = self.create_timer(DONE_POLL_S, self._poll_done, clock=self._steady)
+        self._thread = threading.Thread(target=self._run, name='reference', daemon=True)
+        self._thread.start()
 
     @property
     def topic_name(self):
@@ -320,26 +340,66 @@ class ReferenceGeneratorNode(Node):
         """Stamp of sample ``k`` in nanoseconds: ``t0 + k / rate``."""
         return self._t0_ns + round(k * 1e9 / self.rate)
 
-    def _publish_due(self):
-        elapsed_ns = self._steady.now().nanoseconds - self._start_ns
-        due = min(self.total, int(elapsed_ns * self.rate // 1e9) + 1)
+    def _run(self):
+        """Publish the run from the thread: every sample due, then sleep to the next's."""
+        period_ns = 1e9 / self.rate
+        min_wait_ns = MIN_TIMER_PERIOD_S * 1e9 if period_ns < MIN_TIMER_PERIOD_S * 1e9 else 0
+        try:
+            while not self._halt.is_set() and self.published < self.total:
+                woke_ns = time.monotonic_ns()
+                self._publish_due(woke_ns)
+                deadline_ns = self._start_ns + math.ceil(self.published * period_ns)
+                wait_ns = max(deadline_ns, woke_ns + min_wait_ns) - time.monotonic_ns()
+                if wait_ns > 0:
+                    time.sleep(min(wait_ns * 1e-9, MAX_SLEEP_S))
+        except Exception as err:  # noqa: B902  (rclpy shut down under it; reported)
+            self.thread_error = err
+
+    def _publish_due(self, now_ns):
+        """Publish every sample due at ``now_ns`` (monotonic), stopping between two at a halt."""
+        due = min(self.total, int((now_ns - self._start_ns) * self.rate // 1e9) + 1)
         n = len(self.channels)
         encode = cdr.encode_commands if self._as_command else self._codec.encode
-        while self.published < due:
+        publish, tap, halted = self._pub.publish, self.tap, self._halt.is_set
+        while self.published < due and not halted():
             k = self.published
-            data = encode(self.stamp_ns(k), [float(self.signal(k / self.rate))] * n)
-            self._pub.publish(data)
-            if self.tap is not None:
-                self.tap(data)
-            self.published += 1
-        if self.published >= self.total and not self.finished.done():
+            data = encode(self.stamp_ns(k), [self.value(k)] * n)
+            publish(data)
+            if tap is not None:
+                tap(data)
+            self.published = k + 1
+
+    def value(self, k):
+        """Return ``r(k / rate)``, from the block of :data:`BLOCK` samples holding ``k``."""
+        at = k - self._block_start
+        if not 0 <= at < len(self._block):
+            start = self._block_start = k - k % BLOCK
+            t = np.arange(start, min(start + BLOCK, self.total)) / self.rate
+            self._block = np.broadcast_to(np.asarray(self.signal(t), dtype=float),
+                                          t.shape).tolist()
+            at = k - start
+        return self._block[at]
+
+    def halt(self):
+        """Stop the publishing thread between two samples and wait for it (idempotent)."""
+        self._halt.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+
+    def _poll_done(self):
+        """In the executor thread: once the publishing thread is done, finish the run."""
+        if self._thread.is_alive():
+            return
+        self._done_timer.cancel()
+        if self.thread_error is not None and self.published < self.total:
+            self.get_logger().error(f'reference stopped after {self.published} of '
+                                    f'{self.total} samples: {self.thread_error}')
+            self.finished.set_result(self.published)
+        elif self.published >= self.total and not self.finished.done():
             self._finish()
 
     def _finish(self):
         """Wait for the acknowledgements from a timer: the executor may serve other nodes."""
-        if self._tick_timer is not None:
-            self._tick_timer.cancel()
-            self._tick_timer = None
         if self._ack_timer is None:
             self._ack_since = self._steady.now().nanoseconds
             self._ack_timer = self.create_timer(ACK_POLL_S, self._finish, clock=self._steady)
@@ -355,7 +415,8 @@ class ReferenceGeneratorNode(Node):
         self.finished.set_result(self.published)
 
     def destroy_node(self):
-        """Log an interrupted run, then destroy the node."""
+        """Stop the publishing thread, log an interrupted run, then destroy the node."""
+        self.halt()
         if not self.finished.done():
             self.get_logger().info(
                 f'reference interrupted: {self.published} of {self.total} samples')

@@ -310,10 +310,11 @@ def serve(nodes, signals, done=None, before_stop=None):
     Spin ``nodes`` on one ``EventsExecutor`` until a signal, shutdown or ``done()``; stop.
 
     ``nodes`` is a node or a list of nodes sharing the process (composition),
-    watched by :data:`LIVENESS`.  ``before_stop(executor)`` runs once the spin
-    ends (e.g. the recorder drains its queues); then ``destroy_node`` of each
-    (where a node finalizes its files), rclpy shuts down, and further signals
-    are ignored (a late second SIGINT must not kill the interpreter while it
+    watched by :data:`LIVENESS`.  Once the spin ends, ``halt()`` of each node that
+    has one (the reference generator's publishing thread stops between two samples),
+    then ``before_stop(executor)`` (e.g. the recorder drains its queues); then
+    ``destroy_node`` of each (where a node finalizes its files), rclpy shuts down,
+    and further signals are ignored (a late second SIGINT must not kill the interpreter while it
     finalizes).
     """
     nodes = list(nodes) if isinstance(nodes, (list, tuple)) else [nodes]
@@ -323,6 +324,8 @@ def serve(nodes, signals, done=None, before_stop=None):
     LIVENESS.start(nodes[0].get_logger(), signals.stop)
     try:
         spin(executor, signals.stop, done)
+        for node in nodes:    # a node publishing from a thread of its own stops there too
+            getattr(node, 'halt', lambda: None)()
         if before_stop is not None:
             before_stop(executor)
     except ExternalShutdownException:
