@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap_ros2.decoder import DecoderFactory
+import numpy as np
 from preisach_ff.io import recording
 from preisach_ff.io.recording import McapWriter
 import pytest
@@ -213,6 +214,35 @@ def test_round_trip(tmp_path, compression):
         stamped = topic != '/commands'
         assert message.publish_time == (T0 + i * 10**6 if stamped else message.log_time)
         assert_same(got, want, topic)
+
+
+@pytest.mark.parametrize('compression', ['zstd', 'none'])
+def test_the_writers_shortcut_writes_the_bytes_of_mcaps_add_message(tmp_path, compression):
+    """``McapWriter.write`` against ``mcap.writer.Writer.add_message``: the same file."""
+    rng = np.random.default_rng(24)
+    topics = list(TYPES)
+    messages = [(topics[rng.integers(len(topics))], rng.bytes(int(rng.integers(8, 300))),
+                 int(T0 + rng.integers(-10**6, 10**9)), int(T0 + rng.integers(10**9)))
+                for _ in range(3000)]   # log times out of order too, many chunks
+    paths = tmp_path / 'shortcut.mcap', tmp_path / 'add_message.mcap'
+    for path in paths:
+        with McapWriter(path, chunk_size=8192, compression=compression,
+                        library='test') as writer:
+            ids = {topic: writer.add_channel(topic, TYPES[topic]) for topic in topics}
+            sequence = dict.fromkeys(topics, 0)
+            for topic, data, log_time, publish_time in messages:
+                if path.name == 'shortcut.mcap':
+                    writer.write(topic, data, log_time, publish_time)
+                    continue
+                writer._writer.add_message(channel_id=ids[topic], log_time=log_time,
+                                           data=data, publish_time=publish_time,
+                                           sequence=sequence[topic])
+                sequence[topic] += 1
+            if path.name == 'shortcut.mcap':
+                assert writer.counts == {t: sum(m[0] == t for m in messages) for t in topics}
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    with open(paths[0], 'rb') as stream:
+        assert make_reader(stream).get_summary().statistics.chunk_count > 10
 
 
 def test_explicit_publish_time_and_channel_errors(tmp_path):

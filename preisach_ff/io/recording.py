@@ -63,6 +63,7 @@ import contextlib
 import datetime
 import errno
 import functools
+import importlib.metadata
 import json
 import os
 import struct
@@ -1036,6 +1037,14 @@ def _open_output(path, exclusive):
                                  f'{err.strerror or err}') from err
 
 
+#: The mcap package's version (the writer's shortcut is that of this one's internals).
+_MCAP_VERSION = importlib.metadata.version('mcap')
+#: An MCAP Message record up to its data: opcode, record length, channel id, sequence,
+#: log time, publish time.
+_MESSAGE_HEAD = struct.Struct('<BQHIQQ').pack
+_OPCODE_MESSAGE = 0x05
+
+
 class McapWriter:
     """
     Write ROS 2 CDR messages to an MCAP file with the rosbag2 ``ros2`` profile.
@@ -1081,6 +1090,8 @@ class McapWriter:
         self._writer = Writer(self._stream, chunk_size=chunk_size,
                               compression=CompressionType[compression.upper()])
         self._writer.start(profile='ros2', library=library or f'preisach_ff {__version__}')
+        self._chunk_size = chunk_size
+        self._add_message = self._message_adder()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
         self._header: dict[str, bool] = {}
@@ -1174,10 +1185,58 @@ class McapWriter:
             publish_time_ns = (self._header[type_name] and header_stamp_ns(cdr_bytes)) \
                 or log_time_ns
         sequence = self._counts[topic]
-        self._writer.add_message(channel_id=channel_id, log_time=log_time_ns,
-                                 data=cdr_bytes, publish_time=publish_time_ns,
-                                 sequence=sequence & 0xFFFFFFFF)
+        self._add_message(channel_id, log_time_ns, cdr_bytes, publish_time_ns,
+                          sequence & 0xFFFFFFFF)
         self._counts[topic] = sequence + 1
+
+    def _message_adder(self) -> Callable[[int, int, bytes, int, int], None]:
+        """
+        Return ``add(channel_id, log_time, data, publish_time, sequence)``.
+
+        ``mcap.writer.Writer.add_message`` (mcap 1.6.0, pinned) in fewer interpreter
+        steps -- a recorder at 1 kHz writes four messages a sample: the same Message
+        record appended to the open chunk, the same statistics, chunk times and
+        message index entries, the chunk finished once it exceeds ``chunk_size``
+        (``test/test_recording.py`` compares the files byte for byte).  Writers of
+        another mcap version, without those members, take ``add_message`` itself.
+        """
+        writer = self._writer
+        stats = getattr(writer, '_Writer__statistics', None)
+        chunk = getattr(writer, '_Writer__chunk_builder', None)
+        finish = getattr(writer, '_Writer__finalize_chunk', None)
+        if (_MCAP_VERSION != '1.6.0' or stats is None or chunk is None or finish is None
+                or not hasattr(chunk, 'record_writer')):
+            def add_message(channel_id, log_time, data, publish_time, sequence):
+                writer.add_message(channel_id=channel_id, log_time=log_time, data=data,
+                                   publish_time=publish_time, sequence=sequence)
+            return add_message
+        from mcap.records import MessageIndex
+        head, chunk_size = _MESSAGE_HEAD, self._chunk_size
+        counts, indices = stats.channel_message_counts, chunk.message_indices
+
+        def add_message(channel_id, log_time, data, publish_time, sequence):
+            if not stats.message_count or log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            if log_time > stats.message_end_time:
+                stats.message_end_time = log_time
+            counts[channel_id] += 1
+            stats.message_count += 1
+            if not chunk.num_messages or log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            index = indices.get(channel_id)
+            if index is None:
+                index = indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            buffer = chunk.record_writer._buffer
+            index.records.append((log_time, buffer.tell()))
+            chunk.num_messages += 1
+            buffer.write(head(_OPCODE_MESSAGE, 22 + len(data), channel_id, sequence, log_time,
+                              publish_time))
+            buffer.write(data)
+            if buffer.tell() > chunk_size:
+                finish()
+        return add_message
 
     def add_metadata(self, name: str, data: Mapping[Any, Any]) -> None:
         """Add a metadata record ``name`` with a ``{str: str}`` mapping."""
