@@ -232,18 +232,20 @@ def bench_rows(args):
     idle_tick = per_message(lambda _: generator._publish_due(time.monotonic_ns()), range(n))
 
     commands = [cdr.encode_commands(t0 + k * 1_000_000, [0.5 * ((k % 400) / 200 - 1)])
-                for k in range(2 * n)]
+                for k in range(4 * n)]
     taps = plant.commands_tap, plant.output_tap
-    plant_tapped = per_message(plant._handle_commands, commands[:n])
     plant.commands_tap = plant.output_tap = None
-    plant_alone = per_message(plant._handle_commands, commands[n:2 * n])
+    plant_alone = per_message(plant._handle_commands, commands[:n])
     plant.commands_tap, plant.output_tap = taps
+    plant_tapped = per_message(plant._handle_commands, commands[n:2 * n])
+    commands_tap = per_message(taps[0], commands[2 * n:3 * n])
+    outputs = [plant._codec.encode(t0 + k * 1_000_000, [0.3]) for k in range(2 * n, 3 * n)]
+    output_tap = per_message(taps[1], outputs)
     state_codec = cdr.JointStateCodec(contract.state_names(plant.channels))
     states = [state_codec.encode(t0 + k * 1_000_000, [0.1, 0.2, 0.3]) for k in range(n)]
     record_state = per_message(on_state, states)
 
     references = [generator._codec.encode(t0 + k * 1_000_000, [0.3]) for k in range(n)]
-    outputs = [plant._codec.encode(t0 + k * 1_000_000, [0.3]) for k in range(n)]
     writer = McapWriter(os.path.join(out, 'alone.mcap'))
     writer.add_channel('/reference', 'sensor_msgs/msg/JointState')
     mcap_write = per_message(lambda data: writer.write('/reference', data, t0, t0), references)
@@ -269,6 +271,8 @@ def bench_rows(args):
         ('generator: a wake-up with nothing due', idle_tick),
         ('plant: the command callback, with its two taps', plant_tapped),
         ('plant: the command callback, without taps', plant_alone),
+        ('recorder: the `/commands` tap', commands_tap),
+        ('recorder: the `/output` tap', output_tap),
         ('recorder: the `/compensator/state` callback', record_state),
         ('`McapWriter.write` (zstd, 1 MiB chunks)', mcap_write),
         ('`StampGrid.observe`', grid_observe),
