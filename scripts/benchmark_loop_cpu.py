@@ -14,21 +14,29 @@ plain subscribers of ``/reference``, ``/commands``, ``/compensator/state`` and
 ``/output`` (what ``ros2 topic echo`` does) run beside the loop, to show what a
 listener costs.  Prints a markdown table with ``nproc`` and the CPU model.
 
-With ``--floor``: in one run, alternating, ``--repeat`` times (default 3) the floor
+With ``--floor``: in one run, alternating, ``--repeat`` times (default 5) the floor
 relay of ``scripts/benchmark_rclpy_floor.py`` with ``N = 2`` and ``N = 1``
-publishers and the demo loop; each process's steady CPU is printed beside the floor
-it is held against, as a ratio: the compensator (takes one stream, publishes two)
-against ``N = 2``; the test bench against the sum of its nodes' floors, ``2 x N=1``
-(the plant takes one stream and publishes one: ``N = 1``; the generator publishes
-one stream, the recorder takes one, ``/compensator/state``, the rest it is handed in
-the process: together one relay ``N = 1`` again); the whole loop against
-``N=2 + 2 x N=1``.  Each ratio is taken per round (floor and loop measured minutes
-apart at most) and the median and range of the rounds is printed.
+publishers and the demo loop (and, with ``--against PYTHON``, the demo of another
+checkout's interpreter right after it: old and new code in the same rounds); each
+process's steady CPU is printed beside the floor it is held against, as a ratio: the
+compensator (takes one stream, publishes two) against ``N = 2``; the test bench
+against the sum of its nodes' floors, ``2 x N=1`` (the plant takes one stream and
+publishes one: ``N = 1``; the generator publishes one stream, the recorder takes
+one, ``/compensator/state``, the rest it is handed in the process: together one
+relay ``N = 1`` again); the whole loop against
+``N=2 + 2 x N=1``.  Each ratio is taken per round (floor and loop measured a minute
+apart at most) and the median and range of the rounds is printed.  Against the noise
+(the floor relay itself moves by a fifth between rounds on a shared machine): five
+rounds by default, the median of their ratios (not the ratio of medians), and each
+floor window as long as the loop's steady part (``--duration`` - ``--settle``) unless
+``--window`` says otherwise.
 
 Example::
 
     .venv/bin/python scripts/benchmark_loop_cpu.py --duration 10
     .venv/bin/python scripts/benchmark_loop_cpu.py --duration 10 --floor
+    .venv/bin/python scripts/benchmark_loop_cpu.py --duration 10 --floor \
+        --against ../other-checkout/.venv/bin/python
 """
 
 import argparse
@@ -67,9 +75,12 @@ def parse_args(argv=None):
     p.add_argument('--out', default=None, help='demo output directory (default a temp dir)')
     p.add_argument('--floor', action='store_true',
                    help='alternate with the rclpy floor relay (N = 2, N = 1); print ratios')
-    p.add_argument('--repeat', type=int, default=3, help='rounds of --floor (default 3)')
-    p.add_argument('--window', type=float, default=6.0,
-                   help='measured seconds of each floor relay run (default 6)')
+    p.add_argument('--repeat', type=int, default=5, help='rounds of --floor (default 5)')
+    p.add_argument('--window', type=float, default=None,
+                   help='measured seconds of each floor relay run (default the loop\'s '
+                   'steady part, --duration - --settle)')
+    p.add_argument('--against', default=None, metavar='PYTHON',
+                   help='with --floor: also the demo of this interpreter in every round')
     return p.parse_args(argv)
 
 
@@ -224,27 +235,40 @@ def load_average():
 
 
 def floor_rounds(args, out):
-    """Run ``--repeat`` rounds of floor N=2, N=1 and the loop; print the ratios."""
+    """Run ``--repeat`` rounds of floor N=2, N=1 and the loop(s); print the ratios."""
     import benchmark_rclpy_floor as floor
-    rounds = []
+    window = args.window if args.window is not None else max(args.duration - args.settle, 1.0)
+    pythons = [args.python] + ([args.against] if args.against else [])
+    rounds = {python: [] for python in pythons}
     for k in range(args.repeat):
         load = load_average()
-        n2 = floor.measure(2, args.window, out)
-        n1 = floor.measure(1, args.window, out)
-        result = run_loop(args, os.path.join(out, f'loop{k}'))
-        if result is None:
-            return 1
-        rows, header, last, status, _ = result
-        shares = {name: share for name, share, _ in rows}
-        rounds.append(dict(n2=n2, n1=n1, load=load, status=status, last=last,
-                           compensator=shares.get('compensator', math.nan),
-                           bench=shares.get('test_bench', math.nan),
-                           total=sum(shares.values())))
-        print(f'round {k + 1}: load {load}; floor N=2 {n2:.3f}, N=1 {n1:.3f}; '
-              + ', '.join(f'{name} {share:.3f}' for name, share in shares.items())
-              + f'; {last}', flush=True)
-    print(f'\n{header}; {args.repeat} rounds, load average at the rounds\' starts '
-          + ', '.join(r['load'] for r in rounds) + '\n')
+        n2 = floor.measure(2, window, out)
+        n1 = floor.measure(1, window, out)
+        for which, python in enumerate(pythons):
+            result = run_loop(argparse.Namespace(**dict(vars(args), python=python)),
+                              os.path.join(out, f'loop{k}_{which}'))
+            if result is None:
+                return 1
+            rows, header, last, status, _ = result
+            shares = {name: share for name, share, _ in rows}
+            rounds[python].append(dict(n2=n2, n1=n1, load=load, status=status, last=last,
+                                       compensator=shares.get('compensator', math.nan),
+                                       bench=shares.get('test_bench', math.nan),
+                                       total=sum(shares.values())))
+            print(f'round {k + 1}{"" if len(pythons) == 1 else f" ({python})"}: load {load}; '
+                  f'floor N=2 {n2:.3f}, N=1 {n1:.3f}; '
+                  + ', '.join(f'{name} {share:.3f}' for name, share in shares.items())
+                  + f'; {last}', flush=True)
+    print(f'\n{header}; {args.repeat} rounds, floor windows of {window:g} s, load average at '
+          'the rounds\' starts ' + ', '.join(r['load'] for r in rounds[args.python]))
+    for python in pythons:
+        print(('' if len(pythons) == 1 else f'\n{python}:') + '\n')
+        ratio_table(rounds[python])
+    return max(r['status'] for runs in rounds.values() for r in runs)
+
+
+def ratio_table(rounds):
+    """Print the markdown table of each process's CPU and its ratio to its floor."""
     print('| process | floor held against | steady CPU (median, range) | floor (median) '
           '| ratio to the floor (median, range) |\n|---|---|---|---|---|')
     for key, against, floor_of in (
@@ -258,7 +282,6 @@ def floor_rounds(args, out):
         print(f'| {name} | {against} | {statistics.median(values):.3f} '
               f'({min(values):.3f} .. {max(values):.3f}) | {statistics.median(floors):.3f} | '
               f'**{statistics.median(ratios):.2f}** ({min(ratios):.2f} .. {max(ratios):.2f}) |')
-    return max(r['status'] for r in rounds)
 
 
 def main(argv=None):
