@@ -6,8 +6,10 @@ Shared pytest fixtures: an isolated ROS 2 environment per test.
 pytest-xdist worker, a per-process counter offset by the pid), DDS discovery
 limited to localhost, and ``ROS_HOME``/``ROS_LOG_DIR`` under ``tmp_path``.
 Start and stop processes with ``preisach_ff.app.processes.start``/``stop``.
-``demo_run`` is one ``preisach-ff demo`` of ``config/demo.yaml`` that several test
-files check (its accounting, its recording's layouts): made once per session.
+``context`` is an rclpy context of its own in that domain, for nodes in the test's
+process.  ``demo_run`` is one ``preisach-ff demo`` of ``config/demo.yaml`` that
+several test files check (its accounting, its recording's layouts): made once per
+session.
 """
 
 import os
@@ -46,6 +48,18 @@ def ros_process(ros_env, tmp_path):
     yield _start
     for proc in reversed(started):
         processes.stop(proc)
+
+
+@pytest.fixture
+def context(ros_env):
+    """Return an rclpy ``Context`` of its own in the test's domain (no signal handlers)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+               signal_handler_options=SignalHandlerOptions.NO)
+    yield context
+    rclpy.try_shutdown(context=context)
 
 
 @pytest.fixture

@@ -18,17 +18,6 @@ from preisach_ff.io import cdr
 import pytest
 
 
-@pytest.fixture
-def context(ros_env):
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']),
-               signal_handler_options=SignalHandlerOptions.NO)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 def _run(context, values, stall_at=(), stall_s=0.03, halt_after_s=None):
     """Run one generator of ``values``; return (received bytes, tap times, generator)."""
     from rclpy.experimental import EventsExecutor

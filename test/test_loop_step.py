@@ -74,17 +74,6 @@ class _Counting:
         setattr(self._step, name, value)
 
 
-@pytest.fixture
-def context(ros_env):
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']),
-               signal_handler_options=SignalHandlerOptions.NO)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 def _pair(node_class, context, outputs, **values):
     """Return (compiled, general) nodes of ``values``, their publishers replaced."""
     from rclpy.parameter import Parameter
