@@ -113,7 +113,7 @@ MAX_SLEEP_S = 0.05
 #: Samples of the signal evaluated at once, ahead of their publishing.
 BLOCK = 1000
 #: Period of the executor thread's look whether the publishing thread is done (s).
-DONE_POLL_S = 0.02
+DONE_POLL_S = 0.1
 #: Longest wait for the subscribers' acknowledgements of the last samples (s).
 ACK_TIMEOUT_S = 5.0
 #: Period of the look for those acknowledgements (s); the executor is never blocked.
