@@ -57,7 +57,7 @@ status :data:`EXIT_NOT_CONNECTED`.
 The run is published from a thread of its own that sleeps to the absolute
 deadlines of the samples on the monotonic clock (at most every
 :data:`MIN_TIMER_PERIOD_S` at higher rates): an executor timer's wake-up costs
-about five times a sleeping thread's (``scripts/profile_callback.py --node bench``),
+three to five times a sleeping thread's (``scripts/profile_callback.py --node bench``),
 and rclpy's publish is thread-safe.  Each wake-up publishes every sample due by
 then, by index, so a late one catches up and no sample is skipped or repeated; the
 signal is evaluated :data:`BLOCK` samples at a time (one vectorized call).  The
