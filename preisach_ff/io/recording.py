@@ -38,7 +38,13 @@ the open chunk.  ``rosbags``' writer is not used there although it costs a
 little less (11.1 against 13.7 us per message, same benchmark): it writes bag
 directories whose ``metadata.yaml`` appears only at close (a killed recorder
 would leave no readable bag, where the recorder's single file reads back up to
-its last flush), and it cannot flush a chunk.
+its last flush), and it cannot flush a chunk.  With mcap 1.6.0 (pinned)
+:meth:`McapWriter.write` appends the Message record, statistics and message index
+itself, as ``Writer.add_message`` does, in fewer interpreter steps: 5.0 -> 1.7 us
+per message, four messages a 1 kHz sample, about 1.3 % of a core of the recorder
+(``scripts/profile_callback.py --node bench``, under load); any other mcap version
+takes ``add_message`` itself, and ``test/test_recording.py`` compares the two
+files byte for byte.
 
 Offline use (no ROS process; ``rclpy`` only serializes)::
 
