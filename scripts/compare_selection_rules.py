@@ -18,6 +18,7 @@ those the search of today's score tried (the search walks by the pooled score).
 import argparse
 import json
 import os
+import sys
 
 import numpy as np
 
@@ -27,27 +28,15 @@ from preisach_ff.core.identification.problem import _Problem
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CACHE = os.path.join(HERE, '..', 'build', 'selection_rules')
-
-
-def _benchmark():
-    """Return ``benchmark_identify.py`` as a module (its campaigns)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        'benchmark_identify', os.path.join(HERE, 'benchmark_identify.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def _rms(e):
-    return float(np.sqrt(np.mean(e * e)))
+sys.path.insert(0, HERE)    # benchmark_identify
+from benchmark_identify import campaign  # noqa: E402
+_rms = selection._rms
 
 
 def evaluate(family, seed):
     """Return the candidates of one campaign: fold scores, held-out and true RMS."""
-    bench = _benchmark()
-    plant, u, y, firsts = bench.campaign(seed, family=family)
-    fresh = bench.campaign(seed + 1000, runs=20, family=family)[1]
+    plant, u, y, firsts = campaign(seed, family=family)
+    fresh = campaign(seed + 1000, runs=20, family=family)[1]
     plant.model.reset()
     truth = plant.model.run(fresh)
     start = identification.memory_start(u)
