@@ -1,5 +1,5 @@
 """
-Identification on a sparse, quasi-static campaign (issue 25): runs as folds, one standard error.
+Identification on a sparse, quasi-static campaign (issue 25): runs as folds, standard errors.
 
 The campaign (``scripts/benchmark_identify.py``'s :func:`campaign`): a
 magnet-like plant (90 % of the output range reversible, a narrow loop) read at
@@ -76,7 +76,8 @@ def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, fits, gi
     assert fit.split == firsts[-2]
     folds = m['folds']
     assert folds['kind'] == ('runs' if given else 'cycles')
-    assert folds['rule'] == 'one standard error' and folds['why']
+    assert folds['rule'] == selection.RULE and folds['why']
+    assert folds['standard_errors'] == selection.STANDARD_ERRORS
     # the folds are the four fitted runs, found from the input alike (within a sample:
     # a run ends where the next starts, at the lowest current)
     assert len(folds['blocks']) == 4 and m['selection'] == f'leave one of 4 {folds["kind"]} out'
@@ -95,7 +96,7 @@ def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, fits, gi
     assert float(np.sqrt(np.mean(e_line * e_line))) >= 5.0 * chosen
 
 
-def test_the_simplest_within_one_standard_error_is_chosen():
+def test_the_simplest_within_the_standard_errors_is_chosen():
     def c(mesh, rel, rev, rms, folds):
         return {'mesh': mesh, 'regularization_relative': rel, 'reversible': rev,
                 'validation_rms': rms, 'fold_rms': folds}
@@ -106,10 +107,15 @@ def test_the_simplest_within_one_standard_error_is_chosen():
             c(20, 1e-2, 1.0, 1.02, [1.2, 1.0, 0.8, 1.0])]
     # 0.1 worse on every fold: no spread of the differences, so not within
     far = [c(10, 1.0, 'linear', 1.1, [1.1, 1.3, 0.9, 1.1]), c(5, 1.0, 'linear', 3.0, [3.0] * 4)]
-    # within: mesh 20; of those linear; of those the larger penalty
-    assert selection._choose_simplest([best] + near + far) is near[0]
-    assert selection._choose_simplest([best, near[2]]) is near[2]
-    assert selection._choose_simplest([best] + far) is best
+    # within one: mesh 20; of those linear; of those the larger penalty
+    assert selection._choose_simplest([best] + near + far, 1.0) is near[0]
+    assert selection._choose_simplest([best, near[2]], 1.0) is near[2]
+    assert selection._choose_simplest([best] + far, 1.0) is best
+    # within a quarter (the default): 0.02 worse, a quarter of its 0.082 is 0.0204; the
+    # linear ones 0.09 (of 0.12 / 4) and 0.05 (of 0.096 / 4) worse are not within it
+    assert selection.STANDARD_ERRORS == 0.25
+    assert selection._choose_simplest([best] + near + far) is near[2]
+    assert selection._choose_simplest([best] + near[:2] + far) is best
 
 
 def test_cycles_are_the_returns_to_the_lower_extreme():
@@ -290,7 +296,7 @@ def test_a_second_plant_family_chooses_near_the_best_on_fresh_runs():
     the noise-free plant; the chosen one within 1.2x of the best of them there,
     and within 1.5x of the best on the two held-out runs (whose best depends on
     which two runs they are: see docs/identification.md, whose seeds 0-19 miss the
-    first on 7 and the second on 3).
+    first on 6 and the second on 2).
     """
     bench = _benchmark()
     plant, u, y, firsts = bench.campaign(0, family='actuator')
@@ -321,3 +327,32 @@ def test_a_second_plant_family_chooses_near_the_best_on_fresh_runs():
     assert float(np.sqrt(np.mean(e * e))) <= 1.2 * min(true_error)
     assert fit.metrics['validation_rms'] <= 1.5 * min(held_out)
     assert fit.metrics['baseline_rms'] >= 5.0 * fit.metrics['validation_rms']
+
+
+def test_a_fold_fits_its_training_blocks_only():
+    """
+    A fold's fit sees its training blocks, not the left-out run nor the held-out end.
+
+    The oracle: the same fit on a problem that holds only the training blocks
+    (its normal equations the sum of theirs, no other block to subtract).
+    With more training blocks than others the fold's equations are the whole
+    record's less the others: each of those must be taken out, not added.
+    """
+    rng = np.random.default_rng(5)
+    k = np.arange(300)
+    x = np.r_[-1.0, np.sin(0.3 * k[1:]) * (0.6 + 0.4 * np.cos(0.05 * k[1:]))]
+    y = np.tanh(2.0 * x) + rng.normal(0.0, 1e-2, len(x))
+    ranges = [(0, 60), (60, 120), (120, 180), (180, 240), (240, 300)]
+    everything = _Problem(design(x, 5), reversible_columns(x, 5), y, ranges, None)
+    for train in ([1, 2, 3], [0, 1, 2, 3], [0, 2, 4], [1, 2]):
+        alone = _Problem(design(x, 5), reversible_columns(x, 5), y,
+                         [ranges[i] for i in train], None)
+        assert everything._normal(train).count == sum(ranges[i][1] - ranges[i][0]
+                                                      for i in train)
+        np.testing.assert_allclose(everything._normal(train).H,
+                                   alone._normal(range(len(train))).H, atol=1e-8)
+        for rev in (None, 1e-2):
+            mine = everything.solve(train, 1e-3, rev)
+            theirs = alone.solve(list(range(len(train))), 1e-3, rev)
+            for a, b in zip(mine, theirs):
+                np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-9)
