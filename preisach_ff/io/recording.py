@@ -1212,10 +1212,10 @@ class McapWriter:
         finish = getattr(writer, '_Writer__finalize_chunk', None)
         if (_MCAP_VERSION != '1.6.0' or stats is None or chunk is None or finish is None
                 or not hasattr(chunk, 'record_writer')):
-            def add_message(channel_id, log_time, data, publish_time, sequence):
+            def through_writer(channel_id, log_time, data, publish_time, sequence):
                 writer.add_message(channel_id=channel_id, log_time=log_time, data=data,
                                    publish_time=publish_time, sequence=sequence)
-            return add_message
+            return through_writer
         from mcap.records import MessageIndex
         head, chunk_size = _MESSAGE_HEAD, self._chunk_size
         counts, indices = stats.channel_message_counts, chunk.message_indices
