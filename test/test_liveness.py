@@ -76,3 +76,23 @@ def test_a_stop_the_stuck_executor_cannot_reach_finalizes_and_exits(tmp_path):
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert marker.read_text() == 'finalized'
     assert 'finalizing and exiting' in proc.stdout and 'not ended' not in proc.stdout
+
+
+def test_a_teardown_that_does_not_return_after_the_nodes_finalized_exits_with_their_status():
+    """Every node destroyed, the middleware teardown hangs: logged, exit with the status."""
+    script = '\n'.join([
+        'import logging, sys, threading, time',
+        'from preisach_ff.ros import runtime',
+        'logging.basicConfig(stream=sys.stdout, format="%(levelname)s %(message)s")',
+        'stop = threading.Event()',
+        'runtime.LIVENESS.start(logging.getLogger("t"), stop)',
+        'stop.set()',
+        'runtime.LIVENESS.finishing()',
+        'runtime.LIVENESS.finalized(3)',
+        'time.sleep(120)',     # a teardown that never returns
+        'print("returned")',
+    ])
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert 'teardown has not returned' in proc.stdout and 'returned\n' not in proc.stdout

@@ -37,6 +37,7 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
+           'TEARDOWN_GRACE_S',
            'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
            'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
            'wall_seconds', 'init_args']
@@ -55,6 +56,9 @@ STOP_GRACE_S = 5.0
 
 #: Longest time (s) the nodes may take to finalize once the spin loop has returned.
 FINISH_GRACE_S = 60.0
+#: Longest time (s) the middleware's teardown (``executor.shutdown``, ``rclpy``'s
+#: shutdown) may take once every node is destroyed and its files are written.
+TEARDOWN_GRACE_S = 5.0
 
 
 class StopSignals:
@@ -104,7 +108,10 @@ class Liveness:
     :data:`STOP_GRACE_S` runs the :attr:`finalizers` (the recorder closes its
     file) from the watch thread and ends the process with status 1.  After the
     spin loop returned, :meth:`finishing` gives the nodes' own finalization
-    :data:`FINISH_GRACE_S` instead, without counting stalls.
+    :data:`FINISH_GRACE_S` instead, without counting stalls; once every node is
+    destroyed (:meth:`finalized`), a teardown of the middleware still running after
+    :data:`TEARDOWN_GRACE_S` is logged and the process ends with the status it
+    would have had (nothing of the nodes' is left to do).
     """
 
     def __init__(self):
@@ -112,12 +119,18 @@ class Liveness:
         self.finalizers = []
         self._beat = time.monotonic()
         self._finishing = False
+        self._status = None
         self._thread = None
         self._logger = None
 
     def finishing(self):
         """Mark that the spin loop has returned: the nodes finalize (no stalls counted now)."""
         self._finishing = True
+        self.beat()
+
+    def finalized(self, status):
+        """Mark that every node is destroyed: only the middleware's teardown is left."""
+        self._status = status
         self.beat()
 
     def beat(self):
@@ -147,6 +160,13 @@ class Liveness:
             elif stalled:
                 stalled = False
                 self._logger.warning(f'executor resumed after {self.longest_s:.1f} s')
+            if self._status is not None and late > TEARDOWN_GRACE_S:
+                self._logger.warning(
+                    f'the middleware teardown has not returned {TEARDOWN_GRACE_S:g} s after '
+                    f'every node finalized: exiting with status {self._status}')
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(self._status)
             if stop.is_set():
                 stop_seen = stop_seen or time.monotonic()
                 grace = FINISH_GRACE_S if self._finishing else STOP_GRACE_S
@@ -338,6 +358,8 @@ def serve(nodes, signals, done=None, before_stop=None):
         for node in nodes:
             executor.remove_node(node)
             node.destroy_node()
+        LIVENESS.finalized(next((node.exit_status for node in nodes
+                                 if getattr(node, 'exit_status', 0)), 0))
         executor.shutdown()
         rclpy.try_shutdown()
         signals.ignore()
