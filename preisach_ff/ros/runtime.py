@@ -37,7 +37,7 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
-           'TEARDOWN_GRACE_S',
+           'TEARDOWN_GRACE_S', 'exit_status',
            'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
            'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
            'wall_seconds', 'init_args']
@@ -322,6 +322,11 @@ def run_nodes(node_classes, args, name, compose):
         nodes.append(node)
     order, done, before_stop = compose(nodes)
     serve(order, signals, done, before_stop)
+    return exit_status(nodes)
+
+
+def exit_status(nodes):
+    """Return the first non-zero ``exit_status`` of ``nodes`` (the process's), else 0."""
     return next((node.exit_status for node in nodes if getattr(node, 'exit_status', 0)), 0)
 
 
@@ -358,8 +363,7 @@ def serve(nodes, signals, done=None, before_stop=None):
         for node in nodes:
             executor.remove_node(node)
             node.destroy_node()
-        LIVENESS.finalized(next((node.exit_status for node in nodes
-                                 if getattr(node, 'exit_status', 0)), 0))
+        LIVENESS.finalized(exit_status(nodes))
         executor.shutdown()
         rclpy.try_shutdown()
         signals.ignore()
