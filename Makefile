@@ -61,18 +61,21 @@ docs-rosdoc2: venv
 	  $(CURDIR)/$(VENV)/bin/rosdoc2 build --package-path $(CURDIR)
 
 # Two runs: the CPU-bound tests (all but marker ``ros``) on $(TEST_WORKERS) pytest-xdist
-# workers, then the real-time ROS tests (marker ``ros``) serially, never beside another
-# test; both run and the target fails if either fails.  ``--dist loadgroup`` keeps a
-# module marked ``xdist_group`` on one worker, so its module-scoped run is made once.
+# workers, then the real-time ROS tests (marker ``ros``) on $(ROS_TEST_WORKERS) workers of
+# their own (each test its own ROS_DOMAIN_ID: test/conftest.py), so that the loops under test
+# share the machine only with one another, never with the CPU-bound tests; both run and the
+# target fails if either fails.  ``--dist loadgroup`` keeps a module marked ``xdist_group`` on
+# one worker, so its module-scoped run is made once.  ``ROS_TEST_WORKERS=1``: one at a time.
 TEST_WORKERS ?= 2
+ROS_TEST_WORKERS ?= 2
 PYTEST := $(VENV)/bin/pytest -p no:cacheprovider
 test: venv
 	@mkdir -p $(ROS_LOG_DIR)
 	@status=0; \
 	echo '$(PYTEST) -m "not ros" -n $(TEST_WORKERS) --dist loadgroup test'; \
 	$(PYTEST) -m 'not ros' -n $(TEST_WORKERS) --dist loadgroup test || status=$$?; \
-	echo '$(PYTEST) -m ros test'; \
-	$(PYTEST) -m ros test || status=$$?; \
+	echo '$(PYTEST) -m ros -n $(ROS_TEST_WORKERS) --dist loadgroup test'; \
+	$(PYTEST) -m ros -n $(ROS_TEST_WORKERS) --dist loadgroup test || status=$$?; \
 	exit $$status
 
 # Everything but the tests that start ROS processes (marker ``ros``) and the slow ones

@@ -32,11 +32,14 @@ def pytest_collection_modifyitems(config, items):
     pytest-xdist 3.8 does this by setting ``item._nodeid``, which pytest 9 no longer reads
     (a node's id is ``item._id``): without this every test went to any worker and a
     module-scoped run (test_analysis, test_identify_campaign, ...) was made on both.
+    The tests of the session-scoped :func:`demo_run` share the group ``demo_run``.
     """
     if not getattr(config.option, 'loadgroup', False):
         return
     from _pytest.nodeid import NodeId
     for item in items:
+        if 'demo_run' in getattr(item, 'fixturenames', ()):   # one demo run, one worker
+            item.add_marker(pytest.mark.xdist_group('demo_run'))
         names = sorted({str(mark.args[0] if mark.args else mark.kwargs.get('name', 'default'))
                         for mark in item.iter_markers('xdist_group')})
         suffix = '@' + '_'.join(names)
