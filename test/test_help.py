@@ -1,6 +1,7 @@
 """Every command answers ``--help``: the scripts, the CLI's subcommands, the executables."""
 
 import ast
+import json
 import os
 import subprocess
 import sys
@@ -25,16 +26,57 @@ def _entry_points():
             for name, _, target in (entry.partition('=') for entry in entries)]
 
 
-def _help(argv):
-    proc = subprocess.run([sys.executable, *argv, '--help'], capture_output=True, text=True,
-                          timeout=120, cwd=REPO)
+#: Each (kind, target) of argv[1] (a JSON list) run as ``__main__`` with ``--help``, one
+#: after another in this one child ("path": a script, its folder first on sys.path as
+#: ``python script`` has it; "module": ``python -m module``); prints a JSON object
+#: {target: [exit status or None if it did not exit, stdout, stderr]}.
+HELPS = '''
+import contextlib, io, json, os, runpy, sys
+done = {}
+for kind, target in json.loads(sys.argv[1]):
+    out, err, status = io.StringIO(), io.StringIO(), None
+    argv, path = sys.argv[:], sys.path[:]
+    sys.argv = [target, "--help"]
+    if kind == "path":
+        sys.path.insert(0, os.path.dirname(os.path.abspath(target)))
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            if kind == "path":
+                runpy.run_path(target, run_name="__main__")
+            else:
+                runpy.run_module(target, run_name="__main__", alter_sys=True)
+        except SystemExit as exit:
+            status = exit.code
+    sys.argv, sys.path[:] = argv, path
+    done[target] = [status, out.getvalue(), err.getvalue()]
+json.dump(done, sys.stdout)
+'''
+
+#: One xdist worker takes the whole module (make test: --dist loadgroup): one child answers
+#: every ``--help`` (one interpreter start, not one per command).
+pytestmark = pytest.mark.xdist_group('help')
+
+
+@pytest.fixture(scope='module')
+def helps():
+    """Return ``{target: (status, stdout, stderr)}`` of every script and executable."""
+    targets = [('path', os.path.join('scripts', script)) for script in SCRIPTS] + [
+        ('module', module) for _, module in _entry_points()]
+    proc = subprocess.run([sys.executable, '-c', HELPS, json.dumps(targets)],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
-    return proc.stdout
+    return json.loads(proc.stdout)
+
+
+def _help(helps, target):
+    status, out, err = helps[target]
+    assert status == 0, (status, err)
+    return out
 
 
 @pytest.mark.parametrize('script', SCRIPTS)
-def test_every_script_has_help(script):
-    out = _help([os.path.join('scripts', script)])
+def test_every_script_has_help(helps, script):
+    out = _help(helps, os.path.join('scripts', script))
     assert out.startswith('usage: ') and script in out.split('\n', 1)[0], out
 
 
@@ -57,10 +99,10 @@ def test_the_cli_lists_exactly_these_subcommands():
 
 
 @pytest.mark.parametrize('name, module', _entry_points())
-def test_every_executable_has_help(name, module):
+def test_every_executable_has_help(helps, name, module):
     """A node's help names every parameter of its schema, with its description."""
     from preisach_ff.experiment import schema
-    out = _help(['-m', module])
+    out = _help(helps, module)
     usage = 'preisach-ff' if name == 'preisach-ff' else f'ros2 run preisach_ff {name}'
     assert out.startswith(f'usage: {usage}'), out
     for param in schema.SCHEMAS.get(name, ()):
