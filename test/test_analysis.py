@@ -44,7 +44,7 @@ def simulated(tmp_path_factory):
     """Simulate config/demo.yaml (a 3 s chirp) once, with its recording."""
     out = tmp_path_factory.mktemp('sim')
     proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out', str(out),
-               '--quiet', '--mesh', '100')
+               '--quiet', '--mesh', '100', '--figures', 'none')
     assert proc.returncode == 0, proc.stderr
     return out
 

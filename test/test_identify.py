@@ -426,7 +426,7 @@ def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     done = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'simulate',
                            str(out / 'identified.yaml'),
                            os.path.join(ROOT, 'config', 'identify_check.yaml'),
-                           '--out', str(tmp_path / 'loop'), '--quiet'],
+                           '--out', str(tmp_path / 'loop'), '--quiet', '--figures', 'none'],
                           cwd=elsewhere, env=_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     merged = params_file.load_config(tmp_path / 'loop' / 'parameters.yaml')

@@ -70,7 +70,8 @@ def _closed_loop(tmp, prior_weights, plant_weights, amplitude, reversible='[0.0]
                 + '    noise_std: 0.001\n'
                 'reference_generator:\n  ros__parameters:\n    signal: chirp\n'
                 f'    amplitude: {amplitude}\n    duration: 10.0\n    rate: 1000.0\n')
-    assert cli.main(['simulate', config, '--out', os.path.join(tmp, 'sim'), '--quiet']) == 0
+    assert cli.main(['simulate', config, '--out', os.path.join(tmp, 'sim'), '--quiet',
+                     '--figures', 'none']) == 0
     return os.path.join(tmp, 'sim', 'run.mcap'), prior
 
 

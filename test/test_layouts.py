@@ -182,7 +182,8 @@ def test_layouts_match_an_offline_recording(tmp_path):
     config = tmp_path / 'short.yaml'
     config.write_text(yaml.safe_dump(doc))
     proc = subprocess.run([sys.executable, '-m', 'preisach_ff.app.cli', 'simulate',
-                           str(config), '--out', str(tmp_path / 'run'), '--quiet'],
+                           str(config), '--out', str(tmp_path / 'run'), '--quiet',
+                           '--figures', 'none'],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     messages = read_recording(tmp_path / 'run' / 'run.mcap')

@@ -60,6 +60,7 @@ def test_a_stall_is_logged_counted_and_its_end_seen():
 STUCK = '''
 import sys, threading, time
 from preisach_ff.ros import runtime
+runtime.STOP_GRACE_S = 1.0  # (the watch reads it at each look: the mechanism, sooner)
 stop = threading.Event()
 runtime.LIVENESS.finalizers.append(lambda: open(sys.argv[1], 'w').write('finalized'))
 runtime.LIVENESS.start(type('L', (), {'error': print, 'warning': print})(), stop)
@@ -83,6 +84,7 @@ def test_a_teardown_that_does_not_return_after_the_nodes_finalized_exits_with_th
     script = '\n'.join([
         'import logging, sys, threading, time',
         'from preisach_ff.ros import runtime',
+        'runtime.TEARDOWN_GRACE_S = 1.0',   # read at each look: the mechanism, sooner
         'logging.basicConfig(stream=sys.stdout, format="%(levelname)s %(message)s")',
         'stop = threading.Event()',
         'runtime.LIVENESS.start(logging.getLogger("t"), stop)',

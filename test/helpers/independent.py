@@ -26,7 +26,10 @@ def decode_run(path, channel='actuator'):
     out = {'/reference': {}, '/output': {}, '/compensator/state': {}}
     with open(path, 'rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel_record, _, msg in reader.iter_decoded_messages(topics=list(out)):
+        # (keyed by stamp: the file's order is not needed, and mcap's log-time merge is
+        # most of the reader's time)
+        for _, channel_record, _, msg in reader.iter_decoded_messages(
+                topics=list(out), log_time_order=False):
             topic = channel_record.topic
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             names = list(msg.name)
