@@ -102,16 +102,18 @@ class _Problem:
                 if (i,) not in self.blocks:
                     self.blocks[(i,)] = _normal(self.des, self.phi, self.y, *self.ranges[i])
             if len(train) <= len(rest):
-                self.blocks[train] = sum((self.blocks[(i,)] for i in train[1:]),
-                                         self.blocks[train[:1]])
+                self.blocks[train] = self._summed(train)
             else:
                 if every not in self.blocks:
-                    self.blocks[every] = sum((self.blocks[(i,)] for i in every[1:]),
-                                             self.blocks[(0,)])
-                left = sum((self.blocks[(i,)] for i in rest[1:]), self.blocks[(rest[0],)]) \
-                    if rest else None
-                self.blocks[train] = self.blocks[every] - left if rest else self.blocks[every]
+                    self.blocks[every] = self._summed(every)
+                self.blocks[train] = (self.blocks[every] - self._summed(rest) if rest
+                                      else self.blocks[every])
         return self.blocks[train]
+
+    def _summed(self, indices):
+        """Return the sum of the normal equations of the single blocks ``indices``."""
+        first, *others = indices
+        return sum((self.blocks[(i,)] for i in others), self.blocks[(first,)])
 
     def system(self, train, rel, rev):
         """Return ``(A, b, normal, penalty)`` of the penalized problem (unknowns solved)."""
