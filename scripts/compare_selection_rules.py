@@ -102,7 +102,8 @@ def _mean_rank(candidates):
 
 #: Rule name: index of the chosen candidate of a seed's list.
 RULES = {
-    'a quarter standard error, pooled RMS (today)': lambda c: _on(c, c, 0.25),
+    'a quarter standard error, pooled RMS (today)':
+        lambda c: _on(c, c, selection.STANDARD_ERRORS),
     'the lowest pooled RMS': lambda c: _on(c, c, None),
     'one standard error, pooled RMS': lambda c: _on(c, c, 1.0),
     'the lowest mean log fold RMS': lambda c: _on(c, _logged(c), None),

@@ -21,7 +21,7 @@ from .rows import (IdentificationError, _embed, design, memory_start, reversible
                    unexcited_fraction)
 from .prior import PRIOR_GRID, Model, Prior
 from .problem import _Problem
-from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, STANDARD_ERRORS,
+from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, RULE,
                         _choose_simplest, _folds, _rms, _search, _search_prior)
 
 __all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED', 'BETWEEN_RUNS']
@@ -405,7 +405,7 @@ def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
     rule = 'the lowest RMS'
     if info['rule'] != 'lowest':
         chosen = _choose_simplest([c for c in tried if c['mesh'] in meshes])
-        rule = f'the simplest within {STANDARD_ERRORS:g} standard error of the lowest RMS'
+        rule = f'the {RULE} of the lowest RMS'
         if chosen['mesh'] != mesh:
             problem = problem_of(chosen['mesh'])
         mesh, rel = chosen['mesh'], chosen['regularization_relative']
