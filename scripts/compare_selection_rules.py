@@ -21,6 +21,7 @@ import os
 import sys
 
 import numpy as np
+from tqdm import tqdm
 
 from preisach_ff.core import identification
 from preisach_ff.core.identification import design, reversible_columns, selection
@@ -149,7 +150,9 @@ def main(argv=None):
     parser.add_argument('--seeds', type=int, nargs=2, default=(0, 40), metavar=('FIRST', 'END'))
     parser.add_argument('--refresh', action='store_true', help='recompute the cached seeds')
     args = parser.parse_args(argv)
-    results = [cached(f, s, args.refresh) for f in args.families for s in range(*args.seeds)]
+    seeds = [(f, s) for f in args.families for s in range(*args.seeds)]
+    results = [cached(f, s, args.refresh)    # seconds a seed not yet cached
+               for f, s in tqdm(seeds, desc='campaigns', unit='seed')]
     today = next(iter(RULES.values()))
     off = [f'{r["family"]} {r["seed"]}' for r in results
            if r['rule'] == selection.RULE and r['chosen'] != [today(r['candidates'])]]
