@@ -26,29 +26,27 @@ def _entry_points():
             for name, _, target in (entry.partition('=') for entry in entries)]
 
 
-#: Each (kind, target) of argv[1] (a JSON list) run as ``__main__`` with ``--help``, one
+#: Each (kind, target) of argv[2] (a JSON list) run as ``__main__`` with ``--help``, one
 #: after another in this one child ("path": a script, its folder first on sys.path as
-#: ``python script`` has it; "module": ``python -m module``); prints a JSON object
-#: {target: [exit status or None if it did not exit, stdout, stderr]}.
+#: ``python script`` has it; "module": ``python -m module``; argv[1]: the test directory);
+#: prints a JSON object {target: [exit status or None if it did not exit, stdout, stderr]}.
 HELPS = '''
-import contextlib, io, json, os, runpy, sys
+import json, os, runpy, sys
+sys.path.insert(0, sys.argv[1])
+from helpers.commands import captured
+def run(kind, target):
+    if kind == "path":
+        runpy.run_path(target, run_name="__main__")
+    else:
+        runpy.run_module(target, run_name="__main__", alter_sys=True)
 done = {}
-for kind, target in json.loads(sys.argv[1]):
-    out, err, status = io.StringIO(), io.StringIO(), None
+for kind, target in json.loads(sys.argv[2]):
     argv, path = sys.argv[:], sys.path[:]
     sys.argv = [target, "--help"]
     if kind == "path":
         sys.path.insert(0, os.path.dirname(os.path.abspath(target)))
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            if kind == "path":
-                runpy.run_path(target, run_name="__main__")
-            else:
-                runpy.run_module(target, run_name="__main__", alter_sys=True)
-        except SystemExit as exit:
-            status = exit.code
+    done[target] = captured(run, kind, target)
     sys.argv, sys.path[:] = argv, path
-    done[target] = [status, out.getvalue(), err.getvalue()]
 json.dump(done, sys.stdout)
 '''
 
@@ -62,7 +60,7 @@ def helps():
     """Return ``{target: (status, stdout, stderr)}`` of every script and executable."""
     targets = [('path', os.path.join('scripts', script)) for script in SCRIPTS] + [
         ('module', module) for _, module in _entry_points()]
-    proc = subprocess.run([sys.executable, '-c', HELPS, json.dumps(targets)],
+    proc = subprocess.run([sys.executable, '-c', HELPS, commands.TESTS, json.dumps(targets)],
                           capture_output=True, text=True, timeout=300, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)

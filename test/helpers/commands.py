@@ -37,17 +37,22 @@ json.dump([[d.returncode, d.stdout, d.stderr] for d in done], sys.stdout)
 TESTS = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def captured(call, *args):
+    """Return ``(status, stdout, stderr)`` of ``call(*args)``: its return or its exit code."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            status = call(*args)
+        except SystemExit as exit:
+            status = exit.code
+    return status, out.getvalue(), err.getvalue()
+
+
 def in_process(*args):
     """Run ``preisach-ff <args>`` with ``cli.main`` in this process; return its outcome."""
     from preisach_ff.app import cli
     argv = [str(a) for a in args]
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            status = cli.main(argv)
-        except SystemExit as exit:
-            status = exit.code
-    return subprocess.CompletedProcess(argv, status, out.getvalue(), err.getvalue())
+    return subprocess.CompletedProcess(argv, *captured(cli.main, argv))
 
 
 def ros_free(*commands, cwd=None):
