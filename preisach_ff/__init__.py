@@ -62,15 +62,15 @@ above driven by a decaying triangle wave:
 >>> fit.weights.shape, fit.metrics['validation_max_abs'] < 0.05
 ((10, 10), True)
 
-``write_recording`` and ``read_recording``: a run recorded as the nodes publish it
+``write_run`` and ``read_run``: a run recorded as the nodes publish it
 (an MCAP file, what the recorder, ``preisach-ff demo`` and ``simulate`` write) and
 back, paired by stamp (any rosbag2 bag reads, mcap or sqlite3):
 
 >>> import tempfile, os
 >>> path = os.path.join(tempfile.mkdtemp(), 'run.mcap')
->>> pf.write_recording(path, run) == path
+>>> pf.write_run(path, run) == path
 True
->>> again = pf.read_recording(path)
+>>> again = pf.read_run(path)
 >>> bool(np.array_equal(again.y, run.y))
 True
 
@@ -91,8 +91,8 @@ _EXPORTS = {
     'load_config': ('.experiment.params_file', 'load_config'),
     'packaged_config': ('.experiment.params_file', 'packaged_config'),
     'simulate': ('.experiment.simulation', 'simulate'),
-    'write_recording': ('.io.recording', 'write_recording'),
-    'read_recording': ('.io.recording', 'read_recording'),
+    'write_run': ('.io.recording', 'write_run'),
+    'read_run': ('.io.recording', 'read_run'),
 }
 
 __all__ = list(_EXPORTS)

@@ -186,12 +186,12 @@ def live(seconds=60.0):
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
         replay = recording.read_run(loop.recording)
-        p = replay.pairing
+        p = replay.losses
         missing = loop.expected - p.references + p.missing_commands + p.missing_outputs
         own = next((v for k, v in recording.last_diagnostics(loop.recording).items()
                     if k.endswith('online_identifier')), {})
         out[with_identifier] = {'cpu_s': cpu, 'missing': missing,
-                                'swaps': len(replay.run.models) - 1, 'dir': tmp,
+                                'swaps': len(replay.models) - 1, 'dir': tmp,
                                 'identifier_cores': float(own.get('cpu_cores', 'nan'))}
     added = (out[True]['cpu_s'] - out[False]['cpu_s']) / seconds
     return out, added

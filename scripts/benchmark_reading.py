@@ -4,7 +4,7 @@ Benchmark reading and writing recordings: ``rosbags`` against the ``mcap`` libra
 
 A 60 s, 1 kHz closed-loop run of one channel (240 004 messages: reference,
 commands, state, output; zstd chunks of 1 MB, as the recorder writes them) is
-written with :func:`preisach_ff.io.recording.write_recording`.  Reading: the
+written with :func:`preisach_ff.io.recording.write_run`.  Reading: the
 three topics ``analyze`` decodes, into the nodes' in-place codec, through
 ``rosbags`` (what :func:`~preisach_ff.io.recording.read_run` does) and through
 ``mcap.reader`` (the storage layer before), best of ``--repeat``.  Writing: the
@@ -60,7 +60,7 @@ def read_mcap(path):
 
 
 def read_project(path):
-    return len(recording.read_run(path).run.t) * 3
+    return len(recording.read_run(path).t) * 3
 
 
 def _best(function, path, repeat):
@@ -104,7 +104,7 @@ def main(argv=None):
     parser.add_argument('--repeat', type=int, default=3, help='best of this many reads')
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        path = recording.write_recording(os.path.join(tmp, 'run.mcap'), _run(args.seconds))
+        path = recording.write_run(os.path.join(tmp, 'run.mcap'), _run(args.seconds))
         from mcap.reader import make_reader
         with open(path, 'rb') as f:
             summary = make_reader(f).get_summary()

@@ -138,7 +138,7 @@ def main(argv=None):
     except recording.RecordingError as err:
         print(f'soak: no run to report: {err}\nexit codes {loop.exit_codes}', file=sys.stderr)
         return 1
-    counts = recorded.recording.counts
+    counts = recorded.source.counts
     diagnostics = recording.last_diagnostics(loop.recording)
     comp, plant = (diagnostics.get(node, {}) for node in ('/compensator', '/plant_simulator'))
     handled_c, handled_p = (int(d.get('handled', 0)) for d in (comp, plant))
@@ -167,7 +167,7 @@ def main(argv=None):
     print('\n| process | peak memory VmHWM (MiB) |\n|---|---|')
     for name, kib in sorted(peaks.items()):
         print(f'| {name} | {kib / 1024:.0f} |')
-    m = recorded.run.metrics()
+    m = recorded.metrics()
     print(f'\ntracking error (after settling, as simulate reports it): max |r - y| '
           f'{m["max_abs_error"]:.3e}, rms {m["rms_error"]:.3e}, max |r - y*| '
           f'{m["model_max_abs_error"]:.3e} over {m["samples"]} samples')
@@ -179,7 +179,7 @@ def main(argv=None):
                  if k in ('handled', 'rejected', 'gaps') or k.startswith(('lost', 'late'))}
         print(f'diagnostics {node}: ' + (', '.join(f'{k} {v}' for k, v in shown.items())
                                          if values is not None else 'none recorded'))
-    p = recorded.pairing
+    p = recorded.losses
     analyzed = (loop.expected - p.references) + p.missing_commands + p.missing_outputs
     in_loop = {'compensator (references not handled)': loop.expected - handled_c,
                'plant simulator (commands not handled)': handled_c - handled_p}

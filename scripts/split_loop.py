@@ -173,21 +173,21 @@ def one_run(k, args, order, out, samples):
              ('compensator', 'plant_simulator', 'recorder')}
     codes['reference_generator'], codes['watch'] = generator, watched
     try:
-        pairing = recordings.read_run(recording).pairing
+        run = recordings.read_run(recording)
     except recordings.RecordingError as err:     # e.g. not one output recorded
         print(f'run {k + 1}: {err}')
         return None, codes, samples
-    return pairing, codes, _start_misses(pairing, os.path.join(
+    return run.losses, codes, _start_misses(run, os.path.join(
         out, f'reference_generator{k}.log'), args.rate)
 
 
-def _start_misses(pairing, generator_log, rate):
+def _start_misses(run, generator_log, rate):
     """Return the grid samples before the first complete one (the generator logs ``t0``)."""
     with open(generator_log) as f:
         found = _FIRST_STAMP.search(f.read())
-    if found is None or not len(pairing.stamps_ns):
+    if found is None or not len(run.t):
         return None
-    return round((int(pairing.stamps_ns[0]) - int(found.group(1))) * rate / 1e9)
+    return round((run.stamp0_ns - int(found.group(1))) * rate / 1e9)
 
 
 def main(argv=None):

@@ -153,7 +153,7 @@ def test_recording_round_trips_the_run(simulated):
     """Plumbing: the arrays of the run that simulate wrote come back bit for bit."""
     params = params_file.load_config(os.path.join(REPO, 'config', 'demo.yaml'))
     run = simulation.simulate(simulation.apply_overrides(params, mesh=100))
-    back = recording.read_recording(simulated / 'run.mcap')
+    back = recording.read_run(simulated / 'run.mcap')
     for name in ('r', 'u', 'y_model', 'y'):
         assert np.array_equal(getattr(back, name), getattr(run, name)), name
     assert np.allclose(back.t, run.t, atol=1e-9)
@@ -232,7 +232,7 @@ def test_every_rosbag2_bag_analyzes_like_the_plain_recording(simulated, plain_me
                                                              tmp_path, storage, layout):
     bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(simulated / 'run.mcap'),
                          storage, layout)
-    summary = recording.open_recording(bag)
+    summary = recording.open_bag(bag)
     assert summary.storage == storage
     assert len(summary.files) == (2 if layout == 'split' else 1)
     assert summary.counts == {t.recorded: 3001 for t in TOPICS.values()}
@@ -306,29 +306,29 @@ def test_dropped_samples_are_counted_exactly(simulated, tmp_path):
     assert strict.returncode == 1
     assert '11 samples missing (--strict)' in strict.stderr
     # the complete samples are exactly the original ones
-    full = recording.read_recording(simulated / 'run.mcap')
+    full = recording.read_run(simulated / 'run.mcap')
     lossy = recording.read_run(path)
     lost = {100, 101, 102, 2000, 200, 201, 300, 900, 901, 902, 903}
     keep = [k for k in range(3001) if k not in lost]
-    assert np.array_equal(lossy.run.y, full.y[keep])
-    assert np.array_equal(lossy.run.u, full.u[keep])
+    assert np.array_equal(lossy.y, full.y[keep])
+    assert np.array_equal(lossy.u, full.u[keep])
 
 
 def test_bag_directory_errors(simulated, tmp_path):
     bag = tmp_path / 'bag'
     bag.mkdir()
     with pytest.raises(recording.RecordingError, match='no metadata.yaml and no .mcap'):
-        recording.open_recording(bag)
+        recording.open_bag(bag)
     bags.write_bag(tmp_path / 'good', bags.messages_of(simulated / 'run.mcap'), 'sqlite3')
     meta = yaml.safe_load((tmp_path / 'good' / 'metadata.yaml').read_text())
     meta['rosbag2_bagfile_information']['relative_file_paths'].append('good_1.db3')
     (bag / 'metadata.yaml').write_text(yaml.safe_dump(meta))
     with pytest.raises(recording.RecordingError, match=r"lists missing files \[.*good_1.db3'\]"):
-        recording.open_recording(bag)
+        recording.open_bag(bag)
     (tmp_path / 'broken.db3').write_text('not a database')
     proc = commands.in_process('analyze', str(tmp_path / 'broken.db3'))
     assert proc.returncode == 1 and 'broken.db3: recording is corrupt' in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     (tmp_path / 'notes.txt').write_text('no recording')
     with pytest.raises(recording.RecordingError, match='not a recording'):
-        recording.open_recording(tmp_path / 'notes.txt')
+        recording.open_bag(tmp_path / 'notes.txt')

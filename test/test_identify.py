@@ -302,7 +302,8 @@ def test_every_rosbag2_bag_gives_the_pairs_of_the_plain_recording(tmp_path, stor
     mcap = _write_mcap(str(tmp_path / 'run.mcap'), u, y)
     bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(mcap), storage, layout)
     args = _args(recording=bag, out='.')
-    (t, uu, yy), = identify.read_pairs(bag, args).values()
+    (pairs,) = identify.read_pairs(bag, args).values()
+    t, uu, yy = pairs.t, pairs.u, pairs.y
     assert np.array_equal(uu, u) and np.array_equal(yy, y)
     assert np.allclose(t, np.arange(len(u)) * 1e-3, atol=1e-12, rtol=0)
 
@@ -316,9 +317,10 @@ def test_channel_selection_and_delay(tmp_path):
     path = _write_mcap(str(tmp_path / 'two.mcap'), u, yy, names=('x', 'z'),
                        metadata={'config_yaml': config})
     pairs = identify.read_pairs(path, _args(recording=path, out='.', channel='z'))
-    assert list(pairs) == ['z'] and np.array_equal(pairs['z'][2], yy)
-    t, uu, yd = identify.read_pairs(path, _args(recording=path, out='.', channel=1,
-                                                delay=0.005))['z']
+    assert list(pairs) == ['z'] and np.array_equal(pairs['z'].y, yy)
+    delayed = identify.read_pairs(path, _args(recording=path, out='.', channel=1,
+                                              delay=0.005))['z']
+    uu, yd = delayed.u, delayed.y
     assert len(yd) == len(u) - lag
     assert np.array_equal(uu, u[:-lag]) and np.max(np.abs(yd - y[:-lag])) < 1e-9
     out = str(tmp_path / 'both')
@@ -577,7 +579,8 @@ def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
                 out = JointState(name=['actuator'], position=[yk])
                 cdr.set_stamp(out.header.stamp, stamp)
                 rec.write('/output', serialize_message(out), stamp + 300_000)
-    t, uu, yy = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
+    pairs = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
+    uu, yy = pairs.u, pairs.y
     keep = np.arange(len(u)) != 1234
     assert np.array_equal(uu, u[keep]) and np.array_equal(yy, y[keep])
 

@@ -66,7 +66,7 @@ def test_a_flushed_unclosed_file_reads_back_up_to_the_flush(tmp_path):
     back = readable(copy)
     assert [round(m.position[0] * 100) for _, m in back] == list(range(50))
     assert [log for log, _ in back] == [T0_NS + k * MS for k in range(50)]
-    assert recording.open_recording(copy).truncated     # said, not hidden
+    assert recording.open_bag(copy).truncated     # said, not hidden
     assert len(readable(path)) == 80                 # the closed file holds every one
 
 

@@ -174,8 +174,8 @@ def test_swaps_recorded_and_read_back_per_model(drift_runs, tmp_path):
     from preisach_ff.io import recording
     on = _until_swap(drift_runs[0], 2)
     assert len(on.models) == 3 and len(on.t) < len(drift_runs[0].t)
-    path = recording.write_recording(tmp_path / 'run.mcap', on)
-    back = recording.read_run(path).run
+    path = recording.write_run(tmp_path / 'run.mcap', on)
+    back = recording.read_run(path)
     assert back.models == on.models and len(back.models) > 1
     spans = back.per_model()
     assert [s['swaps'] for s in spans] == list(range(len(on.models)))

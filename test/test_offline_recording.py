@@ -148,9 +148,9 @@ def test_simulate_records_without_ros_what_the_nodes_would(tmp_path):
     assert len({m['max_abs_error'] for m in written}) == 3   # three different channels
     # ... and the project's analysis reads the same run back, complete.
     recorded = recording.read_run(out / 'run.mcap')
-    assert recorded.complete and recorded.pairing.references == count
+    assert recorded.complete and recorded.losses.references == count
     for name, values in arrays.items():
-        assert np.array_equal(getattr(recorded.run, name), values), name
+        assert np.array_equal(getattr(recorded, name), values), name
 
 
 def test_open_loop_run_applies_mode_and_mesh_and_refuses_the_compensator_options(tmp_path):
@@ -241,7 +241,7 @@ def test_figures_default_to_a_summary_for_many_channels(tmp_path):
     result = json.load(open(tmp_path / 'figures_none' / 'metrics.json'))
     ranked = sorted(result['channels'], key=lambda m: -m['max_abs_error'])
     assert [m['channel'] for m in ranked[:3]] == ['c4', 'c2', 'c1']
-    run = recording.read_recording(tmp_path / 'figures_none' / 'run.mcap')
+    run = recording.read_run(tmp_path / 'figures_none' / 'run.mcap')
     _, worst = plots.plot_summary(str(tmp_path / 'summary.png'), run,
                                   result['channels'])
     assert worst == ['c4', 'c2', 'c1']
@@ -266,8 +266,8 @@ def test_messages_in_another_name_order_are_read_by_name(tmp_path):
                 stamp_ns, y = same.decode(data)
                 data = turned.encode(stamp_ns, y[::-1])       # c2, c1, c0
             recorder.write(channel.topic, data, message.log_time, message.publish_time)
-    want = recording.read_recording(out / 'run.mcap')
-    got = recording.read_run(changed).run
+    want = recording.read_run(out / 'run.mcap')
+    got = recording.read_run(changed)
     assert want.channels == got.channels == names
     for name in ('r', 'u', 'y_model', 'y'):
         assert np.array_equal(getattr(got, name), getattr(want, name))

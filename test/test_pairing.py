@@ -46,8 +46,8 @@ def test_outputs_without_the_reference_stamp_pair_by_order():
     # a plant stamping the receive time: no output stamp matches a reference
     outputs = [(1000 * k + 7, ['a'], [float(k)]) for k in range(10) if k not in (4, 6)]
     paired = pairing.pair(refs, states, outputs, ['a'])
-    assert paired.missing_commands == 1 and paired.missing_outputs == 1
-    assert paired.order_paired == 8 and paired.longest_miss_run == 1
+    assert paired.losses.missing_commands == 1 and paired.losses.missing_outputs == 1
+    assert paired.losses.order_paired == 8 and paired.losses.longest_miss_run == 1
     # the k-th answered reference takes the k-th output: the lost one shows at the end
     assert paired.y[:, 0].tolist() == [0, 1, 2, 3, 5, 7, 8, 9]
     assert paired.stamps_ns.tolist() == [0, 1000, 2000, 3000, 5000, 6000, 7000, 8000]
@@ -57,9 +57,9 @@ def test_outputs_without_the_reference_stamp_pair_by_order():
     states = [(k, ['a/command', 'a/model_output', 'a/error'], [0.0] * 3) for k in stamps]
     outputs = [(k, ['a'], [0.0]) for k in stamps]
     paired = pairing.pair(refs, states, outputs, ['a'], gap_ns=5000)
-    assert paired.missing_references == 1 and paired.longest_miss_run == 1
-    assert paired.order_paired == 0 and paired.stamps_ns.tolist() == stamps
-    assert pairing.pair(refs, states, outputs, ['a']).missing_references == 8
+    assert paired.losses.missing_references == 1 and paired.losses.longest_miss_run == 1
+    assert paired.losses.order_paired == 0 and paired.stamps_ns.tolist() == stamps
+    assert pairing.pair(refs, states, outputs, ['a']).losses.missing_references == 8
 
 
 @pytest.mark.parametrize('stamps, outputs, samples, answers, by', [

@@ -35,8 +35,8 @@ def test_exports_are_the_defining_modules_objects():
     assert preisach_ff.identify is identification.identify
     assert preisach_ff.load_config is params_file.load_config
     assert preisach_ff.simulate is simulation.simulate
-    assert preisach_ff.read_recording is recording.read_recording
-    assert preisach_ff.write_recording is recording.write_recording
+    assert preisach_ff.read_run is recording.read_run
+    assert preisach_ff.write_run is recording.write_run
     assert set(preisach_ff.__all__) <= set(dir(preisach_ff))
     with pytest.raises(AttributeError, match='no attribute'):
         preisach_ff.no_such_name

@@ -291,7 +291,7 @@ def test_names_first_records_the_arrays_and_reads_back_with_the_names(
         # positions, no velocity, no effort
         assert size[1] == 4 + 8 + 8 + 4 + 4 + 8 * len(names[topic]) + 8, (topic, size[:2])
     # the package's readers give every message its names
-    run = recording.read_run(output).run
+    run = recording.read_run(output)
     assert run.channels == channels
     by_stamp = {m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec: m
                 for m in published['/reference']}
@@ -305,8 +305,8 @@ def test_names_first_records_the_arrays_and_reads_back_with_the_names(
     _, messages = recording.read_messages(output, ['/output'])   # rosbags, no decoder
     assert [list(m.name) for _, m in messages['/output']] == [channels] + [[]] * 29
     # identify's reader: the reference as the commands, by name (k = 15's names reversed)
-    pairs, _ = recording.read_open_loop(output, '/reference', '/output', channel='act03')
-    _, u, y = pairs['act03']
+    pairs, _ = recording.read_pairs(output, '/reference', '/output', channel='act03')
+    u, y = pairs['act03'].u, pairs['act03'].y
     assert u.tolist() == [dict(zip(m.name, m.position))['act03']
                           for m in published['/reference']]
     assert y.tolist() == [m.position[3] for m in published['/output']]

@@ -15,7 +15,7 @@ from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from preisach_ff.io import recording
-from preisach_ff.io.recording import McapWriter
+from preisach_ff.io.recording import mcap_writer, McapWriter
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -133,30 +133,30 @@ def installed_definition(type_name):
 
 def test_message_definition_like_rosbag2():
     for type_name in DEPENDENCIES:
-        text = recording._message_definition(type_name)
+        text = mcap_writer.message_definition(type_name)
         assert text == installed_definition(type_name), type_name
-    assert recording._message_definition('sensor_msgs/JointState') == \
+    assert mcap_writer.message_definition('sensor_msgs/JointState') == \
         installed_definition('sensor_msgs/msg/JointState')
 
 
 def test_message_definition_errors():
     with pytest.raises(recording.DefinitionNotFoundError):
-        recording._message_definition('no_such_pkg/msg/Nothing')
+        mcap_writer.message_definition('no_such_pkg/msg/Nothing')
     with pytest.raises(ValueError):
-        recording._message_definition('std_msgs/srv/Empty')
-    assert recording._has_header('sensor_msgs/msg/JointState')
-    assert not recording._has_header('std_msgs/msg/Float64MultiArray')
+        mcap_writer.message_definition('std_msgs/srv/Empty')
+    assert mcap_writer._has_header('sensor_msgs/msg/JointState')
+    assert not mcap_writer._has_header('std_msgs/msg/Float64MultiArray')
 
 
 def test_qos_metadata_yaml():
-    text = recording._qos_metadata()
+    text = mcap_writer._qos_metadata()
     assert text == (
         '- history: keep_last\n  depth: 10\n  reliability: reliable\n'
         '  durability: volatile\n  deadline:\n    sec: 0\n    nsec: 0\n'
         '  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: system_default\n'
         '  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n'
         '  avoid_ros_namespace_conventions: false')
-    profiles = yaml.safe_load(recording._qos_metadata([
+    profiles = yaml.safe_load(mcap_writer._qos_metadata([
         {'reliability': 2, 'durability': 'TRANSIENT_LOCAL', 'depth': 1000,
          'deadline': 2**63 - 1, 'lifespan': {'sec': 1, 'nsec': 5}},
         QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT),
@@ -168,11 +168,11 @@ def test_qos_metadata_yaml():
     assert profiles[0]['lifespan'] == {'sec': 1, 'nsec': 5}
     assert profiles[1]['depth'] == 7 and profiles[1]['reliability'] == 'best_effort'
     assert profiles[1]['history'] == 'keep_last'
-    assert recording._qos_metadata([]) == '[]'
+    assert mcap_writer._qos_metadata([]) == '[]'
     with pytest.raises(ValueError):
-        recording._qos_metadata({'reliability': 'sometimes'})
+        mcap_writer._qos_metadata({'reliability': 'sometimes'})
     with pytest.raises(ValueError):
-        recording._qos_metadata({'colour': 'red'})
+        mcap_writer._qos_metadata({'colour': 'red'})
 
 
 @pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])

@@ -42,25 +42,24 @@ def run(args):
     from ..io.recording import read_run, RecordingError
     topics = {'reference': args.reference, 'state': args.state, 'output': args.output}
     try:
-        recorded = read_run(args.recording, topics=topics)
+        run_ = read_run(args.recording, topics=topics)
     except RecordingError as err:
         print(f'preisach-ff analyze: {err}', file=sys.stderr)
         return 1
-    run_ = recorded.run
     path = os.path.normpath(args.recording)
     out_dir = args.out or (os.path.join(path, 'analysis') if os.path.isdir(path)
                            else os.path.splitext(path)[0])
     results = write_results(out_dir, run_, run_.info.get('config_path') or args.recording,
                             extra={'recording': os.path.abspath(args.recording),
-                                   **recorded.report()}, figures=args.figures)
+                                   **run_.accounting()}, figures=args.figures)
     print_summary(results)
     print_models(run_)
-    for line in recorded.describe():
+    for line in run_.describe():
         print(line)
     print(f'results in {out_dir}')
-    if args.strict and not recorded.complete:
-        print(f'preisach-ff analyze: {recorded.pairing.missing} samples missing'
-              f'{", recording truncated" if recorded.recording.truncated else ""} (--strict)',
+    if args.strict and not run_.complete:
+        print(f'preisach-ff analyze: {run_.losses.missing} samples missing'
+              f'{", recording truncated" if run_.source.truncated else ""} (--strict)',
               file=sys.stderr)
         return 1
     return 0

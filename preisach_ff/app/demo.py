@@ -214,32 +214,32 @@ def run(args):
 def report(loop, config_path):
     """Analyze the loop's recording strictly, write and print the results; return the status."""
     try:
-        recorded = read_run(loop.recording)
+        run_ = read_run(loop.recording)
     except RecordingError as err:
         print(f'preisach-ff demo: {err}', file=sys.stderr)
         return 1
-    counts = recorded.recording.counts
+    counts = run_.source.counts
     extra = {'wall_time_s': loop.wall_time_s, 'reference_samples': loop.expected,
              **{f'{role}_messages': counts.get(topic.recorded, 0)
                 for role, topic in TOPICS.items()},
              'domain_id': loop.domain,
              'exit_codes': loop.exit_codes, 'recording_path': loop.recording,
-             **recorded.report()}
-    results = write_results(loop.out_dir, recorded.run, config_path, extra=extra)
+             **run_.accounting()}
+    results = write_results(loop.out_dir, run_, config_path, extra=extra)
     print(f'{"topic":22s} {"recorded":>9s}')
     for topic in sorted(counts):
         print(f'{topic:22s} {counts[topic]:9d}')
     print_summary(results)
-    print_models(recorded.run)
-    for line in recorded.describe():
+    print_models(run_)
+    for line in run_.describe():
         print(line)
-    print(f'run wall time {loop.wall_time_s:.2f} s for {recorded.run.t[-1]:g} s of reference')
+    print(f'run wall time {loop.wall_time_s:.2f} s for {run_.t[-1]:g} s of reference')
     print(f'recording {loop.recording}')
-    p = recorded.pairing
+    p = run_.losses
     lost_references = loop.expected - p.references
     missing = lost_references + p.missing_commands + p.missing_outputs
-    if recorded.recording.truncated:
-        print(f'preisach-ff demo: the recording is truncated: {recorded.recording.truncated}',
+    if run_.source.truncated:
+        print(f'preisach-ff demo: the recording is truncated: {run_.source.truncated}',
               file=sys.stderr)
         return 1
     if missing:

@@ -4,7 +4,7 @@
 RECORDING is any rosbag2 bag directory (mcap or sqlite3 storage, split, with
 file or message compression), an ``.mcap`` or ``.db3`` file, or a CSV file
 whose header names the columns ``u,y`` or ``t,u,y``, read and paired by
-:func:`preisach_ff.io.recording.read_open_loop`: without ``--delay`` a command
+:func:`preisach_ff.io.recording.read_pairs`: without ``--delay`` a command
 pairs with the output of its stamp, and when no output carries a command's
 stamp, the k-th output with the k-th command
 (:func:`preisach_ff.experiment.pairing.match`, the policy of ``analyze``);
@@ -132,16 +132,16 @@ def read_priors(path, channels):
 
 def read_pairs(path, args, notes=None):
     """
-    Return ``{channel: (t, u, y)}`` of ``path`` with the options ``args``.
+    Return ``{channel: Pairs}`` of ``path`` with the options ``args``.
 
-    :func:`preisach_ff.io.recording.read_open_loop`; its notes (pairs made by
-    order, commands without an output, a truncated file) are appended to
-    ``notes`` if given.  Raises :class:`IdentificationError` for a recording it
-    cannot read.
+    :func:`preisach_ff.io.recording.read_pairs` (a CSV file's run labels
+    included); its notes (pairs made by order, commands without an output, a
+    truncated file) are appended to ``notes`` if given.  Raises
+    :class:`IdentificationError` for a recording it cannot read.
     """
     try:
-        found, said = recording.read_open_loop(path, args.command_topic, args.output_topic,
-                                               args.channel, args.delay)
+        found, said = recording.read_pairs(path, args.command_topic, args.output_topic,
+                                           args.channel, args.delay)
     except recording.RecordingError as err:
         raise IdentificationError(str(err)) from None
     if notes is not None:
@@ -149,29 +149,18 @@ def read_pairs(path, args, notes=None):
     return found
 
 
-def _read_runs(path, t):
-    """Return :func:`preisach_ff.io.recording.read_runs` of ``path`` (its errors as ours)."""
-    try:
-        return recording.read_runs(path, t)
-    except recording.RecordingError as err:
-        raise IdentificationError(str(err)) from None
-
-
-def _finite_rows(t, u, y):
-    """Return the mask of the rows whose ``t`` (if any), ``u`` and ``y`` are finite."""
-    return np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
-
-
-def drop_nonfinite(name, t, u, y, notes):
-    """Drop NaN/Inf rows (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
-    ok = _finite_rows(t, u, y)
-    bad = int(len(u) - ok.sum())
-    if bad > MAX_NONFINITE * len(u):
-        raise IdentificationError(f'{name}: {bad} of {len(u)} rows hold NaN/Inf (more than '
-                                  f'{MAX_NONFINITE:.0%}): refusing the recording')
+def drop_nonfinite(name, pairs, notes):
+    """Drop NaN/Inf pairs (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
+    ok = np.isfinite(pairs.u) & np.isfinite(pairs.y)
+    if pairs.t is not None:
+        ok &= np.isfinite(pairs.t)
+    bad = int(len(pairs) - ok.sum())
+    if bad > MAX_NONFINITE * len(pairs):
+        raise IdentificationError(f'{name}: {bad} of {len(pairs)} rows hold NaN/Inf (more '
+                                  f'than {MAX_NONFINITE:.0%}): refusing the recording')
     if bad:
-        notes.append(f'dropped {bad} of {len(u)} rows with NaN/Inf')
-    return (None if t is None else t[ok]), u[ok], y[ok]
+        notes.append(f'dropped {bad} of {len(pairs)} rows with NaN/Inf')
+    return pairs.select(ok)
 
 
 # ---------------------------------------------------------------------------- writing
@@ -215,7 +204,8 @@ def _validate(path, args, name, fit):
     key = name if name in found else (next(iter(found)) if len(found) == 1 else None)
     if key is None:
         raise IdentificationError(f'{path}: no channel {name!r} to validate on')
-    t, u, y = drop_nonfinite(path, *found[key], [])
+    pairs = drop_nonfinite(path, found[key], [])
+    u, y = pairs.u, pairs.y
     model = _model(fit)
     start = identification.memory_start(u)
     e = y[start:] - model.run(u)[start:]
@@ -235,50 +225,47 @@ def run(args, out=None):
         return 2
 
 
-def _runs(paths, args, read_notes):
+def _read_record(paths, args, read_notes):
     """
     Return ``{channel: (t, u, y, runs, notes)}`` of the recordings, one record in order.
 
     Each file's NaN/Inf rows are dropped (:func:`drop_nonfinite`); ``runs``
-    numbers the runs (a file each, a CSV's run column splits it,
-    :func:`preisach_ff.io.recording.read_runs`), None for one file without;
-    ``t`` is None for several files; the reader's notes go to ``read_notes``.
+    numbers the runs (a file each, a CSV file's run labels split it), None for
+    one file without labels; ``t`` is None for several files; the reader's
+    notes go to ``read_notes``.
     """
     parts: dict[str, list] = {}
     notes: dict[str, list[str]] = {}
+    labelled = False
     for path in paths:
         found = read_pairs(path, args, read_notes)
         if parts and set(found) != set(parts):
             raise IdentificationError(f'{path}: channels {", ".join(found)}, but {paths[0]} '
                                       f'has {", ".join(parts)}')
-        column = None
-        for name, (t, u, y) in found.items():
-            if column is None:
-                column = _read_runs(path, t)
-            labels = np.zeros(len(u)) if column is None else column
-            labels = labels[_finite_rows(t, u, y)]
+        for name, pairs in found.items():
             label = name if len(found) > 1 else os.path.basename(os.path.normpath(path))
-            t, u, y = drop_nonfinite(label, t, u, y, notes.setdefault(name, []))
-            parts.setdefault(name, []).append((t, u, y, labels))
-        given = column is not None
+            labelled = pairs.labels is not None
+            parts.setdefault(name, []).append(
+                drop_nonfinite(label, pairs, notes.setdefault(name, [])))
     out = {}
     for name, items in parts.items():
         runs, total = [], 0
-        for _, _, _, labels in items:
+        for pairs in items:
+            labels = np.zeros(len(pairs)) if pairs.labels is None else pairs.labels
             change = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
             runs.append(total + change)
             total += int(change[-1]) + 1
-        out[name] = (items[0][0] if len(items) == 1 else None,
-                     np.concatenate([p[1] for p in items]),
-                     np.concatenate([p[2] for p in items]),
-                     np.concatenate(runs) if len(items) > 1 or given else None, notes[name])
+        out[name] = (items[0].t if len(items) == 1 else None,
+                     np.concatenate([p.u for p in items]),
+                     np.concatenate([p.y for p in items]),
+                     np.concatenate(runs) if len(items) > 1 or labelled else None, notes[name])
     return out
 
 
 def _run(args, out):
     paths = list(args.recording)
     read_notes: list[str] = []
-    found = _runs(paths, args, read_notes)
+    found = _read_record(paths, args, read_notes)
     for note in read_notes:
         print(f'preisach-ff identify: {note}', file=sys.stderr)
     priors = read_priors(args.prior, list(found)) if args.prior else {}

@@ -5,7 +5,7 @@ Runs reference -> compensator -> command -> plant in one process
 (:func:`preisach_ff.experiment.simulation.simulate`) and writes into ``--out``
 the ``metrics.json`` and figures of :mod:`preisach_ff.app.report` and
 ``run.mcap``, recorded as the nodes publish it
-(:func:`preisach_ff.io.recording.write_recording`), so ``preisach-ff analyze``
+(:func:`preisach_ff.io.recording.write_run`), so ``preisach-ff analyze``
 serves live and offline runs alike.  With ``reference_generator`` ``publish_as:
 command`` the signal drives the plant open loop
 (:func:`~preisach_ff.experiment.simulation.open_loop`) and only ``run.mcap``
@@ -90,8 +90,8 @@ def run(args):
     path = os.path.join(out_dir, 'run.mcap')
     if open_loop:
         channels, t, u, y = simulation.open_loop(params, progress=progress)
-        recording.write_open_loop(path, channels, t, u, y,
-                                  recording.experiment_metadata(config, run_info(params)))
+        recording.write_pairs(path, channels, t, u, y,
+                              recording.experiment_metadata(config, run_info(params)))
         print(f'open-loop run (publish_as: command), {len(t)} samples; recording {path}')
         return 0
     if params.get('online_identifier') is not None:     # its files go with the results
@@ -103,6 +103,6 @@ def run(args):
     print_models(run_)
     print(f'wall time {run_.wall_time_s:.2f} s for {run_.t[-1]:g} s simulated; '
           f'results in {out_dir}')
-    recording.write_recording(path, run_, recording.experiment_metadata(config, run_.info))
+    recording.write_run(path, run_, recording.experiment_metadata(config, run_.info))
     print(f'recording {path}')
     return 0

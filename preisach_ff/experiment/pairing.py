@@ -12,7 +12,8 @@ stamp of the command it answers.  So
   output stamp equals any sample's (a plant that stamps its receive time) does
   the k-th output answer the k-th sample, so a lost output shows as missing
   at the end;
-* what is missing is counted, never hidden (:class:`Pairing`).
+* what is missing is counted, never hidden (:class:`~.run.Losses` of the
+  :class:`~.run.Run` that :func:`pair` returns).
 
 Arrays and integers in, arrays and counts out: nothing here reads a file.
 """
@@ -26,8 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..core.options import (GRID_COLUMNS, GRID_GAPS, GRID_LAST, GRID_LONGEST, GRID_LOST,
                             GRID_PERIOD, GRID_STARTED)
+from .run import Losses, Run
 
-__all__ = ['StampGrid', 'reference_period_ns', 'Match', 'match', 'Pairing', 'Sample', 'pair']
+__all__ = ['StampGrid', 'reference_period_ns', 'Match', 'match', 'Sample', 'pair']
 
 
 class StampGrid:
@@ -190,73 +192,23 @@ def match(stamps: Sequence[int | None], output_stamps: Sequence[int | None]) -> 
     return Match(order, order, 'order')
 
 
-@dataclass
-class Pairing:
-    """
-    The samples of a closed-loop run paired by stamp, and what is missing (:func:`pair`).
-
-    ``stamps_ns`` and the ``(samples, channels)`` arrays ``r``, ``u``,
-    ``y_model``, ``y`` hold the complete samples.  ``missing_references``
-    counts the holes in the reference grid (a stamp step of more than 1.5
-    periods and at most ``gap_ns``: that many samples never arrived),
-    ``missing_commands`` the references without a state, ``missing_outputs``
-    the states without an output; ``longest_miss_run`` is the longest run of
-    consecutive grid samples lacking any of the three; ``order_paired`` counts
-    outputs paired by order because no output stamp matches a reference.
-    """
-
-    stamps_ns: np.ndarray
-    r: np.ndarray
-    u: np.ndarray
-    y_model: np.ndarray
-    y: np.ndarray
-    references: int = 0
-    missing_references: int = 0
-    missing_commands: int = 0
-    missing_outputs: int = 0
-    longest_miss_run: int = 0
-    order_paired: int = 0
-
-    #: The loss counts, as metrics.json and the summaries report them.
-    COUNTS = ('missing_references', 'missing_commands', 'missing_outputs',
-              'longest_miss_run', 'order_paired')
-
-    @property
-    def missing(self) -> int:
-        """Return the number of samples lost anywhere (0 for a complete run)."""
-        return self.missing_references + self.missing_commands + self.missing_outputs
-
-    def counts(self) -> dict[str, int]:
-        """Return ``{name: count}`` of :attr:`COUNTS` with the reference count."""
-        return {'references': self.references,
-                **{name: getattr(self, name) for name in self.COUNTS}}
-
-    def describe(self) -> str:
-        """Return the loss accounting as one summary line (and the order pairs, if any)."""
-        line = (f'{self.references} references; missing: {self.missing_references} '
-                f'references, {self.missing_commands} commands, {self.missing_outputs} '
-                f'outputs; longest run of misses {self.longest_miss_run}')
-        if self.order_paired:
-            line += (f'\n{self.order_paired} outputs paired by order (their stamps match no '
-                     'reference)')
-        return line
-
-
 #: One message of a run as :func:`pair` takes it: ``(stamp_ns, names, positions)``.
 Sample = tuple[int, Sequence[str], Sequence[float]]
 
 
 def pair(refs: Iterable[Sample], states: Iterable[Sample], outputs: Iterable[Sample],
-         channels: Sequence[str], gap_ns: float | None = None) -> Pairing:
+         channels: Sequence[str], gap_ns: float | None = None) -> Run:
     """
-    Pair the messages of a closed-loop run; return a :class:`Pairing`.
+    Pair the messages of a closed-loop run; return its :class:`~.run.Run`.
 
     ``refs``, ``states`` and ``outputs`` are ``(stamp_ns, names, positions)`` of
     the reference, the compensator state and the plant output in receive order
     (the references are taken in stamp order).  A reference pairs with the state
     of its stamp, that state with its output by :func:`match`.  A stamp step
     longer than ``gap_ns`` (default: never) is a pause of the reference, not a
-    loss.  Raises ValueError when a message lacks a channel.
+    loss.  The run holds the complete samples (``t`` from the first one's
+    stamp, ``stamp0_ns``) and what is missing (:class:`~.run.Losses`).  Raises
+    ValueError when a message lacks a channel.
     """
     refs = sorted(refs, key=lambda ref: ref[0])      # the grid is in stamp order
     states = {stamp: dict(zip(names, pos)) for stamp, names, pos in states}
@@ -266,39 +218,39 @@ def pair(refs: Iterable[Sample], states: Iterable[Sample], outputs: Iterable[Sam
     output_of = {answered[i]: outputs[j][1] for i, j in zip(found.samples, found.outputs)}
     grid = StampGrid(reference_period_ns([stamp for stamp, _, _ in refs]) or 0,
                      math.inf if gap_ns is None else gap_ns)
-    empty = np.empty(0)          # the arrays are filled in below
-    rows, result = [], Pairing(empty, empty, empty, empty, empty, references=len(refs),
-                               order_paired=found.order_paired)
-    run = 0
+    losses = Losses(references=len(refs), order_paired=found.order_paired)
+    rows, run = [], 0
     for stamp, names, pos in refs:
         lost = grid.observe(stamp)
         if lost:
-            result.missing_references += lost
+            losses.missing_references += lost
             run += lost
-            result.longest_miss_run = max(result.longest_miss_run, run)
+            losses.longest_miss_run = max(losses.longest_miss_run, run)
         state, out = states.get(stamp), output_of.get(stamp)
         if state is None:
-            result.missing_commands += 1
+            losses.missing_commands += 1
         elif out is None:
-            result.missing_outputs += 1
+            losses.missing_outputs += 1
         else:
             rows.append((stamp, dict(zip(names, pos)), state, out))
             run = 0
             continue
         run += 1
-        result.longest_miss_run = max(result.longest_miss_run, run)
+        losses.longest_miss_run = max(losses.longest_miss_run, run)
     shape = (len(rows), len(channels))
-    result.r, result.u, result.y_model, result.y = (np.empty(shape) for _ in range(4))
+    r, u, y_model, y = (np.empty(shape) for _ in range(4))
     for row, (stamp, ref, state, out) in enumerate(rows):
         try:
             for j, name in enumerate(channels):
-                result.r[row, j] = ref[name]
-                result.u[row, j] = state[f'{name}/command']
-                result.y_model[row, j] = state[f'{name}/model_output']
-                result.y[row, j] = out[name]
+                r[row, j] = ref[name]
+                u[row, j] = state[f'{name}/command']
+                y_model[row, j] = state[f'{name}/model_output']
+                y[row, j] = out[name]
         except KeyError as err:
             raise ValueError(f'the sample stamped {stamp} ns has no value {err} (channels '
                              f'{list(channels)}; state {list(state)}; output {list(out)})'
                              ) from None
-    result.stamps_ns = np.array([row[0] for row in rows], dtype=np.int64)
-    return result
+    stamps = np.array([row[0] for row in rows], dtype=np.int64)
+    stamp0 = int(stamps[0]) if len(stamps) else 0
+    return Run(list(channels), (stamps - stamp0) * 1e-9, r, u, y_model, y, losses=losses,
+               stamp0_ns=stamp0)

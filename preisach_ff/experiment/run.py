@@ -2,9 +2,11 @@
 The data of one compensation run, as simulated or read back from a recording.
 
 :class:`Run` holds the signals the run contract (:mod:`.contract`) names, one
-column per channel; :func:`run_info` the experiment keys of metrics.json and
-of the recording's metadata record.  Nothing here builds a model: the recorder
-and the readers import it without numba.
+column per channel, what the run lost (:class:`Losses`, counted by
+:func:`.pairing.pair`) and where it was read from (:class:`Source`);
+:func:`run_info` the experiment keys of metrics.json and of the recording's
+metadata record.  Nothing here builds a model: the recorder and the readers
+import it without numba.
 """
 
 from dataclasses import dataclass, field
@@ -16,7 +18,7 @@ import numpy as np
 from ..core import metrics
 from .contract import INFO_KEYS
 
-__all__ = ['Run', 'run_info']
+__all__ = ['Run', 'Losses', 'Source', 'run_info']
 
 
 def run_info(params: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
@@ -29,6 +31,83 @@ def run_info(params: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
 
 
 @dataclass
+class Losses:
+    """
+    What a run lost: its samples missing, by kind (all 0 for a complete run).
+
+    ``references`` counts the references received; ``missing_references`` the
+    holes in the reference grid (a stamp step of more than 1.5 periods and at
+    most the reference timeout: that many samples never arrived),
+    ``missing_commands`` the references without a state, ``missing_outputs``
+    the states without an output; ``longest_miss_run`` is the longest run of
+    consecutive grid samples lacking any of the three; ``order_paired`` counts
+    outputs paired by order because no output stamp matches a reference.
+    """
+
+    references: int = 0
+    missing_references: int = 0
+    missing_commands: int = 0
+    missing_outputs: int = 0
+    longest_miss_run: int = 0
+    order_paired: int = 0
+
+    #: The loss counts, as metrics.json and the summaries report them.
+    COUNTS = ('missing_references', 'missing_commands', 'missing_outputs',
+              'longest_miss_run', 'order_paired')
+
+    @property
+    def missing(self) -> int:
+        """Return the number of samples lost anywhere (0 for a complete run)."""
+        return self.missing_references + self.missing_commands + self.missing_outputs
+
+    def counts(self) -> dict[str, int]:
+        """Return ``{name: count}`` of :attr:`COUNTS` with the reference count."""
+        return {'references': self.references,
+                **{name: getattr(self, name) for name in self.COUNTS}}
+
+    def describe(self) -> list[str]:
+        """Return the loss accounting as summary lines (and the order pairs, if any)."""
+        lines = [f'{self.references} references; missing: {self.missing_references} '
+                 f'references, {self.missing_commands} commands, {self.missing_outputs} '
+                 f'outputs; longest run of misses {self.longest_miss_run}']
+        if self.order_paired:
+            lines.append(f'{self.order_paired} outputs paired by order (their stamps match '
+                         'no reference)')
+        return lines
+
+
+@dataclass
+class Source:
+    """
+    Where a run was read from: ``''`` and nothing else for a simulated run.
+
+    ``path`` is the recording; ``topics`` the recorded topic of each role
+    (``reference``, ``state``, ``output``); ``counts`` the messages of every
+    topic recorded; ``skipped`` the topics not decoded; ``truncated`` the
+    ``(file, reason)`` of each file read only up to its damage.
+    """
+
+    path: str = ''
+    topics: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+    skipped: list = field(default_factory=list)
+    truncated: list = field(default_factory=list)
+
+    def describe(self) -> list[str]:
+        """Return the topics read and skipped, and each truncation, as summary lines."""
+        if not self.path:
+            return []
+        topics = ', '.join(f'{role} {name}' for role, name in self.topics.items())
+        return ([f'topics: {topics}; skipped: {", ".join(self.skipped) or "none"}']
+                + [f'TRUNCATED recording: {path} {reason}' for path, reason in self.truncated])
+
+    def report(self) -> dict[str, Any]:
+        """Return the topics and truncated files for metrics.json."""
+        return {'topics': dict(self.topics), 'skipped_topics': list(self.skipped),
+                'truncated': [path for path, _ in self.truncated]}
+
+
+@dataclass
 class Run:
     """
     Recorded signals of one run, one column per channel.
@@ -38,7 +117,9 @@ class Run:
     chirp's instantaneous frequency per sample or ``None``; ``info`` holds the
     experiment keys (:data:`~.contract.INFO_KEYS`, ``None`` where unknown) and
     the reference ``amplitude``; ``models`` the model announcements of the run
-    (JSON texts, see :meth:`model_spans`), ``stamp0_ns`` the stamp of ``t = 0``.
+    (JSON texts, see :meth:`model_spans`), ``stamp0_ns`` the stamp of ``t = 0``;
+    ``losses`` the samples it lost (:class:`Losses`), ``source`` the recording
+    it was read from (:class:`Source`, empty for a simulated run).
     """
 
     channels: list
@@ -52,6 +133,26 @@ class Run:
     wall_time_s: float = 0.0
     models: list = field(default_factory=list)
     stamp0_ns: int = 0
+    losses: Losses = field(default_factory=Losses)
+    source: Source = field(default_factory=Source)
+
+    @property
+    def stamps_ns(self) -> np.ndarray:
+        """Return the stamp of each sample (int64 ns): ``stamp0_ns`` + ``t``."""
+        return np.round(self.t * 1e9).astype(np.int64) + self.stamp0_ns
+
+    @property
+    def complete(self) -> bool:
+        """Return whether no sample is missing and no recorded file was truncated."""
+        return self.losses.missing == 0 and not self.source.truncated
+
+    def accounting(self) -> dict[str, Any]:
+        """Return the loss counts and the source's topics, as metrics.json reports them."""
+        return {**self.losses.counts(), **self.source.report()}
+
+    def describe(self) -> list[str]:
+        """Return the loss accounting and the source as summary lines."""
+        return self.losses.describe() + self.source.describe()
 
     def per_model(self) -> list[dict[str, Any]]:
         """
@@ -88,7 +189,7 @@ class Run:
         """
         docs = [json.loads(m) for m in self.models] or [{'swaps': 0, 'since_ns': None,
                                                          'channels': {}}]
-        stamps = np.round(self.t * 1e9).astype(np.int64) + self.stamp0_ns
+        stamps = self.stamps_ns
         firsts = [0 if d['since_ns'] is None else
                   int(np.searchsorted(stamps, d['since_ns'], side='right')) for d in docs]
         ends = firsts[1:] + [len(self.t)]
