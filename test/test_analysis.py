@@ -110,7 +110,9 @@ def test_missing_topic_is_named(tmp_path, simulated):
             rec.write(channel.topic, message.data, message.log_time, message.publish_time)
     proc = commands.in_process('analyze', str(tmp_path / 'no_output.mcap'))
     assert proc.returncode == 1
-    assert 'lacks /output' in proc.stderr
+    # what test_bench --no-plant records when no driver publishes /output: said so
+    assert 'lacks /output: the run recorded no /output (' in proc.stderr
+    assert "the actuator's driver must publish it" in proc.stderr
     assert '/reference (sensor_msgs/msg/JointState): 3001' in proc.stderr
 
 
@@ -244,6 +246,40 @@ def test_every_rosbag2_bag_analyzes_like_the_plain_recording(simulated, plain_me
     assert got['samples'] == 3001 and got['missing_outputs'] == 0
 
 
+@pytest.mark.parametrize('storage', bags.STORAGES)
+@pytest.mark.parametrize('version', [4, 5, 6, 7, 8, 9])
+def test_a_bag_of_every_metadata_version_analyzes_like_the_plain_recording(
+        simulated, plain_metrics, tmp_path, storage, version):
+    # the metadata.yaml of each rosbag2 release: its keys, and QoS text that is not the
+    # files' (rmw enum numbers before version 9, '' in a rewritten one of version 9)
+    bag = bags.as_release(bags.write_bag(tmp_path / 'bag', bags.messages_of(
+        simulated / 'run.mcap'), storage, 'split'), version)
+    summary = recording.open_bag(bag)
+    assert (summary.version, summary.storage) == (version, storage)
+    assert summary.counts == {t.recorded: 3001 for t in TOPICS.values()}
+    got = _analyze(bag, tmp_path / 'out')
+    unknown = {'recording', 'config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step'}
+    assert {k: got[k] for k in set(got) - unknown} == \
+        {k: plain_metrics[k] for k in set(plain_metrics) - unknown}
+    assert got['references'] == 3001 and got['missing_outputs'] == 0
+
+
+def test_a_short_read_names_both_counts_and_never_says_no_messages(simulated, tmp_path,
+                                                                   capsys):
+    bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(simulated / 'run.mcap'))
+    meta = tmp_path / 'bag' / 'metadata.yaml'
+    doc = yaml.safe_load(meta.read_text())
+    for topic in doc['rosbag2_bagfile_information']['topics_with_message_count']:
+        if topic['topic_metadata']['name'] == '/output':
+            topic['message_count'] = 3005
+    meta.write_text(yaml.safe_dump(doc))
+    assert ff_cli.main(['analyze', bag, '--out', str(tmp_path / 'out')]) == 1
+    err = capsys.readouterr().err
+    assert '/output (sensor_msgs/msg/JointState): the bag lists 3005 messages, 3001 were ' \
+        'read' in err
+    assert 'has no messages' not in err
+
+
 def test_other_topics_are_skipped_and_listed(simulated, tmp_path):
     path = copy_recording(simulated / 'run.mcap', str(tmp_path / 'extra.mcap'), extra=True)
     # (the service event's schema, a .srv text, does not parse as ros2msg: the
@@ -271,7 +307,8 @@ def test_topic_names_are_settable_and_a_missing_one_lists_the_topics(simulated, 
     assert got['max_abs_error'] == pytest.approx(want['max_abs_error'], rel=1e-12)
     proc = commands.in_process('analyze', path, '--reference', 'ref_in', '--state', '/comp')
     assert proc.returncode == 1
-    assert 'lacks /output; it has /commands (std_msgs/msg/Float64MultiArray): 3001, ' \
+    assert 'lacks /output: the run recorded no /output' in proc.stderr
+    assert 'it has /commands (std_msgs/msg/Float64MultiArray): 3001, ' \
         '/comp (sensor_msgs/msg/JointState): 3001' in proc.stderr
     # a topic of the wrong layout is named, not a traceback
     proc = commands.in_process('analyze', path, '--reference', 'ref_in', '--state', '/comp',
@@ -332,3 +369,36 @@ def test_bag_directory_errors(simulated, tmp_path):
     (tmp_path / 'notes.txt').write_text('no recording')
     with pytest.raises(recording.RecordingError, match='not a recording'):
         recording.open_bag(tmp_path / 'notes.txt')
+
+
+def test_the_per_model_table_and_the_summary_leave_out_the_same_transient(tmp_path, capsys):
+    """One rule: the run's first 10 ms (metrics.SETTLE_S) count in neither."""
+    from preisach_ff.experiment import contract
+    from preisach_ff.experiment.run import Run
+    t = np.arange(1000) * 1e-3
+    r = 0.3 * np.sin(2 * np.pi * t)
+    e = np.where(t < 0.5, 0.01, 0.004)
+    e[:5] = 0.31                          # the loop's start-up transient
+    y = r - e
+    since = int(round(0.4995 * 1e9))      # model 1 answers the samples after t = 0.4995 s
+    models = [contract.model_event(0, None, {'a': {'digest': 'd0'}}),
+              contract.model_event(1, since, {'a': {'digest': 'd1'}})]
+    run = Run(['a'], t, r[:, None], r[:, None], y[:, None], y[:, None], models=models)
+    spans = run.per_model()
+    assert [(s['first'], s['end'], s['samples'], s['scored']) for s in spans] == \
+        [(0, 500, 500, 490), (500, 1000, 500, 500)]
+    # the oracle: the errors computed here with the 10 ms rule
+    assert spans[0]['channels']['a']['max_abs_error'] == pytest.approx(0.01, abs=1e-15)
+    assert spans[1]['channels']['a']['max_abs_error'] == pytest.approx(0.004, abs=1e-15)
+    summary = run.metrics('a')
+    assert summary['max_abs_error'] == max(s['channels']['a']['max_abs_error'] for s in spans)
+    # the command prints the table of the same numbers, saying which samples each answered
+    path = recording.write_run(tmp_path / 'swapped.mcap', run)
+    assert ff_cli.main(['analyze', str(path), '--out', str(tmp_path / 'a'),
+                        '--figures', 'none']) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.split()[:1] in (['0'], ['1'])]
+    assert [row[1] for row in rows] == ['0-499', '500-999']
+    assert [row[4] for row in rows] == ['490', '500']
+    assert [float(row[6]) for row in rows] == pytest.approx([0.01, 0.004], rel=1e-3)
+    assert 'errors after the first 10 ms of the run, as in the summary' in out

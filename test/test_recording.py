@@ -6,6 +6,7 @@ import io
 import os
 import re
 import shutil
+import struct
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.exceptions import EndOfFile
@@ -315,7 +316,7 @@ def read_prefix(data):
                 channels[record.id] = record.topic
             elif isinstance(record, Message):
                 messages.append((channels[record.channel_id], record))
-    except EndOfFile:  # truncated record: the end of what survived
+    except (EndOfFile, struct.error):  # truncated record: the end of what survived
         pass
     return messages
 

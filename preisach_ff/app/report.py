@@ -4,11 +4,14 @@ import json
 import os
 import sys
 
+from ..core.metrics import SETTLE_S
+
 __all__ = ['print_summary', 'print_models', 'write_results']
 
 
-def print_summary(results, out=sys.stdout):
-    """Print a table of the error metrics, one row per channel."""
+def print_summary(results, out=None):
+    """Print a table of the error metrics, one row per channel (to ``out``, default stdout)."""
+    out = out or sys.stdout
     print(f'{"channel":12s} {"samples":>8s} {"max|r-y|":>10s} {"rms(r-y)":>10s} '
           f'{"max|r-y*|":>10s}', file=out)
     for m in results:
@@ -23,18 +26,31 @@ def print_summary(results, out=sys.stdout):
                 print(f'  {lo:4g}-{hi:<5g} {cells[0]:>10s} {cells[1]:>10s}', file=out)
 
 
-def print_models(run, out=sys.stdout):
-    """Print the errors per model of a run with live swaps (nothing without)."""
+def print_models(run, out=None):
+    """
+    Print the errors per model of a run with live swaps (nothing without).
+
+    Each row says which samples the model answered (``samples``: first-last
+    index, from/to in s) and how many of them its errors score (``scored``): as
+    in the summary, the run's first ``SETTLE_S`` (the start-up transient) is left
+    out (:meth:`~preisach_ff.experiment.run.Run.per_model`).
+    """
     if len(run.models) < 2:
         return
-    print(f'{"model":6s} {"from (s)":>9s} {"to (s)":>9s} {"channel":12s} {"max|r-y|":>10s} '
-          f'{"rms(r-y)":>10s} {"max|y-y*|":>10s}  digest', file=out)
+    out = out or sys.stdout
+    print(f'{"model":6s} {"samples":>13s} {"from (s)":>9s} {"to (s)":>9s} {"scored":>7s} '
+          f'{"channel":12s} {"max|r-y|":>10s} {"rms(r-y)":>10s} {"max|y-y*|":>10s}  digest',
+          file=out)
     for m in run.per_model():
+        answered = f'{m["first"]}-{m["end"] - 1}'
         for name, e in m['channels'].items():
-            print(f'{m["swaps"]:6d} {m["t_from"]:9.3f} {m["t_to"]:9.3f} {name:12s} '
-                  f'{e["max_abs_error"]:10.3e} {e["rms_error"]:10.3e} '
-                  f'{e["model_max_abs_error"]:10.3e}  {str(m["digests"].get(name))[:12]}',
-                  file=out)
+            cells = ['-' if e[key] is None else f'{e[key]:.3e}'
+                     for key in ('max_abs_error', 'rms_error', 'model_max_abs_error')]
+            print(f'{m["swaps"]:6d} {answered:>13s} {m["t_from"]:9.3f} {m["t_to"]:9.3f} '
+                  f'{m["scored"]:7d} {name:12s} {cells[0]:>10s} {cells[1]:>10s} '
+                  f'{cells[2]:>10s}  {str(m["digests"].get(name))[:12]}', file=out)
+    print(f'(errors after the first {SETTLE_S * 1e3:g} ms of the run, as in the summary)',
+          file=out)
 
 
 def write_results(out_dir, run, config_path, extra=None, figures=None):

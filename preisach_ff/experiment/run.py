@@ -158,24 +158,34 @@ class Run:
         """
         Return the errors per model that ran (:meth:`model_spans`), one entry each.
 
-        ``swaps`` (0: the model of the start), ``t_from``/``t_to`` (s),
+        ``swaps`` (0: the model of the start), ``first``/``end`` (the sample
+        indices it answered, ``end`` excluded), ``t_from``/``t_to`` (s),
         ``samples``, the digests per channel, and per channel the tracking error
-        ``max|r - y|``, ``rms(r - y)`` and the model error ``max|y - y*|``.
+        ``max|r - y|``, ``rms(r - y)`` and the model error ``max|y - y*|``.  The
+        errors follow the summary's rule (:func:`~preisach_ff.core.metrics.compute`):
+        the run's first :data:`~preisach_ff.core.metrics.SETTLE_S` (the loop's
+        start-up transient) is left out; ``scored`` counts the samples in them
+        (``t_scored_from`` the first one's time, None and errors None for a model
+        that answered only the transient).
         """
+        keep = metrics.settled(self.t)
         out = []
         for first, end, doc in self.model_spans():
             sl = slice(first, end)
-            entry = {'swaps': doc['swaps'], 't_from': float(self.t[first]),
-                     't_to': float(self.t[end - 1]), 'samples': end - first,
+            scored = np.flatnonzero(keep[sl]) + first
+            entry = {'swaps': doc['swaps'], 'first': first, 'end': end,
+                     't_from': float(self.t[first]), 't_to': float(self.t[end - 1]),
+                     'samples': end - first, 'scored': int(scored.size),
+                     't_scored_from': float(self.t[scored[0]]) if scored.size else None,
                      'digests': {k: v.get('digest') for k, v in doc['channels'].items()},
                      'channels': {}}
             for k, name in enumerate(self.channels):
-                e = self.r[sl, k] - self.y[sl, k]
+                e = self.r[scored, k] - self.y[scored, k]
+                m = self.y[scored, k] - self.y_model[scored, k]
                 entry['channels'][name] = {
-                    'max_abs_error': float(np.max(np.abs(e))),
-                    'rms_error': float(np.sqrt(np.mean(e * e))),
-                    'model_max_abs_error': float(np.max(np.abs(self.y[sl, k]
-                                                               - self.y_model[sl, k])))}
+                    'max_abs_error': float(np.max(np.abs(e))) if e.size else None,
+                    'rms_error': float(np.sqrt(np.mean(e * e))) if e.size else None,
+                    'model_max_abs_error': float(np.max(np.abs(m))) if m.size else None}
             out.append(entry)
         return out
 

@@ -76,3 +76,42 @@ def write_bag(dest, messages, storage='mcap', layout='plain'):
     with open(os.path.join(dest, 'metadata.yaml'), 'w') as f:
         yaml.safe_dump({'rosbag2_bagfile_information': first}, f)
     return dest
+
+
+#: The offered QoS of a topic as rosbag2 wrote it before metadata version 9 (rmw enum
+#: values, infinite durations), e.g. in rosbag2's own test bags of version 8.
+OLD_QOS = ('- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadline:\n'
+           '    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n'
+           '    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n'
+           '    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false')
+
+#: The keys each metadata version added (rosbag2's ``rosbag2_storage/yaml.hpp``).
+_ADDED = {5: ('files',), 6: ('custom_data',), 8: ('ros_distro',)}
+
+
+def as_release(bag, version, qos=None):
+    """
+    Rewrite a bag's ``metadata.yaml`` as rosbag2 of metadata ``version`` (4 to 9) wrote it.
+
+    Keys a later version added are dropped (``type_description_hash`` before 7); the
+    topics' ``offered_qos_profiles`` become ``qos`` (default: :data:`OLD_QOS` before
+    version 9, ``''`` for 9), which differs from the QoS text the storage files keep.
+    """
+    path = os.path.join(os.fspath(bag), 'metadata.yaml')
+    with open(path) as f:
+        doc = yaml.safe_load(f)
+    info = doc['rosbag2_bagfile_information']
+    info['version'] = version
+    for since, keys in _ADDED.items():
+        if version < since:
+            for key in keys:
+                info.pop(key, None)
+    for topic in info['topics_with_message_count']:
+        meta = topic['topic_metadata']
+        meta['offered_qos_profiles'] = qos if qos is not None else (
+            OLD_QOS if version < 9 else '')
+        if version < 7:
+            meta.pop('type_description_hash', None)
+    with open(path, 'w') as f:
+        yaml.safe_dump(doc, f)
+    return bag

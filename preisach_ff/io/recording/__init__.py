@@ -4,8 +4,10 @@ Recordings: every rosbag2 bag and ``.mcap`` file read, and the run's MCAP files 
 One concern a module, each name spelled for reading and writing alike:
 
 * :mod:`.storage`: a bag directory or file opened (:func:`open_bag`, a
-  :class:`Bag`) and its messages decoded (:func:`read_messages`), through
-  ``rosbags``, damaged MCAP files up to their last complete message;
+  :class:`Bag`: any rosbag2 bag, metadata versions 4 to 9, through ``rosbags``'
+  storage layer; damaged MCAP files up to their last complete message);
+* :mod:`.messages`: its topics decoded (:func:`read_messages`), or refused
+  with the reason;
 * :mod:`.closed_loop`: a closed-loop run read back (:func:`read_run`: the one
   :class:`~preisach_ff.experiment.run.Run`, with its losses and its source);
 * :mod:`.open_loop`: an actuator's command/output pairs (:func:`read_pairs`,
@@ -36,7 +38,8 @@ type starts with one), otherwise to ``log_time``.  Nothing here imports
 from .closed_loop import read_run, resolve_topics, ROLES
 from .mcap_writer import COMPRESSIONS, DefinitionNotFoundError, McapWriter, resolve_output
 from .open_loop import COMMAND_TYPES, Pairs, read_pairs, RUN_COLUMNS
-from .storage import Bag, last_diagnostics, open_bag, read_messages, RecordingError
+from .messages import last_diagnostics, read_messages
+from .storage import Bag, open_bag, RecordingError
 from .writing import experiment_metadata, write_pairs, write_run
 
 __all__ = ['RecordingError', 'Bag', 'open_bag', 'read_messages', 'last_diagnostics',

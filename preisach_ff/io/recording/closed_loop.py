@@ -21,7 +21,8 @@ from ...experiment import contract, schema
 from ...experiment.pairing import pair
 from ...experiment.run import Run, Source
 from ..cdr import decode_string
-from .storage import open_bag, read_messages, read_samples, RecordingError
+from .messages import read_messages, read_samples
+from .storage import open_bag, RecordingError
 
 __all__ = ['ROLES', 'resolve_topics', 'read_run']
 
@@ -88,10 +89,15 @@ def read_run(path: str | os.PathLike[str], topics: Mapping[str, str | None] | No
         complete message (``source.truncated`` says so).
 
     """
-    present = open_bag(path).topics
+    bag = open_bag(path)
+    present = bag.topics
     names = resolve_topics(present, topics)
+    for role in ROLES:
+        if not bag.counts.get(names[role]):
+            raise RecordingError(f'{path}: {_absent(role, names[role], present)}; it has '
+                                 f'{bag.describe()}')
     wanted = list(dict.fromkeys(names.values()))
-    bag, messages = read_samples(path, wanted, ('sensor_msgs/msg/JointState',))
+    bag, messages = read_samples(path, wanted, ('sensor_msgs/msg/JointState',), bag)
     models = _model_announcements(path, present)
     refs, states, outputs = (_in_order(messages[names[role]]) for role in ROLES)
     if reference_timeout is None:
@@ -121,6 +127,22 @@ def read_run(path: str | os.PathLike[str], topics: Mapping[str, str | None] | No
     run.source = Source(os.fspath(path), names, dict(bag.counts), list(bag.skipped),
                         list(bag.truncated))
     return run
+
+
+#: Who publishes each role's topic, for the message of a run that lacks it.
+_PUBLISHERS = {
+    'reference': 'the reference generator publishes it',
+    'state': 'the compensator publishes it',
+    'output': 'the plant simulator or, without one (test_bench --no-plant), the actuator\'s '
+              'driver must publish it: sensor_msgs/msg/JointState, stamped with the stamp of '
+              'the command it answers',
+}
+
+
+def _absent(role, topic, present):
+    """Say that the run recorded no ``topic`` of ``role`` and who should have published it."""
+    said = 'no message on' if topic in present else 'no'
+    return f'lacks {topic}: the run recorded {said} {topic} ({_PUBLISHERS[role]})'
 
 
 def _model_announcements(path, present):

@@ -115,7 +115,7 @@ def _field_types(spec):
             for f in spec.fields]
 
 
-def message_definition(type_name):
+def message_definition(type_name: str) -> str:
     """
     Return the ``ros2msg`` schema text of a message type, as rosbag2 Jazzy writes it.
 

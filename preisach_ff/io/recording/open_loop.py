@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 
 from ...experiment import contract, params_file, schema
 from ...experiment.pairing import match
-from .storage import read_samples, RecordingError
+from .messages import read_samples
+from .storage import RecordingError
 
 __all__ = ['COMMAND_TYPES', 'RUN_COLUMNS', 'Pairs', 'read_pairs']
 
