@@ -25,13 +25,13 @@ from tqdm import tqdm
 
 from preisach_ff.core import identification
 from preisach_ff.core.identification import design, reversible_columns, selection
-from preisach_ff.core.identification.problem import _Problem
+from preisach_ff.core.identification.problem import Problem
+from preisach_ff.core.identification.selection import choose_simplest, rms
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CACHE = os.path.join(HERE, '..', 'build', 'selection_rules')
 sys.path.insert(0, HERE)    # benchmark_identify
 from benchmark_identify import campaign  # noqa: E402
-_rms = selection._rms
 
 
 def evaluate(family, seed):
@@ -51,14 +51,14 @@ def evaluate(family, seed):
         if mesh not in identification.MESHES:
             continue
         if mesh not in problems:
-            problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh),
-                                      np.r_[y, truth], [(fit.start, fit.split)], None)
+            problems[mesh] = Problem(design(x, mesh), reversible_columns(x, mesh),
+                                     np.r_[y, truth], [(fit.start, fit.split)], None)
         p = problems[mesh]
         rev = None if c['reversible'] == 'linear' else c['reversible']
         params = p.solve([0], c['regularization_relative'], rev)
         held = y[fit.split:] - p.predict(params, fit.split, len(u))
-        out.append(dict(c, holdout_rms=_rms(held),
-                        true_rms=_rms(truth - p.predict(params, len(u), len(x)))))
+        out.append(dict(c, holdout_rms=rms(held),
+                        true_rms=rms(truth - p.predict(params, len(u), len(x)))))
     key = (fit.mesh, m['regularization_relative'], 'linear' if m['reversible'] == 'linear'
            else m['reversible_regularization_relative'])
     chosen = [i for i, c in enumerate(out)
@@ -91,7 +91,7 @@ def _on(candidates, scored, errors):
     """Return the index of the simplest within ``errors`` standard errors of ``scored``."""
     if errors is None:
         return int(np.argmin([c['validation_rms'] for c in scored]))
-    return scored.index(selection._choose_simplest(scored, errors))
+    return scored.index(choose_simplest(scored, errors))
 
 
 def _mean_rank(candidates):

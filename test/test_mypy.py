@@ -15,7 +15,7 @@ import sys
 
 from lint_paths import REPO_ROOT
 import pytest
-from test_package_layout import ROS_FREE
+from test_package_layout import _modules, ROS_FREE
 
 PUBLIC_DUNDERS = ('__init__', '__call__')
 
@@ -59,15 +59,14 @@ def test_mypy_passes():
 
 @pytest.mark.linter
 def test_every_public_function_is_annotated():
-    missing, checked = [], 0
-    for layer in ROS_FREE:
-        folder = os.path.join(REPO_ROOT, 'preisach_ff', layer)
-        for name in sorted(os.listdir(folder)):
-            if name.endswith('.py'):
-                checked += 1
-                missing += [f'{layer}/{name}:{line} {function}'
-                            for line, function in unannotated(os.path.join(folder, name))]
-    assert checked >= 15
+    missing, checked = [], set()
+    for layer, module, path in _modules():
+        if layer in ROS_FREE:
+            checked.add(module)
+            missing += [f'{os.path.relpath(path, REPO_ROOT)}:{line} {function}'
+                        for line, function in unannotated(path)]
+    assert 'preisach_ff.core.identification.selection' in checked    # subpackages too
+    assert len(checked) >= 30
     assert missing == [], 'public functions without type hints:\n' + '\n'.join(missing)
 
 

@@ -18,23 +18,24 @@ PACKAGE = os.path.join(REPO_ROOT, 'preisach_ff')
 
 
 def _modules():
-    """Yield ``(layer, dotted module name, path)`` of every module in a layer."""
+    """Yield ``(layer, dotted module name, path)`` of every module of a layer, subpackages too."""
     for layer in LAYERS:
-        for name in sorted(os.listdir(os.path.join(PACKAGE, layer))):
-            if name.endswith('.py'):
-                module = f'preisach_ff.{layer}.{name[:-3]}'.replace('.__init__', '')
-                yield layer, module, os.path.join(PACKAGE, layer, name)
+        for root, folders, files in os.walk(os.path.join(PACKAGE, layer)):
+            folders[:] = sorted(f for f in folders if f != '__pycache__')
+            package = os.path.relpath(root, REPO_ROOT).replace(os.sep, '.')
+            for name in sorted(files):
+                if name.endswith('.py'):
+                    module = f'{package}.{name[:-3]}'.replace('.__init__', '')
+                    yield layer, module, os.path.join(root, name)
 
 
-def _imported_modules(module, path, known=None):
-    """Return the modules of ``known`` (default: the package's) that ``module`` imports."""
+def _imports(module, path):
+    """Yield ``(line, target, names)`` of every import in ``path``, relative ones resolved."""
     with open(path) as f:
         tree = ast.parse(f.read(), path)
     package = module.split('.')
     if not path.endswith('__init__.py'):
         package = package[:-1]
-    known = known or {m for _, m, _ in _modules()}
-    found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             if node.level:
@@ -42,11 +43,26 @@ def _imported_modules(module, path, known=None):
                 target = '.'.join(base + (node.module.split('.') if node.module else []))
             else:
                 target = node.module or ''
-            for alias in node.names:       # ``from .. import x`` names a submodule
-                found |= {f'{target}.{alias.name}'} & known or {target} & known
+            yield node.lineno, target, [alias.name for alias in node.names]
         elif isinstance(node, ast.Import):
-            found |= {alias.name for alias in node.names} & known
+            for alias in node.names:
+                yield node.lineno, alias.name, []
+
+
+def _imported_modules(module, path, known=None):
+    """Return the modules of ``known`` (default: the package's) that ``module`` imports."""
+    known = known or {m for _, m, _ in _modules()}
+    found = set()
+    for _, target, names in _imports(module, path):
+        for name in names or [None]:    # ``from .. import x`` names a submodule
+            found |= {f'{target}.{name}'} & known or {target} & known
     return found
+
+
+def _unresolved(module, path, known):
+    """Return ``(line, target)`` of the imports of the package that name no module of it."""
+    return [(line, target) for line, target, _ in _imports(module, path)
+            if target.split('.')[0] == 'preisach_ff' and target not in known]
 
 
 def _imported_layers(module, path):
@@ -66,6 +82,24 @@ def test_imports_only_downward(layer, module, path):
     allowed = set(LAYERS[:LAYERS.index(layer) + 1])
     upward = _imported_layers(module, path) - allowed
     assert not upward, f'{module} imports the higher layer(s) {sorted(upward)}'
+
+
+def test_every_import_of_the_package_names_one_of_its_modules():
+    known = {m for _, m, _ in _modules()} | {'preisach_ff'}
+    unresolved = [(module, line, target) for _, module, path in _modules()
+                  for line, target in _unresolved(module, path, known)]
+    assert unresolved == [], f'imports the layer check does not see: {unresolved}'
+    inside = {m for m in known if m.count('.') > 2}     # modules of subpackages
+    assert 'preisach_ff.core.identification.fit' in inside
+
+
+def test_import_check_catches_an_import_of_an_unknown_module(tmp_path):
+    bad = tmp_path / 'bad.py'
+    bad.write_text('from .identification import fit\n\n\ndef f():\n'
+                   '    import preisach_ff.nowhere.x\n')
+    known = {'preisach_ff', 'preisach_ff.core', 'preisach_ff.core.identification'}
+    assert _unresolved('preisach_ff.core.bad', str(bad), known) == [
+        (5, 'preisach_ff.nowhere.x')]
 
 
 def test_layer_check_catches_an_upward_import(tmp_path):

@@ -17,12 +17,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..options import MODES
-from .rows import (IdentificationError, _embed, design, memory_start, reversible_columns,
+from .rows import (IdentificationError, embed, design, memory_start, reversible_columns,
                    unexcited_fraction)
-from .prior import PRIOR_GRID, Model, Prior
-from .problem import _Problem
+from .model import Model
+from .prior import PRIOR_GRID, Prior
+from .problem import Problem
 from .selection import (BLOCKS_PER_FOLD, FOLDS, LARGE_MESH, MESHES, RULE,
-                        _choose_simplest, _folds, _rms, _search, _search_prior)
+                        choose_simplest, validation_folds, rms, search, search_prior)
 
 __all__ = ['Fit', 'identify', 'MIN_SAMPLES', 'MAX_UNEXCITED', 'BETWEEN_RUNS']
 
@@ -40,7 +41,7 @@ Floats = NDArray[np.float64]
 @dataclass
 class Fit(Model):
     """
-    An identified Preisach model (:class:`~.prior.Model`) and how well it fits.
+    An identified Preisach model (:class:`~.model.Model`) and how well it fits.
 
     ``regularization`` the absolute weight of the penalty (smoothness, or
     toward the prior); ``prediction`` is the model output for the samples from
@@ -88,7 +89,7 @@ class _Choice:
     mesh: int
     rel: float
     rev: float | None
-    problem: _Problem
+    problem: Problem
     blocks: list[tuple[int, int]]
     folds: list[tuple[list[int], list[int]]]
     how: str
@@ -170,7 +171,7 @@ def identify(u: ArrayLike, y: ArrayLike, mesh: int | None = None, mode: str | No
     mesh : int, optional
         Identification mesh ``M``; default the best of :data:`MESHES` on held-out
         data.  Above :data:`LARGE_MESH` the penalties are searched on half the mesh
-        first (``_search``).
+        first (``search``).
     mode : {'continuous', 'discrete'}, optional
         Model to fit (see :mod:`preisach_ff.core.preisach`); default
         ``continuous``, or the prior's.
@@ -370,33 +371,34 @@ def _snap(split, start, count, holdout, firsts, notes):
 def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
             warm_start: Fit | None) -> _Choice:
     """Return the chosen candidate over the meshes and penalties (:mod:`.selection`)."""
-    blocks, folds, how, info = _folds(data.x, data.start, data.split, len(data.u), data.runs)
+    blocks, folds, how, info = validation_folds(data.x, data.start, data.split, len(data.u),
+                                                data.runs)
     tried: list[dict[str, Any]] = []
     if data.prior is not None:      # the prior's own rule: the lowest score
         choice = _choose_prior(data, blocks, folds, how, tried, warm_start)
         choice.folds_info = dict(info, rule='lowest')
         choice.folds_info.pop('standard_errors', None)
         return choice
-    best: tuple[float, int, float, float | None, _Problem] | None = None
+    best: tuple[float, int, float, float | None, Problem] | None = None
     previous = None
     meshes = data.meshes
 
     def problem_of(m):
-        return _Problem(design(data.x, m, data.mode, data.wipes),
-                        reversible_columns(data.x, m), data.y, blocks, data.fixed)
+        return Problem(design(data.x, m, data.mode, data.wipes),
+                       reversible_columns(data.x, m), data.y, blocks, data.fixed)
 
     for m in (meshes if progress is None else progress(meshes, len(meshes))):
         problem = problem_of(m)
         near = None
         if m > LARGE_MESH:
             previous = problem_of(m // 2)
-            near = _search(previous, blocks, folds, tried)[1:]
+            near = search(previous, blocks, folds, tried)[1:]
             data.notes.append(f'mesh {m}: the penalties searched on mesh {m // 2}, then their '
                               f'neighbours on mesh {m} (metrics search)')
         if previous is not None:     # and let go of its normal equations
             problem.refine(previous)
             previous = None
-        score, rel, rev = _search(problem, blocks, folds, tried, near)
+        score, rel, rev = search(problem, blocks, folds, tried, near)
         if best is None or score < best[0]:
             best = (score, m, rel, rev, problem)
         previous = problem
@@ -404,7 +406,7 @@ def _choose(data: _Data, progress: Callable[..., Iterable[Any]] | None,
     _, mesh, rel, rev, problem = best
     rule = 'the lowest RMS'
     if info['rule'] != 'lowest':
-        chosen = _choose_simplest([c for c in tried if c['mesh'] in meshes])
+        chosen = choose_simplest([c for c in tried if c['mesh'] in meshes])
         rule = f'the {RULE} of the lowest RMS'
         if chosen['mesh'] != mesh:
             problem = problem_of(chosen['mesh'])
@@ -426,10 +428,10 @@ def _choose_prior(data, blocks, folds, how, tried, warm_start):
             and warm_start.free_set is not None and len(warm_start.free_set) == len(anchor):
         initial = warm_start.free_set
         near = warm_start.metrics.get('regularization_relative')
-    problem = _Problem(design(data.x, prior.mesh, data.mode),
-                       reversible_columns(data.x, prior.mesh), data.y, blocks, data.fixed,
-                       anchor=anchor, initial=initial)
-    _, rel, rev = _search_prior(problem, blocks, folds, tried, PRIOR_GRID, near)
+    problem = Problem(design(data.x, prior.mesh, data.mode),
+                      reversible_columns(data.x, prior.mesh), data.y, blocks, data.fixed,
+                      anchor=anchor, initial=initial)
+    _, rel, rev = search_prior(problem, blocks, folds, tried, PRIOR_GRID, near)
     data.notes.append(f'penalty toward the prior {rel:g} (relative): the lowest RMS on {how} '
                       '(metrics search)')
     return _Choice(prior.mesh, rel, rev, problem, blocks, folds, how, tried)
@@ -453,7 +455,7 @@ def _report(data: _Data, choice: _Choice) -> Fit:
             'the fit found no hysteresis: the actuator is a straight line' if total > 0.0
             else 'singular fit: every weight is zero (does the output fall as the input '
             'rises? then swap the output sign)')
-    weights = _embed(v / hyst, mesh)
+    weights = embed(v / hyst, mesh)
     reversible = None
     if rev_total > 0.0:
         reversible = r / total if rev is not None else np.array([rev_total / total])
@@ -471,9 +473,9 @@ def _report(data: _Data, choice: _Choice) -> Fit:
         'reversible': 'linear' if rev is None else 'piecewise',
         'reversible_regularization_relative': None if rev is None else float(rev),
         'reversible_share': rev_total / total,
-        'fit_rms': _rms(e_fit), 'fit_max_abs': _max(e_fit),
-        'validation_rms': _rms(e_val), 'validation_max_abs': _max(e_val),
-        'baseline_rms': _rms(e_line), 'baseline_max_abs': _max(e_line),
+        'fit_rms': rms(e_fit), 'fit_max_abs': _max(e_fit),
+        'validation_rms': rms(e_val), 'validation_max_abs': _max(e_val),
+        'baseline_rms': rms(e_line), 'baseline_max_abs': _max(e_line),
         'selection': choice.how, 'search': choice.tried, 'folds': choice.folds_info,
         'holdout': data.held_out,
         'input_range': [u_lo, u_hi], 'output_range': list(out_range),
@@ -492,7 +494,7 @@ def _report(data: _Data, choice: _Choice) -> Fit:
                metrics, notes, free)
 
 
-def _judge(data: _Data, prior: Prior, fit: Fit, problem: _Problem) -> Fit:
+def _judge(data: _Data, prior: Prior, fit: Fit, problem: Problem) -> Fit:
     """
     Return ``fit``, or the prior's model if that predicts the judged samples better.
 
@@ -504,10 +506,10 @@ def _judge(data: _Data, prior: Prior, fit: Fit, problem: _Problem) -> Fit:
     mesh = prior.mesh
     m = fit.metrics
     if split < len(u):
-        prior_rms, candidate = _rms(y[split:] - own[split - start:]), m['validation_rms']
+        prior_rms, candidate = rms(y[split:] - own[split - start:]), m['validation_rms']
         where = f'the held-out {len(u) - split} samples'
     else:
-        prior_rms = _rms(y[start:split] - own[:split - start])
+        prior_rms = rms(y[start:split] - own[:split - start])
         candidate = min(c['validation_rms'] for c in m['search'])
         where = f'the {m["selection"]}'
     m['prior_validation_rms'], m['candidate_validation_rms'] = prior_rms, candidate
@@ -518,8 +520,8 @@ def _judge(data: _Data, prior: Prior, fit: Fit, problem: _Problem) -> Fit:
     fit.notes.append(f'kept the prior: the fit predicts {where} worse (rms {candidate:.3e}) '
                      f'than the prior (rms {prior_rms:.3e})')
     e_fit, e_val = y[start:split] - own[:split - start], y[split:] - own[split - start:]
-    m.update({'kept_prior': True, 'validation_rms': _rms(e_val),
-              'validation_max_abs': _max(e_val), 'fit_rms': _rms(e_fit),
+    m.update({'kept_prior': True, 'validation_rms': rms(e_val),
+              'validation_max_abs': _max(e_val), 'fit_rms': rms(e_fit),
               'fit_max_abs': _max(e_fit), 'output_range': list(prior.output_range),
               'reversible_share': 0.0 if prior.reversible is None
               else float(prior.reversible.sum()),

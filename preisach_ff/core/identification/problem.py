@@ -11,14 +11,21 @@ nearest penalty solved, or of a smaller mesh's (ROS-free).
 
 import math
 from dataclasses import dataclass
+from typing import Any, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
-from .rows import (IdentificationError, _cumulate_t, _tri, cumulate, reversible_smoothness,
-                   smoothness)
+from .rows import (Design, IdentificationError, _cumulate_t, _tri, cumulate,
+                   reversible_smoothness, smoothness)
 from .nnls import nnls_gram
 
-__all__: list[str] = []
+__all__ = ['Problem', 'Params']
+
+Floats = NDArray[np.float64]
+#: A fit's parameters ``(v, r, offset)``: cell weights (flat lower triangle, output
+#: units), increments of ``R`` over the mesh's pieces, the output at negative saturation.
+Params = tuple[Floats, Floats, float]
 
 
 @dataclass
@@ -63,7 +70,7 @@ def _normal(des, phi, y, lo, hi):
     return _Normal(H, b, s, hi - lo, float(yb.sum()))
 
 
-class _Problem:
+class Problem:
     """
     The least-squares problem of one mesh: normal equations per block, penalties.
 
@@ -76,12 +83,18 @@ class _Problem:
     ``initial`` is a free set to start the first solve from (a previous fit's).
     """
 
-    def __init__(self, des, phi, y, blocks, fixed, anchor=None, initial=None):
+    def __init__(self, des: Design, phi: Floats, y: Floats, blocks: Sequence[tuple[int, int]],
+                 fixed: tuple[float, float] | None, anchor: Floats | None = None,
+                 initial: NDArray[np.bool_] | None = None) -> None:
         self.des, self.phi, self.y, self.fixed = des, phi, y, fixed
         self.cells, self.pieces = des.n * (des.n + 1) // 2, phi.shape[1]
-        self.ranges, self.blocks = blocks, {}
+        self.ranges = blocks
+        self.blocks: dict[tuple[int, ...], _Normal] = {}
         self.anchor, self.initial = anchor, initial
-        self.warm, self.coarse, self.fits, self.free_sets = {}, {}, {}, {}
+        self.warm: dict[Any, dict[float, NDArray[np.bool_]]] = {}
+        self.coarse: dict[Any, dict[float, NDArray[np.bool_]]] = {}
+        self.fits: dict[Any, tuple[Params, float]] = {}
+        self.free_sets: dict[Any, NDArray[np.bool_]] = {}
         if anchor is not None:
             return
         L = smoothness(des.n)
@@ -115,7 +128,8 @@ class _Problem:
         first, *others = indices
         return sum((self.blocks[(i,)] for i in others), self.blocks[(first,)])
 
-    def system(self, train, rel, rev):
+    def system(self, train: Sequence[int], rel: float,
+               rev: float | None) -> tuple[Floats, Floats, Any, float]:
         """Return ``(A, b, normal, penalty)`` of the penalized problem (unknowns solved)."""
         eq = self._normal(train)
         H, b = eq.H.copy(), eq.b.copy()
@@ -184,7 +198,7 @@ class _Problem:
                 return np.r_[free[:self.cells], np.ones(1 if linear else self.pieces, bool)]
         return self.initial
 
-    def solve(self, train, rel, rev):
+    def solve(self, train: Sequence[int], rel: float, rev: float | None) -> Params:
         """Return ``(v, r, offset)`` of the NNLS fit (warm-started, each fit computed once)."""
         key = (tuple(train), rel, rev)
         if key not in self.fits:
@@ -192,15 +206,16 @@ class _Problem:
             theta, free = nnls_gram(A, b, self._start(key[0], rev is None, rel))
             self.warm.setdefault((key[0], rev is None), {})[rel] = free
             self.free_sets[key] = free
-            v = theta[:self.cells]
-            r = (np.full(self.pieces, theta[-1]) if rev is None else theta[self.cells:])
-            offset = self.fixed[0] if self.fixed else \
-                (eq.total - eq.s @ np.r_[v, r]) / eq.count
+            v = np.asarray(theta[:self.cells], dtype=np.float64)
+            r = np.asarray(np.full(self.pieces, theta[-1]) if rev is None
+                           else theta[self.cells:], dtype=np.float64)
+            offset = float(self.fixed[0] if self.fixed else
+                           (eq.total - eq.s @ np.r_[v, r]) / eq.count)
             self.fits[key] = (v, r, offset), penalty
         params, self.penalty = self.fits[key]
         return params
 
-    def refine(self, coarse):
+    def refine(self, coarse: 'Problem') -> None:
         """Start the solves from the free sets of ``coarse``, a problem on a smaller mesh."""
         n, m = self.des.n, coarse.des.n
         i, j = np.tril_indices(n)
@@ -211,8 +226,11 @@ class _Problem:
                 rel: np.r_[free[parent], free[-1:] if linear else free[pieces]]
                 for rel, free in done.items()}
 
-    def predict(self, params, lo, hi):
+    def predict(self, params: Params, lo: int, hi: int) -> Floats:
         """Return the model output of samples ``lo:hi``."""
         v, r, offset = params
-        return offset + self.des.predict(cumulate(v, self.des.n), lo, hi) + \
-            self.phi[lo:hi] @ r
+        return np.asarray(offset + self.des.predict(cumulate(v, self.des.n), lo, hi)
+                          + self.phi[lo:hi] @ r, dtype=np.float64)
+
+
+_Problem = Problem      # the name before it was public (until every caller is converted)

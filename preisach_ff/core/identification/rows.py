@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from .. import density
 from ..options import MODES
 
-__all__ = ['IdentificationError', 'Design', 'design', 'cumulate', 'smoothness',
+__all__ = ['IdentificationError', 'Design', 'design', 'embed', 'cumulate', 'smoothness',
            'unexcited_fraction', 'memory_start', 'reversible_columns', 'reversible_smoothness']
 
 
@@ -212,8 +212,14 @@ def design(x: ArrayLike, n: int, mode: str = 'continuous', wipes: Any = ()) -> D
     return Design(n, mode, P.tocsr(), Q, owner, len(segments))
 
 
-def _embed(flat, n):
-    """Scatter triangle vectors (first axis) into ``n x n`` arrays (zeros above)."""
+def embed(flat: ArrayLike, n: int) -> NDArray[np.float64]:
+    """
+    Scatter triangle vectors (first axis) into ``n x n`` arrays (zeros above).
+
+    The inverse of ``w[np.tril_indices(n)]``: a fit's flat cell weights become the
+    ``weights[i, j]`` of :mod:`preisach_ff.core.density`.
+    """
+    flat = np.asarray(flat)
     i, j = np.tril_indices(n)
     out = np.zeros((n, n) + flat.shape[1:])
     out[i, j] = flat
@@ -222,7 +228,7 @@ def _embed(flat, n):
 
 def cumulate(v: ArrayLike, n: int) -> NDArray[np.floating]:
     """Return ``g = C v``: ``g[hi][lo] = sum of v[i, j] over lo <= j <= i < hi`` (flat)."""
-    w = _embed(np.asarray(v, dtype=float), n)
+    w = embed(np.asarray(v, dtype=float), n)
     g = np.cumsum(np.cumsum(w[:, ::-1], axis=1)[:, ::-1], axis=0)
     return g[np.tril_indices(n)]
 
@@ -232,7 +238,7 @@ def _cumulate_t(d, n, block=256):
     i, j = np.tril_indices(n)
     out = np.empty_like(d)
     for start in range(0, d.shape[1], block):
-        e = _embed(d[:, start:start + block], n)
+        e = embed(d[:, start:start + block], n)
         e = np.cumsum(e[::-1], axis=0)[::-1]
         e = np.cumsum(e, axis=1)
         out[:, start:start + block] = e[i, j]
@@ -308,3 +314,6 @@ def reversible_columns(x: ArrayLike, pieces: int) -> NDArray[np.floating]:
 def reversible_smoothness(pieces: int) -> NDArray[np.floating]:
     """Return the first differences ``(pieces - 1) x pieces`` of the reversible increments."""
     return np.eye(pieces - 1, pieces, 1) - np.eye(pieces - 1, pieces)
+
+
+_embed = embed      # the name before it was public (until every caller is converted)

@@ -2,7 +2,7 @@
 Choosing the mesh and the penalties: blocks and folds, scores, the rule (ROS-free).
 
 Every candidate (mesh, smoothness weight, reversible variant) is scored by the
-RMS of its non-negative fit on samples that fit did not see (``_folds``):
+RMS of its non-negative fit on samples that fit did not see (``validation_folds``):
 
 - a long stream (at least :data:`STREAM_SAMPLES` fitted samples, no runs
   given): the held-out end of the record, fitted on the part before it, when
@@ -15,7 +15,7 @@ RMS of its non-negative fit on samples that fit did not see (``_folds``):
   its lower extreme), as the folds: leave one out when there are at most
   :data:`MAX_LEAVE_ONE_OUT`, else :data:`FOLDS` interleaved groups of them (too
   few, fewer than :data:`MIN_FOLDS`: the interleaved blocks).  A few hundred
-  samples score noisily, so the rule (``_choose_simplest``) is the simplest
+  samples score noisily, so the rule (``choose_simplest``) is the simplest
   candidate whose score is within :data:`STANDARD_ERRORS` standard errors
   (over the folds) of the lowest, simplest meaning, in this order, a smaller
   mesh, a linear reversible part, a larger hysteresis penalty, a larger
@@ -24,15 +24,22 @@ RMS of its non-negative fit on samples that fit did not see (``_folds``):
   generalize fitted to all of them (docs/identification.md).
 """
 
+from typing import Any, Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
+
+from .problem import Problem
 
 __all__ = ['MESHES', 'LARGE_MESH', 'REVERSIBLE_GRID', 'FOLDS', 'BLOCKS_PER_FOLD',
            'CV_SAMPLES', 'LAMBDA_GRID', 'STREAM_SAMPLES', 'MAX_LEAVE_ONE_OUT', 'MIN_FOLDS',
-           'EXTREME_ZONE', 'STANDARD_ERRORS', 'RULE', 'cycles', 'simplicity']
+           'EXTREME_ZONE', 'STANDARD_ERRORS', 'RULE', 'Blocks', 'Folds', 'Candidate', 'rms',
+           'cycles', 'validation_folds', 'simplicity', 'choose_simplest', 'search',
+           'search_prior']
 
 #: Meshes tried by default (those the data excite), scored on held-out data.
 MESHES = (5, 10, 20, 30, 40)
-#: Larger meshes search their penalties on half the mesh, then walk from there (``_search``).
+#: Larger meshes search their penalties on half the mesh, then walk from there (``search``).
 LARGE_MESH = max(MESHES)
 #: Smoothness weights of the reversible increments tried (relative, see LAMBDA_GRID);
 #: None: a linear reversible part (one increment on every piece).
@@ -59,12 +66,20 @@ STANDARD_ERRORS = 0.25
 RULE = f'simplest within {STANDARD_ERRORS:g} standard error'
 
 
-def _rms(e):
+#: Sample ranges ``(lo, hi)``; pairs of block index lists ``(fitted, scored)``.
+Blocks = list[tuple[int, int]]
+Folds = list[tuple[list[int], list[int]]]
+#: One entry of ``metrics['search']``: mesh, penalties, score and the folds' scores.
+Candidate = dict[str, Any]
+
+
+def rms(e: ArrayLike) -> float | None:
     """Return the RMS of ``e``, None for no samples."""
+    e = np.asarray(e, dtype=float)
     return float(np.sqrt(np.mean(e * e))) if len(e) else None
 
 
-def cycles(x, start, stop):
+def cycles(x: ArrayLike, start: int, stop: int) -> list[int]:
     """
     Return the first samples of the cycles of the normalized input ``x[start:stop]``.
 
@@ -73,8 +88,10 @@ def cycles(x, start, stop):
     (``x <= -1 + 2 EXTREME_ZONE``) that follows a visit to the highest; the
     samples before the first such turn belong to the first cycle.
     """
+    x = np.asarray(x, dtype=float)
     low, high = -1.0 + 2.0 * EXTREME_ZONE, 1.0 - 2.0 * EXTREME_ZONE
-    firsts, been_high, turn = [start], False, None
+    firsts: list[int] = [start]
+    been_high, turn = False, None
     for k in range(start, stop):
         xk = x[k]
         if xk >= high:
@@ -117,7 +134,9 @@ def _interleaved(start, split):
     return blocks, folds
 
 
-def _folds(x, start, split, end, runs=None):
+def validation_folds(x: ArrayLike, start: int, split: int, end: int,
+                     runs: Sequence[int] | None = None
+                     ) -> tuple[Blocks, Folds, str, dict[str, Any]]:
     """
     Return ``(blocks, folds, how, info)``: sample blocks, (train, score) pairs, why.
 
@@ -176,7 +195,7 @@ def _folds(x, start, split, end, runs=None):
         'blocks': [list(b) for b in segments]}
 
 
-def simplicity(candidate):
+def simplicity(candidate: Candidate) -> tuple[int, bool, float, float]:
     """
     Return the sort key of a candidate of ``metrics['search']``, simplest first.
 
@@ -188,7 +207,8 @@ def simplicity(candidate):
             0.0 if rev == 'linear' else -rev)
 
 
-def _choose_simplest(candidates, errors=STANDARD_ERRORS):
+def choose_simplest(candidates: Sequence[Candidate],
+                    errors: float = STANDARD_ERRORS) -> Candidate:
     """
     Return the simplest of ``candidates`` within ``errors`` standard errors of the lowest.
 
@@ -220,8 +240,8 @@ def _score(problem, blocks, folds, rel, rev):
         e = np.concatenate([problem.y[lo:hi] - problem.predict(params, lo, hi)
                             for lo, hi in (blocks[i] for i in test)])
         err.append(e)
-        per_fold.append(_rms(e))
-    return _rms(np.concatenate(err)), per_fold
+        per_fold.append(rms(e))
+    return rms(np.concatenate(err)), per_fold
 
 
 class _Tried:
@@ -276,7 +296,8 @@ def _determined(problem, blocks, folds):
     return tuple(rel for rel in LAMBDA_GRID if rel > 0.0)
 
 
-def _search(problem, blocks, folds, tried, near=None):
+def search(problem: Problem, blocks: Blocks, folds: Folds, tried: list[Candidate],
+           near: tuple[float, float | None] | None = None) -> tuple[float, float, float | None]:
     """
     Return ``(score, rel, rev)`` of the best penalty pair of one mesh.
 
@@ -309,7 +330,8 @@ def _search(problem, blocks, folds, tried, near=None):
     return attempt.best
 
 
-def _search_prior(problem, blocks, folds, tried, grid, near=None):
+def search_prior(problem: Problem, blocks: Blocks, folds: Folds, tried: list[Candidate],
+                 grid: Sequence[float], near: float | None = None) -> tuple[float, float, float]:
     """
     Return ``(score, rel, rel)`` of the best weight of the penalty toward a prior.
 
@@ -327,3 +349,8 @@ def _search_prior(problem, blocks, folds, tried, grid, near=None):
         decades = np.abs(np.log10(grid) - np.log10(max(near, 1e-300)))
         attempt.walk(grid, int(np.argmin(decades)), None)
     return attempt.best
+
+
+# The names before they were public (until every caller is converted).
+_rms, _folds, _choose_simplest = rms, validation_folds, choose_simplest
+_search, _search_prior = search, search_prior
