@@ -162,11 +162,6 @@ def closed_loop(model, plant_weights, chirp, t, gain):
     return r, y
 
 
-def _model(fit):
-    return PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                         y_range=fit.output_range, reversible=fit.reversible)
-
-
 def synthetic(args):
     """Print part (1): today's synthetic plants, default options and given meshes."""
     rate, duration = 1000.0, 20.0
@@ -199,7 +194,7 @@ def synthetic(args):
             start = time.perf_counter()
             fit = identification.identify(u, y, mesh=None if mesh == 'default' else int(mesh))
             wall = time.perf_counter() - start
-            model = _model(fit)
+            model = fit.preisach_model()
             open_loop = float(np.max(np.abs(model.run(chirp(t_chirp)) - y_chirp)))
             model.reset()
             r, yc = closed_loop(model, true_w, chirp, t_chirp, args.gain)
@@ -245,7 +240,7 @@ def sparse_campaign(args):
     the best candidate's there.  Then the distributions of the ratios.
     """
     from preisach_ff.core.identification import design, reversible_columns
-    from preisach_ff.core.identification.problem import _Problem
+    from preisach_ff.core.identification.problem import Problem
     print(f'\n| {args.family} campaign seed | samples | folds | chosen (mesh, penalty, R) | '
           'held-out RMS | oracle best | chosen / oracle | one run chooses | true error: '
           'chosen / best | line / chosen | fit wall / CPU time (s) |')
@@ -267,8 +262,8 @@ def sparse_campaign(args):
         for c in m['search']:       # each candidate fitted to the fitted runs, scored on the end
             mesh = c['mesh']
             if mesh not in problems:
-                problems[mesh] = _Problem(design(x, mesh), reversible_columns(x, mesh),
-                                          np.r_[y, truth], [(fit.start, fit.split)], None)
+                problems[mesh] = Problem(design(x, mesh), reversible_columns(x, mesh),
+                                         np.r_[y, truth], [(fit.start, fit.split)], None)
             rev = None if c['reversible'] == 'linear' else c['reversible']
             p = problems[mesh]
             params = p.solve([0], c['regularization_relative'], rev)
@@ -360,8 +355,8 @@ def nnls_cost(args):
         np.random.default_rng(0).normal(0.0, args.noise, len(u))
     x = np.clip(u, -1.0, 1.0)
     blocks = [(0, len(u))]
-    prob = problem._Problem(rows.design(x, mesh), reversible_columns(x, mesh), y, blocks,
-                            None)
+    prob = problem.Problem(rows.design(x, mesh), reversible_columns(x, mesh), y, blocks,
+                           None)
 
     def best_of(f, repeat=5):
         times = []

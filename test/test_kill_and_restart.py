@@ -21,7 +21,7 @@ from helpers.ros_harness import node_argv, REPO_ROOT
 from preisach_ff.experiment import build, params_file
 from preisach_ff.io import cdr, recording, state_file
 from preisach_ff.io.recording import McapWriter
-from preisach_ff.ros.state import MODEL_KEYS
+from preisach_ff.ros.state import RANGE_KEYS
 import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
@@ -103,7 +103,7 @@ def restart_files(tmp_path, last):
     params.write_text(yaml.safe_dump(doc))
     values = params_file.load_config(params)['compensator']
     state_file.write(state, 'compensator', {
-        'model': {k: v for k, v in sorted(values.items()) if k in MODEL_KEYS},
+        'model': {k: v for k, v in sorted(values.items()) if k in RANGE_KEYS},
         'bank': build.build_bank(values).snapshot(), 'written_ns': time.time_ns(),
         'last_stamp_ns': last})
     return params

@@ -180,11 +180,7 @@ def _sections(results):
     channels = list(results)
 
     def keys(fit, path, node):
-        out = {'density': path, 'mesh': int(fit.mesh), 'mode': fit.mode,
-               'reversible': [0.0] if fit.reversible is None else
-               [float(v) for v in fit.reversible],
-               'input_range': [float(v) for v in fit.input_range],
-               'output_range': [float(v) for v in fit.output_range]}
+        out = fit.model_keys(path)
         if node == 'compensator':
             out['command_limits'] = list(out['input_range'])
         return out
@@ -202,13 +198,6 @@ def _sections(results):
     return doc
 
 
-def _model(fit):
-    """Return the :class:`~preisach_ff.core.preisach.PreisachModel` of a fit."""
-    from ..core.preisach import PreisachModel
-    return PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                         y_range=fit.output_range, reversible=fit.reversible)
-
-
 def _validate(path, args, name, fit):
     """Return the prediction error of ``fit`` on a second recording (its own memory start)."""
     found = read_pairs(path, args)
@@ -216,7 +205,7 @@ def _validate(path, args, name, fit):
     if key is None:
         raise IdentificationError(f'{path}: no channel {name!r} to validate on')
     t, u, y = drop_nonfinite(path, *found[key], [])
-    model = _model(fit)
+    model = fit.preisach_model()
     start = identification.memory_start(u)
     e = y[start:] - model.run(u)[start:]
     if len(e) == 0:
@@ -310,7 +299,7 @@ def _run(args, out):
             json.dump(m, f, indent=2)
         if not args.no_figures:
             from . import plots
-            plots.plot_identification(target, name, t, u, y, fit, _model(fit))
+            plots.plot_identification(target, name, t, u, y, fit, fit.preisach_model())
         results[name], metrics[name] = (fit, path), m
         for note in notes + fit.notes:
             print(f'{name}: {note}', file=out)

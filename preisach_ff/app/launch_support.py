@@ -19,6 +19,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 
+from ..core.options import MODEL_KEYS
 from ..experiment import params_file, schema
 from ..experiment.contract import DIAGNOSTICS, TOPICS
 
@@ -33,10 +34,6 @@ GENERATOR = 'reference_generator'
 BENCH = 'test_bench'
 #: Topics an identification run records (relative names, as the nodes publish them).
 IDENTIFY_TOPICS = [TOPICS['commands'].name, TOPICS['output'].name, DIAGNOSTICS]
-
-
-#: The compensator's model keys that ``model:=`` takes from its file (also per channel).
-MODEL_KEYS = ('density', 'mesh', 'mode', 'reversible', 'input_range', 'output_range')
 
 
 def loop_topics(record, identify=False):

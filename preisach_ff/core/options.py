@@ -10,9 +10,16 @@ numba-free code reads: a stamp grid's (``GRID_*``,
 (``HISTOGRAM_*``, :class:`~preisach_ff.ros.health.Histogram`).
 """
 
-__all__ = ['MODES', 'INITIAL_STATES', 'METHODS', 'GRID_PERIOD', 'GRID_LAST', 'GRID_STARTED',
-           'GRID_LOST', 'GRID_LONGEST', 'GRID_GAPS', 'GRID_COLUMNS', 'HISTOGRAM_COUNT',
-           'HISTOGRAM_TOTAL', 'HISTOGRAM_MAX', 'HISTOGRAM_COLUMNS']
+__all__ = ['MODEL_KEYS', 'MODES', 'INITIAL_STATES', 'METHODS', 'GRID_PERIOD', 'GRID_LAST',
+           'GRID_STARTED', 'GRID_LOST', 'GRID_LONGEST', 'GRID_GAPS', 'GRID_COLUMNS',
+           'HISTOGRAM_COUNT', 'HISTOGRAM_TOTAL', 'HISTOGRAM_MAX', 'HISTOGRAM_COLUMNS']
+
+#: The keys of a Preisach model in a compensator's or plant's parameters (each also as
+#: ``<channel>.<key>``): what an identification writes and ``model:=`` takes from its file
+#: (:meth:`~.identification.model.Model.model_keys`); the schema's other model parameters
+#: (``density_mean``, ``density_cov``, ``initial_state``) describe a built-in density or
+#: the start.
+MODEL_KEYS = ('density', 'mesh', 'mode', 'reversible', 'input_range', 'output_range')
 
 #: Evaluation modes of a Preisach model (:class:`~.preisach.PreisachModel`).
 MODES = ('discrete', 'continuous')

@@ -128,6 +128,10 @@ def _model_params(prefix_help):
     )
 
 
+#: The names of the model parameters of a compensator or plant (in the schema's order).
+_MODEL_PARAMETERS = tuple(p.name for p in _model_params(''))
+
+
 def _state_params(node):
     return (
         Param('state_file', 'string', '', f'file that keeps the {node} memory of every channel '
@@ -148,10 +152,11 @@ _CHANNELS = Param('channels', 'string_array', ['actuator'], 'channel names, in t
 _LIVE_CHANNELS = replace(_CHANNELS, read_only=False, description=_CHANNELS.description
                          + ' (fixed while the node runs: only its present value is accepted)')
 
-#: The model keys that swap a running compensator's or plant's model (see
-#: ``docs/keeping_current.md``); ``initial_state`` only matters at start.
-LIVE_MODEL_KEYS = ('mesh', 'mode', 'density', 'density_mean', 'density_cov', 'reversible',
-                   'input_range', 'output_range')
+#: The model parameters that swap a running compensator's or plant's model (see
+#: ``docs/keeping_current.md``): all but the read-only ``initial_state``, which only
+#: matters at start (the :data:`~preisach_ff.core.options.MODEL_KEYS` and a built-in
+#: density's ``density_mean``, ``density_cov``).
+LIVE_MODEL_KEYS = tuple(p.name for p in _model_params('') if not p.read_only)
 
 SCHEMAS = {
     'compensator': (_LIVE_CHANNELS,) + _model_params('model') + (
@@ -304,13 +309,13 @@ NODES = ('compensator', 'plant_simulator', 'reference_generator')
 #: Nodes that run only when a parameters file has their section.
 OPTIONAL_NODES = ('online_identifier',)
 
-_MODEL_KEYS = tuple(p.name for p in _model_params(''))
-#: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``).
+#: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``): every
+#: model parameter, and the loop's own.
 CHANNEL_KEYS = {
-    'compensator': _MODEL_KEYS + ('gain', 'method', 'max_step', 'command_limits',
-                                  'initial_command'),
-    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant', 'density_after',
-                                      'reversible_after'),
+    'compensator': _MODEL_PARAMETERS + ('gain', 'method', 'max_step', 'command_limits',
+                                        'initial_command'),
+    'plant_simulator': _MODEL_PARAMETERS + ('noise_std', 'lag_time_constant',
+                                            'density_after', 'reversible_after'),
     'reference_generator': (),
     'online_identifier': (),
     'recorder': (),

@@ -15,16 +15,16 @@ from ..experiment import schema
 from ..experiment.schema import ConfigError
 from ..io import state_file
 
-__all__ = ['StateKeeper', 'MODEL_KEYS', 'range_keys', 'state_model', 'model_digests']
+__all__ = ['StateKeeper', 'RANGE_KEYS', 'range_keys', 'state_model', 'model_digests']
 
 #: Parameters whose values a state must have been taken with (besides the channels,
 #: mesh, mode and density digest that the banks check themselves).
-MODEL_KEYS = ('input_range', 'output_range')
+RANGE_KEYS = ('input_range', 'output_range')
 
 
 def range_keys(values):
-    """Return the :data:`MODEL_KEYS` entries of a node's values (also per channel)."""
-    return {k: v for k, v in sorted(values.items()) if k.rpartition('.')[2] in MODEL_KEYS}
+    """Return the :data:`RANGE_KEYS` entries of a node's values (also per channel)."""
+    return {k: v for k, v in sorted(values.items()) if k.rpartition('.')[2] in RANGE_KEYS}
 
 
 def state_model(values, bank):
@@ -32,7 +32,7 @@ def state_model(values, bank):
     Return what a state file records of the running model (it belongs to that model).
 
     Per channel the density parameter and digest (informative: the refusal
-    names them), and the :data:`MODEL_KEYS` (checked).
+    names them), and the :data:`RANGE_KEYS` (checked).
     """
     return {'ranges': range_keys(values), 'channels': {
         name: {'density': schema.channel_values(values, name)['density'],
@@ -68,7 +68,7 @@ class StateKeeper:
 
     Notes
     -----
-    The file is ``{'format': 1, 'node': <name>, 'model': {<MODEL_KEYS, also
+    The file is ``{'format': 1, 'node': <name>, 'model': {<RANGE_KEYS, also
     per channel>}, 'models': {<channel>: {density, digest}}, 'bank':
     bank.snapshot(), 'written_ns': <wall time>, ...extra}``.
 

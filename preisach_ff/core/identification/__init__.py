@@ -38,6 +38,9 @@ One concern a module:
   penalties, the warm starts across penalties and meshes;
 - :mod:`.selection`: blocks, runs and cycles as folds, scores, the search over
   penalties, the rule of a quarter standard error;
+- :mod:`.model`: the identified model (:class:`Model`) as the loop runs it
+  (:meth:`Model.preisach_model`) and as a parameters file holds it
+  (:meth:`Model.model_keys`);
 - :mod:`.prior`: a prior model (:class:`Prior`), what a fit of a run that
   switched only part of the plane keeps elsewhere;
 - :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and
@@ -55,7 +58,8 @@ from .rows import (IdentificationError, cumulate, design, memory_start, reversib
                    unexcited_fraction)
 from .fit import BETWEEN_RUNS, Fit, identify, MAX_UNEXCITED, MIN_SAMPLES
 from .nnls import nnls_gram
-from .prior import Model, Prior, PRIOR_GRID
+from .model import Model
+from .prior import Prior, PRIOR_GRID
 from .selection import (CV_SAMPLES, FOLDS, LAMBDA_GRID, LARGE_MESH, MAX_LEAVE_ONE_OUT, MESHES,
                         REVERSIBLE_GRID, STREAM_SAMPLES)
 

@@ -21,7 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import density
-from ..options import MODES
+from ..options import MODEL_KEYS, MODES
+from .model import Model
 from .rows import IdentificationError
 
 __all__ = ['Model', 'Prior', 'PRIOR_GRID']
@@ -31,25 +32,6 @@ __all__ = ['Model', 'Prior', 'PRIOR_GRID']
 PRIOR_GRID = tuple(10.0 ** k for k in range(-6, 3))
 
 Floats = NDArray[np.float64]
-
-
-@dataclass
-class Model:
-    """
-    A Preisach model with a reversible part, as the compensator's model keys give it.
-
-    ``weights`` follow :mod:`preisach_ff.core.density` on mesh ``mesh`` (``n x n``,
-    lower triangle, sum one); ``reversible`` the pieces of ``R`` as shares of the
-    output range (:func:`~preisach_ff.core.preisach.check_reversible`; None for
-    none); ``mode``, ``input_range`` and ``output_range`` as the compensator's keys.
-    """
-
-    weights: Floats
-    reversible: Floats | None
-    mesh: int
-    mode: str
-    input_range: tuple[float, float]
-    output_range: tuple[float, float]
 
 
 @dataclass
@@ -82,8 +64,7 @@ class Prior(Model):
         ``input_range`` and ``output_range`` (two numbers each).
         """
         from ..preisach import check_reversible
-        missing = [k for k in ('density', 'mesh', 'mode', 'reversible', 'input_range',
-                               'output_range') if k not in keys]
+        missing = [k for k in MODEL_KEYS if k not in keys]
         if missing:
             raise IdentificationError(f'prior model lacks {", ".join(missing)}')
         mesh = keys['mesh']
