@@ -156,11 +156,21 @@ def test_a_large_mesh_walks_from_the_penalties_of_half_the_mesh():
     w = density.validate(rng.random((6, 6)) + 0.2)
     u = signals.Excitation(extrema=60, amplitude=1.0, seed=5, duration=6.0)(
         np.arange(6001) * 1e-3)
-    y = PreisachModel(w, mode='continuous', reversible=[0.1, 0.2]).run(u) + \
-        rng.normal(0.0, 1e-3, len(u))
+    truth = PreisachModel(w, mode='continuous', reversible=[0.1, 0.2])
+    y = truth.run(u) + rng.normal(0.0, 1e-3, len(u))
     mesh = identification.LARGE_MESH + 2
     fit = identification.identify(u, y, mesh=mesh)
     m = fit.metrics
+    # the oracle, the true plant: on a fresh excitation the fit is within the noise std of
+    # its noise-free output (a uniform density: 2.5e-2), its density on the truth's mesh
+    # within 0.1 of the truth's (sum of abs differences; uniform 0.35), R's share 0.3
+    fresh = signals.Excitation(extrema=60, amplitude=1.0, seed=6, duration=6.0)(
+        np.arange(6001) * 1e-3)
+    truth.reset()
+    e = fit.preisach_model().run(fresh) - truth.run(fresh)
+    assert float(np.sqrt(np.mean(e * e))) < 1.5e-3
+    assert float(np.abs(density.resample(fit.weights, 6) - w).sum()) < 0.1
+    assert abs(m['reversible_share'] - 0.3) < 0.02
     assert m['selection'] == 'holdout' and fit.mesh == mesh
     half = [c for c in m['search'] if c['mesh'] == mesh // 2]
     own = [c for c in m['search'] if c['mesh'] == mesh]
@@ -201,8 +211,7 @@ def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
     assert any(c['mesh'] == fit.mesh and c['regularization_relative'] ==
                m['regularization_relative'] for c in m['search'])
     # the identified model, built as the nodes build it, predicts what the fit reported
-    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                          y_range=fit.output_range, reversible=fit.reversible)
+    model = fit.preisach_model()
     start = fit.start
     model.run(u[:start])
     assert np.max(np.abs(model.run(u[start:]) - fit.prediction)) < 1e-9

@@ -4,9 +4,11 @@ Identification on a sparse, quasi-static campaign (issue 25): runs as folds, sta
 The campaign (``scripts/benchmark_identify.py``'s :func:`campaign`): a
 magnet-like plant (90 % of the output range reversible, a narrow loop) read at
 a few hundred settled setpoints in six runs of major and minor loops (steps of
-1-3 % of the range), with noise.  The oracle: every candidate of the search,
-fitted to the fitted runs and scored on the two held-out runs, independently of
-the folds that chose; the chosen model is run as the nodes build it.
+1-3 % of the range), with noise.  The oracle is the synthetic plant itself,
+never the identification's own problem: the chosen model, run as the nodes
+build it, against the noise-free output of the true model on the two held-out
+runs and on 20 fresh runs of another seed's path, in units of the noise std,
+over several seeds and both plant families.
 """
 
 import json
@@ -17,8 +19,7 @@ import numpy as np
 from preisach_ff.app import cli
 from preisach_ff.core import identification
 from preisach_ff.core.identification import design, reversible_columns, selection
-from preisach_ff.core.identification.problem import _Problem
-from preisach_ff.core.preisach import PreisachModel
+from preisach_ff.core.identification.problem import Problem
 import pytest
 
 
@@ -31,10 +32,18 @@ def _benchmark():
 #: module-scoped, is made once.
 pytestmark = pytest.mark.xdist_group('identify_campaign')
 
+#: The chosen model's RMS against the noise-free plant on 20 fresh runs, at most this many
+#: noise stds (seeds 0-5: at most 1.6 magnet, 2.3 actuator).
+ON_FRESH_RUNS = {'magnet': 2.0, 'actuator': 2.5}
+#: The same on the two held-out runs: their minor loops lie at levels no fitted run
+#: reversed at, which the actuator family's wide loop extrapolates worst (seeds 0-5: at
+#: most 1.7 magnet, 6.1 actuator, seed 5; docs/identification.md, the weak spot).
+ON_HELD_OUT_RUNS = {'magnet': 2.0, 'actuator': 8.0}
+
 
 @pytest.fixture(scope='module')
 def campaign():
-    plant, u, y, firsts = _benchmark().campaign(seed=3)    # the lowest score: 1.7x
+    plant, u, y, firsts = _benchmark().campaign(seed=3)
     start = identification.memory_start(u)
     holdout = (len(u) - firsts[-2]) / (len(u) - start)      # the last two runs
     return plant, u, y, firsts, holdout
@@ -49,28 +58,41 @@ def fits(campaign):
             for given in (True, False)}
 
 
-def _oracle(u, y, fit):
-    """Return the held-out RMS of every candidate of the search (meshes of the choice)."""
-    lo, hi = fit.input_range
-    x = np.clip((2.0 * u - (lo + hi)) / (hi - lo), -1.0, 1.0)
-    scores, problems = {}, {}
-    for c in fit.metrics['search']:
-        m = c['mesh']
-        if m not in identification.MESHES:
-            continue
-        if m not in problems:
-            problems[m] = _Problem(design(x, m), reversible_columns(x, m), y,
-                                   [(fit.start, fit.split), (fit.split, len(u))], None)
-        rev = None if c['reversible'] == 'linear' else c['reversible']
-        e = y[fit.split:] - problems[m].predict(
-            problems[m].solve([0], c['regularization_relative'], rev), fit.split, len(u))
-        scores[m, c['regularization_relative'], c['reversible']] = float(np.sqrt(np.mean(e * e)))
-    return scores
+def _rms(e):
+    return float(np.sqrt(np.mean(np.square(e))))
+
+
+def _against_the_truth(plant, u, y, fit, family, seed):
+    """
+    Check ``fit`` against the noise-free plant: held-out runs, fresh runs, a straight line.
+
+    The truth is the plant's own model (the density it was built from), run from
+    negative saturation over the campaign's input and over 20 fresh runs of
+    another seed; the fit as the nodes build it (:meth:`~.Model.preisach_model`).
+    """
+    bench = _benchmark()
+    noise = bench.FAMILIES[family][3]
+    fresh = bench.campaign(seed + 1000, runs=20, family=family)[1]
+    truth = plant.model
+    truth.reset()
+    y_true = truth.run(u)
+    truth.reset()
+    y_fresh = truth.run(fresh)
+    assert _rms(y - y_true) == pytest.approx(noise, rel=0.3)     # the noise is what it says
+    model = fit.preisach_model()
+    held = _rms(model.run(u)[fit.split:] - y_true[fit.split:])
+    model.reset()
+    on_fresh = _rms(model.run(fresh) - y_fresh)
+    assert held <= ON_HELD_OUT_RUNS[family] * noise and \
+        on_fresh <= ON_FRESH_RUNS[family] * noise, (family, seed, held / noise, on_fresh / noise)
+    line = np.polyfit(u[fit.start:fit.split], y[fit.start:fit.split], 1)
+    assert _rms(np.polyval(line, fresh) - y_fresh) >= 20.0 * on_fresh
+    return held, on_fresh
 
 
 @pytest.mark.parametrize('given', [True, False], ids=['runs-given', 'cycles-found'])
-def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, fits, given):
-    _, u, y, firsts, holdout = campaign
+def test_campaign_fits_the_true_plant_within_the_noise(campaign, fits, given):
+    plant, u, y, firsts, holdout = campaign
     fit = fits[given]
     m = fit.metrics
     assert fit.split == firsts[-2]
@@ -83,17 +105,24 @@ def test_campaign_chooses_near_the_oracle_and_far_from_a_line(campaign, fits, gi
     assert len(folds['blocks']) == 4 and m['selection'] == f'leave one of 4 {folds["kind"]} out'
     for (lo, _), first in zip(folds['blocks'][1:], firsts[1:4]):
         assert abs(lo - first) <= 1
-    # the chosen model, as the nodes build it, on the held-out runs
-    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                          y_range=fit.output_range, reversible=fit.reversible)
-    e = y[fit.split:] - model.run(u)[fit.split:]
-    chosen = float(np.sqrt(np.mean(e * e)))
-    oracle = _oracle(u, y, fit)
-    assert len(oracle) > 10
-    assert chosen <= 1.2 * min(oracle.values())
-    line = np.polyfit(u[fit.start:fit.split], y[fit.start:fit.split], 1)
-    e_line = y[fit.split:] - np.polyval(line, u[fit.split:])
-    assert float(np.sqrt(np.mean(e_line * e_line))) >= 5.0 * chosen
+    # the reported held-out error is the model's on the held-out runs, run as the nodes do
+    model = fit.preisach_model()
+    assert _rms(y[fit.split:] - model.run(u)[fit.split:]) == pytest.approx(
+        m['validation_rms'], rel=1e-9)
+    _against_the_truth(plant, u, y, fit, 'magnet', 3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('family', ['magnet', 'actuator'])
+def test_campaigns_of_six_seeds_fit_the_true_plant_within_the_noise(family):
+    """Seeds 1, 2, 4, 5 of each family (0 and 3 above), the last two runs held out."""
+    bench = _benchmark()
+    for seed in (1, 2, 4, 5):
+        plant, u, y, firsts = bench.campaign(seed, family=family)
+        start = identification.memory_start(u)
+        fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+        assert fit.split == firsts[-2]
+        _against_the_truth(plant, u, y, fit, family, seed)
 
 
 def test_the_simplest_within_the_standard_errors_is_chosen():
@@ -108,14 +137,14 @@ def test_the_simplest_within_the_standard_errors_is_chosen():
     # 0.1 worse on every fold: no spread of the differences, so not within
     far = [c(10, 1.0, 'linear', 1.1, [1.1, 1.3, 0.9, 1.1]), c(5, 1.0, 'linear', 3.0, [3.0] * 4)]
     # within one: mesh 20; of those linear; of those the larger penalty
-    assert selection._choose_simplest([best] + near + far, 1.0) is near[0]
-    assert selection._choose_simplest([best, near[2]], 1.0) is near[2]
-    assert selection._choose_simplest([best] + far, 1.0) is best
+    assert selection.choose_simplest([best] + near + far, 1.0) is near[0]
+    assert selection.choose_simplest([best, near[2]], 1.0) is near[2]
+    assert selection.choose_simplest([best] + far, 1.0) is best
     # within a quarter (the default): 0.02 worse, a quarter of its 0.082 is 0.0204; the
     # linear ones 0.09 (of 0.12 / 4) and 0.05 (of 0.096 / 4) worse are not within it
     assert selection.STANDARD_ERRORS == 0.25
-    assert selection._choose_simplest([best] + near + far) is near[2]
-    assert selection._choose_simplest([best] + near[:2] + far) is best
+    assert selection.choose_simplest([best] + near + far) is near[2]
+    assert selection.choose_simplest([best] + near[:2] + far) is best
 
 
 def test_cycles_are_the_returns_to_the_lower_extreme():
@@ -129,10 +158,11 @@ def test_cycles_are_the_returns_to_the_lower_extreme():
 def test_few_runs_fall_back_to_interleaved_blocks_and_say_why():
     x = np.linspace(-1, 1, 300)
     x = np.r_[x, x[::-1]]
-    blocks, folds, how, info = selection._folds(x, 0, len(x), len(x), runs=[0, 300])
+    blocks, folds, how, info = selection.validation_folds(x, 0, len(x), len(x), runs=[0, 300])
     assert info['kind'] == 'interleaved' and 'too few' in info['why']
     assert len(folds) == selection.FOLDS and 'interleaved' in how
-    blocks, folds, how, info = selection._folds(x, 0, 500, len(x), runs=[0, 150, 300, 450])
+    blocks, folds, how, info = selection.validation_folds(x, 0, 500, len(x),
+                                                          runs=[0, 150, 300, 450])
     assert info['kind'] == 'runs' and len(folds) == 3 and blocks[-1] == (500, len(x))
     # the run the held-out end cuts (50 samples, less than half the median) joins its neighbour
     assert info['blocks'] == [[0, 150], [150, 300], [300, 500]]
@@ -264,8 +294,7 @@ def test_holdout_on_runs_starts_at_the_nearest_run(tmp_path, capsys, campaign):
     runs = np.searchsorted(firsts, np.arange(len(u)), side='right')
     fit = identification.identify(u, y, holdout=holdout, runs=runs)
     assert fit.split == firsts[4] and np.max(np.abs(fit.weights - weights)) < 1e-12
-    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                          y_range=fit.output_range, reversible=fit.reversible)
+    model = fit.preisach_model()
     e = y[firsts[4]:] - model.run(u)[firsts[4]:]
     assert abs(float(np.sqrt(np.mean(e * e))) - m['validation_rms']) < 1e-9
     # without runs the fraction is taken as asked
@@ -287,45 +316,14 @@ def test_penalty_zero_only_where_the_folds_determine_the_fit(fits):
     assert all(m * (m + 1) // 2 + m < least for m in tried if 0.0 in tried[m])
 
 
-def test_a_second_plant_family_chooses_near_the_best_on_fresh_runs():
-    """
-    An actuator-like plant (half reversible, a wide loop, 2.5 times the noise), seed 0.
-
-    The independent reference: each candidate of the search fitted to the fitted
-    runs and run on 20 fresh runs of the same kind (another seed's path) against
-    the noise-free plant; the chosen one within 1.2x of the best of them there,
-    and within 1.5x of the best on the two held-out runs (whose best depends on
-    which two runs they are: see docs/identification.md, whose seeds 0-19 miss the
-    first on 6 and the second on 2).
-    """
+def test_a_second_plant_family_fits_the_true_plant_within_the_noise():
+    """An actuator-like plant (half reversible, a wide loop, 2.5 times the noise), seed 0."""
     bench = _benchmark()
     plant, u, y, firsts = bench.campaign(0, family='actuator')
-    fresh = bench.campaign(1000, runs=20, family='actuator')[1]
-    model = plant.model
-    model.reset()
-    truth = model.run(fresh)
     start = identification.memory_start(u)
     fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
     assert fit.split == firsts[-2] and fit.metrics['folds']['kind'] == 'cycles'
-    lo, hi = fit.input_range
-    x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
-    true_error, held_out, problems = [], [], {}
-    for c in fit.metrics['search']:
-        m = c['mesh']
-        if m not in problems:
-            problems[m] = _Problem(design(x, m), reversible_columns(x, m), np.r_[y, truth],
-                                   [(fit.start, fit.split)], None)
-        rev = None if c['reversible'] == 'linear' else c['reversible']
-        params = problems[m].solve([0], c['regularization_relative'], rev)
-        for errors, (a, b), ref in ((true_error, (len(u), len(x)), truth),
-                                    (held_out, (fit.split, len(u)), y[fit.split:])):
-            e = ref - problems[m].predict(params, a, b)
-            errors.append(float(np.sqrt(np.mean(e * e))))
-    chosen = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                           y_range=fit.output_range, reversible=fit.reversible)
-    e = truth - chosen.run(fresh)
-    assert float(np.sqrt(np.mean(e * e))) <= 1.2 * min(true_error)
-    assert fit.metrics['validation_rms'] <= 1.5 * min(held_out)
+    _against_the_truth(plant, u, y, fit, 'actuator', 0)
     assert fit.metrics['baseline_rms'] >= 5.0 * fit.metrics['validation_rms']
 
 
@@ -343,10 +341,10 @@ def test_a_fold_fits_its_training_blocks_only():
     x = np.r_[-1.0, np.sin(0.3 * k[1:]) * (0.6 + 0.4 * np.cos(0.05 * k[1:]))]
     y = np.tanh(2.0 * x) + rng.normal(0.0, 1e-2, len(x))
     ranges = [(0, 60), (60, 120), (120, 180), (180, 240), (240, 300)]
-    everything = _Problem(design(x, 5), reversible_columns(x, 5), y, ranges, None)
+    everything = Problem(design(x, 5), reversible_columns(x, 5), y, ranges, None)
     for train in ([1, 2, 3], [0, 1, 2, 3], [0, 2, 4], [1, 2]):
-        alone = _Problem(design(x, 5), reversible_columns(x, 5), y,
-                         [ranges[i] for i in train], None)
+        alone = Problem(design(x, 5), reversible_columns(x, 5), y,
+                        [ranges[i] for i in train], None)
         assert everything._normal(train).count == sum(ranges[i][1] - ranges[i][0]
                                                       for i in train)
         np.testing.assert_allclose(everything._normal(train).H,

@@ -277,8 +277,7 @@ def test_a_window_of_a_running_loop_takes_the_memory_it_continues():
     for label, given in (('memory', memory), ('none', None)):
         fit = identification.identify(u, y, prior=prior, memory=given)
         # the model as the compensator runs it: the same history, then the window
-        model = PreisachModel(fit.weights, 'continuous', fit.input_range, fit.output_range,
-                              reversible=fit.reversible)
+        model = fit.preisach_model()
         model.run(history)
         e = model.run(u) - y
         errors[label] = float(np.sqrt(np.mean(e[fit.start:] ** 2)))
@@ -313,3 +312,45 @@ def test_without_a_held_out_end_the_prior_is_judged_on_the_folds(other_prior_run
     assert m['prior_validation_rms'] == pytest.approx(np.sqrt(np.mean(e * e)), rel=1e-6)
     assert m['candidate_validation_rms'] == min(c['validation_rms'] for c in m['search'])
     assert not m['kept_prior'] and m['candidate_validation_rms'] < 0.05 * e.std()
+
+
+def test_a_model_converts_itself_to_the_operator_and_to_its_parameters(tmp_path):
+    """
+    ``Model.preisach_model`` is eq. (3) plus ``R``; ``Model.model_keys`` a compensator's keys.
+
+    The oracle for the operator: every relay of a discrete model summed by hand
+    (``test_preisach.brute_force``) and ``R`` interpolated by hand
+    (``test_reversible.reversible_by_hand``); for the keys: the schema validates them
+    and ``Prior.from_model`` reads them back to the same model.
+    """
+    from preisach_ff.core.options import MODEL_KEYS
+    from preisach_ff.experiment import schema
+    from test_preisach import brute_force
+    from test_reversible import reversible_by_hand
+    rng = np.random.default_rng(8)
+    pieces = [0.1, 0.3, 0.05, 0.2]
+    model = identification.Model(density.validate(rng.random((12, 12))), np.array(pieces), 12,
+                                 'discrete', (0.0, 2.0), (-3.0, 5.0))
+    u = np.cumsum(rng.normal(0.0, 0.12, 600)) % 2.4 - 0.2
+    x = np.clip(u - 1.0, -1.0, 1.0)
+    expect = 1.0 + 4.0 * (1.0 - sum(pieces)) * brute_force(model.weights, x) + \
+        reversible_by_hand(u, pieces, (0.0, 2.0), (-3.0, 5.0))
+    assert np.max(np.abs(model.preisach_model().run(u) - expect)) < 1e-12
+    path = str(tmp_path / 'density.npy')
+    np.save(path, model.weights)
+    keys = model.model_keys(path)
+    assert tuple(keys) == MODEL_KEYS
+    assert keys == {'density': path, 'mesh': 12, 'mode': 'discrete', 'reversible': pieces,
+                    'input_range': [0.0, 2.0], 'output_range': [-3.0, 5.0]}
+    assert set(MODEL_KEYS) <= set(schema.LIVE_MODEL_KEYS) <= set(
+        schema.CHANNEL_KEYS['compensator'])
+    values = schema.validate('compensator', dict(keys, channels=['actuator']))
+    assert all(values[k] == keys[k] for k in MODEL_KEYS)
+    again = Prior.from_model(dict(keys, density=np.load(path)))
+    assert np.array_equal(again.weights, model.weights) and again.mesh == 12
+    assert (again.mode, again.input_range, again.output_range) == (
+        'discrete', (0.0, 2.0), (-3.0, 5.0))
+    assert again.reversible.tolist() == pieces
+    none = identification.Model(model.weights, None, 12, 'continuous', (-1.0, 1.0), (-1.0, 1.0))
+    assert none.model_keys(path)['reversible'] == [0.0]
+    assert none.preisach_model().reversible_share == 0.0
