@@ -15,8 +15,23 @@ from helpers.ros_harness import Harness, REPO_ROOT
 from preisach_ff.app import processes
 import pytest
 
-EXECUTABLES = ('compensator', 'plant_simulator', 'reference_generator', 'recorder',
-               'preisach-ff')
+
+def _console_scripts():
+    """Return the names of ``setup.py``'s ``console_scripts`` (setup() captured, not run)."""
+    code = ('import runpy, setuptools\n'
+            'seen = {}\n'
+            'setuptools.setup = lambda **kw: seen.update(kw)\n'
+            'runpy.run_path("setup.py")\n'
+            'print(" ".join(e.split("=")[0].strip() '
+            'for e in seen["entry_points"]["console_scripts"]))\n')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    return tuple(proc.stdout.split())
+
+
+#: Every executable colcon installs to ``lib/preisach_ff``: setup.py's console scripts.
+EXECUTABLES = _console_scripts()
 PACKAGE_FILES = ('package.xml', 'setup.py', 'setup.cfg', 'resource', 'preisach_ff',
                  'config', 'launch')
 COLCON = os.path.join(os.path.dirname(sys.executable), 'colcon')
@@ -50,6 +65,8 @@ def _site_packages(prefix):
 
 
 def test_install_tree(install):
+    assert {'compensator', 'plant_simulator', 'reference_generator', 'recorder',
+            'test_bench', 'online_identifier', 'preisach-ff'} <= set(EXECUTABLES)
     for name in EXECUTABLES:
         path = install / 'lib' / 'preisach_ff' / name
         assert path.is_file(), path
@@ -63,8 +80,10 @@ def test_install_tree(install):
     assert configs == sorted(n for n in os.listdir(os.path.join(REPO_ROOT, 'config'))
                              if n.endswith('.yaml'))
     package = _site_packages(install) / 'preisach_ff'
-    for sub in ('core', 'experiment', 'io', 'ros', 'app'):
-        assert (package / sub / '__init__.py').is_file(), sub
+    for root, _, files in os.walk(os.path.join(REPO_ROOT, 'preisach_ff')):
+        if '__init__.py' in files:      # every subpackage, core/identification too
+            sub = os.path.relpath(root, os.path.join(REPO_ROOT, 'preisach_ff'))
+            assert (package / sub / '__init__.py').is_file(), sub
     assert (package / 'ros' / 'compensator_node.py').is_file()
 
 

@@ -30,33 +30,25 @@ def cli(*args, env=None, cwd=None):
 @pytest.mark.ros
 def test_demo_counts_every_sample_and_analyze_agrees(demo_run, tmp_path):
     """
-    The demo accounts for every sample; a loss fails it with the counts.
+    The demo loses no sample (README: "0 lost") and accounts for every one.
 
-    A loaded machine may lose samples of the 1 kHz loop (the real-time budget is
-    measured by scripts/repeat_demo.py, not here): what must hold in every run is
-    the accounting, samples = expected - missing, and the exit status it implies.
+    Every sample of the 3 s at 1 kHz is paired (exit status 0, 0 missing): a loss
+    fails this test (its message and exit status 1 are held by
+    ``test_missing_samples_fail_the_demo_with_the_counts``); on a machine loaded beyond its
+    cores that may be the load, not the loop (re-run it quiet, and say so).
     """
     out, proc = demo_run.out, demo_run.proc        # conftest: the run test_layouts reads
-    assert proc.returncode in (0, 1), proc.stdout + proc.stderr
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     metrics = json.loads((out / 'metrics.json').read_text())
     assert not [k for k in KEYS if k not in metrics], metrics
     expected = round(3.0 * 1000.0) + 1     # config/demo.yaml: 3 s at 1 kHz
     assert metrics['reference_samples'] == expected
-    lost_references = expected - metrics['references']
-    missing = lost_references + metrics['missing_commands'] + metrics['missing_outputs']
-    assert metrics['samples'] == expected - missing, metrics
-    assert metrics['reference_messages'] == metrics['references']
-    assert metrics['missing_references'] <= lost_references    # + any lost at the end
-    assert max(metrics['state_messages'], metrics['output_messages']) <= metrics['references']
-    if missing:
-        assert proc.returncode == 1, proc.stdout + proc.stderr
-        assert f'{missing} of {expected} samples missing (references {lost_references}, ' \
-            f'commands {metrics["missing_commands"]}, outputs {metrics["missing_outputs"]}' \
-            in proc.stderr, proc.stderr
-    else:
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert metrics['longest_miss_run'] == 0
-        assert 'missing: 0 references, 0 commands, 0 outputs' in proc.stdout
+    assert metrics['references'] == metrics['reference_messages'] == expected
+    assert (metrics['missing_references'], metrics['missing_commands'],
+            metrics['missing_outputs'], metrics['longest_miss_run']) == (0, 0, 0, 0), metrics
+    assert metrics['samples'] == expected
+    assert metrics['state_messages'] == metrics['output_messages'] == expected
+    assert 'missing: 0 references, 0 commands, 0 outputs' in proc.stdout
     assert metrics['exit_codes'] == {name: 0 for name in demo.STOP_ORDER}
     # the bench started once the whole loop was matched at both ends (issue 26)
     assert 'loop connected: /reference, /commands, /compensator/state, /output (/output ' \
@@ -88,16 +80,13 @@ def test_demo_counts_every_sample_and_analyze_agrees(demo_run, tmp_path):
     assert last['/recorder']['recorded_in_process'] == '/reference, /commands, /output', last
     assert (last['/plant_simulator']['subscribers./output'],
             last['/plant_simulator']['subscribers_in_process./output']) == ('0', '1'), last
-    # published >= recorded; equal when nothing was missing
-    assert comp['handled'] >= metrics['commands_messages'], (comp, metrics)
-    assert plant['handled'] >= metrics['output_messages'], (plant, metrics)
-    if not missing:
-        assert comp['handled'] == plant['handled'] == expected, (comp, plant)
-        assert comp['lost'] == plant['lost'] == 0, (comp, plant)
+    # published == recorded: nothing was missing
+    assert comp['handled'] == plant['handled'] == expected, (comp, plant)
+    assert metrics['commands_messages'] == metrics['output_messages'] == expected, metrics
+    assert comp['lost'] == plant['lost'] == 0, (comp, plant)
 
     # analyze on the live recording gives the live demo's metrics (--strict: no loss)
-    proc = cli('analyze', path, '--out', str(tmp_path / 'analysis'),
-               *([] if missing else ['--strict']))
+    proc = cli('analyze', path, '--out', str(tmp_path / 'analysis'), '--strict')
     assert proc.returncode == 0, proc.stderr
     again = json.loads((tmp_path / 'analysis' / 'metrics.json').read_text())
     for key in KEYS:

@@ -6,15 +6,14 @@ to a raw subscription of another node on the same ``EventsExecutor``; its ``tap`
 hook (what a composed recorder gets) holds the thread now and then, as a stall of
 the machine would (no timing is asserted: what a late wake-up must do is publish
 every sample due, none skipped or repeated).  The oracle is the grid itself:
-stamp ``t0 + round(k * 1e9 / rate)`` and position ``r(k / rate)`` of the signal
-built from the same values, ``k = 0 .. N - 1``, each once and in order.
+stamp ``t0 + round(k * 1e9 / rate)`` and position ``r(k / rate)`` of the chirp
+written in the test (numpy), decoded by rclpy, ``k = 0 .. N - 1``, each once and in order.
 """
 
 import time
 
+from helpers import independent
 import numpy as np
-from preisach_ff.experiment import build, schema
-from preisach_ff.io import cdr
 import pytest
 
 
@@ -71,16 +70,18 @@ def _run(context, values, stall_at=(), stall_s=0.03, halt_after_s=None):
 
 def _grid(generator, values, received):
     """Check ``received`` is the run's first ``len(received)`` samples, in order."""
-    codec = cdr.JointStateCodec(values['channels'])
-    signal = build.build_signal(schema.validate('reference_generator', values))
-    decoded = [codec.decode(data) for data in received]
-    stamps = [stamp for stamp, _ in decoded]
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    assert values['signal'] == 'chirp' and values.get('offset', 0.0) == 0.0
+    decoded = [deserialize_message(data, JointState) for data in received]
+    assert all(list(msg.name) == values['channels'] for msg in decoded)
+    stamps = [msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec for msg in decoded]
     t0, rate = stamps[0], values['rate']
     assert stamps == [t0 + round(k * 1e9 / rate) for k in range(len(stamps))]
-    k = np.arange(len(stamps))
-    np.testing.assert_allclose(np.array([p for _, p in decoded]),
-                               np.repeat(signal(k / rate)[:, None], len(values['channels']),
-                                         axis=1), rtol=0, atol=1e-12)
+    t = np.arange(len(stamps)) / rate
+    expected = np.repeat(independent.chirp(values, t)[:, None], len(values['channels']), axis=1)
+    np.testing.assert_allclose(np.array([list(msg.position) for msg in decoded]), expected,
+                               rtol=0, atol=1e-12)
 
 
 VALUES = dict(channels=['a', 'b'], signal='chirp', rate=1000.0, duration=0.6,

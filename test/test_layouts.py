@@ -194,10 +194,7 @@ def test_layouts_match_an_offline_recording(tmp_path):
 @pytest.mark.ros
 def test_layouts_match_a_demo_recording(demo_run):
     proc = demo_run.proc              # conftest: the demo run test_demo.py accounts for
-    # a loaded machine may lose samples (exit 1, counted: test_demo.py); the
-    # recording is whole all the same
-    assert proc.returncode == 0 or (proc.returncode == 1 and 'samples missing (' in
-                                    proc.stderr), proc.stdout + proc.stderr
+    assert proc.returncode == 0, proc.stdout + proc.stderr      # nothing lost, nothing cut
     messages = read_recording(demo_run.out / 'demo.mcap')
     assert LIVE_ONLY in messages
     check_all(messages)

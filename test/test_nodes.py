@@ -6,6 +6,7 @@ process joins with an rclpy node (:mod:`helpers.ros_harness`).  Nothing asserts
 timing: every wait polls with a generous timeout.
 """
 
+import itertools
 import json
 import math
 import os
@@ -14,8 +15,10 @@ import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
+from helpers import independent
 from helpers.ros_harness import node_argv, REPO_ROOT
 import numpy as np
+from preisach_ff.core import density
 from preisach_ff.experiment import build, params_file, schema
 from preisach_ff.io import cdr
 import pytest
@@ -104,12 +107,17 @@ def send(harness, pub, msgs, commands, expected, timeout=20.0):
 @pytest.mark.ros
 def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     """
-    Every reference is answered or counted lost; the answers are the offline loop's.
+    Every reference is answered or counted lost; the live answers obey eq. (7) and eq. (3).
 
     Accounts, not the absence of loss (a loaded machine may lose samples): each node
-    handled or counted lost every sample of the 1 kHz grid, and the commands and
-    outputs this test received equal the core bank's and plant's on the samples the
-    nodes answered (plumbing: the numbers are the core tests' business).
+    handled or counted lost every sample of the 1 kHz grid.  The oracle of the live
+    run, whatever it lost, is the paper's equations evaluated here: the implicit step
+    ``u_k = u_j + K (t_k - t_j) (r_k - y*_k)`` between consecutive answers, and
+    ``y* = H[u]``, ``y = H[u]`` (plant: the same density, lag 0, noise 0) by relays
+    summed in the test (:func:`helpers.independent.relay_sum`, each cell split into
+    4 x 4 relays: within 0.01 of the continuous model); then the tracking of the live
+    run.  The commands and outputs also equal the core bank's and plant's run offline
+    on the samples answered (plumbing).
     """
     params = write_params(tmp_path / 'p.yaml', reference_generator={
         'duration': 1.5, 'start_delay': 0.5})
@@ -153,28 +161,59 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     # The accounts: each node handled or counted lost every sample offered to it.
     answered = _answered(grid.tolist(), set(seen['states']) | set(seen['commands']),
                          diag['/compensator'], total)
-    signal = build.build_signal(values['reference_generator'])
+    generator = values['reference_generator']
+    assert generator['signal'] == 'chirp'
     r_of = dict(zip(seen['refs'], (m.position[0] for m in refs)))
-    assert np.allclose([r_of[s] for s in seen['refs']],
-                       signal((np.array(seen['refs']) - grid[0]) * 1e-9), rtol=0, atol=1e-12)
+    assert np.allclose([r_of[s] for s in seen['refs']], independent.chirp(
+        generator, (np.array(seen['refs']) - grid[0]) * 1e-9), rtol=0, atol=1e-12)
 
-    # Offline: the samples the compensator answered through the core bank, at the node's
-    # times (stamp - first stamp) * 1e-9; the plant (lag 0, noise 0) on the commands it
-    # answered, with the values the compensator sent: exactly the same outputs.
     def r_at(k):
-        return r_of[k] if k in r_of else float(signal((k - grid[0]) // MS / 1000.0))
-    off = _offline_loop(values, answered, r_at)
+        return r_of[k] if k in r_of else float(independent.chirp(generator, (k - grid[0]) * 1e-9))
+
     u = dict(zip(seen['commands'], (m.data[0] for m in commands)))
     state = {stamp_of(m): (state_value(m, 'actuator/command'),
                            state_value(m, 'actuator/model_output')) for m in states}
     assert all(state[k][0] == u[k] for k in state if k in u)
+    u.update((k, v[0]) for k, v in state.items())
+    # The answered samples this test knows the command of, up to the first it does not.
+    known = list(itertools.takewhile(lambda k: k in u, answered))
+    assert len(known) >= 0.9 * total, (len(known), total)
+    # eq. (7), implicit: every step from the last answer, with its own time step
+    c = values['compensator']
+    assert c['method'] == 'implicit' and c['initial_command'] == u[known[0]] == 0.0
+    with_state = [k for k in known if k in state]
+    assert len(with_state) >= 0.9 * total
+    steps = [(j, k) for j, k in zip(known[:-1], known[1:]) if k in state]
+    assert len(steps) >= 0.9 * total
+    worst = max(abs(u[k] - u[j] - c['gain'] * (k - j) * 1e-9 * (r_at(k) - state[k][1]))
+                for j, k in steps)
+    assert worst < 1e-9
+    # eq. (3): the model's output and the plant's, by relays summed here
+    assert (c['mode'], c['density'], c['output_range'], c['reversible']) == (
+        'continuous', 'gaussian', [-1.0, 1.0], [0.0])
+    relays = independent.cell_relays(density.gaussian(c['mesh'], c['density_mean'],
+                                                      np.reshape(c['density_cov'], (2, 2))), 4)
+    y_star = dict(zip(known, independent.relay_sum(relays, [u[k] for k in known])))
+    assert max(abs(state[k][1] - y_star[k]) for k in with_state) < 0.01
+    y = {stamp_of(m): m.position[0] for m in outputs}
+    measured = [k for k in known if k in y]
+    assert len(measured) >= 0.9 * total
+    assert max(abs(y[k] - y_star[k]) for k in measured) < 0.01
+    # The loop tracks (K = 6000, a <= 3 Hz chirp), live: the model output and the plant's
+    settled = [k for k in with_state if k - grid[0] >= 10 * MS]
+    assert max(abs(r_at(k) - state[k][1]) for k in settled) < 0.02
+    assert max(abs(r_at(k) - y[k]) for k in measured if k - grid[0] >= 10 * MS) < 0.05
+
+    # Plumbing: the samples the compensator answered through the core bank, at the
+    # node's times (stamp - first stamp) * 1e-9; the plant (lag 0, noise 0) on the
+    # commands it answered, with the values the compensator sent: the same outputs.
+    off = _offline_loop(values, answered, r_at)
     # bit for bit where this test has every reference the node had; else the closed
     # form's last bits may differ from the generator's
     tol = 0.0 if set(answered) <= set(r_of) else 1e-9
     checked = [k for k in state if k in off]
-    assert checked and max(abs(state[k][0] - off[k][0]) + abs(state[k][1] - off[k][1])
-                           for k in checked) <= tol
-    assert all(abs(u[k] - off[k][0]) <= tol for k in u if k in off)
+    assert len(checked) == len(with_state) and max(
+        abs(state[k][0] - off[k][0]) + abs(state[k][1] - off[k][1]) for k in checked) <= tol
     # (the plant counts as lost every hole in its commands' stamps, the compensator's too)
     plant_answered = _answered(answered, set(seen['outputs']), diag['/plant_simulator'],
                                total)
@@ -182,16 +221,8 @@ def test_closed_loop_chirp_matches_offline(harness, ros_process, tmp_path):
     plant_answered = [k for k in plant_answered if not missed or k < missed[0]]
     plant = build.build_plants(values['plant_simulator'])['actuator']
     y_off = {k: plant.step((k - answered[0]) * 1e-9, u[k]) for k in plant_answered}
-    y = {stamp_of(m): m.position[0] for m in outputs}
     both = [k for k in plant_answered if k in y]
-    assert both and [y[k] for k in both] == [y_off[k] for k in both]
-    # The loop tracks (K = 6000, a <= 3 Hz chirp): every sample answered, the live run is
-    # the offline one above; with losses, a lost command leaves the plant's memory
-    # apart from the model's, so the bound is the loss-free loop's, run offline.
-    full = off if len(plant_answered) == total else _offline_loop(values, grid.tolist(), r_at)
-    settled = [k for k in grid.tolist() if k - grid[0] >= 10 * MS]
-    assert max(abs(r_at(k) - full[k][1]) for k in settled) < 0.02
-    assert max(abs(r_at(k) - full[k][2]) for k in settled) < 0.05
+    assert len(both) >= 0.9 * total and [y[k] for k in both] == [y_off[k] for k in both]
 
 
 def _offline_loop(values, stamps, r_at):

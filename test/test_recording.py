@@ -292,14 +292,20 @@ def test_directory_output(tmp_path):
     assert recording.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
     assert recording.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
     paths = []
-    for _ in range(2):
+    for k in range(2):
         with McapWriter(tmp_path) as recorder:
             recorder.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
-            recorder.write('/commands', serialize_message(command(1)), 1)
+            recorder.write('/commands', serialize_message(command(k + 1)), 1)
         paths.append(recorder.path)
     assert os.path.dirname(paths[0]) == str(tmp_path)
     assert re.fullmatch(r'run-\d{8}T\d{6}Z(-1)?\.mcap', os.path.basename(paths[0]))
-    assert paths[0] != paths[1] and all(os.path.getsize(p) > 0 for p in paths)
+    assert paths[0] != paths[1]
+    for k, path in enumerate(paths):    # each file its own message, read back by mcap
+        with open(path, 'rb') as f:
+            found = [(channel.topic, list(decoded.data), message.log_time)
+                     for _, channel, message, decoded in make_reader(
+                         f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+        assert found == [('/commands', [float(k + 1), -2.0 * (k + 1)], 1)]
     nested = tmp_path / 'new' / 'dir'
     with McapWriter(str(nested) + os.sep) as recorder:
         pass

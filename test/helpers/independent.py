@@ -84,3 +84,45 @@ def run_metrics(path, chirp=None, channel='actuator'):
         out['band_max_abs_error'] = _band_max(err, freq)
         out['model_band_max_abs_error'] = _band_max(model_err, freq)
     return out
+
+
+def chirp(values, t):
+    """The linear chirp of Fig. 8 of reference-generator ``values``, ``t`` from its start."""
+    a, f0, f1, duration = (values[k] for k in ('amplitude', 'f0', 'f1', 'duration'))
+    t = np.asarray(t, dtype=float)
+    return values.get('offset', 0.0) + a * np.sin(
+        2.0 * np.pi * (f0 * t + (f1 - f0) * t * t / (2.0 * duration)))
+
+
+def cell_relays(weights, subdivisions):
+    """
+    Return ``(alpha, beta, weight)`` of relays that approximate a continuous model.
+
+    The continuous mode spreads each cell's weight uniformly over the cell's part of
+    ``alpha >= beta``; here each cell of the ``n x n`` mesh on ``[-1, 1]`` becomes
+    ``subdivisions**2`` relays at the centres of its sub-cells, each with its share
+    of the weight (on a diagonal cell: the sub-cells above the diagonal none, those
+    on it half).  The discrete sum of them differs from the continuous output by
+    the weight of a strip one sub-cell wide along each line of the memory.
+    """
+    n, s = weights.shape[0], int(subdivisions)
+    edges = np.linspace(-1.0, 1.0, n * s + 1)
+    c = 0.5 * (edges[:-1] + edges[1:])
+    alpha, beta = np.meshgrid(c, c, indexing='ij')
+    cell_a, cell_b = np.meshgrid(np.arange(n * s) // s, np.arange(n * s) // s, indexing='ij')
+    keep = cell_a >= cell_b
+    alpha, beta, cell_a, cell_b = alpha[keep], beta[keep], cell_a[keep], cell_b[keep]
+    share = np.where(cell_a > cell_b, 1.0,
+                     np.where(alpha > beta, 2.0, np.where(alpha == beta, 1.0, 0.0)))
+    return alpha, beta, weights[cell_a, cell_b] * share / s ** 2
+
+
+def relay_sum(relays, inputs, initial=-1.0):
+    """Return the output ``sum w s`` of ``relays`` (up at u >= alpha, down at u <= beta)."""
+    alpha, beta, w = relays
+    state = np.full(w.shape, float(initial))
+    out = np.empty(len(inputs))
+    for k, u in enumerate(np.asarray(inputs, dtype=float).tolist()):
+        state = np.where(u >= alpha, 1.0, np.where(u <= beta, -1.0, state))
+        out[k] = w @ state
+    return out
