@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>preisach_ff</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>
     Inversion-free feedforward hysteresis compensation with a Preisach model,
     after Ruderman (ECC 2023), as ROS 2 nodes: compensator, plant simulator,

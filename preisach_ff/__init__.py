@@ -78,7 +78,7 @@ True
 
 import importlib
 
-__version__ = '0.1.0'
+__version__ = '0.2.0'
 
 #: Exported name -> (module, attribute), imported at first access.
 _EXPORTS = {

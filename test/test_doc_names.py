@@ -26,7 +26,7 @@ import re
 from lint_paths import REPO_ROOT
 from preisach_ff.experiment import schema
 import pytest
-from test_package_layout import LAYERS
+from test_package_layout import _modules, LAYERS
 
 NAME = re.compile(r'\bpreisach_ff(?:\.[A-Za-z_]\w*)+')
 #: A name relative to the package, written as code: ``ros.runtime.run_node``.
@@ -262,11 +262,19 @@ def test_every_node_docstring_lists_its_drop_reasons():
 
 def test_architecture_names_every_module():
     with open(os.path.join(REPO_ROOT, 'docs', 'architecture.md')) as f:
-        rows = dict(re.findall(r'^\| `(\w+)/` \| (.*?) \|', f.read(), re.M))
-    assert set(rows) == set(LAYERS)
-    missing = {layer: [name[:-3] for name in sorted(os.listdir(
-                   os.path.join(REPO_ROOT, 'preisach_ff', layer)))
-                   if name.endswith('.py') and name != '__init__.py'
-                   and f'`{name[:-3]}`' not in rows[layer]]
-               for layer in LAYERS}
+        rows = dict(re.findall(r'^\| `([\w/]+)/` \| (.*?) \|', f.read(), re.M))
+    assert set(LAYERS) | {'scripts', 'launch', 'config', 'test/helpers'} <= set(rows)
+    missing = {layer: [] for layer in LAYERS}
+    for layer, module, _ in _modules():     # subpackages too: core/identification/rows
+        name = module.rpartition('.')[2]
+        if module == f'preisach_ff.{layer}':
+            continue
+        spelled = f'`{name}/`' if os.path.isdir(os.path.join(REPO_ROOT, *module.split('.'))) \
+            else f'`{name}`'
+        if spelled not in rows[layer]:
+            missing[layer].append(module)
     assert missing == {layer: [] for layer in LAYERS}, 'modules docs/architecture.md omits'
+    for folder in ('scripts', 'launch', 'test/helpers'):     # and the files outside them
+        names = [n if folder == 'launch' else n[:-3]
+                 for n in os.listdir(os.path.join(REPO_ROOT, folder)) if n.endswith('.py')]
+        assert [n for n in names if f'`{n}`' not in rows[folder]] == [], folder

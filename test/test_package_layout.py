@@ -232,3 +232,19 @@ def test_package_xml_version_matches_the_package():
 
 def test_ament_resource_marker():
     assert os.path.isfile(os.path.join(REPO_ROOT, 'resource', 'preisach_ff'))
+
+
+def test_changelog_releases_the_package_version():
+    """CHANGELOG.rst as ROS packages keep it (catkin_pkg parses it): Forthcoming, then releases."""
+    from catkin_pkg.changelog import get_changelog_from_path
+    path = os.path.join(REPO_ROOT, 'CHANGELOG.rst')
+    releases = [(version, date) for version, date, _ in
+                get_changelog_from_path(path, 'preisach_ff').foreach_version()]
+    root = ET.parse(os.path.join(REPO_ROOT, 'package.xml')).getroot()
+    assert releases and releases[0][0] == root.findtext('version')
+    with open(path) as f:
+        lines = [line.rstrip('\n') for line in f]
+    titles = [title for title, under in zip(lines, lines[1:])
+              if under and set(under) == {'-'} and len(under) == len(title)]
+    version, date = releases[0]
+    assert titles[:2] == ['Forthcoming', f'{version} ({date:%Y-%m-%d})']
