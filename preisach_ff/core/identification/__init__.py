@@ -38,9 +38,9 @@ One concern a module:
   penalties, the warm starts across penalties and meshes;
 - :mod:`.selection`: blocks, runs and cycles as folds, scores, the search over
   penalties, the rule of a quarter standard error;
-- :mod:`.model`: the identified model (:class:`Model`) as the loop runs it
-  (:meth:`Model.preisach_model`) and as a parameters file holds it
-  (:meth:`Model.model_keys`);
+- :mod:`.model`: the identified model (:class:`~.model.Model`) as the loop runs
+  it (:meth:`~.model.Model.preisach_model`) and as a parameters file holds it
+  (:meth:`~.model.Model.model_keys`);
 - :mod:`.prior`: a prior model (:class:`Prior`), what a fit of a run that
   switched only part of the plane keeps elsewhere;
 - :mod:`.fit`: the entry point, :func:`identify` (check, choose, report) and
