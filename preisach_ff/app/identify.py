@@ -34,6 +34,7 @@ It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one
 line on stderr and exit status 2.
 """
 
+import dataclasses
 import json
 import os
 import sys
@@ -45,6 +46,7 @@ from ..core.identification import IdentificationError
 from ..experiment import params_file
 from ..experiment.contract import TOPICS
 from ..io import recording
+from . import parallel
 
 __all__ = ['add_arguments', 'run', 'read_pairs', 'read_priors', 'drop_nonfinite',
            'MAX_NONFINITE',
@@ -100,6 +102,10 @@ def add_arguments(p):
                    'compensator model; its mesh, mode and input range are kept, and its model '
                    'is written back if the fit predicts the held-out part no better')
     p.add_argument('--no-figures', action='store_true', help='write no figures')
+    p.add_argument('--jobs', type=parallel.jobs_argument, metavar='N',
+                   help='processes fitting the channels of a multi-channel record at once, '
+                   'each on one thread (default: the cores here, '
+                   f'{parallel.default_jobs()}); the files are those of --jobs 1')
 
 
 def read_priors(path, channels):
@@ -284,50 +290,17 @@ def _run(args, out):
     priors = read_priors(args.prior, list(found)) if args.prior else {}
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
-    results, metrics = {}, {}
     source = os.path.abspath(paths[0]) if len(paths) == 1 else \
         [os.path.abspath(p) for p in paths]
-    for name, (t, u, y, runs, notes) in found.items():
-        try:
-            fit = identification.identify(
-                u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
-                input_range=args.input_range, output_range=args.output_range,
-                leave_out_start=not args.keep_start, progress=_progress,
-                prior=priors.get(name), runs=runs, between_runs=args.between_runs)
-        except IdentificationError as err:
-            raise IdentificationError(f'{name}: {err}' if len(found) > 1 else str(err)) \
-                from None
-        target = out_dir if len(found) == 1 else os.path.join(out_dir, name)
-        os.makedirs(target, exist_ok=True)
-        path = os.path.join(target, 'density.npy')
-        np.save(path, fit.weights)
-        m = dict(fit.metrics, channel=name, recording=source, density=path,
-                 notes=read_notes + notes + fit.notes,
-                 prior_file=os.path.abspath(args.prior) if args.prior else None)
-        if args.validate:
-            m.update(_validate(args.validate, args, name, fit))
-        with open(os.path.join(target, 'metrics.json'), 'w') as f:
-            json.dump(m, f, indent=2)
-        if not args.no_figures:
-            from . import plots
-            plots.plot_identification(target, name, t, u, y, fit, _model(fit))
-        results[name], metrics[name] = (fit, path), m
-        for note in notes + fit.notes:
-            print(f'{name}: {note}', file=out)
-        print(f'{name}: mesh {fit.mesh} {fit.mode}, reversible part {m["reversible"]} '
-              f'({m["reversible_share"]:.1%} of the output range), {m["samples_fit"]} '
-              f'samples fitted (rms {m["fit_rms"]:.3e}), {m["samples_validation"]} held out '
-              f'(rms {_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}; a '
-              f'straight line: rms {_fmt(m["baseline_rms"])}), input range '
-              f'{_fmt_range(fit.input_range)}, output range {_fmt_range(fit.output_range)}, '
-              f'informed share {m["informed_share"]:.2f}, {m["wall_time_s"]:.2f} s', file=out)
-        if m['prior']:
-            verdict = 'kept the prior' if m['kept_prior'] else 'fitted toward the prior'
-            print(f'{name}: {verdict}: held-out rms {_fmt(m["candidate_validation_rms"])} '
-                  f'(fit) vs {_fmt(m["prior_validation_rms"])} (prior)', file=out)
-        if 'validate_rms' in m:
-            print(f'{name}: on {args.validate}: rms {m["validate_rms"]:.3e}, max '
-                  f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples', file=out)
+    results, metrics = {}, {}
+    arrays = {name: (t, u, y, runs) for name, (t, u, y, runs, _) in found.items()}
+    extra = {name: (notes, priors.get(name)) for name, (*_, notes) in found.items()}
+    for name, (fit, m, lines) in parallel.map_channels(
+            _channel, arrays, extra, (args, out_dir, source, read_notes, len(found) > 1),
+            getattr(args, 'jobs', None)):
+        results[name], metrics[name] = (fit, m['density']), m
+        for line in lines:
+            print(line, file=out)
     yaml_path = os.path.join(out_dir, 'identified.yaml')
     with open(yaml_path, 'w') as f:
         f.write(f'# preisach-ff identify {" ".join(os.path.abspath(p) for p in paths)}\n'
@@ -341,6 +314,55 @@ def _run(args, out):
     for line in next_steps(yaml_path):
         print(line, file=out)
     return 0
+
+
+def _channel(name, t, u, y, runs, notes, prior, args, out_dir, source, read_notes, several):
+    """
+    Identify one channel and write its files; return ``(fit, metrics, lines)``.
+
+    Runs in a worker of :func:`preisach_ff.app.parallel.map_channels` with
+    ``--jobs`` > 1; ``lines`` are what ``identify`` prints of the channel, and
+    ``fit`` comes back without its ``prediction`` (the files are written here).
+    """
+    try:
+        fit = identification.identify(
+            u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
+            input_range=args.input_range, output_range=args.output_range,
+            leave_out_start=not args.keep_start, progress=None if several else _progress,
+            prior=prior, runs=runs, between_runs=args.between_runs)
+    except IdentificationError as err:
+        raise IdentificationError(f'{name}: {err}' if several else str(err)) from None
+    target = os.path.join(out_dir, name) if several else out_dir
+    os.makedirs(target, exist_ok=True)
+    path = os.path.join(target, 'density.npy')
+    np.save(path, fit.weights)
+    m = dict(fit.metrics, channel=name, recording=source, density=path,
+             notes=read_notes + notes + fit.notes,
+             prior_file=os.path.abspath(args.prior) if args.prior else None)
+    if args.validate:
+        m.update(_validate(args.validate, args, name, fit))
+    with open(os.path.join(target, 'metrics.json'), 'w') as f:
+        json.dump(m, f, indent=2)
+    if not args.no_figures:
+        from . import plots
+        plots.plot_identification(target, name, t, u, y, fit, _model(fit))
+    lines = [f'{name}: {note}' for note in notes + fit.notes]
+    lines.append(
+        f'{name}: mesh {fit.mesh} {fit.mode}, reversible part {m["reversible"]} '
+        f'({m["reversible_share"]:.1%} of the output range), {m["samples_fit"]} '
+        f'samples fitted (rms {m["fit_rms"]:.3e}), {m["samples_validation"]} held out '
+        f'(rms {_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}; a '
+        f'straight line: rms {_fmt(m["baseline_rms"])}), input range '
+        f'{_fmt_range(fit.input_range)}, output range {_fmt_range(fit.output_range)}, '
+        f'informed share {m["informed_share"]:.2f}, {m["wall_time_s"]:.2f} s')
+    if m['prior']:
+        verdict = 'kept the prior' if m['kept_prior'] else 'fitted toward the prior'
+        lines.append(f'{name}: {verdict}: held-out rms {_fmt(m["candidate_validation_rms"])} '
+                     f'(fit) vs {_fmt(m["prior_validation_rms"])} (prior)')
+    if 'validate_rms' in m:
+        lines.append(f'{name}: on {args.validate}: rms {m["validate_rms"]:.3e}, max '
+                     f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples')
+    return dataclasses.replace(fit, prediction=fit.prediction[:0]), m, lines
 
 
 def _command(argv0):
