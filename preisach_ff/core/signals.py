@@ -92,22 +92,100 @@ class Constant:
 
 
 class CsvPlayback:
-    """Play back a CSV of ``t, r`` rows, linear between rows and held outside them."""
+    """
+    Play back a CSV of ``t, r`` rows, linear between rows and held outside them.
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    One value column drives every channel.  A header row ``t,<channel>,...``
+    gives each channel a column of its own, named by the header in any order
+    (``t,r``: one column for every channel again); with ``channels`` (the
+    generator's, in their order) the header must name exactly those, and the
+    signal returns one value per channel, shape ``t.shape + (channels,)``, in
+    that order.  :attr:`channels` is that order, or None for one column.
+    Lines starting with ``#`` are comments.  Raises ``ValueError`` naming the
+    file, the row or column and the reason: no header for several columns, a
+    header naming channels that are not ``channels`` or missing one of them,
+    rows whose cell count is not the header's, non-numeric or NaN/Inf cells,
+    ``t`` not increasing.
+    """
+
+    def __init__(self, path: str | os.PathLike[str],
+                 channels: list[str] | tuple[str, ...] | None = None) -> None:
+        self.path = str(path)
+        where = f'reference CSV {self.path!r}'
+        header, skip = _csv_header(self.path, where)
         try:
-            data = np.loadtxt(path, delimiter=',', ndmin=2, comments='#')
+            data = np.loadtxt(path, delimiter=',', ndmin=2, comments='#', skiprows=skip)
         except (OSError, ValueError) as err:
-            raise ValueError(f'cannot read reference CSV {path!r}: {err}') from None
-        if data.shape[1] < 2 or data.shape[0] < 1:
-            raise ValueError(f'reference CSV {path!r} needs rows of "t, r"')
-        t, r = data[:, 0], data[:, 1]
-        if not (np.all(np.isfinite(data[:, :2])) and np.all(np.diff(t) > 0)):
-            raise ValueError(f'reference CSV {path!r} needs finite values and increasing t')
-        self.path, self.times, self.values = str(path), t, r
+            raise ValueError(f'cannot read {where}: {err}') from None
+        width = 2 if header is None else len(header) + 1
+        if data.shape[0] < 1 or data.shape[1] < 2:
+            raise ValueError(f'{where} needs rows of "t, r"')
+        if data.shape[1] != width:
+            raise ValueError(f'{where}: {data.shape[1]} columns but no header row naming '
+                             'the channels (t,<channel>,...)' if header is None else
+                             f'{where}: the header has {width} columns, the rows '
+                             f'{data.shape[1]}')
+        bad = np.argwhere(~np.isfinite(data))
+        if len(bad):
+            row, col = bad[0]
+            name = 't' if col == 0 else ('r' if header is None else header[col - 1])
+            raise ValueError(f'{where}: data row {row + 1}, column {name}: '
+                             f'{data[row, col]} (the values must be finite)')
+        t = data[:, 0]
+        if not np.all(np.diff(t) > 0):
+            raise ValueError(f'{where} needs increasing t')
+        self.times, self.channels = t, None
+        if header is None or header == ['r']:
+            self.values = data[:, 1]
+            return
+        names = list(header) if channels is None else list(channels)
+        unknown = [c for c in header if c not in names]
+        missing = [c for c in names if c not in header]
+        if unknown or missing:
+            raise ValueError(
+                f'{where}: the header ' + (f'names {", ".join(unknown)}, not a channel'
+                                           if unknown else f'has no column {missing[0]}')
+                + f' (channels: {", ".join(names)}; one column for all: t,r)')
+        self.channels = names
+        self.values = data[:, [1 + header.index(c) for c in names]]
 
     def __call__(self, t: ArrayLike) -> NDArray[np.floating]:
-        return np.interp(np.asarray(t, dtype=float), self.times, self.values)
+        t = np.asarray(t, dtype=float)
+        if self.values.ndim == 1:
+            return np.interp(t, self.times, self.values)
+        return np.stack([np.interp(t, self.times, v) for v in self.values.T], axis=-1)
+
+
+def _csv_header(path: str, where: str) -> tuple[list[str] | None, int]:
+    """
+    Return the header's value-column names (None: no header) and the lines before the data.
+
+    A header is the first line that is no comment, if its first cell is not a
+    number; it must be ``t,<name>,...`` with distinct non-empty names.
+    """
+    try:
+        with open(path, encoding='utf-8') as f:
+            for number, line in enumerate(f, start=1):
+                if line.strip() and not line.lstrip().startswith('#'):
+                    break
+            else:
+                return None, 0
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f'cannot read {where}: {err}') from None
+    cells = [c.strip() for c in line.split(',')]
+    try:
+        float(cells[0])
+        return None, 0
+    except ValueError:
+        pass
+    if cells[0] != 't' or len(cells) < 2:
+        raise ValueError(f'{where}: line {number}: a header row is t,<channel>,... (or t,r), '
+                         f'got {line.strip()!r}')
+    names = cells[1:]
+    if not all(names) or len(set(names)) != len(names):
+        raise ValueError(f'{where}: line {number}: the header needs distinct channel names, '
+                         f'got {line.strip()!r}')
+    return names, number
 
 
 class Ramps:

@@ -10,7 +10,7 @@ naming the parameter.
 """
 
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,7 +24,7 @@ from .schema import ConfigError
 
 __all__ = ['build_weights', 'build_reversible', 'build_model', 'build_bank', 'build_plants',
            'model_values', 'swapped_models', 'Drift', 'plant_drift',
-           'build_signal', 'SIGNAL_ARGUMENTS', 'sample_count']
+           'build_signal', 'reference', 'SIGNAL_ARGUMENTS', 'sample_count']
 
 
 def build_weights(values: Mapping[str, Any], node: str = 'compensator') -> NDArray[np.floating]:
@@ -202,7 +202,7 @@ SIGNAL_ARGUMENTS = {
     'zigzag': {k: k for k in ('duration', 'periods', 'amplitude_start', 'amplitude_end')},
     'sine': {k: k for k in ('amplitude', 'frequency', 'offset')},
     'constant': {'value': 'value'},
-    'csv': {'path': 'csv_path'},
+    'csv': {'path': 'csv_path', 'channels': 'channels'},
     'forc': {'levels': 'forc_levels', 'amplitude': 'amplitude', 'offset': 'offset',
              'ramp_rate': 'ramp_rate', 'duration': 'duration'},
     'excitation': {'extrema': 'excitation_extrema', 'amplitude': 'amplitude',
@@ -211,15 +211,21 @@ SIGNAL_ARGUMENTS = {
 }
 
 
-def build_signal(values: Mapping[str, Any]) -> signals.Signal:
+def build_signal(values: Mapping[str, Any],
+                 channels: Sequence[str] | None = None) -> signals.Signal:
     """
     Build the reference signal that the reference generator's parameters describe.
 
     :func:`preisach_ff.core.signals.make` with the arguments of
     :data:`SIGNAL_ARGUMENTS`; a forc or excitation signal must fit in ``duration``
-    (a :class:`~.schema.ConfigError` if not, as for an unreadable CSV).
+    (a :class:`~.schema.ConfigError` if not, as for an unreadable CSV).  A CSV
+    with a column per channel is checked against ``channels`` (default the
+    generator's own ``channels``; offline the compensator's): see
+    :class:`~preisach_ff.core.signals.CsvPlayback`; :func:`reference` samples it.
     """
     kind = values['signal']
+    if channels is not None:
+        values = dict(values, channels=list(channels))
     arguments = {arg: values[key] for arg, key in SIGNAL_ARGUMENTS[kind].items()}
     try:
         signal = signals.make(kind, **arguments)
@@ -231,3 +237,16 @@ def build_signal(values: Mapping[str, Any]) -> signals.Signal:
                           f'signal at ramp_rate {values["ramp_rate"]:g} takes '
                           f'{signal.duration:g} s; set duration >= that or ramp_rate 0')
     return signal
+
+
+def reference(signal: signals.Signal, t: NDArray[np.floating],
+              channels: int) -> NDArray[np.floating]:
+    """
+    Return ``r`` of every channel at the times ``t``, shape ``(len(t), channels)``.
+
+    One value a sample (most signals, a CSV of one column) drives every channel;
+    a CSV of a column per channel (:func:`build_signal`) gives each its own.
+    """
+    t = np.asarray(t, dtype=float)
+    r = np.asarray(signal(t), dtype=float).reshape(len(t), -1)
+    return np.broadcast_to(r, (len(t), channels))

@@ -76,7 +76,7 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     bank = build.build_bank(comp)
     plants = build.build_plants(plant_cfg)
     drift = build.plant_drift(plant_cfg)
-    signal = build.build_signal(ref)
+    signal = build.build_signal(ref, bank.names)
     count = build.sample_count(ref)
     t = np.arange(count) / ref['rate']
     identifier = None
@@ -84,9 +84,8 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
         from .online_identifier import OnlineIdentifier
         identifier = OnlineIdentifier(params['online_identifier'], comp, ref['rate'])
         column = bank.names.index(identifier.channel)
-    r_one = np.asarray(signal(t), dtype=float)
     names = bank.names
-    r = np.repeat(r_one[:, None], len(names), axis=1)
+    r = np.array(build.reference(signal, t, len(names)))
     u, y_model, y = (np.empty_like(r) for _ in range(3))
     edges = set(range(0, count, _CHUNK))
     change = None if drift is None else int(np.searchsorted(t, drift.at - 1e-9))
@@ -140,10 +139,10 @@ def open_loop(params: Mapping[str, Mapping[str, Any]],
     """
     ref = params['reference_generator']
     plants = build.build_plants(params['plant_simulator'])
-    signal = build.build_signal(ref)
+    signal = build.build_signal(ref, plants.names)
     count = build.sample_count(ref)
     t = np.arange(count) / ref['rate']
-    u = np.repeat(np.asarray(signal(t), dtype=float)[:, None], len(plants), axis=1)
+    u = np.array(build.reference(signal, t, len(plants)))
     y = np.empty_like(u)
     samples = range(count) if progress is None else progress(range(count), count)
     for k in samples:

@@ -11,7 +11,8 @@ of the bench matched -- (after :data:`SUBSCRIBER_TIMEOUT_S` more without the
 
 ``reference`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
     ``name[]`` the channels, ``position[]`` ``r(k / rate)`` for every channel
-    (the same signal), ``header.stamp`` ``t0 + k / rate`` with ``t0`` the node
+    (the same signal; with ``signal: csv`` and a header row naming the channels,
+    each channel its own column), ``header.stamp`` ``t0 + k / rate`` with ``t0`` the node
     clock at the first sample (exact nanosecond multiples: a strict grid).
 ``commands`` (out instead, with ``publish_as: command``; ``std_msgs/Float64MultiArray``)
     The signal as the actuator command itself (open-loop drive, e.g. an
@@ -358,25 +359,23 @@ class ReferenceGeneratorNode(Node):
     def _publish_due(self, now_ns):
         """Publish every sample due at ``now_ns`` (monotonic), stopping between two at a halt."""
         due = min(self.total, int((now_ns - self._start_ns) * self.rate // 1e9) + 1)
-        n = len(self.channels)
         encode = cdr.encode_commands if self._as_command else self._codec.encode
         publish, tap, halted = self._pub.publish, self.tap, self._halt.is_set
         while self.published < due and not halted():
             k = self.published
-            data = encode(self.stamp_ns(k), [self.value(k)] * n)
+            data = encode(self.stamp_ns(k), self.value(k))
             publish(data)
             if tap is not None:
                 tap(data)
             self.published = k + 1
 
     def value(self, k):
-        """Return ``r(k / rate)``, from the block of :data:`BLOCK` samples holding ``k``."""
+        """Return ``r(k / rate)`` of every channel, from the block of :data:`BLOCK` samples."""
         at = k - self._block_start
         if not 0 <= at < len(self._block):
             start = self._block_start = k - k % BLOCK
             t = np.arange(start, min(start + BLOCK, self.total)) / self.rate
-            self._block = np.broadcast_to(np.asarray(self.signal(t), dtype=float),
-                                          t.shape).tolist()
+            self._block = build.reference(self.signal, t, len(self.channels)).tolist()
             at = k - start
         return self._block[at]
 
