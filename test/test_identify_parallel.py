@@ -122,7 +122,7 @@ def test_bad_jobs_values_get_a_clear_error(tmp_path, capsys, value):
 
 
 def probe(name, values, nothing, index, folder, jobs):
-    """A task: announce this worker, wait until ``jobs`` workers did, report what it saw."""
+    """Announce this worker, wait until ``jobs`` workers did, report what it saw (a task)."""
     import threadpoolctl
     assert nothing is None
     open(os.path.join(folder, str(os.getpid())), 'w').close()

@@ -186,4 +186,3 @@ def test_live_generator_refuses_a_bad_csv_and_publishes_nothing(harness, ros_pro
     assert 'names nose, not a channel' in log, log
     harness.spin_for(0.5)
     assert refs == []
-

@@ -228,7 +228,9 @@ SCHEMAS = {
         Param('amplitude_end', 'double', 1.0, 'zigzag end amplitude', -1e9, 1e9,
               read_only=True),
         Param('value', 'double', 0.0, 'constant reference value', -1e9, 1e9, read_only=True),
-        Param('csv_path', 'string', '', 'CSV of "t, r" rows for signal csv', read_only=True),
+        Param('csv_path', 'string', '', 'CSV of "t, r" rows for signal csv (one column for '
+              'every channel), or with a header row "t,<channel>,..." a column per channel',
+              read_only=True),
         Param('forc_levels', 'integer', 20, 'forc: number of reversal levels (cells of the '
               'plane excited)', 1, 1000, read_only=True),
         Param('excitation_extrema', 'integer', 40, 'excitation: number of alternating '
