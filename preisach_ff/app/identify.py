@@ -29,7 +29,8 @@ and ``reversible``, the pieces of ``R``), ``metrics.json`` (with every candidate
 tried, ``search``, and the straight line's held-out error, ``baseline_rms``) and
 the figures ``density.png`` (the plane and ``R``), ``validation.png`` and
 ``loops.png``.  Several channels get one identification each, in
-``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
+``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections,
+fitted on ``--jobs`` processes (:mod:`preisach_ff.app.parallel`).
 It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one
 line on stderr and exit status 2.
 """
@@ -290,9 +291,9 @@ def _run(args, out):
     priors = read_priors(args.prior, list(found)) if args.prior else {}
     out_dir = os.path.abspath(args.out)
     os.makedirs(out_dir, exist_ok=True)
+    results, metrics = {}, {}
     source = os.path.abspath(paths[0]) if len(paths) == 1 else \
         [os.path.abspath(p) for p in paths]
-    results, metrics = {}, {}
     arrays = {name: (t, u, y, runs) for name, (t, u, y, runs, _) in found.items()}
     extra = {name: (notes, priors.get(name)) for name, (*_, notes) in found.items()}
     for name, (fit, m, lines) in parallel.map_channels(
