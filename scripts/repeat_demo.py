@@ -8,7 +8,9 @@ one CPU hog per core busy at normal priority during every run (what ``yes >
 run, as on a fresh clone; ``--config`` runs another parameters file (e.g.
 ``config/paper_uniform_chirp.yaml``).  A run passes when the demo exits with
 status 0 (every one of its samples recorded and paired).  Exit status 0 when
-every run passed.
+every run passed; stopped by SIGINT, SIGTERM or SIGHUP it stops the running demo (which
+stops its processes) and the hogs and exits with ``128 + signal``; killed, the demo and
+the hogs stop by themselves (:mod:`preisach_ff.app.processes`).
 
 Example::
 
@@ -21,7 +23,7 @@ import glob
 import multiprocessing
 import os
 import re
-import subprocess
+import signal
 import sys
 import tempfile
 import time
@@ -29,6 +31,12 @@ import time
 from tqdm import tqdm
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+from preisach_ff.app import processes  # noqa: E402
+
+#: Seconds a demo may take to stop its own processes once asked (its stop waits for each).
+DEMO_STOP_S = 30.0
 
 _MISSING = re.compile(r'(\d+) of (\d+) samples missing')
 
@@ -45,7 +53,8 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _hog():
+def _hog(parent):
+    processes.die_with_parent(signal.SIGKILL, parent)
     while True:
         pass
 
@@ -65,11 +74,19 @@ def run_once(out, config):
     argv = [sys.executable, '-m', 'preisach_ff.app.cli', 'demo', '--out', out]
     if config:
         argv += ['--config', config]
-    done = subprocess.run(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    found = _MISSING.findall(done.stdout)
-    missing = int(found[-1][0]) if found else (0 if done.returncode == 0 else None)
-    lines = done.stdout.strip().splitlines()
-    return done.returncode, missing, lines[-1] if lines else ''
+    os.makedirs(out, exist_ok=True)
+    log = os.path.join(out, 'demo.log')
+    proc = processes.start(argv, dict(os.environ), log)
+    try:
+        proc.wait()
+    finally:
+        status = processes.stop(proc, timeout=DEMO_STOP_S)
+    with open(log, errors='replace') as f:
+        text = f.read()
+    found = _MISSING.findall(text)
+    missing = int(found[-1][0]) if found else (0 if status == 0 else None)
+    lines = text.strip().splitlines()
+    return status, missing, lines[-1] if lines else ''
 
 
 def main(argv=None):
@@ -81,17 +98,24 @@ def main(argv=None):
     hogs = []
     if args.hog:
         spawn = multiprocessing.get_context('spawn')
-        hogs = [spawn.Process(target=_hog, daemon=True) for _ in range(os.cpu_count())]
+        hogs = [spawn.Process(target=_hog, args=(os.getpid(),), daemon=True)
+                for _ in range(os.cpu_count())]
         for hog in hogs:
             hog.start()
     results = []
     started = time.monotonic()
     try:
-        for k in tqdm(range(args.runs), desc='demo runs', unit='run'):
-            status, missing, last = run_once(os.path.join(base, f'run{k:03d}'), args.config)
-            results.append((status, missing))
-            if status != 0:
-                tqdm.write(f'run {k}: exit status {status}: {last}')
+        with processes.supervising():
+            for k in tqdm(range(args.runs), desc='demo runs', unit='run'):
+                status, missing, last = run_once(os.path.join(base, f'run{k:03d}'),
+                                                 args.config)
+                results.append((status, missing))
+                if status != 0:
+                    tqdm.write(f'run {k}: exit status {status}: {last}')
+    except processes.Stopped as stop:
+        print(f'repeat_demo: {stop} after {len(results)} of {args.runs} runs; runs in {base}',
+              file=sys.stderr)
+        return stop.status
     finally:
         for hog in hogs:
             hog.kill()

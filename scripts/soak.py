@@ -17,7 +17,9 @@ from ``/proc``, sampled while running) of every process; the tracking error;
 and the samples lost, once from the nodes' diagnostics and the recorded counts
 (compensator, plant simulator, recorder) and once as ``analyze`` counts them
 (references, commands, outputs missing), with whether the two agree.  Exit
-status 1 when anything was lost or the two accounts disagree.
+status 1 when anything was lost or the two accounts disagree; stopped by SIGINT,
+SIGTERM or SIGHUP it stops the loop and the hogs and exits with ``128 + signal``;
+killed, its processes stop by themselves (:mod:`preisach_ff.app.processes`).
 
 Example::
 
@@ -27,6 +29,7 @@ Example::
 import argparse
 import multiprocessing
 import os
+import signal
 import sys
 import time
 
@@ -35,7 +38,7 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from preisach_ff.app import demo, launch_support  # noqa: E402
+from preisach_ff.app import demo, launch_support, processes  # noqa: E402
 from preisach_ff.experiment.contract import TOPICS  # noqa: E402
 from preisach_ff.io import cdr, recording  # noqa: E402
 
@@ -58,8 +61,9 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _hog(deadline):
-    """Busy-loop until ``deadline`` (time.time()): load one core, bounded in time."""
+def _hog(deadline, parent):
+    """Busy-loop until ``deadline`` (time.time()) or the soak's end: load one core."""
+    processes.die_with_parent(signal.SIGKILL, parent)
     x = 0
     while time.time() < deadline:
         for _ in range(100000):
@@ -103,7 +107,7 @@ def main(argv=None):
     deadline = time.time() + args.duration + demo.GRAPH_TIMEOUT_S + 120.0
     # spawned, not forked: a hog shares no state with this process
     spawn = multiprocessing.get_context('spawn')
-    hogs = [spawn.Process(target=_hog, args=(deadline,), daemon=True)
+    hogs = [spawn.Process(target=_hog, args=(deadline, os.getpid()), daemon=True)
             for _ in range(args.hogs)]
     peaks = {}
 
@@ -119,19 +123,26 @@ def main(argv=None):
     started = time.monotonic()
     failure = None
     try:
-        with loop:
-            loop.start()
-            for hog in hogs:
-                hog.start()
-            loop.run(poll=sample)   # the bench ends after the compensator's last report
+        with processes.supervising():
+            try:
+                with loop:
+                    loop.start()
+                    for hog in hogs:
+                        hog.start()
+                    loop.run(poll=sample)   # the bench ends after the nodes' final reports
+            finally:
+                for hog in hogs:
+                    if hog.is_alive():
+                        hog.kill()
+                    if hog.pid is not None:
+                        hog.join()
     except demo.DemoError as err:
         print(f'soak: {err}; reporting what was recorded', file=sys.stderr)
         failure = err
-    finally:
-        for hog in hogs:
-            if hog.is_alive():
-                hog.kill()
-            hog.join()
+    except processes.Stopped as stop:
+        print(f'soak: {stop}: the loop and the hogs stopped (exit codes {loop.exit_codes}); '
+              f'the recording so far is {loop.recording}', file=sys.stderr)
+        return stop.status
     print(f'wall time {time.monotonic() - started:.1f} s; exit codes {loop.exit_codes}')
     try:
         recorded = recording.read_run(loop.recording)

@@ -21,7 +21,9 @@ recorder, generator, 10.226.0.2), joined by a veth pair with a multicast route,
 (no shared memory: every sample between the "hosts" crosses the veth link); the
 namespaces are removed afterwards.  Without it all four run on localhost.  Exit
 status 0 when no run missed a sample.  ``--no-wait`` is the control: the generator
-waits only for ``min_subscribers`` on ``/reference``, as before issue 26.
+waits only for ``min_subscribers`` on ``/reference``, as before issue 26.  Stopped by
+SIGINT, SIGTERM or SIGHUP it stops the run's processes and exits with ``128 + signal``;
+killed, they stop by themselves (:mod:`preisach_ff.app.processes`).
 
 Example::
 
@@ -158,19 +160,22 @@ def one_run(k, args, order, out, samples):
 
     def command(argv, node):
         return ['ip', 'netns', 'exec', NETNS[HOSTS[node]][0], *argv] if args.netns else argv
-    watcher = processes.start(command([sys.executable, os.path.abspath(__file__),
-                                       '--watch', str(samples)], 'recorder'), env,
-                              os.path.join(out, f'watch{k}.log'))
     procs = {}
-    for node in order:          # no pause between the starts
-        procs[node] = processes.start(command(
-            [sys.executable, '-m', f'preisach_ff.ros.{node}_node', '--ros-args',
-             '--params-file', args.config, '--params-file', overrides], node),
-            env, os.path.join(out, f'{node}{k}.log'))
-    generator = procs['reference_generator'].wait(timeout=600)
-    watched = watcher.wait(timeout=900)
-    codes = {node: processes.stop(procs[node]) for node in
-             ('compensator', 'plant_simulator', 'recorder')}
+    try:
+        procs['watch'] = processes.start(command([sys.executable, os.path.abspath(__file__),
+                                                  '--watch', str(samples)], 'recorder'), env,
+                                         os.path.join(out, f'watch{k}.log'))
+        for node in order:          # no pause between the starts
+            procs[node] = processes.start(command(
+                [sys.executable, '-m', f'preisach_ff.ros.{node}_node', '--ros-args',
+                 '--params-file', args.config, '--params-file', overrides], node),
+                env, os.path.join(out, f'{node}{k}.log'))
+        generator = procs['reference_generator'].wait(timeout=600)
+        watched = procs['watch'].wait(timeout=900)
+    finally:    # a stop (processes.Stopped) or a timeout stops them all, the recorder last
+        codes = {node: processes.stop(procs[node]) for node in
+                 ('watch', 'reference_generator', 'compensator', 'plant_simulator',
+                  'recorder') if node in procs}
     codes['reference_generator'], codes['watch'] = generator, watched
     try:
         pairing = recordings.read_run(recording).pairing
@@ -207,31 +212,42 @@ def main(argv=None):
     print(f'{args.runs} runs of {samples} samples on {where}; logs and recordings in {out}')
     failed = late_start = 0
     try:
-        for k in range(args.runs):
-            order = rng.sample(sorted(HOSTS), len(HOSTS))
-            started = time.monotonic()
-            before = link_bytes() if args.netns else None
-            pairing, codes, start = one_run(k, args, order, out, samples)
-            link = '' if before is None else ('; link A->B {:.0f} kB, B->A {:.0f} kB'.format(
-                *((b - a) / 1e3 for a, b in zip(before, link_bytes()))))
-            bad = pairing is None or pairing.missing or any(codes.values()) \
-                or pairing.references != samples
-            failed += bool(bad)
-            late_start += bool(start)
-            counts = 'nothing paired' if pairing is None else (
-                f'{pairing.references} references; missing {pairing.missing_references} '
-                f'references, {pairing.missing_commands} commands, '
-                f'{pairing.missing_outputs} outputs')
-            print(f'run {k + 1}: {" ".join(order)}: {counts}; {start} before the first '
-                  f'complete sample; exit {codes}; '
-                  f'{time.monotonic() - started:.1f} s{link}' + ('  FAILED' if bad else ''),
-                  flush=True)
+        with processes.supervising():
+            failed, late_start = _runs(args, rng, out, samples)
+    except processes.Stopped as stop:
+        print(f'split_loop: {stop}; logs and recordings in {out}', file=sys.stderr)
+        return stop.status
     finally:
         if args.netns:
             netns_down()
     print(f'{args.runs - failed} of {args.runs} runs without a missing sample; '
           f'{args.runs - late_start} of {args.runs} complete from the first sample')
     return 1 if failed else 0
+
+
+def _runs(args, rng, out, samples):
+    """Run the loop ``args.runs`` times; print a line per run; return (failed, late starts)."""
+    failed = late_start = 0
+    for k in range(args.runs):
+        order = rng.sample(sorted(HOSTS), len(HOSTS))
+        started = time.monotonic()
+        before = link_bytes() if args.netns else None
+        pairing, codes, start = one_run(k, args, order, out, samples)
+        link = '' if before is None else ('; link A->B {:.0f} kB, B->A {:.0f} kB'.format(
+            *((b - a) / 1e3 for a, b in zip(before, link_bytes()))))
+        bad = pairing is None or pairing.missing or any(codes.values()) \
+            or pairing.references != samples
+        failed += bool(bad)
+        late_start += bool(start)
+        counts = 'nothing paired' if pairing is None else (
+            f'{pairing.references} references; missing {pairing.missing_references} '
+            f'references, {pairing.missing_commands} commands, '
+            f'{pairing.missing_outputs} outputs')
+        print(f'run {k + 1}: {" ".join(order)}: {counts}; {start} before the first '
+              f'complete sample; exit {codes}; '
+              f'{time.monotonic() - started:.1f} s{link}' + ('  FAILED' if bad else ''),
+              flush=True)
+    return failed, late_start
 
 
 if __name__ == '__main__':

@@ -18,7 +18,11 @@ counted.  ``<out>/metrics.json`` and the figures are those ``preisach-ff
 simulate`` writes for the offline loop, plus the counts.
 
 Exit status: 0 on success, 1 when a process died, a wait timed out or any sample
-is missing (with the counts), 2 for a bad parameters file.
+is missing (with the counts), 2 for a bad parameters file; stopped by SIGINT,
+SIGTERM or SIGHUP, the demo stops its processes (their own clean stop: the
+recording finalized) and exits with ``128 + signal`` (130, 143, 129) without
+analyzing; its processes stop by themselves when the demo is killed
+(:mod:`~preisach_ff.app.processes`).
 """
 
 import os
@@ -200,12 +204,17 @@ def run(args):
                       domain_id=getattr(args, 'domain_id', None))
     print(f'demo: {checked.config} on ROS domain {loop.domain}; logs in {loop.logs}')
     try:
-        with loop:
+        with processes.supervising(), loop:
             loop.start()
             loop.run()
     except DemoError as err:
         print(f'preisach-ff demo: {err}', file=sys.stderr)
         return 1
+    except processes.Stopped as stop:
+        print(f'preisach-ff demo: {stop}: the loop\'s processes stopped (exit codes '
+              f'{loop.exit_codes}); the recording of the run so far is {loop.recording}',
+              file=sys.stderr)
+        return stop.status
     status = report(loop, checked.config)
     print(f'demo wall time {time.monotonic() - started:.1f} s; results in {out_dir}')
     return status

@@ -1,10 +1,30 @@
 """
-ROS-free helpers to run ROS 2 processes in an isolated environment.
+ROS-free helpers to run ROS 2 processes in an isolated environment, and to supervise them.
 
-Used by the test-suite (``test/conftest.py``) and by ``preisach-ff demo``.
-Nothing here imports ``rclpy``.
+Used by the test-suite (``test/conftest.py``), ``preisach-ff demo`` and the
+scripts.  Nothing here imports ``rclpy``.
+
+Supervision, one way for every supervisor the package ships (``preisach-ff
+demo``, ``scripts/soak.py``, ``repeat_demo.py``, ``split_loop.py``, the test
+fixtures): a child started by :func:`start` gets the Linux parent-death signal
+(``prctl(PR_SET_PDEATHSIG, SIGTERM)``, through ``ctypes``: no library wraps the
+one call), so when its supervisor dies without stopping it -- ``SIGKILL``, a
+crash -- it receives SIGTERM and stops as it does on a SIGTERM (a node: its
+state file and recording finalized, status 0) instead of running on, reparented
+to init; a helper process that is not started through :func:`start` (a CPU
+hog of ``multiprocessing``) calls :func:`die_with_parent` first.  The
+supervisor itself runs under :func:`supervising`: SIGINT, SIGTERM and SIGHUP
+raise :class:`Stopped` in its main thread, so its ``with``/``finally`` blocks
+stop the children (:func:`stop`: SIGINT, the child's own clean stop, then
+SIGKILL after a grace) and it exits with :attr:`Stopped.status`, ``128 +
+signal`` as a shell reports it (130 SIGINT, 143 SIGTERM, 129 SIGHUP).
+Signals after the first are ignored while the children stop.  The parent-death
+signal is sent when the *thread* that started the child ends: supervisors start
+their children from the main thread.
 """
 
+import contextlib
+import ctypes
 import itertools
 import os
 import signal
@@ -121,9 +141,95 @@ def ros_environment(domain_id, ros_home, base=None):
     return env
 
 
+#: The signals a supervisor stops its children on (:func:`supervising`).
+SUPERVISOR_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+#: What a child started by :func:`start` receives when its supervisor dies.
+PARENT_DEATH_SIGNAL = signal.SIGTERM
+
+_PR_SET_PDEATHSIG = 1   # <linux/prctl.h>
+
+
+class Stopped(BaseException):
+    """
+    A supervisor was asked to stop by signal :attr:`signum` (:func:`supervising`).
+
+    A ``BaseException``, as ``KeyboardInterrupt``: no ``except Exception`` of
+    the supervised code swallows it, every ``finally`` runs.
+    """
+
+    def __init__(self, signum):
+        super().__init__(f'stopped by {signal.Signals(signum).name}')
+        self.signum = int(signum)
+
+    @property
+    def name(self):
+        """Return the signal's name, e.g. ``'SIGTERM'``."""
+        return signal.Signals(self.signum).name
+
+    @property
+    def status(self):
+        """Return the supervisor's exit status: ``128 + signum``, as a shell reports it."""
+        return 128 + self.signum
+
+
+@contextlib.contextmanager
+def supervising():
+    """
+    Within: SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` (once), later ones are ignored.
+
+    Call from the main thread of a supervisor, around the code that starts and
+    stops its children; the previous handlers are back after it.
+    """
+    previous = {sig: signal.getsignal(sig) for sig in SUPERVISOR_SIGNALS}
+
+    def handler(signum, frame):
+        for sig in SUPERVISOR_SIGNALS:       # the children's stop runs undisturbed
+            signal.signal(sig, signal.SIG_IGN)
+        raise Stopped(signum)
+    for sig in SUPERVISOR_SIGNALS:
+        signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+_PRCTL = []
+
+
+def _prctl():
+    """Return libc's ``prctl`` (resolved once, before any fork), or None off Linux."""
+    if not _PRCTL:
+        prctl = None
+        if sys.platform.startswith('linux'):
+            prctl = ctypes.CDLL(None, use_errno=True).prctl
+            prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong,
+                              ctypes.c_ulong]
+            prctl.restype = ctypes.c_int
+        _PRCTL.append(prctl)
+    return _PRCTL[0]
+
+
+def die_with_parent(sig=PARENT_DEATH_SIGNAL, parent=None):
+    """
+    Have this process receive ``sig`` when its parent dies (Linux; elsewhere nothing).
+
+    ``parent``: the pid the caller expects as its parent; already gone (the
+    child was reparented before the call), ``sig`` is sent at once.  Safe
+    between fork and exec (:func:`start`'s ``preexec_fn``): one ``prctl`` call.
+    """
+    prctl = _prctl()
+    if prctl is not None:
+        prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    if parent is not None and os.getppid() != parent:
+        os.kill(os.getpid(), sig)
+
+
 def start(argv, env, log_path=None):
     """
-    Start ``argv`` in a new process group.
+    Start ``argv`` in a new process group, to receive SIGTERM when this process dies.
 
     Parameters
     ----------
@@ -147,10 +253,12 @@ def start(argv, env, log_path=None):
             os.makedirs(log_dir, exist_ok=True)
         log = open(log_path, 'wb')
     try:
+        parent = os.getpid()
+        _prctl()      # resolved here: the child between fork and exec only calls it
         proc = subprocess.Popen(
             list(argv), env=env, stdin=subprocess.DEVNULL, stdout=log,
             stderr=subprocess.STDOUT if log is not None else None,
-            start_new_session=True)
+            start_new_session=True, preexec_fn=lambda: die_with_parent(parent=parent))
     except BaseException:
         if log is not None:
             log.close()

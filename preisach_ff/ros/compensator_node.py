@@ -134,8 +134,9 @@ from ..experiment import build, contract, schema
 from ..core import kernels
 from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step
-from .health import Health, Histogram, listing, non_finite
+from .health import Histogram, listing, non_finite
 from .live_parameters import LiveParameters
+from .loop_node import LoopNode
 from .runtime import wall_seconds
 from .state import model_digests, state_model, StateKeeper
 
@@ -152,23 +153,31 @@ LIVE_PARAMETERS = ('gain', 'method', 'max_step', 'command_limits', 'reference_ti
 _QOS_OUT_DEPTH = 1000
 
 
-class CompensatorNode(Node):
+class CompensatorNode(LoopNode, Node):
     """The compensator bank behind ROS topics (see the module docstring)."""
 
     NODE_NAME = 'compensator'
+    PERIOD_KEY, TIMEOUT_KEY, REASONS = 'reference_period', 'reference_timeout', REASONS
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
-        self._values = params.load(self, 'compensator')
+        self._start(None, self.create_publisher)
+        self.live = LiveParameters(self, 'compensator', self._values, LIVE_PARAMETERS,
+                                   self._check_change, self._apply_change)
+
+    def _start(self, values, create_publisher):
+        """
+        Build the bank of ``values`` (None: the node's parameters), restore its memory, connect.
+
+        ``create_publisher`` makes the ``commands`` and ``~/state`` publishers (a managed
+        node's lifecycle ones).  Raises :class:`~preisach_ff.experiment.schema.ConfigError`
+        (or ``OSError``) with the reason.
+        """
+        self._start_loop(values, saturation=True)
         self.bank = build.build_bank(self._values)
-        self.channels = list(self._values['channels'])
         self._index = {name: k for k, name in enumerate(self.channels)}
-        self._codec = cdr.JointStateCodec(self.channels)
         self._state_codec = cdr.JointStateCodec(contract.state_names(self.channels))
         self._timeout_ns = self._values['reference_timeout'] * 1e9
-
-        self.health = Health(self, REASONS, self.channels, grid=StampGrid(
-            self._values['reference_period'] * 1e9, self._timeout_ns))
         self.model_swaps = 0
         #: The compiled way of the common reference; holds the first and last stamps.
         self.step = loop_step.CompensatorStep(
@@ -183,10 +192,10 @@ class CompensatorNode(Node):
         if restored is not None:
             self.bank.resync()  # the first reference after a restart sets the time base
             self.step.last_ns = self._restored_stamp(restored)
-        self._commands = self.create_publisher(
+        self._commands = create_publisher(
             Float64MultiArray, contract.TOPICS['commands'].name,
             runtime.qos('reliable', _QOS_OUT_DEPTH))
-        self._state = self.create_publisher(
+        self._state = create_publisher(
             JointState, contract.TOPICS['state'].name, runtime.qos('reliable', _QOS_OUT_DEPTH))
         self.health.watch_output(self._commands, 'commands have no subscriber')
         self._reference = self.create_subscription(
@@ -202,8 +211,6 @@ class CompensatorNode(Node):
                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._announce()
         self._weights = {}
-        self.live = LiveParameters(self, 'compensator', self._values, LIVE_PARAMETERS,
-                                   self._check_change, self._apply_change)
         self.get_logger().info(
             f'compensating {listing(self.channels)}: method {self._values["method"]}, '
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
@@ -440,11 +447,6 @@ class CompensatorNode(Node):
         self.health.extra = {'method': values['method'], 'gain': values['gain'],
                              'max_step': values['max_step'], 'model_swaps': self.model_swaps,
                              **model_digests(self.bank)}
-
-    def destroy_node(self):
-        """Write the state file (if any), then destroy the node."""
-        self.state.write()
-        return super().destroy_node()
 
 
 def main(args=None):

@@ -9,6 +9,15 @@ rejected by reason, lost by reason, gaps, saturation, compute time, lateness),
 the samples missing from the input found by
 :class:`~preisach_ff.experiment.pairing.StampGrid`, and reports them through a
 :class:`Diagnostics`; :class:`Histogram` keeps percentiles.
+
+Final reports: a loop node's status carries ``stream`` (:data:`STREAMS`) and
+``last_stamp_ns`` (the last input's stamp, 0 before any).  When its input has been
+quiet for :data:`END_QUIET_S` after samples came (the reference stream complete,
+or paused) the node reports at once with ``stream: ended``, and once more with
+``stream: stopped`` when it stops (:meth:`Health.final`): a report with a
+:data:`FINAL_STREAMS` state holds the counts of every input the node has taken
+up to ``last_stamp_ns``, which the recorder waits for before it closes its file
+(:func:`is_final`).
 """
 
 import collections
@@ -17,6 +26,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
+from rclpy.duration import Duration
 import rclpy.logging
 from rclpy.publisher import Publisher
 
@@ -26,6 +36,7 @@ from ..experiment.pairing import StampGrid
 from .runtime import LIVENESS, qos
 
 __all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S',
+           'STREAMS', 'FINAL_STREAMS', 'END_QUIET_S', 'is_final',
            'SUBSCRIBERS', 'PUBLISHERS', 'LOG_ITEMS', 'listing', 'non_finite', 'matched_counts']
 
 #: Reasons a sample is counted as lost: missing from the stamp grid of its input.
@@ -43,6 +54,34 @@ WARN_WINDOW_S = 10.0
 SUBSCRIBERS = 'subscribers.'
 #: Key prefix of a subscription's matched publishers: ``publishers.<topic>``.
 PUBLISHERS = 'publishers.'
+
+#: A loop node's input stream: none yet, samples coming, quiet for END_QUIET_S, node stopping.
+STREAMS = ('waiting', 'running', 'ended', 'stopped')
+#: The ``stream`` states whose report holds the node's final counts (up to ``last_stamp_ns``).
+FINAL_STREAMS = ('ended', 'stopped')
+#: Seconds without an input, after some, that end a loop node's stream (a report at once).
+END_QUIET_S = 0.25
+#: Longest wait (s) of a stopping node for its final report to be acknowledged.
+FINAL_ACK_S = 0.5
+#: Seconds between two looks at whether the input went quiet.
+_END_POLL_S = 0.05
+
+
+def is_final(values, last_stamp_ns=None):
+    """
+    Whether a loop node's report ``values`` (``{key: text}``) holds its final counts.
+
+    Its ``stream`` is one of :data:`FINAL_STREAMS` and, with ``last_stamp_ns``
+    (the last stamp of the node's input the caller has seen), its own
+    ``last_stamp_ns`` is not before it (a report of an earlier pause is no final one).
+    """
+    if values.get('stream') not in FINAL_STREAMS:
+        return False
+    try:
+        return last_stamp_ns is None or int(values.get('last_stamp_ns', 0)) >= last_stamp_ns
+    except ValueError:
+        return False
+
 
 #: Items (channels, values) a log line names before ``... and N more``.
 LOG_ITEMS = 5
@@ -119,6 +158,10 @@ class Diagnostics:
     def lost(self):
         """Note a loss now: the level stays WARN for :data:`WARN_WINDOW_S`."""
         self._lost_at = time.monotonic()
+
+    def wait_acked(self, timeout_s):
+        """Wait up to ``timeout_s`` until every subscriber acknowledged the reports."""
+        self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
     def publish(self):
         """Publish one ``DiagnosticArray`` with the node's status now."""
@@ -280,6 +323,9 @@ class Health:
         self._loggers = {}
         self._logger_name = node.get_logger().name
         self._diagnostics = Diagnostics(node, self._report, period)
+        self._stream, self._inputs, self._input_at = 'waiting', 0, 0.0
+        self._last_rejected_ns = 0
+        node.create_timer(_END_POLL_S, self._watch_stream)
 
     @property
     def gaps(self):
@@ -303,6 +349,7 @@ class Health:
         """
         if stamp_ns is not None:
             self.rejected_stamps.append(stamp_ns)
+            self._last_rejected_ns = max(self._last_rejected_ns, stamp_ns)
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         self._log(reason).warning(
             f'dropped message ({reason}): {detail} [{self.rejected[reason]} so far]',
@@ -369,6 +416,37 @@ class Health:
         self._handle_sum += float(times[:, 1].sum())
         self._handle_max = max(self._handle_max, float(times[:, 1].max()))
 
+    @property
+    def stream(self):
+        """Return the input stream's state, one of :data:`STREAMS`."""
+        self._observe()
+        return self._stream
+
+    def _observe(self):
+        """Note new inputs since the last look: the stream is running (unless stopped)."""
+        inputs = self.handled + sum(self.rejected.values())
+        if inputs != self._inputs and self._stream != 'stopped':
+            self._stream, self._inputs, self._input_at = 'running', inputs, time.monotonic()
+
+    @property
+    def last_stamp_ns(self):
+        """Return the stamp of the last input taken (accepted or rejected), 0 before any."""
+        return max(self.grid.last_ns or 0, self._last_rejected_ns)
+
+    def _watch_stream(self):
+        """Report at once when the input has been quiet for :data:`END_QUIET_S`."""
+        if self.stream == 'running' and time.monotonic() - self._input_at >= END_QUIET_S:
+            self._stream = 'ended'
+            self.publish()
+
+    def final(self):
+        """Publish the report of a node that stops (``stream: stopped``): its last counts."""
+        self._observe()
+        self._stream = 'stopped'
+        if self.node.context.ok():
+            self.publish()
+            self._diagnostics.wait_acked(FINAL_ACK_S)
+
     def values(self):
         """Return the reported values as an ordered dict of name -> number."""
         self._bin()
@@ -393,6 +471,7 @@ class Health:
         out.update((f'subscribers_in_process.{topic}', n)
                    for topic, n in self.in_process.items() if n)
         out.update(self.extra)
+        out.update(stream=self.stream, last_stamp_ns=self.last_stamp_ns)
         return out
 
     def watch_output(self, publisher, phrase, local=None):

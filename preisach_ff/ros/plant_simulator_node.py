@@ -65,8 +65,9 @@ from . import params, runtime
 from ..experiment import build, contract, schema
 from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step, state_file
-from .health import Health, Histogram, listing, non_finite
+from .health import Histogram, listing, non_finite
 from .live_parameters import LiveParameters
+from .loop_node import LoopNode
 from .runtime import wall_seconds
 from .state import state_model, StateKeeper
 
@@ -81,21 +82,18 @@ _DEPTH = 1000
 DRIFT_POLL_S = 0.01
 
 
-class PlantSimulatorNode(Node):
+class PlantSimulatorNode(LoopNode, Node):
     """Simulated plants behind ROS topics (see the module docstring)."""
 
     NODE_NAME = 'plant_simulator'
+    PERIOD_KEY, TIMEOUT_KEY, REASONS = 'command_period', 'command_timeout', REASONS
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
-        self._values = params.load(self, 'plant_simulator')
+        self._start_loop()
         self.plants = build.build_plants(self._values)
-        self.channels = list(self._values['channels'])
         self._first_stamp_ns = None
         self.drift = None
-        self._codec = cdr.JointStateCodec(self.channels)
-        self.health = Health(self, REASONS, grid=StampGrid(
-            self._values['command_period'] * 1e9, self._values['command_timeout'] * 1e9))
         #: The compiled way of the common command (noise-free plants; None with noise);
         #: holds the time base either way.
         self.step = loop_step.PlantStep(self.plants, self._codec, self.health.grid,
@@ -259,11 +257,6 @@ class PlantSimulatorNode(Node):
         response.message = f'reset {len(self.plants)} plant(s)'
         self.get_logger().info(response.message)
         return response
-
-    def destroy_node(self):
-        """Write the state file (if any), then destroy the node."""
-        self.state.write()
-        return super().destroy_node()
 
 
 def main(args=None):

@@ -41,6 +41,15 @@ recorded, the file is finalized; the open chunk is written every
 :data:`FLUSH_PERIOD` s (:meth:`~preisach_ff.io.recording.McapWriter.flush`), so
 after SIGKILL only the messages of the last period are lost.
 An output that cannot be written is reported on one error line and exits with status 1.
+
+Final reports: the recorder keeps the latest ``/diagnostics`` of every loop node it
+records (a status with a ``stream`` key, :mod:`preisach_ff.ros.health`) and closes its
+file only once each one's latest is final -- ``stream`` ended or stopped, with a
+``last_stamp_ns`` not before the last stamp recorded of that node's input (its
+``publishers.<topic>`` keys) -- or after :data:`FINAL_REPORT_WAIT_S` s, logging the nodes
+whose final report did not come (:meth:`RecorderNode.await_final_reports`;
+:data:`STOP_REPORT_WAIT_S` once it is asked to stop): the counts a recording holds are
+each node's final ones.
 """
 
 import importlib
@@ -49,17 +58,19 @@ import sys
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
-from ..experiment.contract import METADATA_NAME, NAMES_METADATA, TOPICS
+from ..experiment.contract import DIAGNOSTICS, METADATA_NAME, NAMES_METADATA, TOPICS
 from ..experiment.pairing import StampGrid
 from ..experiment.schema import ConfigError
 from ..io.cdr import command_stamp_ns, header_stamp_ns, NamesOnce
 from ..io.recording import experiment_metadata, McapWriter
 from . import params, runtime
-from .health import Diagnostics, matched_counts, PUBLISHERS
+from .health import Diagnostics, is_final, matched_counts, PUBLISHERS
 from .runtime import LIVENESS, SPIN_TIMEOUT_S
 
 #: Seconds between two looks at the ROS graph for topics not subscribed yet.
@@ -67,6 +78,11 @@ POLL_PERIOD = 0.2
 
 #: Seconds between two writes of the open chunk (the most a SIGKILL loses).
 FLUSH_PERIOD = 1.0
+
+#: Longest wait (s) at the end of a run for the loop nodes' final ``/diagnostics``.
+FINAL_REPORT_WAIT_S = 3.0
+#: Longest wait (s) for them once the recorder is asked to stop (they stop too).
+STOP_REPORT_WAIT_S = 1.0
 
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
 STAMPED = {TOPICS[role].recorded for role in ('reference', 'state', 'output')}
@@ -119,6 +135,8 @@ class RecorderNode(Node):
         self._lock = threading.Lock()
         self._warned = set()
         self.grids = {}
+        #: ``{node: {key: value}}``: the latest ``/diagnostics`` of every loop node recorded.
+        self.loop_reports = {}
         #: Topics recorded through :meth:`tap` (no subscription on the graph).
         self.in_process = []
         try:
@@ -216,6 +234,11 @@ class RecorderNode(Node):
         def write(*args):
             with lock:
                 writer.write(*args)
+        if topic == DIAGNOSTICS:
+            def on_report(data):
+                write(topic, data, now())
+                self._keep_report(data)
+            return on_report
         if topic not in STAMPED and topic != COMMANDS:
             return lambda data: write(topic, data, now())
         grid = self.grids[topic] = StampGrid(timeout_ns=self._timeout_ns)
@@ -263,6 +286,50 @@ class RecorderNode(Node):
             if added:
                 on_message(data)
         return record
+
+    def _keep_report(self, data):
+        """Keep the latest report of each loop node (a status with ``stream``)."""
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except RuntimeError:      # not a DiagnosticArray: recorded all the same
+            return
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if 'stream' in values:
+                self.loop_reports[status.hardware_id] = values
+
+    def missing_final_reports(self):
+        """
+        Return the loop nodes whose latest report is not final yet (sorted).
+
+        Final: :func:`~preisach_ff.ros.health.is_final`, against the last stamp recorded
+        of each topic the node takes (``publishers.<topic>``) that has a stamp grid here.
+        """
+        missing = []
+        for node, values in self.loop_reports.items():
+            stamps = [self.grids[t].last_ns for t in (k[len(PUBLISHERS):] for k in values
+                                                      if k.startswith(PUBLISHERS))
+                      if t in self.grids and self.grids[t].last_ns is not None]
+            if not is_final(values, max(stamps) if stamps else None):
+                missing.append(node)
+        return sorted(missing)
+
+    def final_reports_expired(self, waited_s):
+        """Log the nodes without a final report after ``waited_s``; return whether any."""
+        missing = self.missing_final_reports()
+        if missing:
+            self.get_logger().warning(
+                f'closing without the final /diagnostics of {", ".join(missing)} after '
+                f'{waited_s:.1f} s: the recording holds their last report before it')
+        return bool(missing)
+
+    def await_final_reports(self, executor, timeout=FINAL_REPORT_WAIT_S):
+        """Spin ``executor`` until every loop node's final report is in, at most ``timeout``."""
+        started = time.monotonic()
+        while self.missing_final_reports() and time.monotonic() - started < timeout:
+            executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            LIVENESS.beat()
+        self.final_reports_expired(time.monotonic() - started)
 
     def settled(self):
         """
@@ -358,15 +425,23 @@ def drain(executor, node):
             return
 
 
+def finish(executor, node):
+    """Record what is queued, wait for the loop nodes' final reports, record what came."""
+    drain(executor, node)
+    node.await_final_reports(executor, STOP_REPORT_WAIT_S)
+    drain(executor, node)
+
+
 def main(args=None):
     """
     Run the recorder until SIGINT/SIGTERM; return the exit status (1 if it cannot start).
 
     A signal only stops the spin loop (:class:`~preisach_ff.ros.runtime.StopSignals`):
-    the messages still queued in the middleware are recorded (:func:`drain`), the file
-    is finalized, and only then is rclpy shut down.
+    the messages still queued in the middleware are recorded (:func:`drain`), the loop
+    nodes' final reports awaited (:meth:`RecorderNode.await_final_reports`), the file
+    finalized, and only then is rclpy shut down.
     """
-    return runtime.run_node(RecorderNode, args, before_stop=drain)
+    return runtime.run_node(RecorderNode, args, before_stop=finish)
 
 
 if __name__ == '__main__':

@@ -4,7 +4,9 @@ The ``main()`` of every node, its ``--help``, signals, executor, QoS and timing 
 A bad parameter (or an output file it cannot create) ends a node at start-up with
 one error line naming the key and exit status :data:`EXIT_BAD_PARAMETER` (the
 node class's own ``EXIT_BAD_PARAMETER`` if it sets one: the recorder's is 1).
-SIGINT (once or repeatedly) and SIGTERM end it cleanly with status 0: a signal only sets a flag
+SIGINT (once or repeatedly), SIGTERM and SIGHUP end it cleanly with status 0 (SIGTERM is
+also what a node started by a supervisor of the package receives when that supervisor
+dies: :mod:`preisach_ff.app.processes`): a signal only sets a flag
 (:class:`StopSignals`), the callback in progress completes (nothing is half
 published), the spin loop returns, the node finalizes in ``destroy_node``
 (state file, recording), and rclpy shuts down.  Callbacks run on rclpy's
@@ -63,7 +65,7 @@ TEARDOWN_GRACE_S = 5.0
 
 class StopSignals:
     """
-    SIGINT and SIGTERM handlers of a node process that only set :attr:`stop`.
+    SIGINT, SIGTERM and SIGHUP handlers of a node process that only set :attr:`stop`.
 
     Made once in a process main, they stay installed for the rest of the
     process: every later signal (a second Ctrl-C, ``timeout -s INT``, a
@@ -72,7 +74,7 @@ class StopSignals:
     ``destroy_node`` or after it.
     """
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self):
         self.stop = threading.Event()

@@ -33,11 +33,12 @@ the process (the recorder takes it from the plant as it passes).  Not connected
 within ``wait_timeout``, the bench publishes nothing and exits with the
 generator's status 3.  End: once the run is complete and
 its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- and, with
-the recorder, a ``/diagnostics`` report of every node outside the bench (the
-compensator) has come in after that (at most :data:`REPORT_WAIT_S`, so that the
-recording holds the counts of the whole run), the plant publishes its final
-``/diagnostics``, the recorder drains its queues and finalizes the file, and the
-process exits with status 0.
+the recorder, the final ``/diagnostics`` of every loop node it records (the
+compensator, the plant: ``stream`` ended, see :mod:`preisach_ff.ros.health`) has come
+in (at most :data:`REPORT_WAIT_S`, then logged, so that the recording holds the counts
+of the whole run), the plant publishes its last ``/diagnostics`` (``stream: stopped``),
+the recorder drains its queues and finalizes the file, and the process exits with
+status 0.
 SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2 (and
 removes the recorder's file: no empty recording is left), an output the recorder
 cannot write with 1, a loop not connected with 3.
@@ -53,16 +54,15 @@ from . import runtime
 from ..experiment import contract, schema
 from .online_identifier_node import OnlineIdentifierNode
 from .plant_simulator_node import PlantSimulatorNode
-from .recorder_node import drain, RecorderNode
+from .recorder_node import drain, FINAL_REPORT_WAIT_S, RecorderNode
 from .reference_generator_node import ReferenceGeneratorNode
 
 __all__ = ['Bench', 'main', 'QUIET_S', 'REPORT_WAIT_S']
 
 #: Seconds without a new output, after the run, that end the bench.
 QUIET_S = 1.0
-#: Longest wait (s), once the outputs are in, for the other nodes' next ``/diagnostics``
-#: (they report at 1 Hz).
-REPORT_WAIT_S = 2.0
+#: Longest wait (s), once the outputs are in, for the loop nodes' final ``/diagnostics``.
+REPORT_WAIT_S = FINAL_REPORT_WAIT_S
 
 NAME = 'test_bench'
 
@@ -86,9 +86,7 @@ class Bench:
         self.generator, self.plant, self.recorder = generator, plant, recorder
         generator.ready = self.ready
         self._outputs, self._since = -1, None
-        self._complete_at = self._foreign_at = None
-        self._own = {node.get_fully_qualified_name()
-                     for node in (generator, plant, recorder, identifier) if node is not None}
+        self._complete_at = None
         if plant is not None:
             commands = generator.resolve_topic_name(contract.TOPICS['commands'].name)
             generator.wait_for += [] if commands in generator.wait_for else [commands]
@@ -106,14 +104,6 @@ class Bench:
         if identifier is not None and plant is not None:    # handed over too, as they pass
             plant.commands_tap = _both(plant.commands_tap, identifier.take_commands)
             plant.output_tap = _both(plant.output_tap, identifier.take_output)
-        if recorder is not None:
-            # on the generator: the recorder's own subscriptions are its start condition
-            generator.watch_reports(self._on_diagnostics)
-
-    def _on_diagnostics(self, msg):
-        """Note when a report of a node outside the bench came in."""
-        if any(status.hardware_id not in self._own for status in msg.status):
-            self._foreign_at = time.monotonic()
 
     def ready(self):
         """Whether the plant's commands and every recorder topic are matched."""
@@ -132,8 +122,8 @@ class Bench:
         """
         Whether the run is complete: every output in, or none for :data:`QUIET_S`.
 
-        With the recorder, also a report of the other nodes after that (or
-        :data:`REPORT_WAIT_S` without one).
+        With the recorder, also the final report of every loop node it records
+        (or :data:`REPORT_WAIT_S` without, logged).
         """
         if not self.generator.finished.done():
             return False
@@ -149,13 +139,15 @@ class Bench:
             self._complete_at = now
         if self.recorder is None:
             return True
-        reported = self._foreign_at is not None and self._foreign_at > self._complete_at
-        return reported or now - self._complete_at > REPORT_WAIT_S
+        waited = now - self._complete_at
+        if not self.recorder.missing_final_reports():
+            return True
+        return waited > REPORT_WAIT_S and self.recorder.final_reports_expired(waited)
 
     def finish(self, executor):
-        """After the run: the plant's final ``/diagnostics``, then record what is queued."""
+        """After the run: the plant's last ``/diagnostics``, then record what is queued."""
         if self.plant is not None:
-            self.plant.health.publish()
+            self.plant.health.final()
         if self.recorder is not None:
             drain(executor, self.recorder)
 
