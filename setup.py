@@ -32,6 +32,7 @@ setup(
         'console_scripts': [
             'preisach-ff = preisach_ff.app.cli:main',
             'compensator = preisach_ff.ros.compensator_node:main',
+            'managed_compensator = preisach_ff.ros.managed_compensator:main',
             'plant_simulator = preisach_ff.ros.plant_simulator_node:main',
             'reference_generator = preisach_ff.ros.reference_generator_node:main',
             'recorder = preisach_ff.ros.recorder_node:main',

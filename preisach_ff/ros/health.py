@@ -439,6 +439,10 @@ class Health:
             self._stream = 'ended'
             self.publish()
 
+    def resume(self):
+        """Start a new stream (a managed node activated again): ``waiting`` until an input."""
+        self._stream, self._inputs = 'waiting', self.handled + sum(self.rejected.values())
+
     def final(self):
         """Publish the report of a node that stops (``stream: stopped``): its last counts."""
         self._observe()
