@@ -62,7 +62,7 @@ FINAL_STREAMS = ('ended', 'stopped')
 #: Seconds without an input, after some, that end a loop node's stream (a report at once).
 END_QUIET_S = 0.25
 #: Longest wait (s) of a stopping node for its final report to be acknowledged.
-FINAL_ACK_S = 0.5
+FINAL_ACK_S = 0.2
 #: Seconds between two looks at whether the input went quiet.
 _END_POLL_S = 0.05
 
