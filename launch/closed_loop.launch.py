@@ -5,7 +5,7 @@ Usage::
 
     ros2 launch preisach_ff closed_loop.launch.py [config:=<params.yaml>]
         [model:=<identified.yaml>] [record:=true|false] [output:=<directory or file.mcap>]
-        [identifier:=false|true]
+        [identifier:=false|true] [managed:=false|true] [respawn:=false|true]
 
 Two processes: ``compensator`` and ``test_bench`` (reference generator, plant
 simulator and, with ``record:=true``, the recorder, composed in one process:
@@ -27,16 +27,29 @@ process that exits with a non-zero status, or before the run is complete, makes
 the launch fail with the reason (exit status 1).  ``identifier:=true`` adds the
 online identifier to the bench's process (``test_bench --identifier``, its section
 ``online_identifier:`` of the file; see :mod:`preisach_ff.ros.online_identifier_node`).
+``managed:=true`` runs the compensator as a lifecycle node (``managed_compensator``):
+the launch configures it when its process starts and activates it once it is
+inactive (launch_ros ``LifecycleNode``, ``ChangeState`` on ``OnProcessStart`` and
+``OnStateTransition``); ``ros2 lifecycle set /compensator deactivate`` etc. drive it
+from there (docs/closed_loop.md).  ``respawn:=true`` restarts a compensator that
+exits before the run is complete (after :data:`RESPAWN_DELAY_S`), its memory restored
+from its ``state_file`` (docs/restarts.md); its exit then does not end the launch.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
+from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, \
     RegisterEventHandler
-from launch.event_handlers import OnProcessExit, OnShutdown
-from launch.events import Shutdown
+from launch.event_handlers import OnProcessExit, OnProcessStart, OnShutdown
+from launch.events import matches_action, Shutdown
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import LifecycleNode, Node
+from launch_ros.event_handlers import OnStateTransition
+from launch_ros.events.lifecycle import ChangeState
+from lifecycle_msgs.msg import Transition
 from preisach_ff.app import launch_support
+
+#: Seconds before a crashed compensator is started again (``respawn:=true``).
+RESPAWN_DELAY_S = 0.5
 
 
 def _shutdown(reason):
@@ -52,8 +65,19 @@ def _nodes(context):
         LaunchConfiguration('output').perform(context),
         LaunchConfiguration('model').perform(context))
     names = ['compensator', launch_support.BENCH]
-    nodes = [Node(package='preisach_ff', executable='compensator', name='compensator',
-                  output='screen', parameters=[checked.config]),
+    managed = launch_support.check_flag('managed', LaunchConfiguration('managed').perform(
+        context))
+    respawn = launch_support.check_flag('respawn', LaunchConfiguration('respawn').perform(
+        context))
+    compensator = (LifecycleNode(package='preisach_ff', executable='managed_compensator',
+                                 name='compensator', namespace='', output='screen',
+                                 parameters=[checked.config], respawn=respawn,
+                                 respawn_delay=RESPAWN_DELAY_S)
+                   if managed else
+                   Node(package='preisach_ff', executable='compensator', name='compensator',
+                        output='screen', parameters=[checked.config], respawn=respawn,
+                        respawn_delay=RESPAWN_DELAY_S))
+    nodes = [compensator,
              # no name=: it would rename every node of the bench's process
              Node(package='preisach_ff', executable=launch_support.BENCH, output='screen',
                   parameters=launch_support.bench_parameters(checked),
@@ -63,9 +87,35 @@ def _nodes(context):
                      else []))]
     handlers = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
-        for name, node in zip(names, nodes)]
+        for name, node in zip(names, nodes) if not (respawn and node is compensator)]
+    if respawn:
+        handlers.append(RegisterEventHandler(OnProcessExit(
+            target_action=compensator, on_exit=_respawned)))
+    if managed:
+        handlers += _lifecycle(compensator)
     handlers.append(RegisterEventHandler(OnShutdown(on_shutdown=checked.scratch.remove)))
-    return nodes + handlers
+    return handlers + nodes
+
+
+def _respawned(event, context):
+    """Log a compensator's exit before the shutdown: launch starts it again."""
+    if context.is_shutdown:
+        return []
+    return [LogInfo(msg=f'compensator exited with status {event.returncode} before the run '
+                    f'was complete: respawning it in {RESPAWN_DELAY_S:g} s (its state_file '
+                    'restores its memory)')]
+
+
+def _lifecycle(node):
+    """Configure ``node`` whenever its process starts; activate it once it is inactive."""
+    def change(transition):
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
+                                           transition_id=transition))
+    return [RegisterEventHandler(OnProcessStart(
+                target_action=node, on_start=[change(Transition.TRANSITION_CONFIGURE)])),
+            RegisterEventHandler(OnStateTransition(
+                target_lifecycle_node=node, start_state='configuring', goal_state='inactive',
+                entities=[change(Transition.TRANSITION_ACTIVATE)]))]
 
 
 def generate_launch_description():
@@ -86,5 +136,11 @@ def generate_launch_description():
         DeclareLaunchArgument('identifier', default_value='false',
                               description='run the online identifier in the test bench '
                               '(true or false; its section online_identifier: of config)'),
+        DeclareLaunchArgument('managed', default_value='false',
+                              description='the compensator as a lifecycle node, configured '
+                              'and activated by the launch (true or false)'),
+        DeclareLaunchArgument('respawn', default_value='false',
+                              description='restart a compensator that exits before the run '
+                              'is complete, its memory from its state_file (true or false)'),
         OpaqueFunction(function=_nodes),
     ])

@@ -146,3 +146,56 @@ def test_the_recorder_imports_nothing_numerical():
     proc = subprocess.run([sys.executable, '-c', code], cwd=REPO_ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def _stamps(path, topic):
+    """Return the header stamps of ``topic`` in a recording, decoded with ``mcap_ros2``."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(path, 'rb') as f:
+        return sorted(msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+                      for _, _, _, msg in make_reader(f, decoder_factories=[DecoderFactory()])
+                      .iter_decoded_messages(topics=[topic]))
+
+
+@pytest.mark.ros
+def test_a_killed_and_respawned_compensator_misses_exactly_the_samples_of_its_downtime(
+        harness, ros_process, tmp_path):
+    """
+    ``kill -9`` of the compensator mid-run, started again as ``respawn:=true`` does.
+
+    The run completes; the references without an answer are exactly those after the last
+    one answered before the kill and before the first one answered after the restart
+    (from the recording, decoded independently), and ``analyze``'s pairing counts the same.
+    """
+    with open(os.path.join(REPO_ROOT, 'config', 'demo.yaml')) as f:
+        doc = yaml.safe_load(f)
+    doc['/**']['ros__parameters']['mesh'] = 100
+    doc['compensator']['ros__parameters'].update(
+        state_file=str(tmp_path / 'compensator.json'), state_period=0.2)
+    doc['reference_generator']['ros__parameters'].update(rate=100.0, duration=40.0)
+    doc['recorder'] = {'ros__parameters': {'output': str(tmp_path / 'run.mcap')}}
+    params = tmp_path / 'p.yaml'
+    params.write_text(yaml.safe_dump(doc))
+    states = harness.collect(JointState, '/compensator/state')
+    argv = node_argv('compensator_node', params)
+    compensator = ros_process(argv, name='compensator')
+    bench = ros_process(node_argv('test_bench', params), name='bench')
+    assert harness.spin_until(lambda: len(states) >= 300, 120), \
+        (tmp_path / 'bench.log').read_text()[-2000:]
+    compensator.send_signal(signal.SIGKILL)
+    assert compensator.wait(timeout=30) == -signal.SIGKILL
+    ros_process(argv, name='compensator2')              # what launch's respawn does
+    assert bench.wait(timeout=180) == 0, (tmp_path / 'bench.log').read_text()[-2000:]
+    path = str(tmp_path / 'run.mcap')
+    refs, answered = _stamps(path, '/reference'), set(_stamps(path, '/compensator/state'))
+    assert len(refs) == 4001
+    unanswered = [k for k, s in enumerate(refs) if s not in answered]
+    assert unanswered, 'the kill lost no sample?'
+    # one block: from the first reference after the last answer before the kill to the
+    # last one before the first answer after the restart
+    assert unanswered == list(range(unanswered[0], unanswered[-1] + 1)), unanswered
+    assert 0 < unanswered[0] and unanswered[-1] < len(refs) - 1
+    p = recording.read_run(path).pairing
+    assert (p.references, p.missing_commands) == (len(refs), len(unanswered))
+    assert p.longest_miss_run == len(unanswered)
