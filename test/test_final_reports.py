@@ -1,5 +1,5 @@
 """
-Final reports: the recording holds every loop node's final count, also from a node that reports late.
+Final reports: a recording holds each loop node's final count, also from one reporting late.
 
 The test bench (generator and recorder, no plant) runs 201 references at 200 Hz into
 a stand-in loop node of the test: it counts the references it takes, reports once
@@ -43,8 +43,8 @@ def _report(harness, pub, handled, stream, last_stamp_ns):
 
 @pytest.mark.ros
 @pytest.mark.parametrize('late_s, in_time', [(1.5, True), (8.0, False)])
-def test_the_recording_ends_with_a_late_node_s_final_report(harness, ros_process, tmp_path,
-                                                             late_s, in_time):
+def test_the_recording_ends_with_a_late_node_s_final_report(
+        harness, ros_process, tmp_path, late_s, in_time):
     from diagnostic_msgs.msg import DiagnosticArray
     from preisach_ff.io import recording
     from preisach_ff.io.cdr import stamp_ns
