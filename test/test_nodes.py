@@ -482,10 +482,10 @@ def test_bad_parameters_exit_2(ros_process, tmp_path, module, section, values, k
 
 # ---------------------------------------------------------------------------------- shutdown
 @pytest.mark.ros
-@pytest.mark.parametrize('signals', [('SIGINT', 'SIGINT'), ('SIGTERM',)])
+@pytest.mark.parametrize('signals', [('SIGINT', 'SIGINT'), ('SIGTERM',), ('SIGHUP',)])
 def test_signals_stop_every_node_cleanly(harness, ros_process, tmp_path, signals):
     """
-    SIGINT twice (a supervisor, ``timeout -s INT``) or SIGTERM mid-run: every node exits 0.
+    SIGINT twice (a supervisor, ``timeout -s INT``), SIGTERM or SIGHUP mid-run: every node exits 0.
 
     No traceback; the recorder finalizes a file that reads back whole; the
     reference generator reports how far it got.  (SIGINT once ends every

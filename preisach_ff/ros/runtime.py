@@ -22,6 +22,7 @@ that the spin does not reach within :data:`STOP_GRACE_S` finalizes the nodes'
 files from that thread and ends the process (status 1) instead of hanging.
 """
 
+import ctypes
 import os
 import signal
 import sys
@@ -39,7 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
-           'TEARDOWN_GRACE_S', 'exit_status',
+           'TEARDOWN_GRACE_S', 'exit_status', 'leave',
            'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
            'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
            'wall_seconds', 'init_args']
@@ -305,7 +306,8 @@ def run_nodes(node_classes, args, name, compose):
     ``compose(nodes)`` returns ``(nodes in the order to destroy them, done or None,
     before_stop(executor) or None)`` for :func:`serve`.  Status 0, also when
     interrupted -- or the first non-zero ``exit_status`` of a node (the reference
-    generator's when its loop never connected).
+    generator's when its loop never connected); a run that started ends the process
+    there (:func:`leave`), without the interpreter's slow finalization.
     """
     signals = StopSignals()
     if not init(args, name):
@@ -324,7 +326,23 @@ def run_nodes(node_classes, args, name, compose):
         nodes.append(node)
     order, done, before_stop = compose(nodes)
     serve(order, signals, done, before_stop)
-    return exit_status(nodes)
+    leave(exit_status(nodes))
+
+
+def leave(status):
+    """
+    End the process with ``status`` now: every node is destroyed, its files written.
+
+    The interpreter's own finalization would then take another 2 to 3 s (measured on
+    the 2-core machine of docs/benchmarks.md: 0.07 s from a SIGTERM to the end of
+    ``main``, 2.4 s more to the process's exit), almost all of it in the middleware's
+    static teardown; a supervisor's stop, and a parent-death stop
+    (:mod:`preisach_ff.app.processes`), should not wait for it.  Output is flushed first.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    ctypes.CDLL(None).fflush(None)      # C's stdio too (rcutils writes the console lines)
+    os._exit(status)
 
 
 def exit_status(nodes):
