@@ -137,7 +137,10 @@ def trial(name, sig, work, settle=1.0, domains=None):
             time.sleep(0.1)
         time.sleep(settle)
         running = len(tagged(tag))
-        os.kill(proc.pid, sig)          # the supervisor alone, not its group
+        if proc.poll() is None:
+            os.kill(proc.pid, sig)          # the supervisor alone, not its group
+        else:
+            running = 0                     # it ended before the signal: no trial
         status = proc.wait(timeout=GONE_TIMEOUT_S)
         gone_at = time.monotonic()
         left = tagged(tag)
@@ -165,6 +168,8 @@ def parse_args(argv=None):
     p.add_argument('--target', type=float, default=2.0,
                    help='seconds by which no process may be left (default 2)')
     p.add_argument('--out', default=None, help='directory of the trials (default a temp dir)')
+    p.add_argument('--domains', default=None, metavar='LOW-HIGH',
+                   help='ROS domain ids of the trials (PREISACH_FF_DOMAIN_IDS; default all)')
     return p.parse_args(argv)
 
 
@@ -181,13 +186,14 @@ def main(argv=None):
     failed = 0
     for name in args.supervisors:
         for sig_name in args.signals:
-            results = [trial(name, SIGNALS[sig_name], work, args.settle)
+            results = [trial(name, SIGNALS[sig_name], work, args.settle, args.domains)
                        for _ in range(args.trials)]
             times = [r['left_s'] for r in results]
             late = sum(1 for t in times if t is None or t > args.target)
             bad = [why for r in results for why in r['files'].values() if why]
             empty = sum(1 for r in results if not r['files'])
             failed += late + len(bad)
+            failed += sum(1 for r in results if not r['running'])   # ended before the signal
             statuses = sorted({r['status'] for r in results})
             running = sorted({r['running'] for r in results})
             longest = 'not gone' if None in times else f'{max(times):.2f}'
