@@ -1,30 +1,45 @@
 """
-The online identifier: refits the running model from the loop's own commands and outputs.
+The online identifier: keeps every channel's model current from the loop's commands and outputs.
 
-:class:`OnlineIdentifier` keeps a bounded window (parameter ``window`` s) of
-command/output pairs ``(u, y)`` of one channel and, every ``period`` s of sample
-time, refits the model (:func:`preisach_ff.core.identification.identify` on the
-running model's mesh, mode and ranges).  Two refits are made on the window
-without its newest ``period`` s -- with the running model as prior
-(:class:`~preisach_ff.core.identification.Prior`, warm-started from the previous
-refit), and of the window alone (when it informs enough of the plane) -- and
-scored on those newest samples by the worst ``|y - prediction|`` (the error
-tracking inherits); the better is swapped in when its error is below ``(1 -
-margin)`` times the running model's.  Every model is run from the memory that
-the commands before the window left: their dominant extrema, kept as samples
-leave the window, prepend it (so a cell the window does not switch keeps the
-state it really has; without that, a reference whose excursions shrink leaves
-the refits a wrong offset).  A candidate is
-written to ``out_dir`` (``candidate-<n>.npy``, ``candidate-<n>.yaml`` with the
-``compensator`` model keys, as ``preisach-ff identify`` writes them: a user can
-``ros2 param load`` it or restart with it), and every refit to
-``report.json``.
+:class:`OnlineIdentifier` follows the compensator's channels (parameter
+``channels``; empty: all), each with its own recursive estimate
+(:class:`~preisach_ff.core.identification.recursive.RecursiveEstimate`: the
+exponentially weighted normal equations of every sample, ``forgetting_time``
+s, the running model as the anchor of what the data do not say).  A channel's
+refit (:meth:`OnlineIdentifier.refit`, due every ``period`` s of samples)
 
-The same object runs offline (:func:`.simulation.simulate`, with an
-``online_identifier`` section in the parameters file: the swap goes to the
-compensator bank as the parameter set would) and in the ROS node
-(:mod:`preisach_ff.ros.online_identifier_node`, which runs :meth:`refit` in a
-worker process and sets the returned keys on the compensator).  ROS-free.
+1. solves its estimate -- the samples folded so far, i.e. all but the newest
+   ``period`` s -- for a few penalties toward the running model and takes the one
+   that predicts those newest samples best (they are held out);
+2. judges it against the running model over the last ``window`` s (both run
+   from the memory the commands before left), by the worst ``|y - prediction|``
+   (the error tracking inherits): it is swapped in when that is below ``(1 -
+   margin)`` times the running model's, it is no worse on the held-out newest
+   samples, and it does not make the command rougher (its slope just after a
+   reversal not near zero where the running model's and the measured one are
+   not: :func:`~preisach_ff.core.identification.recursive.rougher`);
+3. folds the newest samples into the estimate.
+
+Why these numbers: a refit that saw one 20 s window and the prior stalled at
+0.9-2.2x the after-change model's worst error (issue 32); the estimate keeps a
+minute of every sample.  Judging on 20 s (four periods) rather than the newest
+5 s keeps a candidate that fits the last few seconds but not the last reversal of
+a slow reference out.  With many channels the estimate's mesh and the samples
+kept are bounded (``mesh: 0``, ``sample_rate: 0``: see :data:`MEMORY_BYTES`,
+:data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz each, on mesh 21 (the
+normal equations 0.5 MB a channel).
+
+A candidate is written to ``out_dir`` (``candidate-<n>.npy`` and
+``candidate-<n>.yaml``: a parameters file of its own with ``channels`` and the
+model keys, ``<channel>.<key>`` with several channels); every refit is a line
+of ``refits/<channel>.jsonl`` and ``report.json`` summarizes each channel (its
+refits, swaps, last refit and errors) and lists the swaps.  Files are written
+atomically, mode 0644 as ``preisach-ff identify`` writes them.
+
+The same object runs offline (:func:`.simulation.simulate`: every due channel is
+refitted at the end of the chunk in which it fell due, its swap goes to the
+bank) and in the ROS node (:mod:`preisach_ff.ros.online_identifier_node`, which
+runs :func:`refit_channel` in worker processes within ``cpu_budget``).  ROS-free.
 """
 
 import json
@@ -32,40 +47,52 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from ..core import identification
-from ..core.preisach import PreisachModel
+from ..core.identification import recursive
 from . import build, params_file, schema
 
-__all__ = ['OnlineIdentifier', 'Refit', 'model_keys_of']
+__all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'model_keys_of', 'refit_channel',
+           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR']
+
+#: The normal equations of every followed channel together stay below this (``mesh: 0``).
+MEMORY_BYTES = 256 * 2 ** 20
+#: Samples per second folded over all channels together (``sample_rate: 0``): about
+#: 8 us of a core each at mesh 20 (0.04 s per 5000), so 20000/s is 0.16 of a core.
+SAMPLES_PER_S = 20000.0
+#: ``/diagnostics`` goes WARN when a channel's running model misses its output by more
+#: than this share of the output range (worst ``|y - prediction|`` over ``window``).
+WARN_ERROR = 0.1
 
 
 @dataclass
 class Refit:
-    """One refit: its number, sample time, scores and, if swapped in, the keys to set."""
+    """One refit of one channel: number, sample time, scores and, if swapped in, the keys."""
 
     number: int
     t: float
     samples: int
+    channel: str = ''
     running_error: float | None = None
     candidate_error: float | None = None
     swap: bool = False
     keys: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
     note: str = ''
-    kind: str = ''
+    kind: str = 'recursive'
     wall_s: float = 0.0
     cpu_s: float = 0.0
 
     def report(self) -> dict[str, Any]:
         """Return the refit as a JSON-serializable dict."""
-        return {'number': self.number, 't': self.t, 'samples': self.samples,
-                'running_error': self.running_error, 'candidate_error': self.candidate_error,
-                'swap': self.swap, 'kind': self.kind, 'files': self.files, 'note': self.note,
-                'wall_s': self.wall_s, 'cpu_s': self.cpu_s}
+        return {'number': self.number, 'channel': self.channel, 't': self.t,
+                'samples': self.samples, 'running_error': self.running_error,
+                'candidate_error': self.candidate_error, 'swap': self.swap, 'kind': self.kind,
+                'files': self.files, 'note': self.note, 'wall_s': self.wall_s,
+                'cpu_s': self.cpu_s}
 
 
 def model_keys_of(fit: Any, density_path: str) -> dict[str, Any]:
@@ -77,9 +104,169 @@ def model_keys_of(fit: Any, density_path: str) -> dict[str, Any]:
             'output_range': [float(v) for v in fit.output_range]}
 
 
+def _running(compensator, name):
+    """Return the running model of a channel as an identification Model, and its keys."""
+    own = schema.channel_values(compensator, name)
+    m = build.build_model(own, None, 'compensator')
+    return identification.Model(m.weights, m.reversible, m.n, m.mode, tuple(m.u_range),
+                                tuple(m.y_range)), own
+
+
+@dataclass
+class ChannelState:
+    """
+    What the identifier knows of one channel: its estimate, memories and scores.
+
+    ``folded`` is the sample time through which the estimate has folded;
+    ``window_memory`` the normalized memory prefix at ``window_t`` (the start of
+    the judged window); ``baseline`` the running model's error when it began to
+    run (its candidate error), against which the error's growth is measured.
+    """
+
+    name: str
+    estimate: Any = None
+    folded: float = -math.inf
+    window_memory: list = field(default_factory=list)
+    window_t: float = -math.inf
+    refits: int = 0
+    swaps: int = 0
+    gaps: int = 0
+    last_refit_t: float | None = None
+    last_swap_t: float | None = None
+    running_error: float | None = None
+    candidate_error: float | None = None
+    baseline: float | None = None
+    change_t: float = -math.inf
+    cpu_s: float = 0.0
+    note: str = ''
+
+    def growth(self) -> float:
+        """Return how much the running model's error grew since it began to run (1: not)."""
+        if self.running_error is None or not self.baseline:
+            return math.inf
+        return self.running_error / self.baseline
+
+    def summary(self) -> dict[str, Any]:
+        """Return the channel's line of ``report.json``."""
+        return {'refits': self.refits, 'swaps': self.swaps, 'last_refit_t': self.last_refit_t,
+                'last_swap_t': self.last_swap_t, 'running_error': self.running_error,
+                'candidate_error': self.candidate_error, 'cpu_s': self.cpu_s,
+                'gaps': self.gaps, 'note': self.note}
+
+
+def refit_channel(state: ChannelState, values: Mapping[str, Any],
+                  compensator: Mapping[str, Any], t: np.ndarray, u: np.ndarray,
+                  y: np.ndarray, number: int) -> tuple[ChannelState, Refit]:
+    """
+    Refit one channel on its samples ``(t, u, y)`` (from its window's start on).
+
+    Pure: returns the channel's new state and the :class:`Refit` (no files;
+    the node runs it in a worker process).  Never raises for data that cannot
+    be fitted (the refit says why in ``note``).
+    """
+    start, cpu = time.perf_counter(), time.process_time()
+    out = Refit(number, float(t[-1]) if len(t) else 0.0, len(t), state.name)
+    try:
+        _refit(state, values, compensator, t, u, y, out)
+    except (identification.IdentificationError, ValueError, np.linalg.LinAlgError) as err:
+        out.note = f'no refit: {err}'
+    out.wall_s = time.perf_counter() - start
+    out.cpu_s = time.process_time() - cpu
+    state.refits += 1
+    state.last_refit_t = out.t
+    state.cpu_s += out.cpu_s
+    state.note = out.note
+    return state, out
+
+
+def _same_frame(a, b):
+    return a.mesh == b.mesh and a.mode == b.mode and tuple(a.input_range) == \
+        tuple(b.input_range)
+
+
+def _refit(state, values, compensator, t, u, y, out):
+    running, own = _running(compensator, state.name)
+    est = state.estimate
+    if est is None or not _same_frame(est.prior, running):
+        if est is not None:
+            out.note = 'the running model\'s mesh, mode or input range changed: estimate ' \
+                       'restarted; '
+            state.gaps += 1
+        prior = identification.Prior.of(running)
+        est = state.estimate = recursive.RecursiveEstimate(
+            prior, values['forgetting_time'], values['_mesh'], own['initial_state'])
+        state.window_memory = recursive.initial_memory(own['initial_state'])
+        if math.isfinite(state.folded):      # the memory is that of the samples walked
+            est.memory = recursive.walk(est.memory, est.x(u[t <= state.folded]))
+    est.anchor(running)
+    end = float(t[-1])
+    # the judged window: from the last `window` s; its memory walked up to its start
+    w0 = max(end - values['window'], state.change_t)
+    leaving = (t > state.window_t) & (t <= w0)
+    if np.any(leaving):
+        state.window_memory = recursive.walk(state.window_memory, est.x(u[leaving]))
+    state.window_t = max(state.window_t, w0)
+    win = t > state.window_t
+    new = t > state.folded
+    if not np.any(new):
+        raise ValueError('no new samples')
+    tw, uw, yw = t[win], u[win], y[win]
+    newest = (tw > state.folded)
+    judged, held = _judge(est, running, state, values, tw, uw, yw, newest, own, out)
+    if est.fold(t[new], u[new], y[new], held):
+        state.change_t = float(t[new][0]) - 1e-9    # judged from the change on
+        out.note += '; the actuator changed (the estimate misses the newest samples by ' \
+                    f'{held / est.usual:.1f}x its usual): the samples before count less'
+    state.folded = end
+    if judged is None:
+        return
+    out.keys = dict(model_keys_of(judged, ''), _weights=judged.weights)
+    out.swap = bool(values['apply'])
+
+
+def _judge(est, running, state, values, t, u, y, newest, own, out):
+    """Return the candidate if it beats the running model (module docstring), else None."""
+    prefix = state.window_memory
+    run_pred = recursive.predict(running, prefix, u)
+    e_run = np.abs(y - run_pred)
+    out.running_error = state.running_error = float(np.max(e_run))
+    if state.baseline is None:
+        state.baseline = out.running_error
+    if est.samples == 0:
+        out.note += 'first samples folded (the estimate starts)'
+        return None, None
+    best = None
+    for rel, model in est.candidates():
+        pred = recursive.predict(model, prefix, u)
+        held = float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2)))
+        if best is None or held < best[0]:
+            best = (held, rel, model, pred)
+    held, rel, model, pred = best
+    if t[-1] - t[0] < 0.5 * values['window']:
+        out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs half the window'
+        return None, held
+    e = np.abs(y - pred)
+    out.candidate_error = state.candidate_error = float(np.max(e))
+    lo, hi = running.input_range
+    rough, ratio = recursive.rougher(u, y, pred, run_pred, 4.0 * (hi - lo) / running.mesh)
+    newest_ok = float(np.max(e[newest])) <= float(np.max(e_run[newest]))
+    better = out.candidate_error < (1.0 - values['margin']) * out.running_error
+    out.note += (f'max |y - prediction| {out.candidate_error:.3e} (penalty {rel:g}), the '
+                 f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s')
+    if better and not newest_ok:
+        out.note += '; not swapped: worse on the newest samples (held out)'
+    if better and rough:
+        out.note += (f'; not swapped: rougher (its slope after a reversal {ratio:.2f}x the '
+                     'running model\'s)')
+    if better and newest_ok and not rough:
+        state.baseline = out.candidate_error
+        return model, held
+    return None, held
+
+
 class OnlineIdentifier:
     """
-    Refits of one compensator channel from its commands and outputs (module docstring).
+    The identifier of a compensator's channels (module docstring).
 
     Parameters
     ----------
@@ -88,219 +275,200 @@ class OnlineIdentifier:
     compensator : dict
         The compensator's validated parameters when the identifier starts.
     rate : float
-        Sample rate (Hz) of the pairs, for the window's capacity.
+        Sample rate (Hz) of the pairs.
 
     """
 
     def __init__(self, values: Mapping[str, Any], compensator: Mapping[str, Any],
                  rate: float) -> None:
         self.values = dict(values)
-        self.channel = values['channel'] or compensator['channels'][0]
-        if self.channel not in compensator['channels']:
-            raise schema.ConfigError('online_identifier', 'channel', f'no channel '
-                                     f'{self.channel!r} (channels are '
-                                     f'{compensator["channels"]})')
+        names = list(compensator['channels'])
+        chosen = list(values['channels']) or names
+        unknown = [c for c in chosen if c not in names]
+        if unknown:
+            raise schema.ConfigError('online_identifier', 'channels', f'no channel '
+                                     f'{unknown[0]!r} (channels are {names})')
+        self.channels = chosen
+        self.columns = [names.index(c) for c in chosen]
         self.compensator = dict(compensator)
         self.out_dir = os.path.abspath(values['out_dir'])
-        self._size = int(math.ceil(values['window'] * rate)) + 1
-        self._t = np.empty(self._size)
-        self._u = np.empty(self._size)
-        self._y = np.empty(self._size)
-        self._count = 0
-        self._next = None
+        self.rate = float(rate)
+        self.values['_mesh'] = self.estimate_mesh(compensator)
+        per_s = values['sample_rate'] or min(rate, SAMPLES_PER_S / len(chosen))
+        self.decimation = max(1, int(round(rate / per_s)))
+        self.states = {c: ChannelState(c) for c in chosen}
         self.refits: list[Refit] = []
         self.swaps = 0
-        self._warm = None
-        own = schema.channel_values(compensator, self.channel)
-        # the memory of the commands that left the window: their dominant extrema (no
-        # density needed; continuous mode wipes out by value)
-        self._memory = PreisachModel(np.ones((1, 1)), mode='continuous',
-                                     u_range=own['input_range'],
-                                     initial=own['initial_state'])
+        self.number = 0
+        self._seen = 0
+        self._t = np.empty(0)
+        self._u = np.empty((0, len(chosen)))
+        self._y = np.empty((0, len(chosen)))
+        self._next = {c: None for c in chosen}
 
-    def __getstate__(self):
-        """Pickle without the memory model (a worker process gets the window's prefix)."""
-        state = dict(self.__dict__)
-        state['_memory'] = None
-        return state
+    def estimate_mesh(self, compensator: Mapping[str, Any]) -> int:
+        """Return the estimates' mesh: ``mesh``, or the largest within :data:`MEMORY_BYTES`."""
+        if self.values['mesh']:
+            return int(self.values['mesh'])
+        running = max(schema.channel_values(compensator, c)['mesh'] for c in self.channels)
+        m = running
+        while m > 4 and len(self.channels) * 8 * (m * (m + 1) // 2 + m) ** 2 > MEMORY_BYTES:
+            m -= 1
+        return m
 
     # ------------------------------------------------------------------ samples
-    def add(self, t: Any, u: Any, y: Any) -> bool:
+    def add(self, t: Any, u: Any, y: Any) -> list[str]:
         """
-        Append pairs ``(t, u, y)`` (arrays of one channel, in time order).
+        Append samples: ``t`` (k,), ``u`` and ``y`` (k, followed channels), in time order.
 
-        Returns whether a refit is due (``period`` s of samples since the last).
+        Every ``decimation``-th sample is kept (a sample with a non-finite value
+        is dropped).  Returns the channels whose refit is due.
         """
-        t, u, y = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (t, u, y))
-        keep = np.isfinite(t) & np.isfinite(u) & np.isfinite(y)
-        if np.count_nonzero(keep) > self._size:
-            self._memory.run(u[keep][:-self._size])
-        t, u, y = t[keep][-self._size:], u[keep][-self._size:], y[keep][-self._size:]
-        n = len(t)
-        if not n:
-            return False
-        shift = max(0, self._count + n - self._size)
-        if shift:
-            self._memory.run(self._u[:shift])
-            for a in (self._t, self._u, self._y):
-                a[:self._count - shift] = a[shift:self._count]
-            self._count -= shift
-        for a, v in ((self._t, t), (self._u, u), (self._y, y)):
-            a[self._count:self._count + n] = v
-        self._count += n
-        if self._next is None:
-            self._next = self._t[0] + self.values['period']
-        return self.due
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        u = np.asarray(u, dtype=float).reshape(len(t), -1)
+        y = np.asarray(y, dtype=float).reshape(len(t), -1)
+        keep = (np.arange(self._seen, self._seen + len(t)) % self.decimation) == 0
+        self._seen += len(t)
+        keep &= np.isfinite(t) & np.all(np.isfinite(u), axis=1) & np.all(np.isfinite(y), axis=1)
+        if np.any(keep):
+            self._t = np.r_[self._t, t[keep]]
+            self._u = np.concatenate([self._u, u[keep]])
+            self._y = np.concatenate([self._y, y[keep]])
+            for c in self.channels:
+                if self._next[c] is None:
+                    self._next[c] = self._t[0] + self.values['period']
+        return self.due()
 
-    @property
-    def due(self) -> bool:
-        """Return whether a refit is due."""
-        return self._next is not None and self._count > 0 \
-            and self._t[self._count - 1] >= self._next
+    def due(self) -> list[str]:
+        """Return the channels whose refit is due (``period`` s of samples since the last)."""
+        if not len(self._t):
+            return []
+        last = self._t[-1]
+        return [c for c in self.channels if self._next[c] is not None and last >= self._next[c]]
 
-    def window(self) -> tuple[np.ndarray, ...]:
-        """
-        Return copies of the window's ``(t, u, y)`` and its ``prefix``.
+    def samples(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return copies of channel ``name``'s samples from its window's start (or folded)."""
+        state = self.states[name]
+        k = self.channels.index(name)
+        since = min(state.window_t, state.folded)
+        sl = slice(int(np.searchsorted(self._t, since, side='right')), len(self._t))
+        return self._t[sl].copy(), self._u[sl, k].copy(), self._y[sl, k].copy()
 
-        ``prefix`` is the input path that puts a model from its initial memory
-        into the memory the commands before the window left: the reversal
-        points still in effect, then the last input (the staircase does not
-        depend on the density, see
-        :meth:`~preisach_ff.core.preisach.PreisachModel.take_memory`).
-        """
-        k = self._count
-        memory = self._memory
-        prefix = np.array([u for u, _ in memory.reversals] + [memory.input])
-        return self._t[:k].copy(), self._u[:k].copy(), self._y[:k].copy(), prefix
+    def _trim(self):
+        """Drop the samples every channel's window and estimate have passed."""
+        keep_from = min(min(s.window_t, s.folded) for s in self.states.values())
+        first = int(np.searchsorted(self._t, keep_from, side='right'))
+        if first > 0:
+            self._t, self._u, self._y = self._t[first:], self._u[first:], self._y[first:]
+
+    def priority(self) -> list[str]:
+        """Return the due channels, those never refitted then whose error grew most first."""
+        due = self.due()
+
+        def key(c):
+            s = self.states[c]
+            return (s.refits > 0, -s.growth(), self._next[c])
+        return sorted(due, key=key)
 
     # ------------------------------------------------------------------ refits
-    def _running_model(self, values):
-        own = schema.channel_values(values, self.channel)
-        return build.build_model(own, None, 'compensator')
+    def prepare(self, name: str) -> tuple:
+        """Return the arguments of :func:`refit_channel` for channel ``name`` (and plan next)."""
+        t = self.samples(name)
+        if len(t[0]):
+            self._next[name] = t[0][-1] + self.values['period']
+        self.number += 1
+        return (self.states[name], self.values, self.compensator) + t + (self.number,)
 
-    def refit(self, window: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    def finish(self, state: ChannelState, refit: Refit) -> Refit:
+        """Take a refit's result: its state, files, report; return it (``keys`` prefixed)."""
+        self.states[state.name] = state
+        if refit.keys:
+            refit.files = self._write(state.name, refit)
+            refit.keys['density'] = refit.files['density']
+            prefix = '' if len(self.compensator['channels']) == 1 else f'{state.name}.'
+            refit.keys = {prefix + k: v for k, v in refit.keys.items()}
+            if refit.swap:
+                self.swaps += 1
+                state.swaps += 1
+                state.last_swap_t = refit.t
+        self.refits.append(refit)
+        self._log(refit)
+        self._report()
+        self._trim()
+        return refit
+
+    def refit(self, name: str | None = None,
               compensator: Mapping[str, Any] | None = None) -> Refit:
-        """
-        Refit on ``window`` (default the present one) against the running model.
-
-        ``compensator`` is the compensator's present parameters (default the
-        last known).  Returns the :class:`Refit`; with ``swap`` set, its
-        ``keys`` are the parameters to set on the compensator.  Never raises
-        for data that cannot be fitted (the refit says why in ``note``).
-        """
-        start, cpu = time.perf_counter(), time.process_time()
+        """Refit channel ``name`` (default the first due) here; return the :class:`Refit`."""
         if compensator is not None:
             self.compensator = dict(compensator)
-        t, u, y, prefix = self.window() if window is None else window
-        if len(t):
-            self._next = t[-1] + self.values['period']
-        out = Refit(len(self.refits) + 1, float(t[-1]) if len(t) else 0.0, len(t))
-        try:
-            self._refit(t, u, y, prefix, out)
-        except (identification.IdentificationError, ValueError) as err:
-            out.note = f'no refit: {err}'
-        out.wall_s = time.perf_counter() - start
-        out.cpu_s = time.process_time() - cpu
-        self.refits.append(out)
-        self._report()
-        return out
+        if name is None:
+            name = (self.priority() or self.channels)[0]
+        state, refit = refit_channel(*self.prepare(name))
+        return self.finish(state, refit)
 
-    def _refit(self, t, u, y, prefix, out):
-        values = self.compensator
-        own = schema.channel_values(values, self.channel)
-        running = self._running_model(values)
-        span = t[-1] - t[0] if len(t) else 0.0
-        if span < 0.5 * self.values['window']:
-            raise ValueError(f'{span:.3g} s of samples, a refit needs half the window '
-                             f'({0.5 * self.values["window"]:g} s)')
-        # the memory before the window: its few prefix samples carry the running model's
-        # outputs (a handful among thousands of measured ones)
-        running.reset(own['initial_state'])
-        y = np.r_[running.run(prefix), y]
-        u = np.r_[prefix, u]
-        holdout = min(0.5, self.values['period'] / span)
-        split = len(prefix) + int(len(t) * (1.0 - holdout))
-        holdout = (len(u) - split) / len(u)
-        first = identification.memory_start(u)
-        lo = max(split, first)
-        if len(u) - lo < 10:
-            raise ValueError('the newest samples never reach the input\'s extremes')
-
-        def score(model):
-            model.reset(own['initial_state'])
-            return _score(y[lo:] - model.run(u)[lo:])
-        out.running_error = score(running)
-        scored = []
-        for fit in self._fits(u, y, own, holdout, running):
-            scored.append((score(PreisachModel(
-                fit.weights, mode=fit.mode, u_range=fit.input_range,
-                y_range=fit.output_range, reversible=fit.reversible)), len(scored), fit))
-        if not scored:
-            raise ValueError('no fit of the window')
-        out.candidate_error, chosen, fit = min(scored)
-        out.kind = 'alone' if len(scored) == 2 and chosen == 1 or fit.metrics.get(
-            'informed_share') is None else 'prior'
-        self._warm = scored[0][2]        # the prior's fit warm-starts the next
-        better = out.candidate_error < (1.0 - self.values['margin']) * out.running_error
-        out.note = (f'{out.kind} refit: max |y - prediction| {out.candidate_error:.3e}, the '
-                    f'running model {out.running_error:.3e} on the newest {len(u) - lo} '
-                    'samples')
-        if not better:
-            return
-        out.files = self._write(fit, out.number)
-        keys = model_keys_of(fit, out.files['density'])
-        prefix = '' if len(values['channels']) == 1 else f'{self.channel}.'
-        out.keys = {prefix + k: v for k, v in keys.items()}
-        out.swap = bool(self.values['apply'])
-        if out.swap:
-            self.swaps += 1
-
-    def _fits(self, u, y, own, holdout, running):
-        """
-        Yield the refits of the window: with the running model as prior, and alone.
-
-        The prior keeps the cells the window does not inform (warm-started from
-        the previous refit); the fit of the window alone (toward smoothness)
-        forgets what an old model got wrong where the window informs most of
-        the plane.  The better of the two on the newest samples is the
-        candidate.  A fit that cannot be made (e.g. alone on a window that
-        leaves most of the plane unswitched) is left out.
-        """
-        kwargs = dict(mesh=own['mesh'], mode=own['mode'], holdout=holdout,
-                      input_range=own['input_range'], output_range=own['output_range'])
-        prior = identification.Prior(weights=running.weights, reversible=running.reversible,
-                                     mesh=running.n, mode=running.mode,
-                                     input_range=running.u_range,
-                                     output_range=running.y_range)
-        warm = self._warm if self._warm is not None and self._warm.mesh == running.n else None
-        for options in ({'prior': prior, 'warm_start': warm}, {}):
-            try:
-                yield identification.identify(u, y, **options, **kwargs)
-            except identification.IdentificationError:
-                continue
+    def applied(self, keys: Mapping[str, Any]) -> None:
+        """Take keys set on the compensator (a swap) into the running parameters."""
+        self.compensator = schema.validate('compensator', {**self.compensator, **keys})
 
     # ------------------------------------------------------------------ files
-    def _write(self, fit, number):
-        """Write ``candidate-<n>.npy`` and ``.yaml`` atomically; return their paths."""
-        os.makedirs(self.out_dir, exist_ok=True)
-        stem = os.path.join(self.out_dir, f'candidate-{number:04d}')
+    def _write(self, name, refit):
+        """Write ``candidate-<n>.npy`` and a loadable ``.yaml``; return their paths."""
+        stem = os.path.join(self.out_dir, f'candidate-{refit.number:04d}')
         npy = stem + '.npy'
-        params_file.write_atomic(npy, lambda f: np.save(f, fit.weights), binary=True)
-        keys = model_keys_of(fit, npy)
+        weights = refit.keys.pop('_weights')
+        write(npy, lambda f: np.save(f, weights), binary=True)
+        keys = dict(refit.keys, density=npy)
         channels = self.compensator['channels']
-        body = dict(keys) if len(channels) == 1 else {self.channel: keys}
+        body: dict[str, Any] = {'channels': list(channels)}
+        if len(channels) == 1:
+            body.update(keys)
+        else:
+            body.update({f'{name}.{k}': v for k, v in keys.items()})
         doc = {'compensator': {'ros__parameters': body}}
-        params_file.write_atomic(stem + '.yaml', lambda f: params_file.dump_file(doc, f))
+        write(stem + '.yaml', lambda f: params_file.dump_file(doc, f))
         return {'density': npy, 'yaml': stem + '.yaml'}
 
+    def _log(self, refit):
+        """Append the refit to ``refits/<channel>.jsonl``."""
+        path = os.path.join(self.out_dir, 'refits', f'{refit.channel}.jsonl')
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        fresh = not os.path.exists(path)
+        with open(path, 'a') as f:
+            f.write(json.dumps(refit.report()) + '\n')
+        if fresh:
+            os.chmod(path, FILE_MODE)
+
     def _report(self):
-        """Write ``report.json`` (every refit so far) atomically."""
-        os.makedirs(self.out_dir, exist_ok=True)
-        doc = {'channel': self.channel, 'swaps': self.swaps, 'apply': self.values['apply'],
-               'refits': [r.report() for r in self.refits]}
-        params_file.write_atomic(os.path.join(self.out_dir, 'report.json'),
-                                 lambda f: json.dump(doc, f, indent=2))
+        """Write ``report.json``: the summary of every channel and the swaps."""
+        doc = {'apply': self.values['apply'], 'swaps': self.swaps,
+               'refit_count': len(self.refits),
+               'cpu_s': sum(s.cpu_s for s in self.states.values()),
+               'channels': {c: s.summary() for c, s in self.states.items()},
+               'refits': [r.report() for r in self.refits if r.keys]}
+        write(os.path.join(self.out_dir, 'report.json'), lambda f: json.dump(doc, f, indent=1))
 
 
-def _score(e):
-    return float(np.max(np.abs(e))) if len(e) else math.nan
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+#: Mode of the identifier's files (as ``open`` gives them: 0644 under the usual umask).
+FILE_MODE = 0o666 & ~_umask()
+
+
+def write(path: str, fill: Any, binary: bool = False) -> None:
+    """Write ``path`` atomically (:func:`.params_file.write_atomic`), mode :data:`FILE_MODE`."""
+    params_file.write_atomic(path, fill, binary=binary)
+    os.chmod(path, FILE_MODE)
+
+
+def channel_keys(keys: Mapping[str, Any], channels: Sequence[str]) -> dict[str, dict]:
+    """Return a swap's keys per channel (``<channel>.<key>``, or plain with one channel)."""
+    out: dict[str, dict] = {}
+    for k, v in keys.items():
+        name, _, key = k.rpartition('.')
+        out.setdefault(name or channels[0], {})[key] = v
+    return out

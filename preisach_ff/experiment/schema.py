@@ -254,22 +254,37 @@ SCHEMAS = {
               0.1, 86400.0, read_only=True),
     ),
     'online_identifier': (
-        Param('apply', 'bool', True, 'swap a better refit into the running compensator; false '
-              'only writes the candidate files and reports', read_only=True),
-        Param('period', 'double', 5.0, 'seconds of samples between two refits', 0.1, 86400.0,
+        Param('apply', 'bool', True, 'swap a better candidate into the running compensator; '
+              'false only writes the candidate files and reports', read_only=True),
+        Param('period', 'double', 5.0, 'seconds of samples between two refits of a channel',
+              0.1, 86400.0, read_only=True),
+        Param('window', 'double', 20.0, 'seconds of the newest commands and outputs over which '
+              'a candidate is judged against the running model', 1.0, 86400.0, read_only=True),
+        Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst |y - '
+              'prediction| over the window is below (1 - margin) times the running model\'s '
+              '(and it is no worse on the newest period, and not rougher)', 0.0, 0.99,
               read_only=True),
-        Param('window', 'double', 20.0, 'seconds of the newest commands and outputs a refit '
-              'sees (a bounded window)', 1.0, 86400.0, read_only=True),
-        Param('margin', 'double', 0.25, 'a refit is swapped in when its RMS error on the '
-              'newest period of data is below (1 - margin) times the running model\'s',
-              0.0, 0.99, read_only=True),
+        Param('forgetting_time', 'double', 60.0, 'seconds in which the weight of a sample in '
+              'the recursive estimate falls to 1/e', 1.0, 1e7, read_only=True),
         Param('out_dir', 'string', 'identifier', 'directory of the candidate files '
-              '(candidate-<n>.npy/.yaml, report.json); relative to the working directory',
-              read_only=True),
+              '(candidate-<n>.npy/.yaml, refits/<channel>.jsonl, report.json); relative to '
+              'the working directory', read_only=True),
         Param('compensator', 'string', '/compensator', 'node whose model is refitted and '
               'swapped', read_only=True),
-        Param('channel', 'string', '', 'channel refitted (empty: the first)', read_only=True),
-        Param('niceness', 'integer', 19, 'nice value (at least) of the refit worker process: '
+        Param('channels', 'string_array', [], 'channels followed (empty: all of the '
+              'compensator\'s)', read_only=True),
+        Param('cpu_budget', 'double', 0.2, 'share of one core the refits may take on '
+              'average (the worker processes: ceil(cpu_budget))', 0.01, 64.0, read_only=True),
+        Param('mesh', 'integer', 0, 'mesh of the estimates (0: the running model\'s, smaller '
+              'when the normal equations of all channels would pass 256 MB)', 0, 200,
+              read_only=True),
+        Param('sample_rate', 'double', 0.0, 'samples per second kept of each channel (0: all, '
+              'at most 20000 per second over all channels together)', 0.0, 1e6,
+              read_only=True),
+        Param('warn_error', 'double', 0.1, '/diagnostics goes WARN when a channel\'s running '
+              'model misses the output by more than this share of its output range', 0.0,
+              10.0, read_only=True),
+        Param('niceness', 'integer', 19, 'nice value (at least) of the refit worker processes: '
               'refits take the CPU the loop leaves; 0 runs them as the loop', 0, 19,
               read_only=True),
     ),

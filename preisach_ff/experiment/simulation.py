@@ -83,7 +83,7 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     if params.get('online_identifier') is not None:
         from .online_identifier import OnlineIdentifier
         identifier = OnlineIdentifier(params['online_identifier'], comp, ref['rate'])
-        column = bank.names.index(identifier.channel)
+        columns = identifier.columns
     r_one = np.asarray(signal(t), dtype=float)
     names = bank.names
     r = np.repeat(r_one[:, None], len(names), axis=1)
@@ -102,14 +102,16 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
         if drift is not None and k == change:
             plants.swap(drift.models)
         u[k:end], y_model[k:end], y[k:end] = bank.run_loop(plants, t[k:end], r[k:end])
-        if identifier is not None and identifier.add(t[k:end], u[k:end, column],
-                                                     y[k:end, column]):
-            refit = identifier.refit(compensator=comp)
-            if refit.swap:
+        if identifier is None:
+            continue
+        for name in identifier.add(t[k:end], u[k:end, columns], y[k:end, columns]):
+            refit = identifier.refit(name, compensator=comp)
+            if refit.swap:      # each channel's swap alone, as the node requests it
                 proposed = schema.validate('compensator', {**comp, **refit.keys})
                 bank.swap(build.swapped_models(comp, proposed),
                           transfer_time=proposed['swap_time'])
                 comp = proposed
+                identifier.applied(refit.keys)
                 models.append(_announcement(comp, bank, len(models),
                                             int(round(t[end - 1] * 1e9))))
     wall = time.perf_counter() - start

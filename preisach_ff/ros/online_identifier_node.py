@@ -1,48 +1,55 @@
 """
-ROS 2 node ``online_identifier``: refits the compensator's model from the running loop.
+ROS 2 node ``online_identifier``: keeps the compensator's models current from the running loop.
 
 Takes ``commands`` (``std_msgs/Float64MultiArray``, the stamp in the layout
 label) and ``output`` (``sensor_msgs/JointState``, stamped with the command's
-stamp), pairs them by stamp and keeps the newest ``window`` s of one channel
-(:class:`~preisach_ff.experiment.online_identifier.OnlineIdentifier`).  Every
-``period`` s of samples it refits with the running model as prior; a refit that
-predicts the newest ``period`` s better than the running model by ``margin`` is
-written to ``out_dir`` and, with ``apply``, set on the compensator (parameter
-``compensator``, default ``/compensator``) with one ``set_parameters_atomically``
-of its model keys: the compensator's live swap, bumpless (nothing else is
-touched).  The running model comes from the compensator's ``~/model``
-announcements (``/compensator/model``), so a swap by someone else (``ros2 param
-load``) is the prior of the next refit.
+stamp), pairs them by stamp and hands them to
+:class:`~preisach_ff.experiment.online_identifier.OnlineIdentifier`: every
+followed channel (``channels``; empty: all of the compensator's) has its own
+recursive estimate and its own refits every ``period`` s of samples.  A
+candidate that beats the running model is written to ``out_dir`` and, with
+``apply``, set on the compensator (parameter ``compensator``, default
+``/compensator``) with one ``set_parameters_atomically`` of that channel's model
+keys (``<channel>.density`` etc. with several channels): the compensator's live
+swap, bumpless, no other channel touched.  The running models come from the
+compensator's ``~/model`` announcements, so a swap by someone else (``ros2
+param load``) is the anchor of the next refits.
 
-Real time: the refit (about 0.3 s of a core at mesh 40 on a 20 s window) runs
-in a worker *process* (``concurrent.futures.ProcessPoolExecutor``, spawned), so
-neither its time nor the interpreter lock delays this node's executor -- nor,
-in the test bench, the plant and the recorder that share it.  The worker runs at
-``niceness`` (default 19): on a busy machine its start-up (imports, kernel
-compilation: about 2 s of a core) and its refits take only the CPU the loop's
-processes leave (at nice 0, under a load of 7 on 2 cores, the loop stalled for
-1.4 s and lost 440 samples during the first refit).  In the test bench
+CPU: the refits run in ``ceil(cpu_budget)`` worker *processes*
+(``concurrent.futures.ProcessPoolExecutor``, spawned, one BLAS thread, at
+``niceness``, default 19), so neither their time nor the interpreter lock delays
+this node's executor -- nor, in the test bench, the plant and the recorder that
+share it (at nice 0, under a load of 7 on 2 cores, the loop stalled for 1.4 s
+and lost 440 samples during the first refit).  A refit starts only while the
+workers' CPU so far (their start-up included) is below ``cpu_budget`` times the
+time since the first sample, so on average they take at most ``cpu_budget`` of a
+core; the due channels go first whose running model's error grew most since it
+began to run (never refitted ones before all).  In the test bench
 (``test_bench --identifier``, ``closed_loop.launch.py identifier:=true``) the node
-takes the commands and outputs the plant handles as they pass (no second DDS
-copy of the 1 kHz streams, which a separate process would pay); alone it
-subscribes to both.
+takes the commands and outputs the plant handles as they pass (no second DDS copy
+of the 1 kHz streams); alone it subscribes to both.
 
-``/diagnostics`` (1 Hz): ``samples``, ``refits``, ``swaps``, ``last_refit_s``,
-``running_error``, ``candidate_error``, ``refit_busy``, and its CPU: ``cpu_s``
-(this node's callbacks in its thread plus the worker process, its start-up
-included, up to the last refit) and ``cpu_cores`` (per second since the first
-sample).  Parameters are those of
-``schema.SCHEMAS['online_identifier']``, all read-only: ``apply``, ``period``,
-``window``, ``margin``, ``out_dir``, ``compensator``, ``channel``, ``niceness``.
+``/diagnostics`` (1 Hz): ``samples``, ``channels``, ``refits``, ``swaps``,
+``refit_busy`` (refits in the workers), ``cpu_s`` and ``cpu_cores`` (this
+node's callbacks in its thread plus the workers, per second since the first
+sample), ``cpu_budget``; per channel (up to :data:`PER_CHANNEL` channels)
+``<channel>.last_refit_t``, ``<channel>.running_error``,
+``<channel>.candidate_error``, ``<channel>.swaps``; with more, a summary
+(``never_refitted``, ``oldest_refit_t``, ``worst_channel``, ``worst_error``).
+``running_error`` (the worst channel's) is the running model's worst ``|y -
+prediction|`` over the last ``window``; the status is WARN while it is above
+``warn_error`` times that channel's output range.  Parameters are those of
+``schema.SCHEMAS['online_identifier']``, all read-only.
 """
 
-import collections
 import concurrent.futures
 import json
+import math
 import multiprocessing
 import os
 import time
 
+import numpy as np
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import SetParametersAtomically
 from rclpy.node import Node
@@ -53,27 +60,31 @@ from std_msgs.msg import Float64MultiArray, String
 
 from . import params, runtime
 from ..experiment import contract, schema
-from ..experiment.online_identifier import OnlineIdentifier
+from ..experiment.online_identifier import OnlineIdentifier, refit_channel
 from ..io import cdr
 from .health import Diagnostics
 
-__all__ = ['OnlineIdentifierNode', 'main']
+__all__ = ['OnlineIdentifierNode', 'main', 'PER_CHANNEL']
 
 #: Most commands waiting for their output.
 _PENDING = 10000
 #: Seconds between two looks whether a refit is due or done.
 _POLL_S = 0.2
+#: Up to this many channels ``/diagnostics`` lists each; above, a summary.
+PER_CHANNEL = 8
 
 
-def _lower_priority(niceness):
-    """Make this (worker) process at least ``niceness`` nice (the loop's CPU comes first)."""
+def _start_worker(niceness):
+    """Make this worker process at least ``niceness`` nice, one BLAS thread."""
+    from threadpoolctl import threadpool_limits
     os.nice(max(0, niceness - os.nice(0)))
+    threadpool_limits(limits=1, user_api='blas')
 
 
-def _refit(identifier, window, compensator):
-    """Run one refit (in the worker process); return it, the identifier, the worker's CPU."""
-    refit = identifier.refit(window, compensator)
-    return identifier, refit, time.process_time()
+def _refit(*args):
+    """Run one channel's refit (in a worker process); return it and the worker's CPU."""
+    state, refit = refit_channel(*args)
+    return state, refit, os.getpid(), time.process_time()
 
 
 class OnlineIdentifierNode(Node):
@@ -84,22 +95,24 @@ class OnlineIdentifierNode(Node):
     def __init__(self, subscribe=True, **kwargs):
         super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         params.declare(self, 'online_identifier')
-        self._values = schema.validate('online_identifier', {
-            p.name: params.python_value(self.get_parameter(p.name).value)
-            for p in schema.SCHEMAS['online_identifier']})
+        self._values = schema.validate('online_identifier', params.read(
+            self, 'online_identifier'))
         self.identifier = None
         self._compensator = None
-        self._commands = collections.OrderedDict()
+        self._commands = {}
         self._batch = ([], [], [])
-        self._channel_index = 0
+        self._columns = None
         self._first_ns = None
         self._samples = 0
-        self._future = None
-        self._cpu_here = self._cpu_worker = 0.0
+        self._futures = {}
+        self._cpu_here = 0.0
+        self._cpu_workers = {}
         self._since = None
+        workers = max(1, math.ceil(self._values['cpu_budget']))
         self._pool = concurrent.futures.ProcessPoolExecutor(
-            1, mp_context=multiprocessing.get_context('spawn'), initializer=_lower_priority,
-            initargs=(self._values['niceness'],))
+            workers, mp_context=multiprocessing.get_context('spawn'),
+            initializer=_start_worker, initargs=(self._values['niceness'],))
+        self.workers = workers
         target = self._values['compensator'].rstrip('/')
         self._client = self.create_client(SetParametersAtomically,
                                           f'{target}/set_parameters_atomically')
@@ -113,17 +126,18 @@ class OnlineIdentifierNode(Node):
             self.create_subscription(JointState, contract.TOPICS['output'].name,
                                      self.take_output, runtime.qos('reliable', 1000), raw=True)
         self.create_timer(_POLL_S, self._poll)
-        self._last = None
         self._diagnostics = Diagnostics(self, self._report)
+        v = self._values
         self.get_logger().info(
-            f'identifying {target}: every {self._values["period"]:g} s on the newest '
-            f'{self._values["window"]:g} s, margin {self._values["margin"]:g}, '
-            f'{"applying" if self._values["apply"] else "candidates only"}, files in '
-            f'{self._values["out_dir"]}')
+            f'identifying {target} ({", ".join(v["channels"]) or "every channel"}): every '
+            f'{v["period"]:g} s, forgetting {v["forgetting_time"]:g} s, judged on '
+            f'{v["window"]:g} s with margin {v["margin"]:g}, within {v["cpu_budget"]:g} of a '
+            f'core ({workers} worker{"s" if workers > 1 else ""}), '
+            f'{"applying" if v["apply"] else "candidates only"}, files in {v["out_dir"]}')
 
     # ------------------------------------------------------------------ the running model
     def _on_model(self, msg):
-        """Take the compensator's running model (its model keys) from an announcement."""
+        """Take the compensator's running models (their keys) from an announcement."""
         doc = json.loads(msg.data)
         channels = list(doc['channels'])
         values = {'channels': channels}
@@ -133,23 +147,34 @@ class OnlineIdentifierNode(Node):
                     values[f'{name}.{key}' if len(channels) > 1 else key] = value
         self._compensator = schema.validate('compensator', values)
         if self.identifier is None:
-            rate = 1000.0
-            self.identifier = OnlineIdentifier(self._values, self._compensator, rate)
-            self._channel_index = channels.index(self.identifier.channel)
+            try:
+                self.identifier = OnlineIdentifier(self._values, self._compensator, 1000.0)
+            except schema.ConfigError as err:
+                self.get_logger().error(str(err))
+                return
+            self._columns = np.array(self.identifier.columns)
+            self.get_logger().info(
+                f'following {len(self.identifier.channels)} channel(s), estimates on mesh '
+                f'{self.identifier.values["_mesh"]}, every {self.identifier.decimation}. '
+                'sample kept')
+        else:
+            self.identifier.compensator = self._compensator
 
     # ------------------------------------------------------------------ samples
     def take_commands(self, data):
         """Take a serialized command (also handed over in the test bench)."""
+        if self._columns is None:
+            return
         start = time.thread_time()
         try:
             stamp, values = cdr.decode_commands(data)
         except cdr.CdrError:
             return
-        if stamp is None or self._channel_index >= len(values):
+        if stamp is None or len(values) <= self._columns.max():
             return
-        self._commands[stamp] = float(values[self._channel_index])
+        self._commands[stamp] = np.asarray(values)[self._columns]
         if len(self._commands) > _PENDING:
-            self._commands.popitem(last=False)
+            self._commands.pop(next(iter(self._commands)))
         self._cpu_here += time.thread_time() - start
 
     def take_output(self, data):
@@ -172,13 +197,13 @@ class OnlineIdentifierNode(Node):
         t, us, ys = self._batch
         t.append((stamp - self._first_ns) * 1e-9)
         us.append(u)
-        ys.append(float(y[self._channel_index]))
+        ys.append(np.asarray(y)[self._columns])
         self._samples += 1
         self._cpu_here += time.thread_time() - start
 
     # ------------------------------------------------------------------ refits
     def _poll(self):
-        """Hand the batch to the window; start a due refit; apply a finished one."""
+        """Hand the batch over; apply finished refits; start due ones within the budget."""
         if self.identifier is None:
             return
         start = time.thread_time()
@@ -187,64 +212,104 @@ class OnlineIdentifierNode(Node):
         self._poll_once()
         self._cpu_here += time.thread_time() - start
 
+    def cpu_workers(self):
+        """Return the workers' CPU seconds so far (as they reported it)."""
+        return sum(self._cpu_workers.values())
+
     def _poll_once(self):
         t, us, ys = self._batch
         if t:
-            self.identifier.add(t, us, ys)
+            self.identifier.add(t, np.array(us), np.array(ys))
             self._batch = ([], [], [])
-        if self._future is not None and self._future.done():
-            self._finish(self._future)
-            self._future = None
-        if self._future is None and self.identifier.due:
-            self.identifier._next = self.identifier.window()[0][-1] + self._values['period']
-            self._future = self._pool.submit(_refit, self.identifier,
-                                             self.identifier.window(), self._compensator)
+        for name, future in list(self._futures.items()):
+            if future.done():
+                del self._futures[name]
+                self._finish(future)
+        if self._since is None:
+            return
+        allowed = self._values['cpu_budget'] * (time.monotonic() - self._since)
+        for name in self.identifier.priority():
+            if len(self._futures) >= self.workers or self.cpu_workers() > allowed:
+                break
+            if name not in self._futures:
+                self._futures[name] = self._pool.submit(_refit,
+                                                        *self.identifier.prepare(name))
 
     def _finish(self, future):
         try:
-            worker, refit, self._cpu_worker = future.result()
+            state, refit, pid, cpu = future.result()
         except Exception as err:  # noqa: B902  (the worker's error, reported)
             self.get_logger().error(f'refit failed: {err}')
             return
-        self.identifier.refits.append(refit)
-        self.identifier._warm = worker._warm
-        self._last = refit
-        self.get_logger().info(f'refit {refit.number}: {refit.note} ({refit.wall_s:.2f} s)')
+        self._cpu_workers[pid] = cpu
+        refit = self.identifier.finish(state, refit)
+        level = self.get_logger().info if refit.swap or len(self.identifier.channels) <= \
+            PER_CHANNEL else self.get_logger().debug
+        level(f'refit {refit.number} of {refit.channel}: {refit.note} ({refit.wall_s:.2f} s)')
         if refit.swap:
-            self.identifier.swaps += 1
             request = SetParametersAtomically.Request(parameters=[
                 ParameterMsg(name=k, value=Parameter(k, value=v).get_parameter_value())
                 for k, v in refit.keys.items()])
-            self._client.call_async(request).add_done_callback(self._swapped)
+            self._client.call_async(request).add_done_callback(
+                lambda f, name=refit.channel: self._swapped(f, name))
 
-    def _swapped(self, future):
+    def _swapped(self, future, name):
         result = future.result()
         if result is None or not result.result.successful:
-            self.get_logger().warning('the compensator refused the refit: '
+            self.get_logger().warning(f'the compensator refused the refit of {name}: '
                                       f'{None if result is None else result.result.reason}')
         else:
-            self.get_logger().info('the compensator took the refit')
+            self.get_logger().info(f'the compensator took the refit of {name}')
 
     def _report(self):
-        last = self._last
-        cpu = self._cpu_here + self._cpu_worker
+        ident = self.identifier
+        cpu = self._cpu_here + self.cpu_workers()
         running = 0.0 if self._since is None else time.monotonic() - self._since
         values = {'samples': self._samples, 'cpu_s': cpu,
                   'cpu_cores': cpu / running if running > 0.0 else 0.0,
-                  'refits': 0 if self.identifier is None else len(self.identifier.refits),
-                  'swaps': 0 if self.identifier is None else self.identifier.swaps,
-                  'refit_busy': self._future is not None,
-                  'last_refit_s': 0.0 if last is None else last.wall_s,
-                  'running_error': 0.0 if last is None or last.running_error is None
-                  else last.running_error,
-                  'candidate_error': 0.0 if last is None or last.candidate_error is None
-                  else last.candidate_error}
-        return f'{values["refits"]} refits, {values["swaps"]} swaps', values, False
+                  'cpu_budget': self._values['cpu_budget'],
+                  'channels': 0 if ident is None else len(ident.channels),
+                  'refits': 0 if ident is None else len(ident.refits),
+                  'swaps': 0 if ident is None else ident.swaps,
+                  'refit_busy': len(self._futures)}
+        if ident is None:
+            return 'waiting for the compensator\'s model', values, False
+        states = ident.states
+        worst, error, warn = '', 0.0, False
+        for name, s in states.items():
+            if s.running_error is None:
+                continue
+            own = schema.channel_values(ident.compensator, name)
+            span = own['output_range'][1] - own['output_range'][0]
+            warn |= s.running_error > self._values['warn_error'] * span
+            if s.running_error >= error:
+                worst, error = name, s.running_error
+        values.update(running_error=error, worst_channel=worst)
+        if len(states) <= PER_CHANNEL:
+            for name, s in states.items():
+                values.update({f'{name}.last_refit_t': _num(s.last_refit_t),
+                               f'{name}.running_error': _num(s.running_error),
+                               f'{name}.candidate_error': _num(s.candidate_error),
+                               f'{name}.swaps': s.swaps})
+        else:
+            refitted = [s.last_refit_t for s in states.values() if s.last_refit_t is not None]
+            values.update(never_refitted=len(states) - len(refitted),
+                          oldest_refit_t=min(refitted) if refitted else 0.0)
+        message = (f'{values["refits"]} refits, {values["swaps"]} swaps over '
+                   f'{values["channels"]} channel(s)')
+        if warn:
+            message += (f'; {worst}\'s running model misses by {error:.3g} (above '
+                        f'warn_error {self._values["warn_error"]:g} of its output range)')
+        return message, values, warn
 
     def destroy_node(self):
-        """Stop the worker process, then destroy the node."""
+        """Stop the worker processes, then destroy the node."""
         self._pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
+
+
+def _num(value):
+    return math.nan if value is None else float(value)
 
 
 def main(args=None):

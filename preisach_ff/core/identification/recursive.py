@@ -1,0 +1,289 @@
+"""
+A recursive estimate of a Preisach model: exponentially weighted normal equations (ROS-free).
+
+The identification's least squares (:mod:`preisach_ff.core.identification`)
+is linear in the weights once the memory path is known, so what a block of
+samples teaches is its normal equations (``problem._normal``: the Gram
+matrix, right-hand side and the sums that eliminate the free offset).
+:class:`RecursiveEstimate` keeps their exponentially weighted sum,
+
+    N_k = exp(-dt_k / forgetting_time) N_{k-1} + N(block k),
+
+the design rows of each block built from the memory the blocks before it left
+(its reversal points prepend the block, :func:`walk`), and solves the
+non-negative fit (``nnls_gram``, through ``problem._Problem``) with the penalty
+toward an anchor model, ``mu |theta - theta_anchor|^2``, ``mu`` relative to the
+mean diagonal of ``N`` (``_Problem.system``).  The anchor is the model that runs:
+
+- a cell the run has never switched has no column in ``N``: it keeps the anchor,
+  i.e. the prior (the model running when the identifier started);
+- a cell switched long ago has a column ``exp(-age / forgetting_time)`` as
+  heavy as the newest ones: the penalty outweighs it, so it goes to the running
+  model -- which is what the newest data said about it when a candidate was
+  last swapped in -- and never toward zero (a plain forgetting least squares
+  would let those cells go wherever the non-negativity pushes them);
+- a cell the newest data switch follows them.
+
+Why a forgetting time and not a window: a window of 20 s at 1 kHz holds 20000
+samples and forgets everything older at once; the reference visits part of the
+plane only every few tens of seconds, so each window's fit is half-informed
+there.  The weighted sum keeps ``forgetting_time`` s (default 60 s: a drift of
+minutes is followed within a minute and a half; the data of the 40 s before are
+still e^-0.67 = 0.5 as heavy) in ``(u + 1)^2`` numbers for ``u`` unknowns,
+whatever the rate: at mesh 40 (820 cells + 40 pieces) 5.9 MB, at mesh 20 0.42
+MB.  Folding a block costs what one block of the identification does: 5 s at 1
+kHz, mesh 40, 0.23 s of a core; mesh 20, 0.04 s (this machine).
+
+:func:`secant_slopes` gives a model's slope just after each reversal of a path
+(the secant from the reversal point): where it is near zero the loop's
+integrator races (the command step is about the reference step over it), so a
+candidate whose slope is far below the running model's there makes the command
+rougher (:func:`rougher`).
+"""
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .. import density
+from ..preisach import PreisachModel
+from .prior import Model, Prior
+from .problem import _Normal, _normal, _Problem
+from .rows import _embed, _walk, design, IdentificationError, reversible_columns
+
+__all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
+           'PENALTIES', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
+
+#: Relative weights of the penalty toward the anchor tried at each solve (the one that
+#: predicts the newest, not yet folded, samples best is the candidate).
+PENALTIES = (1e-5, 1e-3, 1e-1)
+#: The least relative weight of the penalty of the reversible part's pieces toward the
+#: anchor's: below it the pieces the data hardly tell from the diagonal cells go to zero
+#: (the drift scenario's candidates at 1e-3: slope after a reversal 0.2x the running
+#: model's; at 0.1, 0.92x, the error the same to 1e-6).
+REVERSIBLE_PENALTY = 0.1
+#: A fold whose residual is this many times the usual one is a change of the actuator.
+CHANGE_RATIO = 3.0
+#: A candidate is rougher when its secant slope after a reversal is below this share of
+#: both the running model's and the measured one at some sample (:func:`rougher`).
+ROUGH_RATIO = 0.5
+
+Floats = NDArray[np.float64]
+
+
+def initial_memory(initial: str) -> list[float]:
+    """Return the normalized memory prefix (reversal points, then the input) of a start."""
+    model = PreisachModel(np.ones((1, 1)), mode='continuous', initial=initial)
+    return [float(u) for u, _ in model.reversals] + [float(model.input)]
+
+
+def walk(prefix: Sequence[float], x: ArrayLike) -> list[float]:
+    """
+    Return the memory prefix after the normalized path ``x``, from the memory ``prefix``.
+
+    The prefix is the stack of reversal points still in effect, then the last
+    input: the path that drives a model from negative saturation into that
+    memory (the staircase does not depend on the density).
+    """
+    path = np.r_[np.asarray(prefix, float), np.clip(np.asarray(x, float), -1.0, 1.0)]
+    segments, owner, _, _, _ = _walk(path)
+    return [float(v) for v in segments[owner[-1]]] + [float(path[-1])]
+
+
+class _Mesh:
+    """The mesh a :class:`_Problem` needs of a design (its normal equations are given)."""
+
+    def __init__(self, n):
+        self.n = n
+
+
+class RecursiveEstimate:
+    """
+    Exponentially weighted normal equations of one channel and their fit (module docstring).
+
+    Parameters
+    ----------
+    prior : Prior
+        The model running when the estimate starts (its ranges and mode are the estimate's).
+    forgetting_time : float
+        Seconds in which the weight of a sample falls to 1/e.
+    mesh : int, optional
+        The estimate's mesh (default the prior's); candidates are resampled onto the prior's.
+    initial : str
+        The initial memory of the channel (``initial_state``).
+
+    """
+
+    def __init__(self, prior: Prior, forgetting_time: float, mesh: int | None = None,
+                 initial: str = 'negative') -> None:
+        if not forgetting_time > 0.0:
+            raise ValueError(f'forgetting_time must be > 0, got {forgetting_time!r}')
+        self.prior = prior
+        self.mesh = int(mesh or prior.mesh)
+        self.forgetting_time = float(forgetting_time)
+        self.cells = self.mesh * (self.mesh + 1) // 2
+        size = self.cells + self.mesh
+        self.normal = _Normal(np.zeros((size, size)), np.zeros(size), np.zeros(size), 0, 0.0)
+        self.memory = initial_memory(initial)
+        self.t = None
+        self.samples = 0
+        self.free = None
+        self.anchor_model = prior
+        self.usual = None
+        self.changes = 0
+
+    def x(self, u: ArrayLike) -> Floats:
+        """Return the inputs ``u`` normalized onto [-1, 1] by the prior's input range."""
+        lo, hi = self.prior.input_range
+        return np.clip((2.0 * np.asarray(u, float) - (lo + hi)) / (hi - lo), -1.0, 1.0)
+
+    def fold(self, t: ArrayLike, u: ArrayLike, y: ArrayLike,
+             residual: float | None = None) -> bool:
+        """
+        Add the samples ``(t, u, y)`` (time order, after those folded before).
+
+        ``residual`` is the RMS of what the estimate (before these samples)
+        mispredicted of them.  Above :data:`CHANGE_RATIO` times its usual value
+        (the exponential mean of the residuals that were not) the actuator has
+        changed: the samples before count ``(usual / residual)^2`` less, so their
+        misfit weighs like the usual one (without it, 2 % of the weight left 60 s
+        after a change that misfits 100 times more still decides the fit).
+        Returns whether a change was taken.
+        """
+        t, x, y = np.asarray(t, float), self.x(u), np.asarray(y, float)
+        if not len(t):
+            return False
+        changed = False
+        discount = 1.0
+        if residual is not None and math.isfinite(residual):
+            if self.usual is not None and residual > CHANGE_RATIO * self.usual:
+                discount, changed = (self.usual / residual) ** 2, True
+            else:
+                keep = 0.0 if self.usual is None else 0.8
+                self.usual = keep * (self.usual or 0.0) + (1.0 - keep) * residual
+        k = len(self.memory)
+        path = np.r_[self.memory, x]
+        des = design(path, self.mesh, self.prior.mode)
+        block = _normal(des, reversible_columns(path, self.mesh), np.r_[np.zeros(k), y],
+                        k, len(path))
+        decay = discount * (1.0 if self.t is None else math.exp(
+            -max(0.0, float(t[-1]) - self.t) / self.forgetting_time))
+        old = self.normal
+        self.normal = _Normal(decay * old.H + block.H, decay * old.b + block.b,
+                              decay * old.s + block.s, decay * old.count + block.count,
+                              decay * old.total + block.total)
+        self.memory = walk(self.memory, x)
+        self.t = float(t[-1])
+        self.samples += len(t)
+        self.changes += changed
+        return changed
+
+    def anchor(self, model: Model) -> None:
+        """Pull the uninformed and the long-ago informed cells toward ``model`` (the running)."""
+        self.anchor_model = model
+
+    def _anchor_unknowns(self):
+        m = self.anchor_model
+        prior = Prior.of(Model(m.weights if m.mesh == self.mesh else
+                               density.resample(m.weights, self.mesh), m.reversible,
+                               self.mesh, m.mode, m.input_range, m.output_range))
+        v0, r0, _ = prior.unknowns()
+        return np.r_[v0, r0]
+
+    def candidates(self, penalties: Sequence[float] = PENALTIES) -> list[tuple[float, Model]]:
+        """
+        Return ``(penalty, model)`` of the fit of the samples folded so far, per penalty.
+
+        The models are on the prior's mesh (resampled from the estimate's).
+        Raises :class:`IdentificationError` before any sample or for a fit
+        without hysteresis.
+        """
+        if self.normal.count <= 0.0:
+            raise IdentificationError('no samples folded yet')
+        problem = _Problem(_Mesh(self.mesh), np.zeros((0, self.mesh)), None, [(0, 0)], None,
+                           anchor=self._anchor_unknowns(), initial=self.free)
+        problem.blocks[(0,)] = self.normal
+        out = []
+        for rel in penalties:
+            rev = max(rel, REVERSIBLE_PENALTY)
+            v, r, offset = problem.solve((0,), rel, rev)
+            out.append((rel, self._model(v, r, offset)))
+        self.free = problem.free_sets[(0,), penalties[0], max(penalties[0], REVERSIBLE_PENALTY)]
+        return out
+
+    def _model(self, v, r, offset):
+        hyst, rev = float(v.sum()), float(r.sum())
+        if not hyst > 0.0:
+            raise IdentificationError('the fit found no hysteresis')
+        total = hyst + rev
+        w = _embed(v / hyst, self.mesh)
+        if self.mesh != self.prior.mesh:
+            w = density.resample(w, self.prior.mesh)
+        return Model(w, r / total if rev > 0.0 else None, self.prior.mesh, self.prior.mode,
+                     self.prior.input_range, (float(offset), float(offset + total)))
+
+
+def model_of(model: Model) -> PreisachModel:
+    """Return the :class:`PreisachModel` of a :class:`Model`."""
+    return PreisachModel(model.weights, mode=model.mode, u_range=model.input_range,
+                         y_range=model.output_range, reversible=model.reversible)
+
+
+def predict(model: Model, prefix: Sequence[float], u: ArrayLike,
+            initial: str = 'negative') -> Floats:
+    """Return the outputs of ``model`` on ``u`` from the normalized memory ``prefix``."""
+    lo, hi = model.input_range
+    lead = lo + (np.asarray(prefix, float) + 1.0) * (0.5 * (hi - lo))
+    m = model_of(model)
+    m.reset('negative')
+    return m.run(np.r_[lead, np.asarray(u, float)])[len(lead):]
+
+
+def secant_slopes(u: ArrayLike, y: ArrayLike, span: float) -> tuple[Floats, Floats]:
+    """
+    Return ``(index, slope)``: the secant slope from the last reversal, just after each.
+
+    For the samples ``k`` whose input moved at most ``span`` (and more than
+    ``span / 50``) since the last reversal ``j``: ``(y_k - y_j) / (u_k - u_j)``.
+    """
+    u, y = np.asarray(u, float), np.asarray(y, float)
+    d = np.diff(u)
+    moving = np.flatnonzero(d != 0.0)
+    if len(moving) < 2:
+        return np.zeros(0, np.int64), np.zeros(0)
+    sign = np.sign(d[moving])
+    turns = moving[1:][sign[1:] != sign[:-1]]      # index of the reversal sample
+    last = np.zeros(len(u), np.int64)
+    last[turns] = turns
+    last = np.maximum.accumulate(last)
+    du = u - u[last]
+    near = (last > 0) & (np.abs(du) <= span) & (np.abs(du) > span / 50.0)
+    k = np.flatnonzero(near)
+    return k, (y[k] - y[last[k]]) / du[k]
+
+
+def rougher(u: ArrayLike, y: ArrayLike, candidate: ArrayLike, running: ArrayLike,
+            span: float, ratio: float = ROUGH_RATIO) -> tuple[bool, float]:
+    """
+    Return whether a candidate's slope after a reversal is near zero where others' is not.
+
+    ``candidate`` and ``running`` are the two models' outputs on the commands
+    ``u``, ``y`` the measured outputs.  Rougher: at some sample just after a
+    reversal (:func:`secant_slopes`) the candidate's slope is below ``ratio``
+    times both the running model's and the measured one.  Also returns the
+    smallest ratio of the candidate's slope to the lesser of the two (``inf``
+    without reversals).
+    """
+    k, cand = secant_slopes(u, candidate, span)
+    if not len(k):
+        return False, math.inf
+    _, run = secant_slopes(u, running, span)
+    _, meas = secant_slopes(u, y, span)
+    ref = np.minimum(run, meas)
+    ok = ref > 0.0
+    if not np.any(ok):
+        return False, math.inf
+    worst = float(np.min(cand[ok] / ref[ok]))
+    return worst < ratio, worst
