@@ -1,8 +1,10 @@
-# Drift scenario (issue 21): the plant's hysteresis changes at 60 s of reference time
-# (density_after, reversible_after); the online identifier refits the compensator's model
-# from the running loop and swaps it in.  K = 6000 implicit, compensator M = 40
-# continuous, plant n = 400 discrete; a 0.9-amplitude sine of 0.5 Hz whose amplitude
-# breathes (the reference a positioning user runs), 180 s.
+# Drift scenario (issues 21, 32): the plant's hysteresis changes at 60 s of reference time
+# (density_after: another density, drift_after.npy; reversible_after: the reversible part
+# from 0.1 to 0.05 below the middle of the input range and 0.15 above); the online
+# identifier keeps a recursive estimate of every channel's model from the running loop and
+# swaps a better one in (docs/keeping_current.md).  K = 6000 implicit, compensator M = 40
+# continuous, plant n = 400 discrete; the reference a 0.9-amplitude chirp sweeping from
+# 0.2 to 0.6 Hz over the run's 180 s.
 #   preisach-ff simulate config/drift.yaml --out out/drift
 /**:
   ros__parameters:

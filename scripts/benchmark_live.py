@@ -131,19 +131,20 @@ def scenarios(tmp):
                             'reversible_after': [0.1, 0.02], 'noise_std': 5e-4}},
         {'signal': 'csv', 'csv_path': _random_walk(os.path.join(tmp, 'walk.csv'), 240.0)}),
         ['actuator']))
-    tight = _gauss(os.path.join(tmp, 'tight.npy'), [0.25, -0.25], [[0.05, 0.01],
-                                                                  [0.01, 0.05]])
+    tight = _gauss(os.path.join(tmp, 'tight.npy'), [0.25, -0.25],
+                   [[0.05, 0.01], [0.01, 0.05]])
     out.append(('loop narrows (R 0.1 -> 0.05), step sequence', doc({
         'plant_simulator': {'density_after': tight, 'reversible_after': [0.05]}},
         {'signal': 'csv', 'csv_path': _steps(os.path.join(tmp, 'steps.csv'), 240.0)}),
         ['actuator']))
     names = ['a0', 'a1', 'a2', 'a3']
-    shifted = _gauss(os.path.join(tmp, 'shifted.npy'), [0.35, -0.1], [[0.1, 0.03],
-                                                                     [0.03, 0.12]])
+    shifted = _gauss(os.path.join(tmp, 'shifted.npy'), [0.35, -0.1],
+                     [[0.1, 0.03], [0.03, 0.12]])
     out.append(('4 channels, a1 and a3 drift, two-tone', doc({
         '/**': {'channels': names},
-        'plant_simulator': {'density_after': '', 'a1.density_after': shifted, 'a1.reversible_after': [0.15],
-                            'a3.density_after': tight, 'a3.reversible_after': [0.05, 0.1]}},
+        'plant_simulator': {'density_after': '', 'a1.density_after': shifted,
+                            'a1.reversible_after': [0.15], 'a3.density_after': tight,
+                            'a3.reversible_after': [0.05, 0.1]}},
         {'signal': 'csv', 'csv_path': os.path.join(tmp, 'two_tone.csv')}), ['a1', 'a3']))
     return out
 

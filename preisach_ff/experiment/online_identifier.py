@@ -213,10 +213,10 @@ def _refit(state, values, compensator, t, u, y, out):
     tw, uw, yw = t[win], u[win], y[win]
     newest = (tw > state.folded)
     judged, held = _judge(est, running, state, values, tw, uw, yw, newest, own, out)
-    if est.fold(t[new], u[new], y[new], held):
+    if est.fold(t[new], u[new], y[new], held) and state.change_t < end - values['window']:
         state.change_t = float(t[new][0]) - 1e-9    # judged from the change on
         out.note += '; the actuator changed (the estimate misses the newest samples by ' \
-                    f'{held / est.usual:.1f}x its usual): the samples before count less'
+                    f'{est.changed_by:.1f}x its usual): the samples before count less'
     state.folded = end
     if judged is None:
         return
@@ -235,13 +235,12 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     if est.samples == 0:
         out.note += 'first samples folded (the estimate starts)'
         return None, None
-    best = None
+    tried = []
     for rel, model in est.candidates():
         pred = recursive.predict(model, prefix, u)
-        held = float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2)))
-        if best is None or held < best[0]:
-            best = (held, rel, model, pred)
-    held, rel, model, pred = best
+        tried.append((float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2))), rel, model,
+                      pred))
+    held, rel, model, pred = min(tried, key=lambda c: c[0])
     if t[-1] - t[0] < 0.5 * values['window']:
         out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs half the window'
         return None, held
@@ -283,7 +282,7 @@ class OnlineIdentifier:
                  rate: float) -> None:
         self.values = dict(values)
         names = list(compensator['channels'])
-        chosen = list(values['channels']) or names
+        chosen = [c for c in values['channels'] if c] or names
         unknown = [c for c in chosen if c not in names]
         if unknown:
             raise schema.ConfigError('online_identifier', 'channels', f'no channel '

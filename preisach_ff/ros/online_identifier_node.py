@@ -128,9 +128,10 @@ class OnlineIdentifierNode(Node):
         self.create_timer(_POLL_S, self._poll)
         self._diagnostics = Diagnostics(self, self._report)
         v = self._values
+        followed = ', '.join(c for c in v['channels'] if c) or 'every channel'
         self.get_logger().info(
-            f'identifying {target} ({", ".join(v["channels"]) or "every channel"}): every '
-            f'{v["period"]:g} s, forgetting {v["forgetting_time"]:g} s, judged on '
+            f'identifying {target} ({followed}): every {v["period"]:g} s, forgetting '
+            f'{v["forgetting_time"]:g} s, judged on '
             f'{v["window"]:g} s with margin {v["margin"]:g}, within {v["cpu_budget"]:g} of a '
             f'core ({workers} worker{"s" if workers > 1 else ""}), '
             f'{"applying" if v["apply"] else "candidates only"}, files in {v["out_dir"]}')

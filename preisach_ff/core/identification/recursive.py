@@ -42,7 +42,7 @@ rougher (:func:`rougher`).
 """
 
 import math
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,9 +56,11 @@ from .rows import _embed, _walk, design, IdentificationError, reversible_columns
 __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
            'PENALTIES', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
 
-#: Relative weights of the penalty toward the anchor tried at each solve (the one that
-#: predicts the newest, not yet folded, samples best is the candidate).
-PENALTIES = (1e-5, 1e-3, 1e-1)
+#: Relative weights of the penalty toward the anchor tried at each solve: the candidate is
+#: the one whose RMS on the newest (not yet folded) samples is the lowest.  Not below 1e-3:
+#: with 1e-5 a step sequence's candidate fitted 6e-3 on its window and missed by 6e-2 on
+#: the next set point, where the running model did not.
+PENALTIES = (1e-3, 1e-2, 1e-1)
 #: The least relative weight of the penalty of the reversible part's pieces toward the
 #: anchor's: below it the pieces the data hardly tell from the diagonal cells go to zero
 #: (the drift scenario's candidates at 1e-3: slope after a reversal 0.2x the running
@@ -133,6 +135,7 @@ class RecursiveEstimate:
         self.anchor_model = prior
         self.usual = None
         self.changes = 0
+        self.changed_by = 1.0
 
     def x(self, u: ArrayLike) -> Floats:
         """Return the inputs ``u`` normalized onto [-1, 1] by the prior's input range."""
@@ -150,16 +153,17 @@ class RecursiveEstimate:
         changed: the samples before count ``(usual / residual)^2`` less, so their
         misfit weighs like the usual one (without it, 2 % of the weight left 60 s
         after a change that misfits 100 times more still decides the fit).
-        Returns whether a change was taken.
+        Returns whether a change was taken (``changed_by``: the residual over the usual).
         """
         t, x, y = np.asarray(t, float), self.x(u), np.asarray(y, float)
         if not len(t):
             return False
-        changed = False
-        discount = 1.0
+        changed, discount = False, 1.0
         if residual is not None and math.isfinite(residual):
             if self.usual is not None and residual > CHANGE_RATIO * self.usual:
                 discount, changed = (self.usual / residual) ** 2, True
+                self.changed_by = residual / self.usual
+                self.usual = residual       # the new level: the estimate converges from it
             else:
                 keep = 0.0 if self.usual is None else 0.8
                 self.usual = keep * (self.usual or 0.0) + (1.0 - keep) * residual
