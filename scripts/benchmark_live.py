@@ -75,7 +75,7 @@ def _two_tone(path, duration):
 
 
 def _random_walk(path, duration, seed=7):
-    """A bounded random walk (a joystick, a slow disturbance), low-passed at about 1 Hz."""
+    """Write a bounded random walk (a joystick, a slow disturbance), low-passed at about 1 Hz."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration + 1.0, 0.01)
     v, x, out = 0.0, 0.0, np.empty(len(t))
@@ -89,7 +89,7 @@ def _random_walk(path, duration, seed=7):
 
 
 def _steps(path, duration, seed=3):
-    """Set points every 3 s, each reached by a 0.25 s ramp (a positioning sequence)."""
+    """Write set points every 3 s, each reached by a 0.25 s ramp (a positioning sequence)."""
     rng = np.random.default_rng(seed)
     rows, level, t = [(0.0, 0.0)], 0.0, 1.0
     while t < duration + 1.0:
@@ -180,7 +180,7 @@ def _max_step(run, k):
 
 
 def _true_params(params):
-    """The compensator given each channel's after-change model from the start."""
+    """Return the parameters with the compensator given each channel's after-change model."""
     plant = params['plant_simulator']
     comp = dict(params['compensator'])
     for name in comp['channels']:

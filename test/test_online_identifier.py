@@ -26,7 +26,7 @@ PRIOR = density.gaussian(MESH, (0.1, -0.3), ((0.2, 0.05), (0.05, 0.2)))
 
 
 def _path(t, lo=-0.95, hi=0.95):
-    """A decaying two-tone between ``lo`` and ``hi``: many nested reversals."""
+    """Return a modulated two-tone between ``lo`` and ``hi``: many nested reversals."""
     s = 0.6 * np.sin(2 * np.pi * 0.5 * t) + 0.4 * np.sin(2 * np.pi * 1.7 * t + 0.3)
     return lo + (hi - lo) * (0.5 + 0.5 * s * (0.6 + 0.4 * np.cos(0.37 * t)))
 
@@ -143,7 +143,7 @@ def test_rougher_flags_a_model_without_slope_after_reversals():
 
 
 def _three_channels(tmp_path, duration=70.0):
-    """A 3-channel drift run: b drifts at 15 s, a and c do not."""
+    """Return the parameters of a 3-channel drift run: b drifts at 15 s, a and c do not."""
     after = tmp_path / 'after.npy'
     np.save(after, density.gaussian(60, (0.35, -0.05), ((0.08, 0.02), (0.02, 0.1))))
     text = f"""
@@ -199,7 +199,7 @@ def test_every_channel_followed_each_swap_one_channel(three):
 
 
 def test_drifting_channel_recovers_others_do_not_get_worse(three):
-    """b's error after the change comes down to the truth's order; a's and c's stay."""
+    """The error of b after the change comes down to the truth's order; a's and c's stay."""
     run, params, tmp = three
     off = simulation.simulate({k: v for k, v in params.items() if k != 'online_identifier'})
     late = run.t >= 45.0
@@ -269,3 +269,31 @@ def test_mirror_sized_identifier_bounds_mesh_and_rate():
     m = ident.values['_mesh']
     assert 468 * 8 * (m * (m + 1) // 2 + m) ** 2 <= online_identifier.MEMORY_BYTES
     assert 468 * 1000.0 / ident.decimation <= online_identifier.SAMPLES_PER_S * 1.05
+
+
+@pytest.mark.ros
+def test_node_status_warns_above_warn_error(context, tmp_path):
+    """The node's status: OK at a small running error, WARN above ``warn_error``."""
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+    from preisach_ff.experiment import build, contract
+    from preisach_ff.ros.online_identifier_node import OnlineIdentifierNode
+    comp = schema.validate('compensator', {'channels': ['a', 'b'], 'mesh': 10})
+    announcement = contract.model_event(0, None, {
+        name: dict(build.model_values(comp, name), digest='x') for name in ('a', 'b')})
+    node = OnlineIdentifierNode(context=context, parameter_overrides=[
+        Parameter('out_dir', value=str(tmp_path / 'identifier')),
+        Parameter('warn_error', value=0.1)])
+    try:
+        node._on_model(String(data=announcement))
+        assert node.identifier.channels == ['a', 'b']
+        state = node.identifier.states['b']
+        state.running_error = 0.15       # output range [-1, 1]: 0.075 of it
+        _, values, warn = node._report()
+        assert not warn and values['worst_channel'] == 'b'
+        assert values['b.running_error'] == pytest.approx(0.15)
+        state.running_error = 0.46
+        message, values, warn = node._report()
+        assert warn and 'warn_error' in message and values['running_error'] == 0.46
+    finally:
+        node.destroy_node()

@@ -304,6 +304,7 @@ class OnlineIdentifier:
         self._u = np.empty((0, len(chosen)))
         self._y = np.empty((0, len(chosen)))
         self._next = {c: None for c in chosen}
+        self._unreported = 0
 
     def estimate_mesh(self, compensator: Mapping[str, Any]) -> int:
         """Return the estimates' mesh: ``mesh``, or the largest within :data:`MEMORY_BYTES`."""
@@ -339,7 +340,7 @@ class OnlineIdentifier:
         return self.due()
 
     def due(self) -> list[str]:
-        """Return the channels whose refit is due (``period`` s of samples since the last)."""
+        """List the channels whose refit is due (``period`` s of samples since the last)."""
         if not len(self._t):
             return []
         last = self._t[-1]
@@ -392,9 +393,16 @@ class OnlineIdentifier:
                 state.last_swap_t = refit.t
         self.refits.append(refit)
         self._log(refit)
-        self._report()
+        self._unreported += 1
+        if refit.keys or self._unreported >= max(1, len(self.channels) // 10):
+            self.close()
         self._trim()
         return refit
+
+    def close(self) -> None:
+        """Write ``report.json`` now (after a tenth of the channels' refits it is anyway)."""
+        self._unreported = 0
+        self._report()
 
     def refit(self, name: str | None = None,
               compensator: Mapping[str, Any] | None = None) -> Refit:

@@ -114,6 +114,8 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
                 identifier.applied(refit.keys)
                 models.append(_announcement(comp, bank, len(models),
                                             int(round(t[end - 1] * 1e9))))
+    if identifier is not None:
+        identifier.close()
     wall = time.perf_counter() - start
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
     return Run(names, t, r, u, y_model, y, freq, run_info(params), wall, models=models)

@@ -138,15 +138,23 @@ class OnlineIdentifierNode(Node):
 
     # ------------------------------------------------------------------ the running model
     def _on_model(self, msg):
-        """Take the compensator's running models (their keys) from an announcement."""
+        """
+        Take the compensator's running models (their keys) from an announcement.
+
+        The keys are the compensator's, checked there: they are taken as they come
+        (with the schema's defaults for the rest), not validated again -- at 468
+        channels that took 1.7 s of this thread per announcement, i.e. per swap.
+        """
         doc = json.loads(msg.data)
         channels = list(doc['channels'])
-        values = {'channels': channels}
+        values = dict(schema.defaults('compensator'), channels=channels)
         for name, keys in doc['channels'].items():
             for key, value in keys.items():
                 if key != 'digest':
                     values[f'{name}.{key}' if len(channels) > 1 else key] = value
-        self._compensator = schema.validate('compensator', values)
+        self._spans = {name: float(keys['output_range'][1] - keys['output_range'][0])
+                       for name, keys in doc['channels'].items()}
+        self._compensator = values
         if self.identifier is None:
             try:
                 self.identifier = OnlineIdentifier(self._values, self._compensator, 1000.0)
@@ -280,9 +288,7 @@ class OnlineIdentifierNode(Node):
         for name, s in states.items():
             if s.running_error is None:
                 continue
-            own = schema.channel_values(ident.compensator, name)
-            span = own['output_range'][1] - own['output_range'][0]
-            warn |= s.running_error > self._values['warn_error'] * span
+            warn |= s.running_error > self._values['warn_error'] * self._spans[name]
             if s.running_error >= error:
                 worst, error = name, s.running_error
         values.update(running_error=error, worst_channel=worst)
@@ -304,8 +310,10 @@ class OnlineIdentifierNode(Node):
         return message, values, warn
 
     def destroy_node(self):
-        """Stop the worker processes, then destroy the node."""
+        """Stop the worker processes, write ``report.json``, then destroy the node."""
         self._pool.shutdown(wait=False, cancel_futures=True)
+        if self.identifier is not None and self.identifier.refits:
+            self.identifier.close()
         return super().destroy_node()
 
 

@@ -57,10 +57,10 @@ __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'roug
            'PENALTIES', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
 
 #: Relative weights of the penalty toward the anchor tried at each solve: the candidate is
-#: the one whose RMS on the newest (not yet folded) samples is the lowest.  Not below 1e-3:
-#: with 1e-5 a step sequence's candidate fitted 6e-3 on its window and missed by 6e-2 on
-#: the next set point, where the running model did not.
-PENALTIES = (1e-3, 1e-2, 1e-1)
+#: the one whose RMS on the newest (not yet folded) samples is the lowest (with 1e-3 the
+#: lowest, the drift scenario's worst error 80 s after the change was 1.8x the after-change
+#: model's; with 1e-5, 0.75x).
+PENALTIES = (1e-5, 1e-3, 1e-1)
 #: The least relative weight of the penalty of the reversible part's pieces toward the
 #: anchor's: below it the pieces the data hardly tell from the diagonal cells go to zero
 #: (the drift scenario's candidates at 1e-3: slope after a reversal 0.2x the running
@@ -71,6 +71,8 @@ CHANGE_RATIO = 3.0
 #: A candidate is rougher when its secant slope after a reversal is below this share of
 #: both the running model's and the measured one at some sample (:func:`rougher`).
 ROUGH_RATIO = 0.5
+#: ... at more than this share of the samples just after reversals.
+ROUGH_SHARE = 0.02
 
 Floats = NDArray[np.float64]
 
@@ -129,11 +131,11 @@ class RecursiveEstimate:
         size = self.cells + self.mesh
         self.normal = _Normal(np.zeros((size, size)), np.zeros(size), np.zeros(size), 0, 0.0)
         self.memory = initial_memory(initial)
-        self.t = None
+        self.t: float | None = None
         self.samples = 0
         self.free = None
-        self.anchor_model = prior
-        self.usual = None
+        self.anchor_model: Model = prior
+        self.usual: float | None = None
         self.changes = 0
         self.changed_by = 1.0
 
@@ -242,15 +244,17 @@ def predict(model: Model, prefix: Sequence[float], u: ArrayLike,
     lead = lo + (np.asarray(prefix, float) + 1.0) * (0.5 * (hi - lo))
     m = model_of(model)
     m.reset('negative')
-    return m.run(np.r_[lead, np.asarray(u, float)])[len(lead):]
+    return np.asarray(m.run(np.r_[lead, np.asarray(u, float)])[len(lead):], dtype=np.float64)
 
 
-def secant_slopes(u: ArrayLike, y: ArrayLike, span: float) -> tuple[Floats, Floats]:
+def secant_slopes(u: ArrayLike, y: ArrayLike, span: float
+                  ) -> tuple[NDArray[np.int64], Floats]:
     """
     Return ``(index, slope)``: the secant slope from the last reversal, just after each.
 
     For the samples ``k`` whose input moved at most ``span`` (and more than
-    ``span / 50``) since the last reversal ``j``: ``(y_k - y_j) / (u_k - u_j)``.
+    ``span / 10``, so that a measured output's noise does not decide it) since the
+    last reversal ``j``: ``(y_k - y_j) / (u_k - u_j)``.
     """
     u, y = np.asarray(u, float), np.asarray(y, float)
     d = np.diff(u)
@@ -263,7 +267,7 @@ def secant_slopes(u: ArrayLike, y: ArrayLike, span: float) -> tuple[Floats, Floa
     last[turns] = turns
     last = np.maximum.accumulate(last)
     du = u - u[last]
-    near = (last > 0) & (np.abs(du) <= span) & (np.abs(du) > span / 50.0)
+    near = (last > 0) & (np.abs(du) <= span) & (np.abs(du) > span / 10.0)
     k = np.flatnonzero(near)
     return k, (y[k] - y[last[k]]) / du[k]
 
@@ -276,9 +280,10 @@ def rougher(u: ArrayLike, y: ArrayLike, candidate: ArrayLike, running: ArrayLike
     ``candidate`` and ``running`` are the two models' outputs on the commands
     ``u``, ``y`` the measured outputs.  Rougher: at some sample just after a
     reversal (:func:`secant_slopes`) the candidate's slope is below ``ratio``
-    times both the running model's and the measured one.  Also returns the
-    smallest ratio of the candidate's slope to the lesser of the two (``inf``
-    without reversals).
+    times both the running model's and the measured one -- at more than
+    :data:`ROUGH_SHARE` of those samples (one noisy sample decides nothing).
+    Also returns that quantile of the ratio of the candidate's slope to the
+    lesser of the two (``inf`` without reversals).
     """
     k, cand = secant_slopes(u, candidate, span)
     if not len(k):
@@ -289,5 +294,5 @@ def rougher(u: ArrayLike, y: ArrayLike, candidate: ArrayLike, running: ArrayLike
     ok = ref > 0.0
     if not np.any(ok):
         return False, math.inf
-    worst = float(np.min(cand[ok] / ref[ok]))
+    worst = float(np.quantile(cand[ok] / ref[ok], ROUGH_SHARE))
     return worst < ratio, worst
