@@ -124,7 +124,7 @@ def test_a_change_discounts_the_samples_before():
     before = est.normal.count
     assert est.fold(t[5000:], u[5000:], _truth_output(u)[5000:], 0.5)
     assert est.changes == 1
-    assert est.normal.count == pytest.approx(5000 * (1e-3 / 0.5) ** 2 * np.exp(
+    assert est.normal.count == pytest.approx(5000 * (1e-3 / 0.5) ** 4 * np.exp(
         -(t[-1] - t[4999]) / 1000.0) + (len(t) - 5000), rel=1e-9)
     assert before == 5000
 

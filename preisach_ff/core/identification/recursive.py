@@ -54,7 +54,7 @@ from .problem import _Normal, _normal, _Problem
 from .rows import _embed, _walk, design, IdentificationError, reversible_columns
 
 __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
-           'PENALTIES', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
+           'PENALTIES', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
 
 #: Relative weights of the penalty toward the anchor tried at each solve: the candidate is
 #: the one whose RMS on the newest (not yet folded) samples is the lowest (with 1e-3 the
@@ -66,6 +66,12 @@ PENALTIES = (1e-5, 1e-3, 1e-1)
 #: (the drift scenario's candidates at 1e-3: slope after a reversal 0.2x the running
 #: model's; at 0.1, 0.92x, the error the same to 1e-6).
 REVERSIBLE_PENALTY = 0.1
+#: The reversible part's pieces of a candidate are at least this share of the running
+#: model's: the slope just after a reversal, where the density adds nothing yet, is the
+#: reversible part's, so a candidate can at most halve it per swap (a step sequence's and
+#: a random walk's candidates, at 1/50 of the running model's error, had no slope there
+#: and were refused as rougher for 90 s).
+REVERSIBLE_FLOOR = 0.5
 #: A fold whose residual is this many times the usual one is a change of the actuator.
 CHANGE_RATIO = 3.0
 #: A candidate is rougher when its secant slope after a reversal is below this share of
@@ -138,6 +144,7 @@ class RecursiveEstimate:
         self.usual: float | None = None
         self.changes = 0
         self.changed_by = 1.0
+        self._purge = 0.0
 
     def x(self, u: ArrayLike) -> Floats:
         """Return the inputs ``u`` normalized onto [-1, 1] by the prior's input range."""
@@ -152,18 +159,25 @@ class RecursiveEstimate:
         ``residual`` is the RMS of what the estimate (before these samples)
         mispredicted of them.  Above :data:`CHANGE_RATIO` times its usual value
         (the exponential mean of the residuals that were not) the actuator has
-        changed: the samples before count ``(usual / residual)^2`` less, so their
-        misfit weighs like the usual one (without it, 2 % of the weight left 60 s
-        after a change that misfits 100 times more still decides the fit).
+        changed: the samples before count ``(usual / residual)^4`` less, so their
+        misfit weighs ``(usual / residual)^2`` of the usual one (without it, 2 % of
+        the weight left 60 s after a change that misfits 100 times more still
+        decides the fit).  The next fold discounts the same again: the block in
+        which the change was seen holds samples of the old actuator too (kept, they
+        held the drift scenario's candidates at 3-10x the after-change model's
+        error for a minute).
         Returns whether a change was taken (``changed_by``: the residual over the usual).
         """
         t, x, y = np.asarray(t, float), self.x(u), np.asarray(y, float)
         if not len(t):
             return False
         changed, discount = False, 1.0
-        if residual is not None and math.isfinite(residual):
+        if self._purge:                 # the block of the change: part old actuator
+            discount, self._purge = self._purge, 0.0
+        elif residual is not None and math.isfinite(residual):
             if self.usual is not None and residual > CHANGE_RATIO * self.usual:
-                discount, changed = (self.usual / residual) ** 2, True
+                discount, changed = (self.usual / residual) ** 4, True
+                self._purge = discount
                 self.changed_by = residual / self.usual
                 self.usual = residual       # the new level: the estimate converges from it
             else:
@@ -208,14 +222,21 @@ class RecursiveEstimate:
         """
         if self.normal.count <= 0.0:
             raise IdentificationError('no samples folded yet')
+        anchor = self._anchor_unknowns()
+        # the reversible pieces at least REVERSIBLE_FLOOR of the anchor's: theta = lb + t,
+        # t >= 0, i.e. the normal equations of y - X lb (module docstring)
+        lb = np.zeros(len(anchor))
+        lb[self.cells:] = REVERSIBLE_FLOOR * anchor[self.cells:]
+        eq = self.normal
+        shifted = _Normal(eq.H, eq.b - eq.H @ lb, eq.s, eq.count, eq.total - float(eq.s @ lb))
         problem = _Problem(_Mesh(self.mesh), np.zeros((0, self.mesh)), None, [(0, 0)], None,
-                           anchor=self._anchor_unknowns(), initial=self.free)
-        problem.blocks[(0,)] = self.normal
+                           anchor=anchor - lb, initial=self.free)
+        problem.blocks[(0,)] = shifted
         out = []
         for rel in penalties:
             rev = max(rel, REVERSIBLE_PENALTY)
             v, r, offset = problem.solve((0,), rel, rev)
-            out.append((rel, self._model(v, r, offset)))
+            out.append((rel, self._model(v, r + lb[self.cells:], offset)))
         self.free = problem.free_sets[(0,), penalties[0], max(penalties[0], REVERSIBLE_PENALTY)]
         return out
 
