@@ -44,8 +44,12 @@ def _shutdown(reason):
     return [EmitEvent(event=Shutdown(reason=reason))]
 
 
-def _nodes(context):
+def _nodes(context, declared):
     """Check the arguments (raising LaunchError before anything runs); return the nodes."""
+    launch_support.check_arguments('closed_loop.launch.py', context.launch_configurations,
+                                   declared)
+    identifier = launch_support.check_flag(
+        'identifier', LaunchConfiguration('identifier').perform(context))
     checked = launch_support.check_closed_loop(
         LaunchConfiguration('config').perform(context),
         LaunchConfiguration('record').perform(context),
@@ -58,9 +62,7 @@ def _nodes(context):
              Node(package='preisach_ff', executable=launch_support.BENCH, output='screen',
                   parameters=launch_support.bench_parameters(checked),
                   arguments=([] if checked.record else ['--no-recorder'])
-                  + (['--identifier'] if launch_support.check_flag(
-                      'identifier', LaunchConfiguration('identifier').perform(context))
-                     else []))]
+                  + (['--identifier'] if identifier else []))]
     handlers = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
         for name, node in zip(names, nodes)]
@@ -70,7 +72,7 @@ def _nodes(context):
 
 def generate_launch_description():
     """Return the launch description of the closed loop."""
-    return LaunchDescription([
+    arguments = [
         DeclareLaunchArgument('config', default_value='',
                               description='ROS 2 parameters file of the three nodes '
                               '(default: the installed config/demo.yaml)'),
@@ -86,5 +88,7 @@ def generate_launch_description():
         DeclareLaunchArgument('identifier', default_value='false',
                               description='run the online identifier in the test bench '
                               '(true or false; its section online_identifier: of config)'),
-        OpaqueFunction(function=_nodes),
-    ])
+    ]
+    # the declared arguments are the known ones: any other name:= fails the launch
+    return LaunchDescription(arguments + [
+        OpaqueFunction(function=_nodes, args=[[a.name for a in arguments]])])

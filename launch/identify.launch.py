@@ -35,8 +35,10 @@ def _shutdown(reason):
     return [EmitEvent(event=Shutdown(reason=reason))]
 
 
-def _nodes(context):
+def _nodes(context, declared):
     """Check the arguments (raising before anything runs); return the nodes and handlers."""
+    launch_support.check_arguments('identify.launch.py', context.launch_configurations,
+                                   declared)
     scratch = launch_support.Scratch()     # the recorder's section, removed at shutdown
     plan = launch_support.identify_plan(*(LaunchConfiguration(name).perform(context)
                                           for name in ('config', 'plant', 'output')),
@@ -53,7 +55,7 @@ def generate_launch_description():
     """Return the launch description of an identification run."""
     default = os.path.join(get_package_share_directory('preisach_ff'), 'config',
                            'identify_forc.yaml')
-    return LaunchDescription([
+    arguments = [
         DeclareLaunchArgument('config', default_value=default,
                               description='ROS 2 parameters file with publish_as: command'),
         DeclareLaunchArgument('plant', default_value='true',
@@ -61,5 +63,7 @@ def generate_launch_description():
                               'actuator driver answers on output)'),
         DeclareLaunchArgument('output', default_value='.',
                               description='recorder output file or directory'),
-        OpaqueFunction(function=_nodes),
-    ])
+    ]
+    # the declared arguments are the known ones: any other name:= fails the launch
+    return LaunchDescription(arguments + [
+        OpaqueFunction(function=_nodes, args=[[a.name for a in arguments]])])

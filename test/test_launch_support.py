@@ -1,6 +1,7 @@
 """The launch files' checks (preisach_ff.app.launch_support), made before any node starts."""
 
 import os
+import re
 import sys
 import tempfile
 import types
@@ -183,7 +184,7 @@ class DeclareLaunchArgument(Action):
         _require(isinstance(name, str), 'name')
         _require(default_value is None or _text(default_value), 'default_value')
         _require(description is None or isinstance(description, str), 'description')
-        self.name, self.default_value = name, default_value
+        self.name, self.default_value, self.description = name, default_value, description
 
 
 class OpaqueFunction(Action):
@@ -313,8 +314,8 @@ def _stub_launch(monkeypatch):
         monkeypatch.setitem(sys.modules, name, module)
 
 
-def _launch_setup(monkeypatch, launch_file, arguments):
-    """Return the launch file's OpaqueFunction, executed as ``ros2 launch`` would."""
+def _description(monkeypatch, launch_file):
+    """Return the launch file's description, built against the stand-ins."""
     _stub_launch(monkeypatch)
     share = types.ModuleType('ament_index_python.packages')
     share.get_package_share_directory = lambda package: REPO   # the source tree's config/
@@ -325,12 +326,24 @@ def _launch_setup(monkeypatch, launch_file, arguments):
         exec(compile(f.read(), path, 'exec'), namespace)
     description = namespace['generate_launch_description']()
     assert isinstance(description, LaunchDescription)
-    declared = {a.name: a.default_value for a in description.entities
-                if isinstance(a, DeclareLaunchArgument)}
+    return description
+
+
+def _declared(description):
+    """Return ``{name: (default, description)}`` of a description's arguments, in order."""
+    return {a.name: (a.default_value, a.description) for a in description.entities
+            if isinstance(a, DeclareLaunchArgument)}
+
+
+def _launch_setup(monkeypatch, launch_file, arguments, known=True):
+    """Return the launch file's OpaqueFunction, executed as ``ros2 launch`` would."""
+    description = _description(monkeypatch, launch_file)
+    declared = {name: default for name, (default, _) in _declared(description).items()}
     opaque, = [a for a in description.entities if isinstance(a, OpaqueFunction)]
-    # ros2 launch: the declared defaults, then the command line's name:=value
+    # ros2 launch: the declared defaults, then the command line's name:=value (any name:
+    # ros2 launch sets a configuration for every one typed, declared or not)
     context = types.SimpleNamespace(launch_configurations={**declared, **arguments})
-    assert set(arguments) <= set(declared), (arguments, declared)
+    assert not known or set(arguments) <= set(declared), (arguments, declared)
     return lambda: opaque.execute(context)
 
 
@@ -483,3 +496,88 @@ def test_errors_name_the_argument_as_typed(tmp_path, monkeypatch):
         with pytest.raises(LaunchError) as info:
             launch_support.check_closed_loop(**kwargs)
         assert str(info.value) == message
+
+
+# ---------------------------------------------------------------------------- arguments
+def test_only_declared_arguments_pass():
+    """``ros2 launch`` passes any ``name:=value``; the check refuses the undeclared ones."""
+    declared = ['config', 'record']
+    given = {'config': 'a.yaml', 'record': 'true'}
+    assert launch_support.check_arguments('x.launch.py', given, declared) is given
+    with pytest.raises(LaunchError) as info:
+        launch_support.check_arguments('x.launch.py', dict(given, confg='nope.yaml',
+                                                           recrod='false'), declared)
+    assert str(info.value) == ('confg:=nope.yaml recrod:=false: unknown arguments of '
+                               'x.launch.py; its arguments are config:=, record:=')
+
+
+@pytest.mark.parametrize('value', ['true', 'false', 'True', 'FALSE'])
+def test_a_flag_is_true_or_false(value):
+    assert launch_support.check_flag('record', value) is (value.lower() == 'true')
+
+
+@pytest.mark.parametrize('value', ['yes', 'no', '1', '0', 'on', '', 'ture'])
+def test_a_flag_is_nothing_else(value):
+    with pytest.raises(LaunchError) as info:
+        launch_support.check_flag('identifier', value)
+    assert str(info.value) == f'identifier:={value}: expected true or false'
+
+
+@pytest.mark.parametrize('launch_file, arguments, message', [
+    ('closed_loop.launch.py', {'confg': 'nope.yaml'},
+     'confg:=nope.yaml: unknown argument of closed_loop.launch.py; its arguments are '),
+    ('closed_loop.launch.py', {'identifier': 'yes'}, 'identifier:=yes: expected true or false'),
+    ('closed_loop.launch.py', {'record': '1'}, 'record:=1: expected true or false'),
+    ('identify.launch.py', {'plnat': 'false'},
+     'plnat:=false: unknown argument of identify.launch.py; its arguments are '),
+    ('identify.launch.py', {'plant': 'no'}, 'plant:=no: expected true or false'),
+])
+def test_an_unknown_or_malformed_argument_starts_nothing(monkeypatch, tmp_path, launch_file,
+                                                         arguments, message):
+    """``confg:=nope.yaml`` must not run demo.yaml: the launch fails before any node."""
+    declared = list(_declared(_description(monkeypatch, launch_file)))
+    before = set(os.listdir(tempfile.gettempdir()))
+    setup = _launch_setup(monkeypatch, launch_file, dict(arguments, output=str(tmp_path)),
+                          known=False)
+    with pytest.raises(LaunchError) as info:
+        setup()
+    assert str(info.value).startswith(message), str(info.value)
+    if 'unknown' in message:      # every known argument named, as declared
+        assert str(info.value) == message + ', '.join(f'{n}:=' for n in declared)
+    assert not set(os.listdir(tempfile.gettempdir())) - before   # no file written
+
+
+def _manual_tables():
+    """Return ``{launch file: [(argument, default, meaning), ...]}`` of docs/closed_loop.md."""
+    with open(os.path.join(REPO, 'docs', 'closed_loop.md')) as f:
+        lines = f.read().splitlines()
+    tables, rows = {}, None
+    for line in lines:
+        found = re.match(r'\*\*`(\w+\.launch\.py)` arguments\*\*', line)
+        if found:
+            rows = tables[found.group(1)] = []
+        elif rows is not None and line.startswith('| `'):
+            rows.append(tuple(cell.strip() for cell in line.strip('|').split(' | ')))
+        elif rows and not line.startswith('|'):
+            rows = None                   # the table ended
+    return tables
+
+
+def test_the_manual_lists_every_launch_argument_as_the_launch_file_declares_it(monkeypatch):
+    """docs/closed_loop.md's tables: the arguments ``ros2 launch -s`` lists, their defaults."""
+    tables = _manual_tables()
+    assert sorted(tables) == sorted(n for n in os.listdir(os.path.join(REPO, 'launch'))
+                                    if n.endswith('.launch.py'))
+    for launch_file, rows in tables.items():
+        declared = _declared(_description(monkeypatch, launch_file))
+        assert [row[0].split(':=')[0].strip('`') for row in rows] == list(declared), \
+            launch_file
+        for (argument, default, meaning), (value, _) in zip(rows, declared.values()):
+            if value and os.path.isabs(value):        # an installed file
+                assert f'share/preisach_ff/config/{os.path.basename(value)}' in default
+            elif value:
+                assert default == f'`{value}`', (launch_file, argument, default)
+                if value in ('true', 'false'):       # a flag: true or false, nothing else
+                    assert argument.endswith(':=true\\|false`'), argument
+            else:
+                assert default == 'none' or 'installed' in default, (argument, default)

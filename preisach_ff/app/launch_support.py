@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 from ..experiment import params_file, schema
 from ..experiment.contract import DIAGNOSTICS, TOPICS
 
-__all__ = ['LaunchError', 'Checked', 'Scratch', 'check_config', 'check_output', 'check_flag',
+__all__ = ['LaunchError', 'Checked', 'Scratch', 'check_arguments', 'check_config',
+           'check_output', 'check_flag',
            'check_model', 'check_closed_loop', 'bench_parameters', 'identify_plan',
            'node_exit', 'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS', 'MODEL_KEYS',
            'loop_topics', 'generator_waits']
@@ -191,13 +192,36 @@ def check_output(output):
     return path
 
 
+def check_arguments(launch_file, given, declared):
+    """
+    Check that a launch was given only the arguments its file declares; return ``given``.
+
+    ``given`` maps names to values: the launch context's ``launch_configurations``
+    (``ros2 launch`` sets one for every ``name:=value`` typed, declared or not, and
+    passes the undeclared ones silently); ``declared`` are the names of the file's
+    ``DeclareLaunchArgument`` actions, every known one.  A misspelt ``confg:=`` would
+    otherwise run the defaults.
+
+    Raises
+    ------
+    LaunchError
+        Naming each unknown argument as typed, the launch file and the known ones.
+
+    """
+    unknown = [name for name in given if name not in declared]
+    if unknown:
+        typed = ' '.join(f'{name}:={given[name]}' for name in unknown)
+        raise LaunchError(f'{typed}: unknown argument{"s" if len(unknown) > 1 else ""} of '
+                          f'{launch_file}; its arguments are '
+                          f'{", ".join(f"{name}:=" for name in declared)}')
+    return given
+
+
 def check_flag(name, value):
     """Return the bool of a ``true``/``false`` launch argument (LaunchError otherwise)."""
     text = str(value).strip().lower()
-    if text in ('true', '1', 'yes', 'on'):
-        return True
-    if text in ('false', '0', 'no', 'off'):
-        return False
+    if text in ('true', 'false'):
+        return text == 'true'
     raise LaunchError(f'{name}:={value}: expected true or false')
 
 
