@@ -43,6 +43,9 @@ extensions = [
     'sphinx.ext.autodoc',
     'sphinx.ext.napoleon',
     'sphinx.ext.mathjax',
+    # MathJax from the build, not from a CDN: a lab computer next to the actuator is
+    # often offline (mathjax_path = _static/mathjax/tex-chtml.js, copied at the end)
+    'sphinx-mathjax-offline',
     'myst_parser',
     'sphinx_rtd_theme',
 ]

@@ -102,3 +102,29 @@ def test_rosdoc2_builds_the_same_pages(tmp_path):
     assert 'stamp_timeout' in section_text(out / 'configuration.html', 'config-recorder')
     # the pages are ours, not sphinx-apidoc's
     assert not (out / 'modules.html').exists()
+
+
+@pytest.mark.slow
+def test_the_manual_reads_the_same_offline(manual):
+    """No page loads a script or style from the network; the equations' MathJax is local."""
+    pages = sorted(manual.rglob('*.html'))
+    assert len(pages) > 10
+    for page in pages:
+        html = page.read_text()
+        for tag, attribute in (('script', 'src'), ('link', 'href')):
+            for ref in re.findall(rf'<{tag}\b[^>]*\b{attribute}="([^"]+)"', html):
+                if tag == 'link' and not re.search(
+                        rf'<link\b[^>]*\b{attribute}="{re.escape(ref)}"[^>]*rel="stylesheet"'
+                        rf'|<link\b[^>]*rel="stylesheet"[^>]*\b{attribute}="{re.escape(ref)}"',
+                        html):
+                    continue                         # a hyperlink, not a resource
+                assert not re.match(r'(https?:)?//', ref), (page.name, ref)
+                path = (page.parent / ref.split('?')[0].split('#')[0]).resolve()
+                assert path.is_file(), (page.name, ref)
+    method = (manual / 'method.html').read_text()
+    assert '_static/mathjax/tex-chtml.js' in method
+    assert re.search(r'class="math[^"]*">\s*\\\[', method)   # display math for MathJax
+    mathjax = manual / '_static' / 'mathjax'
+    # the TeX input and HTML output MathJax takes, and the fonts it loads beside it
+    assert (mathjax / 'tex-chtml.js').stat().st_size > 500_000
+    assert list((mathjax / 'output' / 'chtml' / 'fonts' / 'woff-v2').glob('*.woff'))

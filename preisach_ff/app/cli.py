@@ -4,7 +4,8 @@
 Subcommands, one module each in :mod:`preisach_ff.app`: ``simulate`` (the
 closed loop offline), ``figures`` (every figure of the paper and two beyond it),
 ``demo`` (the closed loop on ROS 2 processes), ``analyze`` (metrics and figures
-of a recording) and ``identify`` (a Preisach density from a recording); this
+of a recording), ``identify`` (a Preisach density from a recording) and
+``load-model`` (a running node's model from a file, in one request); this
 module only builds the parser and dispatches.
 """
 
@@ -79,6 +80,17 @@ def build_parser():
     from . import demo
     demo.add_arguments(p)
     p.set_defaults(func=demo.run)
+
+    p = sub.add_parser('load-model', help="set a running node's model from a file, atomically",
+                       description="Send the model keys of a parameters file (e.g. identify's "
+                       'identified.yaml) to a running compensator in one '
+                       'SetParametersAtomically request: it takes all of them or none.  Print '
+                       'what the node did (swapped, refused with its reason, set back); exit '
+                       '0 when it runs the model, 1 when it refused it or did not answer, 2 '
+                       'for a file that is unusable (not YAML, no model key, a bad value).')
+    from . import load_model
+    load_model.add_arguments(p)
+    p.set_defaults(func=load_model.run)
     return parser
 
 

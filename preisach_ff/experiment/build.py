@@ -59,6 +59,8 @@ def build_reversible(values: Mapping[str, Any], node: str = 'compensator'
 def build_model(values: Mapping[str, Any], weights: ArrayLike | None = None,
                 node: str = 'compensator') -> PreisachModel:
     """Build the :class:`PreisachModel` of a node's parameters (``weights`` if built)."""
+    for key in ('input_range', 'output_range'):   # named as the files name them
+        schema.check_ordered(node, values, key)
     return PreisachModel(build_weights(values, node) if weights is None else weights,
                          mode=values['mode'], u_range=values['input_range'],
                          y_range=values['output_range'], initial=values['initial_state'],

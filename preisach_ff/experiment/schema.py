@@ -26,7 +26,7 @@ from ..core.options import INITIAL_STATES, METHODS, MODES
 from .contract import DIAGNOSTICS, MODEL_TOPIC, TOPICS
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'OPTIONAL_NODES', 'LIVE_MODEL_KEYS',
-           'CHANNEL_KEYS', 'validate', 'defaults',
+           'CHANNEL_KEYS', 'validate', 'check_ordered', 'defaults',
            'param', 'channel_values']
 
 
@@ -386,11 +386,17 @@ def validate(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def check_ordered(node: str, values: Mapping[str, Any], key: str, prefix: str = '') -> None:
+    """Raise :class:`ConfigError` naming ``prefix + key`` unless ``values[key]`` has min < max."""
+    if not values[key][0] < values[key][1]:
+        raise ConfigError(node, prefix + key, f'needs min < max (got {list(values[key])})')
+
+
 def _check_rules(node, out, prefix):
     """Cross-parameter rules of one (channel's) set of values; ``prefix`` names the keys."""
     for key in ('input_range', 'output_range', 'command_limits'):
-        if key in out and not out[key][0] < out[key][1]:
-            raise ConfigError(node, prefix + key, f'needs min < max (got {out[key]})')
+        if key in out:
+            check_ordered(node, out, key, prefix)
     if node in ('compensator', 'plant_simulator') and out['density'] == 'gaussian':
         cov = out['density_cov']
         try:
