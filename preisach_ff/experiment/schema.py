@@ -177,8 +177,9 @@ SCHEMAS = {
               'subscription (1000: 1 s of a 1 kHz stream waits instead of being dropped)',
               1, 100000, read_only=True),
         Param('reference_period', 'double', 0.0, 'expected period of the reference stamps '
-              '(s); 0 learns it from the stream; a stamp step over 1.5 periods (and at most '
-              'reference_timeout) counts the missing references as lost', 0.0, 3600.0,
+              '(s); 0 learns it from the stream; a stamp step of k periods (k >= 2, within 5 %, '
+              'on a grid, at most reference_timeout) counts k - 1 references as lost',
+              0.0, 3600.0,
               read_only=True),
         Param('state_decimation', 'integer', 1, 'publish ~/state with every this many-th '
               'sample of the reference stamp grid only, from the first (10 at 1000 '
