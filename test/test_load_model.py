@@ -19,6 +19,7 @@ from preisach_ff.core import density
 import pytest
 from rcl_interfaces.srv import GetParameters
 from rclpy.parameter import parameter_value_to_python
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from test_nodes import start_compensator, write_params
 import yaml
@@ -76,7 +77,10 @@ def test_load_model_reports_what_the_node_did(harness, ros_process, ros_env, tmp
                                                                      [0.02, 0.12]]))
     params = write_params(tmp_path / 'p.yaml', shared={'mesh': 30})
     proc, _, _, _ = start_compensator(harness, ros_process, params, tmp_path)
-    models = harness.collect(String, '/compensator/model')
+    models = []          # the announcements, transient local: the one at start too
+    harness.node.create_subscription(String, '/compensator/model', models.append, QoSProfile(
+        depth=100, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL))
     assert harness.spin_until(lambda: models, 30)
     keys = ('mesh', 'density', 'input_range')
     start = _running(harness, keys)
@@ -114,7 +118,8 @@ def test_load_model_reports_what_the_node_did(harness, ros_process, ros_env, tmp
 
     # the same again: nothing to swap, still status 0
     done = _load(ros_env, '/compensator', good)
-    assert done.returncode == 0 and 'already ran it' in done.stdout, done.stdout
+    assert done.returncode == 0 and 'it already ran it: nothing to swap' in done.stdout, \
+        done.stdout
     log = (tmp_path / 'compensator.log').read_text()
     assert 'u_range' not in log and 'Traceback' not in log, log
     assert proc.poll() is None

@@ -129,14 +129,19 @@ def _load(ros_node, target, kind, model, timeout, out):
               f'did not appear within {timeout:g} s; ROS_DOMAIN_ID '
               f'{os.environ.get("ROS_DOMAIN_ID", "0")})', file=sys.stderr)
         return 1
+    response = _call(ros_node, getter, GetParameters.Request(names=names), timeout)
+    before = {} if response is None else {
+        name: parameter_value_to_python(v) for name, v in zip(names, response.values)}
+    unchanged = all(_plain(before.get(n)) == _plain(model[n]) for n in names)
     announced = []
     announcer = f'{target}/model'
     _announcements(ros_node, announcer, announced)
     has_announcer = _spin_until(ros_node, lambda: ros_node.count_publishers(announcer) > 0,
                                 min(timeout, 2.0))
-    if has_announcer:
+    if has_announcer:     # the history (transient local) up to the latest announcement
         _spin_until(ros_node, lambda: bool(announced), min(timeout, 2.0))
-    swaps = announced[-1].get('swaps', 0) if announced else 0
+        _spin_until(ros_node, lambda: False, 0.5)
+    swaps = max((a.get('swaps', 0) for a in announced), default=0)
     request = SetParametersAtomically.Request(
         parameters=[_parameter(kind, name, model[name]) for name in names])
     response = _call(ros_node, setter, request, timeout)
@@ -149,7 +154,7 @@ def _load(ros_node, target, kind, model, timeout, out):
               file=out)
         return 1
     # the node applies the request after answering it: an applied swap is announced
-    swapped = has_announcer and _spin_until(
+    swapped = has_announcer and not unchanged and _spin_until(
         ros_node, lambda: any(a.get('swaps', 0) > swaps for a in announced), timeout)
     response = _call(ros_node, getter, GetParameters.Request(names=names), timeout)
     running = {} if response is None else {
@@ -168,7 +173,8 @@ def _load(ros_node, target, kind, model, timeout, out):
               + (f', digest {digests}' if digests else ''), file=out)
     else:
         print(f'{target} runs the model ({given})'
-              + ('; no swap announced: it already ran it' if has_announcer else ''), file=out)
+              + ('; it already ran it: nothing to swap' if unchanged else
+                 '; no swap announced' if has_announcer else ''), file=out)
     return 0
 
 
