@@ -4,6 +4,7 @@ The one pairing policy and the loss accounting (``experiment.pairing``), without
 The expected pairs and counts are written out by hand for small streams.
 """
 
+import numpy as np
 from preisach_ff.experiment import pairing
 from preisach_ff.experiment.pairing import StampGrid
 import pytest
@@ -25,7 +26,70 @@ def test_stamp_grid_counts_missing_samples_exactly():
 
 def test_stamp_grid_with_a_set_period():
     grid = StampGrid(period_ns=2 * MS)
-    assert [grid.observe(t * MS) for t in (0, 2, 3, 5, 11)] == [0, 0, 0, 0, 2]
+    assert [grid.observe(t * MS) for t in (0, 2, 4, 10)] == [0, 0, 0, 2]
+    assert grid.event == 'lost' and (grid.lost, grid.off_grid) == (2, 0)
+
+
+def test_stamps_off_the_grid_say_nothing_is_missing():
+    """
+    ``ros2 topic pub -r 10000 ... stamp: now``: stamps at irregular times lose nothing.
+
+    Steps drawn between 0.3 and 3 periods: the old rule (a step over 1.5 periods
+    misses samples) counted each long one as lost; none was.  Each long step is
+    counted as off the grid instead -- the oracle counts them from the steps.
+    """
+    rng = np.random.default_rng(7)
+    steps = (rng.uniform(0.3, 3.0, 2000) * MS).astype(np.int64)
+    stamps = 10**15 + np.cumsum(steps)
+    for period in (MS, 0):                      # set, and learned from the stream
+        grid = StampGrid(period_ns=period, timeout_ns=100 * MS)
+        events = []
+        for stamp in stamps:
+            grid.observe(int(stamp))
+            events.append(grid.event)
+        learned = grid.period_ns
+        long_steps = int(np.sum(np.diff(stamps) > 1.5 * learned))
+        assert grid.lost == 0 and grid.gaps == 0, period
+        assert grid.off_grid == long_steps > 100, period
+        assert events.count('off_grid') <= long_steps    # (learning: the last one's)
+        assert 'lost' not in events
+
+
+def test_a_stream_back_on_the_grid_counts_again():
+    """After a step off the grid, REGULAR steps on it before a long one counts as lost."""
+    grid = StampGrid(period_ns=MS)
+    t = [0, 1, 2, 3, 4, 6]                       # 6: one missing, on the grid: lost
+    t += [6.5]                                   # off the grid: the run of steps ends
+    t += [6.5 + k for k in range(1, StampGrid.REGULAR + 1)]
+    t += [t[-1] + 3]                             # on the grid again, 16 steps: 2 missing
+    missing = [grid.observe(int(v * MS)) for v in t]
+    assert sum(missing) == 3 and (grid.lost, grid.off_grid) == (3, 0)   # 6.5 is short
+    grid.observe(int((t[-1] + 2.5) * MS))        # a long step off the grid
+    assert grid.event == 'off_grid' and (grid.lost, grid.off_grid) == (3, 1)
+    grid.observe(int((t[-1] + 4.5) * MS))        # on the grid, but right after: not counted
+    assert grid.event == 'off_grid' and (grid.lost, grid.off_grid) == (3, 2)
+
+
+def test_jitter_within_the_tolerance_still_counts_every_loss():
+    """A driver stamping on its 1 kHz timer with 1 % jitter: drops counted exactly."""
+    rng = np.random.default_rng(3)
+    k = np.arange(5000)
+    dropped = rng.choice(np.arange(100, 5000), 60, replace=False)
+    kept = np.setdiff1d(k, dropped)
+    stamps = kept * MS + (rng.uniform(-0.01, 0.01, kept.size) * MS).astype(np.int64)
+    grid = StampGrid(period_ns=MS, timeout_ns=100 * MS)
+    missing = sum(grid.observe(int(s)) for s in stamps)
+    assert missing == grid.lost == 60 and grid.off_grid == 0
+
+
+def test_a_queue_that_overflowed_is_lost_not_a_gap():
+    """A long step whose sample arrived late: the node's queue dropped the ones between."""
+    grid = StampGrid(period_ns=MS, timeout_ns=10 * MS)
+    for k in range(20):
+        grid.observe(k * MS)
+    assert grid.observe(70 * MS, late_ns=500 * MS) == 50 and grid.event == 'lost'
+    assert grid.gaps == 0
+    assert grid.observe(200 * MS) == 0 and grid.event == 'gap' and grid.gaps == 1
 
 
 def test_stamp_grid_does_not_count_rejected_samples_as_missing():

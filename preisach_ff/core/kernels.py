@@ -89,8 +89,8 @@ import numba  # noqa: E402  (after the cache directory is chosen)
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from .options import (GRID_LAST, GRID_PERIOD, GRID_STARTED, HISTOGRAM_COUNT,  # noqa: E402
-                      HISTOGRAM_MAX, HISTOGRAM_TOTAL)
+from .options import (GRID_LAST, GRID_PERIOD, GRID_REGULAR, GRID_STARTED,  # noqa: E402
+                      GRID_TOLERANCE, HISTOGRAM_COUNT, HISTOGRAM_MAX, HISTOGRAM_TOTAL)
 
 if CACHE_DIR is not None:
     numba.config.CACHE_DIR = CACHE_DIR
@@ -106,7 +106,7 @@ __all__ = ['CACHE_DIR', 'EXTRA_DEPTH', 'jit_options', 'tables', 'everett', 'step
            'INTEG_D',
            'INTEG_COLUMNS', 'PCFG_TAU', 'PCFG_NOISE', 'PCFG_U_SUM', 'PCFG_U_DIFF',
            'PCFG_Y_MID', 'PCFG_Y_HALF', 'PCFG_COLUMNS', 'PSTATE_INPUT', 'PSTATE_T',
-           'PSTATE_HELD', 'PSTATE_COLUMNS', 'histogram_add', 'grid_steady',
+           'PSTATE_HELD', 'PSTATE_COLUMNS', 'histogram_add', 'grid_steady', 'grid_take',
            'compensator_message', 'plant_message', 'MSG_GENERAL', 'MSG_NON_FINITE_COMMAND',
            'MSG_COMMAND', 'MSG_COMMAND_AND_STATE', 'CTL_FIRST', 'CTL_HAS_FIRST', 'CTL_LAST',
            'CTL_HAS_LAST', 'CTL_COMMAND_SIZE', 'CTL_DECIMATION', 'CTL_COLUMNS', 'state_due']
@@ -741,6 +741,23 @@ def grid_steady(grid: Ints, stamp: int, timeout: float) -> bool:
 
 
 @_jit
+def grid_take(grid: Ints, stamp: int) -> None:
+    """
+    Move a stamp grid to the steady ``stamp`` (:func:`grid_steady`).
+
+    A step within :data:`~preisach_ff.core.options.GRID_TOLERANCE` of the period
+    extends the grid's run of steps on it (``GRID_REGULAR``), any other ends it: the
+    same rule as :meth:`~preisach_ff.experiment.pairing.StampGrid.observe`.
+    """
+    step = stamp - grid[GRID_LAST]
+    if abs(step - grid[GRID_PERIOD]) <= GRID_TOLERANCE * grid[GRID_PERIOD]:
+        grid[GRID_REGULAR] += 1
+    else:
+        grid[GRID_REGULAR] = 0
+    grid[GRID_LAST] = stamp
+
+
+@_jit
 def state_due(decimation: int, stamp: int, first: int, period: int) -> bool:
     """
     Whether the state of the reference stamped ``stamp`` goes with its command.
@@ -886,7 +903,7 @@ def compensator_message(data: NDArray[np.uint8], now_ns: int, expect: NDArray[np
         if not math.isfinite(integ[k, INTEG_U]):
             return MSG_NON_FINITE_COMMAND   # rejected: no lateness, the grid unmoved
     histogram_add(late_bins, late_sums, (now_ns - stamp) * 1e-9, low, per_decade)
-    grid[GRID_LAST] = stamp
+    grid_take(grid, stamp)
     ctl[CTL_LAST] = stamp
     ctl[CTL_COMMAND_SIZE] = _put_command(command, prefix, stamp, integ[:, INTEG_U], n)
     for k in range(n):
@@ -966,7 +983,7 @@ def plant_message(data: NDArray[np.uint8], now_ns: int, prefix: NDArray[np.uint8
         u[k] = received[k]
     t = (now_ns - ctl[CTL_FIRST]) * 1e-9
     histogram_add(late_bins, late_sums, (now_ns - stamp) * 1e-9, low, per_decade)
-    grid[GRID_LAST] = stamp
+    grid_take(grid, stamp)
     plant_step(G, info, cur, stk, rev, pcfg, pstate, 0, n, t, u, y)
     _put_stamp(output, stamp)
     values = output[output.shape[0] - 8 - 8 * n:output.shape[0] - 8].view(np.float64)

@@ -11,7 +11,8 @@ numba-free code reads: a stamp grid's (``GRID_*``,
 """
 
 __all__ = ['MODES', 'INITIAL_STATES', 'METHODS', 'GRID_PERIOD', 'GRID_LAST', 'GRID_STARTED',
-           'GRID_LOST', 'GRID_LONGEST', 'GRID_GAPS', 'GRID_COLUMNS', 'HISTOGRAM_COUNT',
+           'GRID_LOST', 'GRID_LONGEST', 'GRID_GAPS', 'GRID_REGULAR', 'GRID_OFF_GRID',
+           'GRID_COLUMNS', 'GRID_TOLERANCE', 'HISTOGRAM_COUNT',
            'HISTOGRAM_TOTAL', 'HISTOGRAM_MAX', 'HISTOGRAM_COLUMNS']
 
 #: Evaluation modes of a Preisach model (:class:`~.preisach.PreisachModel`).
@@ -24,9 +25,13 @@ INITIAL_STATES = ('negative', 'positive', 'demagnetized')
 METHODS = ('explicit', 'implicit', 'inverse')
 
 #: Columns of a stamp grid's int64 state: period (ns, 0 while unknown), last stamp (ns),
-#: whether there was one (0/1), samples lost, longest run lost, gaps.
-GRID_PERIOD, GRID_LAST, GRID_STARTED, GRID_LOST, GRID_LONGEST, GRID_GAPS = range(6)
-GRID_COLUMNS = 6
+#: whether there was one (0/1), samples lost, longest run lost, gaps, the steps on the
+#: grid in a row (:data:`GRID_TOLERANCE`), the long steps off it (not counted as lost).
+(GRID_PERIOD, GRID_LAST, GRID_STARTED, GRID_LOST, GRID_LONGEST, GRID_GAPS, GRID_REGULAR,
+ GRID_OFF_GRID) = range(8)
+GRID_COLUMNS = 8
+#: A stamp step is on a grid of period P when it is within this share of P of a multiple.
+GRID_TOLERANCE = 0.05
 
 #: Columns of a histogram's float64 sums: count, total (s), max (s).
 HISTOGRAM_COUNT, HISTOGRAM_TOTAL, HISTOGRAM_MAX = range(3)

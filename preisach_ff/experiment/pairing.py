@@ -25,7 +25,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.options import (GRID_COLUMNS, GRID_GAPS, GRID_LAST, GRID_LONGEST, GRID_LOST,
-                            GRID_PERIOD, GRID_STARTED)
+                            GRID_OFF_GRID, GRID_PERIOD, GRID_REGULAR, GRID_STARTED,
+                            GRID_TOLERANCE)
 
 __all__ = ['StampGrid', 'reference_period_ns', 'Match', 'match', 'Pairing', 'Sample', 'pair']
 
@@ -48,24 +49,36 @@ class StampGrid:
 
     Notes
     -----
-    A step ``d`` of more than 1.5 periods, and at most ``timeout_ns`` or late,
-    misses ``round(d / period) - 1`` samples, less the ``between`` samples that
-    came in meanwhile but were rejected (counted there, not lost).  Stamps not
-    after the last one are ignored.  ``lost`` is the total, ``longest`` the
-    longest run of consecutive missing samples, ``gaps`` the pauses.  Feed it
-    the accepted samples only: a rejected one (a NaN stamped 0) neither moves
-    the grid nor makes a gap.
+    A stamp says samples are missing only on the grid: a step ``d`` of more than
+    1.5 periods P misses ``k - 1`` samples (``k = round(d / P)``, less the
+    ``between`` samples that came in meanwhile but were rejected: counted there,
+    not lost) when ``d`` is within :data:`~preisach_ff.core.options.GRID_TOLERANCE`
+    of ``k P`` and the :data:`REGULAR` steps before it were on the grid too (a
+    stream is presumed on it from the start).  Any other long step -- stamps taken
+    from a clock at irregular times, e.g. ``ros2 topic pub`` with ``stamp: now`` --
+    counts in :attr:`off_grid`, not as lost: such stamps cannot say whether a
+    sample is missing.  Stamps not after the last one are ignored.  ``lost`` is the
+    total, ``longest`` the longest run of consecutive missing samples, ``gaps`` the
+    pauses; :attr:`event` names what the last step was (``'lost'``, ``'gap'``,
+    ``'off_grid'`` or None), so that a log line names what the counters count.
+    Feed it the accepted samples only: a rejected one (a NaN stamped 0) neither
+    moves the grid nor makes a gap.
 
     """
 
     LEARN = 16
+    #: Steps on the grid in a row before a long step on it counts samples as lost.
+    REGULAR = 16
 
     def __init__(self, period_ns: int = 0, timeout_ns: float = math.inf) -> None:
         #: The counters as int64 columns ``GRID_*`` (:mod:`preisach_ff.core.options`),
         #: which compiled message kernels update in place.
         self.state = np.zeros(GRID_COLUMNS, dtype=np.int64)
         self.state[GRID_PERIOD] = int(period_ns)
+        self.state[GRID_REGULAR] = self.REGULAR
         self.timeout_ns = timeout_ns
+        #: What the last step was: ``'lost'``, ``'gap'``, ``'off_grid'``, None (none of them).
+        self.event: str | None = None
         self._learning: list[tuple[int, int]] = []
 
     @property
@@ -102,6 +115,11 @@ class StampGrid:
         """Return the number of pauses of the stream."""
         return int(self.state[GRID_GAPS])
 
+    @property
+    def off_grid(self) -> int:
+        """Return the long steps off the grid (samples may be missing there, not counted)."""
+        return int(self.state[GRID_OFF_GRID])
+
     def observe(self, stamp_ns: int, late_ns: float = 0, between: int = 0) -> int:
         """
         Take the next stamp (ns), received ``late_ns`` after it; return the samples missing.
@@ -114,11 +132,13 @@ class StampGrid:
         if last is not None and stamp_ns <= last:
             return 0
         self.last_ns = stamp_ns
+        self.event = None
         if last is None:
             return 0
         step = stamp_ns - last
         if step > self.timeout_ns and late_ns <= self.timeout_ns:
             self.state[GRID_GAPS] += 1
+            self.event = 'gap'
             return 0
         if self.period_ns is not None:
             return self._count(step, between)
@@ -131,13 +151,23 @@ class StampGrid:
         return sum(self._count(d, b) for d, b in steps)
 
     def _count(self, step, between=0):
-        if step <= 1.5 * self.period_ns:
+        period, state = self.period_ns, self.state
+        k = int(round(step / period))
+        on_grid = k >= 1 and abs(step - k * period) <= GRID_TOLERANCE * period
+        regular = state[GRID_REGULAR] >= self.REGULAR
+        state[GRID_REGULAR] = state[GRID_REGULAR] + 1 if on_grid else 0
+        if step <= 1.5 * period:
             return 0
-        missing = max(int(round(step / self.period_ns)) - 1 - between, 0)
+        if not (on_grid and regular):
+            state[GRID_OFF_GRID] += 1
+            self.event = 'off_grid'
+            return 0
+        missing = max(k - 1 - between, 0)
         if not missing:
             return 0
-        self.state[GRID_LOST] += missing
-        self.state[GRID_LONGEST] = max(self.longest, missing)
+        state[GRID_LOST] += missing
+        state[GRID_LONGEST] = max(self.longest, missing)
+        self.event = 'lost'
         return missing
 
 
@@ -197,8 +227,9 @@ class Pairing:
 
     ``stamps_ns`` and the ``(samples, channels)`` arrays ``r``, ``u``,
     ``y_model``, ``y`` hold the complete samples.  ``missing_references``
-    counts the holes in the reference grid (a stamp step of more than 1.5
-    periods and at most ``gap_ns``: that many samples never arrived),
+    counts the holes in the reference grid (a stamp step of k periods on the
+    grid, k >= 2, and at most ``gap_ns``: k - 1 samples never arrived,
+    :class:`StampGrid`),
     ``missing_commands`` the references without a state, ``missing_outputs``
     the states without an output; ``longest_miss_run`` is the longest run of
     consecutive grid samples lacking any of the three; ``order_paired`` counts

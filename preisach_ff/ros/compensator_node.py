@@ -27,7 +27,7 @@ Topics
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
     ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
     from the stamp grid), ``lost_longest_run``, ``stalls``,
-    ``period_ms``, ``gaps``, ``resets``, ``saturated.<channel>``, lateness
+    ``period_ms``, ``gaps``, ``off_grid``, ``resets``, ``saturated.<channel>``, lateness
     (receive time minus stamp) p50/p99/max and compute time mean/max/p50/p99
     in ms, ``subscribers.<topic>`` (DDS-matched subscriptions of ``commands``
     and ``state``) and ``publishers./reference`` (see
@@ -51,11 +51,14 @@ longer than ``reference_timeout`` is a gap: the bank is re-synchronized first
 tracking resumes from there without a jump.
 
 Lost references: the expected period is ``reference_period`` or, at 0, learned
-from the first stamps; a stamp step of more than 1.5 periods and at most
-``reference_timeout`` counts the missing references as ``lost.stamp_step``.  A
+from the first stamps; a stamp step of k periods on the grid (k >= 2) and at most
+``reference_timeout`` counts the k - 1 missing references as ``lost.stamp_step``.  A
 longer step is a gap -- unless its reference arrives more than
 ``reference_timeout`` late (it waited in the queue while this node stalled and
-the keep-last queue dropped the ones before it): then they count as lost too.
+the keep-last queue dropped the ones before it): then they count as lost too.  A
+long step off the grid (stamps at irregular times) counts in ``off_grid``, not as
+lost (:class:`~preisach_ff.experiment.pairing.StampGrid`); the log names each
+event as its counter does (:meth:`~preisach_ff.ros.health.Health.stamped`).
 
 Memory across restarts: with ``state_file`` set, every channel's memory
 (reversal points, integrator, density digest) is written atomically every
@@ -318,11 +321,10 @@ class CompensatorNode(Node):
             return
         if step.first_ns is None:
             step.first_ns = now_ns
+        held = ''
         if last_ns is not None and now_ns - last_ns > self._timeout_ns:
-            self.bank.resync()
-            self.get_logger().info(
-                f'reference step of {(now_ns - last_ns) * 1e-9:.6g} s > '
-                f'reference_timeout: holding the command and re-synchronizing')
+            self.bank.resync()     # logged with the step's event (Health.stamped)
+            held = 'holding the command and re-synchronizing'
         t = (now_ns - step.first_ns) * 1e-9
         compute = wall_seconds()
         try:
@@ -334,7 +336,7 @@ class CompensatorNode(Node):
         if not all(math.isfinite(u) for u in commands):
             health.reject('non_finite_command', non_finite(self.channels, commands), now_ns)
             return
-        health.stamped(now_ns, received_ns)
+        health.stamped(now_ns, received_ns, held)
         step.last_ns = now_ns
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank

@@ -231,6 +231,8 @@ class Health:
     samples missing from the input's stamp grid), ``lost_longest_run``
     (consecutive missing samples) and
     ``period_ms`` (the expected input period, 0 until learned); ``gaps``,
+    ``off_grid`` (long input steps off the stamp grid: samples may be missing there,
+    stamps at irregular times cannot say; not counted as lost),
     ``resets``, ``saturated.<channel>`` (messages with the command at a limit);
     ``late_ms_p50``/``_p99``/``_max`` (receive time minus the stamp, of the
     accepted inputs);
@@ -244,8 +246,8 @@ class Health:
     ``extra`` values, then ``stalls`` and ``stall_max_s`` (:class:`Diagnostics`).
     The level follows :class:`Diagnostics`: ERROR after a stall, WARN for
     :data:`WARN_WINDOW_S` after a lost sample, or when messages were rejected, a
-    gap occurred or a channel saturated since the previous report, or while a
-    publisher of :attr:`outputs` has no subscriber (the message then ends with,
+    gap or a step off the grid occurred or a channel saturated since the previous
+    report, or while a publisher of :attr:`outputs` has no subscriber (the message then ends with,
     e.g., ``commands have no subscriber``); else OK.
 
     """
@@ -292,7 +294,8 @@ class Health:
         return dict(zip(self.channels, self.saturation.tolist()))
 
     def _snapshot(self):
-        return sum(self.rejected.values()), self.gaps, int(self.saturation.sum())
+        return (sum(self.rejected.values()), self.gaps, self.grid.off_grid,
+                int(self.saturation.sum()))
 
     def reject(self, reason, detail='', stamp_ns=None):
         """
@@ -315,34 +318,58 @@ class Health:
             logger = self._loggers[reason] = rclpy.logging.get_logger(self._logger_name)
         return logger
 
-    def stamped(self, stamp_ns, now_ns):
+    def stamped(self, stamp_ns, now_ns, held=''):
         """
         Account for an accepted input sample stamped ``stamp_ns``, received at ``now_ns``.
 
         Counts the samples missing before it (:class:`StampGrid`; a pause of
-        the stream counts in ``gaps``) and its lateness; returns the number
-        missing.  Only accepted samples: a rejected one counts in ``rejected``
-        alone (its stamp, a NaN's 0, says nothing of lateness or gaps), and one
-        rejected between two accepted ones is not missing from the grid.
+        the stream counts in ``gaps``, a long step off the grid in ``off_grid``)
+        and its lateness; returns the number missing.  Only accepted samples: a
+        rejected one counts in ``rejected`` alone (its stamp, a NaN's 0, says
+        nothing of lateness or gaps), and one rejected between two accepted ones
+        is not missing from the grid.  Each event is logged in the words of its
+        counter (throttled); ``held`` (e.g. ``'holding the command and
+        re-synchronizing'``) is what the node did about the step, appended.
         """
-        last, rejected = self.grid.last_ns, self.rejected_stamps
+        grid = self.grid
+        last, rejected = grid.last_ns, self.rejected_stamps
         between = 0
         if rejected:
             between = sum(1 for s in rejected if (last is None or s > last) and s < stamp_ns)
             rejected.clear()
-        self.late.add((now_ns - stamp_ns) * 1e-9)
-        missing = self.grid.observe(stamp_ns, now_ns - stamp_ns, between)
+        late = now_ns - stamp_ns
+        self.late.add(late * 1e-9)
+        missing = grid.observe(stamp_ns, late, between)
+        step = '' if last is None else f'a step of {(stamp_ns - last) * 1e-9:.6g} s'
+        held = f'; {held}' if held else ''
         if missing:
+            queued = (f', received {late * 1e-9:.3g} s late: this node fell behind and its '
+                      'queue dropped them' if stamp_ns - last > grid.timeout_ns else '')
             self.count_lost('stamp_step', missing, f'{missing} sample(s) before stamp '
-                            f'{stamp_ns * 1e-9:.9f} s')
+                            f'{stamp_ns * 1e-9:.9f} s ({step} on the '
+                            f'{grid.period_ns * 1e-6:g} ms grid{queued})', held)
+        elif grid.event == 'gap':
+            self.node.get_logger().info(
+                f'gap: {step} > the timeout {grid.timeout_ns * 1e-9:g} s (the stream paused; '
+                f'{grid.gaps} gaps so far){held}')
+        elif grid.event == 'off_grid':
+            self._log('off_grid').warning(
+                f'off the grid: {step} before stamp {stamp_ns * 1e-9:.9f} s is not a multiple '
+                f'of the {grid.period_ns * 1e-6:g} ms period (or the steps before it were '
+                'not): stamps at irregular times cannot say whether samples are missing, so '
+                f'none is counted as lost [{grid.off_grid} such steps so far]{held}',
+                throttle_duration_sec=1.0)
+        elif held:        # while the period is learned: the step is judged once it is
+            self.node.get_logger().info(f'{step} before stamp {stamp_ns * 1e-9:.9f} s{held}')
         return missing
 
-    def count_lost(self, reason, count, detail=''):
+    def count_lost(self, reason, count, detail='', held=''):
         """Count ``count`` lost samples for ``reason`` and log it, throttled."""
         self.lost[reason] += count
         self._diagnostics.lost()
-        self._log('lost.' + reason).warning(
-            f'lost {detail or count} ({reason}) [{sum(self.lost.values())} so far]',
+        # a loss that held the command has its own throttle: its first line always shows
+        self._log('lost.' + reason + ('.held' if held else '')).warning(
+            f'lost {detail or count} ({reason}) [{sum(self.lost.values())} so far]{held}',
             throttle_duration_sec=1.0)
 
     def record(self, compute_s, handle_s):
@@ -379,7 +406,8 @@ class Health:
         out.update((f'lost.{k}', v) for k, v in self.lost.items())
         out['lost_longest_run'] = self.grid.longest
         out['period_ms'] = 1e-6 * (self.grid.period_ns or 0)
-        out['gaps'], out['resets'] = self.gaps, self.resets
+        out['gaps'], out['off_grid'] = self.gaps, self.grid.off_grid
+        out['resets'] = self.resets
         out.update((f'saturated.{k}', v) for k, v in self.saturated.items())
         late, compute = self.late, self.compute
         out.update(late_ms_p50=1e3 * late.percentile(50.0),
@@ -406,8 +434,10 @@ class Health:
         warn, self._last = any(a > b for a, b in zip(now, self._last)), now
         alone = [phrase for pub, (phrase, local) in self.outputs.items()
                  if values[SUBSCRIBERS + pub.topic_name] == 0 and not (local and local())]
+        off = values['off_grid']
         return (f'{values["handled"]} handled, {values["rejected"]} rejected, '
                 f'{values["lost"]} lost, {values["gaps"]} gaps'
+                + (f', {off} steps off the grid' if off else '')
                 + ''.join(f'; {phrase}' for phrase in alone)), values, warn or bool(alone)
 
     def publish(self):

@@ -19,7 +19,7 @@ Topics
     ``invalid``: the plant refused the command, ``malformed``: bytes that are
     no ``Float64MultiArray``), ``lost.stamp_step`` (commands
     missing from the grid of their stamps, period ``command_period`` or
-    learned, steps up to ``command_timeout``), ``gaps``, ``stalls``, lateness,
+    learned, steps up to ``command_timeout``), ``gaps``, ``off_grid``, ``stalls``, lateness,
     compute time, ``subscribers./output`` and ``publishers./commands`` (the
     DDS-matched peers; see :class:`preisach_ff.ros.health.Health`);
     ``output has no subscriber`` (WARN) while ``output`` has none (a composed
