@@ -68,6 +68,9 @@ POLL_PERIOD = 0.2
 #: Seconds between two writes of the open chunk (the most a SIGKILL loses).
 FLUSH_PERIOD = 1.0
 
+#: The read-only parameter naming the topics taken in the process (:meth:`RecorderNode.tap`).
+IN_PROCESS = 'recorded_in_process'
+
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
 STAMPED = {TOPICS[role].recorded for role in ('reference', 'state', 'output')}
 COMMANDS = TOPICS['commands'].recorded
@@ -192,7 +195,9 @@ class RecorderNode(Node):
         except (ImportError, AttributeError, LookupError, ValueError) as err:
             self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
             return None
-        self.get_logger().info(f'recording {topic} ({types[0]})')
+        self.get_logger().info(f'recording {topic} ({types[0]})' + (
+            ' in the process: handed over, no subscription on the graph'
+            if topic in self.in_process else ''))
         return msg_type, [p.qos_profile for p in publishers]
 
     def _poll_graph(self):
@@ -263,6 +268,21 @@ class RecorderNode(Node):
             if added:
                 on_message(data)
         return record
+
+    def describe_taps(self):
+        """
+        Declare the read-only parameter ``recorded_in_process``: the topics :meth:`tap` took.
+
+        The graph shows no subscription for them (``ros2 node info /recorder``,
+        ``ros2 topic info -v``); ``ros2 param get /recorder recorded_in_process``
+        names them (the test bench declares it once its taps are made).
+        """
+        from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+        self.declare_parameter(IN_PROCESS, list(self.in_process) or [''], ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+            description='topics recorded in the process, handed over by the nodes composed '
+            'with this recorder (test_bench): no subscription of this node on the graph, so '
+            'ros2 node info and ros2 topic info -v do not list them'))
 
     def settled(self):
         """

@@ -11,7 +11,8 @@ middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  The ROS
 graph does not show those taps (``ros2 topic info /output -v`` lists no
 subscription of the recorder, ``ros2 node info /recorder`` only ``/diagnostics``);
 ``/diagnostics`` does: the recorder's ``recorded_in_process`` names the topics it
-takes in the process, and the plant reports the tap as
+takes in the process (also its read-only parameter ``recorded_in_process``:
+``ros2 param get /recorder recorded_in_process``), and the plant reports the tap as
 ``subscribers_in_process./output`` beside ``subscribers./output`` (the graph's).  Each
 node reads its own section of the parameters files (``reference_generator``,
 ``plant_simulator``, ``recorder``, and ``/**``) exactly as its separate
@@ -103,6 +104,7 @@ class Bench:
                 plant.output_tap = recorder.tap(output)
                 if plant.output_tap is not None:   # what /diagnostics says, the graph cannot
                     plant.health.in_process[recorder.resolve_topic_name(output)] = 1
+            recorder.describe_taps()           # and ros2 param get /recorder
         if identifier is not None and plant is not None:    # handed over too, as they pass
             plant.commands_tap = _both(plant.commands_tap, identifier.take_commands)
             plant.output_tap = _both(plant.output_tap, identifier.take_output)
