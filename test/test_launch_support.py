@@ -394,6 +394,7 @@ def test_a_launch_file_starts_nothing_on_a_bad_config(monkeypatch, tmp_path, lau
     with open(parameters[-1]) as f:
         recorder = yaml.safe_load(f)['recorder']['ros__parameters']
     assert recorder['output'] == str(tmp_path / 'rec') and recorder['experiment'] == config
+    assert recorder.get('experiment_files', [config]) == [config]
     assert (tmp_path / 'rec').is_dir()
     handlers = [e.event_handler for e in entities if isinstance(e, RegisterEventHandler)]
     assert len(handlers) + len(nodes) == len(entities)
@@ -446,7 +447,10 @@ def test_model_gives_the_compensator_its_model_and_nothing_else(monkeypatch, tmp
     for node in ('plant_simulator', 'reference_generator'):
         assert got[node] == demo[node], node
     with open(bench.parameters[1]) as f:        # what the recording says ran
-        assert yaml.safe_load(f)['recorder']['ros__parameters']['experiment'] == merged
+        recorder = yaml.safe_load(f)['recorder']['ros__parameters']
+    assert recorder['experiment'] == merged
+    # ... and which files of the user's it was made from: the scratch file goes at the end
+    assert recorder['experiment_files'] == [DEMO, model]
     on_shutdown, = [e.event_handler for e in entities
                     if isinstance(e, RegisterEventHandler)
                     and isinstance(e.event_handler, OnShutdown)]

@@ -52,6 +52,8 @@ def run(args):
                            else os.path.splitext(path)[0])
     results = write_results(out_dir, run_, run_.info.get('config_path') or args.recording,
                             extra={'recording': os.path.abspath(args.recording),
+                                   **({'model': run_.info['model_path']}
+                                      if run_.info.get('model_path') else {}),
                                    **recorded.report()}, figures=args.figures)
     print_summary(results)
     print_models(run_)

@@ -100,7 +100,8 @@ class Checked:
     The checked arguments: the ``config`` path the nodes get, its ``params``, ``record``, ...
 
     ``config`` is the absolute path of ``config:=``, or with ``model:=`` the
-    scratch file of both; ``scratch`` the files the launch wrote.
+    scratch file of both; ``scratch`` the files the launch wrote; ``files`` the
+    user's files, which the recording names (the scratch file is gone after the launch).
     """
 
     config: str
@@ -109,6 +110,8 @@ class Checked:
     output: str
     model: str = ''
     scratch: Scratch = field(default_factory=Scratch, compare=False)
+    #: The user's files (absolute): ``(config,)``, or ``(config, model)`` with ``model:=``.
+    files: tuple = ()
 
 
 def check_config(path, typed=None):
@@ -280,7 +283,9 @@ def check_closed_loop(config, record='true', output='.', model=''):
     config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
     params = check_config(config, typed)
     scratch = Scratch()
+    files = (config,)
     if model:
+        files = (config, os.path.abspath(model))
         path = scratch.write('closed_loop_model_', check_model(model, config))
         model = os.path.abspath(model)
         try:
@@ -295,7 +300,7 @@ def check_closed_loop(config, record='true', output='.', model=''):
     except LaunchError:
         scratch.remove()
         raise
-    return Checked(config, params, record, output, model, scratch)
+    return Checked(config, params, record, output, model, scratch, files)
 
 
 def bench_parameters(checked):
@@ -304,14 +309,17 @@ def bench_parameters(checked):
 
     The config, and a scratch file of the generator's ``wait_for`` (:func:`loop_topics`,
     unless the config sets it) and, with ``record``, of the recorder's own section: its
-    ``output`` and ``experiment``.  Node sections, not a launch dict: a dict is a ``/**``
-    entry, which every node of the bench would get.
+    ``output``, ``experiment`` and ``experiment_files`` (the user's files the metadata
+    names: with ``model:=`` the config and the model, not the scratch file of both).
+    Node sections, not a launch dict: a dict is a ``/**`` entry, which every node of
+    the bench would get.
     """
     waits = generator_waits(checked.params, loop_topics(checked.record))
     sections = {GENERATOR: {'ros__parameters': waits}}
     if checked.record:
         sections['recorder'] = {'ros__parameters': {
-            'output': checked.output, 'experiment': checked.config}}
+            'output': checked.output, 'experiment': checked.config,
+            'experiment_files': list(checked.files or [checked.config])}}
     return [checked.config, checked.scratch.write('closed_loop_bench_', sections)]
 
 

@@ -288,6 +288,10 @@ SCHEMAS['recorder'] = (
     Param('experiment', 'string', '', 'parameters file of the recorded run, stored as the '
           "MCAP metadata record 'preisach_ff' (for preisach-ff analyze); empty for none",
           read_only=True),
+    Param('experiment_files', 'string_array', [''], "the user's files experiment was made "
+          'from, named in the metadata instead of its path: [config, model] (a launch with '
+          'model:= writes experiment as a scratch file of both, removed at its end); '
+          "[''] for experiment's own path", read_only=True),
     Param('compression', 'string', 'zstd', 'chunk compression',
           choices=('zstd', 'lz4', 'none'), read_only=True),
     Param('queue_depth', 'integer', 1000, 'keep-last history depth of every subscription '

@@ -575,6 +575,8 @@ def read_run(path: str | os.PathLike[str], topics: Mapping[str, str | None] | No
     info = json.loads(metadata.get('info', '{}'))
     info = {key: info.get(key) for key in contract.INFO_KEYS + ('amplitude',)}
     info['config_path'] = metadata.get('config_path')
+    if metadata.get('model_path'):     # a launch's model:= (recorder experiment_files)
+        info['model_path'] = metadata['model_path']
     if len(t) > 1:
         info['reference_rate_hz'] = round(float(1.0 / np.median(np.diff(t))), 6)
     freq = chirp_frequency(t, paired.r[:, 0]) if chirp is not False else None

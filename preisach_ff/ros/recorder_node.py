@@ -27,6 +27,7 @@ there), and a stop that the stalled executor cannot reach still finalizes the fi
 Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
 ``topics`` (string array), ``output`` (file or directory,
 default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
+with ``experiment_files`` the user's files it was made from, named instead of it,
 kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
 ``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages),
 ``stamp_timeout`` (s) and ``names``: ``every`` (default) records every message as
@@ -136,6 +137,9 @@ class RecorderNode(Node):
                                       f"invalid topic name '{topic}': {err}") from None
             experiment = values['experiment']
             metadata = experiment_metadata(experiment) if experiment else None
+            files = [f for f in values['experiment_files'] if f]
+            if metadata and files:      # the user's files, not a launch's scratch file
+                metadata.update(zip(('config_path', 'model_path'), files))
             self._recorder = McapWriter(values['output'], chunk_size=values['chunk_size'],
                                         compression=values['compression'])
             if metadata:
