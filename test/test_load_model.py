@@ -66,7 +66,9 @@ def test_a_file_it_cannot_use_is_refused_before_anything_is_sent(tmp_path):
             'nope.yaml: cannot read parameters']):
         assert d.returncode == 2, (d.stdout, d.stderr)
         assert d.stderr.startswith('preisach-ff load-model: ') and reason in d.stderr, d.stderr
+        assert 'file.' not in d.stderr, d.stderr
         assert len(d.stderr.splitlines()) == 1, d.stderr
+    assert done[0].stderr.startswith(f'preisach-ff load-model: {tmp_path / "broken.yaml"}: ')
     assert 'line 2' in done[0].stderr          # where the YAML breaks
 
 

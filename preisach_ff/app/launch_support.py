@@ -279,6 +279,7 @@ def check_closed_loop(config, record='true', output='.', model=''):
     ``model`` (:func:`check_model`) the nodes get one scratch file of both; the
     output is checked (and its directory created) only when ``record`` is true.
     """
+    record = check_flag('record', record)      # first: it reads no file
     typed = config or None
     config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
     params = check_config(config, typed)
@@ -295,7 +296,6 @@ def check_closed_loop(config, record='true', output='.', model=''):
             raise
         config = path
     try:
-        record = check_flag('record', record)
         output = check_output(output) if record else ''
     except LaunchError:
         scratch.remove()
@@ -337,12 +337,12 @@ def identify_plan(config, plant='true', output='.', scratch=None):
     recorder's section and the generator's ``wait_for`` (:func:`loop_topics`, unless
     the file sets it) are files of ``scratch`` (a :class:`Scratch`, default a new one).
     """
+    with_plant = check_flag('plant', plant)    # first: it reads no file
     path = os.path.abspath(config) if config else config
     params = check_config(path, config)
     if params[GENERATOR]['publish_as'] != 'command':
         raise LaunchError(f'config:={config}: {GENERATOR}.publish_as must be command for an '
                           'identification run (the signal drives the actuator open loop)')
-    with_plant = check_flag('plant', plant)
     recorder = {'output': check_output(output), 'experiment': path,
                 'topics': list(IDENTIFY_TOPICS)}
     scratch = Scratch() if scratch is None else scratch

@@ -192,7 +192,9 @@ def run(args):
     try:
         kind, model, ignored = model_parameters(args.file, args.section, args.node)
     except schema.ConfigError as err:
-        text = ' '.join(str(err).split())
+        text = ' '.join(str(err).split())     # one line, also for YAML errors
+        if err.node == 'file':                # the file's own fault: named as given
+            text = text[len('file.'):]
         print(f'preisach-ff load-model: {text}', file=sys.stderr)
         return 2
     if ignored:
