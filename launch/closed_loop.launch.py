@@ -57,8 +57,12 @@ def _shutdown(reason):
     return [EmitEvent(event=Shutdown(reason=reason))]
 
 
-def _nodes(context):
+def _nodes(context, declared):
     """Check the arguments (raising LaunchError before anything runs); return the nodes."""
+    launch_support.check_arguments('closed_loop.launch.py', context.launch_configurations,
+                                   declared)
+    identifier = launch_support.check_flag(
+        'identifier', LaunchConfiguration('identifier').perform(context))
     checked = launch_support.check_closed_loop(
         LaunchConfiguration('config').perform(context),
         LaunchConfiguration('record').perform(context),
@@ -82,9 +86,7 @@ def _nodes(context):
              Node(package='preisach_ff', executable=launch_support.BENCH, output='screen',
                   parameters=launch_support.bench_parameters(checked),
                   arguments=([] if checked.record else ['--no-recorder'])
-                  + (['--identifier'] if launch_support.check_flag(
-                      'identifier', LaunchConfiguration('identifier').perform(context))
-                     else []))]
+                  + (['--identifier'] if identifier else []))]
     handlers = [RegisterEventHandler(OnProcessExit(
         target_action=node, on_exit=launch_support.exit_handler(name, _shutdown)))
         for name, node in zip(names, nodes) if not (respawn and node is compensator)]
@@ -120,7 +122,7 @@ def _lifecycle(node):
 
 def generate_launch_description():
     """Return the launch description of the closed loop."""
-    return LaunchDescription([
+    arguments = [
         DeclareLaunchArgument('config', default_value='',
                               description='ROS 2 parameters file of the three nodes '
                               '(default: the installed config/demo.yaml)'),
@@ -142,5 +144,7 @@ def generate_launch_description():
         DeclareLaunchArgument('respawn', default_value='false',
                               description='restart a compensator that exits before the run '
                               'is complete, its memory from its state_file (true or false)'),
-        OpaqueFunction(function=_nodes),
-    ])
+    ]
+    # the declared arguments are the known ones: any other name:= fails the launch
+    return LaunchDescription(arguments + [
+        OpaqueFunction(function=_nodes, args=[[a.name for a in arguments]])])

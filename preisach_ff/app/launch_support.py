@@ -23,7 +23,8 @@ from ..core.options import MODEL_KEYS
 from ..experiment import params_file, schema
 from ..experiment.contract import DIAGNOSTICS, TOPICS
 
-__all__ = ['LaunchError', 'Checked', 'Scratch', 'check_config', 'check_output', 'check_flag',
+__all__ = ['LaunchError', 'Checked', 'Scratch', 'check_arguments', 'check_config',
+           'check_output', 'check_flag',
            'check_model', 'check_closed_loop', 'bench_parameters', 'identify_plan',
            'node_exit', 'exit_handler', 'GENERATOR', 'BENCH', 'IDENTIFY_TOPICS', 'MODEL_KEYS',
            'loop_topics', 'generator_waits']
@@ -96,7 +97,8 @@ class Checked:
     The checked arguments: the ``config`` path the nodes get, its ``params``, ``record``, ...
 
     ``config`` is the absolute path of ``config:=``, or with ``model:=`` the
-    scratch file of both; ``scratch`` the files the launch wrote.
+    scratch file of both; ``scratch`` the files the launch wrote; ``files`` the
+    user's files, which the recording names (the scratch file is gone after the launch).
     """
 
     config: str
@@ -105,6 +107,8 @@ class Checked:
     output: str
     model: str = ''
     scratch: Scratch = field(default_factory=Scratch, compare=False)
+    #: The user's files (absolute): ``(config,)``, or ``(config, model)`` with ``model:=``.
+    files: tuple = ()
 
 
 def check_config(path, typed=None):
@@ -188,13 +192,36 @@ def check_output(output):
     return path
 
 
+def check_arguments(launch_file, given, declared):
+    """
+    Check that a launch was given only the arguments its file declares; return ``given``.
+
+    ``given`` maps names to values: the launch context's ``launch_configurations``
+    (``ros2 launch`` sets one for every ``name:=value`` typed, declared or not, and
+    passes the undeclared ones silently); ``declared`` are the names of the file's
+    ``DeclareLaunchArgument`` actions, every known one.  A misspelt ``confg:=`` would
+    otherwise run the defaults.
+
+    Raises
+    ------
+    LaunchError
+        Naming each unknown argument as typed, the launch file and the known ones.
+
+    """
+    unknown = [name for name in given if name not in declared]
+    if unknown:
+        typed = ' '.join(f'{name}:={given[name]}' for name in unknown)
+        raise LaunchError(f'{typed}: unknown argument{"s" if len(unknown) > 1 else ""} of '
+                          f'{launch_file}; its arguments are '
+                          f'{", ".join(f"{name}:=" for name in declared)}')
+    return given
+
+
 def check_flag(name, value):
     """Return the bool of a ``true``/``false`` launch argument (LaunchError otherwise)."""
     text = str(value).strip().lower()
-    if text in ('true', '1', 'yes', 'on'):
-        return True
-    if text in ('false', '0', 'no', 'off'):
-        return False
+    if text in ('true', 'false'):
+        return text == 'true'
     raise LaunchError(f'{name}:={value}: expected true or false')
 
 
@@ -249,11 +276,14 @@ def check_closed_loop(config, record='true', output='.', model=''):
     ``model`` (:func:`check_model`) the nodes get one scratch file of both; the
     output is checked (and its directory created) only when ``record`` is true.
     """
+    record = check_flag('record', record)      # first: it reads no file
     typed = config or None
     config = os.path.abspath(config) if config else params_file.packaged_config('demo.yaml')
     params = check_config(config, typed)
     scratch = Scratch()
+    files = (config,)
     if model:
+        files = (config, os.path.abspath(model))
         path = scratch.write('closed_loop_model_', check_model(model, config))
         model = os.path.abspath(model)
         try:
@@ -263,12 +293,11 @@ def check_closed_loop(config, record='true', output='.', model=''):
             raise
         config = path
     try:
-        record = check_flag('record', record)
         output = check_output(output) if record else ''
     except LaunchError:
         scratch.remove()
         raise
-    return Checked(config, params, record, output, model, scratch)
+    return Checked(config, params, record, output, model, scratch, files)
 
 
 def bench_parameters(checked):
@@ -277,14 +306,17 @@ def bench_parameters(checked):
 
     The config, and a scratch file of the generator's ``wait_for`` (:func:`loop_topics`,
     unless the config sets it) and, with ``record``, of the recorder's own section: its
-    ``output`` and ``experiment``.  Node sections, not a launch dict: a dict is a ``/**``
-    entry, which every node of the bench would get.
+    ``output``, ``experiment`` and ``experiment_files`` (the user's files the metadata
+    names: with ``model:=`` the config and the model, not the scratch file of both).
+    Node sections, not a launch dict: a dict is a ``/**`` entry, which every node of
+    the bench would get.
     """
     waits = generator_waits(checked.params, loop_topics(checked.record))
     sections = {GENERATOR: {'ros__parameters': waits}}
     if checked.record:
         sections['recorder'] = {'ros__parameters': {
-            'output': checked.output, 'experiment': checked.config}}
+            'output': checked.output, 'experiment': checked.config,
+            'experiment_files': list(checked.files or [checked.config])}}
     return [checked.config, checked.scratch.write('closed_loop_bench_', sections)]
 
 
@@ -302,12 +334,12 @@ def identify_plan(config, plant='true', output='.', scratch=None):
     recorder's section and the generator's ``wait_for`` (:func:`loop_topics`, unless
     the file sets it) are files of ``scratch`` (a :class:`Scratch`, default a new one).
     """
+    with_plant = check_flag('plant', plant)    # first: it reads no file
     path = os.path.abspath(config) if config else config
     params = check_config(path, config)
     if params[GENERATOR]['publish_as'] != 'command':
         raise LaunchError(f'config:={config}: {GENERATOR}.publish_as must be command for an '
                           'identification run (the signal drives the actuator open loop)')
-    with_plant = check_flag('plant', plant)
     recorder = {'output': check_output(output), 'experiment': path,
                 'topics': list(IDENTIFY_TOPICS)}
     scratch = Scratch() if scratch is None else scratch

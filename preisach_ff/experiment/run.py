@@ -36,8 +36,9 @@ class Losses:
     What a run lost: its samples missing, by kind (all 0 for a complete run).
 
     ``references`` counts the references received; ``missing_references`` the
-    holes in the reference grid (a stamp step of more than 1.5 periods and at
-    most the reference timeout: that many samples never arrived),
+    holes in the reference grid (a stamp step of k periods on the grid, k >= 2,
+    and at most the reference timeout: k - 1 samples never arrived,
+    :class:`~.pairing.StampGrid`),
     ``missing_commands`` the references without a state, ``missing_outputs``
     the states without an output; ``longest_miss_run`` is the longest run of
     consecutive grid samples lacking any of the three; ``order_paired`` counts

@@ -26,7 +26,7 @@ from ..core.options import INITIAL_STATES, METHODS, MODES
 from .contract import DIAGNOSTICS, MODEL_TOPIC, TOPICS
 
 __all__ = ['Param', 'ConfigError', 'SCHEMAS', 'NODES', 'OPTIONAL_NODES', 'LIVE_MODEL_KEYS',
-           'CHANNEL_KEYS', 'validate', 'defaults',
+           'CHANNEL_KEYS', 'validate', 'check_ordered', 'defaults',
            'param', 'channel_values']
 
 
@@ -182,8 +182,9 @@ SCHEMAS = {
               'subscription (1000: 1 s of a 1 kHz stream waits instead of being dropped)',
               1, 100000, read_only=True),
         Param('reference_period', 'double', 0.0, 'expected period of the reference stamps '
-              '(s); 0 learns it from the stream; a stamp step over 1.5 periods (and at most '
-              'reference_timeout) counts the missing references as lost', 0.0, 3600.0,
+              '(s); 0 learns it from the stream; a stamp step of k periods (k >= 2, within 5 %, '
+              'on a grid, at most reference_timeout) counts k - 1 references as lost',
+              0.0, 3600.0,
               read_only=True),
         Param('state_decimation', 'integer', 1, 'publish ~/state with every this many-th '
               'sample of the reference stamp grid only, from the first (10 at 1000 '
@@ -310,6 +311,10 @@ SCHEMAS['recorder'] = (
     Param('experiment', 'string', '', 'parameters file of the recorded run, stored as the '
           "MCAP metadata record 'preisach_ff' (for preisach-ff analyze); empty for none",
           read_only=True),
+    Param('experiment_files', 'string_array', [''], "the user's files experiment was made "
+          'from, named in the metadata instead of its path: [config, model] (a launch with '
+          'model:= writes experiment as a scratch file of both, removed at its end); '
+          "[''] for experiment's own path", read_only=True),
     Param('compression', 'string', 'zstd', 'chunk compression',
           choices=('zstd', 'lz4', 'none'), read_only=True),
     Param('queue_depth', 'integer', 1000, 'keep-last history depth of every subscription '
@@ -409,11 +414,17 @@ def validate(node: str, values: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def check_ordered(node: str, values: Mapping[str, Any], key: str, prefix: str = '') -> None:
+    """Raise :class:`ConfigError` naming ``prefix + key`` unless ``values[key]`` has min < max."""
+    if not values[key][0] < values[key][1]:
+        raise ConfigError(node, prefix + key, f'needs min < max (got {list(values[key])})')
+
+
 def _check_rules(node, out, prefix):
     """Cross-parameter rules of one (channel's) set of values; ``prefix`` names the keys."""
     for key in ('input_range', 'output_range', 'command_limits'):
-        if key in out and not out[key][0] < out[key][1]:
-            raise ConfigError(node, prefix + key, f'needs min < max (got {out[key]})')
+        if key in out:
+            check_ordered(node, out, key, prefix)
     if node in ('compensator', 'plant_simulator') and out['density'] == 'gaussian':
         cov = out['density_cov']
         try:

@@ -27,6 +27,7 @@ there), and a stop that the stalled executor cannot reach still finalizes the fi
 Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
 ``topics`` (string array), ``output`` (file or directory,
 default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
+with ``experiment_files`` the user's files it was made from, named instead of it,
 kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
 ``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages),
 ``stamp_timeout`` (s) and ``names``: ``every`` (default) records every message as
@@ -83,6 +84,8 @@ FLUSH_PERIOD = 1.0
 FINAL_REPORT_WAIT_S = 3.0
 #: Longest wait (s) for them once the recorder is asked to stop (they stop too).
 STOP_REPORT_WAIT_S = 1.0
+#: The read-only parameter naming the topics taken in the process (:meth:`RecorderNode.tap`).
+IN_PROCESS = 'recorded_in_process'
 
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
 STAMPED = {TOPICS[role].recorded for role in ('reference', 'state', 'output')}
@@ -151,6 +154,9 @@ class RecorderNode(Node):
                                       f"invalid topic name '{topic}': {err}") from None
             experiment = values['experiment']
             metadata = experiment_metadata(experiment) if experiment else None
+            files = [f for f in values['experiment_files'] if f]
+            if metadata and files:      # the user's files, not a launch's scratch file
+                metadata.update(zip(('config_path', 'model_path'), files))
             self._recorder = McapWriter(values['output'], chunk_size=values['chunk_size'],
                                         compression=values['compression'])
             if metadata:
@@ -210,7 +216,9 @@ class RecorderNode(Node):
         except (ImportError, AttributeError, LookupError, ValueError) as err:
             self._warn_once(topic, f'cannot record {topic} ({types[0]}): {err}')
             return None
-        self.get_logger().info(f'recording {topic} ({types[0]})')
+        self.get_logger().info(f'recording {topic} ({types[0]})' + (
+            ' in the process: handed over, no subscription on the graph'
+            if topic in self.in_process else ''))
         return msg_type, [p.qos_profile for p in publishers]
 
     def _poll_graph(self):
@@ -330,6 +338,21 @@ class RecorderNode(Node):
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             LIVENESS.beat()
         self.final_reports_expired(time.monotonic() - started)
+
+    def describe_taps(self):
+        """
+        Declare the read-only parameter ``recorded_in_process``: the topics :meth:`tap` took.
+
+        The graph shows no subscription for them (``ros2 node info /recorder``,
+        ``ros2 topic info -v``); ``ros2 param get /recorder recorded_in_process``
+        names them (the test bench declares it once its taps are made).
+        """
+        from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+        self.declare_parameter(IN_PROCESS, list(self.in_process) or [''], ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+            description='topics recorded in the process, handed over by the nodes composed '
+            'with this recorder (test_bench): no subscription of this node on the graph, so '
+            'ros2 node info and ros2 topic info -v do not list them'))
 
     def settled(self):
         """
