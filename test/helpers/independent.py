@@ -87,7 +87,7 @@ def run_metrics(path, chirp=None, channel='actuator'):
 
 
 def chirp(values, t):
-    """The linear chirp of Fig. 8 of reference-generator ``values``, ``t`` from its start."""
+    """Return the linear chirp of Fig. 8 of reference-generator ``values`` at ``t``."""
     a, f0, f1, duration = (values[k] for k in ('amplitude', 'f0', 'f1', 'duration'))
     t = np.asarray(t, dtype=float)
     return values.get('offset', 0.0) + a * np.sin(
