@@ -5,7 +5,7 @@ The channels of one record fitted on several processes (``preisach-ff identify -
 channel and yields ``(name, result)`` in the channels' order, with a progress
 bar over the channels (on a terminal).  With one job, or one channel, it runs
 in this process; with more, on ``jobs`` worker processes
-(:class:`concurrent.futures.ProcessPoolExecutor`, which, unlike
+(``concurrent.futures.ProcessPoolExecutor``, which, unlike
 ``multiprocessing.Pool``, raises instead of waiting forever when a worker dies,
 e.g. killed for memory), each fitting one channel at a time.
 
