@@ -85,7 +85,7 @@ OLD_QOS = ('- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2\n  deadl
            '    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n'
            '    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false')
 
-#: The keys each metadata version added (rosbag2's ``rosbag2_storage/yaml.hpp``).
+#: The keys each metadata version added (rosbag2's metadata YAML, by version).
 _ADDED = {5: ('files',), 6: ('custom_data',), 8: ('ros_distro',)}
 
 

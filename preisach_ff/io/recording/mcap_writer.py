@@ -136,10 +136,12 @@ def message_definition(type_name: str) -> str:
             if dep not in seen:
                 seen.add(dep)
                 result += f'\n{_DEFINITION_SEPARATOR}\nMSG: {dep}\n'
-                result += append(*dep.split('/'), depth + 1)
+                package_of, name_of = dep.split('/')
+                result += append(package_of, name_of, depth + 1)
         return result
 
-    return append(*_split_type_name(type_name), 0)
+    package, name = _split_type_name(type_name)
+    return append(package, name, 0)
 
 
 def _has_header(type_name):
