@@ -8,7 +8,7 @@ package_name = 'preisach_ff'
 
 setup(
     name=package_name,
-    version='0.1.0',
+    version='0.2.0',
     packages=find_packages(include=[package_name, f'{package_name}.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
@@ -32,6 +32,7 @@ setup(
         'console_scripts': [
             'preisach-ff = preisach_ff.app.cli:main',
             'compensator = preisach_ff.ros.compensator_node:main',
+            'managed_compensator = preisach_ff.ros.managed_compensator:main',
             'plant_simulator = preisach_ff.ros.plant_simulator_node:main',
             'reference_generator = preisach_ff.ros.reference_generator_node:main',
             'recorder = preisach_ff.ros.recorder_node:main',

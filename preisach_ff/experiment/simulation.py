@@ -76,17 +76,16 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
     bank = build.build_bank(comp)
     plants = build.build_plants(plant_cfg)
     drift = build.plant_drift(plant_cfg)
-    signal = build.build_signal(ref)
+    signal = build.build_signal(ref, bank.names)
     count = build.sample_count(ref)
     t = np.arange(count) / ref['rate']
     identifier = None
     if params.get('online_identifier') is not None:
         from .online_identifier import OnlineIdentifier
         identifier = OnlineIdentifier(params['online_identifier'], comp, ref['rate'])
-        column = bank.names.index(identifier.channel)
-    r_one = np.asarray(signal(t), dtype=float)
+        columns = identifier.columns
     names = bank.names
-    r = np.repeat(r_one[:, None], len(names), axis=1)
+    r = np.array(build.reference(signal, t, len(names)))
     u, y_model, y = (np.empty_like(r) for _ in range(3))
     edges = set(range(0, count, _CHUNK))
     change = None if drift is None else int(np.searchsorted(t, drift.at - 1e-9))
@@ -102,16 +101,20 @@ def simulate(params: Mapping[str, Mapping[str, Any]],
         if drift is not None and k == change:
             plants.swap(drift.models)
         u[k:end], y_model[k:end], y[k:end] = bank.run_loop(plants, t[k:end], r[k:end])
-        if identifier is not None and identifier.add(t[k:end], u[k:end, column],
-                                                     y[k:end, column]):
-            refit = identifier.refit(compensator=comp)
-            if refit.swap:
+        if identifier is None:
+            continue
+        for name in identifier.add(t[k:end], u[k:end, columns], y[k:end, columns]):
+            refit = identifier.refit(name, compensator=comp)
+            if refit.swap:      # each channel's swap alone, as the node requests it
                 proposed = schema.validate('compensator', {**comp, **refit.keys})
                 bank.swap(build.swapped_models(comp, proposed),
                           transfer_time=proposed['swap_time'])
                 comp = proposed
+                identifier.applied(refit.keys)
                 models.append(_announcement(comp, bank, len(models),
                                             int(round(t[end - 1] * 1e9))))
+    if identifier is not None:
+        identifier.close()
     wall = time.perf_counter() - start
     freq = signal.frequency(t) if hasattr(signal, 'frequency') else None
     return Run(names, t, r, u, y_model, y, freq, run_info(params), wall, models=models)
@@ -140,10 +143,10 @@ def open_loop(params: Mapping[str, Mapping[str, Any]],
     """
     ref = params['reference_generator']
     plants = build.build_plants(params['plant_simulator'])
-    signal = build.build_signal(ref)
+    signal = build.build_signal(ref, plants.names)
     count = build.sample_count(ref)
     t = np.arange(count) / ref['rate']
-    u = np.repeat(np.asarray(signal(t), dtype=float)[:, None], len(plants), axis=1)
+    u = np.array(build.reference(signal, t, len(plants)))
     y = np.empty_like(u)
     samples = range(count) if progress is None else progress(range(count), count)
     for k in samples:

@@ -27,7 +27,7 @@ Topics
 ``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
     ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
     from the stamp grid), ``lost_longest_run``, ``stalls``,
-    ``period_ms``, ``gaps``, ``resets``, ``saturated.<channel>``, lateness
+    ``period_ms``, ``gaps``, ``off_grid``, ``resets``, ``saturated.<channel>``, lateness
     (receive time minus stamp) p50/p99/max and compute time mean/max/p50/p99
     in ms, ``subscribers.<topic>`` (DDS-matched subscriptions of ``commands``
     and ``state``) and ``publishers./reference`` (see
@@ -51,11 +51,14 @@ longer than ``reference_timeout`` is a gap: the bank is re-synchronized first
 tracking resumes from there without a jump.
 
 Lost references: the expected period is ``reference_period`` or, at 0, learned
-from the first stamps; a stamp step of more than 1.5 periods and at most
-``reference_timeout`` counts the missing references as ``lost.stamp_step``.  A
+from the first stamps; a stamp step of k periods on the grid (k >= 2) and at most
+``reference_timeout`` counts the k - 1 missing references as ``lost.stamp_step``.  A
 longer step is a gap -- unless its reference arrives more than
 ``reference_timeout`` late (it waited in the queue while this node stalled and
-the keep-last queue dropped the ones before it): then they count as lost too.
+the keep-last queue dropped the ones before it): then they count as lost too.  A
+long step off the grid (stamps at irregular times) counts in ``off_grid``, not as
+lost (:class:`~preisach_ff.experiment.pairing.StampGrid`); the log names each
+event as its counter does (:meth:`~preisach_ff.ros.health.Health.stamped`).
 
 Memory across restarts: with ``state_file`` set, every channel's memory
 (reversal points, integrator, density digest) is written atomically every
@@ -134,8 +137,9 @@ from ..experiment import build, contract, schema
 from ..core import kernels
 from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step
-from .health import Health, Histogram, listing, non_finite
+from .health import Histogram, listing, non_finite
 from .live_parameters import LiveParameters
+from .loop_node import LoopNode
 from .runtime import wall_seconds
 from .state import model_digests, state_model, StateKeeper
 
@@ -152,23 +156,31 @@ LIVE_PARAMETERS = ('gain', 'method', 'max_step', 'command_limits', 'reference_ti
 _QOS_OUT_DEPTH = 1000
 
 
-class CompensatorNode(Node):
+class CompensatorNode(LoopNode, Node):
     """The compensator bank behind ROS topics (see the module docstring)."""
 
     NODE_NAME = 'compensator'
+    PERIOD_KEY, TIMEOUT_KEY, REASONS = 'reference_period', 'reference_timeout', REASONS
 
     def __init__(self, **kwargs):
         super().__init__(self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
-        self._values = params.load(self, 'compensator')
+        self._start(None, self.create_publisher)
+        self.live = LiveParameters(self, 'compensator', self._values, LIVE_PARAMETERS,
+                                   self._check_change, self._apply_change)
+
+    def _start(self, values, create_publisher):
+        """
+        Build the bank of ``values`` (None: the node's parameters), restore its memory, connect.
+
+        ``create_publisher`` makes the ``commands`` and ``~/state`` publishers (a managed
+        node's lifecycle ones).  Raises :class:`~preisach_ff.experiment.schema.ConfigError`
+        (or ``OSError``) with the reason.
+        """
+        self._start_loop(values, saturation=True)
         self.bank = build.build_bank(self._values)
-        self.channels = list(self._values['channels'])
         self._index = {name: k for k, name in enumerate(self.channels)}
-        self._codec = cdr.JointStateCodec(self.channels)
         self._state_codec = cdr.JointStateCodec(contract.state_names(self.channels))
         self._timeout_ns = self._values['reference_timeout'] * 1e9
-
-        self.health = Health(self, REASONS, self.channels, grid=StampGrid(
-            self._values['reference_period'] * 1e9, self._timeout_ns))
         self.model_swaps = 0
         #: The compiled way of the common reference; holds the first and last stamps.
         self.step = loop_step.CompensatorStep(
@@ -183,10 +195,10 @@ class CompensatorNode(Node):
         if restored is not None:
             self.bank.resync()  # the first reference after a restart sets the time base
             self.step.last_ns = self._restored_stamp(restored)
-        self._commands = self.create_publisher(
+        self._commands = create_publisher(
             Float64MultiArray, contract.TOPICS['commands'].name,
             runtime.qos('reliable', _QOS_OUT_DEPTH))
-        self._state = self.create_publisher(
+        self._state = create_publisher(
             JointState, contract.TOPICS['state'].name, runtime.qos('reliable', _QOS_OUT_DEPTH))
         self.health.watch_output(self._commands, 'commands have no subscriber')
         self._reference = self.create_subscription(
@@ -202,8 +214,6 @@ class CompensatorNode(Node):
                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self._announce()
         self._weights = {}
-        self.live = LiveParameters(self, 'compensator', self._values, LIVE_PARAMETERS,
-                                   self._check_change, self._apply_change)
         self.get_logger().info(
             f'compensating {listing(self.channels)}: method {self._values["method"]}, '
             f'K = {self._values["gain"]:g}, mesh {self._values["mesh"]}, '
@@ -318,11 +328,10 @@ class CompensatorNode(Node):
             return
         if step.first_ns is None:
             step.first_ns = now_ns
+        held = ''
         if last_ns is not None and now_ns - last_ns > self._timeout_ns:
-            self.bank.resync()
-            self.get_logger().info(
-                f'reference step of {(now_ns - last_ns) * 1e-9:.6g} s > '
-                f'reference_timeout: holding the command and re-synchronizing')
+            self.bank.resync()     # logged with the step's event (Health.stamped)
+            held = 'holding the command and re-synchronizing'
         t = (now_ns - step.first_ns) * 1e-9
         compute = wall_seconds()
         try:
@@ -334,7 +343,7 @@ class CompensatorNode(Node):
         if not all(math.isfinite(u) for u in commands):
             health.reject('non_finite_command', non_finite(self.channels, commands), now_ns)
             return
-        health.stamped(now_ns, received_ns)
+        health.stamped(now_ns, received_ns, held)
         step.last_ns = now_ns
         self._commands.publish(cdr.encode_commands(now_ns, commands))
         bank = self.bank
@@ -440,11 +449,6 @@ class CompensatorNode(Node):
         self.health.extra = {'method': values['method'], 'gain': values['gain'],
                              'max_step': values['max_step'], 'model_swaps': self.model_swaps,
                              **model_digests(self.bank)}
-
-    def destroy_node(self):
-        """Write the state file (if any), then destroy the node."""
-        self.state.write()
-        return super().destroy_node()
 
 
 def main(args=None):

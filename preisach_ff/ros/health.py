@@ -9,6 +9,15 @@ rejected by reason, lost by reason, gaps, saturation, compute time, lateness),
 the samples missing from the input found by
 :class:`~preisach_ff.experiment.pairing.StampGrid`, and reports them through a
 :class:`Diagnostics`; :class:`Histogram` keeps percentiles.
+
+Final reports: a loop node's status carries ``stream`` (:data:`STREAMS`) and
+``last_stamp_ns`` (the last input's stamp, 0 before any).  When its input has been
+quiet for :data:`END_QUIET_S` after samples came (the reference stream complete,
+or paused) the node reports at once with ``stream: ended``, and once more with
+``stream: stopped`` when it stops (:meth:`Health.final`): a report with a
+:data:`FINAL_STREAMS` state holds the counts of every input the node has taken
+up to ``last_stamp_ns``, which the recorder waits for before it closes its file
+(:func:`is_final`).
 """
 
 import collections
@@ -17,6 +26,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
+from rclpy.duration import Duration
 import rclpy.logging
 from rclpy.publisher import Publisher
 
@@ -26,6 +36,7 @@ from ..experiment.pairing import StampGrid
 from .runtime import LIVENESS, qos
 
 __all__ = ['Diagnostics', 'Health', 'Histogram', 'LOST_REASONS', 'WARN_WINDOW_S',
+           'STREAMS', 'FINAL_STREAMS', 'END_QUIET_S', 'is_final',
            'SUBSCRIBERS', 'PUBLISHERS', 'LOG_ITEMS', 'listing', 'non_finite', 'matched_counts']
 
 #: Reasons a sample is counted as lost: missing from the stamp grid of its input.
@@ -43,6 +54,34 @@ WARN_WINDOW_S = 10.0
 SUBSCRIBERS = 'subscribers.'
 #: Key prefix of a subscription's matched publishers: ``publishers.<topic>``.
 PUBLISHERS = 'publishers.'
+
+#: A loop node's input stream: none yet, samples coming, quiet for END_QUIET_S, node stopping.
+STREAMS = ('waiting', 'running', 'ended', 'stopped')
+#: The ``stream`` states whose report holds the node's final counts (up to ``last_stamp_ns``).
+FINAL_STREAMS = ('ended', 'stopped')
+#: Seconds without an input, after some, that end a loop node's stream (a report at once).
+END_QUIET_S = 0.25
+#: Longest wait (s) of a stopping node for its final report to be acknowledged.
+FINAL_ACK_S = 0.2
+#: Seconds between two looks at whether the input went quiet.
+_END_POLL_S = 0.05
+
+
+def is_final(values, last_stamp_ns=None):
+    """
+    Whether a loop node's report ``values`` (``{key: text}``) holds its final counts.
+
+    Its ``stream`` is one of :data:`FINAL_STREAMS` and, with ``last_stamp_ns``
+    (the last stamp of the node's input the caller has seen), its own
+    ``last_stamp_ns`` is not before it (a report of an earlier pause is no final one).
+    """
+    if values.get('stream') not in FINAL_STREAMS:
+        return False
+    try:
+        return last_stamp_ns is None or int(values.get('last_stamp_ns', 0)) >= last_stamp_ns
+    except ValueError:
+        return False
+
 
 #: Items (channels, values) a log line names before ``... and N more``.
 LOG_ITEMS = 5
@@ -119,6 +158,10 @@ class Diagnostics:
     def lost(self):
         """Note a loss now: the level stays WARN for :data:`WARN_WINDOW_S`."""
         self._lost_at = time.monotonic()
+
+    def wait_acked(self, timeout_s):
+        """Wait up to ``timeout_s`` until every subscriber acknowledged the reports."""
+        self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
     def publish(self):
         """Publish one ``DiagnosticArray`` with the node's status now."""
@@ -231,6 +274,8 @@ class Health:
     samples missing from the input's stamp grid), ``lost_longest_run``
     (consecutive missing samples) and
     ``period_ms`` (the expected input period, 0 until learned); ``gaps``,
+    ``off_grid`` (long input steps off the stamp grid: samples may be missing there,
+    stamps at irregular times cannot say; not counted as lost),
     ``resets``, ``saturated.<channel>`` (messages with the command at a limit);
     ``late_ms_p50``/``_p99``/``_max`` (receive time minus the stamp, of the
     accepted inputs);
@@ -244,8 +289,8 @@ class Health:
     ``extra`` values, then ``stalls`` and ``stall_max_s`` (:class:`Diagnostics`).
     The level follows :class:`Diagnostics`: ERROR after a stall, WARN for
     :data:`WARN_WINDOW_S` after a lost sample, or when messages were rejected, a
-    gap occurred or a channel saturated since the previous report, or while a
-    publisher of :attr:`outputs` has no subscriber (the message then ends with,
+    gap or a step off the grid occurred or a channel saturated since the previous
+    report, or while a publisher of :attr:`outputs` has no subscriber (the message then ends with,
     e.g., ``commands have no subscriber``); else OK.
 
     """
@@ -280,6 +325,9 @@ class Health:
         self._loggers = {}
         self._logger_name = node.get_logger().name
         self._diagnostics = Diagnostics(node, self._report, period)
+        self._stream, self._inputs, self._input_at = 'waiting', 0, 0.0
+        self._last_rejected_ns = 0
+        node.create_timer(_END_POLL_S, self._watch_stream)
 
     @property
     def gaps(self):
@@ -292,7 +340,8 @@ class Health:
         return dict(zip(self.channels, self.saturation.tolist()))
 
     def _snapshot(self):
-        return sum(self.rejected.values()), self.gaps, int(self.saturation.sum())
+        return (sum(self.rejected.values()), self.gaps, self.grid.off_grid,
+                int(self.saturation.sum()))
 
     def reject(self, reason, detail='', stamp_ns=None):
         """
@@ -303,6 +352,7 @@ class Health:
         """
         if stamp_ns is not None:
             self.rejected_stamps.append(stamp_ns)
+            self._last_rejected_ns = max(self._last_rejected_ns, stamp_ns)
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
         self._log(reason).warning(
             f'dropped message ({reason}): {detail} [{self.rejected[reason]} so far]',
@@ -315,34 +365,58 @@ class Health:
             logger = self._loggers[reason] = rclpy.logging.get_logger(self._logger_name)
         return logger
 
-    def stamped(self, stamp_ns, now_ns):
+    def stamped(self, stamp_ns, now_ns, held=''):
         """
         Account for an accepted input sample stamped ``stamp_ns``, received at ``now_ns``.
 
         Counts the samples missing before it (:class:`StampGrid`; a pause of
-        the stream counts in ``gaps``) and its lateness; returns the number
-        missing.  Only accepted samples: a rejected one counts in ``rejected``
-        alone (its stamp, a NaN's 0, says nothing of lateness or gaps), and one
-        rejected between two accepted ones is not missing from the grid.
+        the stream counts in ``gaps``, a long step off the grid in ``off_grid``)
+        and its lateness; returns the number missing.  Only accepted samples: a
+        rejected one counts in ``rejected`` alone (its stamp, a NaN's 0, says
+        nothing of lateness or gaps), and one rejected between two accepted ones
+        is not missing from the grid.  Each event is logged in the words of its
+        counter (throttled); ``held`` (e.g. ``'holding the command and
+        re-synchronizing'``) is what the node did about the step, appended.
         """
-        last, rejected = self.grid.last_ns, self.rejected_stamps
+        grid = self.grid
+        last, rejected = grid.last_ns, self.rejected_stamps
         between = 0
         if rejected:
             between = sum(1 for s in rejected if (last is None or s > last) and s < stamp_ns)
             rejected.clear()
-        self.late.add((now_ns - stamp_ns) * 1e-9)
-        missing = self.grid.observe(stamp_ns, now_ns - stamp_ns, between)
+        late = now_ns - stamp_ns
+        self.late.add(late * 1e-9)
+        missing = grid.observe(stamp_ns, late, between)
+        step = '' if last is None else f'a step of {(stamp_ns - last) * 1e-9:.6g} s'
+        held = f'; {held}' if held else ''
         if missing:
+            queued = (f', received {late * 1e-9:.3g} s late: this node fell behind and its '
+                      'queue dropped them' if stamp_ns - last > grid.timeout_ns else '')
             self.count_lost('stamp_step', missing, f'{missing} sample(s) before stamp '
-                            f'{stamp_ns * 1e-9:.9f} s')
+                            f'{stamp_ns * 1e-9:.9f} s ({step} on the '
+                            f'{grid.period_ns * 1e-6:g} ms grid{queued})', held)
+        elif grid.event == 'gap':
+            self.node.get_logger().info(
+                f'gap: {step} > the timeout {grid.timeout_ns * 1e-9:g} s (the stream paused; '
+                f'{grid.gaps} gaps so far){held}')
+        elif grid.event == 'off_grid':
+            self._log('off_grid').warning(
+                f'off the grid: {step} before stamp {stamp_ns * 1e-9:.9f} s is not a multiple '
+                f'of the {grid.period_ns * 1e-6:g} ms period (or the steps before it were '
+                'not): stamps at irregular times cannot say whether samples are missing, so '
+                f'none is counted as lost [{grid.off_grid} such steps so far]{held}',
+                throttle_duration_sec=1.0)
+        elif held:        # while the period is learned: the step is judged once it is
+            self.node.get_logger().info(f'{step} before stamp {stamp_ns * 1e-9:.9f} s{held}')
         return missing
 
-    def count_lost(self, reason, count, detail=''):
+    def count_lost(self, reason, count, detail='', held=''):
         """Count ``count`` lost samples for ``reason`` and log it, throttled."""
         self.lost[reason] += count
         self._diagnostics.lost()
-        self._log('lost.' + reason).warning(
-            f'lost {detail or count} ({reason}) [{sum(self.lost.values())} so far]',
+        # a loss that held the command has its own throttle: its first line always shows
+        self._log('lost.' + reason + ('.held' if held else '')).warning(
+            f'lost {detail or count} ({reason}) [{sum(self.lost.values())} so far]{held}',
             throttle_duration_sec=1.0)
 
     def record(self, compute_s, handle_s):
@@ -369,6 +443,41 @@ class Health:
         self._handle_sum += float(times[:, 1].sum())
         self._handle_max = max(self._handle_max, float(times[:, 1].max()))
 
+    @property
+    def stream(self):
+        """Return the input stream's state, one of :data:`STREAMS`."""
+        self._observe()
+        return self._stream
+
+    def _observe(self):
+        """Note new inputs since the last look: the stream is running (unless stopped)."""
+        inputs = self.handled + sum(self.rejected.values())
+        if inputs != self._inputs and self._stream != 'stopped':
+            self._stream, self._inputs, self._input_at = 'running', inputs, time.monotonic()
+
+    @property
+    def last_stamp_ns(self):
+        """Return the stamp of the last input taken (accepted or rejected), 0 before any."""
+        return max(self.grid.last_ns or 0, self._last_rejected_ns)
+
+    def _watch_stream(self):
+        """Report at once when the input has been quiet for :data:`END_QUIET_S`."""
+        if self.stream == 'running' and time.monotonic() - self._input_at >= END_QUIET_S:
+            self._stream = 'ended'
+            self.publish()
+
+    def resume(self):
+        """Start a new stream (a managed node activated again): ``waiting`` until an input."""
+        self._stream, self._inputs = 'waiting', self.handled + sum(self.rejected.values())
+
+    def final(self):
+        """Publish the report of a node that stops (``stream: stopped``): its last counts."""
+        self._observe()
+        self._stream = 'stopped'
+        if self.node.context.ok():
+            self.publish()
+            self._diagnostics.wait_acked(FINAL_ACK_S)
+
     def values(self):
         """Return the reported values as an ordered dict of name -> number."""
         self._bin()
@@ -379,7 +488,8 @@ class Health:
         out.update((f'lost.{k}', v) for k, v in self.lost.items())
         out['lost_longest_run'] = self.grid.longest
         out['period_ms'] = 1e-6 * (self.grid.period_ns or 0)
-        out['gaps'], out['resets'] = self.gaps, self.resets
+        out['gaps'], out['off_grid'] = self.gaps, self.grid.off_grid
+        out['resets'] = self.resets
         out.update((f'saturated.{k}', v) for k, v in self.saturated.items())
         late, compute = self.late, self.compute
         out.update(late_ms_p50=1e3 * late.percentile(50.0),
@@ -393,6 +503,7 @@ class Health:
         out.update((f'subscribers_in_process.{topic}', n)
                    for topic, n in self.in_process.items() if n)
         out.update(self.extra)
+        out.update(stream=self.stream, last_stamp_ns=self.last_stamp_ns)
         return out
 
     def watch_output(self, publisher, phrase, local=None):
@@ -406,8 +517,10 @@ class Health:
         warn, self._last = any(a > b for a, b in zip(now, self._last)), now
         alone = [phrase for pub, (phrase, local) in self.outputs.items()
                  if values[SUBSCRIBERS + pub.topic_name] == 0 and not (local and local())]
+        off = values['off_grid']
         return (f'{values["handled"]} handled, {values["rejected"]} rejected, '
                 f'{values["lost"]} lost, {values["gaps"]} gaps'
+                + (f', {off} steps off the grid' if off else '')
                 + ''.join(f'; {phrase}' for phrase in alone)), values, warn or bool(alone)
 
     def publish(self):

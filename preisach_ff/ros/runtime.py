@@ -4,7 +4,9 @@ The ``main()`` of every node, its ``--help``, signals, executor, QoS and timing 
 A bad parameter (or an output file it cannot create) ends a node at start-up with
 one error line naming the key and exit status :data:`EXIT_BAD_PARAMETER` (the
 node class's own ``EXIT_BAD_PARAMETER`` if it sets one: the recorder's is 1).
-SIGINT (once or repeatedly) and SIGTERM end it cleanly with status 0: a signal only sets a flag
+SIGINT (once or repeatedly), SIGTERM and SIGHUP end it cleanly with status 0 (SIGTERM is
+also what a node started by a supervisor of the package receives when that supervisor
+dies: :mod:`preisach_ff.app.processes`): a signal only sets a flag
 (:class:`StopSignals`), the callback in progress completes (nothing is half
 published), the spin loop returns, the node finalizes in ``destroy_node``
 (state file, recording), and rclpy shuts down.  Callbacks run on rclpy's
@@ -20,6 +22,7 @@ that the spin does not reach within :data:`STOP_GRACE_S` finalizes the nodes'
 files from that thread and ends the process (status 1) instead of hanging.
 """
 
+import ctypes
 import os
 import signal
 import sys
@@ -37,7 +40,7 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
-           'TEARDOWN_GRACE_S', 'exit_status',
+           'TEARDOWN_GRACE_S', 'exit_status', 'leave',
            'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
            'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
            'wall_seconds', 'init_args']
@@ -63,7 +66,7 @@ TEARDOWN_GRACE_S = 5.0
 
 class StopSignals:
     """
-    SIGINT and SIGTERM handlers of a node process that only set :attr:`stop`.
+    SIGINT, SIGTERM and SIGHUP handlers of a node process that only set :attr:`stop`.
 
     Made once in a process main, they stay installed for the rest of the
     process: every later signal (a second Ctrl-C, ``timeout -s INT``, a
@@ -72,7 +75,7 @@ class StopSignals:
     ``destroy_node`` or after it.
     """
 
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self):
         self.stop = threading.Event()
@@ -303,7 +306,8 @@ def run_nodes(node_classes, args, name, compose):
     ``compose(nodes)`` returns ``(nodes in the order to destroy them, done or None,
     before_stop(executor) or None)`` for :func:`serve`.  Status 0, also when
     interrupted -- or the first non-zero ``exit_status`` of a node (the reference
-    generator's when its loop never connected).
+    generator's when its loop never connected); a run that started ends the process
+    there (:func:`leave`), without the interpreter's slow finalization.
     """
     signals = StopSignals()
     if not init(args, name):
@@ -322,7 +326,23 @@ def run_nodes(node_classes, args, name, compose):
         nodes.append(node)
     order, done, before_stop = compose(nodes)
     serve(order, signals, done, before_stop)
-    return exit_status(nodes)
+    leave(exit_status(nodes))
+
+
+def leave(status):
+    """
+    End the process with ``status`` now: every node is destroyed, its files written.
+
+    The interpreter's own finalization would then take another 2 to 3 s (measured on
+    the 2-core machine of docs/benchmarks.md: 0.07 s from a SIGTERM to the end of
+    ``main``, 2.4 s more to the process's exit), almost all of it in the middleware's
+    static teardown; a supervisor's stop, and a parent-death stop
+    (:mod:`preisach_ff.app.processes`), should not wait for it.  Output is flushed first.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    ctypes.CDLL(None).fflush(None)      # C's stdio too (rcutils writes the console lines)
+    os._exit(status)
 
 
 def exit_status(nodes):
