@@ -110,7 +110,9 @@ def test_missing_topic_is_named(tmp_path, simulated):
             rec.write(channel.topic, message.data, message.log_time, message.publish_time)
     proc = commands.in_process('analyze', str(tmp_path / 'no_output.mcap'))
     assert proc.returncode == 1
-    assert 'lacks /output' in proc.stderr
+    # what test_bench --no-plant records when no driver publishes /output: said so
+    assert 'lacks /output: the run recorded no /output (' in proc.stderr
+    assert "the actuator's driver must publish it" in proc.stderr
     assert '/reference (sensor_msgs/msg/JointState): 3001' in proc.stderr
 
 
@@ -153,7 +155,7 @@ def test_recording_round_trips_the_run(simulated):
     """Plumbing: the arrays of the run that simulate wrote come back bit for bit."""
     params = params_file.load_config(os.path.join(REPO, 'config', 'demo.yaml'))
     run = simulation.simulate(simulation.apply_overrides(params, mesh=100))
-    back = recording.read_recording(simulated / 'run.mcap')
+    back = recording.read_run(simulated / 'run.mcap')
     for name in ('r', 'u', 'y_model', 'y'):
         assert np.array_equal(getattr(back, name), getattr(run, name)), name
     assert np.allclose(back.t, run.t, atol=1e-9)
@@ -232,7 +234,7 @@ def test_every_rosbag2_bag_analyzes_like_the_plain_recording(simulated, plain_me
                                                              tmp_path, storage, layout):
     bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(simulated / 'run.mcap'),
                          storage, layout)
-    summary = recording.open_recording(bag)
+    summary = recording.open_bag(bag)
     assert summary.storage == storage
     assert len(summary.files) == (2 if layout == 'split' else 1)
     assert summary.counts == {t.recorded: 3001 for t in TOPICS.values()}
@@ -242,6 +244,40 @@ def test_every_rosbag2_bag_analyzes_like_the_plain_recording(simulated, plain_me
     assert {k: got[k] for k in set(got) - unknown} == \
         {k: plain_metrics[k] for k in set(plain_metrics) - unknown}
     assert got['samples'] == 3001 and got['missing_outputs'] == 0
+
+
+@pytest.mark.parametrize('storage', bags.STORAGES)
+@pytest.mark.parametrize('version', [4, 5, 6, 7, 8, 9])
+def test_a_bag_of_every_metadata_version_analyzes_like_the_plain_recording(
+        simulated, plain_metrics, tmp_path, storage, version):
+    # the metadata.yaml of each rosbag2 release: its keys, and QoS text that is not the
+    # files' (rmw enum numbers before version 9, '' in a rewritten one of version 9)
+    bag = bags.as_release(bags.write_bag(tmp_path / 'bag', bags.messages_of(
+        simulated / 'run.mcap'), storage, 'split'), version)
+    summary = recording.open_bag(bag)
+    assert (summary.version, summary.storage) == (version, storage)
+    assert summary.counts == {t.recorded: 3001 for t in TOPICS.values()}
+    got = _analyze(bag, tmp_path / 'out')
+    unknown = {'recording', 'config', 'density', 'mode', 'method', 'gain', 'mesh', 'max_step'}
+    assert {k: got[k] for k in set(got) - unknown} == \
+        {k: plain_metrics[k] for k in set(plain_metrics) - unknown}
+    assert got['references'] == 3001 and got['missing_outputs'] == 0
+
+
+def test_a_short_read_names_both_counts_and_never_says_no_messages(simulated, tmp_path,
+                                                                   capsys):
+    bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(simulated / 'run.mcap'))
+    meta = tmp_path / 'bag' / 'metadata.yaml'
+    doc = yaml.safe_load(meta.read_text())
+    for topic in doc['rosbag2_bagfile_information']['topics_with_message_count']:
+        if topic['topic_metadata']['name'] == '/output':
+            topic['message_count'] = 3005
+    meta.write_text(yaml.safe_dump(doc))
+    assert ff_cli.main(['analyze', bag, '--out', str(tmp_path / 'out')]) == 1
+    err = capsys.readouterr().err
+    assert '/output (sensor_msgs/msg/JointState): the bag lists 3005 messages, 3001 were ' \
+        'read' in err
+    assert 'has no messages' not in err
 
 
 def test_other_topics_are_skipped_and_listed(simulated, tmp_path):
@@ -271,7 +307,8 @@ def test_topic_names_are_settable_and_a_missing_one_lists_the_topics(simulated, 
     assert got['max_abs_error'] == pytest.approx(want['max_abs_error'], rel=1e-12)
     proc = commands.in_process('analyze', path, '--reference', 'ref_in', '--state', '/comp')
     assert proc.returncode == 1
-    assert 'lacks /output; it has /commands (std_msgs/msg/Float64MultiArray): 3001, ' \
+    assert 'lacks /output: the run recorded no /output' in proc.stderr
+    assert 'it has /commands (std_msgs/msg/Float64MultiArray): 3001, ' \
         '/comp (sensor_msgs/msg/JointState): 3001' in proc.stderr
     # a topic of the wrong layout is named, not a traceback
     proc = commands.in_process('analyze', path, '--reference', 'ref_in', '--state', '/comp',
@@ -306,29 +343,62 @@ def test_dropped_samples_are_counted_exactly(simulated, tmp_path):
     assert strict.returncode == 1
     assert '11 samples missing (--strict)' in strict.stderr
     # the complete samples are exactly the original ones
-    full = recording.read_recording(simulated / 'run.mcap')
+    full = recording.read_run(simulated / 'run.mcap')
     lossy = recording.read_run(path)
     lost = {100, 101, 102, 2000, 200, 201, 300, 900, 901, 902, 903}
     keep = [k for k in range(3001) if k not in lost]
-    assert np.array_equal(lossy.run.y, full.y[keep])
-    assert np.array_equal(lossy.run.u, full.u[keep])
+    assert np.array_equal(lossy.y, full.y[keep])
+    assert np.array_equal(lossy.u, full.u[keep])
 
 
 def test_bag_directory_errors(simulated, tmp_path):
     bag = tmp_path / 'bag'
     bag.mkdir()
     with pytest.raises(recording.RecordingError, match='no metadata.yaml and no .mcap'):
-        recording.open_recording(bag)
+        recording.open_bag(bag)
     bags.write_bag(tmp_path / 'good', bags.messages_of(simulated / 'run.mcap'), 'sqlite3')
     meta = yaml.safe_load((tmp_path / 'good' / 'metadata.yaml').read_text())
     meta['rosbag2_bagfile_information']['relative_file_paths'].append('good_1.db3')
     (bag / 'metadata.yaml').write_text(yaml.safe_dump(meta))
     with pytest.raises(recording.RecordingError, match=r"lists missing files \[.*good_1.db3'\]"):
-        recording.open_recording(bag)
+        recording.open_bag(bag)
     (tmp_path / 'broken.db3').write_text('not a database')
     proc = commands.in_process('analyze', str(tmp_path / 'broken.db3'))
     assert proc.returncode == 1 and 'broken.db3: recording is corrupt' in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
     (tmp_path / 'notes.txt').write_text('no recording')
     with pytest.raises(recording.RecordingError, match='not a recording'):
-        recording.open_recording(tmp_path / 'notes.txt')
+        recording.open_bag(tmp_path / 'notes.txt')
+
+
+def test_the_per_model_table_and_the_summary_leave_out_the_same_transient(tmp_path, capsys):
+    """One rule: the run's first 10 ms (metrics.SETTLE_S) count in neither."""
+    from preisach_ff.experiment import contract
+    from preisach_ff.experiment.run import Run
+    t = np.arange(1000) * 1e-3
+    r = 0.3 * np.sin(2 * np.pi * t)
+    e = np.where(t < 0.5, 0.01, 0.004)
+    e[:5] = 0.31                          # the loop's start-up transient
+    y = r - e
+    since = int(round(0.4995 * 1e9))      # model 1 answers the samples after t = 0.4995 s
+    models = [contract.model_event(0, None, {'a': {'digest': 'd0'}}),
+              contract.model_event(1, since, {'a': {'digest': 'd1'}})]
+    run = Run(['a'], t, r[:, None], r[:, None], y[:, None], y[:, None], models=models)
+    spans = run.per_model()
+    assert [(s['first'], s['end'], s['samples'], s['scored']) for s in spans] == \
+        [(0, 500, 500, 490), (500, 1000, 500, 500)]
+    # the oracle: the errors computed here with the 10 ms rule
+    assert spans[0]['channels']['a']['max_abs_error'] == pytest.approx(0.01, abs=1e-15)
+    assert spans[1]['channels']['a']['max_abs_error'] == pytest.approx(0.004, abs=1e-15)
+    summary = run.metrics('a')
+    assert summary['max_abs_error'] == max(s['channels']['a']['max_abs_error'] for s in spans)
+    # the command prints the table of the same numbers, saying which samples each answered
+    path = recording.write_run(tmp_path / 'swapped.mcap', run)
+    assert ff_cli.main(['analyze', str(path), '--out', str(tmp_path / 'a'),
+                        '--figures', 'none']) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.split()[:1] in (['0'], ['1'])]
+    assert [row[1] for row in rows] == ['0-499', '500-999']
+    assert [row[4] for row in rows] == ['490', '500']
+    assert [float(row[6]) for row in rows] == pytest.approx([0.01, 0.004], rel=1e-3)
+    assert 'errors after the first 10 ms of the run, as in the summary' in out

@@ -156,11 +156,21 @@ def test_a_large_mesh_walks_from_the_penalties_of_half_the_mesh():
     w = density.validate(rng.random((6, 6)) + 0.2)
     u = signals.Excitation(extrema=60, amplitude=1.0, seed=5, duration=6.0)(
         np.arange(6001) * 1e-3)
-    y = PreisachModel(w, mode='continuous', reversible=[0.1, 0.2]).run(u) + \
-        rng.normal(0.0, 1e-3, len(u))
+    truth = PreisachModel(w, mode='continuous', reversible=[0.1, 0.2])
+    y = truth.run(u) + rng.normal(0.0, 1e-3, len(u))
     mesh = identification.LARGE_MESH + 2
     fit = identification.identify(u, y, mesh=mesh)
     m = fit.metrics
+    # the oracle, the true plant: on a fresh excitation the fit is within the noise std of
+    # its noise-free output (a uniform density: 2.5e-2), its density on the truth's mesh
+    # within 0.1 of the truth's (sum of abs differences; uniform 0.35), R's share 0.3
+    fresh = signals.Excitation(extrema=60, amplitude=1.0, seed=6, duration=6.0)(
+        np.arange(6001) * 1e-3)
+    truth.reset()
+    e = fit.preisach_model().run(fresh) - truth.run(fresh)
+    assert float(np.sqrt(np.mean(e * e))) < 1.5e-3
+    assert float(np.abs(density.resample(fit.weights, 6) - w).sum()) < 0.1
+    assert abs(m['reversible_share'] - 0.3) < 0.02
     assert m['selection'] == 'holdout' and fit.mesh == mesh
     half = [c for c in m['search'] if c['mesh'] == mesh // 2]
     own = [c for c in m['search'] if c['mesh'] == mesh]
@@ -201,8 +211,7 @@ def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
     assert any(c['mesh'] == fit.mesh and c['regularization_relative'] ==
                m['regularization_relative'] for c in m['search'])
     # the identified model, built as the nodes build it, predicts what the fit reported
-    model = PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                          y_range=fit.output_range, reversible=fit.reversible)
+    model = fit.preisach_model()
     start = fit.start
     model.run(u[:start])
     assert np.max(np.abs(model.run(u[start:]) - fit.prediction)) < 1e-9
@@ -302,7 +311,8 @@ def test_every_rosbag2_bag_gives_the_pairs_of_the_plain_recording(tmp_path, stor
     mcap = _write_mcap(str(tmp_path / 'run.mcap'), u, y)
     bag = bags.write_bag(tmp_path / 'bag', bags.messages_of(mcap), storage, layout)
     args = _args(recording=bag, out='.')
-    (t, uu, yy), = identify.read_pairs(bag, args).values()
+    (pairs,) = identify.read_pairs(bag, args).values()
+    t, uu, yy = pairs.t, pairs.u, pairs.y
     assert np.array_equal(uu, u) and np.array_equal(yy, y)
     assert np.allclose(t, np.arange(len(u)) * 1e-3, atol=1e-12, rtol=0)
 
@@ -316,9 +326,10 @@ def test_channel_selection_and_delay(tmp_path):
     path = _write_mcap(str(tmp_path / 'two.mcap'), u, yy, names=('x', 'z'),
                        metadata={'config_yaml': config})
     pairs = identify.read_pairs(path, _args(recording=path, out='.', channel='z'))
-    assert list(pairs) == ['z'] and np.array_equal(pairs['z'][2], yy)
-    t, uu, yd = identify.read_pairs(path, _args(recording=path, out='.', channel=1,
-                                                delay=0.005))['z']
+    assert list(pairs) == ['z'] and np.array_equal(pairs['z'].y, yy)
+    delayed = identify.read_pairs(path, _args(recording=path, out='.', channel=1,
+                                              delay=0.005))['z']
+    uu, yd = delayed.u, delayed.y
     assert len(yd) == len(u) - lag
     assert np.array_equal(uu, u[:-lag]) and np.max(np.abs(yd - y[:-lag])) < 1e-9
     out = str(tmp_path / 'both')
@@ -577,7 +588,8 @@ def test_commands_pair_with_outputs_of_their_stamp_when_one_is_lost(tmp_path):
                 out = JointState(name=['actuator'], position=[yk])
                 cdr.set_stamp(out.header.stamp, stamp)
                 rec.write('/output', serialize_message(out), stamp + 300_000)
-    t, uu, yy = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
+    pairs = identify.read_pairs(path, _args(recording=path, out='.'))['actuator']
+    uu, yy = pairs.u, pairs.y
     keep = np.arange(len(u)) != 1234
     assert np.array_equal(uu, u[keep]) and np.array_equal(yy, y[keep])
 

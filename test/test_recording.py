@@ -6,6 +6,7 @@ import io
 import os
 import re
 import shutil
+import struct
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.exceptions import EndOfFile
@@ -15,7 +16,7 @@ from mcap.stream_reader import breakup_chunk, StreamReader
 from mcap_ros2.decoder import DecoderFactory
 import numpy as np
 from preisach_ff.io import recording
-from preisach_ff.io.recording import McapWriter
+from preisach_ff.io.recording import mcap_writer, McapWriter
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -133,30 +134,30 @@ def installed_definition(type_name):
 
 def test_message_definition_like_rosbag2():
     for type_name in DEPENDENCIES:
-        text = recording._message_definition(type_name)
+        text = mcap_writer.message_definition(type_name)
         assert text == installed_definition(type_name), type_name
-    assert recording._message_definition('sensor_msgs/JointState') == \
+    assert mcap_writer.message_definition('sensor_msgs/JointState') == \
         installed_definition('sensor_msgs/msg/JointState')
 
 
 def test_message_definition_errors():
     with pytest.raises(recording.DefinitionNotFoundError):
-        recording._message_definition('no_such_pkg/msg/Nothing')
+        mcap_writer.message_definition('no_such_pkg/msg/Nothing')
     with pytest.raises(ValueError):
-        recording._message_definition('std_msgs/srv/Empty')
-    assert recording._has_header('sensor_msgs/msg/JointState')
-    assert not recording._has_header('std_msgs/msg/Float64MultiArray')
+        mcap_writer.message_definition('std_msgs/srv/Empty')
+    assert mcap_writer._has_header('sensor_msgs/msg/JointState')
+    assert not mcap_writer._has_header('std_msgs/msg/Float64MultiArray')
 
 
 def test_qos_metadata_yaml():
-    text = recording._qos_metadata()
+    text = mcap_writer._qos_metadata()
     assert text == (
         '- history: keep_last\n  depth: 10\n  reliability: reliable\n'
         '  durability: volatile\n  deadline:\n    sec: 0\n    nsec: 0\n'
         '  lifespan:\n    sec: 0\n    nsec: 0\n  liveliness: system_default\n'
         '  liveliness_lease_duration:\n    sec: 0\n    nsec: 0\n'
         '  avoid_ros_namespace_conventions: false')
-    profiles = yaml.safe_load(recording._qos_metadata([
+    profiles = yaml.safe_load(mcap_writer._qos_metadata([
         {'reliability': 2, 'durability': 'TRANSIENT_LOCAL', 'depth': 1000,
          'deadline': 2**63 - 1, 'lifespan': {'sec': 1, 'nsec': 5}},
         QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT),
@@ -168,11 +169,11 @@ def test_qos_metadata_yaml():
     assert profiles[0]['lifespan'] == {'sec': 1, 'nsec': 5}
     assert profiles[1]['depth'] == 7 and profiles[1]['reliability'] == 'best_effort'
     assert profiles[1]['history'] == 'keep_last'
-    assert recording._qos_metadata([]) == '[]'
+    assert mcap_writer._qos_metadata([]) == '[]'
     with pytest.raises(ValueError):
-        recording._qos_metadata({'reliability': 'sometimes'})
+        mcap_writer._qos_metadata({'reliability': 'sometimes'})
     with pytest.raises(ValueError):
-        recording._qos_metadata({'colour': 'red'})
+        mcap_writer._qos_metadata({'colour': 'red'})
 
 
 @pytest.mark.parametrize('compression', ['zstd', 'lz4', 'none'])
@@ -292,14 +293,20 @@ def test_directory_output(tmp_path):
     assert recording.resolve_output(tmp_path, now) == str(tmp_path / 'run-20240506T070809Z.mcap')
     assert recording.resolve_output(tmp_path / 'f.mcap') == str(tmp_path / 'f.mcap')
     paths = []
-    for _ in range(2):
+    for k in range(2):
         with McapWriter(tmp_path) as recorder:
             recorder.add_channel('/commands', 'std_msgs/msg/Float64MultiArray')
-            recorder.write('/commands', serialize_message(command(1)), 1)
+            recorder.write('/commands', serialize_message(command(k + 1)), 1)
         paths.append(recorder.path)
     assert os.path.dirname(paths[0]) == str(tmp_path)
     assert re.fullmatch(r'run-\d{8}T\d{6}Z(-1)?\.mcap', os.path.basename(paths[0]))
-    assert paths[0] != paths[1] and all(os.path.getsize(p) > 0 for p in paths)
+    assert paths[0] != paths[1]
+    for k, path in enumerate(paths):    # each file its own message, read back by mcap
+        with open(path, 'rb') as f:
+            found = [(channel.topic, list(decoded.data), message.log_time)
+                     for _, channel, message, decoded in make_reader(
+                         f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+        assert found == [('/commands', [float(k + 1), -2.0 * (k + 1)], 1)]
     nested = tmp_path / 'new' / 'dir'
     with McapWriter(str(nested) + os.sep) as recorder:
         pass
@@ -315,7 +322,7 @@ def read_prefix(data):
                 channels[record.id] = record.topic
             elif isinstance(record, Message):
                 messages.append((channels[record.channel_id], record))
-    except EndOfFile:  # truncated record: the end of what survived
+    except (EndOfFile, struct.error):  # truncated record: the end of what survived
         pass
     return messages
 

@@ -18,7 +18,11 @@ counted.  ``<out>/metrics.json`` and the figures are those ``preisach-ff
 simulate`` writes for the offline loop, plus the counts.
 
 Exit status: 0 on success, 1 when a process died, a wait timed out or any sample
-is missing (with the counts), 2 for a bad parameters file.
+is missing (with the counts), 2 for a bad parameters file; stopped by SIGINT,
+SIGTERM or SIGHUP, the demo stops its processes (their own clean stop: the
+recording finalized) and exits with ``128 + signal`` (130, 143, 129) without
+analyzing; its processes stop by themselves when the demo is killed
+(:mod:`~preisach_ff.app.processes`).
 """
 
 import os
@@ -200,12 +204,17 @@ def run(args):
                       domain_id=getattr(args, 'domain_id', None))
     print(f'demo: {checked.config} on ROS domain {loop.domain}; logs in {loop.logs}')
     try:
-        with loop:
+        with processes.supervising(), loop:
             loop.start()
             loop.run()
     except DemoError as err:
         print(f'preisach-ff demo: {err}', file=sys.stderr)
         return 1
+    except processes.Stopped as stop:
+        print(f'preisach-ff demo: {stop}: the loop\'s processes stopped (exit codes '
+              f'{loop.exit_codes}); the recording of the run so far is {loop.recording}',
+              file=sys.stderr)
+        return stop.status
     status = report(loop, checked.config)
     print(f'demo wall time {time.monotonic() - started:.1f} s; results in {out_dir}')
     return status
@@ -214,32 +223,32 @@ def run(args):
 def report(loop, config_path):
     """Analyze the loop's recording strictly, write and print the results; return the status."""
     try:
-        recorded = read_run(loop.recording)
+        run_ = read_run(loop.recording)
     except RecordingError as err:
         print(f'preisach-ff demo: {err}', file=sys.stderr)
         return 1
-    counts = recorded.recording.counts
+    counts = run_.source.counts
     extra = {'wall_time_s': loop.wall_time_s, 'reference_samples': loop.expected,
              **{f'{role}_messages': counts.get(topic.recorded, 0)
                 for role, topic in TOPICS.items()},
              'domain_id': loop.domain,
              'exit_codes': loop.exit_codes, 'recording_path': loop.recording,
-             **recorded.report()}
-    results = write_results(loop.out_dir, recorded.run, config_path, extra=extra)
+             **run_.accounting()}
+    results = write_results(loop.out_dir, run_, config_path, extra=extra)
     print(f'{"topic":22s} {"recorded":>9s}')
     for topic in sorted(counts):
         print(f'{topic:22s} {counts[topic]:9d}')
     print_summary(results)
-    print_models(recorded.run)
-    for line in recorded.describe():
+    print_models(run_)
+    for line in run_.describe():
         print(line)
-    print(f'run wall time {loop.wall_time_s:.2f} s for {recorded.run.t[-1]:g} s of reference')
+    print(f'run wall time {loop.wall_time_s:.2f} s for {run_.t[-1]:g} s of reference')
     print(f'recording {loop.recording}')
-    p = recorded.pairing
+    p = run_.losses
     lost_references = loop.expected - p.references
     missing = lost_references + p.missing_commands + p.missing_outputs
-    if recorded.recording.truncated:
-        print(f'preisach-ff demo: the recording is truncated: {recorded.recording.truncated}',
+    if run_.source.truncated:
+        print(f'preisach-ff demo: the recording is truncated: {run_.source.truncated}',
               file=sys.stderr)
         return 1
     if missing:

@@ -4,7 +4,7 @@
 RECORDING is any rosbag2 bag directory (mcap or sqlite3 storage, split, with
 file or message compression), an ``.mcap`` or ``.db3`` file, or a CSV file
 whose header names the columns ``u,y`` or ``t,u,y``, read and paired by
-:func:`preisach_ff.io.recording.read_open_loop`: without ``--delay`` a command
+:func:`preisach_ff.io.recording.read_pairs`: without ``--delay`` a command
 pairs with the output of its stamp, and when no output carries a command's
 stamp, the k-th output with the k-th command
 (:func:`preisach_ff.experiment.pairing.match`, the policy of ``analyze``);
@@ -29,11 +29,13 @@ and ``reversible``, the pieces of ``R``), ``metrics.json`` (with every candidate
 tried, ``search``, and the straight line's held-out error, ``baseline_rms``) and
 the figures ``density.png`` (the plane and ``R``), ``validation.png`` and
 ``loops.png``.  Several channels get one identification each, in
-``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections.
+``<out>/<channel>/``, and one ``identified.yaml`` with per-channel sections,
+fitted on ``--jobs`` processes (:mod:`preisach_ff.app.parallel`).
 It ends by saying which file to hand where (:func:`next_steps`).  Bad input: one
 line on stderr and exit status 2.
 """
 
+import dataclasses
 import json
 import os
 import sys
@@ -45,6 +47,7 @@ from ..core.identification import IdentificationError
 from ..experiment import params_file
 from ..experiment.contract import TOPICS
 from ..io import recording
+from . import parallel
 
 __all__ = ['add_arguments', 'run', 'read_pairs', 'read_priors', 'drop_nonfinite',
            'MAX_NONFINITE',
@@ -100,6 +103,10 @@ def add_arguments(p):
                    'compensator model; its mesh, mode and input range are kept, and its model '
                    'is written back if the fit predicts the held-out part no better')
     p.add_argument('--no-figures', action='store_true', help='write no figures')
+    p.add_argument('--jobs', type=parallel.jobs_argument, metavar='N',
+                   help='processes fitting the channels of a multi-channel record at once, '
+                   'each on one thread (default: the cores here, '
+                   f'{parallel.default_jobs()}); the files are those of --jobs 1')
 
 
 def read_priors(path, channels):
@@ -132,16 +139,16 @@ def read_priors(path, channels):
 
 def read_pairs(path, args, notes=None):
     """
-    Return ``{channel: (t, u, y)}`` of ``path`` with the options ``args``.
+    Return ``{channel: Pairs}`` of ``path`` with the options ``args``.
 
-    :func:`preisach_ff.io.recording.read_open_loop`; its notes (pairs made by
-    order, commands without an output, a truncated file) are appended to
-    ``notes`` if given.  Raises :class:`IdentificationError` for a recording it
-    cannot read.
+    :func:`preisach_ff.io.recording.read_pairs` (a CSV file's run labels
+    included); its notes (pairs made by order, commands without an output, a
+    truncated file) are appended to ``notes`` if given.  Raises
+    :class:`IdentificationError` for a recording it cannot read.
     """
     try:
-        found, said = recording.read_open_loop(path, args.command_topic, args.output_topic,
-                                               args.channel, args.delay)
+        found, said = recording.read_pairs(path, args.command_topic, args.output_topic,
+                                           args.channel, args.delay)
     except recording.RecordingError as err:
         raise IdentificationError(str(err)) from None
     if notes is not None:
@@ -149,29 +156,18 @@ def read_pairs(path, args, notes=None):
     return found
 
 
-def _read_runs(path, t):
-    """Return :func:`preisach_ff.io.recording.read_runs` of ``path`` (its errors as ours)."""
-    try:
-        return recording.read_runs(path, t)
-    except recording.RecordingError as err:
-        raise IdentificationError(str(err)) from None
-
-
-def _finite_rows(t, u, y):
-    """Return the mask of the rows whose ``t`` (if any), ``u`` and ``y`` are finite."""
-    return np.isfinite(u) & np.isfinite(y) & (np.isfinite(t) if t is not None else True)
-
-
-def drop_nonfinite(name, t, u, y, notes):
-    """Drop NaN/Inf rows (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
-    ok = _finite_rows(t, u, y)
-    bad = int(len(u) - ok.sum())
-    if bad > MAX_NONFINITE * len(u):
-        raise IdentificationError(f'{name}: {bad} of {len(u)} rows hold NaN/Inf (more than '
-                                  f'{MAX_NONFINITE:.0%}): refusing the recording')
+def drop_nonfinite(name, pairs, notes):
+    """Drop NaN/Inf pairs (counted in ``notes``); refuse more than :data:`MAX_NONFINITE`."""
+    ok = np.isfinite(pairs.u) & np.isfinite(pairs.y)
+    if pairs.t is not None:
+        ok &= np.isfinite(pairs.t)
+    bad = int(len(pairs) - ok.sum())
+    if bad > MAX_NONFINITE * len(pairs):
+        raise IdentificationError(f'{name}: {bad} of {len(pairs)} rows hold NaN/Inf (more '
+                                  f'than {MAX_NONFINITE:.0%}): refusing the recording')
     if bad:
-        notes.append(f'dropped {bad} of {len(u)} rows with NaN/Inf')
-    return (None if t is None else t[ok]), u[ok], y[ok]
+        notes.append(f'dropped {bad} of {len(pairs)} rows with NaN/Inf')
+    return pairs.select(ok)
 
 
 # ---------------------------------------------------------------------------- writing
@@ -180,11 +176,7 @@ def _sections(results):
     channels = list(results)
 
     def keys(fit, path, node):
-        out = {'density': path, 'mesh': int(fit.mesh), 'mode': fit.mode,
-               'reversible': [0.0] if fit.reversible is None else
-               [float(v) for v in fit.reversible],
-               'input_range': [float(v) for v in fit.input_range],
-               'output_range': [float(v) for v in fit.output_range]}
+        out = fit.model_keys(path)
         if node == 'compensator':
             out['command_limits'] = list(out['input_range'])
         return out
@@ -202,21 +194,15 @@ def _sections(results):
     return doc
 
 
-def _model(fit):
-    """Return the :class:`~preisach_ff.core.preisach.PreisachModel` of a fit."""
-    from ..core.preisach import PreisachModel
-    return PreisachModel(fit.weights, mode=fit.mode, u_range=fit.input_range,
-                         y_range=fit.output_range, reversible=fit.reversible)
-
-
 def _validate(path, args, name, fit):
     """Return the prediction error of ``fit`` on a second recording (its own memory start)."""
     found = read_pairs(path, args)
     key = name if name in found else (next(iter(found)) if len(found) == 1 else None)
     if key is None:
         raise IdentificationError(f'{path}: no channel {name!r} to validate on')
-    t, u, y = drop_nonfinite(path, *found[key], [])
-    model = _model(fit)
+    pairs = drop_nonfinite(path, found[key], [])
+    u, y = pairs.u, pairs.y
+    model = fit.preisach_model()
     start = identification.memory_start(u)
     e = y[start:] - model.run(u)[start:]
     if len(e) == 0:
@@ -235,50 +221,47 @@ def run(args, out=None):
         return 2
 
 
-def _runs(paths, args, read_notes):
+def _read_record(paths, args, read_notes):
     """
     Return ``{channel: (t, u, y, runs, notes)}`` of the recordings, one record in order.
 
     Each file's NaN/Inf rows are dropped (:func:`drop_nonfinite`); ``runs``
-    numbers the runs (a file each, a CSV's run column splits it,
-    :func:`preisach_ff.io.recording.read_runs`), None for one file without;
-    ``t`` is None for several files; the reader's notes go to ``read_notes``.
+    numbers the runs (a file each, a CSV file's run labels split it), None for
+    one file without labels; ``t`` is None for several files; the reader's
+    notes go to ``read_notes``.
     """
     parts: dict[str, list] = {}
     notes: dict[str, list[str]] = {}
+    labelled = False
     for path in paths:
         found = read_pairs(path, args, read_notes)
         if parts and set(found) != set(parts):
             raise IdentificationError(f'{path}: channels {", ".join(found)}, but {paths[0]} '
                                       f'has {", ".join(parts)}')
-        column = None
-        for name, (t, u, y) in found.items():
-            if column is None:
-                column = _read_runs(path, t)
-            labels = np.zeros(len(u)) if column is None else column
-            labels = labels[_finite_rows(t, u, y)]
+        for name, pairs in found.items():
             label = name if len(found) > 1 else os.path.basename(os.path.normpath(path))
-            t, u, y = drop_nonfinite(label, t, u, y, notes.setdefault(name, []))
-            parts.setdefault(name, []).append((t, u, y, labels))
-        given = column is not None
+            labelled = pairs.labels is not None
+            parts.setdefault(name, []).append(
+                drop_nonfinite(label, pairs, notes.setdefault(name, [])))
     out = {}
     for name, items in parts.items():
         runs, total = [], 0
-        for _, _, _, labels in items:
+        for pairs in items:
+            labels = np.zeros(len(pairs)) if pairs.labels is None else pairs.labels
             change = np.r_[0, np.cumsum(labels[1:] != labels[:-1])]
             runs.append(total + change)
             total += int(change[-1]) + 1
-        out[name] = (items[0][0] if len(items) == 1 else None,
-                     np.concatenate([p[1] for p in items]),
-                     np.concatenate([p[2] for p in items]),
-                     np.concatenate(runs) if len(items) > 1 or given else None, notes[name])
+        out[name] = (items[0].t if len(items) == 1 else None,
+                     np.concatenate([p.u for p in items]),
+                     np.concatenate([p.y for p in items]),
+                     np.concatenate(runs) if len(items) > 1 or labelled else None, notes[name])
     return out
 
 
 def _run(args, out):
     paths = list(args.recording)
     read_notes: list[str] = []
-    found = _runs(paths, args, read_notes)
+    found = _read_record(paths, args, read_notes)
     for note in read_notes:
         print(f'preisach-ff identify: {note}', file=sys.stderr)
     priors = read_priors(args.prior, list(found)) if args.prior else {}
@@ -287,47 +270,14 @@ def _run(args, out):
     results, metrics = {}, {}
     source = os.path.abspath(paths[0]) if len(paths) == 1 else \
         [os.path.abspath(p) for p in paths]
-    for name, (t, u, y, runs, notes) in found.items():
-        try:
-            fit = identification.identify(
-                u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
-                input_range=args.input_range, output_range=args.output_range,
-                leave_out_start=not args.keep_start, progress=_progress,
-                prior=priors.get(name), runs=runs, between_runs=args.between_runs)
-        except IdentificationError as err:
-            raise IdentificationError(f'{name}: {err}' if len(found) > 1 else str(err)) \
-                from None
-        target = out_dir if len(found) == 1 else os.path.join(out_dir, name)
-        os.makedirs(target, exist_ok=True)
-        path = os.path.join(target, 'density.npy')
-        np.save(path, fit.weights)
-        m = dict(fit.metrics, channel=name, recording=source, density=path,
-                 notes=read_notes + notes + fit.notes,
-                 prior_file=os.path.abspath(args.prior) if args.prior else None)
-        if args.validate:
-            m.update(_validate(args.validate, args, name, fit))
-        with open(os.path.join(target, 'metrics.json'), 'w') as f:
-            json.dump(m, f, indent=2)
-        if not args.no_figures:
-            from . import plots
-            plots.plot_identification(target, name, t, u, y, fit, _model(fit))
-        results[name], metrics[name] = (fit, path), m
-        for note in notes + fit.notes:
-            print(f'{name}: {note}', file=out)
-        print(f'{name}: mesh {fit.mesh} {fit.mode}, reversible part {m["reversible"]} '
-              f'({m["reversible_share"]:.1%} of the output range), {m["samples_fit"]} '
-              f'samples fitted (rms {m["fit_rms"]:.3e}), {m["samples_validation"]} held out '
-              f'(rms {_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}; a '
-              f'straight line: rms {_fmt(m["baseline_rms"])}), input range '
-              f'{_fmt_range(fit.input_range)}, output range {_fmt_range(fit.output_range)}, '
-              f'informed share {m["informed_share"]:.2f}, {m["wall_time_s"]:.2f} s', file=out)
-        if m['prior']:
-            verdict = 'kept the prior' if m['kept_prior'] else 'fitted toward the prior'
-            print(f'{name}: {verdict}: held-out rms {_fmt(m["candidate_validation_rms"])} '
-                  f'(fit) vs {_fmt(m["prior_validation_rms"])} (prior)', file=out)
-        if 'validate_rms' in m:
-            print(f'{name}: on {args.validate}: rms {m["validate_rms"]:.3e}, max '
-                  f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples', file=out)
+    arrays = {name: (t, u, y, runs) for name, (t, u, y, runs, _) in found.items()}
+    extra = {name: (notes, priors.get(name)) for name, (*_, notes) in found.items()}
+    for name, (fit, m, lines) in parallel.map_channels(
+            _channel, arrays, extra, (args, out_dir, source, read_notes, len(found) > 1),
+            getattr(args, 'jobs', None)):
+        results[name], metrics[name] = (fit, m['density']), m
+        for line in lines:
+            print(line, file=out)
     yaml_path = os.path.join(out_dir, 'identified.yaml')
     with open(yaml_path, 'w') as f:
         f.write(f'# preisach-ff identify {" ".join(os.path.abspath(p) for p in paths)}\n'
@@ -341,6 +291,55 @@ def _run(args, out):
     for line in next_steps(yaml_path):
         print(line, file=out)
     return 0
+
+
+def _channel(name, t, u, y, runs, notes, prior, args, out_dir, source, read_notes, several):
+    """
+    Identify one channel and write its files; return ``(fit, metrics, lines)``.
+
+    Runs in a worker of :func:`preisach_ff.app.parallel.map_channels` with
+    ``--jobs`` > 1; ``lines`` are what ``identify`` prints of the channel, and
+    ``fit`` comes back without its ``prediction`` (the files are written here).
+    """
+    try:
+        fit = identification.identify(
+            u, y, mesh=args.mesh, mode=args.mode, holdout=args.holdout,
+            input_range=args.input_range, output_range=args.output_range,
+            leave_out_start=not args.keep_start, progress=None if several else _progress,
+            prior=prior, runs=runs, between_runs=args.between_runs)
+    except IdentificationError as err:
+        raise IdentificationError(f'{name}: {err}' if several else str(err)) from None
+    target = os.path.join(out_dir, name) if several else out_dir
+    os.makedirs(target, exist_ok=True)
+    path = os.path.join(target, 'density.npy')
+    np.save(path, fit.weights)
+    m = dict(fit.metrics, channel=name, recording=source, density=path,
+             notes=read_notes + notes + fit.notes,
+             prior_file=os.path.abspath(args.prior) if args.prior else None)
+    if args.validate:
+        m.update(_validate(args.validate, args, name, fit))
+    with open(os.path.join(target, 'metrics.json'), 'w') as f:
+        json.dump(m, f, indent=2)
+    if not args.no_figures:
+        from . import plots
+        plots.plot_identification(target, name, t, u, y, fit, fit.preisach_model())
+    lines = [f'{name}: {note}' for note in notes + fit.notes]
+    lines.append(
+        f'{name}: mesh {fit.mesh} {fit.mode}, reversible part {m["reversible"]} '
+        f'({m["reversible_share"]:.1%} of the output range), {m["samples_fit"]} '
+        f'samples fitted (rms {m["fit_rms"]:.3e}), {m["samples_validation"]} held out '
+        f'(rms {_fmt(m["validation_rms"])}, max {_fmt(m["validation_max_abs"])}; a '
+        f'straight line: rms {_fmt(m["baseline_rms"])}), input range '
+        f'{_fmt_range(fit.input_range)}, output range {_fmt_range(fit.output_range)}, '
+        f'informed share {m["informed_share"]:.2f}, {m["wall_time_s"]:.2f} s')
+    if m['prior']:
+        verdict = 'kept the prior' if m['kept_prior'] else 'fitted toward the prior'
+        lines.append(f'{name}: {verdict}: held-out rms {_fmt(m["candidate_validation_rms"])} '
+                     f'(fit) vs {_fmt(m["prior_validation_rms"])} (prior)')
+    if 'validate_rms' in m:
+        lines.append(f'{name}: on {args.validate}: rms {m["validate_rms"]:.3e}, max '
+                     f'{m["validate_max_abs"]:.3e} over {m["validate_samples"]} samples')
+    return dataclasses.replace(fit, prediction=fit.prediction[:0]), m, lines
 
 
 def _command(argv0):

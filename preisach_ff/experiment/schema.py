@@ -128,6 +128,10 @@ def _model_params(prefix_help):
     )
 
 
+#: The names of the model parameters of a compensator or plant (in the schema's order).
+_MODEL_PARAMETERS = tuple(p.name for p in _model_params(''))
+
+
 def _state_params(node):
     return (
         Param('state_file', 'string', '', f'file that keeps the {node} memory of every channel '
@@ -148,10 +152,11 @@ _CHANNELS = Param('channels', 'string_array', ['actuator'], 'channel names, in t
 _LIVE_CHANNELS = replace(_CHANNELS, read_only=False, description=_CHANNELS.description
                          + ' (fixed while the node runs: only its present value is accepted)')
 
-#: The model keys that swap a running compensator's or plant's model (see
-#: ``docs/keeping_current.md``); ``initial_state`` only matters at start.
-LIVE_MODEL_KEYS = ('mesh', 'mode', 'density', 'density_mean', 'density_cov', 'reversible',
-                   'input_range', 'output_range')
+#: The model parameters that swap a running compensator's or plant's model (see
+#: ``docs/keeping_current.md``): all but the read-only ``initial_state``, which only
+#: matters at start (the :data:`~preisach_ff.core.options.MODEL_KEYS` and a built-in
+#: density's ``density_mean``, ``density_cov``).
+LIVE_MODEL_KEYS = tuple(p.name for p in _model_params('') if not p.read_only)
 
 SCHEMAS = {
     'compensator': (_LIVE_CHANNELS,) + _model_params('model') + (
@@ -229,7 +234,9 @@ SCHEMAS = {
         Param('amplitude_end', 'double', 1.0, 'zigzag end amplitude', -1e9, 1e9,
               read_only=True),
         Param('value', 'double', 0.0, 'constant reference value', -1e9, 1e9, read_only=True),
-        Param('csv_path', 'string', '', 'CSV of "t, r" rows for signal csv', read_only=True),
+        Param('csv_path', 'string', '', 'CSV of "t, r" rows for signal csv (one column for '
+              'every channel), or with a header row "t,<channel>,..." a column per channel',
+              read_only=True),
         Param('forc_levels', 'integer', 20, 'forc: number of reversal levels (cells of the '
               'plane excited)', 1, 1000, read_only=True),
         Param('excitation_extrema', 'integer', 40, 'excitation: number of alternating '
@@ -255,22 +262,38 @@ SCHEMAS = {
               0.1, 86400.0, read_only=True),
     ),
     'online_identifier': (
-        Param('apply', 'bool', True, 'swap a better refit into the running compensator; false '
-              'only writes the candidate files and reports', read_only=True),
-        Param('period', 'double', 5.0, 'seconds of samples between two refits', 0.1, 86400.0,
+        Param('apply', 'bool', True, 'swap a better candidate into the running compensator; '
+              'false only writes the candidate files and reports', read_only=True),
+        Param('period', 'double', 5.0, 'seconds of samples between two refits of a channel',
+              0.1, 86400.0, read_only=True),
+        Param('window', 'double', 20.0, 'seconds of the newest commands and outputs over which '
+              'a candidate is judged against the running model', 1.0, 86400.0, read_only=True),
+        Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst |y - '
+              'prediction| over the window is below (1 - margin) times the running model\'s '
+              '(and it is no worse on the newest period, and not rougher)', 0.0, 0.99,
               read_only=True),
-        Param('window', 'double', 20.0, 'seconds of the newest commands and outputs a refit '
-              'sees (a bounded window)', 1.0, 86400.0, read_only=True),
-        Param('margin', 'double', 0.25, 'a refit is swapped in when its RMS error on the '
-              'newest period of data is below (1 - margin) times the running model\'s',
-              0.0, 0.99, read_only=True),
+        Param('forgetting_time', 'double', 60.0, 'seconds in which the weight of a sample in '
+              'the recursive estimate falls to 1/e', 1.0, 1e7, read_only=True),
         Param('out_dir', 'string', 'identifier', 'directory of the candidate files '
-              '(candidate-<n>.npy/.yaml, report.json); relative to the working directory',
-              read_only=True),
+              '(candidate-<n>.npy/.yaml, refits/<channel>.jsonl, report.json); relative to '
+              'the working directory', read_only=True),
         Param('compensator', 'string', '/compensator', 'node whose model is refitted and '
               'swapped', read_only=True),
-        Param('channel', 'string', '', 'channel refitted (empty: the first)', read_only=True),
-        Param('niceness', 'integer', 19, 'nice value (at least) of the refit worker process: '
+        Param('channels', 'string_array', [''], 'channels followed ([] or [\'\']: all of '
+              'the compensator\'s; a ROS parameters file cannot hold an empty list, rclpy '
+              'refuses it: write [\'\'] or leave the key out)', read_only=True),
+        Param('cpu_budget', 'double', 0.2, 'share of one core the refits may take on '
+              'average (the worker processes: ceil(cpu_budget))', 0.01, 64.0, read_only=True),
+        Param('mesh', 'integer', 0, 'mesh of the estimates (0: the running model\'s, smaller '
+              'when the normal equations of all channels would pass 256 MB)', 0, 200,
+              read_only=True),
+        Param('sample_rate', 'double', 0.0, 'samples per second kept of each channel (0: all, '
+              'at most 20000 per second over all channels together)', 0.0, 1e6,
+              read_only=True),
+        Param('warn_error', 'double', 0.1, '/diagnostics goes WARN when a channel\'s running '
+              'model misses the output by more than this share of its output range', 0.0,
+              10.0, read_only=True),
+        Param('niceness', 'integer', 19, 'nice value (at least) of the refit worker processes: '
               'refits take the CPU the loop leaves; 0 runs them as the loop', 0, 19,
               read_only=True),
     ),
@@ -309,13 +332,13 @@ NODES = ('compensator', 'plant_simulator', 'reference_generator')
 #: Nodes that run only when a parameters file has their section.
 OPTIONAL_NODES = ('online_identifier',)
 
-_MODEL_KEYS = tuple(p.name for p in _model_params(''))
-#: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``).
+#: Keys a channel may set for itself as ``<channel>.<key>`` (overriding ``<key>``): every
+#: model parameter, and the loop's own.
 CHANNEL_KEYS = {
-    'compensator': _MODEL_KEYS + ('gain', 'method', 'max_step', 'command_limits',
-                                  'initial_command'),
-    'plant_simulator': _MODEL_KEYS + ('noise_std', 'lag_time_constant', 'density_after',
-                                      'reversible_after'),
+    'compensator': _MODEL_PARAMETERS + ('gain', 'method', 'max_step', 'command_limits',
+                                        'initial_command'),
+    'plant_simulator': _MODEL_PARAMETERS + ('noise_std', 'lag_time_constant',
+                                            'density_after', 'reversible_after'),
     'reference_generator': (),
     'online_identifier': (),
     'recorder': (),
