@@ -295,18 +295,69 @@ class RegisterEventHandler(Action):
         self.event_handler = event_handler
 
 
+class LogInfo(Action):
+    """``launch.actions.LogInfo``."""
+
+    def __init__(self, *, msg, **kwargs):
+        super().__init__(**kwargs)
+        _require(_text(msg), 'msg')
+        self.msg = msg
+
+
+class OnProcessStart(BaseEventHandler):
+    """``launch.event_handlers.OnProcessStart``."""
+
+    def __init__(self, *, target_action=None, on_start, **kwargs):
+        _require(target_action is None or isinstance(target_action, ExecuteLocal),
+                 'target_action')
+        super().__init__(matcher=lambda event: True, **kwargs)
+        self.target_action, self.on_start = target_action, on_start
+
+
+def matches_action(target_action):
+    """``launch.events.matches_action``."""
+    return lambda action: action is target_action
+
+
+class LifecycleNode(Node):
+    """``launch_ros.actions.LifecycleNode``: ``name`` and ``namespace`` required."""
+
+    def __init__(self, *, name, namespace, **kwargs):
+        super().__init__(name=name, namespace=namespace, **kwargs)
+
+
+class OnStateTransition(BaseEventHandler):
+    """``launch_ros.event_handlers.OnStateTransition``."""
+
+    def __init__(self, *, entities, target_lifecycle_node=None, transition=None,
+                 start_state=None, goal_state=None, matcher=None, **kwargs):
+        super().__init__(matcher=lambda event: True, entities=entities, **kwargs)
+        self.target_lifecycle_node = target_lifecycle_node
+
+
+class ChangeState(Event):
+    """``launch_ros.events.lifecycle.ChangeState``."""
+
+    def __init__(self, *, lifecycle_node_matcher, transition_id):
+        _require(callable(lifecycle_node_matcher), 'lifecycle_node_matcher')
+        self.transition_id = transition_id
+
+
 def _stub_launch(monkeypatch):
     """Install the stand-ins as the ``launch`` and ``launch_ros`` modules."""
     modules = {
         'launch': {'LaunchDescription': LaunchDescription, 'Action': Action,
                    'Event': Event, 'LaunchDescriptionEntity': LaunchDescriptionEntity},
         'launch.actions': {c.__name__: c for c in (
-            DeclareLaunchArgument, EmitEvent, ExecuteLocal, ExecuteProcess, OpaqueFunction,
-            RegisterEventHandler)},
-        'launch.event_handlers': {'OnProcessExit': OnProcessExit, 'OnShutdown': OnShutdown},
-        'launch.events': {'Shutdown': Shutdown},
+            DeclareLaunchArgument, EmitEvent, ExecuteLocal, ExecuteProcess, LogInfo,
+            OpaqueFunction, RegisterEventHandler)},
+        'launch.event_handlers': {'OnProcessExit': OnProcessExit, 'OnProcessStart': OnProcessStart,
+                                  'OnShutdown': OnShutdown},
+        'launch.events': {'Shutdown': Shutdown, 'matches_action': matches_action},
         'launch.substitutions': {'LaunchConfiguration': LaunchConfiguration},
-        'launch_ros': {}, 'launch_ros.actions': {'Node': Node},
+        'launch_ros': {}, 'launch_ros.actions': {'Node': Node, 'LifecycleNode': LifecycleNode},
+        'launch_ros.event_handlers': {'OnStateTransition': OnStateTransition},
+        'launch_ros.events': {}, 'launch_ros.events.lifecycle': {'ChangeState': ChangeState},
     }
     for name, attrs in modules.items():
         module = types.ModuleType(name)
