@@ -85,7 +85,8 @@ def _cli_help(*args):
     return proc.stdout
 
 
-@pytest.mark.parametrize('command', ['simulate', 'figures', 'analyze', 'identify', 'demo'])
+@pytest.mark.parametrize('command', ['simulate', 'figures', 'analyze', 'identify', 'demo',
+                                     'load-model'])
 def test_every_cli_subcommand_has_help(command):
     out = _cli_help(command)
     assert out.startswith(f'usage: preisach-ff {command}'), out
@@ -93,7 +94,7 @@ def test_every_cli_subcommand_has_help(command):
 
 def test_the_cli_lists_exactly_these_subcommands():
     out = _cli_help()
-    assert '{simulate,figures,analyze,identify,demo}' in out, out
+    assert '{simulate,figures,analyze,identify,demo,load-model}' in out, out
 
 
 @pytest.mark.parametrize('name, module', _entry_points())
