@@ -14,7 +14,9 @@ import sys
 
 from helpers.ros_harness import Harness, node_argv
 import numpy as np
+from preisach_ff.io import cdr
 import pytest
+from std_msgs.msg import Float64MultiArray
 from test_nodes import reference, send, start_compensator, write_params
 
 MS = 1_000_000
@@ -22,8 +24,8 @@ T0_NS = 1_700_000_000 * 10**9
 
 # A burst of references on a 1 ms grid stamped long ago (every one arrives "late"), as
 # fast as Python publishes, to a best-effort depth-1 subscription: the first and the
-# last SLOW go out slowly, and one more a second later, so that every sample lost lies
-# between two handled stamps.
+# last SLOW go out slowly, and five more after, so that every sample lost before the last
+# handled one lies between two handled stamps.
 BURST = '''
 import sys, time
 import rclpy
@@ -43,10 +45,11 @@ for k in range(count):
     pub.publish(encode(%d + k * 1_000_000, [0.001 * (k %% 500)]))
     if k < slow or k >= count - slow:
         time.sleep(0.003)
-time.sleep(1.0)       # then one more, to an idle node: every sample before it is accounted
-pub.publish(encode(%d + count * 1_000_000, [0.0]))
+for k in range(count, count + 5):    # then a few more, slowly, to an idle node
+    time.sleep(0.3)
+    pub.publish(encode(%d + k * 1_000_000, [0.0]))
 time.sleep(0.5)
-print('published', count + 1, flush=True)
+print('published', count + 5, flush=True)
 ''' % (T0_NS, T0_NS)
 
 
@@ -96,16 +99,22 @@ def test_a_burst_that_overflows_the_queue_counts_every_sample_once(ros_env, ros_
     harness = Harness(ros_env['ROS_DOMAIN_ID'])
     try:
         harness.watch_diagnostics()
+        commands = harness.collect(Float64MultiArray, 'commands')
         assert harness.wait_for_nodes({'/compensator'}, 120), \
             (tmp_path / 'compensator.log').read_text()
         burst = subprocess.run([sys.executable, '-c', BURST, str(count)], env=ros_env,
                                capture_output=True, text=True, timeout=300)
-        assert burst.returncode == 0 and f'published {count + 1}' in burst.stdout, \
+        assert burst.returncode == 0 and f'published {count + 5}' in burst.stdout, \
             burst.stderr
-        count += 1
+        # the oracle of what was handled: the commands, each stamped with its reference's
+        assert harness.spin_until(lambda: commands and cdr.command_stamp_ns(
+            commands[-1]) >= T0_NS + count * MS, 60), len(commands)
+        harness.spin_for(1.0)
+        last = (cdr.command_stamp_ns(commands[-1]) - T0_NS) // MS   # the last handled
+        count = last + 1          # every sample up to it: handled or lost, once
 
         def settled(d):
-            return int(d['handled']) + int(d['lost']) >= count
+            return int(d['handled']) == len(commands)
         diag = harness.fresh_diagnostics(timeout=60, check=settled)
         last = harness.diagnostics.get('/compensator', {})
         assert diag is not None, {k: last.get(k) for k in (
@@ -114,7 +123,7 @@ def test_a_burst_that_overflows_the_queue_counts_every_sample_once(ros_env, ros_
         harness.close()
     handled, lost = int(diag['handled']), int(diag['lost'])
     assert lost > 0, diag                       # the queue overflowed (else nothing shown)
-    assert handled + lost == count, diag        # every sample once: handled or lost
+    assert handled + lost == count, (count, diag)   # every sample once: handled or lost
     assert diag['gaps'] == '0' and diag['off_grid'] == '0', diag
     assert diag['rejected'] == '0', diag
     os.kill(node.pid, 2)
