@@ -80,12 +80,12 @@ POLL_PERIOD = 0.2
 #: Seconds between two writes of the open chunk (the most a SIGKILL loses).
 FLUSH_PERIOD = 1.0
 
-#: The read-only parameter naming the topics taken in the process (:meth:`RecorderNode.tap`).
-IN_PROCESS = 'recorded_in_process'
 #: Longest wait (s) at the end of a run for the loop nodes' final ``/diagnostics``.
 FINAL_REPORT_WAIT_S = 3.0
 #: Longest wait (s) for them once the recorder is asked to stop (they stop too).
 STOP_REPORT_WAIT_S = 1.0
+#: The read-only parameter naming the topics taken in the process (:meth:`RecorderNode.tap`).
+IN_PROCESS = 'recorded_in_process'
 
 #: The run's topics (recorded names) whose samples lie on a stamp grid.
 STAMPED = {TOPICS[role].recorded for role in ('reference', 'state', 'output')}
@@ -295,21 +295,6 @@ class RecorderNode(Node):
                 on_message(data)
         return record
 
-    def describe_taps(self):
-        """
-        Declare the read-only parameter ``recorded_in_process``: the topics :meth:`tap` took.
-
-        The graph shows no subscription for them (``ros2 node info /recorder``,
-        ``ros2 topic info -v``); ``ros2 param get /recorder recorded_in_process``
-        names them (the test bench declares it once its taps are made).
-        """
-        from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-        self.declare_parameter(IN_PROCESS, list(self.in_process) or [''], ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description='topics recorded in the process, handed over by the nodes composed '
-            'with this recorder (test_bench): no subscription of this node on the graph, so '
-            'ros2 node info and ros2 topic info -v do not list them'))
-
     def _keep_report(self, data):
         """Keep the latest report of each loop node (a status with ``stream``)."""
         try:
@@ -353,6 +338,21 @@ class RecorderNode(Node):
             executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
             LIVENESS.beat()
         self.final_reports_expired(time.monotonic() - started)
+
+    def describe_taps(self):
+        """
+        Declare the read-only parameter ``recorded_in_process``: the topics :meth:`tap` took.
+
+        The graph shows no subscription for them (``ros2 node info /recorder``,
+        ``ros2 topic info -v``); ``ros2 param get /recorder recorded_in_process``
+        names them (the test bench declares it once its taps are made).
+        """
+        from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+        self.declare_parameter(IN_PROCESS, list(self.in_process) or [''], ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+            description='topics recorded in the process, handed over by the nodes composed '
+            'with this recorder (test_bench): no subscription of this node on the graph, so '
+            'ros2 node info and ros2 topic info -v do not list them'))
 
     def settled(self):
         """
