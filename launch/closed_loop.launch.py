@@ -61,18 +61,15 @@ def _nodes(context, declared):
     """Check the arguments (raising LaunchError before anything runs); return the nodes."""
     launch_support.check_arguments('closed_loop.launch.py', context.launch_configurations,
                                    declared)
-    identifier = launch_support.check_flag(
-        'identifier', LaunchConfiguration('identifier').perform(context))
+    identifier, managed, respawn = (   # the flags first: they read no file
+        launch_support.check_flag(name, LaunchConfiguration(name).perform(context))
+        for name in ('identifier', 'managed', 'respawn'))
     checked = launch_support.check_closed_loop(
         LaunchConfiguration('config').perform(context),
         LaunchConfiguration('record').perform(context),
         LaunchConfiguration('output').perform(context),
         LaunchConfiguration('model').perform(context))
     names = ['compensator', launch_support.BENCH]
-    managed = launch_support.check_flag('managed', LaunchConfiguration('managed').perform(
-        context))
-    respawn = launch_support.check_flag('respawn', LaunchConfiguration('respawn').perform(
-        context))
     compensator = (LifecycleNode(package='preisach_ff', executable='managed_compensator',
                                  name='compensator', namespace='', output='screen',
                                  parameters=[checked.config], respawn=respawn,
