@@ -26,6 +26,8 @@ _SUCCESS, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.
 class ManagedCompensatorNode(CompensatorNode, LifecycleNode):
     """The compensator as a lifecycle node (see the module docstring)."""
 
+    EXECUTABLE = 'managed_compensator'
+
     def __init__(self, **kwargs):
         LifecycleNode.__init__(self, self.NODE_NAME, **params.NODE_OPTIONS, **kwargs)
         params.declare(self, self.NODE_NAME)

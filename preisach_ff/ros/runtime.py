@@ -283,9 +283,9 @@ def run_node(node_class, args=None, until_done=False, before_stop=None):
     :data:`~preisach_ff.experiment.schema.SCHEMAS` entry, if any) instead.
     """
     name = node_class.NODE_NAME
-    if help_requested(args):
-        print_help(name, sys.modules[node_class.__module__].__doc__,
-                   schema.SCHEMAS.get(name, ()))
+    if help_requested(args):     # the executable's name (EXECUTABLE), the node's schema
+        print_help(getattr(node_class, 'EXECUTABLE', name),
+                   sys.modules[node_class.__module__].__doc__, schema.SCHEMAS.get(name, ()))
         return 0
 
     def compose(nodes):
