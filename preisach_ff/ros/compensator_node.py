@@ -136,7 +136,7 @@ from ..experiment.pairing import StampGrid
 from ..io import cdr, loop_step
 from .health import Histogram, listing, non_finite
 from .live_parameters import LiveParameters
-from .loop_node import LoopNode
+from .loop import LoopNode
 from .runtime import wall_seconds
 from .state import model_digests, state_model, StateKeeper
 
