@@ -37,15 +37,12 @@ from its ``state_file`` (docs/restarts.md); its exit then does not end the launc
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, LogInfo, OpaqueFunction, \
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, \
     RegisterEventHandler
-from launch.event_handlers import OnProcessExit, OnProcessStart, OnShutdown
-from launch.events import matches_action, Shutdown
+from launch.event_handlers import OnProcessExit, OnShutdown
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import LifecycleNode, Node
-from launch_ros.event_handlers import OnStateTransition
-from launch_ros.events.lifecycle import ChangeState
-from lifecycle_msgs.msg import Transition
+from launch_ros.actions import Node
 from preisach_ff.app import launch_support
 
 #: Seconds before a crashed compensator is started again (``respawn:=true``).
@@ -69,6 +66,8 @@ def _nodes(context):
         context))
     respawn = launch_support.check_flag('respawn', LaunchConfiguration('respawn').perform(
         context))
+    if managed:     # launch's lifecycle pieces are imported only when asked for
+        from launch_ros.actions import LifecycleNode
     compensator = (LifecycleNode(package='preisach_ff', executable='managed_compensator',
                                  name='compensator', namespace='', output='screen',
                                  parameters=[checked.config], respawn=respawn,
@@ -99,6 +98,7 @@ def _nodes(context):
 
 def _respawned(event, context):
     """Log a compensator's exit before the shutdown: launch starts it again."""
+    from launch.actions import LogInfo
     if context.is_shutdown:
         return []
     return [LogInfo(msg=f'compensator exited with status {event.returncode} before the run '
@@ -108,6 +108,12 @@ def _respawned(event, context):
 
 def _lifecycle(node):
     """Configure ``node`` whenever its process starts; activate it once it is inactive."""
+    from launch.event_handlers import OnProcessStart
+    from launch.events import matches_action
+    from launch_ros.event_handlers import OnStateTransition
+    from launch_ros.events.lifecycle import ChangeState
+    from lifecycle_msgs.msg import Transition
+
     def change(transition):
         return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
                                            transition_id=transition))
