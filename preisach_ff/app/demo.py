@@ -39,7 +39,7 @@ __all__ = ['add_arguments', 'run', 'DemoError', 'ClosedLoop']
 
 #: Seconds to wait for nodes to come up and subscriptions to match.
 GRAPH_TIMEOUT_S = 60.0
-#: Order in which the loop's processes are stopped (the bench last: its recorder drains).
+#: The loop's processes, in the order their exit codes are reported (all are stopped at once).
 STOP_ORDER = ('compensator', 'test_bench')
 
 
@@ -175,10 +175,10 @@ class ClosedLoop:
             self._check_alive('test_bench')
 
     def stop(self):
-        """Stop every process with SIGINT (in :data:`STOP_ORDER`); return the exit codes."""
-        for name in STOP_ORDER:
-            if name in self.procs:
-                self.exit_codes[name] = processes.stop(self.procs[name][0])
+        """Stop every process with SIGINT, all at once; return the exit codes (STOP_ORDER)."""
+        names = [name for name in STOP_ORDER if name in self.procs]
+        codes = processes.stop_all([self.procs[name][0] for name in names])
+        self.exit_codes.update(zip(names, codes))
         return self.exit_codes
 
     def __enter__(self):

@@ -274,6 +274,20 @@ def _signal_group(proc, sig):
         pass
 
 
+def stop_all(procs, timeout=10.0):
+    """
+    Stop processes from :func:`start` at once: SIGINT to each, then :func:`stop` each in order.
+
+    Returns their exit codes in order.  Each stops in its own time; the slowest, not
+    their sum, is what a supervisor's stop takes.
+    """
+    procs = list(procs)
+    for proc in procs:
+        if proc.poll() is None:
+            _signal_group(proc, signal.SIGINT)
+    return [stop(proc, timeout) for proc in procs]
+
+
 def stop(proc, timeout=10.0):
     """
     Stop a process from :func:`start`: SIGINT, wait, then SIGKILL.
