@@ -127,6 +127,12 @@ def test_a_change_discounts_the_samples_before():
     assert est.normal.count == pytest.approx(5000 * (1e-3 / 0.5) ** 4 * np.exp(
         -(t[-1] - t[4999]) / 1000.0) + (len(t) - 5000), rel=1e-9)
     assert before == 5000
+    # the block the change was seen in held old samples too: the next fold discounts again
+    changed = est.normal.count
+    more = np.arange(20.0, 22.0, 2e-3)
+    assert not est.fold(more, _path(more), _truth_output(np.r_[u, _path(more)])[len(u):], 0.4)
+    assert est.normal.count == pytest.approx(changed * (1e-3 / 0.5) ** 4 * np.exp(
+        -(more[-1] - t[-1]) / 1000.0) + len(more), rel=1e-9)
 
 
 def test_rougher_flags_a_model_without_slope_after_reversals():
