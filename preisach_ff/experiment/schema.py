@@ -260,9 +260,10 @@ SCHEMAS = {
               0.1, 86400.0, read_only=True),
         Param('window', 'double', 20.0, 'seconds of the newest commands and outputs over which '
               'a candidate is judged against the running model', 1.0, 86400.0, read_only=True),
-        Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst |y - '
-              'prediction| over the window is below (1 - margin) times the running model\'s '
-              '(and it is no worse on the newest period, and not rougher)', 0.0, 0.99,
+        Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst error '
+              'max abs(y - prediction) over the window is below (1 - margin) times the '
+              'running model\'s (and it is no worse on the newest period, and not rougher)',
+              0.0, 0.99,
               read_only=True),
         Param('forgetting_time', 'double', 60.0, 'seconds in which the weight of a sample in '
               'the recursive estimate falls to 1/e', 1.0, 1e7, read_only=True),

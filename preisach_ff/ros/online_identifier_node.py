@@ -312,7 +312,7 @@ class OnlineIdentifierNode(Node):
     def destroy_node(self):
         """Stop the worker processes, write ``report.json``, then destroy the node."""
         self._pool.shutdown(wait=False, cancel_futures=True)
-        if self.identifier is not None and self.identifier.refits:
+        if self.identifier is not None:
             self.identifier.close()
         return super().destroy_node()
 
