@@ -340,7 +340,7 @@ class OnlineIdentifier:
         return self.due()
 
     def due(self) -> list[str]:
-        """List the channels whose refit is due (``period`` s of samples since the last)."""
+        """List the channels whose refit has fallen due: ``period`` s of samples since the last."""
         if not len(self._t):
             return []
         last = self._t[-1]

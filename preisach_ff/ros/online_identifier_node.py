@@ -38,8 +38,12 @@ sample), ``cpu_budget``; per channel (up to :data:`PER_CHANNEL` channels)
 (``never_refitted``, ``oldest_refit_t``, ``worst_channel``, ``worst_error``).
 ``running_error`` (the worst channel's) is the running model's worst ``|y -
 prediction|`` over the last ``window``; the status is WARN while it is above
-``warn_error`` times that channel's output range.  Parameters are those of
-``schema.SCHEMAS['online_identifier']``, all read-only.
+``warn_error`` times that channel's output range; before the compensator's first
+announcement the status says ``waiting for the compensator's model``.  Parameters
+(``schema.SCHEMAS['online_identifier']``, all read-only): ``apply``, ``period``,
+``window``, ``margin``, ``forgetting_time``, ``out_dir``, ``compensator``,
+``channels``, ``cpu_budget``, ``mesh``, ``sample_rate``, ``warn_error``,
+``niceness``.
 """
 
 import concurrent.futures
