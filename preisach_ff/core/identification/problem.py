@@ -231,6 +231,3 @@ class Problem:
         v, r, offset = params
         return np.asarray(offset + self.des.predict(cumulate(v, self.des.n), lo, hi)
                           + self.phi[lo:hi] @ r, dtype=np.float64)
-
-
-_Problem = Problem      # the name before it was public (until every caller is converted)

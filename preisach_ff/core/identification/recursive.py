@@ -11,9 +11,9 @@ matrix, right-hand side and the sums that eliminate the free offset).
 
 the design rows of each block built from the memory the blocks before it left
 (its reversal points prepend the block, :func:`walk`), and solves the
-non-negative fit (``nnls_gram``, through ``problem._Problem``) with the penalty
+non-negative fit (``nnls_gram``, through ``problem.Problem``) with the penalty
 toward an anchor model, ``mu |theta - theta_anchor|^2``, ``mu`` relative to the
-mean diagonal of ``N`` (``_Problem.system``).  The anchor is the model that runs:
+mean diagonal of ``N`` (``Problem.system``).  The anchor is the model that runs:
 
 - a cell the run has never switched has no column in ``N``: it keeps the anchor,
   i.e. the prior (the model running when the identifier started);
@@ -42,7 +42,7 @@ rougher (:func:`rougher`).
 """
 
 import math
-from typing import Sequence
+from typing import cast, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -50,8 +50,8 @@ from numpy.typing import ArrayLike, NDArray
 from .. import density
 from ..preisach import PreisachModel
 from .prior import Model, Prior
-from .problem import _Normal, _normal, _Problem
-from .rows import _embed, _walk, design, IdentificationError, reversible_columns
+from .problem import _Normal, _normal, Problem
+from .rows import _walk, Design, design, embed, IdentificationError, reversible_columns
 
 __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
            'PENALTIES', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
@@ -103,7 +103,7 @@ def walk(prefix: Sequence[float], x: ArrayLike) -> list[float]:
 
 
 class _Mesh:
-    """The mesh a :class:`_Problem` needs of a design (its normal equations are given)."""
+    """The mesh a :class:`Problem` needs of a design (its normal equations are given)."""
 
     def __init__(self, n):
         self.n = n
@@ -139,7 +139,7 @@ class RecursiveEstimate:
         self.memory = initial_memory(initial)
         self.t: float | None = None
         self.samples = 0
-        self.free = None
+        self.free: NDArray[np.bool_] | None = None
         self.anchor_model: Model = prior
         self.usual: float | None = None
         self.changes = 0
@@ -229,8 +229,9 @@ class RecursiveEstimate:
         lb[self.cells:] = REVERSIBLE_FLOOR * anchor[self.cells:]
         eq = self.normal
         shifted = _Normal(eq.H, eq.b - eq.H @ lb, eq.s, eq.count, eq.total - float(eq.s @ lb))
-        problem = _Problem(_Mesh(self.mesh), np.zeros((0, self.mesh)), None, [(0, 0)], None,
-                           anchor=anchor - lb, initial=self.free)
+        # given normal equations: the problem needs of a design only its mesh, no samples
+        problem = Problem(cast(Design, _Mesh(self.mesh)), np.zeros((0, self.mesh)),
+                           np.zeros(0), [(0, 0)], None, anchor=anchor - lb, initial=self.free)
         problem.blocks[(0,)] = shifted
         out = []
         for rel in penalties:
@@ -245,7 +246,7 @@ class RecursiveEstimate:
         if not hyst > 0.0:
             raise IdentificationError('the fit found no hysteresis')
         total = hyst + rev
-        w = _embed(v / hyst, self.mesh)
+        w = embed(v / hyst, self.mesh)
         if self.mesh != self.prior.mesh:
             w = density.resample(w, self.prior.mesh)
         return Model(w, r / total if rev > 0.0 else None, self.prior.mesh, self.prior.mode,

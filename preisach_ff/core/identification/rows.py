@@ -314,6 +314,3 @@ def reversible_columns(x: ArrayLike, pieces: int) -> NDArray[np.floating]:
 def reversible_smoothness(pieces: int) -> NDArray[np.floating]:
     """Return the first differences ``(pieces - 1) x pieces`` of the reversible increments."""
     return np.eye(pieces - 1, pieces, 1) - np.eye(pieces - 1, pieces)
-
-
-_embed = embed      # the name before it was public (until every caller is converted)

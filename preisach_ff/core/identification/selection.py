@@ -349,8 +349,3 @@ def search_prior(problem: Problem, blocks: Blocks, folds: Folds, tried: list[Can
         decades = np.abs(np.log10(grid) - np.log10(max(near, 1e-300)))
         attempt.walk(grid, int(np.argmin(decades)), None)
     return attempt.best
-
-
-# The names before they were public (until every caller is converted).
-_rms, _folds, _choose_simplest = rms, validation_folds, choose_simplest
-_search, _search_prior = search, search_prior
