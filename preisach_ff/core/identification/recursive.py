@@ -231,7 +231,7 @@ class RecursiveEstimate:
         shifted = _Normal(eq.H, eq.b - eq.H @ lb, eq.s, eq.count, eq.total - float(eq.s @ lb))
         # given normal equations: the problem needs of a design only its mesh, no samples
         problem = Problem(cast(Design, _Mesh(self.mesh)), np.zeros((0, self.mesh)),
-                           np.zeros(0), [(0, 0)], None, anchor=anchor - lb, initial=self.free)
+                          np.zeros(0), [(0, 0)], None, anchor=anchor - lb, initial=self.free)
         problem.blocks[(0,)] = shifted
         out = []
         for rel in penalties:
