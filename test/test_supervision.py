@@ -57,9 +57,9 @@ MINI = '''
 import os, sys
 from preisach_ff.app import processes
 child = processes.start([sys.executable, '-c', 'import time; time.sleep(120)'], dict(os.environ))
-print(child.pid, flush=True)
 try:
     with processes.supervising():
+        print(child.pid, flush=True)     # the handlers are in place: the test may signal
         try:
             child.wait()
         finally:

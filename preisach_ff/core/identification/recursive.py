@@ -254,7 +254,7 @@ class RecursiveEstimate:
 
 
 def model_of(model: Model) -> PreisachModel:
-    """Return the :class:`PreisachModel` of a :class:`Model`."""
+    """Return the :class:`~preisach_ff.core.preisach.PreisachModel` of a model (``Model``)."""
     return PreisachModel(model.weights, mode=model.mode, u_range=model.input_range,
                          y_range=model.output_range, reversible=model.reversible)
 
