@@ -11,7 +11,7 @@ in its environment (``PREISACH_FF_RUN_TAG``, inherited by every descendant, also
 reparented to init), so the processes left are found in ``/proc`` whatever their parent.
 Reported per supervisor and signal: the supervisor's exit statuses, the longest time
 from the supervisor gone to no process of the run left (s) and how many trials left one
-after ``--target`` s, and whether every recording of the run opens (``open_recording``)
+after ``--target`` s, and whether every recording of the run opens (``open_bag``)
 and is not truncated.  Exit status 0 when every trial met the target.
 
 Example::
@@ -109,7 +109,7 @@ def recordings(out):
     found = {}
     for path in sorted(glob.glob(os.path.join(out, '**', '*.mcap'), recursive=True)):
         try:
-            truncated = recording.open_recording(path).truncated
+            truncated = recording.open_bag(path).truncated
             found[path] = f'truncated: {truncated}' if truncated else None
         except recording.RecordingError as err:
             found[path] = str(err)

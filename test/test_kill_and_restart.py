@@ -196,6 +196,6 @@ def test_a_killed_and_respawned_compensator_misses_exactly_the_samples_of_its_do
     # last one before the first answer after the restart
     assert unanswered == list(range(unanswered[0], unanswered[-1] + 1)), unanswered
     assert 0 < unanswered[0] and unanswered[-1] < len(refs) - 1
-    p = recording.read_run(path).pairing
+    p = recording.read_run(path).losses
     assert (p.references, p.missing_commands) == (len(refs), len(unanswered))
     assert p.longest_miss_run == len(unanswered)

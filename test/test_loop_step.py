@@ -392,6 +392,10 @@ class _Clock:
     def nanoseconds(self):
         return self.ns
 
+    def to_msg(self):       # the final /diagnostics a destroyed node publishes is stamped
+        from builtin_interfaces.msg import Time
+        return Time(sec=self.ns // 10 ** 9, nanosec=self.ns % 10 ** 9)
+
 
 def test_the_compiled_histogram_adds_as_the_python_one():
     rng = np.random.default_rng(6)

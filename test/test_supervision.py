@@ -59,8 +59,8 @@ from preisach_ff.app import processes
 child = processes.start([sys.executable, '-c', 'import time; time.sleep(120)'], dict(os.environ))
 try:
     with processes.supervising():
-        print(child.pid, flush=True)     # the handlers are in place: the test may signal
         try:
+            print(child.pid, flush=True)     # the handlers are in place: the test may signal
             child.wait()
         finally:
             print('child', processes.stop(child), flush=True)
