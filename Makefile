@@ -78,12 +78,13 @@ test: venv
 	$(PYTEST) -m ros -n $(ROS_TEST_WORKERS) --dist loadgroup test || status=$$?; \
 	exit $$status
 
-# Everything but the tests that start ROS processes (marker ``ros``) and the slow ones
-# (``slow``: the manual's commands), on two workers as in `make test`.
+# The inner loop: everything but the tests that start ROS processes (marker ``ros``),
+# the slow ones (``slow``: seconds each) and the linters (``linter``: `make lint`), on two
+# workers as in `make test`.
 TEST_FAST_WORKERS ?= 2
 test-fast: venv
 	@mkdir -p $(ROS_LOG_DIR)
-	$(PYTEST) -m 'not ros and not slow' -n $(TEST_FAST_WORKERS) --dist loadgroup test
+	$(PYTEST) -m 'not ros and not slow and not linter' -n $(TEST_FAST_WORKERS) --dist loadgroup test
 
 demo: venv
 	@mkdir -p $(ROS_LOG_DIR) build/demo

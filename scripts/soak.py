@@ -14,9 +14,11 @@ compensator's and the plant's ``handled`` from their last ``/diagnostics``),
 recorded, lost by the recorder, late (receive time minus stamp above
 ``--late-ms``) and that latency's p50/p99/max; the peak memory (``VmHWM``
 from ``/proc``, sampled while running) of every process; the tracking error;
-and the samples lost, once from the nodes' diagnostics and the recorded counts
-(compensator, plant simulator, recorder) and once as ``analyze`` counts them
-(references, commands, outputs missing), with whether the two agree.  Exit
+and the samples lost, once from the recorded stamps (a sample lacking its
+reference, state or output, counted once; it must lie between what the nodes'
+diagnostics say the loop lost and that plus what the recorder lost) and once as
+``analyze`` counts them (references, commands, outputs missing), with whether
+the two agree.  Exit
 status 1 when anything was lost or the two accounts disagree; stopped by SIGINT,
 SIGTERM or SIGHUP it stops the loop and the hogs and exits with ``128 + signal``;
 killed, its processes stop by themselves (:mod:`preisach_ff.app.processes`).
@@ -82,13 +84,32 @@ def peak_memory_kib(pid):
     return None
 
 
-def latencies(path, topics):
-    """Return ``{topic: receive time minus header stamp (ms) per message}``."""
-    messages = recording.read_messages(path, topics, {
+def stamps(path, topics):
+    """Return ``{topic: [(receive time, header stamp), ...]}`` (ns) as recorded."""
+    return recording.read_messages(path, topics, {
         topic: lambda data, general: cdr.header_stamp_ns(data) for topic in topics})[1]
+
+
+def latencies(messages):
+    """Return ``{topic: receive time minus header stamp (ms) per message}`` of :func:`stamps`."""
     return {topic: np.array([(log_time - stamp) * 1e-6 for log_time, stamp in values
                              if stamp is not None])
             for topic, values in messages.items()}
+
+
+def samples_lost(expected, messages, topics):
+    """
+    Return the samples of ``expected`` lacking any of ``topics``' messages, by their stamps.
+
+    A sample is lost once however many of its messages are missing (a stall of the
+    recorder can drop the state and the output of one sample): the per-message
+    counts of the table above add those twice.
+    """
+    complete = None
+    for topic in topics:
+        seen = {stamp for _, stamp in messages.get(topic, ()) if stamp is not None}
+        complete = seen if complete is None else complete & seen
+    return expected - len(complete or ())
 
 
 def _lost(values):
@@ -159,7 +180,8 @@ def main(argv=None):
                  TOPICS['commands'].recorded: handled_c, TOPICS['state'].recorded: handled_c,
                  TOPICS['output'].recorded: handled_p}
     stamped = [TOPICS[role].recorded for role in ('reference', 'state', 'output')]
-    late = latencies(loop.recording, stamped)
+    messages = stamps(loop.recording, stamped)
+    late = latencies(messages)
     recorder = diagnostics.get('/recorder', {})
     print(f'\n| topic | published | recorded | lost by the recorder (its diagnostics: grid '
           f'holes) | late (> {args.late_ms:g} ms) | receive - stamp p50 / p99 / '
@@ -194,20 +216,25 @@ def main(argv=None):
     analyzed = (loop.expected - p.references) + p.missing_commands + p.missing_outputs
     in_loop = {'compensator (references not handled)': loop.expected - handled_c,
                'plant simulator (commands not handled)': handled_c - handled_p}
-    explained = sum(in_loop.values()) + sum(
-        recorder_lost[t] for t in stamped)   # the recorded /commands are not analyzed
+    by_recorder = sum(recorder_lost[t] for t in stamped)   # the recorded /commands: not analyzed
+    # Per sample, from the recorded stamps (not through analyze's pairing): what the loop
+    # lost (the diagnostics) plus what the recorder lost, a sample counted once.
+    explained = samples_lost(loop.expected, messages, stamped)
+    consistent = (sum(in_loop.values()) <= explained
+                  <= sum(in_loop.values()) + by_recorder)
     print('\n| samples lost | count | holes in its input stream (diagnostics lost.*, '
           'upstream losses included) |\n|---|---|---|')
     for (label, count), values in zip(in_loop.items(), (comp, plant)):
         print(f'| by the {label}, from the diagnostics | {count} | {_lost(values)} |')
-    print(f'| by the recorder (reference, state, output: published - recorded) | '
-          f'{sum(recorder_lost[t] for t in stamped)} | - |')
-    print(f'| total from the diagnostics and the recorded counts | {explained} | - |')
+    print(f'| by the recorder (reference, state, output messages: published - recorded) | '
+          f'{by_recorder} | - |')
+    print(f'| samples lacking a recorded reference, state or output (by stamp; between the '
+          f'loop\'s {sum(in_loop.values())} and that plus the recorder\'s {by_recorder}: '
+          f'{"yes" if consistent else "NO"}) | {explained} | - |')
     print(f'| analyze: references {loop.expected - p.references}, commands '
           f'{p.missing_commands}, outputs {p.missing_outputs} | {analyzed} | - |')
-    agree = analyzed == explained
-    print(('the two accounts agree' if agree else 'the two accounts DISAGREE (or a sample '
-           'lost more than one message)') +
+    agree = analyzed == explained and consistent
+    print(('the two accounts agree' if agree else 'the two accounts DISAGREE') +
           f'; lost {analyzed} of {loop.expected} samples, longest run {p.longest_miss_run}')
     return 0 if analyzed == 0 and agree and failure is None else 1
 

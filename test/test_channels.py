@@ -268,6 +268,7 @@ def _read_only_runners(site):
     return runners
 
 
+@pytest.mark.slow
 def test_read_only_install_compiles_into_ros_home(tmp_path):
     """
     A read-only package directory (colcon install space): the cache goes to ROS_HOME.

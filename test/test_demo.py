@@ -94,6 +94,7 @@ def test_demo_counts_every_sample_and_analyze_agrees(demo_run, tmp_path):
             assert again[key] == metrics[key], key
 
 
+@pytest.mark.slow
 def test_missing_samples_fail_the_demo_with_the_counts(tmp_path, capsys):
     params = params_file.load_config(os.path.join(REPO, 'config', 'demo.yaml'))
     proc = cli('simulate', os.path.join(REPO, 'config', 'demo.yaml'), '--out',

@@ -392,6 +392,7 @@ def _env():
     return dict(os.environ, PYTHONPATH=ROOT)
 
 
+@pytest.mark.slow
 def test_offline_identification_run_compensates_an_unknown_plant(tmp_path):
     """Simulate (publish_as: command), identify, compensate with identified.yaml elsewhere."""
     run = tmp_path / 'run'

@@ -68,6 +68,7 @@ def _files(root):
                   for b, _, names in os.walk(root) for n in names)
 
 
+@pytest.mark.slow
 def test_several_jobs_write_the_files_of_one_and_fit_the_true_densities(tmp_path, capsys):
     actuators = _actuators()
     record = _write_record(tmp_path / 'run.mcap', actuators)

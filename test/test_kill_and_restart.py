@@ -173,7 +173,7 @@ def test_a_killed_and_respawned_compensator_misses_exactly_the_samples_of_its_do
     doc['/**']['ros__parameters']['mesh'] = 100
     doc['compensator']['ros__parameters'].update(
         state_file=str(tmp_path / 'compensator.json'), state_period=0.2)
-    doc['reference_generator']['ros__parameters'].update(rate=100.0, duration=40.0)
+    doc['reference_generator']['ros__parameters'].update(rate=100.0, duration=20.0)
     doc['recorder'] = {'ros__parameters': {'output': str(tmp_path / 'run.mcap')}}
     params = tmp_path / 'p.yaml'
     params.write_text(yaml.safe_dump(doc))
@@ -189,7 +189,7 @@ def test_a_killed_and_respawned_compensator_misses_exactly_the_samples_of_its_do
     assert bench.wait(timeout=180) == 0, (tmp_path / 'bench.log').read_text()[-2000:]
     path = str(tmp_path / 'run.mcap')
     refs, answered = _stamps(path, '/reference'), set(_stamps(path, '/compensator/state'))
-    assert len(refs) == 4001
+    assert len(refs) == 2001
     unanswered = [k for k, s in enumerate(refs) if s not in answered]
     assert unanswered, 'the kill lost no sample?'
     # one block: from the first reference after the last answer before the kill to the

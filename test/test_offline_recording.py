@@ -218,6 +218,7 @@ def pngs(directory):
                   if name.endswith('.png'))
 
 
+@pytest.mark.slow
 def test_figures_default_to_a_summary_for_many_channels(tmp_path):
     gains = [6000, 3000, 800, 5000, 300]              # c4, then c2, then c1 track worst
     config = multi_config(tmp_path, channels=5, gains=gains)

@@ -48,7 +48,7 @@ def sequences(n, rng):
     }
 
 
-@pytest.mark.parametrize('n', [1, 2, 7, 50, 400])
+@pytest.mark.parametrize('n', [1, 2, 7, 50, pytest.param(400, marks=pytest.mark.slow)])
 def test_discrete_equals_brute_force(n):
     rng = np.random.default_rng(n)
     seqs = sequences(n, rng)

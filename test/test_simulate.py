@@ -168,6 +168,7 @@ def test_unstable_explicit_names_the_largest_stable_step(tmp_path):
     assert 'unstable' in proc.stderr and 'largest stable step' in proc.stderr
 
 
+@pytest.mark.slow
 def test_figures_quick(tmp_path, drawn):
     from preisach_ff.app import figures
     paths = figures.generate(str(tmp_path), quick=True)

@@ -69,6 +69,7 @@ def test_every_array_column_is_named_once(group):
     assert getattr(kernels, f'{group}_COLUMNS', width) == width
 
 
+@pytest.mark.slow
 def test_kernels_compile_without_nrt(tmp_path):
     """
     Compiled afresh with :func:`kernels.jit_options`, a kernel holds no NRT reference counts.

@@ -56,7 +56,8 @@ def test_stopped_is_the_status_a_shell_reports():
 MINI = '''
 import os, sys
 from preisach_ff.app import processes
-child = processes.start([sys.executable, '-c', 'import time; time.sleep(120)'], dict(os.environ))
+child = processes.start([sys.executable, '-c', 'import time; print("up", flush=True); '
+                         'time.sleep(120)'], dict(os.environ))
 try:
     with processes.supervising():
         try:
@@ -89,7 +90,11 @@ def _gone(pid, timeout=30.0):
 def test_a_child_stops_with_its_supervisor(sig):
     mini = subprocess.Popen([sys.executable, '-c', MINI], stdout=subprocess.PIPE, text=True,
                             start_new_session=True)
-    child = int(mini.stdout.readline())
+    # the child's "up" (its interpreter started: a SIGINT before that is a fatal error in
+    # its start-up, status 1) and the supervisor's line with its pid, in either order
+    lines = {mini.stdout.readline().strip() for _ in range(2)}
+    assert 'up' in lines, lines
+    child = int(*(lines - {'up'}))
     assert _alive(child)
     os.kill(mini.pid, sig)
     out, _ = mini.communicate(timeout=60)
