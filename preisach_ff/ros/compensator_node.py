@@ -143,7 +143,7 @@ from .loop import LoopNode
 from .runtime import wall_seconds
 from .state import model_digests, state_model, StateKeeper
 
-__all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'main']
+__all__ = ['CompensatorNode', 'REASONS', 'LIVE_PARAMETERS', 'warm_up', 'main']
 
 #: Reasons a reference is dropped for, as counted in the diagnostics.
 REASONS = ('non_finite', 'short_array', 'duplicate_channel', 'unknown_channel',
@@ -222,14 +222,7 @@ class CompensatorNode(LoopNode, Node):
 
     def _warm_up(self):
         """Compile or load both ways of a reference before the first (a rehearsal)."""
-        zero = dict.fromkeys(self.channels, 0.0)
-        runtime.warm_up(self.bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
-        grid, late = StampGrid(1, 1.0), Histogram()
-        rehearsal = loop_step.CompensatorStep(self.bank, self._codec, self._state_codec, grid,
-                                              late, np.zeros_like(self.health.saturation))
-        rehearsal.first_ns, rehearsal.last_ns, grid.last_ns = 0, 0, 0
-        data = self._codec.encode(1, [0.0] * len(self.channels))
-        runtime.warm_up(self.bank, lambda bank: rehearsal(data, 1))
+        warm_up(self.bank, self.channels)
 
     def _restored_stamp(self, doc):
         """Return the ``last_stamp_ns`` of a state file (None: no reference yet)."""
@@ -449,6 +442,25 @@ class CompensatorNode(LoopNode, Node):
         self.health.extra = {'method': values['method'], 'gain': values['gain'],
                              'max_step': values['max_step'], 'model_swaps': self.model_swaps,
                              **model_digests(self.bank)}
+
+
+def warm_up(bank, channels):
+    """
+    Compile or load both ways of a reference through ``bank`` (a rehearsal: it is restored).
+
+    The kernels' first call compiles them (seconds, cold) or loads them from numba's
+    cache; rehearsed before the first reference, that delays no message.
+    """
+    zero = dict.fromkeys(channels, 0.0)
+    runtime.warm_up(bank, lambda bank: (bank.update(0.0, zero), bank.update(1e-3, zero)))
+    grid, late = StampGrid(1, 1.0), Histogram()
+    codec = cdr.JointStateCodec(channels)
+    rehearsal = loop_step.CompensatorStep(
+        bank, codec, cdr.JointStateCodec(contract.state_names(channels)), grid, late,
+        np.zeros(len(channels), dtype=np.int64))
+    rehearsal.first_ns, rehearsal.last_ns, grid.last_ns = 0, 0, 0
+    data = codec.encode(1, [0.0] * len(channels))
+    runtime.warm_up(bank, lambda bank: rehearsal(data, 1))
 
 
 def main(args=None):

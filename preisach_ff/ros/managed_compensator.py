@@ -6,7 +6,9 @@ lifecycle (``rclpy.lifecycle``): ``configure`` validates the parameters and load
 model (a bad one fails the transition, the reason logged), ``activate`` starts taking
 references and publishing commands, ``deactivate`` stops both (the command held, the
 state file written), ``cleanup`` frees the bank, ``shutdown`` frees it and ends the
-process.  Topics, services, parameters and ``/diagnostics`` are the compensator's
+process.  The kernels of the parameters it starts with are compiled (or loaded) before
+the first transition, so that a cold ``configure`` does not stall the executor.  Topics,
+services, parameters and ``/diagnostics`` are the compensator's
 (docs/nodes.md, docs/closed_loop.md).
 """
 
@@ -14,8 +16,8 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.task import Future
 
 from . import params, runtime
-from ..experiment import schema
-from .compensator_node import CompensatorNode, LIVE_PARAMETERS
+from ..experiment import build, schema
+from .compensator_node import CompensatorNode, LIVE_PARAMETERS, warm_up
 from .live_parameters import LiveParameters
 
 __all__ = ['ManagedCompensatorNode', 'main']
@@ -37,6 +39,21 @@ class ManagedCompensatorNode(CompensatorNode, LifecycleNode):
         self.ignored = 0
         #: Completes when the node is shut down (the process then ends).
         self.finished = Future()
+        self._rehearse()
+
+    def _rehearse(self):
+        """
+        Compile or load the kernels of the parameters as started, before any transition.
+
+        A cold install compiles for seconds: done here, before the executor spins, it
+        stalls no transition (``configure`` then finds them compiled); parameters that do
+        not validate are left to ``configure`` to report.
+        """
+        try:
+            values = schema.validate(self.NODE_NAME, params.read(self, self.NODE_NAME))
+            warm_up(build.build_bank(values), list(values['channels']))
+        except (schema.ConfigError, OSError, ValueError):
+            pass
 
     def _entities(self):
         return {*self.publishers, *self.subscriptions, *self.timers, *self.services}
