@@ -60,22 +60,34 @@ docs-rosdoc2: venv
 	cd $(ROSDOC2_OUT) && PATH="$(CURDIR)/$(VENV)/bin:$$PATH" \
 	  $(CURDIR)/$(VENV)/bin/rosdoc2 build --package-path $(CURDIR)
 
-# Two runs: the CPU-bound tests (all but marker ``ros``) on $(TEST_WORKERS) pytest-xdist
-# workers, then the real-time ROS tests (marker ``ros``) on $(ROS_TEST_WORKERS) workers of
-# their own (each test its own ROS_DOMAIN_ID: test/conftest.py), so that the loops under test
-# share the machine only with one another, never with the CPU-bound tests; both run and the
-# target fails if either fails.  ``--dist loadgroup`` keeps a module marked ``xdist_group`` on
-# one worker, so its module-scoped run is made once.  ``ROS_TEST_WORKERS=1``: one at a time.
+# Two runs at once: the real-time ROS tests (marker ``ros``) on $(ROS_TEST_WORKERS) workers,
+# and beside them the CPU-bound tests (all the others) on $(TEST_WORKERS) workers at nice
+# $(TEST_NICE), so that those take only the CPU the loops under test leave idle (the
+# scheduler gives a nice-19 process about 1.5 % of a core a normal one wants) and the
+# loops share the machine at their priority only with one another.  Each test has its
+# own ROS_DOMAIN_ID (test/conftest.py), the two runs disjoint blocks of them.  The CPU-bound
+# run's report follows the ROS run's; the target fails if either fails.  ``--dist
+# loadgroup`` keeps a module marked ``xdist_group`` on one worker, so its module-scoped run
+# is made once.  Suites at once on one machine: give each its own ``ROS_TEST_DOMAIN_IDS``
+# and ``CPU_TEST_DOMAIN_IDS``.
 TEST_WORKERS ?= 2
 ROS_TEST_WORKERS ?= 2
+TEST_NICE ?= 19
+ROS_TEST_DOMAIN_IDS ?= 1-80
+CPU_TEST_DOMAIN_IDS ?= 81-101
 PYTEST := $(VENV)/bin/pytest -p no:cacheprovider
 test: venv
 	@mkdir -p $(ROS_LOG_DIR)
-	@status=0; \
-	echo '$(PYTEST) -m "not ros" -n $(TEST_WORKERS) --dist loadgroup test'; \
-	$(PYTEST) -m 'not ros' -n $(TEST_WORKERS) --dist loadgroup test || status=$$?; \
+	@status=0; cpu_log=build/test-cpu-bound.log; \
+	echo 'nice -n $(TEST_NICE) $(PYTEST) -m "not ros" -n $(TEST_WORKERS) --dist loadgroup test > '"$$cpu_log"' &'; \
+	PREISACH_FF_DOMAIN_IDS=$(CPU_TEST_DOMAIN_IDS) nice -n $(TEST_NICE) \
+	  $(PYTEST) -m 'not ros' -n $(TEST_WORKERS) --dist loadgroup test > $$cpu_log 2>&1 & \
+	cpu=$$!; \
 	echo '$(PYTEST) -m ros -n $(ROS_TEST_WORKERS) --dist loadgroup test'; \
-	$(PYTEST) -m ros -n $(ROS_TEST_WORKERS) --dist loadgroup test || status=$$?; \
+	PREISACH_FF_DOMAIN_IDS=$(ROS_TEST_DOMAIN_IDS) \
+	  $(PYTEST) -m ros -n $(ROS_TEST_WORKERS) --dist loadgroup test || status=$$?; \
+	wait $$cpu || status=$$?; \
+	echo "== the CPU-bound tests ($$cpu_log):"; cat $$cpu_log; \
 	exit $$status
 
 # The inner loop: everything but the tests that start ROS processes (marker ``ros``),
