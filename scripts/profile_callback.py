@@ -96,14 +96,14 @@ def compensator_rows(args):
     t0 = time.time_ns()
     refs = [codec.encode(t0 + k * 1_000_000, [0.5 * ((k % 400) / 200 - 1)])
             for k in range(3 * n + 2)]
-    node._handle_reference(refs[0])
-    node._handle_reference(refs[1])
+    node.handle_reference(refs[0])
+    node.handle_reference(refs[1])
     floor = [node.create_publisher(JointState, f'floor{k}', runtime.qos('reliable', 1000))
              for k in range(2)]
     step = node.step
     rows = [
-        ('the callback (`_handle_reference`)',
-         per_message(node._handle_reference, refs[2:n + 2])),
+        ('the callback (`handle_reference`)',
+         per_message(node.handle_reference, refs[2:n + 2])),
         ('floor relay: two publishes of the bytes', per_message(
             lambda data: [pub.publish(data) for pub in floor], refs[2:n + 2])),
         ('compiled step (`CompensatorStep.__call__`)', per_message(

@@ -219,7 +219,7 @@ def test_compensator_compiled_path_is_the_general_path(context, method, decimati
             if kind == 'reset':
                 node._on_reset(Trigger.Request(), Trigger.Response())
             else:
-                node._handle_reference(data)
+                node.handle_reference(data)
         compiled = len(fast.step.statuses) > calls and fast.step.statuses[-1] > 0
         counted, _ = _counters(fast)
         history.append((kind, case, fast.health.handled > handled, counted['lost'],
@@ -296,7 +296,7 @@ def test_the_compiled_step_rejects_a_non_finite_command(context):
             if data is None:
                 node._on_reset(Trigger.Request(), Trigger.Response())
             else:
-                node._handle_reference(data)
+                node.handle_reference(data)
         assert fast._commands == general._commands and fast._state == general._state
         assert _counters(fast) == _counters(general)
     # the first sets the time base (the general way); the compiled way answered the

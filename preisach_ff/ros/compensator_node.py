@@ -202,7 +202,7 @@ class CompensatorNode(LoopNode, Node):
             JointState, contract.TOPICS['state'].name, runtime.qos('reliable', _QOS_OUT_DEPTH))
         self.health.watch_output(self._commands, 'commands have no subscriber')
         self._reference = self.create_subscription(
-            JointState, contract.TOPICS['reference'].name, self._handle_reference,
+            JointState, contract.TOPICS['reference'].name, self.handle_reference,
             runtime.qos(self._values['reference_reliability'],
                         self._values['reference_depth']), raw=True)
         self.health.endpoints += [self._state, self._reference]
@@ -287,7 +287,8 @@ class CompensatorNode(LoopNode, Node):
             return None
         return stamp, [refs[name] for name in self.channels]
 
-    def _handle_reference(self, data):
+    def handle_reference(self, data):
+        """Answer one serialized reference: the subscription's callback, for direct calls too."""
         start = wall_seconds()
         received_ns = time.time_ns()
         health = self.health

@@ -127,9 +127,10 @@ class ManagedCompensatorNode(CompensatorNode, LifecycleNode):
         self.bank = self.health = self.state = self.step = None
 
     # ------------------------------------------------------------------ references
-    def _handle_reference(self, data):
+    def handle_reference(self, data):
+        """Answer one serialized reference while active; count it ignored otherwise."""
         if self._active:
-            CompensatorNode._handle_reference(self, data)
+            CompensatorNode.handle_reference(self, data)
         else:
             self.ignored += 1
             self.health.extra['ignored_inactive'] = self.ignored
