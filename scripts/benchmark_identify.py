@@ -10,7 +10,7 @@ wall time, the held-out open-loop max |y_model - y_plant| on the 10 s paper
 chirp (0.1-10 Hz, amplitude 0.9, both from negative saturation, noise-free),
 and the closed-loop max |r - y| per chirp band with the identified, the true and
 a uniform compensator model (implicit method, K = 6000).  (2) A synthetic
-nearly-linear magnet (:func:`magnet`: 95 % reversible, a thin loop, six
+nearly-linear magnet (``synthetic.magnet``: 95 % reversible, a thin loop, six
 quasi-static runs of about 190 setpoints, noise 1e-4 of the output range),
 default options with ``--holdout 0.107``: held-out RMS and max against the
 straight line's.  (3) The default search on a 60 s 1 kHz record and on the
@@ -23,18 +23,19 @@ warm-started from the neighbouring penalty's free set, against
 (5) Identification with a prior from an ordinary compensated run (issue 21's
 target): a 10 s chirp (0.1-10 Hz, amplitude 0.9) tracked by the implicit
 compensator (K = 6000) with the prior's model (mesh 40, continuous) on a plant
-(continuous, noise 1e-3) of the true density (:func:`plant_density` resampled
+(continuous, noise 1e-3) of the true density (``synthetic.plant_density`` resampled
 onto mesh 40, so that the true model is a model of the prior's mesh),
 offline; the held-out RMS of the prior and of the result, for the true model,
 another density and the uniform one as prior; then the refit time of a 20 s window at 1
 kHz (mesh 40, the running model as prior), cold and warm-started from the fit
 of the window 5 s earlier.
-(6) The sparse campaign (:func:`campaign`, ``--family`` of :data:`FAMILIES`,
+(6) The sparse campaign (``synthetic.campaign``, ``--family`` of ``synthetic.FAMILIES``,
 seeds ``--first-campaign`` on, ``--campaigns`` of them), its last two runs held
 out, default options: the chosen candidate's held-out RMS against the oracle's
 (every candidate of the search fitted to the fitted runs and scored on the
 held-out ones), against the best candidate's error on fresh runs of the
-noise-free plant, and the straight line's.
+noise-free plant, and the straight line's.  The plants are
+:mod:`preisach_ff.experiment.synthetic`'s.
 """
 
 import argparse
@@ -51,104 +52,8 @@ from preisach_ff.core import density, identification, metrics, signals
 from preisach_ff.core.compensator import Compensator
 from preisach_ff.core.plant import Plant
 from preisach_ff.core.preisach import PreisachModel
-
-#: The magnet's output range (tesla m, say) and noise std (1e-4 of the range).
-MAGNET_RANGE, MAGNET_NOISE = (-2.5, 2.5), 5e-4
-
-
-def plant_density(n, variant=0):
-    """Return a two-Gaussian mixture plus a reversible diagonal part on mesh ``n``."""
-    shift = 0.15 * variant
-    w = (0.6 * density.gaussian(n, (0.3 - shift, -0.3), ((0.05, 0.02), (0.02, 0.05)))
-         + 0.25 * density.gaussian(n, (-0.2, -0.5 + shift), ((0.03, 0.0), (0.0, 0.03))))
-    c = density.centers(n)
-    diag = np.exp(-c * c / 0.3)
-    w = w + 0.15 * np.diag(diag / diag.sum())
-    return density.validate(w)
-
-
-def magnet(seed=0):
-    """
-    Return ``(model, u, y)``: a nearly-linear magnet and its quasi-static record.
-
-    95 % of the output range is reversible (a slightly curved ``R``, steeper at
-    the middle), the rest a thin Gaussian loop near the diagonal (mesh 80,
-    continuous); six runs between -a and a (a = 2, 1.5, 2, 1, 2, 1.8 of an input
-    range [-2, 2]) in 16 setpoints per ramp, one sample each, 190 samples, with
-    output noise of std 1e-4 of the range.
-    """
-    n = 80
-    w = density.gaussian(n, (0.02, -0.02), ((0.02, 0.0), (0.0, 0.02)))
-    shape = 1.0 + 0.3 * np.cos(np.pi * density.centers(n))
-    model = PreisachModel(w, 'continuous', (-2.0, 2.0), MAGNET_RANGE,
-                          reversible=0.95 * shape / shape.sum())
-    u = []
-    for a in (2.0, 1.5, 2.0, 1.0, 2.0, 1.8):
-        ramp = np.linspace(-a, a, 17)
-        u += list(ramp[:-1]) + list(ramp[::-1][:-1])
-    u = np.array(u[:190])
-    y = model.run(u) + np.random.default_rng(seed).normal(0.0, MAGNET_NOISE, len(u))
-    return model, u, y
-
-
-#: The campaign's input range (A), output range (T) and noise std (T): a unipolar magnet.
-CAMPAIGN_INPUT, CAMPAIGN_RANGE, CAMPAIGN_NOISE = (0.0, 300.0), (0.02, 1.22), 4e-4
-
-
-#: The campaign's plant families: reversible share, loop centre and covariance, noise std.
-FAMILIES = {
-    'magnet': (0.9, (0.06, -0.06), ((0.1, 0.095), (0.095, 0.1)), CAMPAIGN_NOISE),
-    'actuator': (0.5, (0.25, -0.2), ((0.08, 0.05), (0.05, 0.08)), 2.5 * CAMPAIGN_NOISE),
-}
-
-
-def campaign(seed=0, runs=6, family='magnet'):
-    """
-    Return ``(plant, u, y, firsts)``: a magnet-like plant and a quasi-static campaign.
-
-    The plant (:class:`~preisach_ff.core.plant.Plant`, mesh 80, continuous) of
-    ``family`` (:data:`FAMILIES`): ``magnet``, 90 % of the output range
-    reversible (steeper at mid-current, the iron saturating at the ends), the
-    rest a narrow loop spread along the diagonal (a low coercive field), output
-    noise of std :data:`CAMPAIGN_NOISE`; ``actuator``, 50 % reversible, a wide
-    loop off the diagonal, 2.5 times the noise.  Each
-    of ``runs`` runs starts at the lowest current and cycles the major loop in
-    8 to 12 setpoints a ramp, with a minor loop of 3 to 5 steps of 1-3 % of the
-    range at a random level, on the falling branch (even runs) or the rising one
-    (odd runs); one settled reading a setpoint.  ``firsts`` are the first
-    samples of the runs.
-    """
-    share, centre, spread, noise = FAMILIES[family]
-    rng = np.random.default_rng(seed)
-    n = 80
-    w = density.gaussian(n, centre, spread)
-    c = density.centers(n)
-    shape = 1.0 + 0.6 * np.cos(0.5 * np.pi * c)
-    model = PreisachModel(w, 'continuous', CAMPAIGN_INPUT, CAMPAIGN_RANGE,
-                          reversible=share * shape / shape.sum())
-    lo, hi = CAMPAIGN_INPUT
-    span = hi - lo
-    u, firsts = [], []
-    for k in range(runs):
-        steps = int(rng.integers(8, 13))
-        level = lo + span * rng.uniform(0.25, 0.8)
-        step = span * rng.uniform(0.01, 0.03)
-        count = int(rng.integers(3, 6))
-        minor = level + step * np.r_[np.arange(1, count + 1), np.arange(count - 1, -count - 1, -1),
-                                     np.arange(1 - count, 1)]
-
-        def ramp(a, b):
-            return np.linspace(a, b, max(2, int(round(abs(b - a) / span * steps)) + 1))[1:]
-        if k % 2 == 0:
-            path = [np.linspace(lo, hi, steps + 1), ramp(hi, level), minor, ramp(level, lo)]
-        else:
-            path = [np.r_[lo, ramp(lo, level)], minor, ramp(level, hi), ramp(hi, lo)]
-        firsts.append(len(u))
-        u += np.concatenate(path).tolist()
-    u = np.array(u)
-    plant = Plant(model, noise_std=noise, seed=seed)
-    y = np.array([plant.step(float(k), uk) for k, uk in enumerate(u.tolist())])
-    return plant, u, y, firsts
+from preisach_ff.experiment.synthetic import (campaign, FAMILIES, magnet, MAGNET_NOISE,
+                                              plant_density)
 
 
 def closed_loop(model, plant_weights, chirp, t, gain):

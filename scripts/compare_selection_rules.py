@@ -1,8 +1,8 @@
 """
 Selection rules of the sparse campaigns compared offline (issue 25): fold scores cached once.
 
-Per family (``benchmark_identify.FAMILIES``) and seed, the campaign of
-``benchmark_identify.campaign`` is identified once with default options, its
+Per family (``synthetic.FAMILIES``) and seed, the campaign of
+:func:`preisach_ff.experiment.synthetic.campaign` is identified once with default options, its
 last two runs held out (as ``benchmark_identify.py --parts 6``); every
 candidate of the search keeps its fold RMS values and its pooled score, and is
 fitted to the fitted runs and scored twice: the RMS on the two held-out runs
@@ -18,7 +18,6 @@ those the search of today's score tried (the search walks by the pooled score).
 import argparse
 import json
 import os
-import sys
 
 import numpy as np
 from tqdm import tqdm
@@ -27,11 +26,10 @@ from preisach_ff.core import identification
 from preisach_ff.core.identification import design, reversible_columns, selection
 from preisach_ff.core.identification.problem import Problem
 from preisach_ff.core.identification.selection import choose_simplest, rms
+from preisach_ff.experiment.synthetic import campaign
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CACHE = os.path.join(HERE, '..', 'build', 'selection_rules')
-sys.path.insert(0, HERE)    # benchmark_identify
-from benchmark_identify import campaign  # noqa: E402
 
 
 def evaluate(family, seed):

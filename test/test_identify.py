@@ -9,13 +9,13 @@ import subprocess
 import sys
 import time
 
-from helpers import bags, scripts
+from helpers import bags
 import numpy as np
 from preisach_ff.app import cli, identify, launch_support
 from preisach_ff.app.launch_support import LaunchError
 from preisach_ff.core import density, identification, signals
 from preisach_ff.core.preisach import PreisachModel
-from preisach_ff.experiment import build, params_file, schema
+from preisach_ff.experiment import build, params_file, schema, synthetic
 from preisach_ff.io import cdr
 from preisach_ff.io.recording import McapWriter
 import pytest
@@ -111,11 +111,6 @@ def test_resampled_density_keeps_each_region_weight():
     assert density.resample(w, 3)[2].sum() == pytest.approx(w[4:].sum())
 
 
-def _benchmark():
-    """Return the benchmark script as a module (for its synthetic magnet)."""
-    return scripts.load('benchmark_identify')
-
-
 def test_factor_without_some_variables_is_the_factor_of_the_rest():
     from scipy import linalg
     rng = np.random.default_rng(9)
@@ -197,11 +192,10 @@ def test_a_large_mesh_walks_from_the_penalties_of_half_the_mesh():
 
 
 def test_nearly_linear_magnet_is_a_line_plus_a_thin_plane():
-    bench = _benchmark()
-    truth, u, y = bench.magnet(seed=4)
+    truth, u, y = synthetic.magnet(seed=4)
     fit = identification.identify(u, y, holdout=0.107)
     m = fit.metrics
-    noise = bench.MAGNET_NOISE
+    noise = synthetic.MAGNET_NOISE
     assert m['selection'] == 'leave one of 5 cycles out' and m['samples_fit'] < 2000
     assert m['validation_rms'] <= 2.0 * noise           # the issue's mark
     assert m['validation_max_abs'] <= 2.5e-3
@@ -230,7 +224,7 @@ def test_a_model_that_does_not_beat_the_line_says_so():
 
 
 def test_identified_file_carries_the_reversible_part(tmp_path):
-    _, u, y = _benchmark().magnet(seed=1)
+    _, u, y = synthetic.magnet(seed=1)
     csv = tmp_path / 'magnet.csv'
     np.savetxt(csv, np.column_stack([u, y]), delimiter=',', header='u,y', comments='')
     out = tmp_path / 'id'

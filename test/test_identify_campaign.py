@@ -1,7 +1,7 @@
 """
 Identification on a sparse, quasi-static campaign (issue 25): runs as folds, standard errors.
 
-The campaign (``scripts/benchmark_identify.py``'s :func:`campaign`): a
+The campaign (:func:`preisach_ff.experiment.synthetic.campaign`): a
 magnet-like plant (90 % of the output range reversible, a narrow loop) read at
 a few hundred settled setpoints in six runs of major and minor loops (steps of
 1-3 % of the range), with noise.  The oracle is the synthetic plant itself,
@@ -14,18 +14,13 @@ over several seeds and both plant families.
 import json
 import os
 
-from helpers import scripts
 import numpy as np
 from preisach_ff.app import cli
 from preisach_ff.core import identification
 from preisach_ff.core.identification import design, reversible_columns, selection
 from preisach_ff.core.identification.problem import Problem
+from preisach_ff.experiment import synthetic
 import pytest
-
-
-def _benchmark():
-    """Return the benchmark script as a module (for its synthetic campaign)."""
-    return scripts.load('benchmark_identify')
 
 
 #: One xdist worker takes the whole module (make test: --dist loadgroup): the campaign,
@@ -43,7 +38,7 @@ ON_HELD_OUT_RUNS = {'magnet': 2.0, 'actuator': 8.0}
 
 @pytest.fixture(scope='module')
 def campaign():
-    plant, u, y, firsts = _benchmark().campaign(seed=3)
+    plant, u, y, firsts = synthetic.campaign(seed=3)
     start = identification.memory_start(u)
     holdout = (len(u) - firsts[-2]) / (len(u) - start)      # the last two runs
     return plant, u, y, firsts, holdout
@@ -70,9 +65,8 @@ def _against_the_truth(plant, u, y, fit, family, seed):
     negative saturation over the campaign's input and over 20 fresh runs of
     another seed; the fit as the nodes build it (:meth:`~.Model.preisach_model`).
     """
-    bench = _benchmark()
-    noise = bench.FAMILIES[family][3]
-    fresh = bench.campaign(seed + 1000, runs=20, family=family)[1]
+    noise = synthetic.FAMILIES[family][3]
+    fresh = synthetic.campaign(seed + 1000, runs=20, family=family)[1]
     truth = plant.model
     truth.reset()
     y_true = truth.run(u)
@@ -116,9 +110,8 @@ def test_campaign_fits_the_true_plant_within_the_noise(campaign, fits, given):
 @pytest.mark.parametrize('family', ['magnet', 'actuator'])
 def test_campaigns_of_six_seeds_fit_the_true_plant_within_the_noise(family):
     """Seeds 1, 2, 4, 5 of each family (0 and 3 above), the last two runs held out."""
-    bench = _benchmark()
     for seed in (1, 2, 4, 5):
-        plant, u, y, firsts = bench.campaign(seed, family=family)
+        plant, u, y, firsts = synthetic.campaign(seed, family=family)
         start = identification.memory_start(u)
         fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
         assert fit.split == firsts[-2]
@@ -208,9 +201,8 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
     to the top and down again, and up to 60 %: carried on, the memory at the
     next run's start would be that of the rise.
     """
-    bench = _benchmark()
-    model = bench.campaign(seed=1)[0].model
-    lo, hi = bench.CAMPAIGN_INPUT
+    model = synthetic.campaign(seed=1)[0].model
+    lo, hi = synthetic.CAMPAIGN_INPUT
     level = lo + 0.6 * (hi - lo)
     rng = np.random.default_rng(3)
     u, y, starts = [], [], []
@@ -221,7 +213,7 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
         model.run(np.array([hi]))                   # not recorded: the nearer saturation
         starts.append(len(u))
         u += run.tolist()
-        y += (model.run(run) + rng.normal(0.0, bench.CAMPAIGN_NOISE, len(run))).tolist()
+        y += (model.run(run) + rng.normal(0.0, synthetic.CAMPAIGN_NOISE, len(run))).tolist()
     u, y = np.array(u), np.array(y)
     runs = np.searchsorted(starts, np.arange(len(u)), side='right')
     holdout = (len(u) - starts[-2]) / len(u)
@@ -236,9 +228,9 @@ def test_wiped_memory_fits_runs_that_start_from_unrecorded_saturation():
         at = np.array([k for s in starts if s >= fit.split for k in range(s, s + 5)])
         e = y[at] - fit.prediction[at - fit.start]
         return float(np.sqrt(np.mean(e * e)))
-    assert first_samples(wiped) < 2.5 * bench.CAMPAIGN_NOISE
+    assert first_samples(wiped) < 2.5 * synthetic.CAMPAIGN_NOISE
     assert first_samples(carried) > 3.0 * first_samples(wiped)
-    assert wiped.metrics['validation_rms'] < 2.5 * bench.CAMPAIGN_NOISE
+    assert wiped.metrics['validation_rms'] < 2.5 * synthetic.CAMPAIGN_NOISE
 
 
 def test_design_wipes_are_a_saturation_sample_before(campaign):
@@ -318,8 +310,7 @@ def test_penalty_zero_only_where_the_folds_determine_the_fit(fits):
 
 def test_a_second_plant_family_fits_the_true_plant_within_the_noise():
     """An actuator-like plant (half reversible, a wide loop, 2.5 times the noise), seed 0."""
-    bench = _benchmark()
-    plant, u, y, firsts = bench.campaign(0, family='actuator')
+    plant, u, y, firsts = synthetic.campaign(0, family='actuator')
     start = identification.memory_start(u)
     fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
     assert fit.split == firsts[-2] and fit.metrics['folds']['kind'] == 'cycles'
