@@ -18,9 +18,7 @@ import time
 
 import pytest
 
-from helpers import scripts
-
-BENCH = scripts.load('benchmark_supervisors')
+from helpers import supervisors
 
 #: The supervisor's exit status per signal: ``128 + signal`` once it stopped its
 #: children, the signal itself for SIGKILL (it cannot react).
@@ -31,10 +29,10 @@ STATUS = {signal.SIGTERM: 128 + signal.SIGTERM, signal.SIGHUP: 128 + signal.SIGH
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.parametrize('sig', list(STATUS), ids=lambda s: signal.Signals(s).name)
-@pytest.mark.parametrize('supervisor', BENCH.SUPERVISORS)
+@pytest.mark.parametrize('supervisor', supervisors.SUPERVISORS)
 def test_a_signalled_supervisor_leaves_no_process_and_a_readable_recording(
         supervisor, sig, tmp_path):
-    result = BENCH.trial(supervisor, sig, str(tmp_path), domains=None)
+    result = supervisors.trial(supervisor, sig, str(tmp_path), domains=None)
     log = f'{result["out"]}/supervisor.log'
     assert result['running'] >= 3, (result, open(log).read()[-2000:])   # it was mid-run
     assert result['status'] == STATUS[sig], open(log).read()[-2000:]
