@@ -37,9 +37,8 @@ import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))   # benchmark_loop_cpu
 
-from benchmark_loop_cpu import cpu_model, reference_window, Sampler, steady_rows  # noqa: E402
+from benchmarks.cpu import machine, reference_window, Sampler, steady_rows  # noqa: E402
 from preisach_ff.app import demo, launch_support  # noqa: E402
 from preisach_ff.experiment import build  # noqa: E402
 from preisach_ff.experiment.contract import DIAGNOSTICS, TOPICS  # noqa: E402
@@ -137,7 +136,7 @@ def main(argv=None):
               f'{result["counters"]}, CPU '
               + ', '.join(f'{name} {share:.3f}' for name, share, _ in result['rows'])
               + f', load average after {result["load"]:.2f}', flush=True)
-    print(f'\n{cpu_model()}; 1 kHz, {args.duration:g} s per run; config {args.config}'
+    print(f'\n{machine()}; 1 kHz, {args.duration:g} s per run; config {args.config}'
           + ''.join(f', {item}' for item in args.set) + '\n')
     print('| channels | samples | missing in the recording (ref/cmd/state/out) | '
           'nodes\' lost + rejected | compensator CPU | test_bench CPU | total CPU (cores) '

@@ -32,6 +32,8 @@ import time
 
 import yaml
 
+from benchmarks.cpu import children, cpu_model
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Period of the memory samples of the process tree (s).
 SAMPLE_S = 0.2
@@ -59,24 +61,6 @@ def write_config(path, channels, duration, levels):
 
 def _command(*args):
     return [sys.executable, '-m', 'preisach_ff.app.cli', *args]
-
-
-def _tree(root):
-    """Return the pids of ``root`` and its descendants (from ``/proc/*/stat``)."""
-    parents = {}
-    for entry in os.listdir('/proc'):
-        if entry.isdigit():
-            try:
-                with open(f'/proc/{entry}/stat') as f:
-                    parents[int(entry)] = int(f.read().rpartition(')')[2].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-    tree, grown = {root}, True
-    while grown:
-        more = {pid for pid, parent in parents.items() if parent in tree} - tree
-        tree |= more
-        grown = bool(more)
-    return tree
 
 
 def _memory(pids):
@@ -108,7 +92,7 @@ def run_identify(record, out, jobs, extra=()):
 
     def sample():
         while not done.wait(SAMPLE_S):
-            rss, pss = _memory(_tree(proc.pid))
+            rss, pss = _memory([proc.pid, *children(proc.pid)])
             peak[0], peak[1] = max(peak[0], rss), max(peak[1], pss)
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
@@ -186,7 +170,7 @@ def main(argv=None):
                   f'({os.path.getsize(record) / 1e6:.0f} MB mcap), simulated in '
                   f'{time.perf_counter() - started:.0f} s', flush=True)
         cores = len(os.sched_getaffinity(0))
-        print(f'machine: {cores} cores ({_cpu_name()}), load average at the start '
+        print(f'machine: {cores} cores ({cpu_model()}), load average at the start '
               f'{os.getloadavg()[0]:.1f}\n')
         print('| round | --jobs | wall (s) | CPU (s) | CPU / wall (cores) | peak RSS, tree (MB) '
               '| peak PSS, tree (MB) | load average |')
@@ -224,17 +208,6 @@ def main(argv=None):
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
-
-
-def _cpu_name():
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return 'unknown CPU'
 
 
 if __name__ == '__main__':

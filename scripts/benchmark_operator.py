@@ -6,18 +6,27 @@ Two inputs: a fixed 0.1-10 Hz chirp sampled at 10 kHz (each step moves the input
 by at most a few cells) and a walk of +-1.5 cells per step reflected inside
 [-0.95, 0.95] (every step crosses at least one cell edge and relay threshold).
 The brute force updates every hysteron with numpy per step, as the paper's
-(beta, alpha)-matrix implementation does.  The operator is timed as
+(beta, alpha)-matrix implementation does (the relay sum of ``test/helpers/independent.py``,
+the tests' oracle, one relay a cell).  The operator is timed as
 ``model.run(u_array)`` (one compiled call) and as a Python loop of
 ``model.step(u)`` (the cost of one call from Python).
 """
 
 import argparse
 import math
+import os
+import sys
 import time
 
 import numpy as np
-from preisach_ff.core import density
-from preisach_ff.core.preisach import PreisachModel
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+sys.path.insert(0, os.path.join(REPO, 'test'))
+
+from helpers import independent  # noqa: E402
+from preisach_ff.core import density  # noqa: E402
+from preisach_ff.core.preisach import PreisachModel  # noqa: E402
 
 
 def chirp_input(seconds, rate=10000.0):
@@ -40,18 +49,11 @@ def crossing_input(steps, n, seed=0):
 
 def brute_force_rate(weights, u, repeat):
     """Return the best steps/s of a numpy update of every relay over ``repeat`` runs."""
-    n = weights.shape[0]
-    c = density.centers(n)
-    alpha, beta = np.meshgrid(c, c, indexing='ij')
-    lower = alpha >= beta
-    w, a, b = weights[lower], alpha[lower], beta[lower]
+    relays = independent.cell_relays(weights, 1)     # one relay a cell, at its centre
     best = 0.0
     for _ in range(repeat):
-        state = -np.ones(w.shape)
         start = time.perf_counter()
-        for x in u:
-            state = np.where(x >= a, 1.0, np.where(x <= b, -1.0, state))
-            float(w @ state)
+        independent.relay_sum(relays, u)
         best = max(best, len(u) / (time.perf_counter() - start))
     return best
 

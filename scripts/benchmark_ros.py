@@ -39,6 +39,7 @@ import yaml
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from benchmarks.cpu import cpu_seconds  # noqa: E402
 from preisach_ff.app import processes  # noqa: E402
 
 ECHO = os.path.join(REPO, 'test', 'helpers', 'echo_node.py')
@@ -173,13 +174,6 @@ class Driver:
         """Destroy the node and its context."""
         self.node.destroy_node()
         self.rclpy.try_shutdown(context=self.context)
-
-
-def cpu_seconds(pid):
-    """Return the CPU time (user + system, s) a process has used so far."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def _ms(values):

@@ -39,9 +39,8 @@ import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))   # benchmark_rclpy_floor
 
-from benchmark_rclpy_floor import cpu_model  # noqa: E402
+from benchmarks.cpu import machine  # noqa: E402
 from preisach_ff.app import processes  # noqa: E402
 
 
@@ -71,7 +70,7 @@ def main(argv=None):
     os.environ.update(processes.ros_environment(processes.pick_domain_id(),
                                                 os.path.join(REPO, 'build', 'ros_home')))
     rows, note = (bench_rows if args.node == 'bench' else compensator_rows)(args)
-    print(f'{os.cpu_count()} cores ({cpu_model()}), load average {os.getloadavg()[0]:.1f}; '
+    print(f'{machine()}, load average {os.getloadavg()[0]:.1f}; '
           f'{args.messages} messages each, {note}\n')
     print('| work per message | CPU (us) |\n|---|---:|')
     for name, value in rows:

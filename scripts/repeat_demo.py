@@ -20,10 +20,8 @@ Example::
 
 import argparse
 import glob
-import multiprocessing
 import os
 import re
-import signal
 import sys
 import tempfile
 import time
@@ -33,6 +31,7 @@ from tqdm import tqdm
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from benchmarks import hogs  # noqa: E402
 from preisach_ff.app import processes  # noqa: E402
 
 #: Seconds a demo may take to stop its own processes once asked (its stop waits for each).
@@ -51,12 +50,6 @@ def parse_args(argv=None):
     p.add_argument('--config', default=None, help='parameters file (default config/demo.yaml)')
     p.add_argument('--keep', default=None, help='directory for the runs (default a temp dir)')
     return p.parse_args(argv)
-
-
-def _hog(parent):
-    processes.die_with_parent(signal.SIGKILL, parent)
-    while True:
-        pass
 
 
 def clear_kernel_cache():
@@ -95,17 +88,10 @@ def main(argv=None):
     base = args.keep or tempfile.mkdtemp(prefix='repeat_demo_')
     if args.cold:
         print(f'cleared {clear_kernel_cache()} compiled kernel files')
-    hogs = []
-    if args.hog:
-        spawn = multiprocessing.get_context('spawn')
-        hogs = [spawn.Process(target=_hog, args=(os.getpid(),), daemon=True)
-                for _ in range(os.cpu_count())]
-        for hog in hogs:
-            hog.start()
     results = []
     started = time.monotonic()
     try:
-        with processes.supervising():
+        with hogs.running(os.cpu_count() if args.hog else 0), processes.supervising():
             for k in tqdm(range(args.runs), desc='demo runs', unit='run'):
                 status, missing, last = run_once(os.path.join(base, f'run{k:03d}'),
                                                  args.config)
@@ -116,10 +102,6 @@ def main(argv=None):
         print(f'repeat_demo: {stop} after {len(results)} of {args.runs} runs; runs in {base}',
               file=sys.stderr)
         return stop.status
-    finally:
-        for hog in hogs:
-            hog.kill()
-            hog.join()
     passed = sum(1 for status, _ in results if status == 0)
     misses = [m for _, m in results if m is not None]
     failed_otherwise = sum(1 for status, m in results if status != 0 and m in (None, 0))

@@ -29,9 +29,7 @@ Example::
 """
 
 import argparse
-import multiprocessing
 import os
-import signal
 import sys
 import time
 
@@ -40,6 +38,7 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from benchmarks import hogs  # noqa: E402
 from preisach_ff.app import demo, launch_support, processes  # noqa: E402
 from preisach_ff.experiment.contract import TOPICS  # noqa: E402
 from preisach_ff.io import cdr, recording  # noqa: E402
@@ -61,15 +60,6 @@ def parse_args(argv=None):
                    help='directory of the recording and logs (default build/soak)')
     p.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free pick)')
     return p.parse_args(argv)
-
-
-def _hog(deadline, parent):
-    """Busy-loop until ``deadline`` (time.time()) or the soak's end: load one core."""
-    processes.die_with_parent(signal.SIGKILL, parent)
-    x = 0
-    while time.time() < deadline:
-        for _ in range(100000):
-            x = (x * 1103515245 + 12345) & 0xFFFFFFFF
 
 
 def peak_memory_kib(pid):
@@ -126,10 +116,6 @@ def main(argv=None):
     loop = demo.ClosedLoop(config, params, out, overrides, name='soak',
                            domain_id=args.domain_id)
     deadline = time.time() + args.duration + demo.GRAPH_TIMEOUT_S + 120.0
-    # spawned, not forked: a hog shares no state with this process
-    spawn = multiprocessing.get_context('spawn')
-    hogs = [spawn.Process(target=_hog, args=(deadline, os.getpid()), daemon=True)
-            for _ in range(args.hogs)]
     peaks = {}
 
     def sample():
@@ -145,18 +131,10 @@ def main(argv=None):
     failure = None
     try:
         with processes.supervising():
-            try:
-                with loop:
-                    loop.start()
-                    for hog in hogs:
-                        hog.start()
+            with loop:
+                loop.start()
+                with hogs.running(args.hogs, deadline):
                     loop.run(poll=sample)   # the bench ends after the nodes' final reports
-            finally:
-                for hog in hogs:
-                    if hog.is_alive():
-                        hog.kill()
-                    if hog.pid is not None:
-                        hog.join()
     except demo.DemoError as err:
         print(f'soak: {err}; reporting what was recorded', file=sys.stderr)
         failure = err
