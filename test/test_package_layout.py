@@ -134,6 +134,33 @@ def test_cycle_check_catches_a_cycle_within_a_layer(tmp_path):
     assert set(_import_cycle(graph)) == known
 
 
+SCRIPTS = os.path.join(REPO_ROOT, 'scripts')
+
+
+def _imported_scripts(path, scripts):
+    """Return ``(line, name)`` of every import in ``path`` whose top module is in ``scripts``."""
+    return [(line, target) for line, target, _ in _imports('script', path)
+            if target.split('.')[0] in scripts]
+
+
+def test_no_script_or_test_imports_a_script():
+    """A script's shared code is ``scripts/benchmarks``' (or the package's), never a script."""
+    scripts = {name[:-3] for name in os.listdir(SCRIPTS) if name.endswith('.py')}
+    assert {'benchmark_loop_cpu', 'soak'} <= scripts
+    paths = [os.path.join(root, name) for top in ('scripts', 'test')
+             for root, folders, files in os.walk(os.path.join(REPO_ROOT, top))
+             for name in files if name.endswith('.py')]
+    found = [(os.path.relpath(path, REPO_ROOT), line, target) for path in paths
+             for line, target in _imported_scripts(path, scripts)]
+    assert found == [], f'a script imported as a module: {found}'
+
+
+def test_script_check_catches_an_imported_script(tmp_path):
+    path = tmp_path / 'm.py'
+    path.write_text('import os\n\n\ndef f():\n    import soak as s\n    from soak import x\n')
+    assert _imported_scripts(str(path), {'soak'}) == [(5, 'soak'), (6, 'soak')]
+
+
 def _spelled_topics(path, topics):
     """Return ``(line, name)`` of the string constants in ``path`` (no docstring) in ``topics``."""
     with open(path) as f:
