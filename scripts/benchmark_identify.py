@@ -48,6 +48,7 @@ import time
 
 import numpy as np
 
+from benchmarks import campaigns
 from preisach_ff.core import density, identification, metrics, signals
 from preisach_ff.core.compensator import Compensator
 from preisach_ff.core.plant import Plant
@@ -144,38 +145,24 @@ def sparse_campaign(args):
     the noise-free plant on 20 fresh runs of the same kind (another seed's), over
     the best candidate's there.  Then the distributions of the ratios.
     """
-    from preisach_ff.core.identification import design, reversible_columns
-    from preisach_ff.core.identification.problem import Problem
     print(f'\n| {args.family} campaign seed | samples | folds | chosen (mesh, penalty, R) | '
           'held-out RMS | oracle best | chosen / oracle | one run chooses | true error: '
           'chosen / best | line / chosen | fit wall / CPU time (s) |')
     print('|---:|---:|---|---|---:|---:|---:|---:|---:|---:|---:|')
     ratios, crossed, truths = [], [], []
     for seed in range(args.first_campaign, args.first_campaign + args.campaigns):
-        plant, u, y, firsts = campaign(seed, family=args.family)
-        fresh = campaign(seed + 1000, runs=20, family=args.family)[1]
-        plant.model.reset()
-        truth = plant.model.run(fresh)
-        start = identification.memory_start(u)
+        _, u, y, firsts, fresh, truth, holdout = campaigns.held_out(seed, args.family)
         t0, c0 = time.perf_counter(), time.process_time()
-        fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+        fit = identification.identify(u, y, holdout=holdout)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         m = fit.metrics
-        lo, hi = fit.input_range
-        x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
-        oracle, problems, true_error, chosen_true = [], {}, [], None
-        for c in m['search']:       # each candidate fitted to the fitted runs, scored on the end
-            mesh = c['mesh']
-            if mesh not in problems:
-                problems[mesh] = Problem(design(x, mesh), reversible_columns(x, mesh),
-                                         np.r_[y, truth], [(fit.start, fit.split)], None)
+        oracle, true_error, chosen_true = [], [], None
+        # each candidate fitted to the fitted runs, scored on the end
+        for c, held, e in campaigns.refitted(fit, u, y, fresh, truth):
             rev = None if c['reversible'] == 'linear' else c['reversible']
-            p = problems[mesh]
-            params = p.solve([0], c['regularization_relative'], rev)
-            oracle.append(y[fit.split:] - p.predict(params, fit.split, len(u)))
-            e = truth - p.predict(params, len(u), len(x))
+            oracle.append(held)
             true_error.append(float(np.sqrt(np.mean(e * e))))
-            if (mesh, c['regularization_relative'], rev) == (
+            if (c['mesh'], c['regularization_relative'], rev) == (
                     fit.mesh, m['regularization_relative'],
                     m['reversible_regularization_relative']):
                 chosen_true = true_error[-1]

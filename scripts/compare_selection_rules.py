@@ -22,11 +22,10 @@ import os
 import numpy as np
 from tqdm import tqdm
 
+from benchmarks import campaigns
 from preisach_ff.core import identification
-from preisach_ff.core.identification import design, reversible_columns, selection
-from preisach_ff.core.identification.problem import Problem
+from preisach_ff.core.identification import selection
 from preisach_ff.core.identification.selection import choose_simplest, rms
-from preisach_ff.experiment.synthetic import campaign
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CACHE = os.path.join(HERE, '..', 'build', 'selection_rules')
@@ -34,29 +33,11 @@ CACHE = os.path.join(HERE, '..', 'build', 'selection_rules')
 
 def evaluate(family, seed):
     """Return the candidates of one campaign: fold scores, held-out and true RMS."""
-    plant, u, y, firsts = campaign(seed, family=family)
-    fresh = campaign(seed + 1000, runs=20, family=family)[1]
-    plant.model.reset()
-    truth = plant.model.run(fresh)
-    start = identification.memory_start(u)
-    fit = identification.identify(u, y, holdout=(len(u) - firsts[-2]) / (len(u) - start))
+    _, u, y, _, fresh, truth, holdout = campaigns.held_out(seed, family)
+    fit = identification.identify(u, y, holdout=holdout)
     m = fit.metrics
-    lo, hi = fit.input_range
-    x = np.clip((2.0 * np.r_[u, fresh] - (lo + hi)) / (hi - lo), -1.0, 1.0)
-    problems, out = {}, []
-    for c in m['search']:
-        mesh = c['mesh']
-        if mesh not in identification.MESHES:
-            continue
-        if mesh not in problems:
-            problems[mesh] = Problem(design(x, mesh), reversible_columns(x, mesh),
-                                     np.r_[y, truth], [(fit.start, fit.split)], None)
-        p = problems[mesh]
-        rev = None if c['reversible'] == 'linear' else c['reversible']
-        params = p.solve([0], c['regularization_relative'], rev)
-        held = y[fit.split:] - p.predict(params, fit.split, len(u))
-        out.append(dict(c, holdout_rms=rms(held),
-                        true_rms=rms(truth - p.predict(params, len(u), len(x)))))
+    out = [dict(c, holdout_rms=rms(held), true_rms=rms(e)) for c, held, e in
+           campaigns.refitted(fit, u, y, fresh, truth, meshes=identification.MESHES)]
     key = (fit.mesh, m['regularization_relative'], 'linear' if m['reversible'] == 'linear'
            else m['reversible_regularization_relative'])
     chosen = [i for i, c in enumerate(out)
