@@ -134,6 +134,22 @@ def test_cycle_check_catches_a_cycle_within_a_layer(tmp_path):
     assert set(_import_cycle(graph)) == known
 
 
+#: The longest module, in lines; the compiled kernels alone are longer (one concern, many
+#: kernels over the same arrays).
+MAX_LINES, LONGER = 600, {'preisach_ff.core.kernels'}
+
+
+def test_no_module_is_a_warehouse():
+    """One concern a module: none is over :data:`MAX_LINES` lines but the kernels."""
+    lengths = {}
+    for _, module, path in _modules():
+        with open(path) as f:
+            lengths[module] = sum(1 for _ in f)
+    assert len(lengths) >= 60
+    long = {m: n for m, n in lengths.items() if n > MAX_LINES and m not in LONGER}
+    assert long == {}, f'modules over {MAX_LINES} lines: {long}'
+
+
 SCRIPTS = os.path.join(REPO_ROOT, 'scripts')
 
 
