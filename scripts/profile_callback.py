@@ -234,9 +234,9 @@ def bench_rows(args):
                 for k in range(4 * n)]
     taps = plant.commands_tap, plant.output_tap
     plant.commands_tap = plant.output_tap = None
-    plant_alone = per_message(plant._handle_commands, commands[:n])
+    plant_alone = per_message(plant.handle_commands, commands[:n])
     plant.commands_tap, plant.output_tap = taps
-    plant_tapped = per_message(plant._handle_commands, commands[n:2 * n])
+    plant_tapped = per_message(plant.handle_commands, commands[n:2 * n])
     commands_tap = per_message(taps[0], commands[2 * n:3 * n])
     outputs = [plant._codec.encode(t0 + k * 1_000_000, [0.3]) for k in range(2 * n, 3 * n)]
     output_tap = per_message(taps[1], outputs)

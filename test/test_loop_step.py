@@ -361,7 +361,7 @@ def test_plant_compiled_path_is_the_general_path(context, lag, seed):
         t = next(clock)
         for node in (fast, general):
             now[node] = t
-            node._handle_commands(data)
+            node.handle_commands(data)
         assert fast._output == general._output
         assert _counters(fast) == _counters(general)
         _same_arrays(fast, general, lambda node: node.plants)

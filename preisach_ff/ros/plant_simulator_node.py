@@ -118,7 +118,7 @@ class PlantSimulatorNode(LoopNode, Node):
         self.health.watch_output(self._output, 'output has no subscriber',
                                  local=lambda: self.output_tap is not None)
         self._commands = self.create_subscription(
-            Float64MultiArray, contract.TOPICS['commands'].name, self._handle_commands,
+            Float64MultiArray, contract.TOPICS['commands'].name, self.handle_commands,
             runtime.qos(self._values['command_reliability'], self._values['command_depth']),
             raw=True)
         self.health.endpoints.append(self._commands)
@@ -144,7 +144,8 @@ class PlantSimulatorNode(LoopNode, Node):
         data = cdr.encode_commands(1, [0.0] * len(self.channels))
         runtime.warm_up(self.plants, lambda plants: rehearsal(data, 1))
 
-    def _handle_commands(self, data):
+    def handle_commands(self, data):
+        """Answer one serialized command: the subscription's callback, for direct calls too."""
         start = wall_seconds()
         if self.commands_tap is not None:
             self.commands_tap(data)
