@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 
+from helpers.independent import brute_force
 import numpy as np
 from preisach_ff.core import density, kernels
 from preisach_ff.core.compensator import Compensator, CompensatorBank
@@ -16,7 +17,6 @@ from preisach_ff.experiment import build, params_file, schema
 import pytest
 from rcl_interfaces.srv import GetParameters
 from test_nodes import NS, reference, send, set_params, start_compensator, T0_NS, write_params
-from test_preisach import brute_force
 import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import os
 
+from helpers import independent
 from helpers.ros_harness import REPO_ROOT
 import numpy as np
 from preisach_ff.core import density
@@ -26,13 +27,7 @@ DRIFT = os.path.join(REPO_ROOT, 'config', 'drift.yaml')
 
 def relays(weights, path):
     """Return the normalized output of the relays of ``weights`` after the input ``path``."""
-    c = density.centers(weights.shape[0])
-    alpha, beta = np.meshgrid(c, c, indexing='ij')        # weights[i, j]: alpha_i >= beta_j
-    state = -np.ones_like(weights)                        # negative saturation
-    for x in path:
-        state[x >= alpha] = 1.0
-        state[(x <= beta) & (x < alpha)] = -1.0
-    return float(np.sum(np.tril(weights) * state))
+    return float(independent.brute_force(weights, path)[-1])
 
 
 def chirp(t):

@@ -1,29 +1,18 @@
-"""Tests of the Preisach operator against a brute-force simulation of every relay."""
+"""Tests of the Preisach operator against a brute-force simulation of every relay.
+
+The brute force is ``helpers.independent.brute_force``: every relay of eq. (3) switched
+by hand, written without the package.
+"""
 
 import collections
 import json
 import math
 
+from helpers.independent import brute_force
 import numpy as np
 from preisach_ff.core import density
 from preisach_ff.core.preisach import gaussian, PreisachModel, uniform
 import pytest
-
-
-def brute_force(weights, inputs, initial=-1.0):
-    """Simulate every relay of eq. (3): up at u >= alpha, else down at u <= beta."""
-    n = weights.shape[0]
-    c = density.centers(n)
-    alpha, beta = np.meshgrid(c, c, indexing='ij')
-    lower = alpha >= beta
-    w = weights[lower]
-    a, b = alpha[lower], beta[lower]
-    state = np.full(w.shape, initial)
-    out = []
-    for u in inputs:
-        state = np.where(u >= a, 1.0, np.where(u <= b, -1.0, state))
-        out.append(float(w @ state))
-    return np.array(out)
 
 
 def densities(n, rng):

@@ -5,14 +5,13 @@ import json
 import os
 
 from helpers import commands
+from helpers.independent import brute_force
 import numpy as np
 from preisach_ff.core import density
 from preisach_ff.core.compensator import Compensator, CompensatorBank, InvalidSetting
 from preisach_ff.core.plant import Plant
 from preisach_ff.core.preisach import check_reversible, gaussian, PreisachModel, uniform
 import pytest
-
-from test_preisach import brute_force
 
 U_RANGE, Y_RANGE = (0.0, 2.0), (-3.0, 5.0)
 PIECES = [0.1, 0.3, 0.05, 0.2]      # rho = 0.65

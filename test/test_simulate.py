@@ -9,7 +9,6 @@ from helpers import commands, independent
 import numpy as np
 from preisach_ff.core.density import uniform
 import pytest
-from test_preisach import brute_force
 import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -122,7 +121,7 @@ def test_simulate_metrics_are_those_of_its_recording(tmp_path):
     assert len(stamps) == got['samples'] == 2001
     u = np.array([run['/compensator/state'][s][0] for s in stamps])
     y = np.array([run['/output'][s] for s in stamps])
-    assert np.max(np.abs(y - brute_force(uniform(80), u))) <= 1e-12
+    assert np.max(np.abs(y - independent.brute_force(uniform(80), u))) <= 1e-12
     want = independent.run_metrics(out / 'run.mcap', chirp=(0.1, 2.0, 2.0))
     for key in ('max_abs_error', 'rms_error', 'model_max_abs_error'):
         assert got[key] == pytest.approx(want[key], rel=1e-12, abs=0), key

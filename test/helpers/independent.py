@@ -94,9 +94,12 @@ def chirp(values, t):
         2.0 * np.pi * (f0 * t + (f1 - f0) * t * t / (2.0 * duration)))
 
 
-def cell_relays(weights, subdivisions):
+def cell_relays(weights, subdivisions=1):
     """
-    Return ``(alpha, beta, weight)`` of relays that approximate a continuous model.
+    Return ``(alpha, beta, weight)`` of a discrete model's relays, or a continuous one's.
+
+    One subdivision: the discrete model's relays, one a cell at its centre
+    ``c_k = -1 + (k + 1/2) 2 / n`` with the cell's weight (eq. (3)).
 
     The continuous mode spreads each cell's weight uniformly over the cell's part of
     ``alpha >= beta``; here each cell of the ``n x n`` mesh on ``[-1, 1]`` becomes
@@ -106,8 +109,7 @@ def cell_relays(weights, subdivisions):
     the weight of a strip one sub-cell wide along each line of the memory.
     """
     n, s = weights.shape[0], int(subdivisions)
-    edges = np.linspace(-1.0, 1.0, n * s + 1)
-    c = 0.5 * (edges[:-1] + edges[1:])
+    c = -1.0 + (np.arange(n * s) + 0.5) * (2.0 / (n * s))
     alpha, beta = np.meshgrid(c, c, indexing='ij')
     cell_a, cell_b = np.meshgrid(np.arange(n * s) // s, np.arange(n * s) // s, indexing='ij')
     keep = cell_a >= cell_b
@@ -126,3 +128,8 @@ def relay_sum(relays, inputs, initial=-1.0):
         state = np.where(u >= alpha, 1.0, np.where(u <= beta, -1.0, state))
         out[k] = w @ state
     return out
+
+
+def brute_force(weights, inputs, initial=-1.0):
+    """Return the discrete model's output: every relay of ``weights`` switched one by one."""
+    return relay_sum(cell_relays(weights), inputs, initial)
