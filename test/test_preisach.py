@@ -1,4 +1,5 @@
-"""Tests of the Preisach operator against a brute-force simulation of every relay.
+"""
+Tests of the Preisach operator against a brute-force simulation of every relay.
 
 The brute force is ``helpers.independent.brute_force``: every relay of eq. (3) switched
 by hand, written without the package.
