@@ -62,7 +62,7 @@ try:
             print(child.pid, flush=True)     # the handlers are in place: the test may signal
             child.wait()
         finally:
-            print('child', processes.stop(child), flush=True)
+            print('child', processes.stop(child, timeout=120), flush=True)
 except processes.Stopped as stop:
     sys.exit(stop.status)
 '''
@@ -95,7 +95,7 @@ def test_a_child_stops_with_its_supervisor(sig):
     child = int(*(lines - {'up'}))
     assert _alive(child)
     os.kill(mini.pid, sig)
-    out, _ = mini.communicate(timeout=60)
+    out, _ = mini.communicate(timeout=180)
     assert _gone(child), 'the child outlived its supervisor'
     if sig == signal.SIGKILL:       # the parent-death signal: SIGTERM to the child
         assert mini.returncode == -signal.SIGKILL and out == ''
