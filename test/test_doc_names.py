@@ -12,9 +12,9 @@ top-level names, a class's body and the ``self.`` attributes its methods assign)
 imported only for a name their source does not show (e.g. a method inherited from
 ``rclpy.node.Node``).
 
-Every file named as code (``core/bank.py``) exists.  Each node's module docstring
-names every parameter the node declares and every reason it drops a message under;
-``docs/architecture.md`` names every module of each layer.
+Every file named as code (``core/bank.py``) exists.  Each node's section of
+``docs/nodes.md`` refers to its parameters and names every reason it drops a message
+under; ``docs/architecture.md`` names every module of each layer.
 """
 
 import ast
@@ -235,28 +235,30 @@ def drop_reasons(path):
     return reasons
 
 
-def module_docstring(path):
-    with open(path) as f:
-        return ast.get_docstring(ast.parse(f.read(), path))
+def node_section(node):
+    """Return the section ``## `node``` of ``docs/nodes.md``: where a node is documented."""
+    with open(os.path.join(REPO_ROOT, 'docs', 'nodes.md')) as f:
+        page = f.read()
+    start = page.index(f'\n## `{node}`\n')
+    end = page.find('\n## ', start + 1)
+    return page[start:] if end < 0 else page[start:end]
 
 
-def test_every_node_docstring_lists_its_parameters():
+def test_every_node_section_refers_to_its_parameters():
+    """Its parameters are generated into docs/configuration.md (test_docs checks them)."""
     nodes = _nodes()
     assert set(nodes) == set(schema.SCHEMAS)
-    missing = {node: [p for p in declared_parameters(node)
-                      if f'``{p}``' not in module_docstring(path)]
-               for node, path in nodes.items()}
-    assert missing == {node: [] for node in nodes}
+    missing = [node for node in nodes if f'<config-{node}>`' not in node_section(node)]
+    assert missing == []
 
 
-def test_every_node_docstring_lists_its_drop_reasons():
+def test_every_node_section_lists_its_drop_reasons():
     nodes = _nodes()
     reasons = {node: drop_reasons(path) for node, path in nodes.items()}
     assert {'invalid', 'non_finite_command', 'short_array'} <= reasons['compensator']
     assert {'invalid', 'wrong_length'} <= reasons['plant_simulator']
-    missing = {node: sorted(r for r in reasons[node]
-                            if f'``{r}``' not in module_docstring(path))
-               for node, path in nodes.items()}
+    missing = {node: sorted(r for r in reasons[node] if f'`{r}`' not in node_section(node))
+               for node in nodes}
     assert missing == {node: [] for node in nodes}
 
 

@@ -1,123 +1,20 @@
 """
 ROS 2 node ``compensator``: the inversion-free feedforward compensator bank.
 
-Message-driven: every reference sample advances the bank (one
-:class:`~preisach_ff.core.compensator.Compensator` per channel) from the previous
-sample's stamp to this one and publishes the command at once.
+Executable ``compensator`` (``ros2 run preisach_ff compensator``).  Message-driven: every
+reference sample (``reference``, ``sensor_msgs/JointState``) advances the bank, one
+:class:`~preisach_ff.core.compensator.Compensator` per channel, from the previous
+sample's stamp to this one and publishes the command (``commands``,
+``std_msgs/Float64MultiArray``) at once, the model's state on ``~/state``, the running
+model on ``~/model``, its counts on ``/diagnostics``; ``~/reset`` resets it.  Its model
+and loop parameters can be set while it runs (a live model swap); with ``state_file``
+its memory survives restarts.  A bad value at start-up logs one error line and exits
+with status 2.
 
-Topics
-------
-``reference`` (in, ``sensor_msgs/JointState``)
-    ``name[]`` channel names, ``position[]`` references ``r``,
-    ``header.stamp`` the sample time.  QoS keep-last ``reference_depth``
-    (default 1000), ``reference_reliability`` (default reliable).
-``commands`` (out, ``std_msgs/Float64MultiArray``)
-    One command ``u`` per channel, in the order of parameter ``channels``;
-    exactly one message per accepted reference, never a non-finite value.
-    ``layout.dim[0]`` is ``label`` ``stamp_ns=<reference stamp>``, ``size``
-    and ``stride`` the channel count (:func:`cdr.command_label`).
-    Reliable, keep-last 1000.
-``~/state`` (out, ``sensor_msgs/JointState``, i.e. ``/compensator/state``)
-    Stamped with the reference's stamp; ``name[]`` is ``<channel>/command``,
-    ``<channel>/model_output`` and ``<channel>/error`` for each channel in
-    order, ``position[]`` the values ``u``, ``y* = H[u]`` and ``e = r - y*``.
-    One message per command, or with every ``state_decimation``-th sample of the
-    reference's stamp grid only (from the first; a lost reference takes its state
-    with it, so the state's stamps stay on a grid).  Reliable, keep-last 1000.
-``/diagnostics`` (out, ``diagnostic_msgs/DiagnosticArray``, 1 Hz)
-    ``handled``, ``rejected.<reason>``, ``lost.stamp_step`` (references missing
-    from the stamp grid), ``lost_longest_run``, ``stalls``,
-    ``period_ms``, ``gaps``, ``off_grid``, ``resets``, ``saturated.<channel>``, lateness
-    (receive time minus stamp) p50/p99/max and compute time mean/max/p50/p99
-    in ms, ``subscribers.<topic>`` (DDS-matched subscriptions of ``commands``
-    and ``state``) and ``publishers./reference`` (see
-    :class:`preisach_ff.ros.health.Health`); WARN for 10 s after a loss, and
-    ``commands have no subscriber`` (WARN) while ``commands`` has none.
-
-Services
---------
-``~/reset`` (``std_srvs/Trigger``)
-    Restore the initial model memories and ``initial_command``; the next
-    reference only sets the time base and is answered with ``initial_command``.
-    Counters are kept.
-
-Timing
-------
-The loop time is the reference stamp in seconds relative to the first
-reference this node accepted (so float resolution stays at nanoseconds), i.e.
-``bank.update((stamp_ns - first_stamp_ns) * 1e-9, {name: r})``.  A stamp step
-longer than ``reference_timeout`` is a gap: the bank is re-synchronized first
-(:meth:`CompensatorBank.resync`), so that sample holds the last command and
-tracking resumes from there without a jump.
-
-Lost references: the expected period is ``reference_period`` or, at 0, learned
-from the first stamps; a stamp step of k periods on the grid (k >= 2) and at most
-``reference_timeout`` counts the k - 1 missing references as ``lost.stamp_step``.  A
-longer step is a gap -- unless its reference arrives more than
-``reference_timeout`` late (it waited in the queue while this node stalled and
-the keep-last queue dropped the ones before it): then they count as lost too.  A
-long step off the grid (stamps at irregular times) counts in ``off_grid``, not as
-lost (:class:`~preisach_ff.experiment.pairing.StampGrid`); the log names each
-event as its counter does (:meth:`~preisach_ff.ros.health.Health.stamped`).
-
-Memory across restarts: with ``state_file`` set, every channel's memory
-(reversal points, integrator, density digest) is written atomically every
-``state_period`` s and at shutdown, and restored at start if it fits the model
-(channels, mesh, mode, density, ranges; else exit 2 with the reason); the first
-reference after a restart only sets the time base, as after a gap.  The file also
-holds ``last_stamp_ns``, the stamp of the last reference answered: after a
-restart a reference stamped at or before it is refused as ``stamp_backwards``
-(that memory already holds it), as within one run, until ``~/reset``; a step
-from it longer than ``reference_timeout`` is logged as a gap.
-
-Malformed references are dropped, counted by reason and logged (throttled):
-``short_array`` (fewer positions than names), ``duplicate_channel``,
-``unknown_channel``, ``missing_channel``, ``non_finite`` (NaN/Inf),
-``stamp_backwards`` (stamp not after the previous one), ``invalid`` (the bank
-refused the sample), ``non_finite_command`` (the model diverged: nothing is sent
-that the actuator should not receive), ``malformed`` (bytes that are no
-``JointState``, e.g. from a raw publisher); no command is sent.  A rejected
-reference counts there only: not in the lateness, not as a gap, not as lost.
-
-Messages are taken and published as CDR bytes: a reference with exactly the
-channels in order, its stamp the next on the grid, is answered in one compiled call
-from its bytes to the command's and state's bytes (:mod:`preisach_ff.io.loop_step`;
-``compute_ms`` is that call); any other goes the general way
-(:mod:`preisach_ff.io.cdr`, deserialized and checked, ``compute_ms`` the bank
-update), with the same checks and counters.
-
-Parameters are those of ``schema.SCHEMAS['compensator']`` (types, ranges and
-defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``, ``density``
-(``density_mean``, ``density_cov``), ``reversible``, ``input_range``,
-``output_range``, ``initial_state``; the loop ``gain``, ``method``, ``max_step``,
-``command_limits``, ``initial_command``; the references ``reference_timeout``,
-``reference_reliability``, ``reference_depth``, ``reference_period``; the state
-topic's ``state_decimation``; the memory across restarts ``state_file``,
-``state_period``; the model swap's ``swap_time`` -- and the per-channel
-``<channel>.<key>`` ones the parameters file gives (``config/README.md``).
-``gain``, ``method``, ``max_step``, ``command_limits`` (also per channel, e.g.
-``x.gain``), ``reference_timeout``, ``swap_time`` and the model keys ``density``,
-``density_mean``, ``density_cov``, ``mesh``, ``mode``, ``reversible``,
-``input_range``, ``output_range`` (also per channel) can be changed live,
-validated per channel (e.g. the explicit method's stability limit, a density
-file that loads, an input range holding the present command) and refused with
-the reason; the others are read-only (``channels`` accepts its present value
-only).  A request (``ros2 param load``, a
-``SetParameters`` of several, one at a time) is checked key by key against the
-pending configuration and applied once, after it; a refused key sets the whole
-request back (:class:`~preisach_ff.ros.live_parameters.LiveParameters`).
-
-Live model swap: a new model takes over the memory (the reversal points), the
-integrator keeps the command, ``y*`` becomes the new model's value and the loop
-moves over to it in ``swap_time`` s (no command step); the swap is logged,
-counted in ``/diagnostics`` (``model_swaps``, ``model_digest``), written to the
-state file at once (which then belongs to the new model) and announced on
-``~/model`` (``std_msgs/String``, JSON, transient local: ``swaps``,
-``since_ns``, the model keys and digest per channel; one message at start).  The
-compiled way of the common reference reads the bank's arrays anew after a swap
-(``CompensatorStep.rebind``) and advances the transfer offset as the general way
-does, so a swapped run is the same either way.  A bad value at start-up logs one
-error line and exits with status 2.
+Topics, services, timing, the reasons a reference is rejected, the live parameters:
+``docs/nodes.md``; losses and gaps: ``docs/closed_loop.md``; restarts:
+``docs/restarts.md``; the model swap: ``docs/keeping_current.md``; the parameters:
+``--help`` and ``docs/configuration.md``.
 """
 
 import math
@@ -403,7 +300,10 @@ class CompensatorNode(LoopNode, Node):
             if name not in models:
                 comp.configure(**settings[name])
         self._values = proposed
-        self.step.rebind(self.bank)   # a swap rejoins the bank's arrays
+        # A swap rejoins the bank's arrays: the compiled way reads them anew and advances
+        # the transfer offset as the general way does, so a swapped run is the same
+        # either way.
+        self.step.rebind(self.bank)
         self._timeout_ns = self.health.grid.timeout_ns = self.step.timeout_ns = \
             proposed['reference_timeout'] * 1e9
         self._update_extra()

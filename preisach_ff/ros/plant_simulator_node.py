@@ -1,58 +1,17 @@
 """
 ROS 2 node ``plant_simulator``: simulated hysteretic actuators driven by commands.
 
-Topics
-------
-``commands`` (in, ``std_msgs/Float64MultiArray``)
-    QoS ``command_reliability`` (default reliable), keep-last ``command_depth``
-    (default 1000).
-    One command per channel in the order of parameter ``channels``.  Each
-    message steps every channel's :class:`~preisach_ff.core.plant.Plant` at the
-    receive time (node clock; seconds relative to the first command received,
-    which only matters for the input lag) and is answered by one output.
-``output`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
-    ``name[]`` the channels, ``position[]`` the outputs ``y``,
-    ``header.stamp`` the stamp the command carries (that of the reference it
-    answers, :func:`preisach_ff.io.cdr.decode_commands`), else its receive time.
-``/diagnostics`` (out, 1 Hz)
-    ``handled``, ``rejected.<reason>`` (``wrong_length``, ``non_finite``,
-    ``invalid``: the plant refused the command, ``malformed``: bytes that are
-    no ``Float64MultiArray``), ``lost.stamp_step`` (commands
-    missing from the grid of their stamps, period ``command_period`` or
-    learned, steps up to ``command_timeout``), ``gaps``, ``off_grid``, ``stalls``, lateness,
-    compute time, ``subscribers./output`` and ``publishers./commands`` (the
-    DDS-matched peers; see :class:`preisach_ff.ros.health.Health`);
-    ``output has no subscriber`` (WARN) while ``output`` has none (a composed
-    recorder's tap counts as one).
+Executable ``plant_simulator``.  Each command (``commands``,
+``std_msgs/Float64MultiArray``, one value per channel) steps every channel's
+:class:`~preisach_ff.core.plant.Plant` (a Preisach model, optional input lag and
+noise) and is answered by one ``output`` (``sensor_msgs/JointState``) with the
+command's stamp, standing in for a real actuator driver; it counts what it handles and
+loses on ``/diagnostics`` as the compensator does, and ``~/reset`` resets the plants.
+Its model keys are live, ``density_after``/``change_at`` make it drift, and with
+``state_file`` its memory survives restarts.
 
-A command as the compensator writes it (one value per channel, its stamp the next on
-the grid) is answered in one compiled call from its bytes to the output's bytes
-(:mod:`preisach_ff.io.loop_step`, noise-free plants; ``compute_ms`` is that call);
-any other, and every command to noisy plants, goes the general way with the same
-checks and counters.
-
-Services
---------
-``~/reset`` (``std_srvs/Trigger``)
-    Restore every plant's initial memory, lag state and noise generator.
-
-``state_file``/``state_period`` keep every plant's memory, lag and noise state
-across restarts as the compensator's do (plant time continues through the
-downtime).  Parameters are those of ``schema.SCHEMAS['plant_simulator']`` (types,
-ranges and defaults in ``--help``): ``channels``; the model ``mesh``, ``mode``,
-``density`` (``density_mean``, ``density_cov``), ``reversible``, ``input_range``,
-``output_range``, ``initial_state``; the actuator ``noise_std``, ``seed``,
-``lag_time_constant``; the drift ``density_after``, ``reversible_after``,
-``change_at``; the commands ``command_period``, ``command_timeout``,
-``command_reliability``, ``command_depth``; and ``state_file``, ``state_period``.
-The model keys (not ``initial_state``) can be set live as on the compensator
-(:class:`~preisach_ff.ros.live_parameters.LiveParameters`): the memory carries
-over and the output steps to the new model's value for it; the others are
-read-only.  Drift: with ``density_after`` set, once the command stamps are
-``change_at`` s past the first one (checked every 10 ms, between messages) every
-such channel takes ``density_after`` and ``reversible_after`` (its mesh, mode and
-ranges kept), its memory carried over.  A bad value at start-up logs one error line
-and exits with status 2.
+Topics, the reasons a command is rejected, drift and restarts: ``docs/nodes.md``; the
+parameters: ``--help`` and ``docs/configuration.md``.
 """
 
 import numpy as np

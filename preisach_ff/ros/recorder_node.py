@@ -1,56 +1,16 @@
 """
 ROS 2 node ``recorder``: record topics to an MCAP file as rosbag2 would.
 
-The node may start before the publishers: a timer polls the ROS graph (rclpy
-offers no graph-change callback) and subscribes to each configured topic once a
-publisher offers it, with the type the publisher announces; the timer stops when every
-topic is subscribed.  Messages are stored as received (raw CDR, a ``raw=True``
-subscription), with the publishers' offered QoS in the channel metadata.  ``log_time``
-is the receive time; ``publish_time`` is the ``std_msgs/Header`` stamp for types that
-start with one, else the receive time.
+Executable ``recorder``.  Subscribes to each of its ``topics`` once a publisher offers
+it, stores the messages as received (raw CDR, the publishers' QoS in the channel
+metadata) with the run's parameters file as metadata record ``preisach_ff``, counts the
+samples missing from each run topic's stamp grid on ``/diagnostics``, and finalizes the
+file on SIGINT or SIGTERM (status 0) once every loop node's final report is in (its
+open chunk is written every second).  An output that cannot be written exits with
+status 1.
 
-What it could not keep up with is counted per topic: for the run's topics
-(``/reference``, ``/commands``, ``/compensator/state``, ``/output``) the samples
-missing from their stamp grid (header stamps; the commands' layout stamp, see
-:func:`preisach_ff.io.cdr.command_stamp_ns`), as the compensator counts
-them (:class:`~preisach_ff.experiment.pairing.StampGrid`, steps up to ``stamp_timeout``,
-or longer when the sample after them arrives later than that: it waited in the queue).
-``/diagnostics`` (1 Hz) carries ``recorded.<topic>``, ``lost.<topic>``,
-``publishers.<topic>`` (the publishers matched to its subscription; 0 for a topic
-not subscribed yet), ``recorded_in_process`` (in the test bench: the topics it takes
-in the process, for which ``ros2 topic info -v`` and ``ros2 node info`` show no
-subscription of it), ``stalls`` and ``stall_max_s`` (WARN for 10 s after a loss,
-ERROR after a stall of the executor thread, see :mod:`preisach_ff.ros.runtime`); the
-final log line repeats them.  No subscription registers a QoS event callback (see
-there), and a stop that the stalled executor cannot reach still finalizes the file.
-
-Parameters (all read-only) are those of ``schema.SCHEMAS['recorder']``:
-``topics`` (string array), ``output`` (file or directory,
-default ``.``: ``./run-<UTC time>.mcap``), ``experiment`` (the run's parameters file,
-with ``experiment_files`` the user's files it was made from, named instead of it,
-kept as the metadata record ``preisach_ff``), ``chunk_size`` (bytes, >= 1024),
-``compression`` (``zstd``, ``lz4`` or ``none``), ``queue_depth`` (messages),
-``stamp_timeout`` (s) and ``names``: ``every`` (default) records every message as
-received; ``first`` records the ``name[]`` of ``/reference``, ``/compensator/state``
-and ``/output`` in each topic's first message only, the later ones of those names
-with an empty ``name[]`` (:class:`~preisach_ff.io.cdr.NamesOnce`; any other message
-as received), and says so in the metadata record ``preisach_ff_names``: at 1000
-channels the names are most of every message.  ``analyze`` and ``identify`` read
-such a file as any other (:mod:`preisach_ff.io.recording`).  SIGINT
-(also repeated) and SIGTERM stop it with status 0: the messages already received are
-recorded, the file is finalized; the open chunk is written every
-:data:`FLUSH_PERIOD` s (:meth:`~preisach_ff.io.recording.McapWriter.flush`), so
-after SIGKILL only the messages of the last period are lost.
-An output that cannot be written is reported on one error line and exits with status 1.
-
-Final reports: the recorder keeps the latest ``/diagnostics`` of every loop node it
-records (a status with a ``stream`` key, :mod:`preisach_ff.ros.health`) and closes its
-file only once each one's latest is final -- ``stream`` ended or stopped, with a
-``last_stamp_ns`` not before the last stamp recorded of that node's input (its
-``publishers.<topic>`` keys) -- or after :data:`FINAL_REPORT_WAIT_S` s, logging the nodes
-whose final report did not come (:meth:`RecorderNode.await_final_reports`;
-:data:`STOP_REPORT_WAIT_S` once it is asked to stop): the counts a recording holds are
-each node's final ones.
+Topics, loss counting, ``names: first`` and final reports: ``docs/nodes.md``; the
+parameters: ``--help`` and ``docs/configuration.md``.
 """
 
 import importlib

@@ -1,84 +1,17 @@
 """
 ROS 2 node ``reference_generator``: one finite reference run on a strict time grid.
 
-After ``start_delay`` seconds, once every ``wait_for`` topic is connected (below),
-and once at least ``min_subscribers`` (default 1) subscribers of ``reference``
-and every one the graph shows are matched, with no change for :data:`STABLE_S`
--- and, in the test bench (:mod:`preisach_ff.ros.test_bench`), every other node
-of the bench matched -- (after :data:`SUBSCRIBER_TIMEOUT_S` more without the
-``reference`` subscribers it starts anyway, with a warning), the node publishes
-``N = round(duration * rate) + 1`` samples, ``k = 0 .. N - 1``:
+Executable ``reference_generator``.  Once the loop it drives is connected (``wait_for``,
+``min_subscribers``), it publishes ``round(duration * rate) + 1`` samples of the
+signal on ``reference`` (``sensor_msgs/JointState``, stamped ``t0 + k / rate``) -- or,
+with ``publish_as: command``, on ``commands`` as the actuator command itself (open
+loop, for identification) -- from a thread that sleeps to each sample's deadline,
+and exits with status 0 when the run is complete (status 3: the loop never connected,
+nothing published; 2: a bad parameter).
 
-``reference`` (out, ``sensor_msgs/JointState``, reliable, keep-last 1000)
-    ``name[]`` the channels, ``position[]`` ``r(k / rate)`` for every channel
-    (the same signal; with ``signal: csv`` and a header row naming the channels,
-    each channel its own column), ``header.stamp`` ``t0 + k / rate`` with ``t0`` the node
-    clock at the first sample (exact nanosecond multiples: a strict grid).
-``commands`` (out instead, with ``publish_as: command``; ``std_msgs/Float64MultiArray``)
-    The signal as the actuator command itself (open-loop drive, e.g. an
-    identification run of ``forc`` or ``excitation`` into ``plant_simulator`` or
-    an actuator driver): one value per channel, the sample stamp in the layout
-    label (:func:`~preisach_ff.io.cdr.command_label`).
-``/diagnostics`` (in, while waiting for ``wait_for``)
-    The other nodes' reports of their matched peers.
-
-The loop connected (``wait_for``, e.g. ``['/commands', '/output']``): the
-generator is no endpoint of most of the loop's links, so it judges each named
-topic by what its endpoints' nodes report in ``/diagnostics``:
-``subscribers.<topic>`` (a publisher's matched subscriptions) and
-``publishers.<topic>`` (a subscription's matched publishers,
-:func:`~preisach_ff.ros.health.matched_counts`; the compensator, the plant
-simulator and the recorder report them; for its own topic the generator counts
-its own publisher).  With ``rmw_fastrtps_cpp`` those counts are the DDS matches
-of the DataWriter and DataReader (their listeners' ``on_*_matched``, the same
-source as rclpy's ``matched`` event callbacks, which are not used: polled counts
-need no QoS event handler on the ``EventsExecutor``, see
-:mod:`preisach_ff.ros.runtime`), not the graph's endpoint list
-(``count_subscribers``), which a node learns from the ``ros_discovery_info``
-topic independently of the endpoints' own discovery.  A topic is connected when
-the graph shows at least one publisher and one subscriber of it, every node that
-reports a count for it (or has an endpoint of it and publishes ``/diagnostics``:
-its first report is awaited) has matched at least as many peers as the graph
-shows on the other side (a recorder not subscribed yet reports 0), and at least
-one count was reported.  A report carried from another host proves both the
-link's matching on that host and the ``/diagnostics`` path to this one; both
-ends of a reliable link report, so neither a one-sided match nor a graph entry
-alone starts the run.  Limits: a node that reports no counts (an actuator
-driver, ``ros2 topic echo``) is judged by its peers' counts only; matched
-endpoints prove discovery and QoS compatibility, not that user data gets
-through (a firewall that passes discovery but blocks the data ports); reports
-come at 1 Hz, so the wait ends up to about a second after the link is up.  The
-log names the topic waited for and why (``waiting for /commands:
-/plant_simulator matched 0 of 1 publisher(s)``), when it changes and every
-:data:`WAIT_LOG_S` s.  Not connected after ``wait_timeout`` s (counted from
-``start_delay``), the node logs one error line (``not connected after 30 s
-(wait_timeout): ...; the run does not start``), publishes nothing and exits with
-status :data:`EXIT_NOT_CONNECTED`.
-
-The run is published from a thread of its own that sleeps to the absolute
-deadlines of the samples on the monotonic clock (at most every
-:data:`MIN_TIMER_PERIOD_S` at higher rates): an executor timer's wake-up costs
-three to five times a sleeping thread's (``scripts/profile_callback.py --node bench``),
-and rclpy's publish is thread-safe.  Each wake-up publishes every sample due by
-then, by index, so a late one catches up and no sample is skipped or repeated; the
-signal is evaluated :data:`BLOCK` samples at a time (one vectorized call).  The
-executor's own thread looks every :data:`DONE_POLL_S` s whether the run is out.
-
-Completion signal: when the last sample is published (and acknowledged by the
-reliable subscribers, up to :data:`ACK_TIMEOUT_S`), the node logs
-``reference complete: N samples`` and the process exits with status 0.
-SIGINT (also repeated) or SIGTERM before that stops it between two samples,
-logs ``reference interrupted: k of N samples`` and exits with 0 too; a bad
-parameter exits with 2.
-
-Parameters are those of ``schema.SCHEMAS['reference_generator']`` (types, ranges
-and defaults in ``--help``), all read-only: ``channels``, ``signal``, ``rate``,
-``duration``; per signal ``amplitude``, ``offset`` (chirp, sine, forc, excitation),
-``f0``, ``f1`` (chirp), ``frequency`` (sine), ``periods``, ``amplitude_start``,
-``amplitude_end`` (zigzag), ``value`` (constant), ``csv_path`` (csv),
-``forc_levels`` (forc), ``excitation_extrema``, ``seed`` (excitation),
-``ramp_rate`` (forc, excitation); ``publish_as``, ``start_delay``,
-``min_subscribers``, ``wait_for`` and ``wait_timeout`` (above).
+Start conditions, timing and exit: ``docs/nodes.md``; when the loop counts as
+connected: ``docs/two_computers.md``; the signals and parameters: ``--help`` and
+``docs/configuration.md``.
 """
 
 import math

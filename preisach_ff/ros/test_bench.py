@@ -1,48 +1,17 @@
 """
 ROS 2 executable ``test_bench``: the compensator's test equipment in one process.
 
-The reference generator, the plant simulator and the recorder -- everything
-around the compensator under test -- run as their three nodes on one
-``EventsExecutor`` in one process (ordinary ROS 2 composition).  That costs a
-fraction of three processes: one interpreter, one DDS participant, and the
-recorder takes what the bench itself publishes (the reference, the outputs) and
-the commands the plant takes as they pass, without a second delivery by the
-middleware (:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  The ROS
-graph does not show those taps (``ros2 topic info /output -v`` lists no
-subscription of the recorder, ``ros2 node info /recorder`` only ``/diagnostics``);
-``/diagnostics`` does: the recorder's ``recorded_in_process`` names the topics it
-takes in the process (also its read-only parameter ``recorded_in_process``:
-``ros2 param get /recorder recorded_in_process``), and the plant reports the tap as
-``subscribers_in_process./output`` beside ``subscribers./output`` (the graph's).  Each
-node reads its own section of the parameters files (``reference_generator``,
-``plant_simulator``, ``recorder``, and ``/**``) exactly as its separate
-executable does, and keeps its topics, services and ``/diagnostics``; the
-executables stay for those who want them apart.
+The reference generator, the plant simulator and the recorder -- everything around the
+compensator under test -- as their three nodes on one ``EventsExecutor`` (ordinary ROS 2
+composition): one interpreter, one DDS participant, and the recorder takes what the
+bench publishes and the commands the plant takes as they pass
+(:meth:`~preisach_ff.ros.recorder_node.RecorderNode.tap`).  Each node reads its own
+section of the parameters files and keeps its topics, services and ``/diagnostics``.
+Options (before ``--ros-args``): ``--no-plant``, ``--no-recorder``, ``--identifier``.
+Exit status 0 once the run is complete and recorded (or on SIGINT/SIGTERM), 2 on a bad
+parameter, 1 when the output cannot be written, 3 when the loop never connected.
 
-Options (before ``--ros-args``): ``--no-plant`` (a real actuator answers the
-commands), ``--no-recorder``, ``--identifier`` (the online identifier as a fourth
-node: it takes the commands and outputs the plant handles as they pass, its
-refits in a worker process, see :mod:`preisach_ff.ros.online_identifier_node`).
-
-Start: besides its own conditions, the generator waits until the plant's
-``commands`` subscription and every topic the recorder finds on the graph are
-matched to their publishers (so the compensator is past its start-up, its
-kernels compiled, before the first sample); with the plant, ``/commands`` is
-one of its ``wait_for`` topics (both ends of the compensator's link matched, as
-they report), and with plant and recorder ``/output`` counts as connected inside
-the process (the recorder takes it from the plant as it passes).  Not connected
-within ``wait_timeout``, the bench publishes nothing and exits with the
-generator's status 3.  End: once the run is complete and
-its ``N`` outputs are recorded -- or none came for :data:`QUIET_S` -- and, with
-the recorder, the final ``/diagnostics`` of every loop node it records (the
-compensator, the plant: ``stream`` ended, see :mod:`preisach_ff.ros.health`) has come
-in (at most :data:`REPORT_WAIT_S`, then logged, so that the recording holds the counts
-of the whole run), the plant publishes its last ``/diagnostics`` (``stream: stopped``),
-the recorder drains its queues and finalizes the file, and the process exits with
-status 0.
-SIGINT or SIGTERM stop it earlier, also with 0; a bad parameter exits with 2 (and
-removes the recorder's file: no empty recording is left), an output the recorder
-cannot write with 1, a loop not connected with 3.
+What the graph does not show, start and end: ``docs/nodes.md``.
 """
 
 import argparse
