@@ -9,12 +9,12 @@ scratch parameters file of config and model; the recording names the user's file
 
 import time
 
+from helpers.parameters import write_params
 from helpers.ros_harness import node_argv
 from preisach_ff.app import processes
 import pytest
-import yaml
 from rcl_interfaces.srv import DescribeParameters, GetParameters
-from test_nodes import write_params
+import yaml
 
 
 @pytest.mark.ros

@@ -7,7 +7,9 @@ import shutil
 import subprocess
 import sys
 
+from helpers.compensator import NS, reference, send, start_compensator, T0_NS
 from helpers.independent import brute_force
+from helpers.parameters import set_params, write_params
 import numpy as np
 from preisach_ff.core import density, kernels
 from preisach_ff.core.compensator import Compensator, CompensatorBank
@@ -16,7 +18,6 @@ from preisach_ff.core.preisach import gaussian, PreisachModel, uniform
 from preisach_ff.experiment import build, params_file, schema
 import pytest
 from rcl_interfaces.srv import GetParameters
-from test_nodes import NS, reference, send, set_params, start_compensator, T0_NS, write_params
 import yaml
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

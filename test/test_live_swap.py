@@ -19,6 +19,8 @@ import signal
 import sys
 import time
 
+from helpers.compensator import reference, send, start_compensator, T0_NS
+from helpers.parameters import parameter, write_params
 from helpers.ros_harness import node_argv
 import numpy as np
 from preisach_ff.core import density
@@ -27,7 +29,6 @@ import pytest
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import parameter_dict_from_yaml_file
 from std_msgs.msg import String
-from test_nodes import _param, reference, send, start_compensator, T0_NS, write_params
 
 MS = 1_000_000
 BLOCK = 300
@@ -125,7 +126,7 @@ def test_swap_mid_run_like_param_load(harness, ros_process, tmp_path):  # noqa: 
 
     # a request with a density that does not load changes nothing (mesh is set back)
     reply = harness.call(SetParameters, '/compensator/set_parameters', SetParameters.Request(
-        parameters=[_param('mesh', 30), _param('density', str(tmp_path / 'bad.npy'))]))
+        parameters=[parameter('mesh', 30), parameter('density', str(tmp_path / 'bad.npy'))]))
     assert [r.successful for r in reply.results] == [True, False]
     assert 'density' in reply.results[1].reason
     got = harness.call(GetParameters, '/compensator/get_parameters',

@@ -14,6 +14,8 @@ import subprocess
 import sys
 
 from helpers.commands import ros_free
+from helpers.compensator import start_compensator
+from helpers.parameters import write_params
 import numpy as np
 from preisach_ff.core import density
 import pytest
@@ -21,7 +23,6 @@ from rcl_interfaces.srv import GetParameters
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
-from test_nodes import start_compensator, write_params
 import yaml
 
 

@@ -12,12 +12,13 @@ import os
 import subprocess
 import sys
 
+from helpers.compensator import reference, send, start_compensator
+from helpers.parameters import write_params
 from helpers.ros_harness import Harness, node_argv
 import numpy as np
 from preisach_ff.io import cdr
 import pytest
 from std_msgs.msg import Float64MultiArray
-from test_nodes import reference, send, start_compensator, write_params
 
 MS = 1_000_000
 T0_NS = 1_700_000_000 * 10**9

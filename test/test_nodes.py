@@ -13,94 +13,26 @@ import os
 import signal
 import time
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from helpers import independent
-from helpers.ros_harness import node_argv, REPO_ROOT
+from helpers.compensator import NS, reference, send, stamp_of, start_compensator, T0_NS
+from helpers.parameters import parameter, set_params, write_params
+from helpers.ros_harness import node_argv
 import numpy as np
 from preisach_ff.core import density
 from preisach_ff.experiment import build, params_file, schema
 from preisach_ff.io import cdr
 import pytest
-from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
-from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-import yaml
 
-DEMO = os.path.join(REPO_ROOT, 'config', 'demo.yaml')
-NS = 1_000_000_000
 MS = 1_000_000
-#: Stamps of the references the tests publish: an hour ahead of the clock (taken at
-#: collection, so ahead for the whole session), so a pause in them is a gap, never a
-#: sample that waited in a queue (see StampGrid).
-T0_NS = time.time_ns() + 3600 * NS
-
-
-def write_params(path, shared=None, **sections):
-    """
-    Write a parameters file derived from config/demo.yaml.
-
-    Mesh 100 to be quick; a reference queue of 1000 so that a busy machine
-    delays references instead of dropping them.
-    """
-    with open(DEMO) as f:
-        doc = yaml.safe_load(f)
-    doc['/**']['ros__parameters'].update({'mesh': 100, **(shared or {})})
-    doc['compensator']['ros__parameters']['reference_depth'] = 1000
-    for node, values in sections.items():
-        doc.setdefault(node, {'ros__parameters': {}})['ros__parameters'].update(values)
-    with open(path, 'w') as f:
-        yaml.safe_dump(doc, f)
-    return path
-
-
-def reference(names, positions, stamp_ns):
-    """Return a JointState reference sample."""
-    msg = JointState(name=list(names), position=[float(p) for p in positions])
-    msg.header.stamp = Time(sec=stamp_ns // NS, nanosec=stamp_ns % NS)
-    return msg
-
-
-def stamp_of(msg):
-    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
 
 
 def state_value(msg, key):
     return msg.position[list(msg.name).index(key)]
-
-
-def start_compensator(harness, ros_process, params, tmp_path):
-    """Start the compensator; return (process, reference publisher, commands, states)."""
-    proc = ros_process(node_argv('compensator_node', params), name='compensator')
-    commands = harness.collect(Float64MultiArray, 'commands')
-    states = harness.collect(JointState, '/compensator/state')
-    harness.watch_diagnostics()
-    pub = harness.node.create_publisher(JointState, 'reference', 100)
-    ok = harness.wait_for_nodes({'/compensator'}, 60) and harness.wait_matched(
-        ['commands', '/compensator/state'], 60) and harness.spin_until(
-        lambda: pub.get_subscription_count() > 0, 60)
-    assert ok, (tmp_path / 'compensator.log').read_text()
-    return proc, pub, commands, states
-
-
-def send(harness, pub, msgs, commands, expected, timeout=20.0):
-    """
-    Publish ``msgs`` one at a time; wait for the command answering the last; count them.
-
-    Commands arrive in order and carry the stamp of the reference they answer,
-    so once the last message's answer is in, ``commands`` holds every answer
-    (``expected`` in all): none is still on its way.
-    """
-    last = stamp_of(msgs[-1])
-    for msg in msgs:
-        pub.publish(msg)
-        harness.spin_for(0.005)
-    assert harness.spin_until(
-        lambda: commands and cdr.command_stamp_ns(commands[-1]) == last, timeout), \
-        f'{len(commands)} commands, none for stamp {last}'
-    assert len(commands) == expected
 
 
 # ---------------------------------------------------------------------------------- closed loop
@@ -259,25 +191,6 @@ def _answered(offered, seen, diag, count):
 
 
 # ---------------------------------------------------------------------------------- parameters
-def _param(name, value):
-    if isinstance(value, str):
-        pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
-    elif isinstance(value, int):
-        pv = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
-    elif isinstance(value, list):
-        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=value)
-    else:
-        pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-    return ParameterMsg(name=name, value=pv)
-
-
-def set_params(harness, *pairs):
-    results = harness.call(SetParameters, '/compensator/set_parameters',
-                           SetParameters.Request(parameters=[_param(*p) for p in pairs]))
-    assert results is not None
-    return results.results
-
-
 @pytest.mark.ros
 def test_live_parameters(harness, ros_process, tmp_path):
     """Valid live changes apply; out-of-range, unstable and read-only ones are refused."""
@@ -309,7 +222,8 @@ def test_live_parameters(harness, ros_process, tmp_path):
     h_max = 2.0 / (3000.0 * comp.model.max_slope())
     result = harness.call(SetParametersAtomically, '/compensator/set_parameters_atomically',
                           SetParametersAtomically.Request(parameters=[
-                              _param('method', 'explicit'), _param('max_step', 2.0 * h_max)]))
+                              parameter('method', 'explicit'),
+                              parameter('max_step', 2.0 * h_max)]))
     assert not result.result.successful
     assert 'unstable' in result.result.reason, result.result.reason
     (ok,) = set_params(harness, ('max_step', 0.5 * h_max))

@@ -25,9 +25,9 @@ from rclpy.serialization import serialize_message
 HELPERS = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'helpers')
 sys.path.insert(0, HELPERS)
 
+from helpers.messages import assert_same  # noqa: E402
 from helpers.ros_harness import Harness  # noqa: E402
 import publish_burst  # noqa: E402
-from test_recording import assert_same  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

@@ -1,6 +1,5 @@
 """Tests of the MCAP writer of preisach_ff.io.recording (no ROS process; rclpy only serializes)."""
 
-import array
 import datetime
 import io
 import os
@@ -9,6 +8,7 @@ import shutil
 import struct
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from helpers.messages import assert_same
 from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
@@ -60,29 +60,6 @@ def diagnostics(i):
 
 
 MAKERS = {'/reference': joint_state, '/commands': command, '/diagnostics': diagnostics}
-
-
-def _plain(value):
-    """Return rclpy's value as mcap_ros2 decodes it (``byte`` fields: int, not bytes)."""
-    return value[0] if isinstance(value, bytes) and len(value) == 1 else value
-
-
-def assert_same(decoded, original, where='msg'):
-    """Compare an mcap_ros2-decoded message with the rclpy original, field by field."""
-    for name in original.get_fields_and_field_types():
-        want, got = getattr(original, name), getattr(decoded, name)
-        if hasattr(want, 'get_fields_and_field_types'):
-            assert_same(got, want, f'{where}.{name}')
-        elif isinstance(want, (list, tuple, array.array)) or hasattr(want, 'tolist'):
-            want = list(want)
-            assert len(got) == len(want), f'{where}.{name}'
-            for k, (g, w) in enumerate(zip(got, want)):
-                if hasattr(w, 'get_fields_and_field_types'):
-                    assert_same(g, w, f'{where}.{name}[{k}]')
-                else:
-                    assert g == _plain(w), f'{where}.{name}[{k}]'
-        else:
-            assert got == _plain(want), f'{where}.{name}'
 
 
 def write_file(path, count=20, **kwargs):

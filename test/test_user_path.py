@@ -9,6 +9,7 @@ ros2cli ``param set`` verb's own call, to ``<node>/set_parameters``).
 import os
 import shutil
 
+from helpers.parameters import write_params
 from helpers.ros_harness import Harness, node_argv, REPO_ROOT
 from preisach_ff.app import launch_support
 from preisach_ff.experiment import params_file, schema
@@ -16,7 +17,6 @@ import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import get_parameter_value
-from test_nodes import write_params
 
 DEMO = os.path.join(REPO_ROOT, 'config', 'demo.yaml')
 PLANT = os.path.join(REPO_ROOT, 'config', 'identify_plant.npy')
