@@ -23,10 +23,10 @@ import importlib
 import os
 import re
 
+from helpers.layers import LAYERS, package_modules
 from lint_paths import REPO_ROOT
 from preisach_ff.experiment import schema
 import pytest
-from test_package_layout import _modules, LAYERS
 
 NAME = re.compile(r'\bpreisach_ff(?:\.[A-Za-z_]\w*)+')
 #: A name relative to the package, written as code: ``ros.runtime.run_node``.
@@ -267,7 +267,7 @@ def test_architecture_names_every_module():
         rows = dict(re.findall(r'^\| `([\w/]+)/` \| (.*?) \|', f.read(), re.M))
     assert set(LAYERS) | {'scripts', 'launch', 'config', 'test/helpers'} <= set(rows)
     missing = {layer: [] for layer in LAYERS}
-    for layer, module, _ in _modules():     # subpackages too: core/identification/rows
+    for layer, module, _ in package_modules():     # subpackages too: core/identification/rows
         name = module.rpartition('.')[2]
         if module == f'preisach_ff.{layer}':
             continue

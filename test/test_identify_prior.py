@@ -320,13 +320,12 @@ def test_a_model_converts_itself_to_the_operator_and_to_its_parameters(tmp_path)
 
     The oracle for the operator: every relay of a discrete model summed by hand
     (``helpers.independent.brute_force``) and ``R`` interpolated by hand
-    (``test_reversible.reversible_by_hand``); for the keys: the schema validates them
+    (``helpers.independent.reversible_by_hand``); for the keys: the schema validates them
     and ``Prior.from_model`` reads them back to the same model.
     """
     from preisach_ff.core.options import MODEL_KEYS
     from preisach_ff.experiment import schema
-    from helpers.independent import brute_force
-    from test_reversible import reversible_by_hand
+    from helpers.independent import brute_force, reversible_by_hand
     rng = np.random.default_rng(8)
     pieces = [0.1, 0.3, 0.05, 0.2]
     model = identification.Model(density.validate(rng.random((12, 12))), np.array(pieces), 12,

@@ -13,9 +13,9 @@ import os
 import subprocess
 import sys
 
+from helpers.layers import package_modules, ROS_FREE
 from lint_paths import REPO_ROOT
 import pytest
-from test_package_layout import _modules, ROS_FREE
 
 PUBLIC_DUNDERS = ('__init__', '__call__')
 
@@ -60,7 +60,7 @@ def test_mypy_passes():
 @pytest.mark.linter
 def test_every_public_function_is_annotated():
     missing, checked = [], set()
-    for layer, module, path in _modules():
+    for layer, module, path in package_modules():
         if layer in ROS_FREE:
             checked.add(module)
             missing += [f'{os.path.relpath(path, REPO_ROOT)}:{line} {function}'

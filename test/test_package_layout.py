@@ -7,26 +7,11 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
+from helpers.layers import LAYERS, package_modules, ROS_FREE
 from lint_paths import REPO_ROOT
 import pytest
 
-#: The layers, lowest first: a module may import its own layer and those before it.
-LAYERS = ('core', 'experiment', 'io', 'ros', 'app')
-#: Layers below ``ros``: importable with rclpy (and every ROS Python package) blocked.
-ROS_FREE = ('core', 'experiment', 'io')
 PACKAGE = os.path.join(REPO_ROOT, 'preisach_ff')
-
-
-def _modules():
-    """Yield ``(layer, dotted module name, path)`` of every module of a layer, subpackages too."""
-    for layer in LAYERS:
-        for root, folders, files in os.walk(os.path.join(PACKAGE, layer)):
-            folders[:] = sorted(f for f in folders if f != '__pycache__')
-            package = os.path.relpath(root, REPO_ROOT).replace(os.sep, '.')
-            for name in sorted(files):
-                if name.endswith('.py'):
-                    module = f'{package}.{name[:-3]}'.replace('.__init__', '')
-                    yield layer, module, os.path.join(root, name)
 
 
 def _imports(module, path):
@@ -51,7 +36,7 @@ def _imports(module, path):
 
 def _imported_modules(module, path, known=None):
     """Return the modules of ``known`` (default: the package's) that ``module`` imports."""
-    known = known or {m for _, m, _ in _modules()}
+    known = known or {m for _, m, _ in package_modules()}
     found = set()
     for _, target, names in _imports(module, path):
         for name in names or [None]:    # ``from .. import x`` names a submodule
@@ -76,8 +61,8 @@ def test_every_module_is_in_a_layer():
     assert set(LAYERS) <= set(os.listdir(PACKAGE))
 
 
-@pytest.mark.parametrize('layer, module, path', list(_modules()),
-                         ids=[m for _, m, _ in _modules()])
+@pytest.mark.parametrize('layer, module, path', list(package_modules()),
+                         ids=[m for _, m, _ in package_modules()])
 def test_imports_only_downward(layer, module, path):
     allowed = set(LAYERS[:LAYERS.index(layer) + 1])
     upward = _imported_layers(module, path) - allowed
@@ -85,8 +70,8 @@ def test_imports_only_downward(layer, module, path):
 
 
 def test_every_import_of_the_package_names_one_of_its_modules():
-    known = {m for _, m, _ in _modules()} | {'preisach_ff'}
-    unresolved = [(module, line, target) for _, module, path in _modules()
+    known = {m for _, m, _ in package_modules()} | {'preisach_ff'}
+    unresolved = [(module, line, target) for _, module, path in package_modules()
                   for line, target in _unresolved(module, path, known)]
     assert unresolved == [], f'imports the layer check does not see: {unresolved}'
     inside = {m for m in known if m.count('.') > 2}     # modules of subpackages
@@ -118,7 +103,7 @@ def _import_cycle(graph):
 
 
 def test_no_import_cycle():
-    graph = {module: _imported_modules(module, path) for _, module, path in _modules()}
+    graph = {module: _imported_modules(module, path) for _, module, path in package_modules()}
     assert sum(map(len, graph.values())) >= 40
     cycle = _import_cycle(graph)
     assert cycle is None, f'import cycle {" -> ".join(cycle)}'
@@ -142,7 +127,7 @@ MAX_LINES, LONGER = 600, {'preisach_ff.core.kernels'}
 def test_no_module_is_a_warehouse():
     """One concern a module: none is over :data:`MAX_LINES` lines but the kernels."""
     lengths = {}
-    for _, module, path in _modules():
+    for _, module, path in package_modules():
         with open(path) as f:
             lengths[module] = sum(1 for _ in f)
     assert len(lengths) >= 60
@@ -177,6 +162,17 @@ def test_script_check_catches_an_imported_script(tmp_path):
     assert _imported_scripts(str(path), {'soak'}) == [(5, 'soak'), (6, 'soak')]
 
 
+def test_no_test_imports_a_test_module():
+    """What tests share is in ``test/helpers`` (or ``lint_paths``), never in a test module."""
+    tests = os.path.join(REPO_ROOT, 'test')
+    paths = [os.path.join(root, name) for root, folders, files in os.walk(tests)
+             for name in files if name.endswith('.py')]
+    found = [(os.path.relpath(path, REPO_ROOT), line, target) for path in paths
+             for line, target, _ in _imports('test', path)
+             if target.split('.')[0].startswith('test_') or target == 'conftest']
+    assert found == [], f'a test module imported: {found}'
+
+
 def _spelled_topics(path, topics):
     """Return ``(line, name)`` of the string constants in ``path`` (no docstring) in ``topics``."""
     with open(path) as f:
@@ -198,7 +194,7 @@ def _recorded_topics():
 def test_topic_names_are_spelled_only_in_the_contract():
     topics = _recorded_topics()
     assert {'/reference', '/commands', '/compensator/state', '/output'} <= topics
-    spelled = [(module, line, name) for _, module, path in _modules()
+    spelled = [(module, line, name) for _, module, path in package_modules()
                if module != 'preisach_ff.experiment.contract'
                for line, name in _spelled_topics(path, topics)]
     assert spelled == [], f'topic names outside experiment/contract.py: {spelled}'
@@ -213,7 +209,7 @@ def test_topic_check_catches_a_spelled_topic(tmp_path):
 
 
 def test_lower_layers_import_without_ros():
-    modules = [m for layer, m, _ in _modules() if layer in ROS_FREE]
+    modules = [m for layer, m, _ in package_modules() if layer in ROS_FREE]
     code = ('import importlib, sys\n'
             'class Block:\n'
             '    def find_spec(self, name, path=None, target=None):\n'

@@ -5,7 +5,7 @@ import json
 import os
 
 from helpers import commands
-from helpers.independent import brute_force
+from helpers.independent import brute_force, reversible_by_hand
 import numpy as np
 from preisach_ff.core import density
 from preisach_ff.core.compensator import Compensator, CompensatorBank, InvalidSetting
@@ -15,15 +15,6 @@ import pytest
 
 U_RANGE, Y_RANGE = (0.0, 2.0), (-3.0, 5.0)
 PIECES = [0.1, 0.3, 0.05, 0.2]      # rho = 0.65
-
-
-def reversible_by_hand(u, pieces=PIECES, u_range=U_RANGE, y_range=Y_RANGE):
-    """R(u) in output units: linear between the m + 1 nodes -rho ... rho (times y_half)."""
-    pieces = np.asarray(pieces, dtype=float)
-    nodes = -pieces.sum() + 2.0 * np.r_[0.0, np.cumsum(pieces)]
-    x = (2.0 * np.asarray(u) - sum(u_range)) / (u_range[1] - u_range[0])
-    return 0.5 * (y_range[1] - y_range[0]) * np.interp(x, np.linspace(-1, 1, len(nodes)),
-                                                       nodes)
 
 
 def _path(rng, count=600):
@@ -37,7 +28,7 @@ def test_discrete_output_is_the_relays_plus_r():
     model = PreisachModel(w, 'discrete', U_RANGE, Y_RANGE, reversible=PIECES)
     x = np.clip((2.0 * u - 2.0) / 2.0, -1.0, 1.0)
     relays = brute_force(w, x)                  # the hysteresis in [-1, 1]
-    expect = 1.0 + 4.0 * (1.0 - 0.65) * relays + reversible_by_hand(u)
+    expect = 1.0 + 4.0 * (1.0 - 0.65) * relays + reversible_by_hand(u, PIECES, U_RANGE, Y_RANGE)
     assert np.max(np.abs(model.run(u) - expect)) < 1e-12
     stepped = PreisachModel(w, 'discrete', U_RANGE, Y_RANGE, reversible=PIECES)
     assert np.max(np.abs([stepped.step(v) - e for v, e in zip(u, expect)])) < 1e-12
@@ -50,7 +41,7 @@ def test_continuous_output_and_saturation():
     u = _path(rng)
     pure = PreisachModel(w, 'continuous').run(np.clip(u - 1.0, -1.0, 1.0))
     model = PreisachModel(w, 'continuous', U_RANGE, Y_RANGE, reversible=PIECES)
-    expect = 1.0 + 4.0 * (1.0 - 0.65) * pure + reversible_by_hand(u)
+    expect = 1.0 + 4.0 * (1.0 - 0.65) * pure + reversible_by_hand(u, PIECES, U_RANGE, Y_RANGE)
     assert np.max(np.abs(model.run(u) - expect)) < 1e-12
     assert model.step(5.0) == pytest.approx(5.0, abs=1e-12)     # saturation: range ends
     assert model.step(-5.0) == pytest.approx(-3.0, abs=1e-12)

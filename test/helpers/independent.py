@@ -133,3 +133,12 @@ def relay_sum(relays, inputs, initial=-1.0):
 def brute_force(weights, inputs, initial=-1.0):
     """Return the discrete model's output: every relay of ``weights`` switched one by one."""
     return relay_sum(cell_relays(weights), inputs, initial)
+
+
+def reversible_by_hand(u, pieces, u_range, y_range):
+    """R(u) in output units: linear between the m + 1 nodes -rho ... rho (times y_half)."""
+    pieces = np.asarray(pieces, dtype=float)
+    nodes = -pieces.sum() + 2.0 * np.r_[0.0, np.cumsum(pieces)]
+    x = (2.0 * np.asarray(u) - sum(u_range)) / (u_range[1] - u_range[0])
+    return 0.5 * (y_range[1] - y_range[0]) * np.interp(x, np.linspace(-1, 1, len(nodes)),
+                                                       nodes)
