@@ -13,8 +13,8 @@ with status 2.
 
 Topics, services, timing, the reasons a reference is rejected, the live parameters:
 ``docs/nodes.md``; losses and gaps: ``docs/closed_loop.md``; restarts:
-``docs/restarts.md``; the model swap: ``docs/keeping_current.md``; the parameters:
-``--help`` and ``docs/configuration.md``.
+``docs/restarts.md``; the model swap: ``docs/keeping_current.md``; the parameters
+(listed by ``--help``): ``docs/configuration.md``.
 """
 
 import math

@@ -11,7 +11,7 @@ Its model keys are live, ``density_after``/``change_at`` make it drift, and with
 ``state_file`` its memory survives restarts.
 
 Topics, the reasons a command is rejected, drift and restarts: ``docs/nodes.md``; the
-parameters: ``--help`` and ``docs/configuration.md``.
+parameters (listed by ``--help``): ``docs/configuration.md``.
 """
 
 import numpy as np

@@ -5,12 +5,12 @@ Executable ``recorder``.  Subscribes to each of its ``topics`` once a publisher 
 it, stores the messages as received (raw CDR, the publishers' QoS in the channel
 metadata) with the run's parameters file as metadata record ``preisach_ff``, counts the
 samples missing from each run topic's stamp grid on ``/diagnostics``, and finalizes the
-file on SIGINT or SIGTERM (status 0) once every loop node's final report is in (its
-open chunk is written every second).  An output that cannot be written exits with
-status 1.
+file on SIGINT or SIGTERM (status 0) once every loop node's final report is in (at
+most 1 s; its open chunk is written every second).  An output that cannot be
+written exits with status 1.
 
 Topics, loss counting, ``names: first`` and final reports: ``docs/nodes.md``; the
-parameters: ``--help`` and ``docs/configuration.md``.
+parameters (listed by ``--help``): ``docs/configuration.md``.
 """
 
 import importlib

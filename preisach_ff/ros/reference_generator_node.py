@@ -10,8 +10,8 @@ and exits with status 0 when the run is complete (status 3: the loop never conne
 nothing published; 2: a bad parameter).
 
 Start conditions, timing and exit: ``docs/nodes.md``; when the loop counts as
-connected: ``docs/two_computers.md``; the signals and parameters: ``--help`` and
-``docs/configuration.md``.
+connected: ``docs/two_computers.md``; the signals and parameters
+(listed by ``--help``): ``docs/configuration.md``.
 """
 
 import math
