@@ -10,7 +10,11 @@ do not, one sharing the reference.
 
 import json
 import os
+import signal
 import stat
+import subprocess
+import sys
+import time
 
 import numpy as np
 from preisach_ff.core import density
@@ -303,3 +307,40 @@ def test_node_status_warns_above_warn_error(context, tmp_path):
         assert warn and 'warn_error' in message and values['running_error'] == 0.46
     finally:
         node.destroy_node()
+
+
+# A node's process with the identifier's worker pool: prints the worker's pid, then waits.
+_POOL_OWNER = '''
+import os, time
+from preisach_ff.ros.online_identifier_node import worker_pool
+pool = worker_pool(1, 19)
+print(pool.submit(os.getpid).result(), flush=True)
+time.sleep(120)
+'''
+
+
+def _alive(pid):
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[-1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+@pytest.mark.ros
+def test_refit_worker_ends_when_its_node_is_killed():
+    """SIGKILL to the node's process: its refit worker gets the parent-death signal and ends."""
+    owner = subprocess.Popen([sys.executable, '-c', _POOL_OWNER], stdout=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        worker = int(owner.stdout.readline())
+        assert _alive(worker) and worker != owner.pid
+        os.kill(owner.pid, signal.SIGKILL)
+        owner.wait(timeout=30)
+        deadline = time.monotonic() + 30.0
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not _alive(worker), 'the refit worker outlived its node'
+    finally:
+        if owner.poll() is None:
+            owner.kill()

@@ -7,29 +7,30 @@ scripts.  Nothing here imports ``rclpy``.
 Supervision, one way for every supervisor the package ships (``preisach-ff
 demo``, ``scripts/soak.py``, ``repeat_demo.py``, ``split_loop.py``, the test
 fixtures): a child started by :func:`start` gets the Linux parent-death signal
-(``prctl(PR_SET_PDEATHSIG, SIGTERM)``, through ``ctypes``: no library wraps the
-one call), so when its supervisor dies without stopping it -- ``SIGKILL``, a
-crash -- it receives SIGTERM and stops as it does on a SIGTERM (a node: its
-state file and recording finalized, status 0) instead of running on, reparented
-to init; a helper process that is not started through :func:`start` (a CPU
-hog of ``multiprocessing``) calls :func:`die_with_parent` first.  The
-supervisor itself runs under :func:`supervising`: SIGINT, SIGTERM and SIGHUP
-raise :class:`Stopped` in its main thread, so its ``with``/``finally`` blocks
-stop the children (:func:`stop`: SIGINT, the child's own clean stop, then
-SIGKILL after a grace) and it exits with :attr:`Stopped.status`, ``128 +
-signal`` as a shell reports it (130 SIGINT, 143 SIGTERM, 129 SIGHUP).
-Signals after the first are ignored while the children stop.  The parent-death
-signal is sent when the *thread* that started the child ends: supervisors start
-their children from the main thread.
+(``prctl(PR_SET_PDEATHSIG, SIGTERM)``, :mod:`preisach_ff.io.parent_death`), so
+when its supervisor dies without stopping it -- ``SIGKILL``, a crash -- it
+receives SIGTERM and stops as it does on a SIGTERM (a node: its state file and
+recording finalized, status 0) instead of running on, reparented to init; a
+helper process that is not started through :func:`start` (a CPU hog of
+``multiprocessing``, the online identifier's refit workers) calls
+:func:`die_with_parent` first. The supervisor itself runs under
+:func:`supervising`: SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in its
+main thread, so its ``with``/``finally`` blocks stop the children (:func:`stop`:
+SIGINT, the child's own clean stop, then SIGKILL after a grace) and it exits
+with :attr:`Stopped.status`, ``128 + signal`` as a shell reports it (130 SIGINT,
+143 SIGTERM, 129 SIGHUP). Signals after the first are ignored while the children
+stop. The parent-death signal is sent when the *thread* that started the child
+ends: supervisors start their children from the main thread.
 """
 
 import contextlib
-import ctypes
 import itertools
 import os
 import signal
 import subprocess
 import sys
+
+from ..io import parent_death
 
 #: Highest domain id handed out.  Ids 1..101 keep every Fast DDS port
 #: (7400 + 250 * id + offsets) below Linux's ephemeral range (32768).
@@ -145,9 +146,7 @@ def ros_environment(domain_id, ros_home, base=None):
 SUPERVISOR_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 #: What a child started by :func:`start` receives when its supervisor dies.
-PARENT_DEATH_SIGNAL = signal.SIGTERM
-
-_PR_SET_PDEATHSIG = 1   # <linux/prctl.h>
+PARENT_DEATH_SIGNAL = parent_death.PARENT_DEATH_SIGNAL
 
 
 class Stopped(BaseException):
@@ -196,35 +195,8 @@ def supervising():
             signal.signal(sig, old)
 
 
-_PRCTL = []
-
-
-def _prctl():
-    """Return libc's ``prctl`` (resolved once, before any fork), or None off Linux."""
-    if not _PRCTL:
-        prctl = None
-        if sys.platform.startswith('linux'):
-            prctl = ctypes.CDLL(None, use_errno=True).prctl
-            prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong,
-                              ctypes.c_ulong]
-            prctl.restype = ctypes.c_int
-        _PRCTL.append(prctl)
-    return _PRCTL[0]
-
-
-def die_with_parent(sig=PARENT_DEATH_SIGNAL, parent=None):
-    """
-    Have this process receive ``sig`` when its parent dies (Linux; elsewhere nothing).
-
-    ``parent``: the pid the caller expects as its parent; already gone (the
-    child was reparented before the call), ``sig`` is sent at once.  Safe
-    between fork and exec (:func:`start`'s ``preexec_fn``): one ``prctl`` call.
-    """
-    prctl = _prctl()
-    if prctl is not None:
-        prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
-    if parent is not None and os.getppid() != parent:
-        os.kill(os.getpid(), sig)
+#: Have this process receive a signal when its parent dies (:mod:`~preisach_ff.io.parent_death`).
+die_with_parent = parent_death.die_with_parent
 
 
 def start(argv, env, log_path=None):
@@ -254,7 +226,7 @@ def start(argv, env, log_path=None):
         log = open(log_path, 'wb')
     try:
         parent = os.getpid()
-        _prctl()      # resolved here: the child between fork and exec only calls it
+        parent_death.resolve()      # resolved here: the child between fork and exec only calls it
         proc = subprocess.Popen(
             list(argv), env=env, stdin=subprocess.DEVNULL, stdout=log,
             stderr=subprocess.STDOUT if log is not None else None,

@@ -55,7 +55,7 @@ from ..core import identification
 from ..core.identification import recursive
 from . import build, params_file, schema
 
-__all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'model_keys_of', 'refit_channel',
+__all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
            'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR']
 
 #: The normal equations of every followed channel together stay below this (``mesh: 0``).
@@ -93,15 +93,6 @@ class Refit:
                 'candidate_error': self.candidate_error, 'swap': self.swap, 'kind': self.kind,
                 'files': self.files, 'note': self.note, 'wall_s': self.wall_s,
                 'cpu_s': self.cpu_s}
-
-
-def model_keys_of(fit: Any, density_path: str) -> dict[str, Any]:
-    """Return the compensator model keys of a fit whose weights are in ``density_path``."""
-    return {'density': density_path, 'mesh': int(fit.mesh), 'mode': fit.mode,
-            'reversible': [0.0] if fit.reversible is None else
-            [float(v) for v in fit.reversible],
-            'input_range': [float(v) for v in fit.input_range],
-            'output_range': [float(v) for v in fit.output_range]}
 
 
 def _running(compensator, name):
@@ -220,7 +211,7 @@ def _refit(state, values, compensator, t, u, y, out):
     state.folded = end
     if judged is None:
         return
-    out.keys = dict(model_keys_of(judged, ''), _weights=judged.weights)
+    out.keys = dict(judged.model_keys(''), _weights=judged.weights)
     out.swap = bool(values['apply'])
 
 

@@ -65,10 +65,10 @@ from std_msgs.msg import Float64MultiArray, String
 from . import params, runtime
 from ..experiment import contract, schema
 from ..experiment.online_identifier import OnlineIdentifier, refit_channel
-from ..io import cdr
+from ..io import cdr, parent_death
 from .health import Diagnostics
 
-__all__ = ['OnlineIdentifierNode', 'main', 'PER_CHANNEL']
+__all__ = ['OnlineIdentifierNode', 'main', 'PER_CHANNEL', 'worker_pool']
 
 #: Most commands waiting for their output.
 _PENDING = 10000
@@ -78,11 +78,27 @@ _POLL_S = 0.2
 PER_CHANNEL = 8
 
 
-def _start_worker(niceness):
-    """Make this worker process at least ``niceness`` nice, one BLAS thread."""
+def _start_worker(niceness, parent):
+    """
+    Make this worker process end with the node, at least ``niceness`` nice, one BLAS thread.
+
+    ``parent``: the node's pid.  The parent-death signal
+    (:func:`~preisach_ff.io.parent_death.die_with_parent`, SIGTERM) ends the worker
+    when the node's process dies without shutting the pool down (SIGKILL, a crash);
+    the pool starts its workers from the node's executor thread, which lives as
+    long as the node.
+    """
     from threadpoolctl import threadpool_limits
+    parent_death.die_with_parent(parent=parent)
     os.nice(max(0, niceness - os.nice(0)))
     threadpool_limits(limits=1, user_api='blas')
+
+
+def worker_pool(workers, niceness):
+    """Return the refits' pool: ``workers`` spawned processes that end with this one."""
+    return concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=multiprocessing.get_context('spawn'), initializer=_start_worker,
+        initargs=(niceness, os.getpid()))
 
 
 def _refit(*args):
@@ -113,9 +129,7 @@ class OnlineIdentifierNode(Node):
         self._cpu_workers = {}
         self._since = None
         workers = max(1, math.ceil(self._values['cpu_budget']))
-        self._pool = concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context('spawn'),
-            initializer=_start_worker, initargs=(self._values['niceness'],))
+        self._pool = worker_pool(workers, self._values['niceness'])
         self.workers = workers
         target = self._values['compensator'].rstrip('/')
         self._client = self.create_client(SetParametersAtomically,

@@ -54,7 +54,7 @@ from .problem import _Normal, _normal, Problem
 from .rows import _walk, Design, design, embed, IdentificationError, reversible_columns
 
 __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
-           'PENALTIES', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'model_of', 'predict']
+           'PENALTIES', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'predict']
 
 #: Relative weights of the penalty toward the anchor tried at each solve: the candidate is
 #: the one whose RMS on the newest (not yet folded) samples is the lowest (with 1e-3 the
@@ -253,19 +253,12 @@ class RecursiveEstimate:
                      self.prior.input_range, (float(offset), float(offset + total)))
 
 
-def model_of(model: Model) -> PreisachModel:
-    """Return the :class:`~preisach_ff.core.preisach.PreisachModel` of a model (``Model``)."""
-    return PreisachModel(model.weights, mode=model.mode, u_range=model.input_range,
-                         y_range=model.output_range, reversible=model.reversible)
-
-
 def predict(model: Model, prefix: Sequence[float], u: ArrayLike,
             initial: str = 'negative') -> Floats:
     """Return the outputs of ``model`` on ``u`` from the normalized memory ``prefix``."""
     lo, hi = model.input_range
     lead = lo + (np.asarray(prefix, float) + 1.0) * (0.5 * (hi - lo))
-    m = model_of(model)
-    m.reset('negative')
+    m = model.preisach_model('negative')
     return np.asarray(m.run(np.r_[lead, np.asarray(u, float)])[len(lead):], dtype=np.float64)
 
 
