@@ -120,23 +120,36 @@ def test_cells_informed_long_ago_go_to_the_running_model_not_to_zero():
 
 
 def test_a_change_discounts_the_samples_before():
-    """Samples of another actuator: the fold says so and the old samples weigh less."""
-    t = np.arange(0.0, 20.0, 2e-3)
+    """Two blocks in a row of another actuator: the fold says so, the samples before weigh less."""
+    t = np.arange(0.0, 24.0, 2e-3)
     u = _path(t)
+    y = _truth_output(u)
     est = recursive.RecursiveEstimate(_prior(), forgetting_time=1000.0)
-    assert not est.fold(t[:5000], u[:5000], _truth_output(u)[:5000], 1e-3)
-    before = est.normal.count
-    assert est.fold(t[5000:], u[5000:], _truth_output(u)[5000:], 0.5)
-    assert est.changes == 1
-    assert est.normal.count == pytest.approx(5000 * (1e-3 / 0.5) ** 4 * np.exp(
-        -(t[-1] - t[4999]) / 1000.0) + (len(t) - 5000), rel=1e-9)
-    assert before == 5000
-    # the block the change was seen in held old samples too: the next fold discounts again
-    changed = est.normal.count
-    more = np.arange(20.0, 22.0, 2e-3)
-    assert not est.fold(more, _path(more), _truth_output(np.r_[u, _path(more)])[len(u):], 0.4)
-    assert est.normal.count == pytest.approx(changed * (1e-3 / 0.5) ** 4 * np.exp(
-        -(more[-1] - t[-1]) / 1000.0) + len(more), rel=1e-9)
+    assert not est.fold(t[:5000], u[:5000], y[:5000], 1e-3)
+    assert est.normal.count == 5000
+    # one block missed: perhaps new ground, folded as usual
+    assert not est.fold(t[5000:8000], u[5000:8000], y[5000:8000], 0.5)
+    assert est.changes == 0
+    decay = np.exp(-(t[7999] - t[4999]) / 1000.0)
+    assert est.normal.count == pytest.approx(5000 * decay + 3000, rel=1e-9)
+    seen = est.normal.count
+    # the next one missed too: a change from the first missed block on
+    assert est.fold(t[8000:], u[8000:], y[8000:], 0.4)
+    assert est.changes == 1 and est.change_t == t[5000]
+    assert est.normal.count == pytest.approx(seen * (1e-3 / 0.4) ** 8 * np.exp(
+        -(t[-1] - t[7999]) / 1000.0) + (len(t) - 8000), rel=1e-9)
+
+
+def test_one_missed_block_is_not_a_change():
+    """A block missed and the next one fitted: new ground, not a change; nothing discounted."""
+    t = np.arange(0.0, 12.0, 2e-3)
+    u = _path(t)
+    y = _truth_output(u)
+    est = recursive.RecursiveEstimate(_prior(), forgetting_time=1e9)
+    for k, residual in enumerate((1e-3, 0.5, 1e-3)):
+        assert not est.fold(t[2000 * k:2000 * (k + 1)], u[2000 * k:2000 * (k + 1)],
+                            y[2000 * k:2000 * (k + 1)], residual)
+    assert est.changes == 0 and est.normal.count == pytest.approx(6000, rel=1e-6)
 
 
 def test_rougher_flags_a_model_without_slope_after_reversals():

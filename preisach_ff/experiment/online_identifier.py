@@ -111,7 +111,10 @@ class ChannelState:
     ``folded`` is the sample time through which the estimate has folded;
     ``window_memory`` the normalized memory prefix at ``window_t`` (the start of
     the judged window); ``baseline`` the running model's error when it began to
-    run (its candidate error), against which the error's growth is measured.
+    run (its candidate error), against which the error's growth is measured;
+    ``held`` the estimate's record out of sample: ``(start, end, error)`` of each
+    refit's newest samples, the worst ``|y - prediction|`` of the candidate fitted
+    before them.
     """
 
     name: str
@@ -128,6 +131,7 @@ class ChannelState:
     candidate_error: float | None = None
     baseline: float | None = None
     change_t: float = -math.inf
+    held: list = field(default_factory=list)
     cpu_s: float = 0.0
     note: str = ''
 
@@ -205,9 +209,10 @@ def _refit(state, values, compensator, t, u, y, out):
     newest = (tw > state.folded)
     judged, held = _judge(est, running, state, values, tw, uw, yw, newest, own, out)
     if est.fold(t[new], u[new], y[new], held) and state.change_t < end - values['window']:
-        state.change_t = float(t[new][0]) - 1e-9    # judged from the change on
-        out.note += '; the actuator changed (the estimate misses the newest samples by ' \
-                    f'{est.changed_by:.1f}x its usual): the samples before count less'
+        state.change_t = est.change_t - 1e-9    # judged from the change on
+        state.held = []     # the estimates before it knew nothing of the new actuator
+        out.note += '; the actuator changed (the estimate missed two blocks in a row, the ' \
+                    f'first by {est.changed_by:.1f}x its usual): the samples before count less'
     state.folded = end
     if judged is None:
         return
@@ -232,23 +237,38 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
         tried.append((float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2))), rel, model,
                       pred))
     held, rel, model, pred = min(tried, key=lambda c: c[0])
+    e = np.abs(y - pred)
+    # the estimate's record out of sample: each refit's candidate on the samples after it
+    state.held = [h for h in state.held if h[1] > state.window_t + 1e-9]
+    state.held.append((float(state.folded), float(t[-1]), float(np.max(e[newest]))))
     if t[-1] - t[0] < 0.5 * values['window']:
         out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs half the window'
         return None, held
-    e = np.abs(y - pred)
     out.candidate_error = state.candidate_error = float(np.max(e))
     lo, hi = running.input_range
     rough, ratio = recursive.rougher(u, y, pred, run_pred, 4.0 * (hi - lo) / running.mesh)
-    newest_ok = float(np.max(e[newest])) <= float(np.max(e_run[newest]))
-    better = out.candidate_error < (1.0 - values['margin']) * out.running_error
+    # out of sample: over the refits' newest samples since the record starts, the worst
+    # error of the candidates fitted before them against the running model's there
+    start = max(state.held[0][0], t[0])
+    span = t[-1] - start
+    unseen = float(max(h[2] for h in state.held))
+    unseen_run = float(np.max(e_run[t >= start]))
+    keep = 1.0 - values['margin']
+    better = out.candidate_error < keep * out.running_error
+    # the whole window, or half of it after a change (the running model is plainly wrong)
+    need = values['window'] * (0.5 if t[-1] - state.change_t < values['forgetting_time']
+                               else 1.0)
+    proven = span >= 0.95 * need and unseen < keep * unseen_run
     out.note += (f'max |y - prediction| {out.candidate_error:.3e} (penalty {rel:g}), the '
-                 f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s')
-    if better and not newest_ok:
-        out.note += '; not swapped: worse on the newest samples (held out)'
+                 f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s; '
+                 f'out of sample {unseen:.3e} against {unseen_run:.3e} over {span:.3g} s')
+    if better and not proven:
+        out.note += ('; not swapped: the estimate did not beat the running model by the '
+                     'margin on samples it had not seen')
     if better and rough:
         out.note += (f'; not swapped: rougher (its slope after a reversal {ratio:.2f}x the '
                      'running model\'s)')
-    if better and newest_ok and not rough:
+    if better and proven and not rough:
         state.baseline = out.candidate_error
         return model, held
     return None, held

@@ -41,6 +41,7 @@ candidate whose slope is far below the running model's there makes the command
 rougher (:func:`rougher`).
 """
 
+import functools
 import math
 from typing import cast, Sequence
 
@@ -51,16 +52,24 @@ from .. import density
 from ..preisach import PreisachModel
 from .prior import Model, Prior
 from .problem import _Normal, _normal, Problem
-from .rows import _walk, Design, design, embed, IdentificationError, reversible_columns
+from .rows import (_walk, Design, design, embed, IdentificationError, reversible_columns,
+                   reversible_smoothness, smoothness)
 
 __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
-           'PENALTIES', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'predict']
+           'PENALTIES', 'SMOOTHNESS', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'predict']
 
 #: Relative weights of the penalty toward the anchor tried at each solve: the candidate is
 #: the one whose RMS on the newest (not yet folded) samples is the lowest (with 1e-3 the
 #: lowest, the drift scenario's worst error 80 s after the change was 1.8x the after-change
 #: model's; with 1e-5, 0.75x).
 PENALTIES = (1e-5, 1e-3, 1e-1)
+#: Relative weights of a smoothness penalty on the cells' deviation from the anchor,
+#: ``mu |L (v - v_anchor)|^2`` (``L`` the first differences of neighbouring cells), each
+#: tried with the smallest penalty toward the anchor: where the samples inform only some
+#: memory states (a step sequence's set points, a slow tone's turning points) the
+#: correction the data ask of the anchor is carried smoothly to the neighbouring cells
+#: instead of only to those switched.
+SMOOTHNESS = (0.1,)
 #: The least relative weight of the penalty of the reversible part's pieces toward the
 #: anchor's: below it the pieces the data hardly tell from the diagonal cells go to zero
 #: (the drift scenario's candidates at 1e-3: slope after a reversal 0.2x the running
@@ -72,6 +81,13 @@ REVERSIBLE_PENALTY = 0.1
 #: a random walk's candidates, at 1/50 of the running model's error, had no slope there
 #: and were refused as rougher for 90 s).
 REVERSIBLE_FLOOR = 0.5
+#: Relative weight of the smoothness penalty on the reversible part's deviation from the
+#: anchor's, piece to piece, in every candidate: the pieces at the ends of the input range
+#: (a slow tone's turning points, visited once a period) follow the correction the data
+#: ask of the others instead of staying at the floor, where the slope after a reversal
+#: -- the reversible part's alone -- is low and the command steps (the piezo two-tone's
+#: largest command step 1.39x the after-change model's, at its lowest reversal).
+REVERSIBLE_SMOOTHNESS = 1.0
 #: A fold whose residual is this many times the usual one is a change of the actuator.
 CHANGE_RATIO = 3.0
 #: A candidate is rougher when its secant slope after a reversal is below this share of
@@ -100,6 +116,16 @@ def walk(prefix: Sequence[float], x: ArrayLike) -> list[float]:
     path = np.r_[np.asarray(prefix, float), np.clip(np.asarray(x, float), -1.0, 1.0)]
     segments, owner, _, _, _ = _walk(path)
     return [float(v) for v in segments[owner[-1]]] + [float(path[-1])]
+
+
+@functools.lru_cache(maxsize=4)
+def _smoothness(n):
+    """Return ``(flat index, value, trace)`` of ``L^T L`` on the cells of mesh ``n``."""
+    L = smoothness(n)
+    LtL = (L.T @ L).tocoo()
+    LtL.sum_duplicates()
+    cells = n * (n + 1) // 2
+    return LtL.row * (cells + n) + LtL.col, LtL.data, float(LtL.diagonal().sum())
 
 
 class _Mesh:
@@ -144,7 +170,8 @@ class RecursiveEstimate:
         self.usual: float | None = None
         self.changes = 0
         self.changed_by = 1.0
-        self._purge = 0.0
+        self.change_t = -math.inf
+        self._suspect: tuple[float, float] | None = None
 
     def x(self, u: ArrayLike) -> Floats:
         """Return the inputs ``u`` normalized onto [-1, 1] by the prior's input range."""
@@ -158,29 +185,36 @@ class RecursiveEstimate:
 
         ``residual`` is the RMS of what the estimate (before these samples)
         mispredicted of them.  Above :data:`CHANGE_RATIO` times its usual value
-        (the exponential mean of the residuals that were not) the actuator has
-        changed: the samples before count ``(usual / residual)^4`` less, so their
-        misfit weighs ``(usual / residual)^2`` of the usual one (without it, 2 % of
-        the weight left 60 s after a change that misfits 100 times more still
-        decides the fit).  The next fold discounts the same again: the block in
-        which the change was seen holds samples of the old actuator too (kept, they
-        held the drift scenario's candidates at 3-10x the after-change model's
-        error for a minute).
-        Returns whether a change was taken (``changed_by``: the residual over the usual).
+        (the exponential mean of the residuals that were not) in two folds in a
+        row, the actuator has changed: the samples before this block (the first
+        of the two blocks too: it holds samples of the old actuator) count
+        ``(usual / residual)^8`` less, ``residual`` the lesser of the two, so their
+        misfit weighs ``(usual / residual)^6`` of the usual one (without it, 2 %
+        of the weight left 60 s after a change that misfits 100 times more still
+        decides the fit).  One block alone is not a change: a reference that
+        reaches a memory state the estimate has not seen yet (a step sequence's
+        new set point) misses by as much, and discounting then threw away what
+        the estimate knew (the step sequence's model before the change 5x worse
+        at the next set points).
+        Returns whether a change was taken (``change_t``: the first sample of the
+        first block, ``changed_by``: its residual over the usual).
         """
         t, x, y = np.asarray(t, float), self.x(u), np.asarray(y, float)
         if not len(t):
             return False
         changed, discount = False, 1.0
-        if self._purge:                 # the block of the change: part old actuator
-            discount, self._purge = self._purge, 0.0
-        elif residual is not None and math.isfinite(residual):
+        if residual is not None and math.isfinite(residual):
             if self.usual is not None and residual > CHANGE_RATIO * self.usual:
-                discount, changed = (self.usual / residual) ** 4, True
-                self._purge = discount
-                self.changed_by = residual / self.usual
-                self.usual = residual       # the new level: the estimate converges from it
+                if self._suspect is None:       # new ground or a change: the next block says
+                    self._suspect = (float(t[0]), float(residual))
+                else:
+                    self.change_t, first = self._suspect
+                    discount, changed = (self.usual / min(first, residual)) ** 8, True
+                    self.changed_by = first / self.usual
+                    self.usual = residual   # the new level: the estimate converges from it
+                    self._suspect = None
             else:
+                self._suspect = None
                 keep = 0.0 if self.usual is None else 0.8
                 self.usual = keep * (self.usual or 0.0) + (1.0 - keep) * residual
         k = len(self.memory)
@@ -212,13 +246,16 @@ class RecursiveEstimate:
         v0, r0, _ = prior.unknowns()
         return np.r_[v0, r0]
 
-    def candidates(self, penalties: Sequence[float] = PENALTIES) -> list[tuple[float, Model]]:
+    def candidates(self, penalties: Sequence[float] = PENALTIES,
+                   smoothness: Sequence[float] = SMOOTHNESS) -> list[tuple[float, Model]]:
         """
         Return ``(penalty, model)`` of the fit of the samples folded so far, per penalty.
 
-        The models are on the prior's mesh (resampled from the estimate's).
-        Raises :class:`IdentificationError` before any sample or for a fit
-        without hysteresis.
+        First one fit per weight of ``smoothness`` (the smallest penalty toward
+        the anchor, the deviation from the anchor smooth: :data:`SMOOTHNESS`), then
+        one per penalty of ``penalties``.  The models are on the prior's mesh
+        (resampled from the estimate's).  Raises :class:`IdentificationError`
+        before any sample or for a fit without hysteresis.
         """
         if self.normal.count <= 0.0:
             raise IdentificationError('no samples folded yet')
@@ -229,17 +266,43 @@ class RecursiveEstimate:
         lb[self.cells:] = REVERSIBLE_FLOOR * anchor[self.cells:]
         eq = self.normal
         shifted = _Normal(eq.H, eq.b - eq.H @ lb, eq.s, eq.count, eq.total - float(eq.s @ lb))
+        out = []
+        tried = [(min(penalties), weight) for weight in smoothness] + \
+            [(rel, 0.0) for rel in penalties]
+        problems: dict[float, Problem] = {}
+        for rel, weight in tried:
+            if weight not in problems:
+                problems[weight] = self._problem(shifted, anchor - lb, weight)
+            rev = max(rel, REVERSIBLE_PENALTY)
+            v, r, offset = problems[weight].solve((0,), rel, rev)
+            out.append((rel, self._model(v, r + lb[self.cells:], offset)))
+        rel = tried[0][0]
+        self.free = problems[tried[0][1]].free_sets[(0,), rel, max(rel, REVERSIBLE_PENALTY)]
+        return out
+
+    def _problem(self, eq, anchor, weight):
+        """Return the problem of normal equations ``eq``: toward ``anchor``, ``weight`` smooth."""
+        c = self.cells
+        H, b = eq.H.copy(), eq.b.copy()
+        if weight > 0.0:                # mu |L (v - v_anchor)|^2 on the cells
+            at, values, norm = _smoothness(self.mesh)
+            mu = weight * float(np.trace(H[:c, :c])) / norm
+            H.ravel()[at] += mu * values
+            L = smoothness(self.mesh)
+            b[:c] += mu * (L.T @ (L @ anchor[:c]))
+        if self.mesh > 1:               # the same on the reversible part's pieces, always
+            Lr = reversible_smoothness(self.mesh)
+            LrtLr = Lr.T @ Lr
+            mu = REVERSIBLE_SMOOTHNESS * max(float(np.trace(H[c:, c:])), 1e-300) / \
+                float(np.trace(LrtLr))
+            H[c:, c:] += mu * LrtLr
+            b[c:] += mu * (LrtLr @ anchor[c:])
+        eq = _Normal(H, b, eq.s, eq.count, eq.total)
         # given normal equations: the problem needs of a design only its mesh, no samples
         problem = Problem(cast(Design, _Mesh(self.mesh)), np.zeros((0, self.mesh)),
-                          np.zeros(0), [(0, 0)], None, anchor=anchor - lb, initial=self.free)
-        problem.blocks[(0,)] = shifted
-        out = []
-        for rel in penalties:
-            rev = max(rel, REVERSIBLE_PENALTY)
-            v, r, offset = problem.solve((0,), rel, rev)
-            out.append((rel, self._model(v, r + lb[self.cells:], offset)))
-        self.free = problem.free_sets[(0,), penalties[0], max(penalties[0], REVERSIBLE_PENALTY)]
-        return out
+                          np.zeros(0), [(0, 0)], None, anchor=anchor, initial=self.free)
+        problem.blocks[(0,)] = eq
+        return problem
 
     def _model(self, v, r, offset):
         hyst, rev = float(v.sum()), float(r.sum())
