@@ -14,17 +14,25 @@ refit (:meth:`OnlineIdentifier.refit`, due every ``period`` s of samples)
 2. judges it against the running model over the last ``window`` s (both run
    from the memory the commands before left), by the worst ``|y - prediction|``
    (the error tracking inherits): it is swapped in when that is below ``(1 -
-   margin)`` times the running model's, it is no worse on the held-out newest
-   samples, and it does not make the command rougher (its slope just after a
-   reversal not near zero where the running model's and the measured one are
-   not: :func:`~preisach_ff.core.identification.recursive.rougher`);
+   margin)`` times the running model's, the estimate has beaten the running model
+   by the margin *out of sample* over the whole window (half of it in the
+   forgetting time after a change) -- each refit's candidate on the newest samples,
+   fitted before them, the record the channel keeps (``ChannelState.held``) --, it
+   does not make the command rougher (its slope just after a reversal not near zero
+   where the running model's and the measured one are not:
+   :func:`~preisach_ff.core.identification.recursive.rougher`), and it is not a
+   refinement too soon: a channel in which no change was seen for
+   :data:`RECOVERY` forgetting times swaps at most once per ``refine_interval`` s;
 3. folds the newest samples into the estimate.
 
 Why these numbers: a refit that saw one 20 s window and the prior stalled at
 0.9-2.2x the after-change model's worst error (issue 32); the estimate keeps a
-minute of every sample.  Judging on 20 s (four periods) rather than the newest
-5 s keeps a candidate that fits the last few seconds but not the last reversal of
-a slow reference out.  With many channels the estimate's mesh and the samples
+minute of every sample.  Judged in sample alone (the candidate's error over the
+window it was fitted to), a step sequence's candidate fitted to the set points
+seen so far missed the next new set point by 6e-2 (the prior: 1.3e-2), and the
+channels that do not drift were swapped twice in their first 22 s; out of sample
+over the whole window the estimate has to predict new ground before its model
+runs.  With many channels the estimate's mesh and the samples
 kept are bounded (``mesh: 0``, ``sample_rate: 0``: see :data:`MEMORY_BYTES`,
 :data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz each, on mesh 21 (the
 normal equations 0.5 MB a channel).
@@ -56,13 +64,16 @@ from ..core.identification import recursive
 from . import build, params_file, schema
 
 __all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
-           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR']
+           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY']
 
 #: The normal equations of every followed channel together stay below this (``mesh: 0``).
 MEMORY_BYTES = 256 * 2 ** 20
 #: Samples per second folded over all channels together (``sample_rate: 0``): about
 #: 8 us of a core each at mesh 20 (0.04 s per 5000), so 20000/s is 0.16 of a core.
 SAMPLES_PER_S = 20000.0
+#: For this many forgetting times after a change of the actuator a channel's swaps are not
+#: refinements (``refine_interval``): the estimate is still forgetting the old actuator.
+RECOVERY = 5.0
 #: ``/diagnostics`` goes WARN when a channel's running model misses its output by more
 #: than this share of the output range (worst ``|y - prediction|`` over ``window``).
 WARN_ERROR = 0.1
@@ -268,7 +279,14 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     if better and rough:
         out.note += (f'; not swapped: rougher (its slope after a reversal {ratio:.2f}x the '
                      'running model\'s)')
-    if better and proven and not rough:
+    # a channel that has not changed (or not for five forgetting times): a refinement
+    since_swap = math.inf if state.last_swap_t is None else t[-1] - state.last_swap_t
+    settled = t[-1] - state.change_t > RECOVERY * values['forgetting_time']
+    early = settled and since_swap < values['refine_interval']
+    if better and proven and not rough and early:
+        out.note += (f'; not swapped: a refinement {since_swap:.3g} s after the last swap '
+                     f'(refine_interval {values["refine_interval"]:g} s)')
+    if better and proven and not rough and not early:
         state.baseline = out.candidate_error
         return model, held
     return None, held

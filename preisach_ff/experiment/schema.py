@@ -273,6 +273,10 @@ SCHEMAS = {
               'running model\'s (and it is no worse on the newest period, and not rougher)',
               0.0, 0.99,
               read_only=True),
+        Param('refine_interval', 'double', 600.0, 'least seconds between two swaps of a '
+              'channel in which no change of the actuator was seen (refinements); for five '
+              'forgetting times after a change the swaps follow as the evidence allows', 0.0,
+              1e7, read_only=True),
         Param('forgetting_time', 'double', 60.0, 'seconds in which the weight of a sample in '
               'the recursive estimate falls to 1/e', 1.0, 1e7, read_only=True),
         Param('out_dir', 'string', 'identifier', 'directory of the candidate files '

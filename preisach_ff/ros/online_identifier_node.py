@@ -41,9 +41,9 @@ prediction|`` over the last ``window``; the status is WARN while it is above
 ``warn_error`` times that channel's output range; before the compensator's first
 announcement the status says ``waiting for the compensator's model``.  Parameters
 (``schema.SCHEMAS['online_identifier']``, all read-only): ``apply``, ``period``,
-``window``, ``margin``, ``forgetting_time``, ``out_dir``, ``compensator``,
-``channels``, ``cpu_budget``, ``mesh``, ``sample_rate``, ``warn_error``,
-``niceness``.
+``window``, ``margin``, ``refine_interval``, ``forgetting_time``, ``out_dir``,
+``compensator``, ``channels``, ``cpu_budget``, ``mesh``, ``sample_rate``,
+``warn_error``, ``niceness``.
 """
 
 import concurrent.futures

@@ -24,6 +24,16 @@ mean diagonal of ``N`` (``Problem.system``).  The anchor is the model that runs:
   would let those cells go wherever the non-negativity pushes them);
 - a cell the newest data switch follows them.
 
+What the data ask of the anchor is carried smoothly: every candidate's reversible
+part deviates from the anchor's smoothly from piece to piece
+(:data:`REVERSIBLE_SMOOTHNESS`), and one candidate per :data:`SMOOTHNESS` weight
+has the cells' deviation smooth too, so a correction the samples ask at some
+memory states (a step sequence's set points, a slow tone's turning points) reaches
+the neighbouring cells and the states not visited yet (on the step sequence after
+its change, the worst error on each next 5 s the estimate had not seen, over the
+second half of the run: 2.2e-2 without, 1.3e-2 with; the after-change model's
+0.8-1.5e-2).
+
 Why a forgetting time and not a window: a window of 20 s at 1 kHz holds 20000
 samples and forgets everything older at once; the reference visits part of the
 plane only every few tens of seconds, so each window's fit is half-informed
@@ -71,10 +81,13 @@ PENALTIES = (1e-5, 1e-3, 1e-1)
 #: instead of only to those switched.
 SMOOTHNESS = (0.1,)
 #: The least relative weight of the penalty of the reversible part's pieces toward the
-#: anchor's: below it the pieces the data hardly tell from the diagonal cells go to zero
-#: (the drift scenario's candidates at 1e-3: slope after a reversal 0.2x the running
-#: model's; at 0.1, 0.92x, the error the same to 1e-6).
-REVERSIBLE_PENALTY = 0.1
+#: anchor's.  At 0.1 the pieces stayed at the anchor's whatever the data said (the piezo
+#: warming up, R 0.1 -> 0.2: its candidates' R 0.10, the diagonal cells taking the slope,
+#: the command step 1.34x the after-change model's); with the pieces smooth
+#: (:data:`REVERSIBLE_SMOOTHNESS`) and floored (:data:`REVERSIBLE_FLOOR`) they no longer
+#: go to zero where the data hardly tell them from the diagonal cells, and at 1e-5 the
+#: same fit has R 0.1995 (and the step sequence's, R 0.1 -> 0.05, 0.049).
+REVERSIBLE_PENALTY = 1e-5
 #: The reversible part's pieces of a candidate are at least this share of the running
 #: model's: the slope just after a reversal, where the density adds nothing yet, is the
 #: reversible part's, so a candidate can at most halve it per swap (a step sequence's and
