@@ -15,6 +15,7 @@ import ctypes
 import os
 import signal
 import sys
+from typing import Any
 
 __all__ = ['PARENT_DEATH_SIGNAL', 'die_with_parent', 'resolve']
 
@@ -26,7 +27,7 @@ _PR_SET_PDEATHSIG = 1   # <linux/prctl.h>
 _PRCTL: list = []
 
 
-def resolve():
+def resolve() -> Any:
     """Return libc's ``prctl`` (resolved once: call before a fork), or None off Linux."""
     if not _PRCTL:
         prctl = None
@@ -39,7 +40,7 @@ def resolve():
     return _PRCTL[0]
 
 
-def die_with_parent(sig=PARENT_DEATH_SIGNAL, parent=None):
+def die_with_parent(sig: int = PARENT_DEATH_SIGNAL, parent: int | None = None) -> None:
     """
     Have this process receive ``sig`` when its parent dies (Linux; elsewhere nothing).
 
