@@ -66,7 +66,8 @@ from .rows import (_walk, Design, design, embed, IdentificationError, reversible
                    reversible_smoothness, smoothness)
 
 __all__ = ['RecursiveEstimate', 'walk', 'initial_memory', 'secant_slopes', 'rougher',
-           'PENALTIES', 'SMOOTHNESS', 'REVERSIBLE_FLOOR', 'ROUGH_RATIO', 'CHANGE_RATIO', 'predict']
+           'PENALTIES', 'SMOOTHNESS', 'REVERSIBLE_SMOOTHNESS', 'REVERSIBLE_FLOOR',
+           'ROUGH_RATIO', 'CHANGE_RATIO', 'predict']
 
 #: Relative weights of the penalty toward the anchor tried at each solve: the candidate is
 #: the one whose RMS on the newest (not yet folded) samples is the lowest (with 1e-3 the
