@@ -185,11 +185,13 @@ def test_identifier_in_the_bench_swaps_the_drifted_model(ros_env, tmp_path):
     here (the demo's own test counts them).
     """
     doc = params_file.merge_files([DRIFT])
-    doc['reference_generator']['ros__parameters'].update(duration=30.0)
+    doc['reference_generator']['ros__parameters'].update(duration=40.0)
     doc['plant_simulator']['ros__parameters'].update(change_at=5.0)
     # the live swap path is the subject: a whole core for the refits, so that the refits
     # after the change are not deferred past this short run by the default budget (0.2)
-    doc['online_identifier']['ros__parameters'].update(cpu_budget=1.0)
+    # and a 10 s window: a candidate's record out of sample must span the window (or
+    # half of it after a change), which the default 20 s leaves no time for in 40 s
+    doc['online_identifier']['ros__parameters'].update(cpu_budget=1.0, window=10.0)
     config = tmp_path / 'drift.yaml'
     with open(config, 'w') as f:
         params_file.dump_file(doc, f)
