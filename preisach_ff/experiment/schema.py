@@ -270,7 +270,8 @@ SCHEMAS = {
               'a candidate is judged against the running model', 1.0, 86400.0, read_only=True),
         Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst error '
               'max abs(y - prediction) over the window is below (1 - margin) times the '
-              'running model\'s (and it is no worse on the newest period, and not rougher)',
+              'running model\'s and the estimate beat it by as much out of sample over the '
+              'window (and it is not rougher)',
               0.0, 0.99,
               read_only=True),
         Param('refine_interval', 'double', 600.0, 'least seconds between two swaps of a '
