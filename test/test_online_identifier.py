@@ -10,7 +10,11 @@ do not, one sharing the reference.
 
 import json
 import os
+import signal
 import stat
+import subprocess
+import sys
+import time
 
 import numpy as np
 from preisach_ff.core import density
@@ -116,23 +120,36 @@ def test_cells_informed_long_ago_go_to_the_running_model_not_to_zero():
 
 
 def test_a_change_discounts_the_samples_before():
-    """Samples of another actuator: the fold says so and the old samples weigh less."""
-    t = np.arange(0.0, 20.0, 2e-3)
+    """Two blocks in a row of another actuator: the fold says so, the samples before weigh less."""
+    t = np.arange(0.0, 24.0, 2e-3)
     u = _path(t)
+    y = _truth_output(u)
     est = recursive.RecursiveEstimate(_prior(), forgetting_time=1000.0)
-    assert not est.fold(t[:5000], u[:5000], _truth_output(u)[:5000], 1e-3)
-    before = est.normal.count
-    assert est.fold(t[5000:], u[5000:], _truth_output(u)[5000:], 0.5)
-    assert est.changes == 1
-    assert est.normal.count == pytest.approx(5000 * (1e-3 / 0.5) ** 4 * np.exp(
-        -(t[-1] - t[4999]) / 1000.0) + (len(t) - 5000), rel=1e-9)
-    assert before == 5000
-    # the block the change was seen in held old samples too: the next fold discounts again
-    changed = est.normal.count
-    more = np.arange(20.0, 22.0, 2e-3)
-    assert not est.fold(more, _path(more), _truth_output(np.r_[u, _path(more)])[len(u):], 0.4)
-    assert est.normal.count == pytest.approx(changed * (1e-3 / 0.5) ** 4 * np.exp(
-        -(more[-1] - t[-1]) / 1000.0) + len(more), rel=1e-9)
+    assert not est.fold(t[:5000], u[:5000], y[:5000], 1e-3)
+    assert est.normal.count == 5000
+    # one block missed: perhaps new ground, folded as usual
+    assert not est.fold(t[5000:8000], u[5000:8000], y[5000:8000], 0.5)
+    assert est.changes == 0
+    decay = np.exp(-(t[7999] - t[4999]) / 1000.0)
+    assert est.normal.count == pytest.approx(5000 * decay + 3000, rel=1e-9)
+    seen = est.normal.count
+    # the next one missed too: a change from the first missed block on
+    assert est.fold(t[8000:], u[8000:], y[8000:], 0.4)
+    assert est.changes == 1 and est.change_t == t[5000]
+    assert est.normal.count == pytest.approx(seen * (1e-3 / 0.4) ** 8 * np.exp(
+        -(t[-1] - t[7999]) / 1000.0) + (len(t) - 8000), rel=1e-9)
+
+
+def test_one_missed_block_is_not_a_change():
+    """A block missed and the next one fitted: new ground, not a change; nothing discounted."""
+    t = np.arange(0.0, 12.0, 2e-3)
+    u = _path(t)
+    y = _truth_output(u)
+    est = recursive.RecursiveEstimate(_prior(), forgetting_time=1e9)
+    for k, residual in enumerate((1e-3, 0.5, 1e-3)):
+        assert not est.fold(t[2000 * k:2000 * (k + 1)], u[2000 * k:2000 * (k + 1)],
+                            y[2000 * k:2000 * (k + 1)], residual)
+    assert est.changes == 0 and est.normal.count == pytest.approx(6000, rel=1e-6)
 
 
 def test_rougher_flags_a_model_without_slope_after_reversals():
@@ -303,3 +320,40 @@ def test_node_status_warns_above_warn_error(context, tmp_path):
         assert warn and 'warn_error' in message and values['running_error'] == 0.46
     finally:
         node.destroy_node()
+
+
+# A node's process with the identifier's worker pool: prints the worker's pid, then waits.
+_POOL_OWNER = '''
+import os, time
+from preisach_ff.ros.online_identifier_node import worker_pool
+pool = worker_pool(1, 19)
+print(pool.submit(os.getpid).result(), flush=True)
+time.sleep(120)
+'''
+
+
+def _alive(pid):
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[-1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+@pytest.mark.ros
+def test_refit_worker_ends_when_its_node_is_killed():
+    """SIGKILL to the node's process: its refit worker gets the parent-death signal and ends."""
+    owner = subprocess.Popen([sys.executable, '-c', _POOL_OWNER], stdout=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        worker = int(owner.stdout.readline())
+        assert _alive(worker) and worker != owner.pid
+        os.kill(owner.pid, signal.SIGKILL)
+        owner.wait(timeout=30)
+        deadline = time.monotonic() + 30.0
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not _alive(worker), 'the refit worker outlived its node'
+    finally:
+        if owner.poll() is None:
+            owner.kill()

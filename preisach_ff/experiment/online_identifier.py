@@ -14,17 +14,25 @@ refit (:meth:`OnlineIdentifier.refit`, due every ``period`` s of samples)
 2. judges it against the running model over the last ``window`` s (both run
    from the memory the commands before left), by the worst ``|y - prediction|``
    (the error tracking inherits): it is swapped in when that is below ``(1 -
-   margin)`` times the running model's, it is no worse on the held-out newest
-   samples, and it does not make the command rougher (its slope just after a
-   reversal not near zero where the running model's and the measured one are
-   not: :func:`~preisach_ff.core.identification.recursive.rougher`);
+   margin)`` times the running model's, the estimate has beaten the running model
+   by the margin *out of sample* over the whole window (half of it in the
+   forgetting time after a change) -- each refit's candidate on the newest samples,
+   fitted before them, the record the channel keeps (``ChannelState.held``) --, it
+   does not make the command rougher (its slope just after a reversal not near zero
+   where the running model's and the measured one are not:
+   :func:`~preisach_ff.core.identification.recursive.rougher`), and it is not a
+   refinement too soon: a channel in which no change was seen for
+   :data:`RECOVERY` forgetting times swaps at most once per ``refine_interval`` s;
 3. folds the newest samples into the estimate.
 
 Why these numbers: a refit that saw one 20 s window and the prior stalled at
 0.9-2.2x the after-change model's worst error (issue 32); the estimate keeps a
-minute of every sample.  Judging on 20 s (four periods) rather than the newest
-5 s keeps a candidate that fits the last few seconds but not the last reversal of
-a slow reference out.  With many channels the estimate's mesh and the samples
+minute of every sample.  Judged in sample alone (the candidate's error over the
+window it was fitted to), a step sequence's candidate fitted to the set points
+seen so far missed the next new set point by 6e-2 (the prior: 1.3e-2), and the
+channels that do not drift were swapped twice in their first 22 s; out of sample
+over the whole window the estimate has to predict new ground before its model
+runs.  With many channels the estimate's mesh and the samples
 kept are bounded (``mesh: 0``, ``sample_rate: 0``: see :data:`MEMORY_BYTES`,
 :data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz each, on mesh 21 (the
 normal equations 0.5 MB a channel).
@@ -55,14 +63,17 @@ from ..core import identification
 from ..core.identification import recursive
 from . import build, params_file, schema
 
-__all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'model_keys_of', 'refit_channel',
-           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR']
+__all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
+           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY']
 
 #: The normal equations of every followed channel together stay below this (``mesh: 0``).
 MEMORY_BYTES = 256 * 2 ** 20
 #: Samples per second folded over all channels together (``sample_rate: 0``): about
 #: 8 us of a core each at mesh 20 (0.04 s per 5000), so 20000/s is 0.16 of a core.
 SAMPLES_PER_S = 20000.0
+#: For this many forgetting times after a change of the actuator a channel's swaps are not
+#: refinements (``refine_interval``): the estimate is still forgetting the old actuator.
+RECOVERY = 5.0
 #: ``/diagnostics`` goes WARN when a channel's running model misses its output by more
 #: than this share of the output range (worst ``|y - prediction|`` over ``window``).
 WARN_ERROR = 0.1
@@ -95,15 +106,6 @@ class Refit:
                 'cpu_s': self.cpu_s}
 
 
-def model_keys_of(fit: Any, density_path: str) -> dict[str, Any]:
-    """Return the compensator model keys of a fit whose weights are in ``density_path``."""
-    return {'density': density_path, 'mesh': int(fit.mesh), 'mode': fit.mode,
-            'reversible': [0.0] if fit.reversible is None else
-            [float(v) for v in fit.reversible],
-            'input_range': [float(v) for v in fit.input_range],
-            'output_range': [float(v) for v in fit.output_range]}
-
-
 def _running(compensator, name):
     """Return the running model of a channel as an identification Model, and its keys."""
     own = schema.channel_values(compensator, name)
@@ -120,7 +122,10 @@ class ChannelState:
     ``folded`` is the sample time through which the estimate has folded;
     ``window_memory`` the normalized memory prefix at ``window_t`` (the start of
     the judged window); ``baseline`` the running model's error when it began to
-    run (its candidate error), against which the error's growth is measured.
+    run (its candidate error), against which the error's growth is measured;
+    ``held`` the estimate's record out of sample: ``(start, end, error)`` of each
+    refit's newest samples, the worst ``|y - prediction|`` of the candidate fitted
+    before them.
     """
 
     name: str
@@ -137,6 +142,7 @@ class ChannelState:
     candidate_error: float | None = None
     baseline: float | None = None
     change_t: float = -math.inf
+    held: list = field(default_factory=list)
     cpu_s: float = 0.0
     note: str = ''
 
@@ -214,13 +220,14 @@ def _refit(state, values, compensator, t, u, y, out):
     newest = (tw > state.folded)
     judged, held = _judge(est, running, state, values, tw, uw, yw, newest, own, out)
     if est.fold(t[new], u[new], y[new], held) and state.change_t < end - values['window']:
-        state.change_t = float(t[new][0]) - 1e-9    # judged from the change on
-        out.note += '; the actuator changed (the estimate misses the newest samples by ' \
-                    f'{est.changed_by:.1f}x its usual): the samples before count less'
+        state.change_t = est.change_t - 1e-9    # judged from the change on
+        state.held = []     # the estimates before it knew nothing of the new actuator
+        out.note += '; the actuator changed (the estimate missed two blocks in a row, the ' \
+                    f'first by {est.changed_by:.1f}x its usual): the samples before count less'
     state.folded = end
     if judged is None:
         return
-    out.keys = dict(model_keys_of(judged, ''), _weights=judged.weights)
+    out.keys = dict(judged.model_keys(''), _weights=judged.weights)
     out.swap = bool(values['apply'])
 
 
@@ -241,23 +248,45 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
         tried.append((float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2))), rel, model,
                       pred))
     held, rel, model, pred = min(tried, key=lambda c: c[0])
+    e = np.abs(y - pred)
+    # the estimate's record out of sample: each refit's candidate on the samples after it
+    state.held = [h for h in state.held if h[1] > state.window_t + 1e-9]
+    state.held.append((float(state.folded), float(t[-1]), float(np.max(e[newest]))))
     if t[-1] - t[0] < 0.5 * values['window']:
         out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs half the window'
         return None, held
-    e = np.abs(y - pred)
     out.candidate_error = state.candidate_error = float(np.max(e))
     lo, hi = running.input_range
     rough, ratio = recursive.rougher(u, y, pred, run_pred, 4.0 * (hi - lo) / running.mesh)
-    newest_ok = float(np.max(e[newest])) <= float(np.max(e_run[newest]))
-    better = out.candidate_error < (1.0 - values['margin']) * out.running_error
+    # out of sample: over the refits' newest samples since the record starts, the worst
+    # error of the candidates fitted before them against the running model's there
+    start = max(state.held[0][0], t[0])
+    span = t[-1] - start
+    unseen = float(max(h[2] for h in state.held))
+    unseen_run = float(np.max(e_run[t >= start]))
+    keep = 1.0 - values['margin']
+    better = out.candidate_error < keep * out.running_error
+    # the whole window, or half of it after a change (the running model is plainly wrong)
+    need = values['window'] * (0.5 if t[-1] - state.change_t < values['forgetting_time']
+                               else 1.0)
+    proven = span >= 0.95 * need and unseen < keep * unseen_run
     out.note += (f'max |y - prediction| {out.candidate_error:.3e} (penalty {rel:g}), the '
-                 f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s')
-    if better and not newest_ok:
-        out.note += '; not swapped: worse on the newest samples (held out)'
+                 f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s; '
+                 f'out of sample {unseen:.3e} against {unseen_run:.3e} over {span:.3g} s')
+    if better and not proven:
+        out.note += ('; not swapped: the estimate did not beat the running model by the '
+                     'margin on samples it had not seen')
     if better and rough:
         out.note += (f'; not swapped: rougher (its slope after a reversal {ratio:.2f}x the '
                      'running model\'s)')
-    if better and newest_ok and not rough:
+    # a channel that has not changed (or not for five forgetting times): a refinement
+    since_swap = math.inf if state.last_swap_t is None else t[-1] - state.last_swap_t
+    settled = t[-1] - state.change_t > RECOVERY * values['forgetting_time']
+    early = settled and since_swap < values['refine_interval']
+    if better and proven and not rough and early:
+        out.note += (f'; not swapped: a refinement {since_swap:.3g} s after the last swap '
+                     f'(refine_interval {values["refine_interval"]:g} s)')
+    if better and proven and not rough and not early:
         state.baseline = out.candidate_error
         return model, held
     return None, held

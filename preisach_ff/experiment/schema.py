@@ -270,9 +270,14 @@ SCHEMAS = {
               'a candidate is judged against the running model', 1.0, 86400.0, read_only=True),
         Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst error '
               'max abs(y - prediction) over the window is below (1 - margin) times the '
-              'running model\'s (and it is no worse on the newest period, and not rougher)',
+              'running model\'s and the estimate beat it by as much out of sample over the '
+              'window (and it is not rougher)',
               0.0, 0.99,
               read_only=True),
+        Param('refine_interval', 'double', 600.0, 'least seconds between two swaps of a '
+              'channel in which no change of the actuator was seen (refinements); for five '
+              'forgetting times after a change the swaps follow as the evidence allows', 0.0,
+              1e7, read_only=True),
         Param('forgetting_time', 'double', 60.0, 'seconds in which the weight of a sample in '
               'the recursive estimate falls to 1/e', 1.0, 1e7, read_only=True),
         Param('out_dir', 'string', 'identifier', 'directory of the candidate files '
