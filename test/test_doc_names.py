@@ -280,3 +280,20 @@ def test_architecture_names_every_module():
         names = [n if folder == 'launch' else n[:-3]
                  for n in os.listdir(os.path.join(REPO_ROOT, folder)) if n.endswith('.py')]
         assert [n for n in names if f'`{n}`' not in rows[folder]] == [], folder
+
+
+def _executables():
+    """Return ``{executable: module}`` of setup.py's console scripts of the nodes."""
+    with open(os.path.join(REPO_ROOT, 'setup.py')) as f:
+        found = re.findall(r"'(\w+) = (preisach_ff\.ros\.\w+):main'", f.read())
+    assert len(found) >= 7, found
+    return dict(found)
+
+
+@pytest.mark.parametrize('module', sorted(set(_executables().values())))
+def test_a_node_module_is_summarized_and_points_to_the_manual(module):
+    """A node's documentation lives in docs/nodes.md; its docstring (``--help``) is short."""
+    with open(os.path.join(REPO_ROOT, *module.split('.')) + '.py') as f:
+        doc = ast.get_docstring(ast.parse(f.read())) or ''
+    assert 0 < len(doc.splitlines()) <= 20, (module, len(doc.splitlines()))
+    assert 'docs/nodes.md' in doc, module

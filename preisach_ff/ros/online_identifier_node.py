@@ -1,49 +1,14 @@
 """
 ROS 2 node ``online_identifier``: keeps the compensator's models current from the running loop.
 
-Takes ``commands`` (``std_msgs/Float64MultiArray``, the stamp in the layout
-label) and ``output`` (``sensor_msgs/JointState``, stamped with the command's
-stamp), pairs them by stamp and hands them to
-:class:`~preisach_ff.experiment.online_identifier.OnlineIdentifier`: every
-followed channel (``channels``; empty: all of the compensator's) has its own
-recursive estimate and its own refits every ``period`` s of samples.  A
-candidate that beats the running model is written to ``out_dir`` and, with
-``apply``, set on the compensator (parameter ``compensator``, default
-``/compensator``) with one ``set_parameters_atomically`` of that channel's model
-keys (``<channel>.density`` etc. with several channels): the compensator's live
-swap, bumpless, no other channel touched.  The running models come from the
-compensator's ``~/model`` announcements, so a swap by someone else (``ros2
-param load``) is the anchor of the next refits.
-
-CPU: the refits run in ``ceil(cpu_budget)`` worker *processes*
-(``concurrent.futures.ProcessPoolExecutor``, spawned, one BLAS thread, at
-``niceness``, default 19), so neither their time nor the interpreter lock delays
-this node's executor -- nor, in the test bench, the plant and the recorder that
-share it (at nice 0, under a load of 7 on 2 cores, the loop stalled for 1.4 s
-and lost 440 samples during the first refit).  A refit starts only while the
-workers' CPU so far (their start-up included) is below ``cpu_budget`` times the
-time since the first sample, so on average they take at most ``cpu_budget`` of a
-core; the due channels go first whose running model's error grew most since it
-began to run (never refitted ones before all).  In the test bench
-(``test_bench --identifier``, ``closed_loop.launch.py identifier:=true``) the node
-takes the commands and outputs the plant handles as they pass (no second DDS copy
-of the 1 kHz streams); alone it subscribes to both.
-
-``/diagnostics`` (1 Hz): ``samples``, ``channels``, ``refits``, ``swaps``,
-``refit_busy`` (refits in the workers), ``cpu_s`` and ``cpu_cores`` (this
-node's callbacks in its thread plus the workers, per second since the first
-sample), ``cpu_budget``; per channel (up to :data:`PER_CHANNEL` channels)
-``<channel>.last_refit_t``, ``<channel>.running_error``,
-``<channel>.candidate_error``, ``<channel>.swaps``; with more, a summary
-(``never_refitted``, ``oldest_refit_t``, ``worst_channel``, ``worst_error``).
-``running_error`` (the worst channel's) is the running model's worst ``|y -
-prediction|`` over the last ``window``; the status is WARN while it is above
-``warn_error`` times that channel's output range; before the compensator's first
-announcement the status says ``waiting for the compensator's model``.  Parameters
-(``schema.SCHEMAS['online_identifier']``, all read-only): ``apply``, ``period``,
-``window``, ``margin``, ``refine_interval``, ``forgetting_time``, ``out_dir``,
-``compensator``, ``channels``, ``cpu_budget``, ``mesh``, ``sample_rate``,
-``warn_error``, ``niceness``.
+Pairs ``commands`` and ``output`` by stamp and hands them to
+:class:`~preisach_ff.experiment.online_identifier.OnlineIdentifier`: every followed
+channel has its own recursive estimate and refits; a candidate better than the running
+model is written to ``out_dir`` and, with ``apply``, swapped into the compensator with one
+``set_parameters_atomically`` of that channel's model keys.  The refits run in worker
+processes within ``cpu_budget`` of a core.  Topics, scheduling, CPU and ``/diagnostics``:
+docs/nodes.md; the method: docs/keeping_current.md; parameters:
+``schema.SCHEMAS['online_identifier']``.
 """
 
 import concurrent.futures
