@@ -80,6 +80,9 @@ def main(argv=None):
             print(f'| {name} | SIG{sig_name} | {statuses} | {running} | {longest} | {late} | '
                   f'{len(bad)}{f" ({empty} trials without one)" if empty else ""} |',
                   flush=True)
+            for r in results:           # what a trial left after the wait, named
+                for what in r['left']:
+                    print(f'  left in {r["out"]}: {what}', file=sys.stderr, flush=True)
     return 1 if failed else 0
 
 

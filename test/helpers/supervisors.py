@@ -101,12 +101,25 @@ def recordings(out):
     return found
 
 
+def describe(pid):
+    """Return ``'pid (state, parent ppid): command line'`` of a running process."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[-1].split()
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            argv = f.read().replace(b'\0', b' ').decode(errors='replace').strip()
+    except OSError:
+        return f'{pid} (gone)'
+    return f'{pid} ({fields[0]}, parent {fields[1]}): {argv}'
+
+
 def trial(name, sig, work, settle=1.0, domains=None):
     """
     Run one trial; return a dict: ``status``, ``left_s`` (None: not gone), ``left``, ``files``.
 
     ``left_s``: seconds from the supervisor's exit to no process of the run left
-    (polled every 10 ms); ``left``: the pids still there after :data:`GONE_TIMEOUT_S`.
+    (polled every 10 ms); ``left``: the processes still there after :data:`GONE_TIMEOUT_S`
+    (:func:`describe`).
     """
     tag = uuid.uuid4().hex
     out = os.path.join(work, f'{name}-{signal.Signals(sig).name}-{tag[:8]}')
@@ -133,6 +146,7 @@ def trial(name, sig, work, settle=1.0, domains=None):
             time.sleep(0.01)
             left = tagged(tag)
         left_s = None if left else time.monotonic() - gone_at
+        left = [describe(pid) for pid in left]
     finally:
         for pid in tagged(tag):      # what a failed trial left behind
             os.kill(pid, signal.SIGKILL)
