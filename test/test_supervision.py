@@ -52,8 +52,11 @@ def test_stopped_is_the_status_a_shell_reports():
 # A supervisor in miniature: one child (a sleeper reporting its pid), stopped in a
 # ``finally`` under processes.supervising() -- as the package's supervisors do.
 MINI = '''
-import os, sys
+import os, signal, sys
 from preisach_ff.app import processes
+# as a supervisor started in the background by a non-interactive shell (``cmd &``):
+# SIGINT ignored, which its children would inherit across exec
+signal.signal(signal.SIGINT, signal.SIG_IGN)
 child = processes.start([sys.executable, '-c', 'import time; print("up", flush=True); '
                          'time.sleep(120)'], dict(os.environ))
 try:
@@ -62,7 +65,7 @@ try:
             print(child.pid, flush=True)     # the handlers are in place: the test may signal
             child.wait()
         finally:
-            print('child', processes.stop(child, timeout=120), flush=True)
+            print('child', processes.stop(child), flush=True)
 except processes.Stopped as stop:
     sys.exit(stop.status)
 '''
@@ -95,7 +98,7 @@ def test_a_child_stops_with_its_supervisor(sig):
     child = int(*(lines - {'up'}))
     assert _alive(child)
     os.kill(mini.pid, sig)
-    out, _ = mini.communicate(timeout=180)
+    out, _ = mini.communicate(timeout=60)
     assert _gone(child), 'the child outlived its supervisor'
     if sig == signal.SIGKILL:       # the parent-death signal: SIGTERM to the child
         assert mini.returncode == -signal.SIGKILL and out == ''
