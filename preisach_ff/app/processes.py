@@ -24,7 +24,6 @@ ends: supervisors start their children from the main thread.
 """
 
 import contextlib
-import ctypes
 import itertools
 import os
 import signal
@@ -200,22 +199,6 @@ def supervising():
 die_with_parent = parent_death.die_with_parent
 
 
-def _sigint_default():
-    """
-    Return a call (safe between fork and exec) that gives SIGINT its default action.
-
-    A supervisor started in the background by a non-interactive shell (``cmd &`` in a
-    script, ``make``) ignores SIGINT, and an ignored signal stays ignored across exec:
-    its children would not take the SIGINT :func:`stop` sends them.  libc's ``signal``
-    through ``ctypes``, as ``prctl``; elsewhere nothing.
-    """
-    if not sys.platform.startswith('linux'):
-        return lambda: None
-    libc_signal = ctypes.CDLL(None).signal
-    libc_signal.argtypes, libc_signal.restype = [ctypes.c_int, ctypes.c_void_p], ctypes.c_void_p
-    return lambda: libc_signal(int(signal.SIGINT), 0)     # SIG_DFL
-
-
 def start(argv, env, log_path=None):
     """
     Start ``argv`` in a new process group, to receive SIGTERM when this process dies.
@@ -246,10 +229,12 @@ def start(argv, env, log_path=None):
     try:
         parent = os.getpid()
         parent_death.resolve()      # resolved here: the child between fork and exec only calls it
-        reset = _sigint_default()
 
         def child_setup():
-            reset()
+            # A supervisor started in the background by a non-interactive shell (``cmd &``)
+            # ignores SIGINT, and an ignored signal stays ignored across exec: the child
+            # would not take the SIGINT stop() sends it.
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
             die_with_parent(parent=parent)
         proc = subprocess.Popen(
             list(argv), env=env, stdin=subprocess.DEVNULL, stdout=log,
