@@ -55,6 +55,7 @@ sys.path.insert(0, REPO)
 
 from preisach_ff.core import density  # noqa: E402
 from preisach_ff.experiment import params_file, ros_yaml, simulation  # noqa: E402
+from preisach_ff.experiment.contract import TOPICS  # noqa: E402
 
 DRIFT = os.path.join(REPO, 'config', 'drift.yaml')
 MIRROR = os.path.join(REPO, 'config', 'deformable_mirror.yaml')
@@ -340,7 +341,14 @@ def live(config, seconds, identifier_on=(False, True), change=True):
         wall = time.monotonic() - started
         replay = recording.read_run(loop.recording)
         p = replay.losses
-        missing = loop.expected - p.references + p.missing_commands + p.missing_outputs
+        decimation = int(doc['compensator']['ros__parameters'].get('state_decimation', 1))
+        if decimation == 1:
+            missing = loop.expected - p.references + p.missing_commands + p.missing_outputs
+        else:    # a state with every decimation-th reference only: count each topic
+            due = {'reference': loop.expected, 'commands': loop.expected,
+                   'output': loop.expected, 'state': -(-loop.expected // decimation)}
+            missing = sum(max(0, n - replay.source.counts.get(TOPICS[role].recorded, 0))
+                          for role, n in due.items())
         own = next((v for k, v in recording.last_diagnostics(loop.recording).items()
                     if k.endswith('online_identifier')), {})
         out[with_identifier] = {

@@ -44,6 +44,23 @@ def test_any_other_joint_state_is_left_to_the_general_path(msg):
     assert cdr.JointStateCodec(['actuator']).decode(serialize_message(msg)) is None
 
 
+def test_padding_may_be_any_byte_but_a_name_byte_may_not():
+    names = ['a', 'bb', 'ccc', 'dddd', 'eeeee']
+    codec = cdr.JointStateCodec(names)
+    message = bytearray(serialize_message(_joint_state(names, 7, [1.0] * 5)))
+    expect, mask = codec.template()
+    padding = [k for k in range(4, len(mask)) if not mask[k] and k >= 12]
+    assert padding                          # these names are padded
+    for k in padding:
+        message[k] = 0xA5                   # a serializer may leave garbage there
+    assert codec.decode(bytes(message))[1].tolist() == [1.0] * 5
+    named = [k for k in range(12, len(mask)) if mask[k]]
+    for k in named:
+        damaged = bytearray(message)
+        damaged[k] ^= 0x01
+        assert codec.decode(bytes(damaged)) is None, k
+
+
 @pytest.mark.parametrize('values', [[], [0.5], [1.0, -2.0, 3.5]])
 @pytest.mark.parametrize('stamp', STAMPS)
 def test_command_bytes_are_what_rclpy_reads_and_writes(values, stamp):

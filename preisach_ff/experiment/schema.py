@@ -288,8 +288,9 @@ SCHEMAS = {
         Param('channels', 'string_array', [''], 'channels followed ([] or [\'\']: all of '
               'the compensator\'s; a ROS parameters file cannot hold an empty list, rclpy '
               'refuses it: write [\'\'] or leave the key out)', read_only=True),
-        Param('cpu_budget', 'double', 0.2, 'share of one core the refits may take on '
-              'average (the worker processes: ceil(cpu_budget))', 0.01, 64.0, read_only=True),
+        Param('cpu_budget', 'double', 0.2, 'share of one core the identifier (its '
+              'callbacks and refits) may take on average (the worker processes: '
+              'ceil(cpu_budget))', 0.01, 64.0, read_only=True),
         Param('mesh', 'integer', 0, 'mesh of the estimates (0: the running model\'s, smaller '
               'when the normal equations of all channels would pass 256 MB)', 0, 200,
               read_only=True),

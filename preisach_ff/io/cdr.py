@@ -193,9 +193,10 @@ class JointStateCodec:
         n, at = len(self.names), self._positions_at
         if len(data) < at + 8 * n or data[:4] != ENCAPSULATION:
             return None
-        for start, run in self._runs:
-            if data[start:start + len(run)] != run:
-                return None
+        if data[_HEAD + 8:at] != self._prefix:      # one compare when the padding is zero
+            for start, run in self._runs:
+                if data[start:start + len(run)] != run:
+                    return None
         sec, nanosec = struct.unpack_from('<iI', data, _HEAD)
         return sec * 1_000_000_000 + nanosec, np.frombuffer(data, '<f8', n, at)
 

@@ -219,7 +219,10 @@ class OnlineIdentifierNode(Node):
                 self._finish(future)
         if self._since is None:
             return
-        allowed = self._values['cpu_budget'] * (time.monotonic() - self._since)
+        # the budget is the identifier's whole: its callbacks here (at 468 channels about
+        # a tenth of a core of taking samples) and the workers' refits
+        allowed = self._values['cpu_budget'] * (time.monotonic() - self._since) \
+            - self._cpu_here
         for name in self.identifier.priority():
             if len(self._futures) >= self.workers or self.cpu_workers() > allowed:
                 break

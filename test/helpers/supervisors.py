@@ -102,7 +102,7 @@ def recordings(out):
 
 
 def describe(pid):
-    """Return ``'pid (state, parent ppid): command line'`` of a running process."""
+    """Return ``'pid (state, parent ppid): command line; threads name:state@wchan ...'``."""
     try:
         with open(f'/proc/{pid}/stat') as f:
             fields = f.read().rsplit(')', 1)[-1].split()
@@ -110,7 +110,16 @@ def describe(pid):
             argv = f.read().replace(b'\0', b' ').decode(errors='replace').strip()
     except OSError:
         return f'{pid} (gone)'
-    return f'{pid} ({fields[0]}, parent {fields[1]}): {argv}'
+    threads = []
+    for task in sorted(glob.glob(f'/proc/{pid}/task/*')):
+        try:
+            with open(f'{task}/comm') as f, open(f'{task}/wchan') as g, \
+                    open(f'{task}/stat') as h:
+                threads.append(f'{f.read().strip()}:{h.read().rsplit(")", 1)[-1].split()[0]}'
+                               f'@{g.read().strip() or "-"}')
+        except OSError:
+            pass
+    return f'{pid} ({fields[0]}, parent {fields[1]}): {argv}; threads {" ".join(threads)}'
 
 
 def trial(name, sig, work, settle=1.0, domains=None):
