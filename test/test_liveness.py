@@ -1,11 +1,14 @@
 """The executor watch of every node process (``ros.runtime.Liveness``)."""
 
+import os
+import signal
 import subprocess
 import sys
 import threading
 import time
 
 from preisach_ff.ros import runtime
+import pytest
 
 
 class _Log:
@@ -98,3 +101,71 @@ def test_a_teardown_that_does_not_return_after_the_nodes_finalized_exits_with_th
                           timeout=60)
     assert proc.returncode == 3, proc.stdout + proc.stderr
     assert 'teardown has not returned' in proc.stdout and 'returned\n' not in proc.stdout
+
+
+ORPHAN = '''
+import ctypes, pathlib, sys, time
+from preisach_ff.ros import runtime
+kind, marker = sys.argv[1], pathlib.Path(sys.argv[2])
+signals = runtime.StopSignals()
+runtime.LIVENESS.finalizers.append(lambda: marker.write_text('finalized'))
+runtime.LIVENESS.start(type('L', (), {'error': print, 'warning': print})(), signals.stop)
+marker.write_text('ready')
+signals.stop.wait()          # the parent-death SIGTERM
+runtime.LIVENESS.finishing()
+print('finishing', flush=True)
+if kind == 'sleep':
+    time.sleep(120)          # a finalization that never returns
+else:
+    ctypes.PyDLL(None).sleep(120)   # ... holding the interpreter lock: the watch cannot run
+print('not ended', flush=True)
+'''
+
+SUPERVISOR = '''
+import os, sys, time
+from preisach_ff.app import processes
+proc = processes.start([sys.executable, '-c', sys.argv[1], *sys.argv[2:4]], dict(os.environ),
+                       sys.argv[4])
+print(proc.pid, flush=True)
+time.sleep(120)
+'''
+
+
+def _gone(pid):
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[-1].split()[0] in 'ZX'
+    except OSError:
+        return True
+
+
+@pytest.mark.parametrize('kind', ['sleep', 'interpreter_lock'])
+def test_an_orphan_whose_stop_hangs_ends_by_itself(tmp_path, kind):
+    """
+    The supervisor killed, the child's stop hangs: it ends anyway, well before FINISH_GRACE_S.
+
+    ``sleep``: the watch finalizes (the marker says so) and exits after ORPHAN_GRACE_S;
+    ``interpreter_lock``: the watch cannot run, the kernel's SIGALRM ends it.
+    """
+    marker, log = tmp_path / 'marker', tmp_path / 'child.log'
+    supervisor = subprocess.Popen(
+        [sys.executable, '-c', SUPERVISOR, ORPHAN, kind, str(marker), str(log)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        child = int(supervisor.stdout.readline())
+        assert _wait_for(lambda: marker.exists(), 60.0), log.read_text()
+        supervisor.kill()
+        supervisor.wait()
+        # well below FINISH_GRACE_S (60 s) and the hang (120 s): only the orphan's own
+        # deadline ends it in this time
+        assert _wait_for(lambda: _gone(child), 30.0), log.read_text()
+    finally:
+        if not _gone(child):
+            os.kill(child, signal.SIGKILL)
+    text = log.read_text()
+    assert 'finishing' in text and 'not ended' not in text, text
+    if kind == 'sleep':
+        assert marker.read_text() == 'finalized', text
+        assert 'supervisor died' in text, text
+    else:
+        assert marker.read_text() == 'ready', text

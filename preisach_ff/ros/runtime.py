@@ -19,7 +19,10 @@ losses are counted from the stamps alone.  :data:`LIVENESS` watches the
 executor thread from a second thread: a spin that does not come back within
 :data:`STALL_S` is logged as an error and counted in ``/diagnostics``; a stop
 that the spin does not reach within :data:`STOP_GRACE_S` finalizes the nodes'
-files from that thread and ends the process (status 1) instead of hanging.
+files from that thread and ends the process (status 1) instead of hanging.  An
+orphan (its supervisor died) that has not stopped :data:`ORPHAN_GRACE_S` after the
+signal is ended the same way, and by the kernel after :data:`ORPHAN_DEADLINE_S`
+should even the watch be held.
 """
 
 import ctypes
@@ -40,7 +43,8 @@ from rclpy.signals import SignalHandlerOptions
 from ..experiment import schema
 
 __all__ = ['EXIT_BAD_PARAMETER', 'SPIN_TIMEOUT_S', 'STALL_S', 'STOP_GRACE_S', 'FINISH_GRACE_S',
-           'TEARDOWN_GRACE_S', 'exit_status', 'leave',
+           'ORPHAN_GRACE_S', 'ORPHAN_DEADLINE_S', 'TEARDOWN_GRACE_S', 'orphaned', 'exit_status',
+           'leave',
            'StopSignals', 'Liveness', 'LIVENESS', 'init', 'bad_parameter_status', 'create_node',
            'help_requested', 'print_help', 'spin', 'serve', 'run_node', 'qos', 'warm_up',
            'wall_seconds', 'init_args']
@@ -59,6 +63,14 @@ STOP_GRACE_S = 5.0
 
 #: Longest time (s) the nodes may take to finalize once the spin loop has returned.
 FINISH_GRACE_S = 60.0
+#: Longest time (s) an orphaned node (its supervisor died: the parent-death signal,
+#: :mod:`preisach_ff.app.processes`) may take to stop: after it the watch finalizes the
+#: files and ends the process (status 1), as for a stuck spin; nobody waits for it.
+ORPHAN_GRACE_S = 1.5
+#: The kernel ends an orphaned node this long (s) after its stop signal (``SIGALRM``'s
+#: default action, status -14) should the watch itself not get to run (the interpreter
+#: lock held by a call that never returns).
+ORPHAN_DEADLINE_S = 2.5
 #: Longest time (s) the middleware's teardown (``executor.shutdown``, ``rclpy``'s
 #: shutdown) may take once every node is destroyed and its files are written.
 TEARDOWN_GRACE_S = 5.0
@@ -72,7 +84,8 @@ class StopSignals:
     process: every later signal (a second Ctrl-C, ``timeout -s INT``, a
     supervisor's SIGTERM while the node finalizes) is only recorded in
     :attr:`received`, never a ``KeyboardInterrupt`` in the middle of
-    ``destroy_node`` or after it.
+    ``destroy_node`` or after it.  The first signal of an orphan (the parent-death
+    SIGTERM) also arms ``SIGALRM`` at :data:`ORPHAN_DEADLINE_S`, default action.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -85,6 +98,10 @@ class StopSignals:
 
     def _handler(self, signum, frame):
         self.received.append(signal.Signals(signum).name)
+        if orphaned() and not self.stop.is_set():
+            # the kernel's last word: nothing of this process needs to run for it
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.setitimer(signal.ITIMER_REAL, ORPHAN_DEADLINE_S)
         self.stop.set()
 
     def ignore(self):
@@ -114,7 +131,8 @@ class Liveness:
     :data:`FINISH_GRACE_S` instead, without counting stalls; once every node is
     destroyed (:meth:`finalized`), a teardown of the middleware still running after
     :data:`TEARDOWN_GRACE_S` is logged and the process ends with the status it
-    would have had (nothing of the nodes' is left to do).
+    would have had (nothing of the nodes' is left to do).  In an orphan
+    (:func:`orphaned`) every grace is :data:`ORPHAN_GRACE_S` from the stop request.
     """
 
     def __init__(self):
@@ -173,9 +191,15 @@ class Liveness:
             if stop.is_set():
                 stop_seen = stop_seen or time.monotonic()
                 grace = FINISH_GRACE_S if self._finishing else STOP_GRACE_S
+                orphan = orphaned()
+                if orphan:
+                    grace = ORPHAN_GRACE_S
+                    late = time.monotonic() - stop_seen
                 if time.monotonic() - stop_seen > grace and late > grace:
-                    self._logger.error('stop requested but the executor is stuck: '
-                                       'finalizing and exiting')
+                    self._logger.error(
+                        f'stopping after its supervisor died, not stopped within {grace:g} s: '
+                        'finalizing and exiting' if orphan else
+                        'stop requested but the executor is stuck: finalizing and exiting')
                     for finalize in self.finalizers:
                         finalize()
                     os._exit(1)
@@ -183,6 +207,14 @@ class Liveness:
 
 #: The liveness watch of this process (one executor thread per process).
 LIVENESS = Liveness()
+
+#: The process that started this one (read at import, before any stop).
+_PARENT = os.getppid()
+
+
+def orphaned():
+    """Return whether the process that started this one has died (reparented since)."""
+    return os.getppid() != _PARENT
 
 
 _INIT_ARGS = []
