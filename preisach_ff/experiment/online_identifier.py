@@ -74,6 +74,9 @@ SAMPLES_PER_S = 20000.0
 #: For this many forgetting times after a change of the actuator a channel's swaps are not
 #: refinements (``refine_interval``): the estimate is still forgetting the old actuator.
 RECOVERY = 5.0
+#: A block on which the estimate's record is within this share of the running model's
+#: error is a tie: new ground both missed (:func:`_judge`).
+TIE = 0.05
 #: ``/diagnostics`` goes WARN when a channel's running model misses its output by more
 #: than this share of the output range (worst ``|y - prediction|`` over ``window``).
 WARN_ERROR = 0.1
@@ -206,8 +209,9 @@ def _refit(state, values, compensator, t, u, y, out):
             est.memory = recursive.walk(est.memory, est.x(u[t <= state.folded]))
     est.anchor(running)
     end = float(t[-1])
-    # the judged window: from the last `window` s; its memory walked up to its start
-    w0 = max(end - values['window'], state.change_t)
+    # the judged window: from the last `window` s (a refinement: the forgetting time); its
+    # memory walked up to its start
+    w0 = max(end - judged_span(state, values, end), state.change_t)
     leaving = (t > state.window_t) & (t <= w0)
     if np.any(leaving):
         state.window_memory = recursive.walk(state.window_memory, est.x(u[leaving]))
@@ -231,6 +235,18 @@ def _refit(state, values, compensator, t, u, y, out):
     out.swap = bool(values['apply'])
 
 
+def settled(state: ChannelState, values: Mapping[str, Any], end: float) -> bool:
+    """Return whether no change was seen in the channel for :data:`RECOVERY` forgetting times."""
+    return end - state.change_t > RECOVERY * values['forgetting_time']
+
+
+def judged_span(state: ChannelState, values: Mapping[str, Any], end: float) -> float:
+    """Return the seconds over which a candidate is judged: ``window``, a refinement longer."""
+    if settled(state, values, end):
+        return max(values['window'], values['forgetting_time'])
+    return values['window']
+
+
 def _judge(est, running, state, values, t, u, y, newest, own, out):
     """Return the candidate if it beats the running model (module docstring), else None."""
     prefix = state.window_memory
@@ -245,16 +261,24 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     tried = []
     for rel, model in est.candidates():
         pred = recursive.predict(model, prefix, u)
-        tried.append((float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2))), rel, model,
-                      pred))
-    held, rel, model, pred = min(tried, key=lambda c: c[0])
-    e = np.abs(y - pred)
-    # the estimate's record out of sample: each refit's candidate on the samples after it
+        e = np.abs(y - pred)
+        tried.append((rel, model, pred, e, float(np.max(e[newest])),
+                      float(np.sqrt(np.mean(e[newest] ** 2)))))
+    # the residual of the fold (a change?): the best of the candidates on the newest samples
+    held = min(c[5] for c in tried)
+    # the estimate's record out of sample, one per candidate (penalty): each refit's
+    # candidate on the newest samples, fitted before them
     state.held = [h for h in state.held if h[1] > state.window_t + 1e-9]
-    state.held.append((float(state.folded), float(t[-1]), float(np.max(e[newest]))))
-    if t[-1] - t[0] < 0.5 * values['window']:
-        out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs half the window'
+    state.held.append((float(state.folded), float(t[-1]), [c[4] for c in tried]))
+    span_s = judged_span(state, values, float(t[-1]))
+    if t[-1] - t[0] < 0.5 * span_s:
+        out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs {0.5 * span_s:.3g} s'
         return None, held
+    # the candidate: the penalty whose record over the window is the best (then in sample)
+    records = [max(h[2][k] for h in state.held) for k in range(len(tried))]
+    best = min(range(len(tried)), key=lambda k: (records[k], float(np.max(tried[k][3]))))
+    rel, model, pred, e, _, _ = tried[best]
+    unseen = records[best]
     out.candidate_error = state.candidate_error = float(np.max(e))
     lo, hi = running.input_range
     rough, ratio = recursive.rougher(u, y, pred, run_pred, 4.0 * (hi - lo) / running.mesh)
@@ -262,27 +286,32 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     # error of the candidates fitted before them against the running model's there
     start = max(state.held[0][0], t[0])
     span = t[-1] - start
-    unseen = float(max(h[2] for h in state.held))
-    unseen_run = float(np.max(e_run[t >= start]))
+    unseen_run = float(np.max(e_run[t > start]))
     keep = 1.0 - values['margin']
     better = out.candidate_error < keep * out.running_error
-    # the whole window, or half of it after a change (the running model is plainly wrong)
-    need = values['window'] * (0.5 if t[-1] - state.change_t < values['forgetting_time']
-                               else 1.0)
-    proven = span >= 0.95 * need and unseen < keep * unseen_run
+    # the whole span, or half the window after a change (the running model is plainly wrong)
+    need = span_s * (0.5 if t[-1] - state.change_t < values['forgetting_time'] else 1.0)
+    long_enough = span >= 0.95 * need
+    # beaten by the margin on its worst, or a tie nowhere lost: new ground both missed
+    # decides nothing, the running model's misses there recur, the estimate's do not
+    block_run = [float(np.max(e_run[(t > h[0]) & (t <= h[1])], initial=0.0))
+                 for h in state.held]
+    lost = max((h[2][best] / r for h, r in zip(state.held, block_run) if r > 0.0),
+               default=math.inf)
+    proven = long_enough and (unseen < keep * unseen_run or lost <= 1.0 + TIE)
     out.note += (f'max |y - prediction| {out.candidate_error:.3e} (penalty {rel:g}), the '
                  f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s; '
-                 f'out of sample {unseen:.3e} against {unseen_run:.3e} over {span:.3g} s')
+                 f'out of sample {unseen:.3e} against {unseen_run:.3e} over {span:.3g} s '
+                 f'(at most {lost:.2f}x it on a block)')
     if better and not proven:
         out.note += ('; not swapped: the estimate did not beat the running model by the '
-                     'margin on samples it had not seen')
+                     'margin on samples it had not seen, nor tie it on every block')
     if better and rough:
         out.note += (f'; not swapped: rougher (its slope after a reversal {ratio:.2f}x the '
                      'running model\'s)')
     # a channel that has not changed (or not for five forgetting times): a refinement
     since_swap = math.inf if state.last_swap_t is None else t[-1] - state.last_swap_t
-    settled = t[-1] - state.change_t > RECOVERY * values['forgetting_time']
-    early = settled and since_swap < values['refine_interval']
+    early = settled(state, values, float(t[-1])) and since_swap < values['refine_interval']
     if better and proven and not rough and early:
         out.note += (f'; not swapped: a refinement {since_swap:.3g} s after the last swap '
                      f'(refine_interval {values["refine_interval"]:g} s)')
