@@ -274,11 +274,14 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     if t[-1] - t[0] < 0.5 * span_s:
         out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs {0.5 * span_s:.3g} s'
         return None, held
-    # the candidate: the penalty whose record over the window is the best (then in sample)
-    records = [max(h[2][k] for h in state.held) for k in range(len(tried))]
-    best = min(range(len(tried)), key=lambda k: (records[k], float(np.max(tried[k][3]))))
+    # the candidate: the penalty that never predicted much worse than the best of them, block
+    # by block (each block counts alike, the one of a change too), then the best in sample
+    regret = [max(h[2][k] / max(min(h[2]), 1e-300) for h in state.held)
+              for k in range(len(tried))]
+    near = [k for k in range(len(tried)) if regret[k] <= (1.0 + TIE) * min(regret)]
+    best = min(near, key=lambda k: float(np.max(tried[k][3])))
     rel, model, pred, e, _, _ = tried[best]
-    unseen = records[best]
+    unseen = max(h[2][best] for h in state.held)
     out.candidate_error = state.candidate_error = float(np.max(e))
     lo, hi = running.input_range
     rough, ratio = recursive.rougher(u, y, pred, run_pred, 4.0 * (hi - lo) / running.mesh)

@@ -80,7 +80,7 @@ PENALTIES = (1e-5, 1e-3, 1e-1)
 #: memory states (a step sequence's set points, a slow tone's turning points) the
 #: correction the data ask of the anchor is carried smoothly to the neighbouring cells
 #: instead of only to those switched.
-SMOOTHNESS = (0.1,)
+SMOOTHNESS = (0.1, 1.0)
 #: The least relative weight of the penalty of the reversible part's pieces toward the
 #: anchor's.  At 0.1 the pieces stayed at the anchor's whatever the data said (the piezo
 #: warming up, R 0.1 -> 0.2: its candidates' R 0.10, the diagonal cells taking the slope,
