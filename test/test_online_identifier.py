@@ -76,9 +76,12 @@ def test_recursive_estimate_learns_the_truth_from_blocks():
     u2 = _path(t2 + 3.3)
     y2 = _truth_output(np.r_[u, u2])[len(u):]
     prior_err = np.max(np.abs(recursive.predict(_prior(), est.memory, u2) - y2))
-    for _, model in est.candidates():
-        err = np.max(np.abs(recursive.predict(model, est.memory, u2) - y2))
-        assert err < 0.1 * prior_err, (err, prior_err)
+    errs = [np.max(np.abs(recursive.predict(model, est.memory, u2) - y2))
+            for _, model in est.candidates()]
+    # the best a twentieth of the prior's; the smoothest (made for cells few memory states
+    # inform) gives up some accuracy where every cell is informed
+    assert min(errs) < 0.05 * prior_err, (errs, prior_err)
+    assert max(errs) < 0.15 * prior_err, (errs, prior_err)
 
 
 def test_cells_never_informed_keep_the_prior():
@@ -209,6 +212,10 @@ def test_every_channel_followed_each_swap_one_channel(three):
     # a and c do not drift: at most one swap per 10 minutes (the prior's mesh-16 fit of
     # the plant's mesh-200 relays may be improved on once)
     assert report['channels']['a']['swaps'] <= 1 and report['channels']['c']['swaps'] <= 1
+    # ... and only once the estimate's record out of sample covers the forgetting time
+    forgetting = params['online_identifier']['forgetting_time']
+    assert all(r['t'] >= 0.95 * forgetting for r in report['refits']
+               if r['swap'] and r['channel'] in 'ac')
     digests = [{c: v['digest'] for c, v in json.loads(m)['channels'].items()}
                for m in run.models]
     for old, new in zip(digests, digests[1:]):

@@ -9,20 +9,22 @@ s, the running model as the anchor of what the data do not say).  A channel's
 refit (:meth:`OnlineIdentifier.refit`, due every ``period`` s of samples)
 
 1. solves its estimate -- the samples folded so far, i.e. all but the newest
-   ``period`` s -- for a few penalties toward the running model and takes the one
-   that predicts those newest samples best (they are held out);
-2. judges it against the running model over the last ``window`` s (both run
-   from the memory the commands before left), by the worst ``|y - prediction|``
-   (the error tracking inherits): it is swapped in when that is below ``(1 -
-   margin)`` times the running model's, the estimate has beaten the running model
-   by the margin *out of sample* over the whole window (half of it in the
-   forgetting time after a change) -- each refit's candidate on the newest samples,
-   fitted before them, the record the channel keeps (``ChannelState.held``) --, it
-   does not make the command rougher (its slope just after a reversal not near zero
-   where the running model's and the measured one are not:
+   ``period`` s -- for a few penalties toward the running model and keeps each one's
+   worst error on those newest samples (held out): the estimate's record out of sample,
+   one per penalty (``ChannelState.held``).  The candidate is the penalty that never
+   predicted much worse than the best of them, block by block (:data:`TIE`);
+2. judges it against the running model over the last ``window`` s (a channel in which no
+   change was seen: the ``forgetting_time``), both run from the memory the commands
+   before left, by the worst ``|y - prediction|`` (the error tracking inherits): it is
+   swapped in when that is below ``(1 - margin)`` times the running model's, the
+   estimate's record over that span (half the window in the forgetting time after a
+   change) beat the running model by the margin or tied it on every block (new ground
+   both missed decides nothing: the running model's misses there recur, the estimate's
+   do not), it does not make the command rougher (its slope just after a reversal not
+   near zero where the running model's and the measured one are not:
    :func:`~preisach_ff.core.identification.recursive.rougher`), and it is not a
-   refinement too soon: a channel in which no change was seen for
-   :data:`RECOVERY` forgetting times swaps at most once per ``refine_interval`` s;
+   refinement too soon: a channel in which no change was seen for :data:`RECOVERY`
+   forgetting times swaps at most once per ``refine_interval`` s;
 3. folds the newest samples into the estimate.
 
 Why these numbers: a refit that saw one 20 s window and the prior stalled at
@@ -32,10 +34,12 @@ window it was fitted to), a step sequence's candidate fitted to the set points
 seen so far missed the next new set point by 6e-2 (the prior: 1.3e-2), and the
 channels that do not drift were swapped twice in their first 22 s; out of sample
 over the whole window the estimate has to predict new ground before its model
-runs.  With many channels the estimate's mesh and the samples
-kept are bounded (``mesh: 0``, ``sample_rate: 0``: see :data:`MEMORY_BYTES`,
-:data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz each, on mesh 21 (the
-normal equations 0.5 MB a channel).
+runs.  A refinement judged over 20 s (a step sequence's, 27 s in) missed a set
+point 17 s later by 5.9e-2 (the prior: 1.3e-2): with nothing wrong, a candidate has
+to have predicted better over all the estimate remembers.  With many channels the
+estimate's mesh and the samples kept are bounded (``mesh: 0``, ``sample_rate: 0``:
+see :data:`MEMORY_BYTES`, :data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz
+each, on mesh 21 (the normal equations 0.5 MB a channel).
 
 A candidate is written to ``out_dir`` (``candidate-<n>.npy`` and
 ``candidate-<n>.yaml``: a parameters file of its own with ``channels`` and the

@@ -267,11 +267,12 @@ SCHEMAS = {
         Param('period', 'double', 5.0, 'seconds of samples between two refits of a channel',
               0.1, 86400.0, read_only=True),
         Param('window', 'double', 20.0, 'seconds of the newest commands and outputs over which '
-              'a candidate is judged against the running model', 1.0, 86400.0, read_only=True),
+              'a candidate is judged against the running model (in a channel in which no '
+              'change was seen: forgetting_time, if longer)', 1.0, 86400.0, read_only=True),
         Param('margin', 'double', 0.25, 'a candidate is swapped in when its worst error '
               'max abs(y - prediction) over the window is below (1 - margin) times the '
               'running model\'s and the estimate beat it by as much out of sample over the '
-              'window (and it is not rougher)',
+              'window, or tied it on every block (and it is not rougher)',
               0.0, 0.99,
               read_only=True),
         Param('refine_interval', 'double', 600.0, 'least seconds between two swaps of a '

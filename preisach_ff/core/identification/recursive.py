@@ -79,7 +79,10 @@ PENALTIES = (1e-5, 1e-3, 1e-1)
 #: tried with the smallest penalty toward the anchor: where the samples inform only some
 #: memory states (a step sequence's set points, a slow tone's turning points) the
 #: correction the data ask of the anchor is carried smoothly to the neighbouring cells
-#: instead of only to those switched.
+#: instead of only to those switched.  Two weights: on the piezo two-tone's first 90 s after
+#: its change, 1.0 gave the worst error 7.3e-3 in sample and 7.6e-3 on the next 20 s, 0.1
+#: 8.1e-3 and 8.5e-3 (the after-change model 6.9e-3, 6.8e-3); the identifier picks the
+#: one whose record out of sample is the better.
 SMOOTHNESS = (0.1, 1.0)
 #: The least relative weight of the penalty of the reversible part's pieces toward the
 #: anchor's.  At 0.1 the pieces stayed at the anchor's whatever the data said (the piezo
