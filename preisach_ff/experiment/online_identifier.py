@@ -68,7 +68,7 @@ from ..core.identification import recursive
 from . import build, params_file, schema
 
 __all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
-           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY']
+           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY', 'TIE']
 
 #: The normal equations of every followed channel together stay below this (``mesh: 0``).
 MEMORY_BYTES = 256 * 2 ** 20
@@ -79,7 +79,8 @@ SAMPLES_PER_S = 20000.0
 #: refinements (``refine_interval``): the estimate is still forgetting the old actuator.
 RECOVERY = 5.0
 #: A block on which the estimate's record is within this share of the running model's
-#: error is a tie: new ground both missed (:func:`_judge`).
+#: worst error (or better) is a tie: new ground both missed; and a penalty whose worst
+#: ratio to the best of them, block by block, is within it of the least is as good.
 TIE = 0.05
 #: ``/diagnostics`` goes WARN when a channel's running model misses its output by more
 #: than this share of the output range (worst ``|y - prediction|`` over ``window``).
@@ -215,7 +216,7 @@ def _refit(state, values, compensator, t, u, y, out):
     end = float(t[-1])
     # the judged window: from the last `window` s (a refinement: the forgetting time); its
     # memory walked up to its start
-    w0 = max(end - judged_span(state, values, end), state.change_t)
+    w0 = max(end - _judged_span(state, values, end), state.change_t)
     leaving = (t > state.window_t) & (t <= w0)
     if np.any(leaving):
         state.window_memory = recursive.walk(state.window_memory, est.x(u[leaving]))
@@ -239,14 +240,14 @@ def _refit(state, values, compensator, t, u, y, out):
     out.swap = bool(values['apply'])
 
 
-def settled(state: ChannelState, values: Mapping[str, Any], end: float) -> bool:
+def _settled(state: ChannelState, values: Mapping[str, Any], end: float) -> bool:
     """Return whether no change was seen in the channel for :data:`RECOVERY` forgetting times."""
     return end - state.change_t > RECOVERY * values['forgetting_time']
 
 
-def judged_span(state: ChannelState, values: Mapping[str, Any], end: float) -> float:
+def _judged_span(state: ChannelState, values: Mapping[str, Any], end: float) -> float:
     """Return the seconds over which a candidate is judged: ``window``, a refinement longer."""
-    if settled(state, values, end):
+    if _settled(state, values, end):
         return max(values['window'], values['forgetting_time'])
     return values['window']
 
@@ -274,7 +275,7 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     # candidate on the newest samples, fitted before them
     state.held = [h for h in state.held if h[1] > state.window_t + 1e-9]
     state.held.append((float(state.folded), float(t[-1]), [c[4] for c in tried]))
-    span_s = judged_span(state, values, float(t[-1]))
+    span_s = _judged_span(state, values, float(t[-1]))
     if t[-1] - t[0] < 0.5 * span_s:
         out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs {0.5 * span_s:.3g} s'
         return None, held
@@ -318,7 +319,7 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
                      'running model\'s)')
     # a channel that has not changed (or not for five forgetting times): a refinement
     since_swap = math.inf if state.last_swap_t is None else t[-1] - state.last_swap_t
-    early = settled(state, values, float(t[-1])) and since_swap < values['refine_interval']
+    early = _settled(state, values, float(t[-1])) and since_swap < values['refine_interval']
     if better and proven and not rough and early:
         out.note += (f'; not swapped: a refinement {since_swap:.3g} s after the last swap '
                      f'(refine_interval {values["refine_interval"]:g} s)')
