@@ -242,6 +242,22 @@ def test_drifting_channel_recovers_others_do_not_get_worse(three):
             assert on_err <= off_err + 5e-4
 
 
+def test_a_model_stale_from_the_start_is_replaced_not_refined(tmp_path):
+    """A change before the estimate knows its usual residual: swapped within the run.
+
+    The running model misses by more than ``warn_error`` of the output range, so its
+    swaps are no refinements (a refinement waits for a record over the forgetting time).
+    """
+    params = _three_channels(tmp_path, duration=30.0)
+    params['plant_simulator'] = schema.validate('plant_simulator', dict(
+        params['plant_simulator'], change_at=2.0))
+    params['online_identifier'] = dict(params['online_identifier'], channels=['b'])
+    simulation.simulate(params)
+    report = json.loads((tmp_path / 'identifier' / 'report.json').read_text())
+    assert params['online_identifier']['forgetting_time'] > 30.0
+    assert report['channels']['b']['swaps'] >= 1, report['channels']['b']
+
+
 def test_candidate_files_mode_and_loadable_alone(three):
     """Candidates are 0644 like identify's files and load as parameters files of their own."""
     run, params, tmp = three

@@ -129,7 +129,9 @@ class ChannelState:
 
     ``folded`` is the sample time through which the estimate has folded;
     ``window_memory`` the normalized memory prefix at ``window_t`` (the start of
-    the judged window); ``baseline`` the running model's error when it began to
+    the judged window); ``wrong`` whether the running model missed the newest samples
+    by more than ``warn_error`` of its output range (then its swaps are no refinements);
+    ``baseline`` the running model's error when it began to
     run (its candidate error), against which the error's growth is measured;
     ``held`` the estimate's record out of sample: ``(start, end, error)`` of each
     refit's newest samples, the worst ``|y - prediction|`` of the candidate fitted
@@ -150,6 +152,7 @@ class ChannelState:
     candidate_error: float | None = None
     baseline: float | None = None
     change_t: float = -math.inf
+    wrong: bool = False
     held: list = field(default_factory=list)
     cpu_s: float = 0.0
     note: str = ''
@@ -241,8 +244,8 @@ def _refit(state, values, compensator, t, u, y, out):
 
 
 def _settled(state: ChannelState, values: Mapping[str, Any], end: float) -> bool:
-    """Return whether no change was seen in the channel for :data:`RECOVERY` forgetting times."""
-    return end - state.change_t > RECOVERY * values['forgetting_time']
+    """Return whether no change was seen for :data:`RECOVERY` forgetting times (a refinement)."""
+    return not state.wrong and end - state.change_t > RECOVERY * values['forgetting_time']
 
 
 def _judged_span(state: ChannelState, values: Mapping[str, Any], end: float) -> float:
@@ -271,6 +274,11 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
                       float(np.sqrt(np.mean(e[newest] ** 2)))))
     # the residual of the fold (a change?): the best of the candidates on the newest samples
     held = min(c[5] for c in tried)
+    # a running model that misses the newest samples by more than warn_error of the output
+    # range (what /diagnostics warns of) is wrong, not refined: a stale model at the start,
+    # a change before the estimate learned its usual residual
+    lo, hi = running.output_range
+    state.wrong = bool(np.max(e_run[newest]) > values['warn_error'] * (hi - lo))
     # the estimate's record out of sample, one per candidate (penalty): each refit's
     # candidate on the newest samples, fitted before them
     state.held = [h for h in state.held if h[1] > state.window_t + 1e-9]
