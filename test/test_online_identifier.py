@@ -243,7 +243,8 @@ def test_drifting_channel_recovers_others_do_not_get_worse(three):
 
 
 def test_a_model_stale_from_the_start_is_replaced_not_refined(tmp_path):
-    """A change before the estimate knows its usual residual: swapped within the run.
+    """
+    A change before the estimate knows its usual residual: swapped within the run.
 
     The running model misses by more than ``warn_error`` of the output range, so its
     swaps are no refinements (a refinement waits for a record over the forgetting time).
