@@ -9,20 +9,22 @@ s, the running model as the anchor of what the data do not say).  A channel's
 refit (:meth:`OnlineIdentifier.refit`, due every ``period`` s of samples)
 
 1. solves its estimate -- the samples folded so far, i.e. all but the newest
-   ``period`` s -- for a few penalties toward the running model and takes the one
-   that predicts those newest samples best (they are held out);
-2. judges it against the running model over the last ``window`` s (both run
-   from the memory the commands before left), by the worst ``|y - prediction|``
-   (the error tracking inherits): it is swapped in when that is below ``(1 -
-   margin)`` times the running model's, the estimate has beaten the running model
-   by the margin *out of sample* over the whole window (half of it in the
-   forgetting time after a change) -- each refit's candidate on the newest samples,
-   fitted before them, the record the channel keeps (``ChannelState.held``) --, it
-   does not make the command rougher (its slope just after a reversal not near zero
-   where the running model's and the measured one are not:
+   ``period`` s -- for a few penalties toward the running model and keeps each one's
+   worst error on those newest samples (held out): the estimate's record out of sample,
+   one per penalty (``ChannelState.held``).  The candidate is the penalty that never
+   predicted much worse than the best of them, block by block (:data:`TIE`);
+2. judges it against the running model over the last ``window`` s (a channel in which no
+   change was seen: the ``forgetting_time``), both run from the memory the commands
+   before left, by the worst ``|y - prediction|`` (the error tracking inherits): it is
+   swapped in when that is below ``(1 - margin)`` times the running model's, the
+   estimate's record over that span (half the window in the forgetting time after a
+   change) beat the running model by the margin or tied it on every block (new ground
+   both missed decides nothing: the running model's misses there recur, the estimate's
+   do not), it does not make the command rougher (its slope just after a reversal not
+   near zero where the running model's and the measured one are not:
    :func:`~preisach_ff.core.identification.recursive.rougher`), and it is not a
-   refinement too soon: a channel in which no change was seen for
-   :data:`RECOVERY` forgetting times swaps at most once per ``refine_interval`` s;
+   refinement too soon: a channel in which no change was seen for :data:`RECOVERY`
+   forgetting times swaps at most once per ``refine_interval`` s;
 3. folds the newest samples into the estimate.
 
 Why these numbers: a refit that saw one 20 s window and the prior stalled at
@@ -32,10 +34,12 @@ window it was fitted to), a step sequence's candidate fitted to the set points
 seen so far missed the next new set point by 6e-2 (the prior: 1.3e-2), and the
 channels that do not drift were swapped twice in their first 22 s; out of sample
 over the whole window the estimate has to predict new ground before its model
-runs.  With many channels the estimate's mesh and the samples
-kept are bounded (``mesh: 0``, ``sample_rate: 0``: see :data:`MEMORY_BYTES`,
-:data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz each, on mesh 21 (the
-normal equations 0.5 MB a channel).
+runs.  A refinement judged over 20 s (a step sequence's, 27 s in) missed a set
+point 17 s later by 5.9e-2 (the prior: 1.3e-2): with nothing wrong, a candidate has
+to have predicted better over all the estimate remembers.  With many channels the
+estimate's mesh and the samples kept are bounded (``mesh: 0``, ``sample_rate: 0``:
+see :data:`MEMORY_BYTES`, :data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz
+each, on mesh 21 (the normal equations 0.5 MB a channel).
 
 A candidate is written to ``out_dir`` (``candidate-<n>.npy`` and
 ``candidate-<n>.yaml``: a parameters file of its own with ``channels`` and the
@@ -64,7 +68,7 @@ from ..core.identification import recursive
 from . import build, params_file, schema
 
 __all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
-           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY']
+           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY', 'TIE']
 
 #: The normal equations of every followed channel together stay below this (``mesh: 0``).
 MEMORY_BYTES = 256 * 2 ** 20
@@ -74,6 +78,10 @@ SAMPLES_PER_S = 20000.0
 #: For this many forgetting times after a change of the actuator a channel's swaps are not
 #: refinements (``refine_interval``): the estimate is still forgetting the old actuator.
 RECOVERY = 5.0
+#: A block on which the estimate's record is within this share of the running model's
+#: worst error (or better) is a tie: new ground both missed; and a penalty whose worst
+#: ratio to the best of them, block by block, is within it of the least is as good.
+TIE = 0.05
 #: ``/diagnostics`` goes WARN when a channel's running model misses its output by more
 #: than this share of the output range (worst ``|y - prediction|`` over ``window``).
 WARN_ERROR = 0.1
@@ -121,7 +129,9 @@ class ChannelState:
 
     ``folded`` is the sample time through which the estimate has folded;
     ``window_memory`` the normalized memory prefix at ``window_t`` (the start of
-    the judged window); ``baseline`` the running model's error when it began to
+    the judged window); ``wrong`` whether the running model missed the newest samples
+    by more than ``warn_error`` of its output range (then its swaps are no refinements);
+    ``baseline`` the running model's error when it began to
     run (its candidate error), against which the error's growth is measured;
     ``held`` the estimate's record out of sample: ``(start, end, error)`` of each
     refit's newest samples, the worst ``|y - prediction|`` of the candidate fitted
@@ -142,6 +152,7 @@ class ChannelState:
     candidate_error: float | None = None
     baseline: float | None = None
     change_t: float = -math.inf
+    wrong: bool = False
     held: list = field(default_factory=list)
     cpu_s: float = 0.0
     note: str = ''
@@ -206,8 +217,9 @@ def _refit(state, values, compensator, t, u, y, out):
             est.memory = recursive.walk(est.memory, est.x(u[t <= state.folded]))
     est.anchor(running)
     end = float(t[-1])
-    # the judged window: from the last `window` s; its memory walked up to its start
-    w0 = max(end - values['window'], state.change_t)
+    # the judged window: from the last `window` s (a refinement: the forgetting time); its
+    # memory walked up to its start
+    w0 = max(end - _judged_span(state, values, end), state.change_t)
     leaving = (t > state.window_t) & (t <= w0)
     if np.any(leaving):
         state.window_memory = recursive.walk(state.window_memory, est.x(u[leaving]))
@@ -231,6 +243,18 @@ def _refit(state, values, compensator, t, u, y, out):
     out.swap = bool(values['apply'])
 
 
+def _settled(state: ChannelState, values: Mapping[str, Any], end: float) -> bool:
+    """Return whether no change was seen for :data:`RECOVERY` forgetting times (a refinement)."""
+    return not state.wrong and end - state.change_t > RECOVERY * values['forgetting_time']
+
+
+def _judged_span(state: ChannelState, values: Mapping[str, Any], end: float) -> float:
+    """Return the seconds over which a candidate is judged: ``window``, a refinement longer."""
+    if _settled(state, values, end):
+        return max(values['window'], values['forgetting_time'])
+    return values['window']
+
+
 def _judge(est, running, state, values, t, u, y, newest, own, out):
     """Return the candidate if it beats the running model (module docstring), else None."""
     prefix = state.window_memory
@@ -245,16 +269,32 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     tried = []
     for rel, model in est.candidates():
         pred = recursive.predict(model, prefix, u)
-        tried.append((float(np.sqrt(np.mean((y[newest] - pred[newest]) ** 2))), rel, model,
-                      pred))
-    held, rel, model, pred = min(tried, key=lambda c: c[0])
-    e = np.abs(y - pred)
-    # the estimate's record out of sample: each refit's candidate on the samples after it
+        e = np.abs(y - pred)
+        tried.append((rel, model, pred, e, float(np.max(e[newest])),
+                      float(np.sqrt(np.mean(e[newest] ** 2)))))
+    # the residual of the fold (a change?): the best of the candidates on the newest samples
+    held = min(c[5] for c in tried)
+    # a running model that misses the newest samples by more than warn_error of the output
+    # range (what /diagnostics warns of) is wrong, not refined: a stale model at the start,
+    # a change before the estimate learned its usual residual
+    lo, hi = running.output_range
+    state.wrong = bool(np.max(e_run[newest]) > values['warn_error'] * (hi - lo))
+    # the estimate's record out of sample, one per candidate (penalty): each refit's
+    # candidate on the newest samples, fitted before them
     state.held = [h for h in state.held if h[1] > state.window_t + 1e-9]
-    state.held.append((float(state.folded), float(t[-1]), float(np.max(e[newest]))))
-    if t[-1] - t[0] < 0.5 * values['window']:
-        out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs half the window'
+    state.held.append((float(state.folded), float(t[-1]), [c[4] for c in tried]))
+    span_s = _judged_span(state, values, float(t[-1]))
+    if t[-1] - t[0] < 0.5 * span_s:
+        out.note += f'{t[-1] - t[0]:.3g} s of samples, judging needs {0.5 * span_s:.3g} s'
         return None, held
+    # the candidate: the penalty that never predicted much worse than the best of them, block
+    # by block (each block counts alike, the one of a change too), then the best in sample
+    regret = [max(h[2][k] / max(min(h[2]), 1e-300) for h in state.held)
+              for k in range(len(tried))]
+    near = [k for k in range(len(tried)) if regret[k] <= (1.0 + TIE) * min(regret)]
+    best = min(near, key=lambda k: float(np.max(tried[k][3])))
+    rel, model, pred, e, _, _ = tried[best]
+    unseen = max(h[2][best] for h in state.held)
     out.candidate_error = state.candidate_error = float(np.max(e))
     lo, hi = running.input_range
     rough, ratio = recursive.rougher(u, y, pred, run_pred, 4.0 * (hi - lo) / running.mesh)
@@ -262,27 +302,32 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     # error of the candidates fitted before them against the running model's there
     start = max(state.held[0][0], t[0])
     span = t[-1] - start
-    unseen = float(max(h[2] for h in state.held))
-    unseen_run = float(np.max(e_run[t >= start]))
+    unseen_run = float(np.max(e_run[t > start]))
     keep = 1.0 - values['margin']
     better = out.candidate_error < keep * out.running_error
-    # the whole window, or half of it after a change (the running model is plainly wrong)
-    need = values['window'] * (0.5 if t[-1] - state.change_t < values['forgetting_time']
-                               else 1.0)
-    proven = span >= 0.95 * need and unseen < keep * unseen_run
+    # the whole span, or half the window after a change (the running model is plainly wrong)
+    need = span_s * (0.5 if t[-1] - state.change_t < values['forgetting_time'] else 1.0)
+    long_enough = span >= 0.95 * need
+    # beaten by the margin on its worst, or a tie nowhere lost: new ground both missed
+    # decides nothing, the running model's misses there recur, the estimate's do not
+    block_run = [float(np.max(e_run[(t > h[0]) & (t <= h[1])], initial=0.0))
+                 for h in state.held]
+    lost = max((h[2][best] / r for h, r in zip(state.held, block_run) if r > 0.0),
+               default=math.inf)
+    proven = long_enough and (unseen < keep * unseen_run or lost <= 1.0 + TIE)
     out.note += (f'max |y - prediction| {out.candidate_error:.3e} (penalty {rel:g}), the '
                  f'running model {out.running_error:.3e} over the last {t[-1] - t[0]:.3g} s; '
-                 f'out of sample {unseen:.3e} against {unseen_run:.3e} over {span:.3g} s')
+                 f'out of sample {unseen:.3e} against {unseen_run:.3e} over {span:.3g} s '
+                 f'(at most {lost:.2f}x it on a block)')
     if better and not proven:
         out.note += ('; not swapped: the estimate did not beat the running model by the '
-                     'margin on samples it had not seen')
+                     'margin on samples it had not seen, nor tie it on every block')
     if better and rough:
         out.note += (f'; not swapped: rougher (its slope after a reversal {ratio:.2f}x the '
                      'running model\'s)')
     # a channel that has not changed (or not for five forgetting times): a refinement
     since_swap = math.inf if state.last_swap_t is None else t[-1] - state.last_swap_t
-    settled = t[-1] - state.change_t > RECOVERY * values['forgetting_time']
-    early = settled and since_swap < values['refine_interval']
+    early = _settled(state, values, float(t[-1])) and since_swap < values['refine_interval']
     if better and proven and not rough and early:
         out.note += (f'; not swapped: a refinement {since_swap:.3g} s after the last swap '
                      f'(refine_interval {values["refine_interval"]:g} s)')
