@@ -83,6 +83,8 @@ def main(argv=None):
             for r in results:           # what a trial left after the wait, named
                 for what in r['left']:
                     print(f'  left in {r["out"]}: {what}', file=sys.stderr, flush=True)
+                for what in r.get('late', ()) if r['left_s'] is not None else ():
+                    print(f'  late in {r["out"]}: {what}', file=sys.stderr, flush=True)
     return 1 if failed else 0
 
 

@@ -1,38 +1,41 @@
-"""CPU hogs: busy processes that load one core each while a benchmark runs."""
+"""
+CPU hogs: busy processes that load one core each while a benchmark runs.
+
+Each hog is a plain interpreter started by :func:`preisach_ff.app.processes.start`
+(its own process group, the parent-death signal), not a ``multiprocessing``
+process: a spawned one brings ``multiprocessing``'s resource tracker along, a
+process of the run that no parent-death signal ends (it waits for the end of its
+pipe).
+"""
 
 import contextlib
 import math
-import multiprocessing
 import os
-import signal
-import time
+import sys
 
 from preisach_ff.app import processes
 
-
-def hog(parent, deadline=math.inf):
-    """Busy-loop until ``deadline`` (``time.time()``) or ``parent``'s end: load one core."""
-    processes.die_with_parent(signal.SIGKILL, parent)
-    x = 0
-    while time.time() < deadline:
-        for _ in range(100000):
-            x = (x * 1103515245 + 12345) & 0xFFFFFFFF
+#: The hog's program: busy until the deadline (``time.time()``, argv[1]).
+_HOG = '''
+import sys, time
+deadline, x = float(sys.argv[1]), 0
+while time.time() < deadline:
+    for _ in range(100000):
+        x = (x * 1103515245 + 12345) & 0xFFFFFFFF
+'''
 
 
 @contextlib.contextmanager
 def running(count, deadline=math.inf):
     """Keep ``count`` hogs busy (until ``deadline`` at the latest) inside the block."""
-    # spawned, not forked: a hog shares no state with this process
-    spawn = multiprocessing.get_context('spawn')
-    hogs = [spawn.Process(target=hog, args=(os.getpid(), deadline), daemon=True)
-            for _ in range(count)]
+    hogs = []
     try:
-        for process in hogs:
-            process.start()
+        for _ in range(count):
+            hogs.append(processes.start([sys.executable, '-c', _HOG, repr(float(deadline))],
+                                        dict(os.environ)))
         yield hogs
     finally:
-        for process in hogs:
-            if process.is_alive():
-                process.kill()
-            if process.pid is not None:
-                process.join()
+        for hog in hogs:
+            if hog.poll() is None:
+                hog.kill()
+            hog.wait()

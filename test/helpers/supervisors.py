@@ -30,6 +30,8 @@ DURATION_S = 30.0
 #: Longest wait for a run to be under way, and for the processes to go (s).
 START_TIMEOUT_S = 180.0
 GONE_TIMEOUT_S = 60.0
+#: The processes still there this long (s) after the supervisor are described in ``late``.
+LATE_S = 2.0
 
 
 def supervisor_argv(name, config, out):
@@ -128,7 +130,7 @@ def trial(name, sig, work, settle=1.0, domains=None):
 
     ``left_s``: seconds from the supervisor's exit to no process of the run left
     (polled every 10 ms); ``left``: the processes still there after :data:`GONE_TIMEOUT_S`
-    (:func:`describe`).
+    (:func:`describe`), ``late``: those still there after :data:`LATE_S`.
     """
     tag = uuid.uuid4().hex
     out = os.path.join(work, f'{name}-{signal.Signals(sig).name}-{tag[:8]}')
@@ -150,15 +152,17 @@ def trial(name, sig, work, settle=1.0, domains=None):
             running = 0                     # it ended before the signal: no trial
         status = proc.wait(timeout=GONE_TIMEOUT_S)
         gone_at = time.monotonic()
-        left = tagged(tag)
+        left, late = tagged(tag), []
         while left and time.monotonic() - gone_at < GONE_TIMEOUT_S:
             time.sleep(0.01)
             left = tagged(tag)
+            if not late and time.monotonic() - gone_at > LATE_S:
+                late = [describe(pid) for pid in left]
         left_s = None if left else time.monotonic() - gone_at
         left = [describe(pid) for pid in left]
     finally:
         for pid in tagged(tag):      # what a failed trial left behind
             os.kill(pid, signal.SIGKILL)
         processes.stop(proc)
-    return {'status': status, 'left_s': left_s, 'left': left, 'running': running,
+    return {'status': status, 'left_s': left_s, 'left': left, 'late': late, 'running': running,
             'files': recordings(out), 'out': out}
