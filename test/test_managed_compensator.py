@@ -102,6 +102,10 @@ def test_configure_activate_deactivate_activate_answers_exactly_the_active_refer
     pub = harness.node.create_publisher(JointState, '/reference', reliable(1000))
     assert harness.spin_until(lambda: pub.get_subscription_count() >= 2, 60)   # both nodes
     assert harness.wait_matched(['/commands'], 60)
+    # the recorder subscribes to a topic once it sees it on the graph (the commands'
+    # publisher came with configure): wait until its subscription is matched
+    assert harness.first_report('/recorder', lambda d: int(d.get(
+        'publishers./commands', 0)) >= 1, 60) is not None, harness.diagnostics
     t0 = 1_000 * NS
     stamps = [t0 + k * 1_000_000 for k in range(3 * BLOCK)]
     blocks = [stamps[:BLOCK], stamps[BLOCK:2 * BLOCK], stamps[2 * BLOCK:]]
