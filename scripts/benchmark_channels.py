@@ -28,7 +28,6 @@ Example::
 """
 
 import argparse
-import math
 import os
 import sys
 import tempfile
@@ -38,10 +37,11 @@ import yaml
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from benchmarks import losses  # noqa: E402
 from benchmarks.cpu import machine, reference_window, Sampler, steady_rows  # noqa: E402
 from preisach_ff.app import demo, launch_support  # noqa: E402
 from preisach_ff.experiment import build  # noqa: E402
-from preisach_ff.experiment.contract import DIAGNOSTICS, TOPICS  # noqa: E402
+from preisach_ff.experiment.contract import DIAGNOSTICS  # noqa: E402
 from preisach_ff.io import recording  # noqa: E402
 
 
@@ -108,10 +108,8 @@ def run(args, channels, out):
     rows = steady_rows(sampler, first + args.settle, last, first)
     expected = build.sample_count(params['reference_generator'])
     decimation = params['compensator']['state_decimation']
-    due = {'reference': expected, 'commands': expected, 'output': expected,
-           'state': math.ceil(expected / decimation)}
     counts = recorded_counts(loop.recording)
-    missing = {role: due[role] - counts.get(TOPICS[role].recorded, 0) for role in due}
+    missing = losses.missing(expected, decimation, counts)
     reports = recording.last_diagnostics(loop.recording)
     counters = {}
     for node, values in reports.items():

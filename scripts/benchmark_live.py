@@ -53,9 +53,9 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
+from benchmarks import losses  # noqa: E402
 from preisach_ff.core import density  # noqa: E402
 from preisach_ff.experiment import params_file, ros_yaml, simulation  # noqa: E402
-from preisach_ff.experiment.contract import TOPICS  # noqa: E402
 
 DRIFT = os.path.join(REPO, 'config', 'drift.yaml')
 MIRROR = os.path.join(REPO, 'config', 'deformable_mirror.yaml')
@@ -345,10 +345,8 @@ def live(config, seconds, identifier_on=(False, True), change=True):
         if decimation == 1:
             missing = loop.expected - p.references + p.missing_commands + p.missing_outputs
         else:    # a state with every decimation-th reference only: count each topic
-            due = {'reference': loop.expected, 'commands': loop.expected,
-                   'output': loop.expected, 'state': -(-loop.expected // decimation)}
-            missing = sum(max(0, n - replay.source.counts.get(TOPICS[role].recorded, 0))
-                          for role, n in due.items())
+            missing = sum(losses.missing(loop.expected, decimation,
+                                         replay.source.counts).values())
         own = next((v for k, v in recording.last_diagnostics(loop.recording).items()
                     if k.endswith('online_identifier')), {})
         out[with_identifier] = {

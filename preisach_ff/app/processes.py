@@ -11,9 +11,9 @@ fixtures): a child started by :func:`start` gets the Linux parent-death signal
 when its supervisor dies without stopping it -- ``SIGKILL``, a crash -- it
 receives SIGTERM and stops as it does on a SIGTERM (a node: its state file and
 recording finalized, status 0) instead of running on, reparented to init; a
-helper process that is not started through :func:`start` (a CPU hog of
-``multiprocessing``, the online identifier's refit workers) calls
-:func:`die_with_parent` first. The supervisor itself runs under
+helper process that is not started through :func:`start` (the online identifier's
+refit workers) calls :func:`~preisach_ff.io.parent_death.die_with_parent` first.
+The supervisor itself runs under
 :func:`supervising`: SIGINT, SIGTERM and SIGHUP raise :class:`Stopped` in its
 main thread, so its ``with``/``finally`` blocks stop the children (:func:`stop`:
 SIGINT, the child's own clean stop, then SIGKILL after a grace) and it exits
@@ -145,9 +145,6 @@ def ros_environment(domain_id, ros_home, base=None):
 #: The signals a supervisor stops its children on (:func:`supervising`).
 SUPERVISOR_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
-#: What a child started by :func:`start` receives when its supervisor dies.
-PARENT_DEATH_SIGNAL = parent_death.PARENT_DEATH_SIGNAL
-
 
 class Stopped(BaseException):
     """
@@ -195,10 +192,6 @@ def supervising():
             signal.signal(sig, old)
 
 
-#: Have this process receive a signal when its parent dies (:mod:`~preisach_ff.io.parent_death`).
-die_with_parent = parent_death.die_with_parent
-
-
 def start(argv, env, log_path=None):
     """
     Start ``argv`` in a new process group, to receive SIGTERM when this process dies.
@@ -235,7 +228,7 @@ def start(argv, env, log_path=None):
             # ignores SIGINT, and an ignored signal stays ignored across exec: the child
             # would not take the SIGINT stop() sends it.
             signal.signal(signal.SIGINT, signal.SIG_DFL)
-            die_with_parent(parent=parent)
+            parent_death.die_with_parent(parent=parent)
         proc = subprocess.Popen(
             list(argv), env=env, stdin=subprocess.DEVNULL, stdout=log,
             stderr=subprocess.STDOUT if log is not None else None,

@@ -190,12 +190,10 @@ class Liveness:
                 os._exit(self._status)
             if stop.is_set():
                 stop_seen = stop_seen or time.monotonic()
-                grace = FINISH_GRACE_S if self._finishing else STOP_GRACE_S
-                orphan = orphaned()
-                if orphan:
-                    grace = ORPHAN_GRACE_S
-                    late = time.monotonic() - stop_seen
-                if time.monotonic() - stop_seen > grace and late > grace:
+                orphan = orphaned()     # nobody waits for it: a bound from the stop alone
+                grace = ORPHAN_GRACE_S if orphan else \
+                    FINISH_GRACE_S if self._finishing else STOP_GRACE_S
+                if time.monotonic() - stop_seen > grace and (orphan or late > grace):
                     self._logger.error(
                         f'stopping after its supervisor died, not stopped within {grace:g} s: '
                         'finalizing and exiting' if orphan else
