@@ -32,12 +32,16 @@ CPU as it reports it (``cpu_cores`` of its last ``/diagnostics``: its callbacks'
 thread time and its workers) and, measured independently from ``/proc``, the
 CPU of its worker processes, and the CPU of the loop's processes without it
 (the floor) and with it.  ``--figure DIR`` writes ``drift.png`` (the first
-scenario's error over time).
+scenario's error over time).  ``--mesh-cost`` prints what one channel's refit
+(its fold of 5 s of 1 kHz samples and its candidates' solves) costs per estimate
+mesh, in CPU seconds of this process (one BLAS thread), which
+``online_identifier.ESTIMATE_MESH`` bounds.
 
 Example::
 
     .venv/bin/python scripts/benchmark_live.py
     .venv/bin/python scripts/benchmark_live.py --no-offline --live --live-mirror
+    .venv/bin/python scripts/benchmark_live.py --no-offline --mesh-cost
 """
 
 import argparse
@@ -378,6 +382,32 @@ def _print_live(what, out, seconds, budget):
     return missed
 
 
+def mesh_cost(meshes=(20, 30, 40, 60, 80)):
+    """Print one refit's CPU (fold of 5 s at 1 kHz, then the candidates) per estimate mesh."""
+    from threadpoolctl import threadpool_limits
+    from preisach_ff.core import identification
+    from preisach_ff.core.identification import recursive
+    rng = np.random.default_rng(0)
+    t = np.arange(5000) * 1e-3
+    u = 0.9 * np.sin(2 * np.pi * 0.5 * t) * np.cos(2 * np.pi * 0.13 * t)
+    print(f'{"estimate mesh":>13s} {"fold (s)":>9s} {"candidates (s)":>14s} '
+          f'{"normal equations (MB)":>21s}')
+    with threadpool_limits(limits=1, user_api='blas'):
+        for n in meshes:
+            prior = identification.Prior.of(identification.Model(
+                density.uniform(n), None, n, 'continuous', (-1.0, 1.0), (0.0, 1.0)))
+            est = recursive.RecursiveEstimate(prior, 60.0, n)
+            y = recursive.predict(prior, est.memory, u) + 1e-3 * rng.standard_normal(len(t))
+            est.fold(t, u, y)
+            c0 = time.process_time()
+            est.fold(t + 5.0, u, y)
+            c1 = time.process_time()
+            est.candidates()
+            c2 = time.process_time()
+            print(f'{n:13d} {c1 - c0:9.3f} {c2 - c1:14.3f} '
+                  f'{8 * (n * (n + 1) // 2 + n) ** 2 / 2 ** 20:21.1f}')
+
+
 def main(argv=None):
     """Print the targets; exit status 1 if one is missed."""
     p = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
@@ -387,6 +417,8 @@ def main(argv=None):
     p.add_argument('--no-offline', action='store_true', help='no offline scenarios')
     p.add_argument('--live-seconds', type=float, default=60.0, help='live run length (s)')
     p.add_argument('--figure', metavar='DIR', help='write DIR/drift.png (the first scenario)')
+    p.add_argument('--mesh-cost', action='store_true',
+                   help="print a refit's CPU per estimate mesh")
     p.add_argument('--scenario', type=int, action='append', help='run only scenario K '
                    '(0-based; repeatable)')
     args = p.parse_args(argv)
@@ -416,6 +448,8 @@ def main(argv=None):
                 os.makedirs(args.figure, exist_ok=True)
                 figure(os.path.join(args.figure, 'drift.png'), runs,
                        f'{name}: error with and without the online identifier')
+    if args.mesh_cost:
+        mesh_cost()
     if args.live:
         out = live(DRIFT, args.live_seconds)
         failed += _print_live('config/drift.yaml', out, args.live_seconds, 0.2)

@@ -27,6 +27,7 @@ import yaml
 MESH = 12
 TRUTH = density.gaussian(60, (0.3, -0.1), ((0.06, 0.02), (0.02, 0.08)))
 PRIOR = density.gaussian(MESH, (0.1, -0.3), ((0.2, 0.05), (0.05, 0.2)))
+CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config')
 
 
 def _path(t, lo=-0.95, hi=0.95):
@@ -308,14 +309,67 @@ def test_priority_never_refitted_then_grown_most(tmp_path):
 
 def test_mirror_sized_identifier_bounds_mesh_and_rate():
     """468 channels: the estimates' mesh and the samples kept stay within the bounds."""
-    params = params_file.load_config(os.path.join(os.path.dirname(__file__), '..', 'config',
-                                                  'deformable_mirror.yaml'))
+    params = params_file.load_config(os.path.join(CONFIG, 'deformable_mirror.yaml'))
     values = schema.validate('online_identifier', {})
     ident = online_identifier.OnlineIdentifier(values, params['compensator'], 1000.0)
     assert len(ident.channels) == 468
     m = ident.values['_mesh']
     assert 468 * 8 * (m * (m + 1) // 2 + m) ** 2 <= online_identifier.MEMORY_BYTES
     assert 468 * 1000.0 / ident.decimation <= online_identifier.SAMPLES_PER_S * 1.05
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('config, mesh', [('multi_axis.yaml', 40),
+                                          ('deformable_mirror.yaml', 21)])
+def test_shared_mesh_is_not_the_estimates(ros_env, tmp_path, config, mesh):
+    """
+    A ``/**`` section's ``mesh`` (the compensator's and the plant's) is not the estimates'.
+
+    The node reads the shipped file through rcl, which gives ``/**`` to every node
+    (400 at multi_axis, 100 at the mirror): it starts, and its estimates are on the
+    bounded mesh (the running model's but at most 40; the mirror's 468 channels within
+    the memory bound: 21), whatever the shared ``mesh``.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import String
+    from preisach_ff.experiment import build, contract
+    from preisach_ff.ros.online_identifier_node import OnlineIdentifierNode
+    path = os.path.join(CONFIG, config)
+    shared = yaml.safe_load(open(path))['/**']['ros__parameters']
+    assert shared['mesh'] > online_identifier.ESTIMATE_MESH    # what the test is about
+    own = tmp_path / 'identifier.yaml'
+    own.write_text(f'online_identifier:\n  ros__parameters:\n    out_dir: {tmp_path}/id\n')
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(ros_env['ROS_DOMAIN_ID']),
+               signal_handler_options=SignalHandlerOptions.NO,
+               args=['--ros-args', '--params-file', path, '--params-file', str(own)])
+    try:
+        node = OnlineIdentifierNode(context=context)
+        try:
+            comp = params_file.load_config(path)['compensator']
+            names = comp['channels']
+            node._on_model(String(data=contract.model_event(0, None, {
+                name: dict(build.model_values(comp, name), digest='x') for name in names})))
+            assert node.identifier.channels == names
+            assert node.identifier.values['_mesh'] == mesh
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_given_estimate_mesh_beyond_the_memory_bound_is_refused():
+    """``estimate_mesh`` given: taken within the memory bound, refused beyond it with its size."""
+    comp = schema.validate('compensator', {'channels': [f'c{k}' for k in range(10)],
+                                           'mesh': 60})
+    values = schema.validate('online_identifier', {'estimate_mesh': 30})
+    assert online_identifier.OnlineIdentifier(values, comp, 1000.0).values['_mesh'] == 30
+    assert online_identifier.OnlineIdentifier(
+        schema.validate('online_identifier', {}), comp, 1000.0).values['_mesh'] == 40
+    values = schema.validate('online_identifier', {'estimate_mesh': 60})  # 10 x 27 MB
+    with pytest.raises(schema.ConfigError, match='estimate_mesh.*273 MB'):
+        online_identifier.OnlineIdentifier(values, comp, 1000.0)
 
 
 @pytest.mark.ros

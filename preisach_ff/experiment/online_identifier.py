@@ -36,10 +36,10 @@ channels that do not drift were swapped twice in their first 22 s; out of sample
 over the whole window the estimate has to predict new ground before its model
 runs.  A refinement judged over 20 s (a step sequence's, 27 s in) missed a set
 point 17 s later by 5.9e-2 (the prior: 1.3e-2): with nothing wrong, a candidate has
-to have predicted better over all the estimate remembers.  With many channels the
-estimate's mesh and the samples kept are bounded (``mesh: 0``, ``sample_rate: 0``:
-see :data:`MEMORY_BYTES`, :data:`SAMPLES_PER_S`): 468 channels at 1 kHz keep 43 Hz
-each, on mesh 21 (the normal equations 0.5 MB a channel).
+to have predicted better over all the estimate remembers.  The estimate's mesh and
+the samples kept are bounded (``estimate_mesh: 0``, ``sample_rate: 0``: see
+:data:`ESTIMATE_MESH`, :data:`MEMORY_BYTES`, :data:`SAMPLES_PER_S`): 468 channels at
+1 kHz keep 43 Hz each, on mesh 21 (the normal equations 0.5 MB a channel).
 
 A candidate is written to ``out_dir`` (``candidate-<n>.npy`` and
 ``candidate-<n>.yaml``: a parameters file of its own with ``channels`` and the
@@ -68,10 +68,17 @@ from ..core.identification import recursive
 from . import build, params_file, schema
 
 __all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
-           'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY', 'TIE']
+           'ESTIMATE_MESH', 'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY', 'TIE']
 
-#: The normal equations of every followed channel together stay below this (``mesh: 0``).
+#: The normal equations of every followed channel together stay below this.
 MEMORY_BYTES = 256 * 2 ** 20
+#: The estimates' largest mesh (``estimate_mesh: 0``).  One refit (the fold of 5 s of 1 kHz
+#: samples and the candidates' solves) costs, on one core here
+#: (``scripts/benchmark_live.py --no-offline --mesh-cost``): mesh 20 0.05 s, 30 0.25 s,
+#: 40 0.7 s, 60 5 s, 80 23 s; at the mirror's running mesh 100 (config/deformable_mirror.yaml,
+#: when ``/**`` gave the estimates its mesh) 5.9 s for the fold alone, at the paper's 400
+#: not at all.  The identification's own fits are on mesh 40 (config/identify_*.yaml).
+ESTIMATE_MESH = 40
 #: Samples per second folded over all channels together (``sample_rate: 0``): about
 #: 8 us of a core each at mesh 20 (0.04 s per 5000), so 20000/s is 0.16 of a core.
 SAMPLES_PER_S = 20000.0
@@ -381,12 +388,30 @@ class OnlineIdentifier:
         self._unreported = 0
 
     def estimate_mesh(self, compensator: Mapping[str, Any]) -> int:
-        """Return the estimates' mesh: ``mesh``, or the largest within :data:`MEMORY_BYTES`."""
-        if self.values['mesh']:
-            return int(self.values['mesh'])
-        running = max(schema.channel_values(compensator, c)['mesh'] for c in self.channels)
-        m = running
-        while m > 4 and len(self.channels) * 8 * (m * (m + 1) // 2 + m) ** 2 > MEMORY_BYTES:
+        """
+        Return the estimates' mesh: ``estimate_mesh``, or the running model's within the bounds.
+
+        Bounds: at most :data:`ESTIMATE_MESH`, and the normal equations of every
+        followed channel within :data:`MEMORY_BYTES`.  An ``estimate_mesh`` given
+        beyond the memory bound is refused (a :class:`~.schema.ConfigError` saying
+        how much it would take).
+        """
+        def size(m):
+            return len(self.channels) * 8 * (m * (m + 1) // 2 + m) ** 2
+
+        given = int(self.values['estimate_mesh'])
+        if given:
+            if size(given) > MEMORY_BYTES:
+                raise schema.ConfigError(
+                    'online_identifier', 'estimate_mesh',
+                    f'{given} for {len(self.channels)} channel(s) needs '
+                    f'{size(given) / 2 ** 20:.0f} MB of normal equations, above '
+                    f'{MEMORY_BYTES / 2 ** 20:.0f} MB: give a smaller one (or 0: the largest '
+                    'within the bound)')
+            return given
+        m = min(ESTIMATE_MESH, max(schema.channel_values(compensator, c)['mesh']
+                                   for c in self.channels))
+        while m > 4 and size(m) > MEMORY_BYTES:
             m -= 1
         return m
 

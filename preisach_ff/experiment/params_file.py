@@ -82,9 +82,11 @@ def _validated(sections):
         values = {k: v for k, v in shared.items() if param(node, k) is not None}
         values.update(sections.pop(node, {}))
         result[node] = validate(node, values)
-    for node in OPTIONAL_NODES:      # only with its own section
+    for node in OPTIONAL_NODES:      # only with its own section; ``/**`` too, as rcl does
         if node in sections:
-            result[node] = validate(node, sections.pop(node))
+            values = {k: v for k, v in shared.items() if param(node, k) is not None}
+            values.update(sections.pop(node))
+            result[node] = validate(node, values)
     result.update(sections)
     return result
 

@@ -292,9 +292,10 @@ SCHEMAS = {
         Param('cpu_budget', 'double', 0.2, 'share of one core the identifier (its '
               'callbacks and refits) may take on average (the worker processes: '
               'ceil(cpu_budget))', 0.01, 64.0, read_only=True),
-        Param('mesh', 'integer', 0, 'mesh of the estimates (0: the running model\'s, smaller '
-              'when the normal equations of all channels would pass 256 MB)', 0, 200,
-              read_only=True),
+        Param('estimate_mesh', 'integer', 0, 'mesh of the estimates (0: the running '
+              'model\'s, at most 40, smaller when the normal equations of all channels would '
+              'pass 256 MB); a refit of one channel takes 0.7 s of a core at 40, 5 s at 60',
+              0, 100, read_only=True),
         Param('sample_rate', 'double', 0.0, 'samples per second kept of each channel (0: all, '
               'at most 20000 per second over all channels together)', 0.0, 1e6,
               read_only=True),
