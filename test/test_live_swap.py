@@ -217,6 +217,9 @@ def test_identifier_in_the_bench_swaps_the_drifted_model(ros_env, tmp_path):
     files = [params_file.load_config(r['files']['yaml'])['compensator'] for r in swapped]
     built = {build.build_bank(values).channels['actuator'].model.digest for values in files}
     assert digests <= built, (digests, built)
+    # the refit worker pool is shut down with the node: no queue left to the exit handlers
+    log = (tmp_path / 'out' / 'logs' / 'test_bench.log').read_text()
+    assert 'refit failed' not in log and 'leaked' not in log, log[-2000:]
 
 
 @pytest.mark.parametrize('niceness', [19, 0])

@@ -33,7 +33,7 @@ from ..experiment.online_identifier import OnlineIdentifier, refit_channel
 from ..io import cdr, parent_death
 from .health import Diagnostics
 
-__all__ = ['OnlineIdentifierNode', 'main', 'PER_CHANNEL', 'worker_pool']
+__all__ = ['OnlineIdentifierNode', 'main', 'PER_CHANNEL', 'worker_pool', 'stop_pool']
 
 #: Most commands waiting for their output.
 _PENDING = 10000
@@ -64,6 +64,21 @@ def worker_pool(workers, niceness):
     return concurrent.futures.ProcessPoolExecutor(
         workers, mp_context=multiprocessing.get_context('spawn'), initializer=_start_worker,
         initargs=(niceness, os.getpid()))
+
+
+def stop_pool(pool):
+    """
+    Stop the refits' pool now: its workers terminated, a refit under way dropped.
+
+    Then its queues are released before the node's process ends: a pool only told
+    to shut down (``wait=False``) left its queues' semaphores to the exit handlers
+    the node's ``os._exit`` skips, and ``multiprocessing``'s resource tracker printed
+    ``There appear to be 5 leaked semaphore objects`` after every run.  The workers
+    are the executor's ``_processes`` (what ``terminate_workers`` of Python 3.14 ends).
+    """
+    for process in list((getattr(pool, '_processes', None) or {}).values()):
+        process.terminate()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _refit(*args):
@@ -297,7 +312,7 @@ class OnlineIdentifierNode(Node):
 
     def destroy_node(self):
         """Stop the worker processes, write ``report.json``, then destroy the node."""
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        stop_pool(self._pool)
         if self.identifier is not None:
             self.identifier.close()
         return super().destroy_node()
