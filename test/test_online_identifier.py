@@ -294,7 +294,7 @@ def test_channels_list_and_unknown_channel(tmp_path):
 
 
 def test_priority_never_refitted_then_grown_most(tmp_path):
-    """Due channels: those never refitted first, then whose error grew most."""
+    """Due channels: never refitted first, then grown beyond the margin, then as they fell due."""
     params = _three_channels(tmp_path)
     ident = online_identifier.OnlineIdentifier(params['online_identifier'],
                                                params['compensator'], 1000.0)
@@ -305,6 +305,17 @@ def test_priority_never_refitted_then_grown_most(tmp_path):
         s = ident.states[name]
         s.refits, s.running_error, s.baseline = refits, running, base
     assert ident.priority() == ['b', 'c', 'a']
+    # grown within the margin (0.25: 1/0.75): noise, the order in which they fell due
+    for name, (refits, running, due_at) in {'a': (3, 0.012, 7.0), 'b': (1, 0.01, 5.0),
+                                            'c': (2, 0.011, 6.0)}.items():
+        s = ident.states[name]
+        s.refits, s.running_error, s.baseline = refits, running, 0.01
+        ident._next[name] = due_at
+    t = np.arange(5.0, 8.0, 1e-3)
+    ident.add(t, np.zeros((len(t), 3)), np.zeros((len(t), 3)))
+    assert ident.priority() == ['b', 'c', 'a']
+    ident.states['a'].running_error = 0.014         # grown by more than the margin: first
+    assert ident.priority() == ['a', 'b', 'c']
 
 
 def test_mirror_sized_identifier_bounds_mesh_and_rate():

@@ -461,12 +461,23 @@ class OnlineIdentifier:
             self._t, self._u, self._y = self._t[first:], self._u[first:], self._y[first:]
 
     def priority(self) -> list[str]:
-        """Return the due channels, those never refitted then whose error grew most first."""
+        """
+        Return the due channels in the order of their refits.
+
+        Those never refitted first; then those whose running model's error grew
+        by more than a candidate must beat it by (``1 / (1 - margin)``), the most
+        grown first; then the rest in the order they fell due.  A growth within
+        the margin is the window's noise: ranked by it, 54 refits of 180 s of the
+        mirror (which does not drift) went to a few channels, one of them 14 times,
+        while the others waited.
+        """
         due = self.due()
+        grown = 1.0 / (1.0 - self.values['margin'])
 
         def key(c):
             s = self.states[c]
-            return (s.refits > 0, -s.growth(), self._next[c])
+            g = s.growth()
+            return (s.refits > 0, -(g if g > grown else 1.0), self._next[c])
         return sorted(due, key=key)
 
     # ------------------------------------------------------------------ refits
