@@ -318,6 +318,38 @@ def test_priority_never_refitted_then_grown_most(tmp_path):
     assert ident.priority() == ['a', 'b', 'c']
 
 
+def test_decimated_samples_keep_the_memory_of_the_path():
+    """
+    Every 25th sample kept of a 3 Hz sine: the running model still predicts its outputs.
+
+    The outputs are the running model's own (its ``PreisachModel`` run on every
+    sample of the path), so its error on the kept samples is zero when the memory
+    walked is the path's (walked on the kept samples alone, the sine's reversals
+    missed, it was 2.0e-2).  A refit's first fold is judged in ``running_error``.
+    """
+    from preisach_ff.experiment import build
+    comp = schema.validate('compensator', {'channels': ['a'], 'mesh': 20, 'mode': 'continuous',
+                                           'density_mean': [0.2, -0.2], 'reversible': [0.1]})
+    values = schema.validate('online_identifier', {'sample_rate': 40.0, 'period': 5.0})
+    ident = online_identifier.OnlineIdentifier(values, comp, 1000.0)
+    assert ident.decimation == 25
+    t = np.arange(0.0, 10.0, 1e-3)
+    u = 0.9 * np.sin(2 * np.pi * 3.0 * t + 0.3)
+    y = build.build_model(schema.channel_values(comp, 'a'), None).run(u)
+    for k in range(0, len(t), 173):       # batches that split the decimation's intervals
+        ident.add(t[k:k + 173], u[k:k + 173, None], y[k:k + 173, None])
+    state, refit = online_identifier.refit_channel(*ident.prepare('a'))
+    assert refit.samples == len(t[::25])
+    assert refit.running_error < 1e-9, refit.note
+    # the estimate's memory is the path's too: after the fold, the model's output from it
+    # continues the path's
+    more = 0.9 * np.sin(2 * np.pi * 3.0 * np.arange(10.0, 10.5, 1e-3) + 0.3)
+    running = online_identifier._running(comp, 'a')[0]
+    whole = build.build_model(schema.channel_values(comp, 'a'), None).run(np.r_[u, more])
+    assert np.allclose(recursive.predict(running, state.estimate.memory, more),
+                       whole[len(u):], atol=1e-9)
+
+
 def test_mirror_sized_identifier_bounds_mesh_and_rate():
     """468 channels: the estimates' mesh and the samples kept stay within the bounds."""
     params = params_file.load_config(os.path.join(CONFIG, 'deformable_mirror.yaml'))

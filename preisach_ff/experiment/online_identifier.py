@@ -184,12 +184,14 @@ def refit_channel(state: ChannelState, values: Mapping[str, Any],
     """
     Refit one channel on its samples ``(t, u, y)`` (from its window's start on).
 
-    Pure: returns the channel's new state and the :class:`Refit` (no files;
+    ``y`` is NaN at the path's points without an output (a decimated path's
+    extremes, :meth:`OnlineIdentifier.add`): they carry the memory only.  Pure: returns the channel's new state and the :class:`Refit` (no files;
     the node runs it in a worker process).  Never raises for data that cannot
     be fitted (the refit says why in ``note``).
     """
     start, cpu = time.perf_counter(), time.process_time()
-    out = Refit(number, float(t[-1]) if len(t) else 0.0, len(t), state.name)
+    out = Refit(number, float(t[-1]) if len(t) else 0.0, int(np.isfinite(y).sum()),
+                state.name)
     try:
         _refit(state, values, compensator, t, u, y, out)
     except (identification.IdentificationError, ValueError, np.linalg.LinAlgError) as err:
@@ -265,7 +267,11 @@ def _judged_span(state: ChannelState, values: Mapping[str, Any], end: float) -> 
 def _judge(est, running, state, values, t, u, y, newest, own, out):
     """Return the candidate if it beats the running model (module docstring), else None."""
     prefix = state.window_memory
-    run_pred = recursive.predict(running, prefix, u)
+    # predicted along the whole path (its memory), compared where an output was measured
+    data = np.isfinite(y)
+    path = u
+    t, u, y, newest = t[data], u[data], y[data], newest[data]
+    run_pred = recursive.predict(running, prefix, path)[data]
     e_run = np.abs(y - run_pred)
     out.running_error = state.running_error = float(np.max(e_run))
     if state.baseline is None:
@@ -275,7 +281,7 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
         return None, None
     tried = []
     for rel, model in est.candidates():
-        pred = recursive.predict(model, prefix, u)
+        pred = recursive.predict(model, prefix, path)[data]
         e = np.abs(y - pred)
         tried.append((rel, model, pred, e, float(np.max(e[newest])),
                       float(np.sqrt(np.mean(e[newest] ** 2)))))
@@ -384,6 +390,7 @@ class OnlineIdentifier:
         self._t = np.empty(0)
         self._u = np.empty((0, len(chosen)))
         self._y = np.empty((0, len(chosen)))
+        self._pending = np.empty((0, len(chosen)))
         self._next = {c: None for c in chosen}
         self._unreported = 0
 
@@ -421,22 +428,64 @@ class OnlineIdentifier:
         Append samples: ``t`` (k,), ``u`` and ``y`` (k, followed channels), in time order.
 
         Every ``decimation``-th sample is kept (a sample with a non-finite value
-        is dropped).  Returns the channels whose refit is due.
+        is dropped), and with it the least and the greatest command of each channel
+        since the kept sample before, in their order, as points of the path without
+        an output (``y`` NaN; :meth:`_between`).  Returns the channels whose refit is due.
         """
         t = np.atleast_1d(np.asarray(t, dtype=float))
         u = np.asarray(u, dtype=float).reshape(len(t), -1)
         y = np.asarray(y, dtype=float).reshape(len(t), -1)
         keep = (np.arange(self._seen, self._seen + len(t)) % self.decimation) == 0
         self._seen += len(t)
-        keep &= np.isfinite(t) & np.all(np.isfinite(u), axis=1) & np.all(np.isfinite(y), axis=1)
-        if np.any(keep):
-            self._t = np.r_[self._t, t[keep]]
-            self._u = np.concatenate([self._u, u[keep]])
-            self._y = np.concatenate([self._y, y[keep]])
+        ok = np.isfinite(t) & np.all(np.isfinite(u), axis=1) & np.all(np.isfinite(y), axis=1)
+        keep &= ok
+        if self.decimation > 1:
+            t, u, y = self._between(t[ok], u[ok], y[ok], keep[ok])
+        elif np.any(keep):
+            t, u, y = t[keep], u[keep], y[keep]
+        else:
+            t = t[:0]
+        if len(t):
+            self._t = np.r_[self._t, t]
+            self._u = np.concatenate([self._u, u])
+            self._y = np.concatenate([self._y, y])
             for c in self.channels:
                 if self._next[c] is None:
                     self._next[c] = self._t[0] + self.values['period']
         return self.due()
+
+    def _between(self, t, u, y, keep):
+        """
+        Return the rows kept of finite samples: before each kept one, the path's extremes.
+
+        A Preisach model's output depends on the path's reversal points, which a
+        decimated path misses: on config/deformable_mirror.yaml (every 23rd sample
+        kept) the running model -- the plant's own -- mispredicted its own outputs
+        by 2.5e-2 to 4.7e-2 once the chirp passed 2 Hz, from the memory alone.  So
+        before each kept sample come two rows without an output (``y`` NaN, the
+        kept sample's ``t``): each channel's least and greatest command since the
+        kept sample before (itself included), in the order they came.  The
+        memory is exact while a channel reverses at most twice between two kept
+        samples (at 43 Hz kept: a reference below some 20 Hz).
+        """
+        rows = np.concatenate([self._pending, u])
+        at = len(self._pending) + np.flatnonzero(keep)
+        if not len(at):
+            self._pending = rows
+            return t[:0], u[:0], y[:0]
+        starts = np.r_[0, at[:-1] + 1]
+        out_u = np.empty((3 * len(at), u.shape[1]))
+        for i, (a, b) in enumerate(zip(starts, at + 1)):
+            seg = rows[a:b]
+            lo, hi = seg.argmin(axis=0), seg.argmax(axis=0)
+            cols = np.arange(seg.shape[1])
+            first = np.where(lo <= hi, seg[lo, cols], seg[hi, cols])
+            second = np.where(lo <= hi, seg[hi, cols], seg[lo, cols])
+            out_u[3 * i:3 * i + 3] = first, second, rows[b - 1]
+        self._pending = rows[at[-1] + 1:]
+        out_y = np.full_like(out_u, np.nan)
+        out_y[2::3] = y[keep]
+        return np.repeat(t[keep], 3), out_u, out_y
 
     def due(self) -> list[str]:
         """List the channels whose refit has fallen due: ``period`` s of samples since the last."""

@@ -47,12 +47,20 @@ class _Normal:
                        self.count - other.count, self.total - other.total)
 
 
-def _normal(des, phi, y, lo, hi):
-    """Return the :class:`_Normal` of samples ``lo:hi`` of the design and reversible columns."""
+def _normal(des, phi, y, lo, hi, rows=None):
+    """
+    Return the :class:`_Normal` of samples ``lo:hi`` of the design and reversible columns.
+
+    ``rows``: those samples instead (an index array), e.g. a path's measured ones.
+    """
     from scipy import sparse
     n = des.n
-    S, Q = des.rows(lo, hi)
-    yb, pb = y[lo:hi], phi[lo:hi]
+    if rows is None:
+        S, Q = des.rows(lo, hi)
+        yb, pb = y[lo:hi], phi[lo:hi]
+    else:
+        S, Q = des.rows_at(rows)
+        yb, pb = y[rows], phi[rows]
     counts = np.asarray(S.sum(axis=0)).ravel()
     SQ = (S.T @ Q).tocsr()
     P = des.P
@@ -64,10 +72,10 @@ def _normal(des, phi, y, lo, hi):
     H = np.empty((cells + pb.shape[1],) * 2)
     H[:cells, :cells], H[:cells, cells:], H[cells:, :cells] = Hvv, Hvr, Hvr.T
     H[cells:, cells:] = pb.T @ pb
-    ones = np.ones(hi - lo)
+    ones = np.ones(len(yb))
     b = np.r_[_cumulate_t((P.T @ (S.T @ yb) + Q.T @ yb)[:, None], n)[:, 0], pb.T @ yb]
     s = np.r_[_cumulate_t((P.T @ counts + Q.T @ ones)[:, None], n)[:, 0], pb.sum(axis=0)]
-    return _Normal(H, b, s, hi - lo, float(yb.sum()))
+    return _Normal(H, b, s, len(yb), float(yb.sum()))
 
 
 class Problem:

@@ -200,6 +200,9 @@ class RecursiveEstimate:
         """
         Add the samples ``(t, u, y)`` (time order, after those folded before).
 
+        A sample whose ``y`` is NaN is a point of the path only (its memory: a
+        decimated path's extremes), no row of the normal equations.
+
         ``residual`` is the RMS of what the estimate (before these samples)
         mispredicted of them.  Above :data:`CHANGE_RATIO` times its usual value
         (the exponential mean of the residuals that were not) in two folds in a
@@ -237,8 +240,10 @@ class RecursiveEstimate:
         k = len(self.memory)
         path = np.r_[self.memory, x]
         des = design(path, self.mesh, self.prior.mode)
-        block = _normal(des, reversible_columns(path, self.mesh), np.r_[np.zeros(k), y],
-                        k, len(path))
+        measured = np.isfinite(y)
+        block = _normal(des, reversible_columns(path, self.mesh),
+                        np.r_[np.zeros(k), np.where(measured, y, 0.0)], k, len(path),
+                        rows=None if measured.all() else k + np.flatnonzero(measured))
         decay = discount * (1.0 if self.t is None else math.exp(
             -max(0.0, float(t[-1]) - self.t) / self.forgetting_time))
         old = self.normal
@@ -247,7 +252,7 @@ class RecursiveEstimate:
                               decay * old.total + block.total)
         self.memory = walk(self.memory, x)
         self.t = float(t[-1])
-        self.samples += len(t)
+        self.samples += int(measured.sum())
         self.changes += changed
         return changed
 

@@ -175,6 +175,14 @@ class Design:
                               shape=(count, self.stacks))
         return S, self.Q[lo:hi]
 
+    def rows_at(self, index: NDArray[np.int64]) -> tuple[Any, Any]:
+        """Return ``(S, Q)`` of the samples ``index`` (as :meth:`rows` of a range)."""
+        from scipy import sparse
+        count = len(index)
+        S = sparse.csr_matrix((np.ones(count), (np.arange(count), self.owner[index])),
+                              shape=(count, self.stacks))
+        return S, self.Q[index]
+
     def predict(self, g: NDArray[np.floating], lo: int, hi: int) -> NDArray[np.floating]:
         """Return ``sum_c v_c f_c`` of samples ``lo:hi`` for node values ``g = C v``."""
         S, Q = self.rows(lo, hi)
