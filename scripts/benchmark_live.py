@@ -30,8 +30,9 @@ processes with and without the identifier (``preisach-ff demo``'s loop);
 every channel the same way.  Each prints the samples missing, the identifier's
 CPU as it reports it (``cpu_cores`` of its last ``/diagnostics``: its callbacks'
 thread time and its workers) and, measured independently from ``/proc``, the
-CPU of its worker processes, and the CPU of the loop's processes without it
-(the floor) and with it.  ``--figure DIR`` writes ``drift.png`` (the first
+CPU of its worker processes, the refits' own CPU (the sum of their ``cpu_s`` in
+``refits/<channel>.jsonl``), and the CPU of the loop's processes without it (the
+floor) and with it.  ``--figure DIR`` writes ``drift.png`` (the first
 scenario's error over time).  ``--mesh-cost`` prints what one channel's refit
 (its fold of 5 s of 1 kHz samples and its candidates' solves) costs per estimate
 mesh, in CPU seconds of this process (one BLAS thread), which
@@ -46,6 +47,7 @@ Example::
 
 import argparse
 import copy
+import glob
 import json
 import os
 import sys
@@ -353,8 +355,11 @@ def live(config, seconds, identifier_on=(False, True), change=True):
                                          replay.source.counts).values())
         own = next((v for k, v in recording.last_diagnostics(loop.recording).items()
                     if k.endswith('online_identifier')), {})
+        refits = [json.loads(line) for name in sorted(glob.glob(os.path.join(
+            tmp, 'identifier', 'refits', '*.jsonl'))) for line in open(name)]
         out[with_identifier] = {
             'cpu_s': cpu.total(), 'workers_s': cpu.total('multiprocessing'),
+            'refits': len(refits), 'refits_s': sum(r['cpu_s'] for r in refits),
             'missing': missing, 'swaps': len(replay.models) - 1, 'dir': tmp,
             'wall_s': wall, 'identifier_cores': float(own.get('cpu_cores', 'nan'))}
     return out
@@ -373,7 +378,8 @@ def _print_live(what, out, seconds, budget):
                  f'{off["missing"]} without /')
     else:
         line += '; samples missing'
-    print(line + f' {on["missing"]} with; swaps {on["swaps"]}')
+    print(line + f' {on["missing"]} with; swaps {on["swaps"]}; {on["refits"]} refits of '
+          f'{on["refits_s"] / seconds:.3f} of a core (their own cpu_s)')
     missed = []
     if not cores <= budget + 0.05 or not on['workers_s'] / seconds <= budget + 0.05:
         missed.append(f'{what}: identifier cpu above cpu_budget + 0.05')
