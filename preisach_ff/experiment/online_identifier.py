@@ -66,6 +66,7 @@ import numpy as np
 from ..core import identification
 from ..core.identification import recursive
 from . import build, params_file, schema
+from .sample_record import SampleRecord
 
 __all__ = ['OnlineIdentifier', 'Refit', 'ChannelState', 'refit_channel',
            'ESTIMATE_MESH', 'MEMORY_BYTES', 'SAMPLES_PER_S', 'WARN_ERROR', 'RECOVERY', 'TIE']
@@ -351,52 +352,6 @@ def _judge(est, running, state, values, t, u, y, newest, own, out):
     return None, held
 
 
-class _Rows:
-    """
-    The samples kept, ``t`` (k,) and ``u``, ``y`` (k, channels): appended, dropped in front.
-
-    Appending copies only the new rows (the buffers grow by doubling, dropped rows
-    are reclaimed then).  Appended by concatenation, the whole record was copied at
-    every batch: 120 s of the mirror's 468 channels in 0.2 s batches (every 23rd sample
-    and the extremes between) took 0.053 of a core, so 0.006.
-    """
-
-    def __init__(self, width: int) -> None:
-        self._t = np.empty(0)
-        self._u = np.empty((0, width))
-        self._y = np.empty((0, width))
-        self._lo = self._hi = 0
-
-    @property
-    def t(self) -> np.ndarray:
-        return self._t[self._lo:self._hi]
-
-    @property
-    def u(self) -> np.ndarray:
-        return self._u[self._lo:self._hi]
-
-    @property
-    def y(self) -> np.ndarray:
-        return self._y[self._lo:self._hi]
-
-    def append(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
-        n, live = len(t), self._hi - self._lo
-        if self._hi + n > len(self._t):
-            size = max(1024, 2 * (live + n))
-            grown = [np.empty((size,) + a.shape[1:]) for a in (self._t, self._u, self._y)]
-            for new, old in zip(grown, (self._t, self._u, self._y)):
-                new[:live] = old[self._lo:self._hi]
-            self._t, self._u, self._y = grown
-            self._lo, self._hi = 0, live
-        self._t[self._hi:self._hi + n] = t
-        self._u[self._hi:self._hi + n] = u
-        self._y[self._hi:self._hi + n] = y
-        self._hi += n
-
-    def drop(self, first: int) -> None:
-        self._lo = min(self._hi, self._lo + first)
-
-
 class OnlineIdentifier:
     """
     The identifier of a compensator's channels (module docstring).
@@ -433,9 +388,7 @@ class OnlineIdentifier:
         self.refits: list[Refit] = []
         self.swaps = 0
         self.number = 0
-        self._seen = 0
-        self._rows = _Rows(len(chosen))
-        self._pending = np.empty((0, len(chosen)))
+        self._rows = SampleRecord(len(chosen), self.decimation)
         self._next = {c: None for c in chosen}
         self._unreported = 0
 
@@ -472,63 +425,14 @@ class OnlineIdentifier:
         """
         Append samples: ``t`` (k,), ``u`` and ``y`` (k, followed channels), in time order.
 
-        Every ``decimation``-th sample is kept (a sample with a non-finite value
-        is dropped), and with it the least and the greatest command of each channel
-        since the kept sample before, in their order, as points of the path without
-        an output (``y`` NaN; :meth:`_between`).  Returns the channels whose refit is due.
+        Every ``decimation``-th sample is kept, with the path's extremes between
+        (:class:`~.sample_record.SampleRecord`).  Returns the channels whose refit is due.
         """
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        u = np.asarray(u, dtype=float).reshape(len(t), -1)
-        y = np.asarray(y, dtype=float).reshape(len(t), -1)
-        keep = (np.arange(self._seen, self._seen + len(t)) % self.decimation) == 0
-        self._seen += len(t)
-        ok = np.isfinite(t) & np.all(np.isfinite(u), axis=1) & np.all(np.isfinite(y), axis=1)
-        keep &= ok
-        if self.decimation > 1:
-            t, u, y = self._between(t[ok], u[ok], y[ok], keep[ok])
-        elif np.any(keep):
-            t, u, y = t[keep], u[keep], y[keep]
-        else:
-            t = t[:0]
-        if len(t):
-            self._rows.append(t, u, y)
+        if self._rows.add(t, u, y):
             for c in self.channels:
                 if self._next[c] is None:
                     self._next[c] = self._rows.t[0] + self.values['period']
         return self.due()
-
-    def _between(self, t, u, y, keep):
-        """
-        Return the rows kept of finite samples: before each kept one, the path's extremes.
-
-        A Preisach model's output depends on the path's reversal points, which a
-        decimated path misses: on config/deformable_mirror.yaml (every 23rd sample
-        kept) the running model -- the plant's own -- mispredicted its own outputs
-        by 2.5e-2 to 4.7e-2 once the chirp passed 2 Hz, from the memory alone.  So
-        before each kept sample come two rows without an output (``y`` NaN, the
-        kept sample's ``t``): each channel's least and greatest command since the
-        kept sample before (itself included), in the order they came.  The
-        memory is exact while a channel reverses at most twice between two kept
-        samples (at 43 Hz kept: a reference below some 20 Hz).
-        """
-        rows = np.concatenate([self._pending, u])
-        at = len(self._pending) + np.flatnonzero(keep)
-        if not len(at):
-            self._pending = rows
-            return t[:0], u[:0], y[:0]
-        starts = np.r_[0, at[:-1] + 1]
-        out_u = np.empty((3 * len(at), u.shape[1]))
-        for i, (a, b) in enumerate(zip(starts, at + 1)):
-            seg = rows[a:b]
-            lo, hi = seg.argmin(axis=0), seg.argmax(axis=0)
-            cols = np.arange(seg.shape[1])
-            first = np.where(lo <= hi, seg[lo, cols], seg[hi, cols])
-            second = np.where(lo <= hi, seg[hi, cols], seg[lo, cols])
-            out_u[3 * i:3 * i + 3] = first, second, rows[b - 1]
-        self._pending = rows[at[-1] + 1:]
-        out_y = np.full_like(out_u, np.nan)
-        out_y[2::3] = y[keep]
-        return np.repeat(t[keep], 3), out_u, out_y
 
     def due(self) -> list[str]:
         """List the channels whose refit has fallen due: ``period`` s of samples since the last."""
