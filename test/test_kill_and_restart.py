@@ -198,4 +198,11 @@ def test_a_killed_and_respawned_compensator_misses_exactly_the_samples_of_its_do
     assert 0 < unanswered[0] and unanswered[-1] < len(refs) - 1
     p = recording.read_run(path).losses
     assert (p.references, p.missing_commands) == (len(refs), len(unanswered))
-    assert p.longest_miss_run == len(unanswered)
+    # a command the killed compensator sent the recorder but not the plant (a SIGKILL
+    # between its sends to the two; seen once in CI) lacks only its output, just before
+    # the block; one the new compensator sent before the plant matched, just after it
+    outputs = set(_stamps(path, '/output'))
+    lacking = [k for k, s in enumerate(refs) if s in answered and s not in outputs]
+    assert set(lacking) <= {unanswered[0] - 1, unanswered[-1] + 1}, lacking
+    assert p.missing_outputs == len(lacking)
+    assert p.longest_miss_run == len(unanswered) + len(lacking)
