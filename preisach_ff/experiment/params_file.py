@@ -77,16 +77,15 @@ def _validated(sections):
                                                 for node in NODES + OPTIONAL_NODES))
     if stray:
         raise ConfigError('/**', stray[0], 'is not a parameter of any node')
-    result = {}
-    for node in NODES:
+
+    def own(node):                  # ``/**`` then the node's section, as rcl applies them
         values = {k: v for k, v in shared.items() if param(node, k) is not None}
         values.update(sections.pop(node, {}))
-        result[node] = validate(node, values)
-    for node in OPTIONAL_NODES:      # only with its own section; ``/**`` too, as rcl does
-        if node in sections:
-            values = {k: v for k, v in shared.items() if param(node, k) is not None}
-            values.update(sections.pop(node))
-            result[node] = validate(node, values)
+        return validate(node, values)
+
+    result = {node: own(node) for node in NODES}
+    # the optional nodes only with their own section
+    result.update({node: own(node) for node in OPTIONAL_NODES if node in sections})
     result.update(sections)
     return result
 

@@ -55,12 +55,9 @@ def _normal(des, phi, y, lo, hi, rows=None):
     """
     from scipy import sparse
     n = des.n
-    if rows is None:
-        S, Q = des.rows(lo, hi)
-        yb, pb = y[lo:hi], phi[lo:hi]
-    else:
-        S, Q = des.rows_at(rows)
-        yb, pb = y[rows], phi[rows]
+    index = slice(lo, hi) if rows is None else rows
+    S, Q = des.rows_at(index)
+    yb, pb = y[index], phi[index]
     counts = np.asarray(S.sum(axis=0)).ravel()
     SQ = (S.T @ Q).tocsr()
     P = des.P

@@ -169,17 +169,14 @@ class Design:
 
     def rows(self, lo: int, hi: int) -> tuple[Any, Any]:
         """Return ``(S, Q)`` of samples ``lo:hi``: the stack indicator and branch rows."""
-        from scipy import sparse
-        count = hi - lo
-        S = sparse.csr_matrix((np.ones(count), (np.arange(count), self.owner[lo:hi])),
-                              shape=(count, self.stacks))
-        return S, self.Q[lo:hi]
+        return self.rows_at(slice(lo, hi))
 
-    def rows_at(self, index: NDArray[np.int64]) -> tuple[Any, Any]:
-        """Return ``(S, Q)`` of the samples ``index`` (as :meth:`rows` of a range)."""
+    def rows_at(self, index: slice | NDArray[np.int64]) -> tuple[Any, Any]:
+        """Return ``(S, Q)`` of the samples ``index`` (a slice or an index array)."""
         from scipy import sparse
-        count = len(index)
-        S = sparse.csr_matrix((np.ones(count), (np.arange(count), self.owner[index])),
+        owner = self.owner[index]
+        count = len(owner)
+        S = sparse.csr_matrix((np.ones(count), (np.arange(count), owner)),
                               shape=(count, self.stacks))
         return S, self.Q[index]
 
